@@ -1,0 +1,1 @@
+"""Batched, differentiable plants (see issue 3)."""

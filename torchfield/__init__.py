@@ -1,0 +1,23 @@
+"""torchfield: differentiable Amari neural fields for PyTorch."""
+
+from . import activations, coding, integrators, kernels
+from .activations import Heaviside, Identity, Sigmoid, TanhRate
+from .coding import ArgmaxDecoder, CentroidDecoder, ValueMapDecoder, VectorCoder
+from .connection import Connection
+from .controller import ControllerStep, LayeredController
+from .convolution import Lateral, lateral
+from .field import NeuralField
+from .integrators import RK4, Euler, Integrator, Midpoint, get_integrator, integrate
+from .kernels import ArrayKernel, Gaussian, Kernel, MexicanHat, WizardHat
+from .validation import no_validation
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "activations", "coding", "integrators", "kernels",
+    "Heaviside", "Identity", "Sigmoid", "TanhRate",
+    "ArgmaxDecoder", "CentroidDecoder", "ValueMapDecoder", "VectorCoder",
+    "Connection", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",
+    "RK4", "Euler", "Integrator", "Midpoint", "get_integrator", "integrate",
+    "ArrayKernel", "Gaussian", "Kernel", "MexicanHat", "WizardHat", "no_validation",
+]

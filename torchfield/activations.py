@@ -1,0 +1,98 @@
+"""Firing-rate functions ``f(u)`` of a neural field.
+
+``Heaviside`` is the thesis's firing function. Its forward pass is the exact step
+``f(u) = 1 if u > threshold else 0``; its backward pass uses the derivative of the
+sigmoid ``1 / (1 + exp(-beta (u - threshold)))`` instead of the step's zero/infinite
+derivative (a surrogate gradient), so a Heaviside field trains by backprop.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .validation import check_positive
+
+
+class _SurrogateStep(torch.autograd.Function):
+    """Exact step forward, sigmoid-derivative backward. Works under torch.func (vmap, grad)."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(u: torch.Tensor, threshold: torch.Tensor, beta: float) -> torch.Tensor:
+        return (u > threshold).to(u.dtype)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        u, threshold, beta = inputs
+        ctx.save_for_backward(u, threshold)
+        ctx.beta = beta
+
+    @staticmethod
+    def backward(ctx, grad_output: torch.Tensor):
+        u, threshold = ctx.saved_tensors
+        s = torch.sigmoid(ctx.beta * (u - threshold))
+        slope = ctx.beta * s * (1 - s)
+        # the threshold is a fixed buffer, so it gets no gradient
+        return grad_output * slope, None, None
+
+
+class Heaviside(nn.Module):
+    """``f(u) = 1[u > threshold]`` with a sigmoid surrogate gradient of steepness ``beta``.
+
+    Args:
+        threshold: firing threshold (a fixed buffer).
+        beta: steepness of the surrogate sigmoid used in the backward pass only.
+
+    Shape: any; elementwise.
+    """
+
+    def __init__(self, threshold: float = 0.0, beta: float = 10.0) -> None:
+        super().__init__()
+        self.beta = float(check_positive(beta, "beta"))
+        self.register_buffer("threshold", torch.tensor(float(threshold)))
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        return _SurrogateStep.apply(u, self.threshold, self.beta)
+
+    def extra_repr(self) -> str:
+        return f"threshold={self.threshold.item():.4g}, beta={self.beta:.4g}"
+
+
+class Sigmoid(nn.Module):
+    """``f(u) = 1 / (1 + exp(-beta (u - threshold)))``; ``beta`` and ``threshold`` are parameters."""
+
+    def __init__(self, beta: float = 1.0, threshold: float = 0.0) -> None:
+        super().__init__()
+        check_positive(beta, "beta")
+        self.beta = nn.Parameter(torch.tensor(float(beta)))
+        self.threshold = nn.Parameter(torch.tensor(float(threshold)))
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.beta * (u - self.threshold))
+
+    def extra_repr(self) -> str:
+        return f"beta={self.beta.item():.4g}, threshold={self.threshold.item():.4g}"
+
+
+class TanhRate(nn.Module):
+    """``f(u) = (1 + tanh(mu u)) / 2``, the rate function of the CPG literature; ``mu`` is a parameter."""
+
+    def __init__(self, mu: float = 1.0) -> None:
+        super().__init__()
+        check_positive(mu, "mu")
+        self.mu = nn.Parameter(torch.tensor(float(mu)))
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        return 0.5 * (1 + torch.tanh(self.mu * u))
+
+    def extra_repr(self) -> str:
+        return f"mu={self.mu.item():.4g}"
+
+
+class Identity(nn.Module):
+    """``f(u) = u``: a linear field, or a connection that passes an input layer through unchanged."""
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        return u

@@ -1,0 +1,242 @@
+"""Population (vector) coding of values into fields, and readouts of fields into values.
+
+A coder places a value ``v`` on a grid of cell positions spanning ``[low, high]``:
+
+* ``mode="hard"``: a one-hot field with ``amplitude`` at the cell nearest to ``v`` (the thesis's coding);
+* ``mode="soft"``: a Gaussian bump ``amplitude * exp(-|p - v|^2 / (2 width^2))``, differentiable in ``v``.
+
+``v`` is the input itself, or a linear combination ``v = x @ weights.T`` of state variables
+(the cart-pole controller codes ``theta + 0.5 omega`` with ``weights=[1.0, 0.5]``). A 2D
+field codes a point ``(v1, v2)`` (the walker's Poincare point). Cell positions are the
+grid's ``"nodes"`` (``linspace(low, high, n)``: both ends are cells, 0 maps to the centre of
+a symmetric range) or ``"cells"`` (cell centres, ``low + (i + 1/2) (high - low) / n``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .validation import check_choice, check_tensor
+
+
+def _axes(shape, low, high) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:
+    from .lattice import normalise_shape
+
+    dims = normalise_shape(shape)
+    lows = (low,) if len(dims) == 1 and not isinstance(low, (tuple, list)) else tuple(low)
+    highs = (high,) if len(dims) == 1 and not isinstance(high, (tuple, list)) else tuple(high)
+    if len(lows) != len(dims) or len(highs) != len(dims):
+        raise ValueError(f"`low` and `high` need one value per field axis ({len(dims)}), got {low!r} and {high!r}")
+    for lo, hi in zip(lows, highs):
+        if not float(lo) < float(hi):
+            raise ValueError(f"`low` must be below `high` on every axis, got low={low!r}, high={high!r}")
+    return dims, tuple(map(float, lows)), tuple(map(float, highs))
+
+
+class _Grid(nn.Module):
+    """Cell positions along each axis of a 1D or 2D field, held as buffers."""
+
+    def __init__(self, shape, low, high, centres: str = "nodes") -> None:
+        super().__init__()
+        self.shape, self.low, self.high = _axes(shape, low, high)
+        self.centres = check_choice(centres, "centres", ("nodes", "cells"))
+        self.pitch = []
+        for i, (n, lo, hi) in enumerate(zip(self.shape, self.low, self.high)):
+            if centres == "nodes":
+                pos = torch.linspace(lo, hi, n) if n > 1 else torch.tensor([(lo + hi) / 2])
+                self.pitch.append((hi - lo) / max(n - 1, 1))
+            else:
+                pos = lo + (torch.arange(n, dtype=torch.get_default_dtype()) + 0.5) * (hi - lo) / n
+                self.pitch.append((hi - lo) / n)
+            self.register_buffer(f"axis{i}", pos)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.shape)
+
+    def axes(self) -> list[torch.Tensor]:
+        return [getattr(self, f"axis{i}") for i in range(self.ndim)]
+
+    def points(self) -> torch.Tensor:
+        """Positions of every cell, ``(*shape, ndim)``."""
+        return torch.stack(torch.meshgrid(*self.axes(), indexing="ij"), dim=-1)
+
+    def midpoint(self) -> torch.Tensor:
+        return torch.tensor([(lo + hi) / 2 for lo, hi in zip(self.low, self.high)], dtype=self.axis0.dtype)
+
+
+class VectorCoder(_Grid):
+    """Encode a value (1D field) or a point (2D field) as activity on a grid.
+
+    Args:
+        shape: ``n`` or ``(h, w)``.
+        low, high: value range, a float each for 1D, a pair each for 2D.
+        weights: optional ``(S,)`` (1D) or ``(2, S)`` (2D) matrix; the coded value is then
+            ``x @ weights.T`` of an input ``x`` of ``S`` state variables.
+        mode: ``"hard"`` (one-hot) or ``"soft"`` (Gaussian bump).
+        width: bump width for ``"soft"``, in value units; defaults to one cell pitch.
+        amplitude: activity of the coded cell or bump peak.
+        centres: ``"nodes"`` or ``"cells"`` (see module docs).
+        clip: values beyond the range are clipped to its ends. With ``clip=False`` a hard
+            code of an out-of-range value is all zeros and a soft bump is simply off-centre.
+
+    Shape: input ``(B,)`` or ``(B, S)`` (1D), ``(B, 2)`` or ``(B, S)`` (2D) -> ``(B, *shape)``.
+    """
+
+    def __init__(
+        self,
+        shape,
+        low,
+        high,
+        *,
+        weights=None,
+        mode: str = "hard",
+        width: float | None = None,
+        amplitude: float = 1.0,
+        centres: str = "nodes",
+        clip: bool = True,
+    ) -> None:
+        super().__init__(shape, low, high, centres)
+        self.mode = check_choice(mode, "mode", ("hard", "soft"))
+        self.amplitude = float(amplitude)
+        self.clip = bool(clip)
+        self.width = float(width) if width is not None else min(self.pitch)
+        if self.width <= 0:
+            raise ValueError(f"`width` must be positive, got {width!r}")
+        if weights is None:
+            self.weights = None
+        else:
+            w = torch.as_tensor(weights, dtype=torch.get_default_dtype())
+            w = w.reshape(1, -1) if w.ndim == 1 else w
+            if w.ndim != 2 or w.shape[0] != self.ndim:
+                raise ValueError(f"`weights` must have shape (S,) for 1D or ({self.ndim}, S), got {tuple(w.shape)}")
+            self.register_buffer("weights", w.clone())
+
+    def value(self, x: torch.Tensor) -> torch.Tensor:
+        """The coded value(s) ``(B, ndim)`` from an input ``x``."""
+        check_tensor(x, "x", self.axis0)
+        if self.weights is not None:
+            if x.ndim != 2 or x.shape[1] != self.weights.shape[1]:
+                raise ValueError(f"`x` must have shape (B, {self.weights.shape[1]}), got {tuple(x.shape)}")
+            return x @ self.weights.T
+        if self.ndim == 1 and x.ndim == 1:
+            return x[:, None]
+        if x.ndim != 2 or x.shape[1] != self.ndim:
+            raise ValueError(f"`x` must have shape (B,) for a 1D field or (B, {self.ndim}), got {tuple(x.shape)}")
+        return x
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        v = self.value(x)
+        if self.clip:
+            lo = torch.tensor(self.low, dtype=v.dtype, device=v.device)
+            hi = torch.tensor(self.high, dtype=v.dtype, device=v.device)
+            v = torch.minimum(torch.maximum(v, lo), hi)
+        profiles = []
+        for i, axis in enumerate(self.axes()):
+            vi = v[:, i : i + 1]
+            if self.mode == "soft":
+                profiles.append(torch.exp(-0.5 * ((axis - vi) / self.width) ** 2))
+            else:
+                profiles.append(self._one_hot(i, axis, vi))
+        code = profiles[0] if self.ndim == 1 else profiles[0][:, :, None] * profiles[1][:, None, :]
+        return self.amplitude * code
+
+    def _one_hot(self, i: int, axis: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        offset = (v - self.low[i]) / self.pitch[i]
+        index = torch.round(offset) if self.centres == "nodes" else torch.floor(offset)
+        n = self.shape[i]
+        if self.clip:  # the top of a "cells" range floors to n
+            index = index.clamp(0, n - 1)
+        cells = torch.arange(n, device=v.device, dtype=v.dtype)
+        return (cells == index).to(v.dtype)
+
+    def extra_repr(self) -> str:
+        return f"shape={self.shape}, low={self.low}, high={self.high}, mode={self.mode!r}, centres={self.centres!r}"
+
+
+class _Decoder(_Grid):
+    """Shared readout machinery: a grid, a zero-activity fallback, and output squeezing."""
+
+    def __init__(self, shape, low, high, *, centres: str = "nodes", fallback=None, eps: float = 1e-9) -> None:
+        super().__init__(shape, low, high, centres)
+        fb = self.midpoint() if fallback is None else torch.as_tensor(fallback, dtype=torch.get_default_dtype())
+        self.register_buffer("fallback", fb.reshape(-1).expand(self.ndim).clone())
+        self.eps = float(eps)
+
+    def _check(self, a: torch.Tensor) -> torch.Tensor:
+        check_tensor(a, "activity", self.axis0)
+        if a.ndim != self.ndim + 1 or tuple(a.shape[1:]) != self.shape:
+            raise ValueError(f"`activity` must have shape (B, {', '.join(map(str, self.shape))}), got {tuple(a.shape)}")
+        return a
+
+    def _out(self, value: torch.Tensor) -> torch.Tensor:
+        return value[:, 0] if self.ndim == 1 else value
+
+
+class ArgmaxDecoder(_Decoder):
+    """Position of the most active cell. A flat field (no peak) decodes to ``fallback``
+    (default: the middle of the range). Not differentiable.
+
+    Shape: ``(B, *shape)`` -> ``(B,)`` (1D) or ``(B, 2)`` (2D).
+    """
+
+    def forward(self, activity: torch.Tensor) -> torch.Tensor:
+        a = self._check(activity).flatten(1)
+        points = self.points().reshape(-1, self.ndim)
+        best = points[a.argmax(dim=1)]
+        flat = (a.max(dim=1).values - a.min(dim=1).values) <= self.eps
+        return self._out(torch.where(flat[:, None], self.fallback, best))
+
+
+def _weighted_mean(a: torch.Tensor, values: torch.Tensor, fallback: torch.Tensor, eps: float) -> torch.Tensor:
+    """``sum_x values(x) a(x) / sum_x a(x)`` per sample, or ``fallback`` where ``|sum a| <= eps``.
+
+    ``a``: ``(B, C)``; ``values``: ``(C, K)``; returns ``(B, K)``. Never NaN, also in the gradient.
+    """
+    total = a.sum(dim=1, keepdim=True)
+    live = total.abs() > eps
+    mean = (a @ values) / torch.where(live, total, torch.ones_like(total))
+    return torch.where(live, mean, fallback)
+
+
+class CentroidDecoder(_Decoder):
+    """Activity-weighted mean position ``sum_x x a(x) / sum_x a(x)``; ``fallback`` when the
+    activity sums to zero (default: the middle of the range). Differentiable.
+
+    Shape: ``(B, *shape)`` -> ``(B,)`` (1D) or ``(B, 2)`` (2D).
+    """
+
+    def forward(self, activity: torch.Tensor) -> torch.Tensor:
+        a = self._check(activity).flatten(1)
+        return self._out(_weighted_mean(a, self.points().reshape(-1, self.ndim), self.fallback, self.eps))
+
+
+class ValueMapDecoder(nn.Module):
+    """Weighted average of a value map, ``sum_x W(x) a(x) / sum_x a(x)`` (thesis eq. 4-7).
+
+    Args:
+        values: the map ``W``, of the field's shape (a fixed buffer; ``learnable=True`` makes it a parameter).
+        fallback: output when the activity sums to zero (default 0.0).
+
+    Shape: ``(B, *shape)`` -> ``(B,)``.
+    """
+
+    def __init__(self, values, *, fallback: float = 0.0, learnable: bool = False, eps: float = 1e-9) -> None:
+        super().__init__()
+        w = torch.as_tensor(values, dtype=torch.get_default_dtype()).detach().clone()
+        if w.ndim not in (1, 2):
+            raise ValueError(f"`values` must be a 1D or 2D map, got shape {tuple(w.shape)}")
+        if learnable:
+            self.values = nn.Parameter(w)
+        else:
+            self.register_buffer("values", w)
+        self.register_buffer("fallback", torch.tensor([float(fallback)]))
+        self.eps = float(eps)
+
+    def forward(self, activity: torch.Tensor) -> torch.Tensor:
+        check_tensor(activity, "activity", self.values)
+        if tuple(activity.shape[1:]) != tuple(self.values.shape):
+            raise ValueError(f"`activity` must have shape (B, *{tuple(self.values.shape)}), got {tuple(activity.shape)}")
+        a = activity.flatten(1)
+        return _weighted_mean(a, self.values.reshape(-1, 1), self.fallback, self.eps)[:, 0]

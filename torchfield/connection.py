@@ -1,0 +1,50 @@
+"""A connection between two fields of the same grid, through a kernel (thesis eq. 2-1)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .activations import Identity
+from .lattice import Lattice
+from .validation import check_tensor
+
+
+class Connection(Lattice):
+    r"""Input to a target field from a source layer: ``s_i = sum_j w(x_i - x_j) f(a_j) Delta``.
+
+    In Amari's multi-layer model (eq. 2-1) layer ``i`` receives ``sum_j w_ij * f_j(u_j)``.
+    A connection is one such term; the target's stimulus is the sum of its incoming
+    connections, so a layered controller is a composition of fields and connections.
+
+    Args:
+        shape: grid shape shared by source and target (``n`` or ``(h, w)``).
+        kernel: the connection kernel ``w``.
+        activation: ``f`` applied to the source before the sum. The default
+            :class:`~torchfield.activations.Identity` passes a static input layer (a buffer of
+            coded values) through; pass the source field's activation for a dynamic one.
+        boundary, spacing, conv: as for :class:`~torchfield.NeuralField`.
+
+    Shape: source ``(B, *shape)`` -> stimulus ``(B, *shape)``.
+    """
+
+    def __init__(
+        self,
+        shape: int | tuple[int, int],
+        kernel,
+        *,
+        activation: nn.Module | None = None,
+        boundary: str = "zero",
+        spacing: float = 1.0,
+        conv: str = "auto",
+    ) -> None:
+        super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv)
+        self.activation = Identity() if activation is None else activation
+
+    def forward(self, source: torch.Tensor) -> torch.Tensor:
+        ref = next(self.kernel.parameters(), None)
+        if ref is not None:
+            check_tensor(source, "source", ref)
+        if tuple(source.shape[-self.ndim :]) != self.shape:
+            raise ValueError(f"`source` must end in the grid shape {self.shape}, got {tuple(source.shape)}")
+        return self.lateral_operator()(self.activation(source))

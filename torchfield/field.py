@@ -1,0 +1,170 @@
+"""The Amari neural field as an ``nn.Module`` (thesis eqs. 2-2, 3-4)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .activations import Heaviside
+from .convolution import Lateral
+from .integrators import Integrator, get_integrator
+from .kernels import Kernel
+from .lattice import Lattice
+from .validation import check_dt, check_finite, check_positive, check_tensor
+
+
+class NeuralField(Lattice):
+    r"""Discrete Amari field on a 1D or 2D grid.
+
+    .. math::
+        \tau \dot u_i = -u_i + \sum_j w(x_i - x_j) f(u_j)\, \Delta + h + s_i(t)
+
+    with ``Delta = spacing**ndim`` the cell measure, ``h`` the resting level ``rest`` and
+    ``s`` the stimulus, held constant over each integration step. With ``spacing=1`` the
+    sum is the thesis's plain sum over the kernel's ball; with a finer grid it converges to
+    the integral of eq. 2-2.
+
+    Args:
+        shape: ``n`` for a 1D field of n cells, ``(h, w)`` for a 2D one.
+        kernel: the lateral (recurrent) kernel, a :class:`torchfield.kernels.Kernel`.
+            ``radius=None`` spans the whole field.
+        tau: time constant, > 0 (a learnable parameter; freeze it with ``requires_grad_(False)``).
+        rest: resting level ``h``, a scalar or a tensor of ``shape`` (learnable).
+        activation: firing function ``f``; defaults to :class:`Heaviside`.
+        boundary: ``"zero"`` (finite field) or ``"periodic"`` (ring, torus).
+        spacing: cell length.
+        conv: ``"auto"``, ``"direct"`` or ``"fft"`` lateral convolution.
+
+    Shape:
+        state ``u``: ``(B, n)`` or ``(B, h, w)``; stimulus: broadcastable to ``u``
+        (``(B, *shape)``, ``shape`` or scalar); ``forward`` stimuli: ``(T, B, *shape)``.
+
+    Example::
+
+        >>> field = NeuralField(64, WizardHat(k=2.0, delta=3.0, h0=0.2, radius=20), rest=-0.5)
+        >>> u = field.initial_state(8)
+        >>> u = field.step(u, stimulus, dt=0.025)
+    """
+
+    def __init__(
+        self,
+        shape: int | tuple[int, int],
+        kernel: Kernel,
+        *,
+        tau: float = 1.0,
+        rest: float | torch.Tensor = 0.0,
+        activation: nn.Module | None = None,
+        boundary: str = "zero",
+        spacing: float = 1.0,
+        conv: str = "auto",
+    ) -> None:
+        super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv)
+        self.activation = Heaviside() if activation is None else activation
+        self.tau = nn.Parameter(torch.tensor(float(check_positive(tau, "tau"))))
+        rest_t = torch.as_tensor(rest, dtype=torch.get_default_dtype()).detach().clone()
+        if rest_t.shape not in (torch.Size(()), torch.Size(self.shape)):
+            raise ValueError(f"`rest` must be a scalar or have the field's shape {self.shape}, got {tuple(rest_t.shape)}")
+        check_finite(rest_t, "rest")
+        self.rest = nn.Parameter(rest_t)
+
+    # -- state and checks ------------------------------------------------------------
+    def initial_state(self, batch_size: int) -> torch.Tensor:
+        """The resting field ``u = h`` everywhere, ``(batch_size, *shape)``; with ``h < 0`` and
+        no input nothing fires, so this is an equilibrium."""
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"`batch_size` must be a positive int, got {batch_size!r}")
+        return self.rest.expand((batch_size,) + self.shape).clone()
+
+    def _check_state(self, u: torch.Tensor, name: str = "u") -> None:
+        check_tensor(u, name, self.tau)
+        if u.ndim != self.ndim + 1 or tuple(u.shape[1:]) != self.shape:
+            raise ValueError(
+                f"`{name}` must have shape (B, {', '.join(map(str, self.shape))}), got {tuple(u.shape)}; "
+                "add a batch dimension with u.unsqueeze(0)"
+            )
+
+    def _check_stimulus(self, s: torch.Tensor | None, batch_shape: tuple[int, ...], name: str = "stimulus") -> None:
+        if s is None:
+            return
+        check_tensor(s, name, self.tau)
+        full = batch_shape + self.shape
+        try:
+            ok = torch.broadcast_shapes(s.shape, full) == torch.Size(full)
+        except RuntimeError:
+            ok = False
+        if not ok:
+            raise ValueError(f"`{name}` of shape {tuple(s.shape)} does not broadcast to the state shape {full}")
+        check_finite(s, name)
+
+    # -- dynamics --------------------------------------------------------------------
+    def prepare(self) -> tuple[Lateral, torch.Tensor]:
+        """The lateral operator scaled by ``1/tau`` and ``1/tau``; computed once per step or trajectory."""
+        inv_tau = 1.0 / self.tau
+        return self.lateral_operator(scale=inv_tau), inv_tau
+
+    def _rhs(self, lateral: Lateral, inv_tau: torch.Tensor, drive: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        # (w * f(u) Delta + h + s - u) / tau, with 1/tau folded into the weight and the drive
+        return torch.addcmul(lateral(self.activation(u)) + drive, u, inv_tau, value=-1.0)
+
+    def _drive(self, stimulus: torch.Tensor | None, inv_tau: torch.Tensor) -> torch.Tensor:
+        drive = self.rest if stimulus is None else self.rest + stimulus
+        return drive * inv_tau
+
+    def derivative(self, u: torch.Tensor, stimulus: torch.Tensor | None = None) -> torch.Tensor:
+        """``du/dt`` at state ``u`` under ``stimulus``; same shape as ``u``."""
+        self._check_state(u)
+        self._check_stimulus(stimulus, tuple(u.shape[:1]))
+        lateral, inv_tau = self.prepare()
+        return self._rhs(lateral, inv_tau, self._drive(stimulus, inv_tau), u)
+
+    def step(
+        self,
+        u: torch.Tensor,
+        stimulus: torch.Tensor | None = None,
+        *,
+        dt: float,
+        method: str | Integrator = "rk4",
+    ) -> torch.Tensor:
+        """One fixed step of length ``dt`` with the stimulus held constant; returns the new ``u``."""
+        check_dt(dt)
+        integrator = get_integrator(method)
+        self._check_state(u)
+        self._check_stimulus(stimulus, tuple(u.shape[:1]))
+        lateral, inv_tau = self.prepare()
+        drive = self._drive(stimulus, inv_tau)
+        return integrator.step(lambda t, y: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
+
+    def forward(
+        self,
+        stimuli: torch.Tensor,
+        u0: torch.Tensor | None = None,
+        *,
+        dt: float,
+        method: str | Integrator = "rk4",
+    ) -> torch.Tensor:
+        """Run a stimulus sequence ``(T, B, *shape)``; returns the states after each step, ``(T, B, *shape)``.
+
+        ``u0`` defaults to :meth:`initial_state`. Gradients flow through the whole trajectory.
+        """
+        check_dt(dt)
+        integrator = get_integrator(method)
+        check_tensor(stimuli, "stimuli", self.tau)
+        if stimuli.ndim != self.ndim + 2 or tuple(stimuli.shape[2:]) != self.shape:
+            raise ValueError(
+                f"`stimuli` must have shape (T, B, {', '.join(map(str, self.shape))}), got {tuple(stimuli.shape)}"
+            )
+        check_finite(stimuli, "stimuli")
+        u = self.initial_state(stimuli.shape[1]) if u0 is None else u0
+        self._check_state(u, "u0")
+        if u.shape[0] != stimuli.shape[1]:
+            raise ValueError(f"`u0` has batch {u.shape[0]} but `stimuli` has batch {stimuli.shape[1]}")
+        lateral, inv_tau = self.prepare()
+        states = []
+        for s in stimuli:
+            drive = self._drive(s, inv_tau)
+            u = integrator.step(lambda t, y, drive=drive: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
+            states.append(u)
+        return torch.stack(states)
+
+    def extra_repr(self) -> str:
+        return f"{super().extra_repr()}, tau={self.tau.item():.4g}"

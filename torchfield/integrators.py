@@ -1,0 +1,113 @@
+"""Fixed-step explicit integrators shared by neural fields and plants.
+
+An integrator is its order plus one step rule ``y(t + dt) ~ step(f, t, y, dt)`` for the
+ODE ``dy/dt = f(t, y)``. Integrators are stateless, so one instance serves any number of
+systems; ``y`` is any tensor, batched or not, and gradients flow through every stage.
+
+Example::
+
+    >>> rk4 = get_integrator("rk4")
+    >>> y = torch.ones(3)
+    >>> y1 = rk4.step(lambda t, y: -y, 0.0, y, 0.1)   # one step of exponential decay
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from .validation import check_dt
+
+Derivative = Callable[[float, torch.Tensor], torch.Tensor]
+
+
+class Integrator:
+    """Base class: subclasses set ``order`` and implement :meth:`step`."""
+
+    order: int = 0
+    name: str = ""
+
+    def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(order={self.order})"
+
+
+class Euler(Integrator):
+    """Forward Euler, order 1: ``y + dt f(t, y)``."""
+
+    order = 1
+    name = "euler"
+
+    def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
+        return y + dt * f(t, y)
+
+
+class Midpoint(Integrator):
+    """Explicit midpoint, order 2: ``y + dt f(t + dt/2, y + dt/2 f(t, y))``."""
+
+    order = 2
+    name = "midpoint"
+
+    def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
+        half = 0.5 * dt
+        return y + dt * f(t + half, y + half * f(t, y))
+
+
+class RK4(Integrator):
+    """Classical Runge-Kutta, order 4 (the thesis integrates with it at h = 0.025 s).
+
+    ``y + dt/6 (k1 + 2 k2 + 2 k3 + k4)`` with ``k1 = f(t, y)``, ``k2 = f(t + dt/2, y + dt/2 k1)``,
+    ``k3 = f(t + dt/2, y + dt/2 k2)``, ``k4 = f(t + dt, y + dt k3)``.
+    """
+
+    order = 4
+    name = "rk4"
+
+    def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
+        half = 0.5 * dt
+        k1 = f(t, y)
+        k2 = f(t + half, y + half * k1)
+        k3 = f(t + half, y + half * k2)
+        k4 = f(t + dt, y + dt * k3)
+        # k1 + 2 k2 + 2 k3 + k4, accumulated with fused multiply-adds
+        acc = torch.add(k1, k4).add_(torch.add(k2, k3), alpha=2.0)
+        return y + (dt / 6.0) * acc
+
+
+INTEGRATORS: dict[str, Integrator] = {cls.name: cls() for cls in (Euler, Midpoint, RK4)}
+
+
+def get_integrator(method: str | Integrator) -> Integrator:
+    """Resolve ``"euler"``, ``"midpoint"``, ``"rk4"`` or an :class:`Integrator` instance."""
+    if isinstance(method, Integrator):
+        return method
+    if isinstance(method, str) and method in INTEGRATORS:
+        return INTEGRATORS[method]
+    raise ValueError(
+        f"`method` must be one of {', '.join(map(repr, INTEGRATORS))} or an Integrator instance; got {method!r}"
+    )
+
+
+def integrate(
+    f: Derivative,
+    y0: torch.Tensor,
+    *,
+    dt: float,
+    steps: int,
+    method: str | Integrator = "rk4",
+    t0: float = 0.0,
+) -> torch.Tensor:
+    """Take ``steps`` fixed steps from ``y0``; returns the trajectory ``(steps + 1, *y0.shape)``."""
+    check_dt(dt)
+    if not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"`steps` must be a non-negative int, got {steps!r}")
+    integrator = get_integrator(method)
+    ys = [y0]
+    y = y0
+    for i in range(steps):
+        y = integrator.step(f, t0 + i * dt, y, dt)
+        ys.append(y)
+    return torch.stack(ys)

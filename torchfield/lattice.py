@@ -1,0 +1,78 @@
+"""What a field and a connection share: a grid, a kernel on it, and a boundary."""
+
+from __future__ import annotations
+
+from torch import nn
+
+from .convolution import BOUNDARIES, METHODS, Lateral
+from .kernels import Kernel
+from .validation import check_choice, check_positive
+
+
+def normalise_shape(shape: int | tuple[int, ...]) -> tuple[int, ...]:
+    """``n`` -> ``(n,)`` (1D); ``(h, w)`` stays (2D). Every size must be a positive int."""
+    dims = (shape,) if isinstance(shape, int) else tuple(shape) if isinstance(shape, (tuple, list)) else None
+    if dims is None or len(dims) not in (1, 2) or not all(isinstance(n, int) and not isinstance(n, bool) for n in dims):
+        raise TypeError(f"`shape` must be an int (1D) or a pair of ints (2D), got {shape!r}")
+    if min(dims) < 1:
+        raise ValueError(f"`shape` sizes must be positive, got {shape!r}")
+    return dims
+
+
+class Lattice(nn.Module):
+    """A ``kernel`` convolved over a 1D or 2D grid of ``shape`` cells of length ``spacing``.
+
+    ``cell`` is the cell measure (``spacing`` or ``spacing**2``), which turns the lateral
+    sum into a Riemann sum of the integral ``int w(x - x') a(x') dx'``.
+    """
+
+    def __init__(
+        self,
+        shape: int | tuple[int, int],
+        kernel: Kernel,
+        *,
+        boundary: str = "zero",
+        spacing: float = 1.0,
+        conv: str = "auto",
+    ) -> None:
+        super().__init__()
+        self.shape = normalise_shape(shape)
+        if not isinstance(kernel, Kernel):
+            raise TypeError(f"`kernel` must be a torchfield.kernels.Kernel, got {type(kernel).__name__}")
+        self.boundary = check_choice(boundary, "boundary", BOUNDARIES)
+        self.conv = check_choice(conv, "conv", METHODS)
+        self.spacing = float(check_positive(spacing, "spacing"))
+        self.kernel = kernel
+        self.radius = self._resolve_radius(kernel.radius)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.shape)
+
+    @property
+    def cell(self) -> float:
+        return self.spacing**self.ndim
+
+    def _resolve_radius(self, radius: int | None) -> int:
+        if self.boundary == "zero":
+            widest, why = max(self.shape) - 1, "a kernel wider than the field reaches no cell"
+        else:
+            widest, why = (min(self.shape) - 1) // 2, "a wider kernel would wrap onto itself"
+        if radius is None:
+            return widest
+        if radius > widest:
+            raise ValueError(
+                f"kernel `radius`={radius} cells is wider than the {self.boundary}-boundary field of shape "
+                f"{self.shape}: at most {widest} ({why}); reduce the kernel radius"
+            )
+        return radius
+
+    def lateral_operator(self, scale: float | None = None) -> Lateral:
+        """The prepared sum ``cell * sum_j w(x_i - x_j) a_j``, optionally times ``scale``."""
+        weight = self.kernel.weight(self.ndim, self.spacing, self.radius) * self.cell
+        if scale is not None:
+            weight = weight * scale
+        return Lateral(weight, self.shape, self.boundary, self.conv)
+
+    def extra_repr(self) -> str:
+        return f"shape={self.shape}, boundary={self.boundary!r}, spacing={self.spacing:g}, radius={self.radius}"

@@ -1,0 +1,92 @@
+"""Argument checks shared by every module, with messages that say how to fix the input.
+
+Checks that need to look at tensor *values* (finiteness) cost a device sync. They are
+skipped inside ``torch.func`` transforms, where a tensor's values cannot be read, and
+globally inside ``with torchfield.no_validation():`` for hot loops that have already
+validated their inputs once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator
+
+import torch
+from torch._C._functorch import is_functorch_wrapped_tensor
+
+_ENABLED = True
+
+
+@contextlib.contextmanager
+def no_validation() -> Iterator[None]:
+    """Skip value checks (NaN stimuli, non-finite states) inside the block."""
+    global _ENABLED
+    previous, _ENABLED = _ENABLED, False
+    try:
+        yield
+    finally:
+        _ENABLED = previous
+
+
+def check_dt(dt: float | torch.Tensor, name: str = "dt") -> float | torch.Tensor:
+    """A time step must be one positive, finite number."""
+    if isinstance(dt, torch.Tensor):
+        if dt.numel() != 1:
+            raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(dt.shape)}")
+        if is_functorch_wrapped_tensor(dt) or not _ENABLED:
+            return dt
+        value = float(dt.detach())
+    elif isinstance(dt, (int, float)) and not isinstance(dt, bool):
+        value = float(dt)
+    else:
+        raise TypeError(f"`{name}` must be a positive float, got {type(dt).__name__}")
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"`{name}` must be positive and finite, got {value}; pass e.g. {name}=0.025")
+    return dt
+
+
+def check_positive(value: float, name: str) -> float:
+    """A scalar constructor argument that must be > 0 and finite (tau, sigma, steepness)."""
+    if isinstance(value, torch.Tensor):
+        bad = not bool(torch.isfinite(value).all()) or bool((value <= 0).any())
+        shown = value.tolist()
+    else:
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise TypeError(f"`{name}` must be a positive number, got {type(value).__name__}")
+        bad = not math.isfinite(value) or value <= 0
+        shown = value
+    if bad:
+        raise ValueError(f"`{name}` must be positive and finite, got {shown}")
+    return value
+
+
+def check_finite(x: torch.Tensor, name: str) -> None:
+    """Raise if ``x`` holds NaN or inf (skipped under torch.func and ``no_validation``)."""
+    if not _ENABLED or is_functorch_wrapped_tensor(x):
+        return
+    if not bool(torch.isfinite(x).all()):
+        bad = int((~torch.isfinite(x)).sum())
+        raise ValueError(f"`{name}` holds {bad} NaN or infinite value(s); check the upstream computation")
+
+
+def check_tensor(x: object, name: str, like: torch.Tensor) -> torch.Tensor:
+    """``x`` must be a floating tensor with the dtype and device of ``like`` (a module parameter)."""
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"`{name}` must be a torch.Tensor, got {type(x).__name__}")
+    if x.dtype != like.dtype:
+        raise TypeError(
+            f"`{name}` has dtype {x.dtype} but the module is {like.dtype}; "
+            f"call `module.to({like.dtype})` or `{name}.to({like.dtype})`"
+        )
+    if x.device != like.device:
+        raise ValueError(
+            f"`{name}` is on {x.device} but the module is on {like.device}; move one with `.to(device)`"
+        )
+    return x
+
+
+def check_choice(value: str, name: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ValueError(f"`{name}` must be one of {', '.join(map(repr, choices))}; got {value!r}")
+    return value

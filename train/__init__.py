@@ -1,0 +1,1 @@
+"""Trainers (see issue 4)."""
