@@ -1,0 +1,292 @@
+"""NeuralField: the lateral sum against eq. 3-4 written out, FFT vs direct, gradients, module behaviour."""
+
+import itertools
+import math
+
+import pytest
+import torch
+from torch.autograd import gradcheck
+
+import torchfield as tf
+from torchfield.convolution import Lateral
+
+torch.manual_seed(0)
+
+
+def explicit_lateral(a, profile, radius, boundary, cell):
+    """sum_j w(|x_i - x_j|) a_j * cell over the ball of `radius` cells, as plain loops (eq. 3-4)."""
+    shape = a.shape[1:]
+    out = torch.zeros_like(a)
+    for i in itertools.product(*map(range, shape)):
+        for j in itertools.product(*map(range, shape)):
+            offset = []
+            for ii, jj, n in zip(i, j, shape):
+                d = ii - jj
+                if boundary == "periodic":
+                    d = (d + n // 2) % n - n // 2  # shortest way round the ring
+                offset.append(d)
+            dist = math.sqrt(sum(o * o for o in offset))
+            if dist <= radius + 1e-9:
+                out[(slice(None),) + i] += profile(dist) * a[(slice(None),) + j] * cell
+    return out
+
+
+CASES = [((9,), "zero"), ((9,), "periodic"), ((5, 6), "zero"), ((7, 7), "periodic")]
+
+
+@pytest.mark.parametrize("shape, boundary", CASES)
+@pytest.mark.parametrize("conv", ["direct", "fft"])
+def test_lateral_equals_explicit_double_sum(shape, boundary, conv, float64):
+    spacing = 0.5
+    radius = 3 if boundary == "periodic" else 4
+    kernel = tf.WizardHat(k=2.0, delta=1.2, h0=0.3, radius=radius).double()
+    field = tf.NeuralField(shape, kernel, boundary=boundary, spacing=spacing, conv=conv,
+                           activation=tf.Identity()).double()
+    a = torch.randn((2,) + shape, dtype=torch.float64)
+    lateral = field.lateral_operator()(a)
+    expected = explicit_lateral(a, lambda d: 2.0 * math.exp(-((d * spacing) / 1.2) ** 2) - 0.3, radius, boundary,
+                                field.cell)
+    torch.testing.assert_close(lateral, expected, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("shape, boundary", CASES)
+def test_derivative_is_eq_3_4(shape, boundary, float64):
+    kernel = tf.ArrayKernel([1.0, 0.4, -0.3, -0.2]).double()
+    field = tf.NeuralField(shape, kernel, tau=0.1, rest=-0.5, boundary=boundary,
+                           activation=tf.Sigmoid(beta=3.0)).double()
+    u = torch.randn((3,) + shape, dtype=torch.float64)
+    s = torch.randn((3,) + shape, dtype=torch.float64)
+    f = torch.sigmoid(3.0 * u)
+    values = [1.0, 0.4, -0.3, -0.2]
+    lat = explicit_lateral(f, lambda d: values[round(d)] if round(d) <= 3 else 0.0, 3.5, boundary, 1.0)
+    expected = (-u + lat - 0.5 + s) / 0.1
+    torch.testing.assert_close(field.derivative(u, s), expected, rtol=1e-10, atol=1e-9)
+
+
+@pytest.mark.parametrize("boundary", ["zero", "periodic"])
+@pytest.mark.parametrize("shape, radius", [((64,), 20), ((200,), 99), ((24, 20), 9), ((33, 33), 16)])
+def test_fft_path_equals_direct_float32(shape, radius, boundary):
+    if boundary == "periodic":
+        radius = min(radius, (min(shape) - 1) // 2)
+    kernel = tf.MexicanHat(1.0, 2.0, 0.5, 5.0, radius=radius)
+    a = torch.rand((5,) + shape)
+    weight = kernel.weight(len(shape))
+    direct = Lateral(weight, shape, boundary, "direct")(a)
+    fft = Lateral(weight, shape, boundary, "fft")(a)
+    assert fft.dtype == torch.float32
+    torch.testing.assert_close(fft, direct, rtol=0, atol=1e-5 * max(1.0, direct.abs().max().item()))
+
+
+def test_auto_picks_fft_for_wide_kernels_only():
+    narrow = tf.NeuralField(256, tf.WizardHat(1.0, 2.0, 0.1, radius=4))
+    wide = tf.NeuralField(256, tf.WizardHat(1.0, 2.0, 0.1, radius=100))
+    assert narrow.lateral_operator().method == "direct"
+    assert wide.lateral_operator().method == "fft"
+
+
+def test_riemann_sum_converges_to_the_integral(float64):
+    # f(u) = 1 on a long field: the centre cell sees int w = amplitude * sigma * sqrt(2 pi)
+    errors = []
+    for spacing in (0.5, 0.25, 0.125):
+        n = int(40 / spacing) + 1
+        kernel = tf.Gaussian(amplitude=1.0, sigma=1.0, radius=int(8 / spacing)).double()
+        field = tf.NeuralField(n, kernel, activation=tf.Identity(), spacing=spacing).double()
+        lat = field.lateral_operator()(torch.ones(1, n, dtype=torch.float64))[0, n // 2]
+        errors.append(abs(lat.item() - math.sqrt(2 * math.pi)))
+    assert errors[-1] < 1e-12  # the trapezoid rule is spectrally accurate for a Gaussian
+    # in 2D the integral is 2 pi sigma^2
+    spacing = 0.25
+    n = int(16 / spacing) + 1
+    kernel = tf.Gaussian(1.0, 1.0, radius=int(7 / spacing)).double()
+    field = tf.NeuralField((n, n), kernel, activation=tf.Identity(), spacing=spacing).double()
+    lat = field.lateral_operator()(torch.ones(1, n, n, dtype=torch.float64))[0, n // 2, n // 2]
+    assert lat.item() == pytest.approx(2 * math.pi, rel=1e-6)
+
+
+def _smooth_field(shape, boundary="zero", conv="auto"):
+    kernel = tf.MexicanHat(1.5, 1.0, 0.6, 2.0, radius=2)
+    return tf.NeuralField(shape, kernel, tau=0.7, rest=-0.3, activation=tf.Sigmoid(beta=2.0),
+                          boundary=boundary, conv=conv).double()
+
+
+@pytest.mark.parametrize("shape", [(7,), (4, 5)])
+@pytest.mark.parametrize("conv", ["direct", "fft"])
+@pytest.mark.parametrize("method", ["derivative", "step"])
+def test_gradcheck_wrt_state_kernel_tau_and_rest(shape, conv, method, float64):
+    field = _smooth_field(shape, conv=conv)
+    names = [n for n, _ in field.named_parameters()]
+    assert {"tau", "rest", "kernel.a_exc", "kernel.s_exc", "kernel.a_inh", "kernel.s_inh"} <= set(names)
+    values = [p.detach().clone().requires_grad_(True) for _, p in field.named_parameters()]
+    u = torch.randn((2,) + shape, requires_grad=True)
+    s = torch.randn((2,) + shape, requires_grad=True)
+
+    call = _Method(field, method)
+
+    def run(u, s, *values):
+        params = {f"field.{n}": v for n, v in zip(names, values)}
+        return torch.func.functional_call(call, params, (u, s))
+
+    assert gradcheck(run, (u, s, *values))
+
+
+class _Method(torch.nn.Module):
+    """Exposes ``field.derivative`` or ``field.step`` as ``forward``, for ``functional_call``."""
+
+    def __init__(self, field, method):
+        super().__init__()
+        self.field, self.method = field, method
+
+    def forward(self, u, s):
+        if self.method == "derivative":
+            return self.field.derivative(u, s)
+        return self.field.step(u, s, dt=0.05, method="rk4")
+
+
+def test_gradcheck_periodic_2d_rk4_and_euler():
+    field = _smooth_field((5, 5), boundary="periodic")
+    u = torch.randn(1, 5, 5, dtype=torch.float64, requires_grad=True)
+    for method in ("euler", "rk4"):
+        assert gradcheck(lambda u: field.step(u, dt=0.1, method=method), (u,))
+
+
+def test_forward_equals_repeated_steps_and_backpropagates():
+    field = _smooth_field((11,))
+    stimuli = torch.randn(6, 3, 11, dtype=torch.float64)
+    traj = field(stimuli, dt=0.05)
+    assert traj.shape == (6, 3, 11)
+    u = field.initial_state(3)
+    for t in range(6):
+        u = field.step(u, stimuli[t], dt=0.05)
+        torch.testing.assert_close(traj[t], u)
+    traj[-1].sum().backward()
+    assert field.tau.grad is not None and torch.isfinite(field.tau.grad)
+    assert field.kernel.a_exc.grad.abs() > 0
+
+
+def test_initial_state_is_rest_and_an_equilibrium():
+    field = tf.NeuralField(10, tf.WizardHat(1.0, 2.0, 0.1, radius=3), rest=-0.4)
+    u = field.initial_state(4)
+    assert u.shape == (4, 10) and torch.all(u == -0.4)
+    assert torch.all(field.derivative(u) == 0)
+
+
+def test_module_conventions():
+    field = tf.NeuralField((6, 6), tf.WizardHat(1.0, 2.0, 0.1, radius=2), tau=0.5, rest=-0.1)
+    names = {n for n, _ in field.named_parameters()}
+    assert names == {"tau", "rest", "kernel.k", "kernel.delta", "kernel.h0"}
+    sd = field.state_dict()
+    other = tf.NeuralField((6, 6), tf.WizardHat(0.0, 1.0, 0.0, radius=2))
+    other.load_state_dict(sd)
+    u = torch.randn(2, 6, 6)
+    torch.testing.assert_close(other.derivative(u), field.derivative(u))
+    f64 = field.to(torch.float64)
+    assert all(p.dtype == torch.float64 for p in f64.parameters())
+    assert f64.step(torch.zeros(1, 6, 6, dtype=torch.float64), dt=0.1).dtype == torch.float64
+    # freezing tau keeps it out of the gradient
+    f64.tau.requires_grad_(False)
+    f64.step(torch.randn(1, 6, 6, dtype=torch.float64), dt=0.1).sum().backward()
+    assert f64.tau.grad is None and f64.rest.grad is not None
+
+
+def test_rest_can_be_a_map():
+    rest = torch.linspace(-1, 0, 8)
+    field = tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=2), rest=rest, tau=2.0)
+    u = torch.full((1, 8), -5.0)
+    torch.testing.assert_close(field.derivative(u)[0], (5.0 + rest) / 2.0)
+
+
+class TestBadInput:
+    field = tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=2))
+
+    @pytest.mark.parametrize("u", [torch.zeros(8), torch.zeros(2, 9), torch.zeros(2, 8, 1)])
+    def test_wrong_state_shape(self, u):
+        with pytest.raises(ValueError, match="`u` must have shape"):
+            self.field.derivative(u)
+
+    def test_wrong_dtype_and_type(self):
+        with pytest.raises(TypeError, match="dtype"):
+            self.field.derivative(torch.zeros(2, 8, dtype=torch.float64))
+        with pytest.raises(TypeError, match="torch.Tensor"):
+            self.field.derivative([[0.0] * 8])
+
+    def test_wrong_device(self):
+        with pytest.raises(ValueError, match="device|on meta"):
+            self.field.derivative(torch.zeros(2, 8, device="meta"))
+
+    @pytest.mark.parametrize("dt", [0.0, -0.1, float("nan"), float("inf"), torch.tensor(-1.0)])
+    def test_bad_dt(self, dt):
+        with pytest.raises(ValueError, match="`dt`"):
+            self.field.step(torch.zeros(1, 8), dt=dt)
+
+    def test_dt_type(self):
+        with pytest.raises(TypeError, match="`dt`"):
+            self.field.step(torch.zeros(1, 8), dt="0.1")
+
+    def test_nan_stimulus(self):
+        s = torch.zeros(1, 8)
+        s[0, 3] = float("nan")
+        with pytest.raises(ValueError, match="`stimulus` holds 1 NaN"):
+            self.field.step(torch.zeros(1, 8), s, dt=0.1)
+        with pytest.raises(ValueError, match="`stimuli`"):
+            self.field(s[None].expand(3, 1, 8), dt=0.1)
+        with tf.no_validation():  # explicitly opted out: no check, NaN propagates
+            assert torch.isnan(self.field.step(torch.zeros(1, 8), s, dt=0.1)).any()
+
+    def test_stimulus_shape(self):
+        with pytest.raises(ValueError, match="does not broadcast"):
+            self.field.step(torch.zeros(2, 8), torch.zeros(3, 8), dt=0.1)
+        with pytest.raises(ValueError, match="`stimuli` must have shape"):
+            self.field(torch.zeros(3, 8), dt=0.1)
+
+    def test_unknown_method_and_boundary(self):
+        with pytest.raises(ValueError, match="`method`"):
+            self.field.step(torch.zeros(1, 8), dt=0.1, method="rk45")
+        with pytest.raises(ValueError, match="`boundary`"):
+            tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=2), boundary="reflect")
+        with pytest.raises(ValueError, match="`conv`"):
+            tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=2), conv="winograd")
+
+    @pytest.mark.parametrize("tau", [0.0, -1.0, float("nan")])
+    def test_bad_tau(self, tau):
+        with pytest.raises(ValueError, match="`tau`"):
+            tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=2), tau=tau)
+
+    def test_radius_wider_than_field(self):
+        with pytest.raises(ValueError, match="wider than"):
+            tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=8))
+        with pytest.raises(ValueError, match="wider than"):
+            tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=4), boundary="periodic")
+        assert tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0)).radius == 7  # None spans the field
+
+    @pytest.mark.parametrize("shape", [0, (3, 0), (2, 2, 2), 2.5, "8"])
+    def test_bad_shape(self, shape):
+        with pytest.raises((ValueError, TypeError), match="`shape`"):
+            tf.NeuralField(shape, tf.WizardHat(1.0, 1.0, 0.0, radius=0))
+
+    def test_bad_rest_and_kernel(self):
+        with pytest.raises(ValueError, match="`rest`"):
+            tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=2), rest=torch.zeros(7))
+        with pytest.raises(TypeError, match="`kernel`"):
+            tf.NeuralField(8, torch.ones(3))
+
+
+def test_connection_is_a_kernel_sum_of_the_source():
+    conn = tf.Connection(9, tf.WizardHat(1.0, 2.0, 0.1, radius=4), spacing=0.5)
+    src = torch.rand(2, 9)
+    expected = explicit_lateral(src, lambda d: math.exp(-((d * 0.5) / 2.0) ** 2) - 0.1, 4, "zero", 0.5)
+    torch.testing.assert_close(conn(src), expected, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="grid shape"):
+        conn(torch.rand(2, 10))
+
+
+def test_two_layer_composition_matches_eq_2_1(float64):
+    """A field driven by a connection from another field: tau u2' = -u2 + w22*f(u2) + w21*f(u1) + h."""
+    w21, w22 = tf.Gaussian(1.0, 1.5, radius=3).double(), tf.WizardHat(0.5, 1.0, 0.05, radius=3).double()
+    act = tf.Sigmoid(2.0).double()
+    conn = tf.Connection(12, w21, activation=act).double()
+    field = tf.NeuralField(12, w22, tau=0.5, rest=-0.2, activation=act).double()
+    u1, u2 = torch.randn(2, 12, dtype=torch.float64), torch.randn(2, 12, dtype=torch.float64)
+    got = field.derivative(u2, conn(u1))
+    l21 = explicit_lateral(torch.sigmoid(2 * u1), lambda d: math.exp(-0.5 * (d / 1.5) ** 2), 3, "zero", 1.0)
+    l22 = explicit_lateral(torch.sigmoid(2 * u2), lambda d: 0.5 * math.exp(-(d**2)) - 0.05, 3, "zero", 1.0)
+    torch.testing.assert_close(got, (-u2 + l22 + l21 - 0.2) / 0.5)
