@@ -194,7 +194,7 @@ def make_inputs(field: NeuralField, batch: int, stimulus: str, seed: int = 0):
     return u, s
 
 
-def time_add(shape: tuple[int, ...], batch: int, args) -> float:
+def time_add(shape: tuple[int, ...], batch: int, args) -> dict:
     g = torch.Generator().manual_seed(1)
     a = torch.randn((batch,) + shape, generator=g)
     b = torch.randn((batch,) + shape, generator=g)
@@ -260,7 +260,8 @@ def run_case(case: dict, batches: list[int], args, add_cache: dict, log) -> list
                            contended_samples=result["contended_samples"] + add["contended_samples"],
                            clean=result["clean"] and add["clean"])
                 log(f"  {fmt_shape(shape):>9} r={radius:<3} B={batch:<5} {method:<5} {conv:<6} "
-                    f"step {step_s * 1e6:12.1f} us  add {add_s * 1e6:10.1f} us  = {step_s / add_s:8.1f} passes")
+                    f"step {step_s * 1e6:12.1f} us  add {add_s * 1e6:10.1f} us  = {step_s / add_s:8.1f} passes"
+                    + ("" if rec["clean"] else "  (contended)"))
                 records.append(rec)
     return records
 
@@ -410,6 +411,7 @@ def machine_info(args) -> dict:
         "threads": torch.get_num_threads(), "interop_threads": torch.get_num_interop_threads(),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "mkldnn": torch.backends.mkldnn.is_available(), "mkl": torch.backends.mkl.is_available(),
+        "loadavg_at_start": os.getloadavg() if hasattr(os, "getloadavg") else None,
     }
 
 
@@ -469,10 +471,13 @@ def main(argv=None) -> int:
         log(f"  {c['ndim']}D {fmt_shape(c['shape']):>7} B={c['batch']:<5} {c['method']:<5} "
             f"fft wins from {c['fft_wins_from_stencil']} (direct up to {c['direct_wins_up_to_stencil']}); "
             f"FFT_FROM={c['current_FFT_FROM']}; fft/direct = "
-            + ", ".join(f"{s}:{r}" for s, r in zip(c["stencils"], c["fft_over_direct"])))
+            + ", ".join(f"{s}:{r}" for s, r in zip(c["stencils"], c["fft_over_direct"], strict=True)))
     over = [r for r in records if not r["skipped"] and r["method"] == "rk4" and r["batch"] == 4096
             and r["add_passes"] > PASS_TARGET]
     log(f"\nrk4 at batch 4096 above {PASS_TARGET:g} add passes: {len(over)} config(s)")
+    measured = [r for r in records if not r["skipped"]]
+    log(f"contended samples discarded: {sum(r['contended_samples'] for r in measured)}; "
+        f"records without enough clean samples: {sum(not r['clean'] for r in measured)}")
     log(f"total time {elapsed:.1f} s")
 
     result = {
@@ -485,6 +490,8 @@ def main(argv=None) -> int:
                      "max_floats": MAX_FLOATS, "max_step_s": MAX_STEP_S, "FFT_FROM": FFT_FROM,
                      "pass_target_rk4_batch4096": PASS_TARGET, "no_grad": True, "no_validation": True},
         "elapsed_s": elapsed,
+        "contention": {"max_foreign_cores": MAX_FOREIGN_CORES, "settle_s": SETTLE_S,
+                       "note": "samples during which other processes used more CPU are discarded and retried"},
         "records": records,
         "crossover": cross,
         "validation_overhead": validation,

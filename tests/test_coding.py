@@ -162,6 +162,7 @@ def test_no_clip_gives_an_all_zero_hard_code_out_of_range(centres):
 @pytest.mark.xfail(
     reason="coding.py VectorCoder._one_hot: with centres='nodes' and clip=False, a value less than half a "
     "pitch beyond an end rounds onto the end node, so its hard code is not all zeros as the docstring says",
+    raises=AssertionError,
     strict=True,
 )
 def test_no_clip_nodes_just_beyond_the_end_is_all_zero():
@@ -455,6 +456,7 @@ def test_decoders_reject_a_bad_range_or_centres(cls):
 @pytest.mark.xfail(
     reason="coding.py _Decoder.__init__: `fb.reshape(-1).expand(self.ndim)` raises a bare RuntimeError "
     "for a fallback of the wrong length instead of a ValueError naming `fallback`",
+    raises=RuntimeError,
     strict=True,
 )
 @pytest.mark.parametrize("shape, low, high, fallback", [(11, 0.0, 1.0, [0.1, 0.2]), ((5, 5), (0, 0), (1, 1), [1, 2, 3])])

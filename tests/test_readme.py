@@ -1,0 +1,22 @@
+"""The README's example runs as written, so it cannot rot."""
+
+import re
+from pathlib import Path
+
+import torchfield.demo
+
+
+def test_readme_example_runs():
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    block = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    exec(compile(block, "README.md", "exec"), {})
+
+
+def test_demo_writes_figures_and_matches_amari(tmp_path):
+    metrics = torchfield.demo.main(["--out", str(tmp_path)])
+    assert (tmp_path / "field_1d.png").stat().st_size > 10_000
+    assert (tmp_path / "field_2d.png").stat().st_size > 10_000
+    one = metrics["1d"]
+    assert abs(one["width"] - one["amari_width"]) <= one["spacing"]
+    assert abs(one["centre"] + 3.0) < 0.2  # held where the stimulus was
+    assert metrics["2d"]["stationary_change"] < 1e-3
