@@ -60,7 +60,7 @@ def test_heaviside_backward_is_the_sigmoid_derivative(beta, threshold, f64):
     upstream = torch.linspace(0.5, 2.0, len(values), dtype=F64)
     h(u).backward(upstream)
     expected = []
-    for x, g in zip(values, upstream.tolist()):
+    for x, g in zip(values, upstream.tolist(), strict=True):
         s = sigmoid_by_hand(beta * (x - threshold))
         expected.append(g * beta * s * (1 - s))
     assert torch.allclose(u.grad, torch.tensor(expected, dtype=F64), rtol=1e-12, atol=1e-15)
@@ -131,7 +131,9 @@ def test_sigmoid_and_tanh_parameters_are_learnable():
     assert f.threshold.grad.item() == pytest.approx(-2.0 * s * (1 - s), rel=1e-12)
 
 
-@pytest.mark.parametrize("cls, kwargs", [(tf.Sigmoid, {"beta": 0.0}), (tf.Sigmoid, {"beta": -2.0}), (tf.TanhRate, {"mu": 0.0})])
+@pytest.mark.parametrize(
+    "cls, kwargs", [(tf.Sigmoid, {"beta": 0.0}), (tf.Sigmoid, {"beta": -2.0}), (tf.TanhRate, {"mu": 0.0})]
+)
 def test_rates_reject_non_positive_steepness(cls, kwargs):
     with pytest.raises(ValueError):
         cls(**kwargs)
@@ -145,7 +147,7 @@ def test_rates_gradcheck_in_float64(module):
     u = torch.randn(3, 4, dtype=F64, generator=torch.Generator().manual_seed(2), requires_grad=True)
 
     def f(u, *ps):
-        return functional_call(module, dict(zip(names, ps)), (u,))
+        return functional_call(module, dict(zip(names, ps, strict=True)), (u,))
 
     assert gradcheck(f, (u,) + params)
     assert torch.autograd.gradgradcheck(f, (u,) + params)
@@ -159,6 +161,9 @@ def test_heaviside_gradcheck_matches_its_surrogate_not_the_step():
 
 
 # -- a field step under torch.func -----------------------------------------------------------
+
+
+ACTIVATIONS = [tf.Sigmoid(beta=3.0, threshold=0.1), tf.Heaviside(beta=5.0)]
 
 
 class Stepper(torch.nn.Module):
@@ -183,7 +188,7 @@ def make_fields(activation, conv):
     return [Stepper(f) for f in fields]
 
 
-@pytest.mark.parametrize("activation", [tf.Sigmoid(beta=3.0, threshold=0.1), tf.Heaviside(beta=5.0)], ids=["sigmoid", "heaviside"])
+@pytest.mark.parametrize("activation", ACTIVATIONS, ids=["sigmoid", "heaviside"])
 @pytest.mark.parametrize("conv", ["direct", "fft"])
 def test_field_step_under_functional_call_and_vmap(activation, conv):
     steppers = make_fields(activation, conv)
@@ -205,7 +210,7 @@ def test_field_step_under_functional_call_and_vmap(activation, conv):
     assert (ref[1:] - ref[:1]).abs().amax() > 1e-2
 
 
-@pytest.mark.parametrize("activation", [tf.Sigmoid(beta=3.0, threshold=0.1), tf.Heaviside(beta=5.0)], ids=["sigmoid", "heaviside"])
+@pytest.mark.parametrize("activation", ACTIVATIONS, ids=["sigmoid", "heaviside"])
 def test_per_parameter_set_gradients_under_vmap_of_grad(activation):
     steppers = make_fields(activation, "direct")
     params, buffers = stack_module_state(steppers)

@@ -159,16 +159,19 @@ def test_no_clip_gives_an_all_zero_hard_code_out_of_range(centres):
     assert code[4].sum() == 1.0  # an in-range value is still coded
 
 
-@pytest.mark.xfail(
-    reason="coding.py VectorCoder._one_hot: with centres='nodes' and clip=False, a value less than half a "
-    "pitch beyond an end rounds onto the end node, so its hard code is not all zeros as the docstring says",
-    raises=AssertionError,
-    strict=True,
-)
 def test_no_clip_nodes_just_beyond_the_end_is_all_zero():
+    # regression: a value within half a pitch beyond an end node used to round onto that node
     coder = tf.VectorCoder(21, -1.0, 1.0, clip=False)  # pitch 0.1
-    code = coder(torch.tensor([1.03, -1.03]))
-    assert torch.equal(code, torch.zeros(2, 21))
+    code = coder(torch.tensor([1.03, -1.03, 1.0, -1.0]))
+    assert torch.equal(code[:2], torch.zeros(2, 21))
+    assert code[2, 20] == 1.0 and code[3, 0] == 1.0  # the ends themselves are in range
+
+
+def test_no_clip_cells_top_end_is_coded():
+    coder = tf.VectorCoder(20, -1.0, 1.0, centres="cells", clip=False)
+    code = coder(torch.tensor([1.0, -1.0]))
+    assert code[0, 19] == 1.0 and code[1, 0] == 1.0
+    assert torch.equal(code.sum(dim=1), torch.ones(2))
 
 
 def test_no_clip_2d_one_coordinate_out_of_range_is_all_zero():
@@ -268,7 +271,7 @@ def test_round_trip_1d_dense_sweep(centres, decoder_cls, mode, f64):
 def test_round_trip_2d_random(centres, decoder_cls, f64):
     shape, low, high = (9, 14), (-1.0, 0.0), (1.0, 7.0)
     div = [s - 1 if centres == "nodes" else s for s in shape]
-    pitch = torch.tensor([(h - l) / d for l, h, d in zip(low, high, div)], dtype=F64)
+    pitch = torch.tensor([(h - l) / d for l, h, d in zip(low, high, div, strict=True)], dtype=F64)
     coder = tf.VectorCoder(shape, low, high, centres=centres)
     decoder = decoder_cls(shape, low, high, centres=centres)
     gen = torch.Generator().manual_seed(1)
@@ -366,9 +369,14 @@ def _fallback_cases():
     cancel1 = torch.zeros(3, 11)
     cancel1[:, 2], cancel1[:, 7] = 1.0, -1.0
     zero2 = torch.zeros(2, 5, 6)
-    return [
+    cases = [
         ("argmax-default", tf.ArgmaxDecoder(11, -1.0, 3.0), zero1, torch.full((3,), 1.0)),
-        ("argmax-flat", tf.ArgmaxDecoder(11, -1.0, 3.0, fallback=0.25), torch.full((3, 11), 0.7), torch.full((3,), 0.25)),
+        (
+            "argmax-flat",
+            tf.ArgmaxDecoder(11, -1.0, 3.0, fallback=0.25),
+            torch.full((3, 11), 0.7),
+            torch.full((3,), 0.25),
+        ),
         ("argmax-2d", tf.ArgmaxDecoder((5, 6), (0.0, 0.0), (4.0, 10.0)), zero2, torch.tensor([[2.0, 5.0]] * 2)),
         ("centroid-default", tf.CentroidDecoder(11, -1.0, 3.0), zero1, torch.full((3,), 1.0)),
         ("centroid-cancel", tf.CentroidDecoder(11, -1.0, 3.0, fallback=-0.5), cancel1, torch.full((3,), -0.5)),
@@ -382,10 +390,11 @@ def _fallback_cases():
         ("valuemap-cancel", tf.ValueMapDecoder(torch.arange(11.0) + 1, fallback=4.0), cancel1, torch.full((3,), 4.0)),
         ("valuemap-2d", tf.ValueMapDecoder(torch.ones(5, 6), fallback=-2.0), zero2, torch.full((2,), -2.0)),
     ]
+    return [pytest.param(*case[1:], id=case[0]) for case in cases]
 
 
-@pytest.mark.parametrize("name, decoder, activity, expected", _fallback_cases(), ids=lambda x: x if isinstance(x, str) else "")
-def test_decoders_return_the_fallback_with_a_finite_gradient(name, decoder, activity, expected):
+@pytest.mark.parametrize("decoder, activity, expected", _fallback_cases())
+def test_decoders_return_the_fallback_with_a_finite_gradient(decoder, activity, expected):
     activity = activity.clone().requires_grad_(True)
     out = decoder(activity)
     assert not torch.isnan(out).any()
@@ -453,14 +462,11 @@ def test_decoders_reject_a_bad_range_or_centres(cls):
         cls(11, 0.0, 1.0, centres="middle")
 
 
-@pytest.mark.xfail(
-    reason="coding.py _Decoder.__init__: `fb.reshape(-1).expand(self.ndim)` raises a bare RuntimeError "
-    "for a fallback of the wrong length instead of a ValueError naming `fallback`",
-    raises=RuntimeError,
-    strict=True,
+@pytest.mark.parametrize(
+    "shape, low, high, fallback", [(11, 0.0, 1.0, [0.1, 0.2]), ((5, 5), (0, 0), (1, 1), [1, 2, 3])]
 )
-@pytest.mark.parametrize("shape, low, high, fallback", [(11, 0.0, 1.0, [0.1, 0.2]), ((5, 5), (0, 0), (1, 1), [1, 2, 3])])
 def test_decoder_rejects_a_fallback_of_the_wrong_length(shape, low, high, fallback):
+    # regression: `expand` used to raise a bare RuntimeError here
     with pytest.raises(ValueError):
         tf.CentroidDecoder(shape, low, high, fallback=fallback)
 

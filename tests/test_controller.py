@@ -120,7 +120,7 @@ def test_act_is_pure(variant):
     state_copy = None if state is None else state.clone()
     one = ctl.act(state, obs)
     two = ctl.act(state, obs)
-    for a, b in zip(one, two):
+    for a, b in zip(one, two, strict=True):
         assert (a is None and b is None) or torch.equal(a, b)
     assert same_state_dict(ctl, before)
     assert ctl.state is held  # the held state is untouched
@@ -356,15 +356,12 @@ def test_to_float64_converts_everything(variant):
     assert ctl(obs.to(F64)).dtype == F64
 
 
-@pytest.mark.xfail(
-    reason="controller.py LayeredController.reset stores `self.state` as a plain attribute, so `.to(float64)` "
-    "after reset() leaves the held state float32 and the next forward raises TypeError",
-    raises=TypeError,
-    strict=True,
-)
 def test_to_float64_after_reset_converts_the_held_state():
+    # regression: the held state was a plain attribute, left float32 by `.to(float64)`
     ctl = make_1d()
     ctl.reset(2)
     ctl.to(F64)
+    assert ctl.state.dtype == F64
     action = ctl(observations(2).to(F64))
     assert action.dtype == F64 and ctl.state.dtype == F64
+    assert "state" not in ctl.state_dict()  # runtime state, not a saved parameter

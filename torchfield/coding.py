@@ -20,6 +20,12 @@ from torch import nn
 from .validation import check_choice, check_tensor
 
 
+def _floating(values) -> torch.Tensor:
+    """A tensor of ``values`` that keeps a floating dtype it was given (else the default dtype)."""
+    t = torch.as_tensor(values)
+    return t if torch.is_floating_point(t) else t.to(torch.get_default_dtype())
+
+
 def _axes(shape, low, high) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:
     from .lattice import normalise_shape
 
@@ -107,7 +113,7 @@ class VectorCoder(_Grid):
         if weights is None:
             self.weights = None
         else:
-            w = torch.as_tensor(weights, dtype=torch.get_default_dtype())
+            w = _floating(weights)
             w = w.reshape(1, -1) if w.ndim == 1 else w
             if w.ndim != 2 or w.shape[0] != self.ndim:
                 raise ValueError(f"`weights` must have shape (S,) for 1D or ({self.ndim}, S), got {tuple(w.shape)}")
@@ -148,6 +154,9 @@ class VectorCoder(_Grid):
         n = self.shape[i]
         if self.clip:  # the top of a "cells" range floors to n
             index = index.clamp(0, n - 1)
+        else:  # out of range codes nothing, even within half a pitch of an end node
+            index = torch.where(v == self.high[i], torch.full_like(index, n - 1.0), index)
+            index = torch.where((v < self.low[i]) | (v > self.high[i]), torch.full_like(index, -1.0), index)
         cells = torch.arange(n, device=v.device, dtype=v.dtype)
         return (cells == index).to(v.dtype)
 
@@ -161,6 +170,8 @@ class _Decoder(_Grid):
     def __init__(self, shape, low, high, *, centres: str = "nodes", fallback=None, eps: float = 1e-9) -> None:
         super().__init__(shape, low, high, centres)
         fb = self.midpoint() if fallback is None else torch.as_tensor(fallback, dtype=torch.get_default_dtype())
+        if fb.numel() not in (1, self.ndim):
+            raise ValueError(f"`fallback` must be a scalar or have {self.ndim} values (one per axis), got {fb.tolist()}")
         self.register_buffer("fallback", fb.reshape(-1).expand(self.ndim).clone())
         self.eps = float(eps)
 
@@ -224,7 +235,7 @@ class ValueMapDecoder(nn.Module):
 
     def __init__(self, values, *, fallback: float = 0.0, learnable: bool = False, eps: float = 1e-9) -> None:
         super().__init__()
-        w = torch.as_tensor(values, dtype=torch.get_default_dtype()).detach().clone()
+        w = _floating(values).detach().clone()
         if w.ndim not in (1, 2):
             raise ValueError(f"`values` must be a 1D or 2D map, got shape {tuple(w.shape)}")
         if learnable:

@@ -77,7 +77,8 @@ class LayeredController(nn.Module):
         self.action_connection = action_connection
         self.dt = float(check_dt(dt))
         self.method = method
-        self.state: torch.Tensor | None = None
+        # the held state of the stateful API: a buffer, so `.to()` moves it, but not saved
+        self.register_buffer("state", None, persistent=False)
 
     @classmethod
     def direct(
