@@ -75,14 +75,16 @@ def main_cases(quick: bool) -> list[dict]:
 
 
 def crossover_cases(quick: bool) -> list[dict]:
-    """Extra radii to locate the FFT/direct crossover in stencil size."""
+    """Extra radii to locate the FFT/direct crossover in stencil size (Euler steps: one convolution each)."""
     if quick:
-        one_d, two_d = [8, 32, 128], [2, 6, 12]
+        one_d, two_d = [2, 8, 32], [1, 2, 6]
     else:
-        one_d, two_d = [8, 16, 24, 32, 48, 64, 96, 128], [2, 3, 4, 5, 6, 7, 8, 10, 12, 16]
-    return [{"suite": "crossover", "shape": (1024,), "radius": r} for r in one_d] + [
-        {"suite": "crossover", "shape": (64, 64), "radius": r} for r in two_d
-    ]
+        one_d, two_d = [1, 2, 4, 8, 16, 24, 32, 64, 128], [1, 2, 3, 4, 5, 6, 8, 12, 16]
+    cases = [{"suite": "crossover", "shape": (1024,), "radius": r} for r in one_d]
+    cases += [{"suite": "crossover", "shape": (64, 64), "radius": r} for r in two_d]
+    for case in cases:
+        case["methods"] = ("euler",)
+    return cases
 
 
 def stencil_size(ndim: int, radius: int) -> int:
@@ -143,30 +145,32 @@ SETTLE_S = 0.5  # pause before retrying a contended sample
 def measure(fn: Callable[[], object], *, repeats: int, target: float) -> dict:
     """Median seconds per call of ``fn`` over ``repeats`` uncontended measurements of ~``target`` s."""
     fn()  # warm-up: first call allocates, picks kernels, plans FFTs
+    t0 = time.perf_counter()
     fn()
-    # calibrate: double the loop until it takes >= target / 4 (the best of a few tries, against noise)
-    per_call = math.inf
-    for _ in range(3):
-        inner = 1
-        while True:
-            t0 = time.perf_counter()
-            for _ in range(inner):
-                fn()
-            elapsed = time.perf_counter() - t0
-            if elapsed >= target / 4 or inner >= 1 << 16:
-                break
-            inner *= 2
-        per_call = min(per_call, elapsed / inner)
-        if elapsed > 0.5:
-            break
+    per_call = time.perf_counter() - t0
+    if per_call < target / 2:
+        # calibrate: double the loop until it takes >= target / 4 (the best of a few tries, against noise)
+        for _ in range(3):
+            inner = 1
+            while True:
+                t0 = time.perf_counter()
+                for _ in range(inner):
+                    fn()
+                elapsed = time.perf_counter() - t0
+                if elapsed >= target / 4 or inner >= 1 << 16:
+                    break
+                inner *= 2
+            per_call = min(per_call, elapsed / inner)
     inner = max(1, min(1 << 17, round(target / max(per_call, 1e-9))))
-    if per_call > 0.5:  # slow steps: a few repeats are plenty
+    max_attempts = 4 * repeats
+    if per_call > 0.5:  # slow steps: a few repeats (and retries) are plenty
         repeats = min(repeats, 3)
+        max_attempts = 2 * repeats
     samples, contended, attempts = [], [], 0
     gc_was = gc.isenabled()
     gc.disable()
     try:
-        while len(samples) < repeats and attempts < 4 * repeats:
+        while len(samples) < repeats and attempts < max_attempts:
             attempts += 1
             mark = METER.start()
             t0 = time.perf_counter()
@@ -227,7 +231,7 @@ def run_case(case: dict, batches: list[int], args, add_cache: dict, log) -> list
     records = []
     for conv in CONVS:
         field = make_field(shape, radius, conv)
-        for method in METHODS:
+        for method in case.get("methods", METHODS):
             prev: tuple[int, float] | None = None  # (batch, seconds) of the last measured batch
             for batch in batches:
                 rec = {
@@ -252,13 +256,14 @@ def run_case(case: dict, batches: list[int], args, add_cache: dict, log) -> list
                     add_cache[key] = time_add(shape, batch, args)
                 add = add_cache[key]
                 add_s = add["median_s"]
+                t_case = time.perf_counter()
                 result = time_step(field, batch, method, args)
                 step_s = result["median_s"]
                 prev = (batch, step_s)
                 rec.update(step_us=step_s * 1e6, add_us=add_s * 1e6, add_passes=step_s / add_s,
                            inner=result["inner"], samples_us=[x * 1e6 for x in result["samples_s"]],
                            contended_samples=result["contended_samples"] + add["contended_samples"],
-                           clean=result["clean"] and add["clean"])
+                           clean=result["clean"] and add["clean"], wall_s=time.perf_counter() - t_case)
                 log(f"  {fmt_shape(shape):>9} r={radius:<3} B={batch:<5} {method:<5} {conv:<6} "
                     f"step {step_s * 1e6:12.1f} us  add {add_s * 1e6:10.1f} us  = {step_s / add_s:8.1f} passes"
                     + ("" if rec["clean"] else "  (contended)"))
@@ -268,9 +273,9 @@ def run_case(case: dict, batches: list[int], args, add_cache: dict, log) -> list
 
 def run_validation_overhead(args, log) -> list[dict]:
     """Time a few configs with validation on vs off."""
-    configs = [((4096,), 16, "direct", 1), ((4096,), 16, "direct", 256), ((64, 64), 8, "fft", 256)]
+    configs = [((4096,), 16, "direct", 1), ((1024,), 16, "fft", 256), ((64, 64), 8, "fft", 256)]
     if not args.quick:
-        configs.append(((4096,), 16, "direct", 4096))
+        configs.append(((1024,), 16, "fft", 4096))
     out = []
     for shape, radius, conv, batch in configs:
         field = make_field(shape, radius, conv)
@@ -289,7 +294,7 @@ def run_profiles(args, log) -> list[dict]:
     """torch.profiler op breakdown of RK4 steps at batch 4096."""
     from torch.profiler import ProfilerActivity, profile
 
-    configs = [((4096,), 16, "direct"), ((4096,), 16, "fft"), ((128, 128), 16, "fft")]
+    configs = [((4096,), 16, "direct"), ((4096,), 16, "fft"), ((64, 64), 8, "fft")]
     batch = 4096 if not args.quick else 256
     out = []
     for shape, radius, conv in configs:
@@ -298,9 +303,9 @@ def run_profiles(args, log) -> list[dict]:
         field = make_field(shape, radius, conv)
         u, s = make_inputs(field, batch, args.stimulus)
         with torch.no_grad(), no_validation():
-            for _ in range(2):
-                field.step(u, s, dt=DT, method="rk4")
-            n = 3
+            t0 = time.perf_counter()
+            field.step(u, s, dt=DT, method="rk4")
+            n = 1 if time.perf_counter() - t0 > 0.5 else 3
             with profile(activities=[ProfilerActivity.CPU]) as prof:
                 for _ in range(n):
                     field.step(u, s, dt=DT, method="rk4")

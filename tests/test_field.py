@@ -146,7 +146,7 @@ def test_gradcheck_periodic_2d_rk4_and_euler():
     field = _smooth_field((5, 5), boundary="periodic")
     u = torch.randn(1, 5, 5, dtype=torch.float64, requires_grad=True)
     for method in ("euler", "rk4"):
-        assert gradcheck(lambda u: field.step(u, dt=0.1, method=method), (u,))
+        assert gradcheck(lambda u, method=method: field.step(u, dt=0.1, method=method), (u,))
 
 
 def test_forward_equals_repeated_steps_and_backpropagates():

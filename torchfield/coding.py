@@ -171,7 +171,7 @@ class _Decoder(_Grid):
         super().__init__(shape, low, high, centres)
         fb = self.midpoint() if fallback is None else torch.as_tensor(fallback, dtype=torch.get_default_dtype())
         if fb.numel() not in (1, self.ndim):
-            raise ValueError(f"`fallback` must be a scalar or have {self.ndim} values (one per axis), got {fb.tolist()}")
+            raise ValueError(f"`fallback` must be a scalar or {self.ndim} values (one per axis), got {fb.tolist()}")
         self.register_buffer("fallback", fb.reshape(-1).expand(self.ndim).clone())
         self.eps = float(eps)
 
@@ -248,6 +248,6 @@ class ValueMapDecoder(nn.Module):
     def forward(self, activity: torch.Tensor) -> torch.Tensor:
         check_tensor(activity, "activity", self.values)
         if tuple(activity.shape[1:]) != tuple(self.values.shape):
-            raise ValueError(f"`activity` must have shape (B, *{tuple(self.values.shape)}), got {tuple(activity.shape)}")
+            raise ValueError(f"`activity` needs shape (B, *{tuple(self.values.shape)}), got {tuple(activity.shape)}")
         a = activity.flatten(1)
         return _weighted_mean(a, self.values.reshape(-1, 1), self.fallback, self.eps)[:, 0]

@@ -63,7 +63,7 @@ class NeuralField(Lattice):
         self.tau = nn.Parameter(torch.tensor(float(check_positive(tau, "tau"))))
         rest_t = torch.as_tensor(rest, dtype=torch.get_default_dtype()).detach().clone()
         if rest_t.shape not in (torch.Size(()), torch.Size(self.shape)):
-            raise ValueError(f"`rest` must be a scalar or have the field's shape {self.shape}, got {tuple(rest_t.shape)}")
+            raise ValueError(f"`rest` must be a scalar or of the field's shape {self.shape}, got {tuple(rest_t.shape)}")
         check_finite(rest_t, "rest")
         self.rest = nn.Parameter(rest_t)
 
