@@ -3,8 +3,9 @@
 
 For each field shape, kernel radius and batch size the script times one step of a
 float32 Heaviside field with a :class:`~torchfield.kernels.WizardHat` kernel, for the
-integrators ``"euler"`` and ``"rk4"`` and the lateral convolution paths ``"direct"`` and
-``"fft"``, and records what ``conv="auto"`` would pick (``torchfield.convolution.FFT_FROM``).
+integrators ``"euler"`` and ``"rk4"`` and the lateral paths ``"direct"``, ``"fft"`` and
+``"matrix"``, and records what ``conv="auto"`` picks at that batch size (the cost model
+``torchfield.convolution.COST``).
 Every step time is also given in *add passes*: multiples of one out-of-place
 ``torch.add(a, b)`` over two tensors of the state's size, timed in the same run. The
 target is an RK4 step of at most 20 add passes at batch 4096.
@@ -45,13 +46,13 @@ import torch
 
 import torchfield
 from torchfield import Heaviside, NeuralField, WizardHat, no_validation
-from torchfield.convolution import FFT_FROM, Lateral
+from torchfield.convolution import COST, MATRIX_MAX_CELLS, Lateral
 
 DT = 0.025
 MAX_FLOATS = 64 * 2**20  # state elements (B * cells) above which a config is skipped
 MAX_STEP_S = 2.0  # estimated single-step time above which a config is skipped
 METHODS = ("euler", "rk4")
-CONVS = ("direct", "fft")
+CONVS = ("direct", "fft", "matrix")
 PASS_TARGET = 20.0  # rk4 at batch 4096 should cost at most this many add passes
 
 
@@ -97,11 +98,11 @@ def make_field(shape: tuple[int, ...], radius: int, conv: str) -> NeuralField:
     return NeuralField(spec, kernel, rest=-0.5, activation=Heaviside(), conv=conv).float()
 
 
-def auto_choice(shape: tuple[int, ...], radius: int) -> str:
+def auto_choice(shape: tuple[int, ...], radius: int, batch: int) -> str:
     field = make_field(shape, radius, "auto")
     with torch.no_grad():
         weight = field.kernel.weight(field.ndim, field.spacing, field.radius)
-    return Lateral(weight, field.shape, field.boundary, "auto").method
+    return Lateral(weight, field.shape, field.boundary, "auto").choose(batch)
 
 
 # --------------------------------------------------------------------------------------
@@ -227,7 +228,6 @@ def run_case(case: dict, batches: list[int], args, add_cache: dict, log) -> list
     shape, radius = case["shape"], case["radius"]
     ndim = len(shape)
     cells = math.prod(shape)
-    auto = auto_choice(shape, radius)
     records = []
     for conv in CONVS:
         field = make_field(shape, radius, conv)
@@ -237,12 +237,15 @@ def run_case(case: dict, batches: list[int], args, add_cache: dict, log) -> list
                 rec = {
                     "suite": case["suite"], "ndim": ndim, "shape": list(shape), "radius": radius,
                     "stencil": stencil_size(ndim, radius), "batch": batch, "method": method, "conv": conv,
-                    "auto_choice": auto, "step_us": None, "add_us": None, "add_passes": None,
+                    "auto_choice": auto_choice(shape, radius, batch),
+                    "step_us": None, "add_us": None, "add_passes": None,
                     "skipped": False, "reason": None,
                 }
                 floats = batch * cells
                 estimate = None if prev is None else prev[1] * batch / prev[0]
-                if floats > MAX_FLOATS:
+                if conv == "matrix" and cells > MATRIX_MAX_CELLS:
+                    rec.update(skipped=True, reason=f"{cells} cells: dense matrix over {MATRIX_MAX_CELLS} cells")
+                elif floats > MAX_FLOATS:
                     rec.update(skipped=True, reason=f"state of {floats:,} floats exceeds {MAX_FLOATS:,}")
                 elif estimate is not None and estimate > MAX_STEP_S:
                     rec.update(skipped=True, reason=f"estimated step {estimate:.2f} s > {MAX_STEP_S:g} s "
@@ -358,7 +361,6 @@ def crossovers(records: list[dict]) -> list[dict]:
             "ndim": ndim, "shape": list(shape), "batch": batch, "method": method,
             "stencils": [p[0] for p in pairs], "fft_over_direct": [round(f / d, 3) for _, d, f in pairs],
             "fft_wins_from_stencil": fft_from, "direct_wins_up_to_stencil": last_direct,
-            "current_FFT_FROM": FFT_FROM[ndim],
         })
     return out
 
@@ -369,31 +371,21 @@ def print_table(records: list[dict], log) -> None:
         key = (rec["suite"], rec["ndim"], tuple(rec["shape"]), rec["radius"], rec["batch"], rec["method"])
         row = rows.setdefault(key, {"auto": rec["auto_choice"], "stencil": rec["stencil"]})
         row[rec["conv"]] = rec
-    header = (f"{'suite':<9} {'shape':>9} {'r':>4} {'stencil':>7} {'batch':>5} {'method':<5} "
-              f"{'direct us':>12} {'fft us':>12} {'add us':>10} {'dir pass':>8} {'fft pass':>8} "
-              f"{'auto':<6} {'best':<6}")
+    header = (f"{'suite':<9} {'shape':>9} {'r':>4} {'batch':>5} {'method':<5} "
+              + "".join(f"{c + ' us':>12}" for c in CONVS) + f" {'add us':>9} "
+              + "".join(f"{c[:3] + ' pass':>9}" for c in CONVS) + f"  {'auto':<6} {'best':<6} auto/best")
     log("\n" + header)
     log("-" * len(header))
-
-    def cell(rec, field, fmt):
-        if rec is None:
-            return "-"
-        if rec["skipped"]:
-            return "skip"
-        return format(rec[field], fmt)
-
     for (suite, _, shape, radius, batch, method), row in rows.items():
-        d, f = row.get("direct"), row.get("fft")
-        add = next((r["add_us"] for r in (d, f) if r and not r["skipped"]), None)
-        times = {c: r["step_us"] for c, r in (("direct", d), ("fft", f)) if r and not r["skipped"]}
+        measured = {c: row[c] for c in CONVS if c in row and not row[c]["skipped"]}
+        times = {c: r["step_us"] for c, r in measured.items()}
+        add = next((r["add_us"] for r in measured.values()), None)
         best = min(times, key=times.get) if times else "-"
-        mark = "" if best in ("-", row["auto"]) or len(times) < 2 else " *"
-        log(f"{suite:<9} {fmt_shape(shape):>9} {radius:>4} {row['stencil']:>7} {batch:>5} {method:<5} "
-            f"{cell(d, 'step_us', '12.1f'):>12} {cell(f, 'step_us', '12.1f'):>12} "
-            f"{'-' if add is None else format(add, '10.1f'):>10} "
-            f"{cell(d, 'add_passes', '8.1f'):>8} {cell(f, 'add_passes', '8.1f'):>8} "
-            f"{row['auto']:<6} {best}{mark}")
-    log("(* auto picks the slower path)")
+        ratio = times[row["auto"]] / times[best] if row["auto"] in times else float("nan")
+        cells_t = "".join(f"{times[c]:12.1f}" if c in times else f"{'skip':>12}" for c in CONVS)
+        cells_p = "".join(f"{measured[c]['add_passes']:9.1f}" if c in measured else f"{'-':>9}" for c in CONVS)
+        log(f"{suite:<9} {fmt_shape(shape):>9} {radius:>4} {batch:>5} {method:<5} {cells_t} "
+            f"{'-' if add is None else format(add, '9.1f'):>9} {cells_p}  {row['auto']:<6} {best:<6} {ratio:6.2f}")
 
 
 def machine_info(args) -> dict:
@@ -453,7 +445,7 @@ def main(argv=None) -> int:
     log = lambda msg="": print(msg, flush=True)  # noqa: E731
     info = machine_info(args)
     log(f"torch {info['torch']}, {info['threads']} threads, {info['cpu_count']} CPUs ({info['cpu']}), "
-        f"FFT_FROM={FFT_FROM}, stimulus={args.stimulus}")
+        f"stimulus={args.stimulus}")
     start = time.perf_counter()
 
     cases = main_cases(args.quick) + ([] if args.no_crossover else crossover_cases(args.quick))
@@ -475,7 +467,7 @@ def main(argv=None) -> int:
             continue
         log(f"  {c['ndim']}D {fmt_shape(c['shape']):>7} B={c['batch']:<5} {c['method']:<5} "
             f"fft wins from {c['fft_wins_from_stencil']} (direct up to {c['direct_wins_up_to_stencil']}); "
-            f"FFT_FROM={c['current_FFT_FROM']}; fft/direct = "
+            "fft/direct = "
             + ", ".join(f"{s}:{r}" for s, r in zip(c["stencils"], c["fft_over_direct"], strict=True)))
     over = [r for r in records if not r["skipped"] and r["method"] == "rk4" and r["batch"] == 4096
             and r["add_passes"] > PASS_TARGET]
@@ -492,7 +484,7 @@ def main(argv=None) -> int:
         "settings": {"dtype": "float32", "dt": DT, "activation": "Heaviside", "kernel": "WizardHat(2, 3, 0.2)",
                      "rest": -0.5, "boundary": "zero", "stimulus": args.stimulus, "batches": batches,
                      "repeats": args.repeats, "target_s": args.target, "quick": args.quick,
-                     "max_floats": MAX_FLOATS, "max_step_s": MAX_STEP_S, "FFT_FROM": FFT_FROM,
+                     "max_floats": MAX_FLOATS, "max_step_s": MAX_STEP_S, "auto_cost_model": COST,
                      "pass_target_rk4_batch4096": PASS_TARGET, "no_grad": True, "no_validation": True},
         "elapsed_s": elapsed,
         "contention": {"max_foreign_cores": MAX_FOREIGN_CORES, "settle_s": SETTLE_S,

@@ -35,7 +35,7 @@ CASES = [((9,), "zero"), ((9,), "periodic"), ((5, 6), "zero"), ((7, 7), "periodi
 
 
 @pytest.mark.parametrize("shape, boundary", CASES)
-@pytest.mark.parametrize("conv", ["direct", "fft"])
+@pytest.mark.parametrize("conv", ["direct", "fft", "matrix"])
 def test_lateral_equals_explicit_double_sum(shape, boundary, conv, float64):
     spacing = 0.5
     radius = 3 if boundary == "periodic" else 4
@@ -65,7 +65,7 @@ def test_derivative_is_eq_3_4(shape, boundary, float64):
 
 @pytest.mark.parametrize("boundary", ["zero", "periodic"])
 @pytest.mark.parametrize("shape, radius", [((64,), 20), ((200,), 99), ((24, 20), 9), ((33, 33), 16)])
-def test_fft_path_equals_direct_float32(shape, radius, boundary):
+def test_fft_and_matrix_paths_equal_direct_float32(shape, radius, boundary):
     if boundary == "periodic":
         radius = min(radius, (min(shape) - 1) // 2)
     kernel = tf.MexicanHat(1.0, 2.0, 0.5, 5.0, radius=radius)
@@ -73,15 +73,23 @@ def test_fft_path_equals_direct_float32(shape, radius, boundary):
     weight = kernel.weight(len(shape))
     direct = Lateral(weight, shape, boundary, "direct")(a)
     fft = Lateral(weight, shape, boundary, "fft")(a)
+    matrix = Lateral(weight, shape, boundary, "matrix")(a)
     assert fft.dtype == torch.float32
     torch.testing.assert_close(fft, direct, rtol=0, atol=1e-5 * max(1.0, direct.abs().max().item()))
+    torch.testing.assert_close(matrix, direct, rtol=0, atol=1e-5 * max(1.0, direct.abs().max().item()))
 
 
-def test_auto_picks_fft_for_wide_kernels_only():
-    narrow = tf.NeuralField(256, tf.WizardHat(1.0, 2.0, 0.1, radius=4))
-    wide = tf.NeuralField(256, tf.WizardHat(1.0, 2.0, 0.1, radius=100))
-    assert narrow.lateral_operator().method == "direct"
-    assert wide.lateral_operator().method == "fft"
+@pytest.mark.parametrize("shape, radius, batch, expected", [
+    ((21,), 10, 4096, "matrix"),        # the thesis's field: one small GEMM
+    ((17, 17), 8, 256, "matrix"),       # the walker's field
+    ((4096,), 200, 256, "fft"),         # a wide kernel on a long field
+    ((128, 128), 16, 16, "fft"),
+    ((4096,), 2, 256, "direct"),        # a narrow stencil on a long field
+])
+def test_auto_picks_by_cost(shape, radius, batch, expected):
+    op = Lateral(tf.WizardHat(1.0, 2.0, 0.1, radius=radius).weight(len(shape)), shape, "zero", "auto")
+    assert op.choose(batch) == expected
+    assert Lateral(op.weight, shape, "zero", "fft").choose(batch) == "fft"  # explicit choices are kept
 
 
 def test_riemann_sum_converges_to_the_integral(float64):
@@ -110,7 +118,7 @@ def _smooth_field(shape, boundary="zero", conv="auto"):
 
 
 @pytest.mark.parametrize("shape", [(7,), (4, 5)])
-@pytest.mark.parametrize("conv", ["direct", "fft"])
+@pytest.mark.parametrize("conv", ["direct", "fft", "matrix"])
 @pytest.mark.parametrize("method", ["derivative", "step"])
 def test_gradcheck_wrt_state_kernel_tau_and_rest(shape, conv, method, float64):
     field = _smooth_field(shape, conv=conv)
@@ -290,3 +298,23 @@ def test_two_layer_composition_matches_eq_2_1(float64):
     l21 = explicit_lateral(torch.sigmoid(2 * u1), lambda d: math.exp(-0.5 * (d / 1.5) ** 2), 3, "zero", 1.0)
     l22 = explicit_lateral(torch.sigmoid(2 * u2), lambda d: 0.5 * math.exp(-(d**2)) - 0.05, 3, "zero", 1.0)
     torch.testing.assert_close(got, (-u2 + l22 + l21 - 0.2) / 0.5)
+
+
+def test_prepared_operator_follows_parameter_changes_without_grad():
+    """The no-grad cache of the prepared kernel must see every way of changing a parameter."""
+    field = tf.NeuralField(16, tf.WizardHat(1.0, 2.0, 0.1, radius=4), activation=tf.Sigmoid(1.0))
+    u = torch.randn(3, 16)
+    with torch.no_grad():
+        before = field.derivative(u)
+        assert torch.equal(field.derivative(u), before)  # cache hit, same answer
+        field.kernel.k.data.fill_(2.0)  # untracked by autograd's version counter
+        after_data = field.derivative(u)
+        field.tau.copy_(torch.tensor(0.5))
+        after_copy = field.derivative(u)
+    fresh = tf.NeuralField(16, tf.WizardHat(2.0, 2.0, 0.1, radius=4), tau=0.5, activation=tf.Sigmoid(1.0))
+    assert not torch.allclose(after_data, before)
+    torch.testing.assert_close(after_copy, fresh.derivative(u))
+    field.load_state_dict(tf.NeuralField(16, tf.WizardHat(1.0, 2.0, 0.1, radius=4),
+                                         activation=tf.Sigmoid(1.0)).state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(field.derivative(u), before)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch._C._functorch import is_functorch_wrapped_tensor
 
 from .validation import check_positive
 
@@ -21,7 +22,11 @@ class _SurrogateStep(torch.autograd.Function):
 
     @staticmethod
     def forward(u: torch.Tensor, threshold: torch.Tensor, beta: float) -> torch.Tensor:
-        return (u > threshold).to(u.dtype)
+        if is_functorch_wrapped_tensor(u) or is_functorch_wrapped_tensor(threshold):
+            return (u > threshold).to(u.dtype)
+        # writing the comparison straight into a float tensor is one pass; bool-then-cast is
+        # several times slower on CPU
+        return torch.gt(u, threshold, out=torch.empty_like(u))
 
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:
@@ -54,7 +59,10 @@ class Heaviside(nn.Module):
         self.register_buffer("threshold", torch.tensor(float(threshold)))
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
-        return _SurrogateStep.apply(u, self.threshold, self.beta)
+        if (torch.is_grad_enabled() and u.requires_grad) or is_functorch_wrapped_tensor(u):
+            return _SurrogateStep.apply(u, self.threshold, self.beta)
+        # no gradient wanted: skip the autograd.Function machinery (most of the cost at small sizes)
+        return torch.gt(u, self.threshold, out=torch.empty_like(u))
 
     def extra_repr(self) -> str:
         return f"threshold={self.threshold.item():.4g}, beta={self.beta:.4g}"

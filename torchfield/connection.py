@@ -47,4 +47,4 @@ class Connection(Lattice):
             check_tensor(source, "source", ref)
         if tuple(source.shape[-self.ndim :]) != self.shape:
             raise ValueError(f"`source` must end in the grid shape {self.shape}, got {tuple(source.shape)}")
-        return self.lateral_operator()(self.activation(source))
+        return self.memoized("lateral", self.lateral_operator)(self.activation(source))

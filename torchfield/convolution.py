@@ -5,13 +5,21 @@ One functional core for both dimensions and both boundaries:
 * ``boundary="zero"``: cells outside the field are silent (a finite field, as in the thesis);
 * ``boundary="periodic"``: the field is a ring (1D) or a torus (2D).
 
-Two equivalent algorithms: a direct ``conv1d`` / ``conv2d`` (cost ~ cells x stencil) and
-an FFT product (cost ~ cells x log cells). :class:`Lateral` picks one from the stencil
-size when ``method="auto"`` and caches the kernel's spectrum, so an RK4 step or a whole
-trajectory transforms the kernel once.
+Three equivalent algorithms, all built from the same convolution weight:
+
+* ``"direct"``: ``conv1d`` / ``conv2d`` (depthwise over the batch), cost ~ B n K^d;
+* ``"fft"``: a product of spectra, cost ~ B L log L with L the padded grid;
+* ``"matrix"``: the dense Toeplitz (or circulant) matrix of the weight, one GEMM, cost ~ B n^2.
+  On CPU it is the fastest for the small fields of the thesis (21 cells, 17 x 17).
+
+:class:`Lateral` prepares the operator once (so an RK4 step or a whole trajectory builds the
+kernel once) and, with ``method="auto"``, picks the cheapest algorithm for the batch size it
+is called with from a cost model calibrated by ``bench/field_step.py``.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -19,71 +27,169 @@ import torch.nn.functional as F
 from .validation import check_choice
 
 BOUNDARIES = ("zero", "periodic")
-METHODS = ("auto", "direct", "fft")
+METHODS = ("auto", "direct", "fft", "matrix")
 
-# Stencil sizes (cells in the stencil) from which the FFT beats the direct convolution on
-# CPU; measured with bench/field_step.py (see README, "Performance").
-FFT_FROM = {1: 65, 2: 225}
+# Cost model of ``method="auto"``, in microseconds, fitted on a 2-core AVX-512 CPU with
+# bench/lateral_cost.py: ``overhead + per_unit * work`` where work is
+#   matrix: n^2 (B + 12)       (a GEMM, plus streaming the matrix once at small batches)
+#   direct: B n K^d            (multiply-adds; 2D stencils of K <= 9 run a much faster kernel)
+#   fft:    B L log2 L         (L: cells of the padded grid)
+COST = {
+    "matrix": (6.9e-6, 5.5),
+    "direct": (2.4e-4, 11.5),
+    "direct2d_small": (2.2e-5, 30.0),
+    "direct2d": (3.0e-4, 30.0),
+    "fft": (1.1e-4, 40.0),
+    "fft2d": (3.4e-4, 40.0),
+}
+MATRIX_MAX_CELLS = 2048  # the dense matrix stays under 16 MB in float32
+
+
+def fast_length(n: int) -> int:
+    """The smallest 5-smooth integer >= n (a fast FFT size)."""
+    while True:
+        m = n
+        for p in (2, 3, 5):
+            while m % p == 0:
+                m //= p
+        if m == 1:
+            return n
+        n += 1
 
 
 class Lateral:
-    """A prepared convolution operator for a fixed weight, grid shape and boundary.
+    """A prepared lateral-sum operator for a fixed weight, grid shape and boundary.
 
     Args:
         weight: ``(2r+1,)`` or ``(2r+1, 2r+1)`` stencil, centred on offset 0.
         shape: spatial shape of the field, ``(n,)`` or ``(h, w)``.
         boundary: ``"zero"`` or ``"periodic"``.
-        method: ``"direct"``, ``"fft"`` or ``"auto"``.
+        method: ``"direct"``, ``"fft"``, ``"matrix"`` or ``"auto"``.
 
-    Calling it on ``a`` of shape ``(B, *shape)`` returns ``(B, *shape)``.
+    Calling it on ``a`` of shape ``(*batch, *shape)`` returns the same shape. Gradients flow
+    to ``a`` and to ``weight`` through every algorithm.
     """
 
     def __init__(self, weight: torch.Tensor, shape: tuple[int, ...], boundary: str, method: str = "auto") -> None:
         check_choice(boundary, "boundary", BOUNDARIES)
         check_choice(method, "conv", METHODS)
+        self.weight = weight
         self.ndim = len(shape)
         self.shape = tuple(shape)
+        self.cells = math.prod(shape)
         self.boundary = boundary
         self.radius = (weight.shape[-1] - 1) // 2
-        if method == "auto":
-            method = "fft" if weight.numel() >= FFT_FROM[self.ndim] else "direct"
-        self.method = method
-        dims = tuple(range(-self.ndim, 0))
-        self._dims = dims
-        if method == "direct":
-            # conv is a cross-correlation; flipping makes it the convolution sum_j w(i - j) a_j
-            self._weight = weight.flip(dims).reshape((1, 1) + tuple(weight.shape))
-        elif boundary == "zero":
-            self._size = tuple(n + 2 * self.radius for n in shape)
-            self._spectrum = torch.fft.rfftn(weight, s=self._size, dim=dims)
+        self.requested = method
+        self._dims = tuple(range(-self.ndim, 0))
+        self._cache: dict = {}
+
+    @property
+    def method(self) -> str:
+        """The algorithm used for a batch of 1 (``auto`` may pick another for larger batches)."""
+        return self.choose(1)
+
+    def choose(self, batch: int) -> str:
+        if self.requested != "auto":
+            return self.requested
+        key = ("choice", batch)
+        if key not in self._cache:
+            methods = ("direct", "fft") if self.cells > MATRIX_MAX_CELLS else ("matrix", "direct", "fft")
+            self._cache[key] = min(methods, key=lambda m: self.cost(m, batch))
+        return self._cache[key]
+
+    def cost(self, method: str, batch: int) -> float:
+        """Estimated microseconds of one call on ``batch`` samples (the ``auto`` cost model)."""
+        k = 2 * self.radius + 1
+        if method == "matrix":
+            key, work = "matrix", self.cells**2 * (batch + 12)
+        elif method == "direct":
+            key = "direct" if self.ndim == 1 else "direct2d_small" if k <= 9 else "direct2d"
+            work = batch * self.cells * k**self.ndim
         else:
-            padded = F.pad(weight, _pad_to(weight.shape, shape))
-            centred = torch.roll(padded, shifts=(-self.radius,) * self.ndim, dims=dims)
-            self._spectrum = torch.fft.rfftn(centred, dim=dims)
+            padded = math.prod(self._fft_size())
+            key = "fft" if self.ndim == 1 else "fft2d"
+            work = batch * padded * math.log2(max(padded, 2))
+        per, overhead = COST[key]
+        return overhead + per * work
 
     def __call__(self, a: torch.Tensor) -> torch.Tensor:
-        if self.method == "direct":
-            return self._direct(a)
-        return self._fft(a)
+        batch = a.numel() // self.cells if self.cells else 0
+        method = self.choose(batch)
+        if method == "matrix":
+            return self._matrix_apply(a)
+        if method == "fft":
+            return self._fft(a)
+        return self._direct(a)
 
+    # -- dense matrix ----------------------------------------------------------------
+    def _matrix(self) -> torch.Tensor:
+        if "matrix" not in self._cache:
+            # M[j, i] = w(x_i - x_j): per axis, the stencil index of the offset i - j (wrapped on
+            # a ring), or -1 outside the stencil; then gather from the weight.
+            r, w = self.radius, self.weight
+            index, inside = [], []
+            for n in self.shape:
+                i = torch.arange(n, device=w.device)
+                d = i[None, :] - i[:, None]
+                if self.boundary == "periodic":
+                    d = (d + n // 2) % n - n // 2
+                inside.append(d.abs() <= r)
+                index.append((d + r).clamp(0, 2 * r))
+            if self.ndim == 1:
+                m = torch.where(inside[0], w[index[0]], torch.zeros((), dtype=w.dtype, device=w.device))
+            else:
+                (i0, i1), (m0, m1) = index, inside
+                gathered = w[i0[:, None, :, None], i1[None, :, None, :]]  # (j0, j1, i0, i1)
+                mask = m0[:, None, :, None] & m1[None, :, None, :]
+                m = torch.where(mask, gathered, torch.zeros((), dtype=w.dtype, device=w.device))
+                m = m.reshape(self.cells, self.cells)
+            self._cache["matrix"] = m
+        return self._cache["matrix"]
+
+    def _matrix_apply(self, a: torch.Tensor) -> torch.Tensor:
+        flat = a.reshape(-1, self.cells)
+        return (flat @ self._matrix()).reshape(a.shape)
+
+    # -- direct convolution ------------------------------------------------------------
     def _direct(self, a: torch.Tensor) -> torch.Tensor:
-        x = a.reshape((-1, 1) + self.shape)  # any leading dims -> (N, 1, *shape)
-        conv = F.conv1d if self.ndim == 1 else F.conv2d
+        # depthwise layout (1, N, *shape) with one filter per sample: several times faster on
+        # CPU than N single-channel images (N, 1, *shape)
+        n = a.numel() // self.cells
+        key = ("direct", n)
+        if key not in self._cache:
+            flipped = self.weight.flip(self._dims)  # conv is a cross-correlation
+            self._cache[key] = flipped.expand((n, 1) + tuple(flipped.shape)).contiguous()
+        x = a.reshape((1, n) + self.shape)
         r = self.radius
+        conv = F.conv1d if self.ndim == 1 else F.conv2d
         if self.boundary == "zero":
-            out = conv(x, self._weight, padding=r)
+            out = conv(x, self._cache[key], padding=r, groups=n)
         else:
-            out = conv(F.pad(x, (r, r) * self.ndim, mode="circular"), self._weight)
+            out = conv(F.pad(x, (r, r) * self.ndim, mode="circular"), self._cache[key], groups=n)
         return out.reshape(a.shape)
 
+    # -- FFT ------------------------------------------------------------------------
+    def _fft_size(self) -> tuple[int, ...]:
+        if self.boundary == "periodic":
+            return self.shape
+        # a circular convolution of length >= n + r has no wrap-around into the n outputs
+        return tuple(fast_length(n + self.radius) for n in self.shape)
+
+    def _spectrum(self) -> torch.Tensor:
+        if "fft" not in self._cache:
+            size = self._fft_size()
+            padded = F.pad(self.weight, _pad_to(self.weight.shape, size))
+            centred = torch.roll(padded, shifts=(-self.radius,) * self.ndim, dims=self._dims)
+            self._cache["fft"] = torch.fft.rfftn(centred, dim=self._dims)
+        return self._cache["fft"]
+
     def _fft(self, a: torch.Tensor) -> torch.Tensor:
-        dims = self._dims
-        if self.boundary == "zero":
-            full = torch.fft.irfftn(torch.fft.rfftn(a, s=self._size, dim=dims) * self._spectrum, s=self._size, dim=dims)
-            r = self.radius
-            index = (Ellipsis,) + tuple(slice(r, r + n) for n in self.shape)
-            return full[index]
-        return torch.fft.irfftn(torch.fft.rfftn(a, dim=dims) * self._spectrum, s=self.shape, dim=dims)
+        size, dims = self._fft_size(), self._dims
+        spectrum = torch.fft.rfftn(a, s=size, dim=dims) * self._spectrum()
+        out = torch.fft.irfftn(spectrum, s=size, dim=dims)
+        if size == self.shape:
+            return out
+        return out[(Ellipsis,) + tuple(slice(0, n) for n in self.shape)]
 
 
 def _pad_to(stencil: torch.Size, shape: tuple[int, ...]) -> tuple[int, ...]:
@@ -95,6 +201,6 @@ def _pad_to(stencil: torch.Size, shape: tuple[int, ...]) -> tuple[int, ...]:
 
 
 def lateral(a: torch.Tensor, weight: torch.Tensor, boundary: str = "zero", method: str = "auto") -> torch.Tensor:
-    """Functional form: ``sum_j w(x_i - x_j) a_j`` for ``a`` of shape ``(B, *shape)``."""
+    """Functional form: ``sum_j w(x_i - x_j) a_j`` for ``a`` of shape ``(*batch, *shape)``."""
     ndim = weight.ndim
     return Lateral(weight, tuple(a.shape[-ndim:]), boundary, method)(a)

@@ -88,19 +88,23 @@ class NeuralField(Lattice):
             return
         check_tensor(s, name, self.tau)
         full = batch_shape + self.shape
-        try:
-            ok = torch.broadcast_shapes(s.shape, full) == torch.Size(full)
-        except RuntimeError:
-            ok = False
+        # broadcasts to `full` without growing it (torch.broadcast_shapes is slow per step)
+        ok = s.ndim <= len(full) and all(a in (1, b) for a, b in zip(reversed(s.shape), reversed(full)))
         if not ok:
             raise ValueError(f"`{name}` of shape {tuple(s.shape)} does not broadcast to the state shape {full}")
         check_finite(s, name)
 
     # -- dynamics --------------------------------------------------------------------
     def prepare(self) -> tuple[Lateral, torch.Tensor]:
-        """The lateral operator scaled by ``1/tau`` and ``1/tau``; computed once per step or trajectory."""
-        inv_tau = 1.0 / self.tau
-        return self.lateral_operator(scale=inv_tau), inv_tau
+        """The lateral operator scaled by ``1/tau``, and ``1/tau``: built once per step or
+        trajectory, and kept across calls while the parameters are unchanged and no gradient
+        is needed (see :meth:`Lattice.memoized`)."""
+
+        def build() -> tuple[Lateral, torch.Tensor]:
+            inv_tau = 1.0 / self.tau
+            return self.lateral_operator(scale=inv_tau), inv_tau
+
+        return self.memoized("prepare", build)
 
     def _rhs(self, lateral: Lateral, inv_tau: torch.Tensor, drive: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         # (w * f(u) Delta + h + s - u) / tau, with 1/tau folded into the weight and the drive

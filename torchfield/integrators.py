@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
+from torch._C._functorch import is_functorch_wrapped_tensor
 
 from .validation import check_dt
 
@@ -42,7 +43,7 @@ class Euler(Integrator):
     name = "euler"
 
     def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
-        return y + dt * f(t, y)
+        return axpy(y, f(t, y), dt)
 
 
 class Midpoint(Integrator):
@@ -53,7 +54,7 @@ class Midpoint(Integrator):
 
     def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
         half = 0.5 * dt
-        return y + dt * f(t + half, y + half * f(t, y))
+        return axpy(y, f(t + half, axpy(y, f(t, y), half)), dt)
 
 
 class RK4(Integrator):
@@ -69,12 +70,24 @@ class RK4(Integrator):
     def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
         half = 0.5 * dt
         k1 = f(t, y)
-        k2 = f(t + half, y + half * k1)
-        k3 = f(t + half, y + half * k2)
-        k4 = f(t + dt, y + dt * k3)
-        # k1 + 2 k2 + 2 k3 + k4, accumulated with fused multiply-adds
-        acc = torch.add(k1, k4).add_(torch.add(k2, k3), alpha=2.0)
-        return y + (dt / 6.0) * acc
+        k2 = f(t + half, axpy(y, k1, half))
+        k3 = f(t + half, axpy(y, k2, half))
+        k4 = f(t + dt, axpy(y, k3, dt))
+        # k1 + 2 k2 + 2 k3 + k4 with fused multiply-adds; in place on a fresh tensor is safe
+        # for autograd since add's backward needs none of its inputs
+        acc = torch.add(k1, k4)
+        if isinstance(acc, torch.Tensor) and not is_functorch_wrapped_tensor(acc):
+            acc.add_(k2, alpha=2.0).add_(k3, alpha=2.0)
+        else:
+            acc = acc + 2.0 * (k2 + k3)
+        return axpy(y, acc, dt / 6.0)
+
+
+def axpy(y: torch.Tensor, k: torch.Tensor, a: float | torch.Tensor) -> torch.Tensor:
+    """``y + a k`` as one fused kernel when ``a`` is a Python number."""
+    if isinstance(a, (int, float)):
+        return torch.add(y, k, alpha=a)
+    return y + a * k
 
 
 INTEGRATORS: dict[str, Integrator] = {cls.name: cls() for cls in (Euler, Midpoint, RK4)}

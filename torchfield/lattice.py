@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
+import torch
 from torch import nn
+from torch._C._functorch import is_functorch_wrapped_tensor
 
 from .convolution import BOUNDARIES, METHODS, Lateral
 from .kernels import Kernel
@@ -44,6 +49,7 @@ class Lattice(nn.Module):
         self.spacing = float(check_positive(spacing, "spacing"))
         self.kernel = kernel
         self.radius = self._resolve_radius(kernel.radius)
+        self._memo: dict[str, tuple[tuple, Any]] = {}
 
     @property
     def ndim(self) -> int:
@@ -73,6 +79,31 @@ class Lattice(nn.Module):
         if scale is not None:
             weight = weight * scale
         return Lateral(weight, self.shape, self.boundary, self.conv)
+
+    def memoized(self, name: str, build: Callable[[], Any]) -> Any:
+        """``build()``, reused while no parameter or buffer has changed and no gradient is needed.
+
+        With gradients on, each call builds afresh: a cached operator would tie every step
+        to one autograd graph that a ``backward()`` frees. Under ``torch.func`` transforms the
+        parameters are substitutes and nothing is cached.
+        """
+        # read the parameter dicts directly: parameters() is slow at this call rate, and the dicts
+        # are what functional_call swaps
+        tensors = [t for m in self.modules() for d in (m._parameters, m._buffers) for t in d.values() if t is not None]
+        if (torch.is_grad_enabled() and any(t.requires_grad for t in tensors)) or any(
+            is_functorch_wrapped_tensor(t) for t in tensors
+        ):
+            return build()
+        # compare values, not version counters: `p.data.copy_(...)`, common in evolution
+        # code, changes a parameter without bumping its version
+        hit = self._memo.get(name)
+        if hit is not None and len(hit[0]) == len(tensors) and all(
+            a.dtype == b.dtype and a.device == b.device and torch.equal(a, b) for a, b in zip(hit[0], tensors)
+        ):
+            return hit[1]
+        value = build()
+        self._memo[name] = (tuple(t.detach().clone() for t in tensors), value)
+        return value
 
     def extra_repr(self) -> str:
         return f"shape={self.shape}, boundary={self.boundary!r}, spacing={self.spacing:g}, radius={self.radius}"
