@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch._C._functorch import is_functorch_wrapped_tensor
 
-from .validation import check_positive
+from .validation import check_positive, in_transform
 
 
 class _SurrogateStep(torch.autograd.Function):
@@ -22,7 +21,7 @@ class _SurrogateStep(torch.autograd.Function):
 
     @staticmethod
     def forward(u: torch.Tensor, threshold: torch.Tensor, beta: float) -> torch.Tensor:
-        if is_functorch_wrapped_tensor(u) or is_functorch_wrapped_tensor(threshold):
+        if in_transform(u, threshold):
             return (u > threshold).to(u.dtype)
         # writing the comparison straight into a float tensor is one pass; bool-then-cast is
         # several times slower on CPU
@@ -59,7 +58,7 @@ class Heaviside(nn.Module):
         self.register_buffer("threshold", torch.tensor(float(threshold)))
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
-        if (torch.is_grad_enabled() and u.requires_grad) or is_functorch_wrapped_tensor(u):
+        if (torch.is_grad_enabled() and u.requires_grad) or in_transform(u):
             return _SurrogateStep.apply(u, self.threshold, self.beta)
         # no gradient wanted: skip the autograd.Function machinery (most of the cost at small sizes)
         return torch.gt(u, self.threshold, out=torch.empty_like(u))

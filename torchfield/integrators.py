@@ -16,9 +16,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import torch
-from torch._C._functorch import is_functorch_wrapped_tensor
 
-from .validation import check_dt
+from .validation import check_dt, in_transform
 
 Derivative = Callable[[float, torch.Tensor], torch.Tensor]
 
@@ -76,7 +75,7 @@ class RK4(Integrator):
         # k1 + 2 k2 + 2 k3 + k4 with fused multiply-adds; in place on a fresh tensor is safe
         # for autograd since add's backward needs none of its inputs
         acc = torch.add(k1, k4)
-        if isinstance(acc, torch.Tensor) and not is_functorch_wrapped_tensor(acc):
+        if isinstance(acc, torch.Tensor) and not in_transform(acc):
             acc.add_(k2, alpha=2.0).add_(k3, alpha=2.0)
         else:
             acc = acc + 2.0 * (k2 + k3)

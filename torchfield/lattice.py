@@ -7,11 +7,10 @@ from typing import Any
 
 import torch
 from torch import nn
-from torch._C._functorch import is_functorch_wrapped_tensor
 
 from .convolution import BOUNDARIES, METHODS, Lateral
 from .kernels import Kernel
-from .validation import check_choice, check_positive
+from .validation import check_choice, check_positive, in_transform
 
 
 def normalise_shape(shape: int | tuple[int, ...]) -> tuple[int, ...]:
@@ -90,9 +89,7 @@ class Lattice(nn.Module):
         # read the parameter dicts directly: parameters() is slow at this call rate, and the dicts
         # are what functional_call swaps
         tensors = [t for m in self.modules() for d in (m._parameters, m._buffers) for t in d.values() if t is not None]
-        if (torch.is_grad_enabled() and any(t.requires_grad for t in tensors)) or any(
-            is_functorch_wrapped_tensor(t) for t in tensors
-        ):
+        if (torch.is_grad_enabled() and any(t.requires_grad for t in tensors)) or in_transform(*tensors):
             return build()
         # compare values, not version counters: `p.data.copy_(...)`, common in evolution
         # code, changes a parameter without bumping its version

@@ -13,7 +13,7 @@ import math
 from collections.abc import Iterator
 
 import torch
-from torch._C._functorch import is_functorch_wrapped_tensor
+from torch._C._functorch import is_functorch_wrapped_tensor, maybe_current_level
 
 _ENABLED = True
 
@@ -29,12 +29,20 @@ def no_validation() -> Iterator[None]:
         _ENABLED = previous
 
 
+def in_transform(*tensors: torch.Tensor) -> bool:
+    """True inside a ``torch.func`` transform (vmap, grad, jacrev...) or for its wrapped tensors.
+
+    Inside one, values cannot be read and ``out=`` / in-place fast paths have no batching rule.
+    """
+    return maybe_current_level() is not None or any(is_functorch_wrapped_tensor(t) for t in tensors)
+
+
 def check_dt(dt: float | torch.Tensor, name: str = "dt") -> float | torch.Tensor:
     """A time step must be one positive, finite number."""
     if isinstance(dt, torch.Tensor):
         if dt.numel() != 1:
             raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(dt.shape)}")
-        if is_functorch_wrapped_tensor(dt) or not _ENABLED:
+        if not _ENABLED or in_transform(dt):
             return dt
         value = float(dt.detach())
     elif isinstance(dt, (int, float)) and not isinstance(dt, bool):
@@ -63,7 +71,7 @@ def check_positive(value: float, name: str) -> float:
 
 def check_finite(x: torch.Tensor, name: str) -> None:
     """Raise if ``x`` holds NaN or inf (skipped under torch.func and ``no_validation``)."""
-    if not _ENABLED or is_functorch_wrapped_tensor(x):
+    if not _ENABLED or in_transform(x):
         return
     if not bool(torch.isfinite(x).all()):
         bad = int((~torch.isfinite(x)).sum())
