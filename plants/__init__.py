@@ -1,1 +1,10 @@
-"""Batched, differentiable plants (see issue 3)."""
+"""Batched, differentiable plants: the cart-pole and the simplest walker."""
+
+from .cartpole import CartPole, wrap_angle
+from .events import Event, attach_time, locate
+from .plant import Plant
+from .stability import fixed_point
+from .walker import SimplestWalker, SwingLegPD, WalkRecord
+
+__all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "locate", "Plant", "fixed_point",
+           "SimplestWalker", "SwingLegPD", "WalkRecord"]

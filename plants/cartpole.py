@@ -1,0 +1,117 @@
+"""The cart-pole of the thesis (eqs. 3-8, 3-9), batched and differentiable."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchfield.validation import check_choice, check_positive
+
+from .plant import Plant
+
+
+class CartPole(Plant):
+    r"""A pole on a cart driven by a horizontal force ``F``.
+
+    State ``(x, theta, x_dot, theta_dot)``: ``theta`` is measured from upright and is positive
+    toward +x, the side a positive force pushes. With ``pole="point"`` (the thesis's model)
+    a point mass ``m`` sits at the end of a massless rod of length ``l``:
+
+    .. math::
+        \ddot x = \frac{F + m l \dot\theta^2 \sin\theta - m g \sin\theta\cos\theta}{M + m \sin^2\theta},
+        \qquad
+        \ddot\theta = \frac{g \sin\theta - \ddot x \cos\theta}{l} + \frac{\tau}{m l^2}
+
+    which is eq. 3-8 (its ``theta^2`` read as ``theta_dot^2``) and eq. 3-9 at ``tau = 0``. The
+    pole torque ``tau`` (default 0) acts between cart and pole, so it also pushes the cart
+    back (Lagrange's equations); eq. 3-9 adds ``tau / (m l^2)`` to ``theta_dd`` alone, which
+    is the same only at ``tau = 0``, the only value the thesis uses.
+
+    With ``pole="rod"`` the pole is a uniform rod of half-length ``l`` (moment of inertia
+    ``m l^2 / 3`` about its centre): Gymnasium's CartPole physics, its 4/3 factor included.
+
+    Args:
+        M, m, l, g: cart mass, pole mass, pole length (or half-length for a rod), gravity.
+            Defaults are Gymnasium's masses and length with ``g = 9.81`` (the thesis gives none).
+        force_limit: ``|F|`` is clipped to this (N).
+        pole: ``"point"`` or ``"rod"``.
+        wrap: if set, ``x`` is wrapped into ``[-wrap, wrap)`` after each step (thesis fig. 3-9
+            uses 5); ``None`` (default) leaves the track unbounded.
+        tau: constant pole torque (N m).
+
+    Shape: state ``(B, 4)``; action (force) ``(B,)``, ``(B, 1)`` or a scalar.
+    """
+
+    state_names = ("x", "theta", "x_dot", "theta_dot")
+
+    def __init__(
+        self,
+        M: float = 1.0,
+        m: float = 0.1,
+        l: float = 0.5,
+        g: float = 9.81,
+        *,
+        force_limit: float = 10.0,
+        pole: str = "point",
+        wrap: float | None = None,
+        tau: float = 0.0,
+    ) -> None:
+        super().__init__()
+        for name, value in (("M", M), ("m", m), ("l", l), ("g", g), ("force_limit", force_limit)):
+            check_positive(value, name)
+        self.pole = check_choice(pole, "pole", ("point", "rod"))
+        if wrap is not None:
+            check_positive(wrap, "wrap")
+        self.wrap = None if wrap is None else float(wrap)
+        for name, value in (("M", M), ("m", m), ("l", l), ("g", g), ("force_limit", force_limit), ("tau", tau)):
+            self.register_buffer(name, torch.tensor(float(value)))
+
+    def force(self, action: torch.Tensor | None, batch: int) -> torch.Tensor:
+        """The applied force, ``(B,)``, clipped to ``[-force_limit, force_limit]``."""
+        if action is None:
+            return torch.zeros((), dtype=self.M.dtype, device=self.M.device)
+        a = action.reshape(-1) if action.ndim > 1 else action
+        if a.ndim == 1 and a.shape[0] not in (1, batch):
+            raise ValueError(f"`action` must have shape (B,) or (B, 1) with B={batch}, got {tuple(action.shape)}")
+        return torch.clamp(a, -self.force_limit, self.force_limit)
+
+    def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
+        x_dot, theta, theta_dot = state[:, 2], state[:, 1], state[:, 3]
+        force = self.force(action, state.shape[0])
+        sin, cos = torch.sin(theta), torch.cos(theta)
+        M, m, l, g, tau = self.M, self.m, self.l, self.g, self.tau
+        if self.pole == "point":
+            # Lagrange: (M+m) x_dd + m l cos th_dd - m l th_d^2 sin = F ;  m l^2 th_dd + m l cos x_dd - m g l sin = tau
+            x_dd = (force + m * l * theta_dot**2 * sin - m * g * sin * cos - tau * cos / l) / (M + m * sin**2)
+            theta_dd = (g * sin - x_dd * cos) / l + tau / (m * l**2)
+        else:
+            # uniform rod, centre of mass at l, inertia (4/3) m l^2 about the pivot (Gymnasium's model)
+            total = M + m
+            temp = (force + m * l * theta_dot**2 * sin) / total
+            theta_dd = (g * sin - cos * temp + tau / (m * l)) / (l * (4.0 / 3.0 - m * cos**2 / total))
+            x_dd = temp - m * l * theta_dd * cos / total
+        return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
+
+    def energy(self, state: torch.Tensor) -> torch.Tensor:
+        """Total mechanical energy ``(B,)``; conserved when ``F = tau = 0``."""
+        x_dot, theta, theta_dot = state[:, 2], state[:, 1], state[:, 3]
+        M, m, l, g = self.M, self.m, self.l, self.g
+        inertia = m * l**2 * (4.0 / 3.0 if self.pole == "rod" else 1.0)
+        kinetic = 0.5 * (M + m) * x_dot**2 + m * l * x_dot * theta_dot * torch.cos(theta) + 0.5 * inertia * theta_dot**2
+        return kinetic + m * g * l * torch.cos(theta)
+
+    def post_step(self, state: torch.Tensor) -> torch.Tensor:
+        if self.wrap is None:
+            return state
+        x = torch.remainder(state[:, :1] + self.wrap, 2 * self.wrap) - self.wrap
+        return torch.cat([x, state[:, 1:]], dim=1)
+
+    def extra_repr(self) -> str:
+        return (f"M={self.M.item():g}, m={self.m.item():g}, l={self.l.item():g}, g={self.g.item():g}, "
+                f"force_limit={self.force_limit.item():g}, pole={self.pole!r}, wrap={self.wrap}")
+
+
+def wrap_angle(theta: torch.Tensor) -> torch.Tensor:
+    """``theta`` wrapped into ``(-pi, pi]``."""
+    return math.pi - torch.remainder(math.pi - theta, 2 * math.pi)

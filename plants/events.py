@@ -1,0 +1,100 @@
+"""State events located per sample inside a fixed integrator step, with gradients through the event time.
+
+An :class:`Event` is a real condition ``g(state)`` with a direction and an optional guard.
+Within a step ``y0 -> y1 = Phi_h(y0)``, each sample whose ``g`` crosses zero in the event's
+direction (and whose guard holds) gets its own event time: the root ``s`` in ``(0, h]`` of
+``g(Phi_s(y0)) = 0``, where ``Phi_s`` is the integrator's own step of length ``s``, so the
+located state lies exactly on the same discrete solution the step produced.
+
+Gradients: the root is found without a graph, then re-attached by the implicit function
+theorem. With ``g(Phi(y0, s, p)) = 0``,
+``ds/dp = -(dg/dp at fixed s) / gdot``, ``gdot = dg/ds``. :func:`attach_time` returns ``s``
+with exactly that gradient (and the located value), so everything computed from the event
+state sees the sensitivity of the event time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+Condition = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Event:
+    """A zero crossing of ``condition(state)`` (shape ``(B,)``).
+
+    Args:
+        condition: ``g(state) -> (B,)``.
+        direction: ``+1`` counts crossings from below (``g`` rising), ``-1`` from above, ``0`` both.
+        guard: ``state -> (B,) bool``; a crossing counts only where it holds at the step's end.
+        xtol: tolerance on the event time.
+    """
+
+    condition: Condition
+    direction: int = 1
+    guard: Callable[[torch.Tensor], torch.Tensor] | None = None
+    xtol: float = 1e-12
+
+    def __post_init__(self) -> None:
+        if self.direction not in (-1, 0, 1):
+            raise ValueError(f"`direction` must be -1, 0 or +1, got {self.direction!r}")
+
+    def crossed(self, g0: torch.Tensor, g1: torch.Tensor, y1: torch.Tensor) -> torch.Tensor:
+        """Samples whose condition crossed zero over the step, in the event's direction."""
+        rising = (g0 < 0) & (g1 >= 0)
+        falling = (g0 > 0) & (g1 <= 0)
+        hit = rising if self.direction > 0 else falling if self.direction < 0 else rising | falling
+        if self.guard is not None:
+            hit = hit & self.guard(y1)
+        return hit
+
+
+def locate(
+    g: Callable[[torch.Tensor], torch.Tensor],
+    g_lo: torch.Tensor,
+    g_hi: torch.Tensor,
+    h: float,
+    *,
+    xtol: float = 1e-12,
+    max_iter: int = 60,
+) -> torch.Tensor:
+    """Per-sample root ``s`` in ``[0, h]`` of ``g(s)``, bracketed by ``g(0) = g_lo``, ``g(h) = g_hi``.
+
+    Illinois-modified regula falsi (superlinear, always bracketed); ``g`` maps a ``(n,)``
+    tensor of step lengths to ``(n,)`` condition values. Runs without a graph.
+    """
+    with torch.no_grad():
+        lo = torch.zeros_like(g_lo)
+        hi = torch.full_like(g_lo, h)
+        f_lo, f_hi = g_lo.clone(), g_hi.clone()
+        side = torch.zeros_like(g_lo)
+        s = hi.clone()
+        for _ in range(max_iter):
+            denom = f_hi - f_lo
+            s = torch.where(denom != 0, hi - f_hi * (hi - lo) / denom, 0.5 * (lo + hi))
+            s = torch.minimum(torch.maximum(s, lo), hi)
+            f = g(s)
+            same_as_lo = torch.sign(f) == torch.sign(f_lo)
+            # move the bracket end on f's side; halve the stale end's value when a side repeats
+            lo = torch.where(same_as_lo, s, lo)
+            f_lo = torch.where(same_as_lo, f, torch.where(side < 0, 0.5 * f_lo, f_lo))
+            hi = torch.where(same_as_lo, hi, s)
+            f_hi = torch.where(same_as_lo, torch.where(side > 0, 0.5 * f_hi, f_hi), f)
+            side = torch.where(same_as_lo, torch.ones_like(side), -torch.ones_like(side))
+            if bool(((hi - lo) <= xtol).all() | (f == 0).all()):
+                break
+        return torch.where(f == 0, s, 0.5 * (lo + hi))
+
+
+def attach_time(s: torch.Tensor, g_at_s: torch.Tensor, g_dot: torch.Tensor) -> torch.Tensor:
+    """The located time ``s`` (value unchanged) with the implicit-function gradient.
+
+    ``g_at_s`` is the condition evaluated at the event state with the graph to the initial
+    state and parameters (at fixed ``s``); ``g_dot`` the condition's time derivative there.
+    The result's gradient is ``-grad(g_at_s) / g_dot``.
+    """
+    return s.detach() - (g_at_s - g_at_s.detach()) / g_dot.detach()

@@ -1,0 +1,322 @@
+"""Garcia's simplest walking model with Wisse's hip torque, batched, with heel strikes per sample."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from torchfield.integrators import RK4
+from torchfield.validation import check_dt, check_finite, check_positive, check_tensor
+
+from .events import Event, attach_time, locate
+from .plant import Plant
+
+_RK4 = RK4()
+
+
+class SwingLegPD(nn.Module):
+    r"""Wisse's swing-leg law (eq. 4-4, signs made physical): ``T = k (phi_ref - phi) - sqrt(k) phi_dot``.
+
+    In Garcia's coordinates the leading leg at heel strike has ``phi = 2 theta < 0``, so
+    "0.3 rad ahead of the stance leg" is ``phi_ref = -0.3``.
+
+    Args:
+        k_phi: the gain ``k >= 0``: a number, a ``(B,)`` tensor (one gain per walker; keep its
+            graph to differentiate with respect to it), or a callable of the last Poincare point
+            ``v = (theta+, theta_dot+)`` ``(B, 2) -> (B,)``, evaluated once per step (OSM, SMNF).
+        phi_ref: the reference inter-leg angle.
+    """
+
+    def __init__(self, k_phi: float | torch.Tensor | Callable[[torch.Tensor], torch.Tensor], phi_ref: float = -0.3):
+        super().__init__()
+        self.phi_ref = float(phi_ref)
+        if callable(k_phi) and not isinstance(k_phi, torch.Tensor):
+            self.policy = k_phi
+            self.k_phi = None
+        else:
+            k = k_phi if isinstance(k_phi, torch.Tensor) else torch.tensor(float(k_phi))
+            if not torch.is_floating_point(k) or k.ndim > 1:
+                raise ValueError(f"`k_phi` must be a float or a (B,) float tensor, got {k!r}")
+            if bool((k.detach() < 0).any()) or not bool(torch.isfinite(k.detach()).all()):
+                raise ValueError(f"`k_phi` must be finite and >= 0, got {k.detach().tolist()}")
+            self.policy = None
+            self.k_phi = k
+
+    def gain(self, v: torch.Tensor) -> torch.Tensor:
+        """The gain for the step that starts at Poincare point ``v`` ``(B, 2)``; ``(B,)``."""
+        if self.policy is not None:
+            k = self.policy(v)
+            if k.shape != v.shape[:1]:
+                raise ValueError(f"the `k_phi` policy must return shape ({v.shape[0]},), got {tuple(k.shape)}")
+            return k.clamp(min=0.0)
+        k = self.k_phi.to(v.dtype)
+        return k.expand(v.shape[0]) if k.ndim == 0 else k
+
+    def torque(self, state: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        phi, phi_dot = state[:, 1], state[:, 3]
+        return k * (self.phi_ref - phi) - torch.sqrt(k) * phi_dot
+
+    def extra_repr(self) -> str:
+        k = "callable" if self.policy is not None else self.k_phi.tolist() if self.k_phi.ndim == 0 else "per-sample"
+        return f"k_phi={k}, phi_ref={self.phi_ref}"
+
+
+@dataclass
+class WalkRecord:
+    """What :meth:`SimplestWalker.rollout` returns. ``S`` is the most heel strikes of any sample."""
+
+    t: torch.Tensor  # (T + 1,) grid times
+    states: torch.Tensor  # (T + 1, B, 4) theta, phi, theta_dot, phi_dot on the grid
+    torque: torch.Tensor  # (T + 1, B) hip torque on the grid
+    effort: torch.Tensor  # (B,) integral of T^2 dt up to t_end (or the fall)
+    strike_times: torch.Tensor  # (B, S), NaN-padded
+    poincare: torch.Tensor  # (B, S, 2) post-impact (theta, theta_dot), NaN-padded
+    strikes: torch.Tensor  # (B,) heel strikes of each sample
+    fallen: torch.Tensor  # (B,) bool
+    fall_time: torch.Tensor  # (B,) time of the fall, NaN if none
+
+
+class SimplestWalker(Plant):
+    r"""The simplest walker (Garcia et al. 1998; Wisse's hip torque), ``M = g = l = 1``, ``beta -> 0``.
+
+    .. math::
+        \ddot\theta = \sin(\theta - \gamma), \qquad
+        \ddot\phi = \sin(\theta - \gamma) + \sin\phi\,(\dot\theta^2 - \cos(\theta - \gamma)) + T
+
+    State ``(theta, phi, theta_dot, phi_dot)``: ``theta`` the stance-leg angle from the slope
+    normal, ``phi`` the angle between the legs, ``T`` the hip torque from ``hip``.
+
+    Heel strike is the event ``phi - 2 theta = 0`` rising, counted only with the swing foot
+    ahead (``theta < 0``): the mid-stance crossing (foot scuffing) is ignored, and the
+    post-impact state, which lies on the surface with ``theta > 0``, does not re-trigger. The
+    transition (eq. 4-2) is ``theta+ = -theta-``, ``phi+ = -2 theta-``,
+    ``theta_dot+ = cos(2 theta-) theta_dot-``, ``phi_dot+ = cos(2 theta-) (1 - cos(2 theta-)) theta_dot-``.
+
+    A walker falls when ``|theta| > fall_angle`` or when no heel strike comes within
+    ``max_step_time`` of the last; fallen samples are frozen and flagged, the rest go on.
+
+    Args:
+        gamma: slope (rad), in (-0.1, 0.1). A buffer; ``walker.gamma.requires_grad_()`` to
+            differentiate with respect to it.
+        hip: a hip torque law such as :class:`SwingLegPD`, or ``None`` for the passive walker.
+        fall_angle: stance-angle bound (default pi/2).
+        max_step_time: longest step before the walker is declared fallen (default 10).
+    """
+
+    state_names = ("theta", "phi", "theta_dot", "phi_dot")
+
+    def __init__(
+        self,
+        gamma: float = 0.009,
+        hip: SwingLegPD | None = None,
+        *,
+        fall_angle: float = math.pi / 2,
+        max_step_time: float = 10.0,
+    ) -> None:
+        super().__init__()
+        g = float(gamma) if not isinstance(gamma, torch.Tensor) else float(gamma.detach())
+        if not (-0.1 < g < 0.1) or not math.isfinite(g):
+            raise ValueError(f"`gamma` must lie in (-0.1, 0.1) rad, got {g}")
+        self.register_buffer("gamma", torch.tensor(g))
+        self.hip = hip
+        self.fall_angle = float(check_positive(fall_angle, "fall_angle"))
+        self.max_step_time = float(check_positive(max_step_time, "max_step_time"))
+        self.heel_strike = Event(self.strike_condition, direction=1, guard=lambda y: y[:, 0] < 0)
+
+    # -- physics -------------------------------------------------------------------
+    def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
+        """``d/dt (theta, phi, theta_dot, phi_dot)`` under hip torque ``action`` ``(B,)`` (0 if None)."""
+        theta, phi, theta_dot, phi_dot = state.unbind(1)
+        s = torch.sin(theta - self.gamma)
+        phi_dd = s + torch.sin(phi) * (theta_dot**2 - torch.cos(theta - self.gamma))
+        if action is not None:
+            phi_dd = phi_dd + action
+        return torch.stack([theta_dot, phi_dot, s, phi_dd], dim=1)
+
+    @staticmethod
+    def strike_condition(state: torch.Tensor) -> torch.Tensor:
+        return state[:, 1] - 2 * state[:, 0]
+
+    @staticmethod
+    def transition(state: torch.Tensor) -> torch.Tensor:
+        """The heel-strike map (eq. 4-2); the integral of T^2, if carried, passes unchanged."""
+        theta, theta_dot = state[:, 0], state[:, 2]
+        c = torch.cos(2 * theta)
+        new = torch.stack([-theta, -2 * theta, c * theta_dot, c * (1 - c) * theta_dot], dim=1)
+        return torch.cat([new, state[:, 4:]], dim=1)
+
+    @staticmethod
+    def from_poincare(v: torch.Tensor) -> torch.Tensor:
+        """The full post-impact state of a Poincare point ``v = (theta+, theta_dot+)``: it lies
+        on the strike surface, ``phi = 2 theta``, ``phi_dot = (1 - cos 2 theta) theta_dot``."""
+        theta, theta_dot = v[:, 0], v[:, 1]
+        return torch.stack([theta, 2 * theta, theta_dot, (1 - torch.cos(2 * theta)) * theta_dot], dim=1)
+
+    def _closed_loop(self, k: torch.Tensor | None) -> Callable[[float, torch.Tensor], torch.Tensor]:
+        """Derivative of the augmented state ``(theta, phi, theta_dot, phi_dot, int T^2)``."""
+
+        def f(t: float, y: torch.Tensor) -> torch.Tensor:
+            x = y[:, :4]
+            if self.hip is None:
+                return torch.cat([self.derivative(x), torch.zeros_like(y[:, 4:])], dim=1)
+            torque = self.hip.torque(x, k)
+            return torch.cat([self.derivative(x, torque), (torque**2)[:, None]], dim=1)
+
+        return f
+
+    def _check_v(self, v: torch.Tensor) -> None:
+        check_tensor(v, "v", self.gamma)
+        if v.ndim != 2 or v.shape[1] != 2:
+            raise ValueError(f"`v` must have shape (B, 2) for (theta+, theta_dot+), got {tuple(v.shape)}")
+        check_finite(v, "v")
+
+    # -- one step with per-sample events --------------------------------------------
+    def _advance(self, y: torch.Tensor, k: torch.Tensor | None, dt: float, live: torch.Tensor):
+        """One RK4 step of every live sample, with heel strikes located and applied per sample.
+
+        Returns ``(y_next, struck, s, v_plus, k_next_source)`` where ``struck`` marks samples
+        that hit the ground inside the step, ``s`` ``(B,)`` their event offsets (NaN elsewhere)
+        and ``v_plus`` ``(B, 2)`` their new Poincare points.
+        """
+        f = self._closed_loop(k)
+        y1 = _RK4.step(f, 0.0, y, dt)
+        g0, g1 = self.strike_condition(y), self.strike_condition(y1)
+        struck = live & self.heel_strike.crossed(g0, g1, y1)
+        s_all = torch.full_like(g0, float("nan"))
+        v_plus = torch.full_like(y[:, :2], float("nan"))
+        if not bool(struck.any()):
+            return y1, struck, s_all, v_plus, None
+        idx = struck.nonzero().flatten()
+        y0_e = y[idx]
+        k_e = None if k is None else k[idx]
+        f_e = self._closed_loop(k_e)
+
+        def g_of(s: torch.Tensor) -> torch.Tensor:
+            return self.strike_condition(_RK4.step(f_e, 0.0, y0_e.detach(), s[:, None]))
+
+        s_star = locate(g_of, g0[idx].detach(), g1[idx].detach(), dt, xtol=self.heel_strike.xtol)
+        y_at = _RK4.step(f_e, 0.0, y0_e, s_star[:, None])  # graph to y0 and parameters, s fixed
+        g_at = self.strike_condition(y_at)
+        velocity = f_e(0.0, y_at.detach())
+        g_dot = velocity[:, 1] - 2 * velocity[:, 0]
+        s = attach_time(s_star, g_at, g_dot)
+        y_minus = _RK4.step(f_e, 0.0, y0_e, s[:, None])
+        y_plus = self.transition(y_minus)
+        v_new = y_plus[:, [0, 2]]
+        k_new = None if k is None else (self.hip.gain(v_new) if self.hip.policy is not None else k_e)
+        y_rest = _RK4.step(self._closed_loop(k_new), 0.0, y_plus, (dt - s)[:, None])
+        y1 = y1.index_put((idx,), y_rest)
+        s_all = s_all.index_put((idx,), s)
+        v_plus = v_plus.index_put((idx,), v_new)
+        return y1, struck, s_all, v_plus, (idx, k_new)
+
+    def _start(self, v: torch.Tensor):
+        self._check_v(v)
+        y = torch.cat([self.from_poincare(v), torch.zeros_like(v[:, :1])], dim=1)
+        k = None if self.hip is None else self.hip.gain(v)
+        return y, k
+
+    @staticmethod
+    def _update_k(k: torch.Tensor | None, info) -> torch.Tensor | None:
+        if k is None or info is None:
+            return k
+        idx, k_new = info
+        return k.index_put((idx,), k_new)
+
+    def _fell(self, y: torch.Tensor) -> torch.Tensor:
+        return (y[:, 0].abs() > self.fall_angle) | ~torch.isfinite(y).all(dim=1)
+
+    # -- public API ---------------------------------------------------------------------
+    def stride(self, v: torch.Tensor, *, dt: float = 0.01) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The stride (Poincare) map ``v_n -> v_{n+1}`` per sample.
+
+        Args:
+            v: post-impact points ``(theta+, theta_dot+)``, ``(B, 2)``.
+            dt: RK4 step.
+
+        Returns:
+            ``(v_next, step_time, fallen)``: ``(B, 2)``, ``(B,)`` and ``(B,)`` bool. Fallen samples
+            have NaN ``v_next`` and ``step_time``. Differentiable in ``v``, ``gamma`` and the gains.
+        """
+        check_dt(dt)
+        y, k = self._start(v)
+        batch = v.shape[0]
+        done = torch.zeros(batch, dtype=torch.bool, device=v.device)
+        fallen = torch.zeros_like(done)
+        v_next = torch.full_like(v, float("nan"))
+        step_time = torch.full_like(v[:, 0], float("nan"))
+        steps = math.ceil(self.max_step_time / dt)
+        for n in range(steps):
+            live = ~(done | fallen)
+            y1, struck, s, v_plus, _ = self._advance(y, k, dt, live)
+            v_next = torch.where(struck[:, None], v_plus, v_next)
+            step_time = torch.where(struck, n * dt + s, step_time)
+            fell = live & ~struck & self._fell(y1)
+            done = done | struck
+            fallen = fallen | fell
+            y = torch.where((live & ~struck & ~fell)[:, None], y1, y)
+            if not bool((~(done | fallen)).any()):
+                break
+        fallen = fallen | ~done
+        return v_next, step_time, fallen
+
+    def rollout(self, v0: torch.Tensor, t_end: float, *, dt: float = 0.01) -> WalkRecord:
+        """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end``, recording everything (see :class:`WalkRecord`)."""
+        check_dt(dt)
+        check_positive(t_end, "t_end")
+        y, k = self._start(v0)
+        batch = v0.shape[0]
+        fallen = torch.zeros(batch, dtype=torch.bool, device=v0.device)
+        fall_time = torch.full_like(v0[:, 0], float("nan"))
+        last_strike = torch.zeros_like(v0[:, 0])
+        states, torques = [y[:, :4]], [self._torque(y, k)]
+        times: list[torch.Tensor] = []
+        points: list[torch.Tensor] = []
+        steps = round(t_end / dt)
+        for n in range(steps):
+            live = ~fallen
+            y1, struck, s, v_plus, info = self._advance(y, k, dt, live)
+            k = self._update_k(k, info)
+            if bool(struck.any()):
+                times.append(torch.where(struck, n * dt + s, torch.full_like(s, float("nan"))))
+                points.append(v_plus)
+                last_strike = torch.where(struck, n * dt + s, last_strike)
+            t1 = (n + 1) * dt
+            fell = live & (self._fell(y1) | (t1 - last_strike > self.max_step_time))
+            fall_time = torch.where(fell, torch.full_like(fall_time, t1), fall_time)
+            fallen = fallen | fell
+            y = torch.where((live & ~fell)[:, None], y1, y)
+            states.append(y[:, :4])
+            torques.append(torch.where(fallen, torch.zeros_like(s), self._torque(y, k)))
+        strike_times, poincare, counts = _pack(times, points, batch, v0)
+        return WalkRecord(
+            t=torch.arange(steps + 1, dtype=v0.dtype, device=v0.device) * dt,
+            states=torch.stack(states), torque=torch.stack(torques), effort=y[:, 4],
+            strike_times=strike_times, poincare=poincare, strikes=counts, fallen=fallen, fall_time=fall_time,
+        )
+
+    def _torque(self, y: torch.Tensor, k: torch.Tensor | None) -> torch.Tensor:
+        return torch.zeros_like(y[:, 0]) if self.hip is None else self.hip.torque(y[:, :4], k)
+
+    def extra_repr(self) -> str:
+        return f"gamma={self.gamma.item():g}, fall_angle={self.fall_angle:.4g}, max_step_time={self.max_step_time:g}"
+
+
+def _pack(times, points, batch, like):
+    """Per-sample, left-aligned strike times and Poincare points from per-step, sparse lists."""
+    if not times:
+        empty = like.new_full((batch, 0), float("nan"))
+        return empty, like.new_full((batch, 0, 2), float("nan")), torch.zeros(batch, dtype=torch.long)
+    t = torch.stack(times, dim=1)  # (B, E) NaN where no strike at that event step
+    p = torch.stack(points, dim=1)  # (B, E, 2)
+    hit = ~torch.isnan(t)
+    counts = hit.sum(dim=1)
+    width = int(counts.max())
+    order = torch.argsort((~hit).to(torch.int8), dim=1, stable=True)[:, :width]  # strikes first, in time order
+    t = torch.gather(t, 1, order)
+    p = torch.gather(p, 1, order[:, :, None].expand(-1, -1, 2))
+    return t, p, counts
