@@ -3,13 +3,21 @@
 import re
 from pathlib import Path
 
+import torch
+
 import torchfield.demo
 
 
-def test_readme_example_runs():
+def test_readme_examples_run():
     text = (Path(__file__).parents[1] / "README.md").read_text()
-    block = re.search(r"```python\n(.*?)```", text, re.S).group(1)
-    exec(compile(block, "README.md", "exec"), {})
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) >= 2
+    previous = torch.get_default_dtype()
+    try:
+        for block in blocks:
+            exec(compile(block, "README.md", "exec"), {})
+    finally:
+        torch.set_default_dtype(previous)
 
 
 def test_demo_writes_figures_and_matches_amari(tmp_path):
