@@ -31,7 +31,7 @@ def explicit_lateral(a, profile, radius, boundary, cell):
     return out
 
 
-CASES = [((9,), "zero"), ((9,), "periodic"), ((5, 6), "zero"), ((7, 7), "periodic")]
+CASES = [((9,), "zero"), ((9,), "periodic"), ((5, 6), "zero"), ((7, 7), "periodic"), ((7, 8), "periodic")]
 
 
 @pytest.mark.parametrize("shape, boundary", CASES)
@@ -318,3 +318,14 @@ def test_prepared_operator_follows_parameter_changes_without_grad():
                                          activation=tf.Sigmoid(1.0)).state_dict())
     with torch.no_grad():
         torch.testing.assert_close(field.derivative(u), before)
+
+
+@pytest.mark.parametrize("shape", [(9,), (4, 5)])
+def test_fused_add_equals_separate_add(shape):
+    weight = tf.WizardHat(1.0, 2.0, 0.1, radius=3).weight(len(shape))
+    a = torch.randn((3,) + shape)
+    reference = Lateral(weight, shape, "zero", "direct")(a)
+    for add in (torch.tensor(0.7), torch.randn(shape), torch.randn((3,) + shape), torch.randn((1,) + shape)):
+        for method in ("matrix", "fft", "direct"):
+            got = Lateral(weight, shape, "zero", method)(a, add=add)
+            torch.testing.assert_close(got, reference + add, rtol=1e-5, atol=1e-5)

@@ -112,14 +112,15 @@ class Lateral:
         per, overhead = COST[key]
         return overhead + per * work
 
-    def __call__(self, a: torch.Tensor) -> torch.Tensor:
+    def __call__(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
+        """``add + sum_j w(x_i - x_j) a_j``; ``add`` (broadcastable to ``a``) is fused into the
+        GEMM of the matrix path."""
         batch = a.numel() // self.cells if self.cells else 0
         method = self.choose(batch)
         if method == "matrix":
-            return self._matrix_apply(a)
-        if method == "fft":
-            return self._fft(a)
-        return self._direct(a)
+            return self._matrix_apply(a, add)
+        out = self._fft(a) if method == "fft" else self._direct(a)
+        return out if add is None else out + add
 
     # -- dense matrix ----------------------------------------------------------------
     def _matrix(self) -> torch.Tensor:
@@ -146,9 +147,17 @@ class Lateral:
             self._cache["matrix"] = m
         return self._cache["matrix"]
 
-    def _matrix_apply(self, a: torch.Tensor) -> torch.Tensor:
+    def _matrix_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
         flat = a.reshape(-1, self.cells)
-        return (flat @ self._matrix()).reshape(a.shape)
+        if add is None:
+            return (flat @ self._matrix()).reshape(a.shape)
+        if add.ndim == 0 or tuple(add.shape) == self.shape:
+            bias = add.reshape(-1) if add.ndim else add
+        elif add.shape == a.shape:
+            bias = add.reshape(-1, self.cells)
+        else:
+            return (flat @ self._matrix()).reshape(a.shape) + add
+        return torch.addmm(bias, flat, self._matrix()).reshape(a.shape)
 
     # -- direct convolution ------------------------------------------------------------
     def _direct(self, a: torch.Tensor) -> torch.Tensor:

@@ -108,7 +108,7 @@ class NeuralField(Lattice):
 
     def _rhs(self, lateral: Lateral, inv_tau: torch.Tensor, drive: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         # (w * f(u) Delta + h + s - u) / tau, with 1/tau folded into the weight and the drive
-        return torch.addcmul(lateral(self.activation(u)) + drive, u, inv_tau, value=-1.0)
+        return torch.addcmul(lateral(self.activation(u), add=drive), u, inv_tau, value=-1.0)
 
     def _drive(self, stimulus: torch.Tensor | None, inv_tau: torch.Tensor) -> torch.Tensor:
         drive = self.rest if stimulus is None else self.rest + stimulus
