@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from torchfield.validation import check_choice, check_positive
+from torchfield.validation import check_choice, check_finite, check_positive, check_tensor
 
 from .plant import Plant
 
@@ -64,6 +64,8 @@ class CartPole(Plant):
         if wrap is not None:
             check_positive(wrap, "wrap")
         self.wrap = None if wrap is None else float(wrap)
+        if not isinstance(tau, (int, float)) or isinstance(tau, bool) or not math.isfinite(tau):
+            raise ValueError(f"`tau` (pole torque) must be a finite number, got {tau!r}")
         for name, value in (("M", M), ("m", m), ("l", l), ("g", g), ("force_limit", force_limit), ("tau", tau)):
             self.register_buffer(name, torch.tensor(float(value)))
 
@@ -71,9 +73,15 @@ class CartPole(Plant):
         """The applied force, ``(B,)``, clipped to ``[-force_limit, force_limit]``."""
         if action is None:
             return torch.zeros((), dtype=self.M.dtype, device=self.M.device)
-        a = action.reshape(-1) if action.ndim > 1 else action
+        if not isinstance(action, torch.Tensor):
+            action = torch.as_tensor(action, dtype=self.M.dtype, device=self.M.device)
+        check_tensor(action, "action", self.M)
+        if action.ndim > 2 or (action.ndim == 2 and action.shape[1] != 1):
+            raise ValueError(f"`action` must have shape (B,) or (B, 1) with B={batch}, got {tuple(action.shape)}")
+        a = action.reshape(-1) if action.ndim == 2 else action
         if a.ndim == 1 and a.shape[0] not in (1, batch):
             raise ValueError(f"`action` must have shape (B,) or (B, 1) with B={batch}, got {tuple(action.shape)}")
+        check_finite(a, "action")
         return torch.clamp(a, -self.force_limit, self.force_limit)
 
     def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
@@ -105,13 +113,16 @@ class CartPole(Plant):
         if self.wrap is None:
             return state
         x = torch.remainder(state[:, :1] + self.wrap, 2 * self.wrap) - self.wrap
+        x = torch.where(x >= self.wrap, x - 2 * self.wrap, x)  # remainder can round up to the period
         return torch.cat([x, state[:, 1:]], dim=1)
 
     def extra_repr(self) -> str:
         return (f"M={self.M.item():g}, m={self.m.item():g}, l={self.l.item():g}, g={self.g.item():g}, "
-                f"force_limit={self.force_limit.item():g}, pole={self.pole!r}, wrap={self.wrap}")
+                f"force_limit={self.force_limit.item():g}, pole={self.pole!r}, wrap={self.wrap}, "
+                f"tau={self.tau.item():g}")
 
 
 def wrap_angle(theta: torch.Tensor) -> torch.Tensor:
     """``theta`` wrapped into ``(-pi, pi]``."""
-    return math.pi - torch.remainder(math.pi - theta, 2 * math.pi)
+    wrapped = math.pi - torch.remainder(math.pi - theta, 2 * math.pi)
+    return torch.where(wrapped <= -math.pi, wrapped + 2 * math.pi, wrapped)  # remainder can round up to 2 pi

@@ -39,7 +39,7 @@ def scipy_walk(v, gamma, strikes, k=None, phi_ref=-0.3, t_end=None):
         if sol.status == 0:  # reached t_end
             return np.array(times), np.array(points), sol.y[4, -1]
         assert sol.status == 1, "scipy walker fell"
-        t0, (th, ph, thd, phd, effort) = sol.t_events[0][0], sol.y_events[0][0]
+        t0, (th, _, thd, _, effort) = sol.t_events[0][0], sol.y_events[0][0]
         c = math.cos(2 * th)
         y = [-th, -2 * th, c * thd, c * (1 - c) * thd, effort]
         times.append(t0)
@@ -86,7 +86,8 @@ def test_strike_times_converge_at_fourth_order(float64):
     dts, errors = [0.08, 0.04, 0.02, 0.01], []
     for dt in dts:
         rec = walker.rollout(torch.tensor([v0]), t_end=ref_t[-1] + 0.5, dt=dt)
-        errors.append(max(np.abs(rec.strike_times[0].numpy() - ref_t).max(), np.abs(rec.poincare[0].numpy() - ref_v).max()))
+        errors.append(max(np.abs(rec.strike_times[0].numpy() - ref_t).max(),
+                          np.abs(rec.poincare[0].numpy() - ref_v).max()))
     slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
     assert slope == pytest.approx(4.0, abs=0.35), errors
 
