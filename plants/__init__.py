@@ -1,10 +1,10 @@
 """Batched, differentiable plants: the cart-pole and the simplest walker."""
 
 from .cartpole import CartPole, wrap_angle
-from .events import Event, attach_time, locate
+from .events import Event, attach_time, hermite_root, locate, newton_root
 from .plant import Plant
 from .stability import fixed_point
 from .walker import SimplestWalker, SwingLegPD, WalkRecord
 
-__all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "locate", "Plant", "fixed_point",
+__all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "hermite_root", "locate", "newton_root", "Plant", "fixed_point",
            "SimplestWalker", "SwingLegPD", "WalkRecord"]

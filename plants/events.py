@@ -90,6 +90,56 @@ def locate(
         return torch.where(f == 0, s, 0.5 * (lo + hi))
 
 
+def hermite_root(g0: torch.Tensor, g1: torch.Tensor, d0: torch.Tensor, d1: torch.Tensor) -> torch.Tensor:
+    """Root in ``[0, 1]`` of the cubic Hermite interpolant with values ``g0, g1`` and slopes
+    ``d0, d1`` (per unit of the interval) at its ends; ``g0`` and ``g1`` bracket zero."""
+    with torch.no_grad():
+        lo, hi = torch.zeros_like(g0), torch.ones_like(g0)
+        x = (g0 / (g0 - g1)).clamp(0, 1)  # secant start
+        for _ in range(3):  # a starting guess for newton_root: three Newton steps on the cubic suffice
+            x2, x3 = x * x, x * x * x
+            p = (2 * x3 - 3 * x2 + 1) * g0 + (x3 - 2 * x2 + x) * d0 + (-2 * x3 + 3 * x2) * g1 + (x3 - x2) * d1
+            dp = (6 * x2 - 6 * x) * (g0 - g1) + (3 * x2 - 4 * x + 1) * d0 + (3 * x2 - 2 * x) * d1
+            before = torch.sign(p) == torch.sign(g0)
+            lo, hi = torch.where(before, x, lo), torch.where(before, hi, x)
+            step = x - p / dp
+            x = torch.where((step > lo) & (step < hi), step, 0.5 * (lo + hi))
+        return x
+
+
+def newton_root(
+    g_and_rate: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+    guess: torch.Tensor,
+    g_lo: torch.Tensor,
+    h: float,
+    *,
+    xtol: float = 1e-12,
+    max_iter: int = 30,
+) -> torch.Tensor:
+    """Per-sample root in ``[0, h]`` by Newton's method, safeguarded by bisection of the bracket.
+
+    ``g_and_rate(s)`` returns the condition and its time derivative at step lengths ``s``;
+    ``g_lo`` is the condition at ``s = 0`` (its sign marks the side before the root).
+    Quadratic convergence from a good ``guess`` (e.g. :func:`hermite_root`): two or three
+    evaluations reach ``xtol``.
+    """
+    with torch.no_grad():
+        lo, hi = torch.zeros_like(guess), torch.full_like(guess, h)
+        s = guess.clamp(0, h)
+        for _ in range(max_iter):
+            g, rate = g_and_rate(s)
+            before = torch.sign(g) == torch.sign(g_lo)
+            lo, hi = torch.where(before, s, lo), torch.where(before, hi, s)
+            step = s - g / rate
+            ok = (step >= lo) & (step <= hi) & torch.isfinite(step)
+            new = torch.where(ok, step, 0.5 * (lo + hi))
+            done = ((new - s).abs() <= xtol) | (g == 0)
+            s = torch.where(g == 0, s, new)
+            if bool(done.all()):
+                break
+        return s
+
+
 def attach_time(s: torch.Tensor, g_at_s: torch.Tensor, g_dot: torch.Tensor) -> torch.Tensor:
     """The located time ``s`` (value unchanged) with the implicit-function gradient.
 

@@ -12,7 +12,7 @@ from torch import nn
 from torchfield.integrators import RK4
 from torchfield.validation import check_dt, check_finite, check_positive, check_tensor
 
-from .events import Event, attach_time, locate
+from .events import Event, attach_time, hermite_root, newton_root
 from .plant import Plant
 
 _RK4 = RK4()
@@ -57,8 +57,11 @@ class SwingLegPD(nn.Module):
         return k.expand(v.shape[0]) if k.ndim == 0 else k
 
     def torque(self, state: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-        phi, phi_dot = state[:, 1], state[:, 3]
-        return k * (self.phi_ref - phi) - torch.sqrt(k) * phi_dot
+        """``T`` at ``state`` ``(B, 4)`` with gains ``k`` ``(B,)``."""
+        return self.torque_from(state[:, 1], state[:, 3], k, torch.sqrt(k))
+
+    def torque_from(self, phi, phi_dot, k, sqrt_k):
+        return torch.addcmul(k * (self.phi_ref - phi), sqrt_k, phi_dot, value=-1.0)
 
     def extra_repr(self) -> str:
         k = "callable" if self.policy is not None else self.k_phi.tolist() if self.k_phi.ndim == 0 else "per-sample"
@@ -130,12 +133,17 @@ class SimplestWalker(Plant):
     # -- physics -------------------------------------------------------------------
     def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         """``d/dt (theta, phi, theta_dot, phi_dot)`` under hip torque ``action`` ``(B,)`` (0 if None)."""
-        theta, phi, theta_dot, phi_dot = state.unbind(1)
-        s = torch.sin(theta - self.gamma)
-        phi_dd = s + torch.sin(phi) * (theta_dot**2 - torch.cos(theta - self.gamma))
-        if action is not None:
-            phi_dd = phi_dd + action
-        return torch.stack([theta_dot, phi_dot, s, phi_dd], dim=1)
+        theta, phi, theta_dot, phi_dot = state[:, :4].unbind(1)
+        return torch.stack(self._rates(theta, phi, theta_dot, phi_dot, action), dim=1)
+
+    def _rates(self, theta, phi, theta_dot, phi_dot, torque):
+        a = theta - self.gamma
+        s = torch.sin(a)
+        # phi_dd = sin(a) + sin(phi) (theta_dot^2 - cos(a)) + T, with as few kernels as it takes
+        phi_dd = torch.addcmul(s, torch.sin(phi), theta_dot * theta_dot - torch.cos(a))
+        if torque is not None:
+            phi_dd = phi_dd + torque
+        return [theta_dot, phi_dot, s, phi_dd]
 
     @staticmethod
     def strike_condition(state: torch.Tensor) -> torch.Tensor:
@@ -157,14 +165,16 @@ class SimplestWalker(Plant):
         return torch.stack([theta, 2 * theta, theta_dot, (1 - torch.cos(2 * theta)) * theta_dot], dim=1)
 
     def _closed_loop(self, k: torch.Tensor | None) -> Callable[[float, torch.Tensor], torch.Tensor]:
-        """Derivative of the augmented state ``(theta, phi, theta_dot, phi_dot, int T^2)``."""
+        """Derivative of the simulated state: ``(theta, phi, theta_dot, phi_dot)``, plus the
+        running integral of ``T^2`` as a fifth component when there is a hip law."""
+        if self.hip is None:
+            return lambda t, y: self.derivative(y)
+        sqrt_k = torch.sqrt(k)
 
         def f(t: float, y: torch.Tensor) -> torch.Tensor:
-            x = y[:, :4]
-            if self.hip is None:
-                return torch.cat([self.derivative(x), torch.zeros_like(y[:, 4:])], dim=1)
-            torque = self.hip.torque(x, k)
-            return torch.cat([self.derivative(x, torque), (torque**2)[:, None]], dim=1)
+            theta, phi, theta_dot, phi_dot, _ = y.unbind(1)
+            torque = self.hip.torque_from(phi, phi_dot, k, sqrt_k)
+            return torch.stack([*self._rates(theta, phi, theta_dot, phi_dot, torque), torque * torque], dim=1)
 
         return f
 
@@ -195,16 +205,25 @@ class SimplestWalker(Plant):
         k_e = None if k is None else k[idx]
         f_e = self._closed_loop(k_e)
 
-        def g_of(s: torch.Tensor) -> torch.Tensor:
-            return self.strike_condition(_RK4.step(f_e, 0.0, y0_e.detach(), s[:, None]))
+        def rate(y_: torch.Tensor) -> torch.Tensor:  # dg/dt along the flow, g = phi - 2 theta
+            v = f_e(0.0, y_)
+            return v[:, 1] - 2 * v[:, 0]
 
-        s_star = locate(g_of, g0[idx].detach(), g1[idx].detach(), dt, xtol=self.heel_strike.xtol)
-        y_at = _RK4.step(f_e, 0.0, y0_e, s_star[:, None])  # graph to y0 and parameters, s fixed
-        g_at = self.strike_condition(y_at)
+        with torch.no_grad():
+            y0_d = y0_e.detach()
+            g_lo = g0[idx].detach()
+            guess = hermite_root(g_lo, g1[idx].detach(), rate(y0_d) * dt, rate(y1[idx].detach()) * dt) * dt
+
+            def g_and_rate(s: torch.Tensor):
+                y_s = _RK4.step(f_e, 0.0, y0_d, s[:, None])
+                return self.strike_condition(y_s), rate(y_s)
+
+            s_star = newton_root(g_and_rate, guess, g_lo, dt, xtol=self.heel_strike.xtol)
+        y_at = _RK4.step(f_e, 0.0, y0_e, s_star[:, None])  # graph to y0 and parameters at fixed s
         velocity = f_e(0.0, y_at.detach())
-        g_dot = velocity[:, 1] - 2 * velocity[:, 0]
-        s = attach_time(s_star, g_at, g_dot)
-        y_minus = _RK4.step(f_e, 0.0, y0_e, s[:, None])
+        s = attach_time(s_star, self.strike_condition(y_at), velocity[:, 1] - 2 * velocity[:, 0])
+        # y(s) = y(s*) + f (s - s*): the value is y(s*), the gradient adds dy/ds ds/dp
+        y_minus = y_at + velocity * (s - s_star)[:, None]
         y_plus = self.transition(y_minus)
         v_new = y_plus[:, [0, 2]]
         k_new = None if k is None else (self.hip.gain(v_new) if self.hip.policy is not None else k_e)
@@ -216,9 +235,10 @@ class SimplestWalker(Plant):
 
     def _start(self, v: torch.Tensor):
         self._check_v(v)
-        y = torch.cat([self.from_poincare(v), torch.zeros_like(v[:, :1])], dim=1)
-        k = None if self.hip is None else self.hip.gain(v)
-        return y, k
+        y = self.from_poincare(v)
+        if self.hip is None:
+            return y, None
+        return torch.cat([y, torch.zeros_like(v[:, :1])], dim=1), self.hip.gain(v)
 
     @staticmethod
     def _update_k(k: torch.Tensor | None, info) -> torch.Tensor | None:
@@ -295,7 +315,8 @@ class SimplestWalker(Plant):
         strike_times, poincare, counts = _pack(times, points, batch, v0)
         return WalkRecord(
             t=torch.arange(steps + 1, dtype=v0.dtype, device=v0.device) * dt,
-            states=torch.stack(states), torque=torch.stack(torques), effort=y[:, 4],
+            states=torch.stack(states), torque=torch.stack(torques),
+            effort=y[:, 4] if y.shape[1] > 4 else torch.zeros_like(y[:, 0]),
             strike_times=strike_times, poincare=poincare, strikes=counts, fallen=fallen, fall_time=fall_time,
         )
 
