@@ -6,5 +6,5 @@ from .plant import Plant
 from .stability import fixed_point
 from .walker import SimplestWalker, SwingLegPD, WalkRecord
 
-__all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "hermite_root", "locate", "newton_root", "Plant", "fixed_point",
-           "SimplestWalker", "SwingLegPD", "WalkRecord"]
+__all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "hermite_root", "locate", "newton_root", "Plant",
+           "fixed_point", "SimplestWalker", "SwingLegPD", "WalkRecord"]
