@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy.integrate import solve_ivp
 
-from plants import Event, SimplestWalker, SwingLegPD, fixed_point, locate
+from plants import Event, SimplestWalker, SwingLegPD, fixed_point, hermite_root, locate, newton_root
 
 LONG = (0.20031090, -0.19983247)  # Garcia et al. 1998, gamma = 0.009
 SHORT = (0.19393737, -0.20386693)
@@ -95,6 +95,14 @@ def test_strike_times_converge_at_fourth_order(float64):
 def test_event_located_to_1e10_in_time(float64):
     root = locate(lambda s: s**3 - 0.02, torch.tensor([-0.02]), torch.tensor([1.0 - 0.02]), 1.0, xtol=1e-12)
     assert abs(root.item() - 0.02 ** (1 / 3)) < 1e-11
+    # the walker's path: a Hermite guess, then safeguarded Newton
+    c = torch.tensor([0.02, 0.125])  # roots of s^3 - c on [0, 1]
+    g0, g1 = -c, 1 - c
+    guess = hermite_root(g0, g1, torch.zeros(2), torch.full((2,), 3.0))  # the interpolant is the cubic itself
+    exact = c ** (1 / 3)
+    assert (guess - exact).abs().max() < 0.05
+    roots = newton_root(lambda s: (s**3 - c, 3 * s**2), guess, g0, 1.0, xtol=1e-14)
+    torch.testing.assert_close(roots, exact, rtol=0, atol=1e-12)
     # inside the walker: the strike time agrees with scipy's (located to ~1e-13) far below the RK4 error
     walker = SimplestWalker(gamma=0.009)
     ref_t, _ = scipy_walk(LONG, 0.009, 1)
