@@ -58,9 +58,13 @@ class Heaviside(nn.Module):
         self.register_buffer("threshold", torch.tensor(float(threshold)))
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
-        if (torch.is_grad_enabled() and u.requires_grad) or in_transform(u):
+        transformed = in_transform(u)
+        if torch.is_grad_enabled() and (u.requires_grad or transformed):
             return _SurrogateStep.apply(u, self.threshold, self.beta)
-        # no gradient wanted: skip the autograd.Function machinery (most of the cost at small sizes)
+        # no gradient wanted: skip the autograd.Function machinery (most of the cost at small
+        # sizes, and more under vmap); out= has no batching rule, so not inside transforms
+        if transformed:
+            return (u > self.threshold).to(u.dtype)
         return torch.gt(u, self.threshold, out=torch.empty_like(u))
 
     def extra_repr(self) -> str:

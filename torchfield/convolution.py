@@ -19,6 +19,7 @@ is called with from a cost model calibrated by ``bench/field_step.py``.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -125,26 +126,11 @@ class Lateral:
     # -- dense matrix ----------------------------------------------------------------
     def _matrix(self) -> torch.Tensor:
         if "matrix" not in self._cache:
-            # M[j, i] = w(x_i - x_j): per axis, the stencil index of the offset i - j (wrapped on
-            # a ring), or -1 outside the stencil; then gather from the weight.
-            r, w = self.radius, self.weight
-            index, inside = [], []
-            for n in self.shape:
-                i = torch.arange(n, device=w.device)
-                d = i[None, :] - i[:, None]
-                if self.boundary == "periodic":
-                    d = (d + n // 2) % n - n // 2
-                inside.append(d.abs() <= r)
-                index.append((d + r).clamp(0, 2 * r))
-            if self.ndim == 1:
-                m = torch.where(inside[0], w[index[0]], torch.zeros((), dtype=w.dtype, device=w.device))
-            else:
-                (i0, i1), (m0, m1) = index, inside
-                gathered = w[i0[:, None, :, None], i1[None, :, None, :]]  # (j0, j1, i0, i1)
-                mask = m0[:, None, :, None] & m1[None, :, None, :]
-                m = torch.where(mask, gathered, torch.zeros((), dtype=w.dtype, device=w.device))
-                m = m.reshape(self.cells, self.cells)
-            self._cache["matrix"] = m
+            w = self.weight
+            index, mask = _toeplitz_index(self.shape, self.radius, self.boundary, w.device)
+            zero = torch.zeros((), dtype=w.dtype, device=w.device)
+            gathered = w[index] if self.ndim == 1 else w[index[0], index[1]]
+            self._cache["matrix"] = torch.where(mask, gathered, zero)
         return self._cache["matrix"]
 
     def _matrix_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
@@ -199,6 +185,31 @@ class Lateral:
         if size == self.shape:
             return out
         return out[(Ellipsis,) + tuple(slice(0, n) for n in self.shape)]
+
+
+@functools.lru_cache(maxsize=64)
+def _toeplitz_index(shape: tuple[int, ...], r: int, boundary: str, device: torch.device):
+    """Stencil indices and mask of the dense operator ``M[j, i] = w(x_i - x_j)``, ``(cells, cells)``.
+
+    Per axis the offset ``i - j`` (wrapped on a ring) indexes the stencil; outside the
+    stencil the mask is False. Cached: it depends on the grid only, not on the weight.
+    """
+    index, inside = [], []
+    for n in shape:
+        i = torch.arange(n, device=device)
+        d = i[None, :] - i[:, None]
+        if boundary == "periodic":
+            d = (d + n // 2) % n - n // 2
+        inside.append(d.abs() <= r)
+        index.append((d + r).clamp(0, 2 * r))
+    if len(shape) == 1:
+        return index[0], inside[0]
+    cells = shape[0] * shape[1]
+    (i0, i1), (m0, m1) = index, inside
+    rows = i0[:, None, :, None].expand(shape[0], shape[1], shape[0], shape[1]).reshape(cells, cells)
+    cols = i1[None, :, None, :].expand(shape[0], shape[1], shape[0], shape[1]).reshape(cells, cells)
+    mask = (m0[:, None, :, None] & m1[None, :, None, :]).reshape(cells, cells)
+    return (rows, cols), mask
 
 
 def _pad_to(stencil: torch.Size, shape: tuple[int, ...]) -> tuple[int, ...]:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import torch
@@ -49,6 +50,7 @@ class Lattice(nn.Module):
         self.kernel = kernel
         self.radius = self._resolve_radius(kernel.radius)
         self._memo: dict[str, tuple[tuple, Any]] = {}
+        self._held: dict[str, Any] | None = None
 
     @property
     def ndim(self) -> int:
@@ -88,6 +90,10 @@ class Lattice(nn.Module):
         """
         # read the parameter dicts directly: parameters() is slow at this call rate, and the dicts
         # are what functional_call swaps
+        if self._held is not None:  # inside `holding(...)`: one build for the whole block
+            if name not in self._held:
+                self._held[name] = build()
+            return self._held[name]
         tensors = [t for m in self.modules() for d in (m._parameters, m._buffers) for t in d.values() if t is not None]
         if (torch.is_grad_enabled() and any(t.requires_grad for t in tensors)) or in_transform(*tensors):
             return build()
@@ -104,3 +110,23 @@ class Lattice(nn.Module):
 
     def extra_repr(self) -> str:
         return f"shape={self.shape}, boundary={self.boundary!r}, spacing={self.spacing:g}, radius={self.radius}"
+
+
+@contextlib.contextmanager
+def holding(module: nn.Module) -> Iterator[None]:
+    """Build each field's and connection's prepared kernel once for the whole block.
+
+    A rollout calls every field hundreds of times with the same parameters; inside this
+    block the kernel weight (and its matrix or spectrum) is built on first use and reused,
+    with gradients, under ``torch.func`` transforms too. Parameters must not change inside
+    the block.
+    """
+    lattices = [m for m in module.modules() if isinstance(m, Lattice)]
+    previous = [m._held for m in lattices]
+    for m in lattices:
+        m._held = {}
+    try:
+        yield
+    finally:
+        for m, held in zip(lattices, previous):
+            m._held = held

@@ -1,0 +1,109 @@
+"""The flat-vector view of a module's tunable parameters, shared by every trainer."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+
+class ParameterSpace:
+    """Which parameters of ``module`` are tuned, their bounds, and the flat vector that holds them.
+
+    The vector is the concatenation of the named parameters, flattened, in the given order.
+    Evolution asks and tells in this space; BPTT differentiates the same entries; the
+    population evaluator turns ``(P, D)`` vectors into stacked parameter dicts for
+    ``torch.func.functional_call``.
+
+    Args:
+        module: the controller (any ``nn.Module``).
+        names: parameter names to tune (as in ``named_parameters()``); default: all that
+            require grad.
+        bounds: optional ``{name: (low, high)}``; vectors are clipped to them.
+
+    Example::
+
+        >>> space = ParameterSpace(controller, ["input_connection.kernel.values"])
+        >>> x = space.get()             # (D,)
+        >>> space.set(x + 0.1)          # writes back into the module
+    """
+
+    def __init__(
+        self,
+        module: nn.Module,
+        names: Sequence[str] | None = None,
+        bounds: dict[str, tuple[float, float]] | None = None,
+    ) -> None:
+        params = dict(module.named_parameters())
+        if names is None:
+            names = [n for n, p in params.items() if p.requires_grad]
+        unknown = [n for n in names if n not in params]
+        if unknown:
+            raise ValueError(f"unknown parameter name(s) {unknown}; the module has {sorted(params)}")
+        if not names:
+            raise ValueError("`names` selects no parameter to tune")
+        self.module = module
+        self.names = list(names)
+        self.shapes = [params[n].shape for n in self.names]
+        self.sizes = [params[n].numel() for n in self.names]
+        self.dim = sum(self.sizes)
+        ref = params[self.names[0]]
+        low = torch.full((self.dim,), -torch.inf, dtype=ref.dtype)
+        high = torch.full((self.dim,), torch.inf, dtype=ref.dtype)
+        for name, (lo, hi) in (bounds or {}).items():
+            if name not in self.names:
+                raise ValueError(f"`bounds` names {name!r}, which is not tuned; tuned: {self.names}")
+            if not lo < hi:
+                raise ValueError(f"`bounds[{name!r}]` must have low < high, got ({lo}, {hi})")
+            sl = self.slice(name)
+            low[sl], high[sl] = lo, hi
+        self.low, self.high = low, high
+
+    def slice(self, name: str) -> slice:
+        """The entries of parameter ``name`` in the flat vector."""
+        start = 0
+        for n, size in zip(self.names, self.sizes):
+            if n == name:
+                return slice(start, start + size)
+            start += size
+        raise ValueError(f"{name!r} is not tuned; tuned: {self.names}")
+
+    def _params(self) -> dict[str, nn.Parameter]:
+        return dict(self.module.named_parameters())
+
+    def get(self) -> torch.Tensor:
+        """The current values, ``(D,)`` (a detached copy)."""
+        params = self._params()
+        return torch.cat([params[n].detach().reshape(-1) for n in self.names]).clone()
+
+    def clip(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.minimum(torch.maximum(x, self.low.to(x)), self.high.to(x))
+
+    def check(self, x: torch.Tensor, name: str = "x") -> torch.Tensor:
+        if not isinstance(x, torch.Tensor):
+            raise TypeError(f"`{name}` must be a tensor of shape (..., {self.dim}), got {type(x).__name__}")
+        if x.shape[-1] != self.dim:
+            raise ValueError(f"`{name}` must end in the space's dimension {self.dim}, got shape {tuple(x.shape)}")
+        return x
+
+    def set(self, x: torch.Tensor) -> None:
+        """Write a ``(D,)`` vector (clipped to the bounds) into the module's parameters."""
+        x = self.clip(self.check(x).reshape(-1))
+        params = self._params()
+        with torch.no_grad():
+            for name, chunk in zip(self.names, self.split(x)):
+                params[name].copy_(chunk)
+
+    def split(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """``(..., D)`` -> one ``(..., *shape)`` tensor per tuned parameter."""
+        lead = x.shape[:-1]
+        return [c.reshape(*lead, *s) for c, s in zip(torch.split(x, self.sizes, dim=-1), self.shapes)]
+
+    def stacked(self, population: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``(P, D)`` -> ``{name: (P, *shape)}``: the stacked parameters of P individuals."""
+        population = self.clip(self.check(population, "population"))
+        return dict(zip(self.names, self.split(population)))
+
+    def __repr__(self) -> str:
+        return f"ParameterSpace(dim={self.dim}, names={self.names})"
