@@ -98,7 +98,7 @@ class ParameterSpace:
     def split(self, x: torch.Tensor) -> list[torch.Tensor]:
         """``(..., D)`` -> one ``(..., *shape)`` tensor per tuned parameter."""
         lead = x.shape[:-1]
-        return [c.reshape(*lead, *s) for c, s in zip(torch.split(x, self.sizes, dim=-1), self.shapes)]
+        return [c.reshape(tuple(lead) + tuple(s)) for c, s in zip(torch.split(x, self.sizes, dim=-1), self.shapes)]
 
     def stacked(self, population: torch.Tensor) -> dict[str, torch.Tensor]:
         """``(P, D)`` -> ``{name: (P, *shape)}``: the stacked parameters of P individuals."""

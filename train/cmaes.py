@@ -1,0 +1,63 @@
+"""CMA-ES through the ``cma`` package (pycma), behind the shared ask/tell interface."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .algorithm import SearchAlgorithm
+
+
+class CMAES(SearchAlgorithm):
+    """Covariance-matrix adaptation (Hansen), maximising fitness (``cma`` minimises ``-fitness``).
+
+    Args:
+        x0: start mean ``(D,)``.
+        sigma0: initial step size.
+        popsize: candidates per generation (``cma``'s default ``4 + 3 ln D`` if None).
+        seed: ``cma``'s seed (must be positive).
+        bounds: optional ``(low, high)`` floats or ``(D,)`` tensors.
+    """
+
+    def __init__(self, x0: torch.Tensor, sigma0: float, *, popsize: int | None = None, seed: int = 1,
+                 bounds: tuple | None = None) -> None:
+        import cma
+
+        if x0.ndim != 1:
+            raise ValueError(f"`x0` must have shape (D,), got {tuple(x0.shape)}")
+        if not sigma0 > 0:
+            raise ValueError(f"`sigma0` must be positive, got {sigma0!r}")
+        opts = {"seed": int(seed) if seed > 0 else 1, "verbose": -9}
+        if popsize is not None:
+            opts["popsize"] = int(popsize)
+        if bounds is not None:
+            opts["bounds"] = [np.asarray(b, dtype=float).tolist() for b in bounds]
+        self.es = cma.CMAEvolutionStrategy(x0.detach().double().numpy(), float(sigma0), opts)
+        self.dtype = torch.float64
+        self._asked: list | None = None
+        self._last_mean = float("nan")
+
+    def ask(self) -> torch.Tensor:
+        self._asked = self.es.ask()
+        return torch.tensor(np.array(self._asked), dtype=self.dtype)
+
+    def tell(self, fitness: torch.Tensor) -> None:
+        if self._asked is None:
+            raise RuntimeError("`tell` must follow `ask`")
+        fitness = self._check_fitness(fitness, len(self._asked))
+        x = torch.tensor(np.array(self._asked), dtype=self.dtype)
+        # cma minimises; a diverged candidate (-inf fitness) gets a large finite cost
+        cost = torch.where(torch.isfinite(fitness), -fitness, torch.full_like(fitness, 1e300))
+        self.es.tell(self._asked, cost.tolist())
+        self._track_best(x, fitness)
+        self._last_mean = float(fitness[torch.isfinite(fitness)].mean()) if torch.isfinite(fitness).any() else -1e300
+        self._asked = None
+        self.generation += 1
+
+    @property
+    def mean_fitness(self) -> float:
+        return self._last_mean
+
+    @property
+    def mean(self) -> torch.Tensor:
+        return torch.tensor(self.es.mean, dtype=self.dtype)

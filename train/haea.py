@@ -1,0 +1,114 @@
+"""HAEA, the Hybrid Adaptive Evolutionary Algorithm (Gomez 2004), as used by the thesis."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from .algorithm import SearchAlgorithm
+
+
+class HAEA(SearchAlgorithm):
+    """Each individual carries its own operator rates and learns which operator serves it.
+
+    Per generation and per individual ``x_i`` (see ``shared/reference/NOTES.md``):
+
+    1. pick an operator by roulette on ``r_i``; apply it to ``x_i`` (and, for a binary
+       operator, to a mate chosen by a tournament of two) to make one child;
+    2. draw ``d ~ U(0, 1)``: multiply the chosen rate by ``1 + d`` if the child is strictly
+       better than ``x_i``, else by ``1 - d``; normalise ``r_i``;
+    3. keep the better of ``x_i`` and the child (ties go to the child), with ``r_i``.
+
+    ``ask`` returns the initial population first (to be evaluated), then one child per
+    individual each generation; ``tell`` takes their fitness.
+
+    Args:
+        population: initial ``(P, D)`` individuals.
+        operators: e.g. ``[GaussianMutation(0.3, input_slice), GaussianMutation(0.3, recurrent_slice),
+            BlendCrossover()]``.
+        seed: seeds the algorithm's own generator (runs are reproducible bit for bit on CPU).
+        bounds: optional ``(low, high)`` tensors; children are clipped to them.
+    """
+
+    def __init__(self, population: torch.Tensor, operators: Sequence, *, seed: int = 0,
+                 bounds: tuple[torch.Tensor, torch.Tensor] | None = None, random_rates: bool = False) -> None:
+        if population.ndim != 2 or population.shape[0] < 2:
+            raise ValueError(f"`population` must have shape (P, D) with P >= 2, got {tuple(population.shape)}")
+        if not operators:
+            raise ValueError("`operators` must name at least one operator")
+        self.gen = torch.Generator().manual_seed(seed)
+        self.population = population.detach().clone().to(torch.float64)
+        self.operators = list(operators)
+        p, n = population.shape[0], len(self.operators)
+        rates = torch.rand(p, n, generator=self.gen, dtype=torch.float64) if random_rates else torch.ones(p, n)
+        self.rates = (rates / rates.sum(dim=1, keepdim=True)).to(torch.float64)
+        self.fitness: torch.Tensor | None = None
+        self.bounds = bounds
+        self._children: torch.Tensor | None = None
+        self._ops: torch.Tensor | None = None
+        self.last: dict[str, torch.Tensor] = {}
+
+    def _tournament(self, size: int) -> torch.Tensor:
+        p = self.population.shape[0]
+        a = torch.randint(p, (size,), generator=self.gen)
+        b = torch.randint(p, (size,), generator=self.gen)
+        return torch.where(self.fitness[a] >= self.fitness[b], a, b)
+
+    def ask(self) -> torch.Tensor:
+        if self.fitness is None:
+            return self.population.clone()
+        p = self.population.shape[0]
+        ops = torch.multinomial(self.rates, 1, generator=self.gen)[:, 0]
+        mates = self.population[self._tournament(p)]
+        children = self.population.clone()
+        for j, op in enumerate(self.operators):
+            chosen = (ops == j).nonzero().flatten()
+            if chosen.numel():
+                children[chosen] = op(self.population[chosen], mates[chosen], self.gen)
+        if self.bounds is not None:
+            children = torch.minimum(torch.maximum(children, self.bounds[0].to(children)), self.bounds[1].to(children))
+        self._children, self._ops = children, ops
+        return children.clone()
+
+    def tell(self, fitness: torch.Tensor) -> None:
+        fitness = self._check_fitness(fitness, self.population.shape[0])
+        if self.fitness is None:
+            self.fitness = fitness
+            self._track_best(self.population, fitness)
+            return
+        if self._children is None:
+            raise RuntimeError("`tell` must follow `ask`")
+        d = torch.rand(fitness.shape[0], generator=self.gen, dtype=torch.float64)
+        improved = fitness > self.fitness
+        rows = torch.arange(fitness.shape[0])
+        factor = torch.where(improved, 1 + d, 1 - d)
+        self.rates[rows, self._ops] *= factor
+        self.rates /= self.rates.sum(dim=1, keepdim=True)
+        keep_child = fitness >= self.fitness
+        self.population = torch.where(keep_child[:, None], self._children, self.population)
+        self.fitness = torch.where(keep_child, fitness, self.fitness)
+        self.last = {"ops": self._ops, "d": d, "improved": improved}
+        self._children = None
+        self.generation += 1
+        self._track_best(self.population, self.fitness)
+
+    @property
+    def mean_fitness(self) -> float:
+        return float("nan") if self.fitness is None else float(self.fitness[torch.isfinite(self.fitness)].mean())
+
+    def state_dict(self) -> dict:
+        return {"population": self.population, "rates": self.rates, "fitness": self.fitness,
+                "generation": self.generation, "best": self.best, "best_fitness": self.best_fitness,
+                "rng": self.gen.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["population"].shape != self.population.shape or state["rates"].shape != self.rates.shape:
+            raise ValueError(
+                f"checkpoint population {tuple(state['population'].shape)} / rates {tuple(state['rates'].shape)} "
+                f"do not match this run's {tuple(self.population.shape)} / {tuple(self.rates.shape)}"
+            )
+        self.population, self.rates, self.fitness = state["population"], state["rates"], state["fitness"]
+        self.generation, self.best, self.best_fitness = state["generation"], state["best"], state["best_fitness"]
+        self.gen.set_state(state["rng"])
+        self._children = None

@@ -1,0 +1,95 @@
+"""The thesis's simple evolutionary algorithm (section 3.4.2): elitism, culling, rank-biased parents."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from .algorithm import SearchAlgorithm
+
+
+class SimpleEA(SearchAlgorithm):
+    """A generational EA with elitism and culling.
+
+    Each generation: the best ``elite`` fraction passes unchanged; the worst ``cull``
+    fraction cannot breed; couples of parents are drawn from the rest with probability
+    falling linearly with rank (worst of the pool least likely), and each couple gives two
+    offspring, each parent varied by an operator drawn at random (the thesis uses Gaussian
+    mutations of the input and recurrence arrays and no crossover).
+
+    Args:
+        population: initial ``(P, D)``.
+        operators: unary operators (``GaussianMutation``) or binary ones (``BlendCrossover``).
+        elite, cull: fractions (thesis: 0.05 each); at least one individual each.
+        seed: seeds the generator.
+    """
+
+    def __init__(self, population: torch.Tensor, operators: Sequence, *, elite: float = 0.05,
+                 cull: float = 0.05, seed: int = 0) -> None:
+        if population.ndim != 2 or population.shape[0] < 4:
+            raise ValueError(f"`population` must have shape (P, D) with P >= 4, got {tuple(population.shape)}")
+        for name, value in (("elite", elite), ("cull", cull)):
+            if not 0 <= value < 0.5:
+                raise ValueError(f"`{name}` must be a fraction in [0, 0.5), got {value!r}")
+        if not operators:
+            raise ValueError("`operators` must name at least one operator")
+        self.gen = torch.Generator().manual_seed(seed)
+        self.population = population.detach().clone().to(torch.float64)
+        self.operators = list(operators)
+        p = population.shape[0]
+        self.n_elite = max(1, round(elite * p))
+        self.n_cull = max(1, round(cull * p))
+        self.fitness: torch.Tensor | None = None
+        self._offspring: torch.Tensor | None = None
+
+    def ask(self) -> torch.Tensor:
+        if self.fitness is None:
+            return self.population.clone()
+        p = self.population.shape[0]
+        order = torch.argsort(self.fitness, descending=True)
+        pool = order[: p - self.n_cull]
+        weights = torch.arange(pool.numel(), 0, -1, dtype=torch.float64)  # rank-linear: best gets most
+        n_children = p - self.n_elite
+        parents = pool[torch.multinomial(weights, n_children, replacement=True, generator=self.gen)]
+        mates = pool[torch.multinomial(weights, n_children, replacement=True, generator=self.gen)]
+        ops = torch.randint(len(self.operators), (n_children,), generator=self.gen)
+        children = self.population[parents].clone()
+        for j, op in enumerate(self.operators):
+            chosen = (ops == j).nonzero().flatten()
+            if chosen.numel():
+                children[chosen] = op(self.population[parents[chosen]], self.population[mates[chosen]], self.gen)
+        self._elite = order[: self.n_elite]
+        self._offspring = children
+        return children.clone()
+
+    def tell(self, fitness: torch.Tensor) -> None:
+        if self.fitness is None:
+            self.fitness = self._check_fitness(fitness, self.population.shape[0])
+            self._track_best(self.population, self.fitness)
+            return
+        if self._offspring is None:
+            raise RuntimeError("`tell` must follow `ask`")
+        fitness = self._check_fitness(fitness, self._offspring.shape[0])
+        self.population = torch.cat([self.population[self._elite], self._offspring])
+        self.fitness = torch.cat([self.fitness[self._elite], fitness])
+        self._offspring = None
+        self.generation += 1
+        self._track_best(self.population, self.fitness)
+
+    @property
+    def mean_fitness(self) -> float:
+        return float("nan") if self.fitness is None else float(self.fitness[torch.isfinite(self.fitness)].mean())
+
+    def state_dict(self) -> dict:
+        return {"population": self.population, "fitness": self.fitness, "generation": self.generation,
+                "best": self.best, "best_fitness": self.best_fitness, "rng": self.gen.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["population"].shape != self.population.shape:
+            raise ValueError(f"checkpoint population {tuple(state['population'].shape)} does not match "
+                             f"this run's {tuple(self.population.shape)}")
+        self.population, self.fitness = state["population"], state["fitness"]
+        self.generation, self.best, self.best_fitness = state["generation"], state["best"], state["best_fitness"]
+        self.gen.set_state(state["rng"])
+        self._offspring = None
