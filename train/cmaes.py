@@ -36,6 +36,7 @@ class CMAES(SearchAlgorithm):
         self.dtype = torch.float64
         self._asked: list | None = None
         self._last_mean = float("nan")
+        self._history: list[torch.Tensor] = []  # every told fitness: the state, replayable
 
     def ask(self) -> torch.Tensor:
         self._asked = self.es.ask()
@@ -53,6 +54,22 @@ class CMAES(SearchAlgorithm):
         self._last_mean = float(fitness[torch.isfinite(fitness)].mean()) if torch.isfinite(fitness).any() else -1e300
         self._asked = None
         self.generation += 1
+        self._history.append(fitness.clone())
+
+    def state_dict(self) -> dict:
+        """The told fitness of every generation. ``cma``'s strategy object is not a plain tensor
+        structure, so a resumed run rebuilds it by replaying ask/tell from the same seed: the
+        restored state is exactly the uninterrupted one, and the file loads with ``weights_only``."""
+        return {"history": list(self._history), "generation": self.generation}
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.generation:
+            raise RuntimeError("load a CMAES state into a freshly constructed CMAES (same x0, sigma0, seed)")
+        for fitness in state["history"]:
+            self.ask()
+            self.tell(fitness)
+        if self.generation != state["generation"]:
+            raise ValueError(f"replayed {self.generation} generations, checkpoint has {state['generation']}")
 
     @property
     def mean_fitness(self) -> float:

@@ -102,7 +102,8 @@ class ParameterSpace:
 
     def stacked(self, population: torch.Tensor) -> dict[str, torch.Tensor]:
         """``(P, D)`` -> ``{name: (P, *shape)}``: the stacked parameters of P individuals."""
-        population = self.clip(self.check(population, "population"))
+        ref = self._params()[self.names[0]]
+        population = self.clip(self.check(population, "population").to(dtype=ref.dtype, device=ref.device))
         return dict(zip(self.names, self.split(population)))
 
     def __repr__(self) -> str:

@@ -48,6 +48,9 @@ class ClosedLoop(nn.Module):
         return x, c, torch.stack(xs), torch.stack(actions)
 
     def forward(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.checkpoint_every and torch.is_grad_enabled():
+            # recomputed chunks must rebuild exactly what the forward built: no held kernels
+            return self._run(x0)
         with holding(self.controller):  # build each kernel once per rollout, not once per step
             return self._run(x0)
 

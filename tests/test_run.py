@@ -1,0 +1,165 @@
+"""BPTT gradients, the shared entry point, determinism, resume, Ctrl-C and checkpoint errors."""
+
+import json
+import math
+
+import pytest
+import torch
+
+import torchfield as tf
+from plants import CartPole
+from train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from train.fitness import stability_f1
+from train.params import ParameterSpace
+from train.problem import RolloutProblem
+from train.runner import make_trainer, run
+
+
+def smooth_problem(activation=None, t_end=0.5, n=11, rest=-0.5):
+    g = torch.Generator().manual_seed(0)
+    coder = tf.VectorCoder(n, -1.0, 1.0, weights=[0.0, 1.0, 0.0, 0.5], mode="soft")
+    field = tf.NeuralField(n, tf.ArrayKernel(0.3 * torch.randn(6, generator=g)), tau=0.1, rest=rest,
+                           activation=activation or tf.Sigmoid(4.0))
+    inp = tf.Connection(n, tf.ArrayKernel(0.3 * torch.randn(6, generator=g)))
+    act = tf.Connection(n, tf.WizardHat(1.0, 2.0, 0.0, radius=5))
+    ctl = tf.LayeredController(coder, field, tf.CentroidDecoder(n, -10.0, 10.0), input_connection=inp,
+                               action_connection=act, dt=0.025)
+    space = ParameterSpace(ctl, ["input_connection.kernel.values", "representation.kernel.values"])
+    x0 = torch.tensor([[0.0, 0.3, 0.0, 0.0], [0.0, -0.2, 0.0, 0.0]])
+    return RolloutProblem(ctl, CartPole(), x0, t_end=t_end, dt=0.025,
+                          fitness=lambda s, a, dt: stability_f1(s, dt), space=space)
+
+
+@pytest.mark.parametrize("rollout", [{}, {"checkpoint_every": 5}, {"truncate": 100}])
+def test_bptt_gradient_matches_finite_differences(rollout, float64):
+    problem = smooth_problem()
+    problem.loop.truncate = rollout.get("truncate")
+    problem.loop.checkpoint_every = rollout.get("checkpoint_every")
+    values = problem.controller.representation.kernel.values
+    loss = problem.loss()
+    (grad,) = torch.autograd.grad(loss, values)
+    eps = 1e-6
+    for i in (0, 2, 5):
+        with torch.no_grad():
+            values[i] += eps
+            up = problem.loss().item()
+            values[i] -= 2 * eps
+            down = problem.loss().item()
+            values[i] += eps
+        assert grad[i].item() == pytest.approx((up - down) / (2 * eps), rel=1e-5, abs=1e-9)
+    assert grad.abs().max() > 0
+
+
+def test_truncated_bptt_cuts_the_gradient(float64):
+    problem = smooth_problem()
+    values = problem.controller.representation.kernel.values
+    (full,) = torch.autograd.grad(problem.loss(), values)
+    problem.loop.truncate = 4
+    (cut,) = torch.autograd.grad(problem.loss(), values)
+    assert torch.isfinite(cut).all() and not torch.allclose(full, cut)
+
+
+def test_heaviside_field_trains_through_the_surrogate():
+    problem = smooth_problem(activation=tf.Heaviside(beta=5.0), rest=-0.2)
+    values = problem.controller.input_connection.kernel.values
+    with torch.no_grad():
+        values.copy_(torch.tensor([1.0, 0.6, 0.2, 0.0, -0.1, -0.1]))
+        ctl, c = problem.controller, problem.controller.initial_state(2)
+        for _ in range(10):
+            step = ctl.act(c, problem.initial_states)
+            c = step.state
+        assert 0 < step.rates.sum() < step.rates.numel()  # a bump, not a silent or saturated field
+    (grad,) = torch.autograd.grad(problem.loss(), values)
+    assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("method", ["haea", "ea", "cmaes", "bptt"])
+def test_one_entry_point_trains_and_resumes_exactly(method, tmp_path):
+    config = {"method": method, "seed": 3, "population": 8}
+
+    def trainer():
+        return make_trainer(smooth_problem(), method, seed=3, population=8, lr=0.05)
+
+    full = run(trainer(), generations=6, out=tmp_path / "full", config=config, progress=False)
+    again = run(trainer(), generations=6, out=tmp_path / "again", config=config, progress=False)
+    assert [h["best"] for h in full["log"]] == [h["best"] for h in again["log"]]  # same seed, same run
+    assert full["best"] >= full["log"][0]["best"]
+    run(trainer(), generations=3, out=tmp_path / "split", config=config, progress=False)
+    resumed = run(trainer(), generations=6, out=tmp_path / "split", config=config, resume=True, progress=False)
+    strip = [{k: v for k, v in h.items() if k != "seconds"} for h in full["log"]]
+    assert [{k: v for k, v in h.items() if k != "seconds"} for h in resumed["log"]] == strip
+    assert resumed["best"] == full["best"]
+    lines = (tmp_path / "split" / "log.jsonl").read_text().splitlines()
+    assert [json.loads(x)["generation"] for x in lines] == list(range(1, 7))
+    assert (tmp_path / "full" / "learning_curve.png").stat().st_size > 5000
+
+
+def test_ctrl_c_checkpoints_and_resumes(tmp_path):
+    config = {"method": "haea", "seed": 1}
+    reference = run(make_trainer(smooth_problem(), "haea", seed=1, population=8), generations=5,
+                    out=tmp_path / "ref", config=config, progress=False)
+    trainer = make_trainer(smooth_problem(), "haea", seed=1, population=8)
+    step, calls = trainer.step, []
+
+    def interrupting():
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return step()
+
+    trainer.step = interrupting
+    stopped = run(trainer, generations=5, out=tmp_path / "run", config=config, progress=False)
+    assert stopped["interrupted"] and stopped["generation"] == 2
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt", config=config)["generation"] == 2
+    resumed = run(make_trainer(smooth_problem(), "haea", seed=1, population=8), generations=5,
+                  out=tmp_path / "run", config=config, resume=True, progress=False)
+    assert resumed["best"] == reference["best"]
+
+
+def test_bad_checkpoints_give_clear_errors(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(path)
+    save_checkpoint(path, {"config": {"seed": 1}, "generation": 3})
+    assert load_checkpoint(path, config={"seed": 1})["generation"] == 3
+    with pytest.raises(CheckpointError, match="differs in: seed"):
+        load_checkpoint(path, config={"seed": 2})
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="truncated, corrupt"):
+        load_checkpoint(path)
+    path.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="truncated, corrupt"):
+        load_checkpoint(path)
+    torch.save({"weights": torch.zeros(2)}, path)
+    with pytest.raises(CheckpointError, match="not a torchfield"):
+        load_checkpoint(path)
+
+
+class Exploit:
+    def __reduce__(self):
+        return (exec, ("import pathlib; pathlib.Path('PWNED').write_text('x')",))
+
+
+def test_a_malicious_checkpoint_never_runs_code(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / "checkpoint.pt"
+    with open(path, "wb") as fh:
+        torch.save({"format": "torchfield-train-1", "payload": Exploit()}, fh)
+    with pytest.raises(CheckpointError, match="unsafe to load"):
+        load_checkpoint(path)
+    assert not (tmp_path / "PWNED").exists()
+
+
+def test_bad_config():
+    problem = smooth_problem()
+    with pytest.raises(ValueError, match="`method`"):
+        make_trainer(problem, "sgd")
+    with pytest.raises(ValueError, match="`resume` needs `out`"):
+        run(make_trainer(problem, "haea", population=4), generations=1, resume=True, progress=False)
+    with pytest.raises(ValueError, match="`initial_states`"):
+        RolloutProblem(problem.controller, CartPole(), torch.zeros(2, 3), t_end=1.0, dt=0.025,
+                       fitness=lambda s, a, dt: stability_f1(s, dt))
+    with pytest.raises(ValueError, match="`lr`"):
+        make_trainer(problem, "bptt", lr=-1.0)
+    assert math.isfinite(problem.loss().item())

@@ -1,0 +1,162 @@
+"""One entry point for every trainer: seeded, logged (JSONL, tqdm), checkpointed and resumable."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import torch
+
+from .bptt import BPTT
+from .checkpoint import load_checkpoint, save_checkpoint
+from .cmaes import CMAES
+from .haea import HAEA
+from .operators import BlendCrossover, GaussianMutation
+from .problem import RolloutProblem
+from .simple_ea import SimpleEA
+
+METHODS = ("haea", "ea", "cmaes", "bptt")
+
+
+class EvolutionTrainer:
+    """One generation = ask, evaluate the population in one batched simulation, tell."""
+
+    def __init__(self, problem, algorithm) -> None:
+        self.problem, self.algorithm = problem, algorithm
+
+    def step(self) -> dict:
+        x = self.algorithm.ask()
+        result = self.problem.evaluate(x)
+        self.algorithm.tell(result.fitness)
+        finite = result.fitness[torch.isfinite(result.fitness)]
+        return {"best": self.algorithm.best_fitness, "mean": float(finite.mean()) if finite.numel() else -math.inf,
+                "diverged": int(result.diverged.sum())}
+
+    @property
+    def best(self) -> torch.Tensor | None:
+        return self.algorithm.best
+
+    @property
+    def best_fitness(self) -> float:
+        return self.algorithm.best_fitness
+
+    def state_dict(self) -> dict:
+        return self.algorithm.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.algorithm.load_state_dict(state)
+
+
+def make_trainer(problem: RolloutProblem, method: str, *, seed: int = 0, population: int = 32,
+                 sigma: float = 0.3, lr: float = 1e-2, clip: float | None = 1.0):
+    """The trainer for ``method`` (``"haea"``, ``"ea"``, ``"cmaes"`` or ``"bptt"``) on one problem.
+
+    Evolution starts from the module's current parameters plus ``sigma`` Gaussian noise; its
+    mutation operators act on one tuned parameter each (the thesis's "input array" and
+    "recurrence array" mutations), and HAEA adds the blend crossover.
+    """
+    if method not in METHODS:
+        raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}; got {method!r}")
+    if method == "bptt":
+        return BPTT(problem, lr=lr, clip=clip)
+    space = problem.space
+    x0 = space.get().to(torch.float64)
+    if method == "cmaes":
+        return EvolutionTrainer(problem, CMAES(x0, sigma, popsize=population, seed=seed + 1))
+    gen = torch.Generator().manual_seed(seed)
+    start = x0 + sigma * torch.randn(population, space.dim, generator=gen, dtype=torch.float64)
+    start[0] = x0  # keep the hand-set parameters in the population
+    mutations = [GaussianMutation(sigma, space.slice(n), name=f"mutate:{n}") for n in space.names]
+    if method == "haea":
+        algo = HAEA(start, mutations + [BlendCrossover()], seed=seed, bounds=(space.low, space.high))
+    else:
+        algo = SimpleEA(start, mutations, seed=seed)
+    return EvolutionTrainer(problem, algo)
+
+
+def run(trainer, *, generations: int, out: str | Path | None = None, config: dict | None = None,
+        resume: bool = False, checkpoint_every: int = 1, progress: bool = True) -> dict:
+    """Train for ``generations`` (or BPTT iterations), resuming from ``out/checkpoint.pt`` if asked.
+
+    Writes ``out/log.jsonl`` (one JSON object per generation: ``generation``, ``best``,
+    ``mean``, ``diverged``, ``seconds``), ``out/checkpoint.pt`` (atomic) and, at the end,
+    ``out/learning_curve.png``. A resumed run ends exactly where an uninterrupted one would.
+    Ctrl-C writes a checkpoint and returns with ``interrupted=True``.
+
+    Returns: ``{"generation", "best", "interrupted", "log"}``.
+    """
+    from tqdm.auto import tqdm
+
+    config = dict(config or {})
+    out = Path(out) if out is not None else None
+    module = trainer.problem.controller
+    log_path = out / "log.jsonl" if out else None
+    ckpt = out / "checkpoint.pt" if out else None
+    start, history = 0, []
+    if resume:
+        if out is None:
+            raise ValueError("`resume` needs `out`, the folder of the run to resume")
+        payload = load_checkpoint(ckpt, config=config)
+        trainer.load_state_dict(payload["trainer"])
+        module.load_state_dict(payload["module"])
+        torch.set_rng_state(payload["rng"])
+        start = int(payload["generation"])
+        history = [json.loads(line) for line in log_path.read_text().splitlines()[:start]] if log_path.exists() else []
+    elif "seed" in config:
+        torch.manual_seed(int(config["seed"]))
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+        log_path.write_text("".join(json.dumps(h) + "\n" for h in history))
+
+    def checkpoint(generation: int) -> None:
+        if ckpt is not None:
+            save_checkpoint(ckpt, {"config": config, "generation": generation, "trainer": trainer.state_dict(),
+                                   "module": module.state_dict(), "rng": torch.get_rng_state()})
+
+    interrupted = False
+    generation = start
+    bar = tqdm(total=generations, initial=start, disable=not progress, desc="train", unit="gen")
+    try:
+        while generation < generations:
+            t0 = time.perf_counter()
+            info = trainer.step()
+            generation += 1
+            record = {"generation": generation, **info, "seconds": round(time.perf_counter() - t0, 4)}
+            history.append(record)
+            if log_path:
+                with open(log_path, "a") as fh:
+                    fh.write(json.dumps(record) + "\n")
+            bar.update(1)
+            bar.set_postfix(best=f"{info['best']:.4g}", mean=f"{info['mean']:.4g}")
+            if generation % checkpoint_every == 0 or generation == generations:
+                checkpoint(generation)
+    except KeyboardInterrupt:
+        interrupted = True
+        checkpoint(generation)
+    finally:
+        bar.close()
+    if out and history and not interrupted:
+        learning_curve(history, out / "learning_curve.png", title=config.get("method", ""))
+    return {"generation": generation, "best": trainer.best_fitness, "best_vector": trainer.best,
+            "interrupted": interrupted, "log": history}
+
+
+def learning_curve(history: list[dict], path: Path, title: str = "") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = [h["generation"] for h in history]
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ax.plot(g, [h["best"] for h in history], label="best", color="C3")
+    ax.plot(g, [h["mean"] if math.isfinite(h["mean"]) else float("nan") for h in history], label="mean",
+            color="C0", alpha=0.7)
+    ax.set(xlabel="generation", ylabel="fitness", title=f"learning curve {title}".strip())
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
