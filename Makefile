@@ -22,6 +22,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/field_step.py --out bench/results/field_step.json
+	$(PY) bench/lateral_cost.py --out bench/results/lateral_cost.json
+	$(PY) bench/plant_speed.py --out bench/results/plant_speed.json
+	$(PY) bench/population.py --out bench/results/population.json
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -163,3 +163,20 @@ def test_bad_config():
     with pytest.raises(ValueError, match="`lr`"):
         make_trainer(problem, "bptt", lr=-1.0)
     assert math.isfinite(problem.loss().item())
+
+
+def test_cli_runs_resumes_and_refuses_a_changed_config(tmp_path, capsys):
+    from train.__main__ import main
+
+    out = tmp_path / "cli"
+    common = ["--population", "6", "--t-end", "0.5", "--out", str(out), "--no-progress"]
+    first = main(["--generations", "2", *common])
+    assert first["generations"] == 2 and (out / "checkpoint.pt").exists()
+    resumed = main(["--generations", "4", "--resume", *common])
+    assert resumed["generations"] == 4 and resumed["best_fitness"] >= first["best_fitness"]
+    assert len((out / "log.jsonl").read_text().splitlines()) == 4
+    with pytest.raises(CheckpointError, match="differs in: sigma"):
+        main(["--generations", "5", "--resume", "--sigma", "0.5", *common])
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "--resume" in capsys.readouterr().out

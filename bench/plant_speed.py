@@ -52,9 +52,9 @@ Newton refinement (with its trial RK4 steps), strike re-steps and the rest.
 
 Usage::
 
-    python bench/plants.py                      # -> bench/results/plants.json
-    python bench/plants.py --quick --out /tmp/plants.json
-    python bench/plants.py --dt 0.05 0.02 --profile
+    python bench/plant_speed.py                      # -> bench/results/plant_speed.json
+    python bench/plant_speed.py --quick --out /tmp/plants.json
+    python bench/plant_speed.py --dt 0.05 0.02 --profile
 """
 from __future__ import annotations
 
@@ -72,7 +72,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-# this file is bench/plants.py: drop its folder from the path so `import plants` finds the package
+# this file is bench/plant_speed.py: drop its folder from the path so `import plants` finds the package
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.insert(0, str(_HERE.parent))
@@ -898,7 +898,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                     "closed-loop cart-pole steps/s under a LayeredController.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--out", type=Path, default=Path("bench/results/plants.json"), help="JSON output file")
+    p.add_argument("--out", type=Path, default=Path("bench/results/plant_speed.json"), help="JSON output file")
     p.add_argument("--quick", action="store_true",
                    help="smoke run: walker batch 256, 8 scipy states, cart-pole batches 1 and 256, fewer repeats")
     p.add_argument("--dt", type=float, nargs="+", default=None,
