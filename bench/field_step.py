@@ -43,6 +43,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from cpu_meter import CpuMeter  # bench/ is on the path when run as a script
 
 import torchfield
 from torchfield import Heaviside, NeuralField, WizardHat, no_validation
@@ -108,36 +109,6 @@ def auto_choice(shape: tuple[int, ...], radius: int, batch: int) -> str:
 # --------------------------------------------------------------------------------------
 # timing
 # --------------------------------------------------------------------------------------
-class CpuMeter:
-    """CPU used by *other* processes during a window: machine busy time (``/proc/stat``) minus our own.
-
-    The benchmark machine may be shared (tests running beside it); with OpenMP threads a
-    co-tenant on one core can stall every parallel region, so contended samples are retried.
-    """
-
-    def __init__(self) -> None:
-        self.ok = os.path.exists("/proc/stat")
-        self.tick = os.sysconf("SC_CLK_TCK") if self.ok else 100
-
-    def _busy(self) -> float:
-        with open("/proc/stat") as fh:
-            fields = [int(x) for x in fh.readline().split()[1:]]
-        idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
-        return (sum(fields[:8]) - idle) / self.tick
-
-    def start(self) -> tuple[float, float, float]:
-        return (self._busy() if self.ok else 0.0, time.process_time(), time.perf_counter())
-
-    def foreign_cores(self, mark: tuple[float, float, float]) -> float:
-        """Average number of cores other processes kept busy since ``mark``."""
-        if not self.ok:
-            return 0.0
-        busy0, own0, wall0 = mark
-        wall = time.perf_counter() - wall0
-        foreign = (self._busy() - busy0) - (time.process_time() - own0)
-        return max(0.0, foreign) / max(wall, 1e-9)
-
-
 METER = CpuMeter()
 MAX_FOREIGN_CORES = 0.3  # a sample during which others used more CPU than this is retried
 SETTLE_S = 0.5  # pause before retrying a contended sample

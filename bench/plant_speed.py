@@ -72,14 +72,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-# this file is bench/plant_speed.py: drop its folder from the path so `import plants` finds the package
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
-sys.path.insert(0, str(_HERE.parent))
-
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 import torch  # noqa: E402
+from cpu_meter import CpuMeter  # noqa: E402  (bench/ is on the path when run as a script)
 from scipy.integrate import solve_ivp  # noqa: E402
 
 import torchfield  # noqa: E402
@@ -127,31 +123,6 @@ CONTROL_DT = 0.025
 # --------------------------------------------------------------------------------------
 # timing (contention-aware, as in bench/field_step.py)
 # --------------------------------------------------------------------------------------
-class CpuMeter:
-    """CPU used by *other* processes during a window: machine busy time (``/proc/stat``) minus our own."""
-
-    def __init__(self) -> None:
-        self.ok = os.path.exists("/proc/stat")
-        self.tick = os.sysconf("SC_CLK_TCK") if self.ok else 100
-
-    def _busy(self) -> float:
-        with open("/proc/stat") as fh:
-            fields = [int(x) for x in fh.readline().split()[1:]]
-        idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
-        return (sum(fields[:8]) - idle) / self.tick
-
-    def start(self) -> tuple[float, float, float]:
-        return (self._busy() if self.ok else 0.0, time.process_time(), time.perf_counter())
-
-    def foreign_cores(self, mark: tuple[float, float, float]) -> float:
-        if not self.ok:
-            return 0.0
-        busy0, own0, wall0 = mark
-        wall = time.perf_counter() - wall0
-        foreign = (self._busy() - busy0) - (time.process_time() - own0)
-        return max(0.0, foreign) / max(wall, 1e-9)
-
-
 METER = CpuMeter()
 MAX_FOREIGN_CORES = 0.3
 SETTLE_S = 0.5

@@ -46,3 +46,42 @@ class SearchAlgorithm:
         return float("nan")
 
 
+
+
+class PopulationSearch(SearchAlgorithm):
+    """What HAEA and the simple EA share: a population with fitness, a seeded generator,
+    operators applied to the rows that drew them, and a plain-tensor state."""
+
+    population: torch.Tensor
+    fitness: torch.Tensor | None
+    gen: torch.Generator
+    operators: list
+
+    def _vary(self, parents: torch.Tensor, mates: torch.Tensor, ops: torch.Tensor) -> torch.Tensor:
+        """Children: row ``i`` is ``operators[ops[i]](parents[i], mates[i])``."""
+        children = parents.clone()
+        for j, op in enumerate(self.operators):
+            chosen = (ops == j).nonzero().flatten()
+            if chosen.numel():
+                children[chosen] = op(parents[chosen], mates[chosen], self.gen)
+        return children
+
+    def _next_generation(self) -> None:
+        self.generation += 1
+        self._track_best(self.population, self.fitness)
+
+    @property
+    def mean_fitness(self) -> float:
+        return float("nan") if self.fitness is None else float(self.fitness[torch.isfinite(self.fitness)].mean())
+
+    def state_dict(self) -> dict:
+        return {"population": self.population, "fitness": self.fitness, "generation": self.generation,
+                "best": self.best, "best_fitness": self.best_fitness, "rng": self.gen.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["population"].shape != self.population.shape:
+            raise ValueError(f"checkpoint population {tuple(state['population'].shape)} does not match "
+                             f"this run's {tuple(self.population.shape)}")
+        self.population, self.fitness = state["population"], state["fitness"]
+        self.generation, self.best, self.best_fitness = state["generation"], state["best"], state["best_fitness"]
+        self.gen.set_state(state["rng"])

@@ -6,10 +6,10 @@ from collections.abc import Sequence
 
 import torch
 
-from .algorithm import SearchAlgorithm
+from .algorithm import PopulationSearch
 
 
-class HAEA(SearchAlgorithm):
+class HAEA(PopulationSearch):
     """Each individual carries its own operator rates and learns which operator serves it.
 
     Per generation and per individual ``x_i`` (see ``shared/reference/NOTES.md``):
@@ -60,12 +60,7 @@ class HAEA(SearchAlgorithm):
             return self.population.clone()
         p = self.population.shape[0]
         ops = torch.multinomial(self.rates, 1, generator=self.gen)[:, 0]
-        mates = self.population[self._tournament(p)]
-        children = self.population.clone()
-        for j, op in enumerate(self.operators):
-            chosen = (ops == j).nonzero().flatten()
-            if chosen.numel():
-                children[chosen] = op(self.population[chosen], mates[chosen], self.gen)
+        children = self._vary(self.population, self.population[self._tournament(p)], ops)
         if self.bounds is not None:
             children = torch.minimum(torch.maximum(children, self.bounds[0].to(children)), self.bounds[1].to(children))
         self._children, self._ops = children, ops
@@ -90,25 +85,15 @@ class HAEA(SearchAlgorithm):
         self.fitness = torch.where(keep_child, fitness, self.fitness)
         self.last = {"ops": self._ops, "d": d, "improved": improved}
         self._children = None
-        self.generation += 1
-        self._track_best(self.population, self.fitness)
-
-    @property
-    def mean_fitness(self) -> float:
-        return float("nan") if self.fitness is None else float(self.fitness[torch.isfinite(self.fitness)].mean())
+        self._next_generation()
 
     def state_dict(self) -> dict:
-        return {"population": self.population, "rates": self.rates, "fitness": self.fitness,
-                "generation": self.generation, "best": self.best, "best_fitness": self.best_fitness,
-                "rng": self.gen.get_state()}
+        return {**super().state_dict(), "rates": self.rates}
 
     def load_state_dict(self, state: dict) -> None:
-        if state["population"].shape != self.population.shape or state["rates"].shape != self.rates.shape:
-            raise ValueError(
-                f"checkpoint population {tuple(state['population'].shape)} / rates {tuple(state['rates'].shape)} "
-                f"do not match this run's {tuple(self.population.shape)} / {tuple(self.rates.shape)}"
-            )
-        self.population, self.rates, self.fitness = state["population"], state["rates"], state["fitness"]
-        self.generation, self.best, self.best_fitness = state["generation"], state["best"], state["best_fitness"]
-        self.gen.set_state(state["rng"])
+        if state["rates"].shape != self.rates.shape:
+            raise ValueError(f"checkpoint rates {tuple(state['rates'].shape)} do not match this run's "
+                             f"{tuple(self.rates.shape)} (population x operators)")
+        super().load_state_dict(state)
+        self.rates = state["rates"]
         self._children = None

@@ -6,10 +6,10 @@ from collections.abc import Sequence
 
 import torch
 
-from .algorithm import SearchAlgorithm
+from .algorithm import PopulationSearch
 
 
-class SimpleEA(SearchAlgorithm):
+class SimpleEA(PopulationSearch):
     """A generational EA with elitism and culling.
 
     Each generation: the best ``elite`` fraction passes unchanged; the worst ``cull``
@@ -54,11 +54,7 @@ class SimpleEA(SearchAlgorithm):
         parents = pool[torch.multinomial(weights, n_children, replacement=True, generator=self.gen)]
         mates = pool[torch.multinomial(weights, n_children, replacement=True, generator=self.gen)]
         ops = torch.randint(len(self.operators), (n_children,), generator=self.gen)
-        children = self.population[parents].clone()
-        for j, op in enumerate(self.operators):
-            chosen = (ops == j).nonzero().flatten()
-            if chosen.numel():
-                children[chosen] = op(self.population[parents[chosen]], self.population[mates[chosen]], self.gen)
+        children = self._vary(self.population[parents], self.population[mates], ops)
         self._elite = order[: self.n_elite]
         self._offspring = children
         return children.clone()
@@ -74,22 +70,8 @@ class SimpleEA(SearchAlgorithm):
         self.population = torch.cat([self.population[self._elite], self._offspring])
         self.fitness = torch.cat([self.fitness[self._elite], fitness])
         self._offspring = None
-        self.generation += 1
-        self._track_best(self.population, self.fitness)
-
-    @property
-    def mean_fitness(self) -> float:
-        return float("nan") if self.fitness is None else float(self.fitness[torch.isfinite(self.fitness)].mean())
-
-    def state_dict(self) -> dict:
-        return {"population": self.population, "fitness": self.fitness, "generation": self.generation,
-                "best": self.best, "best_fitness": self.best_fitness, "rng": self.gen.get_state()}
+        self._next_generation()
 
     def load_state_dict(self, state: dict) -> None:
-        if state["population"].shape != self.population.shape:
-            raise ValueError(f"checkpoint population {tuple(state['population'].shape)} does not match "
-                             f"this run's {tuple(self.population.shape)}")
-        self.population, self.fitness = state["population"], state["fitness"]
-        self.generation, self.best, self.best_fitness = state["generation"], state["best"], state["best_fitness"]
-        self.gen.set_state(state["rng"])
+        super().load_state_dict(state)
         self._offspring = None
