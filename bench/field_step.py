@@ -34,8 +34,6 @@ import argparse
 import gc
 import json
 import math
-import os
-import platform
 import statistics
 import sys
 import time
@@ -43,9 +41,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-from cpu_meter import CpuMeter  # bench/ is on the path when run as a script
+from machine import CpuMeter, machine_info  # bench/ is on the path when run as a script
 
-import torchfield
 from torchfield import Heaviside, NeuralField, WizardHat, no_validation
 from torchfield.convolution import COST, MATRIX_MAX_CELLS, Lateral
 
@@ -359,30 +356,6 @@ def print_table(records: list[dict], log) -> None:
             f"{'-' if add is None else format(add, '9.1f'):>9} {cells_p}  {row['auto']:<6} {best:<6} {ratio:6.2f}")
 
 
-def machine_info(args) -> dict:
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = None
-    return {
-        "torch": torch.__version__, "torchfield": torchfield.__version__, "python": sys.version.split()[0],
-        "platform": platform.platform(), "cpu": cpu, "cpu_count": os.cpu_count(), "cpu_affinity": affinity,
-        "threads": torch.get_num_threads(), "interop_threads": torch.get_num_interop_threads(),
-        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "mkldnn": torch.backends.mkldnn.is_available(), "mkl": torch.backends.mkl.is_available(),
-        "loadavg_at_start": os.getloadavg() if hasattr(os, "getloadavg") else None,
-    }
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         description="Time one NeuralField.step (euler/rk4, direct/fft convolution) against an elementwise add "
@@ -414,7 +387,7 @@ def main(argv=None) -> int:
     torch.set_default_dtype(torch.float32)
     batches = args.batches or ([1, 256] if args.quick else [1, 256, 4096])
     log = lambda msg="": print(msg, flush=True)  # noqa: E731
-    info = machine_info(args)
+    info = machine_info()
     log(f"torch {info['torch']}, {info['threads']} threads, {info['cpu_count']} CPUs ({info['cpu']}), "
         f"stimulus={args.stimulus}")
     start = time.perf_counter()

@@ -63,8 +63,6 @@ import cProfile
 import gc
 import json
 import math
-import os
-import platform
 import pstats
 import statistics
 import sys
@@ -75,10 +73,9 @@ from pathlib import Path
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 import torch  # noqa: E402
-from cpu_meter import CpuMeter  # noqa: E402  (bench/ is on the path when run as a script)
+from machine import CpuMeter, machine_info  # noqa: E402  (bench/ is on the path when run as a script)
 from scipy.integrate import solve_ivp  # noqa: E402
 
-import torchfield  # noqa: E402
 from plants import CartPole, SimplestWalker  # noqa: E402
 from torchfield import (  # noqa: E402
     ArgmaxDecoder,
@@ -789,29 +786,6 @@ def run_cartpole(args, log) -> list[dict]:
 # --------------------------------------------------------------------------------------
 # reporting
 # --------------------------------------------------------------------------------------
-def machine_info() -> dict:
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        affinity = len(os.sched_getaffinity(0))
-    except AttributeError:
-        affinity = None
-    return {
-        "torch": torch.__version__, "torchfield": torchfield.__version__, "scipy": scipy.__version__,
-        "numpy": np.__version__, "python": sys.version.split()[0], "platform": platform.platform(), "cpu": cpu,
-        "cpu_count": os.cpu_count(), "cpu_affinity": affinity, "threads": torch.get_num_threads(),
-        "interop_threads": torch.get_num_interop_threads(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "loadavg_at_start": os.getloadavg() if hasattr(os, "getloadavg") else None,
-    }
-
-
 def print_summary(walker: dict, cart: list[dict], log) -> None:
     fp = walker["fixed_point"]
     log("\n" + "=" * 110)
@@ -910,7 +884,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     torch.set_default_dtype(torch.float32)
     log = lambda msg="": print(msg, flush=True)  # noqa: E731
-    info = machine_info()
+    info = machine_info(scipy=scipy.__version__, numpy=np.__version__)
     log(f"torch {info['torch']}, scipy {info['scipy']}, {info['threads']} threads, {info['cpu_count']} CPUs "
         f"({info['cpu']}), load {info['loadavg_at_start']}")
     start = time.perf_counter()
