@@ -185,12 +185,14 @@ class SimplestWalker(Plant):
         check_finite(v, "v")
 
     # -- one step with per-sample events --------------------------------------------
-    def _advance(self, y: torch.Tensor, k: torch.Tensor | None, dt: float, live: torch.Tensor):
+    def _advance(self, y: torch.Tensor, k: torch.Tensor | None, dt: float, live: torch.Tensor,
+                 *, finish: bool = True):
         """One RK4 step of every live sample, with heel strikes located and applied per sample.
 
         Returns ``(y_next, struck, s, v_plus, k_next_source)`` where ``struck`` marks samples
         that hit the ground inside the step, ``s`` ``(B,)`` their event offsets (NaN elsewhere)
-        and ``v_plus`` ``(B, 2)`` their new Poincare points.
+        and ``v_plus`` ``(B, 2)`` their new Poincare points. With ``finish=False`` (the stride
+        map, which stops at the strike) the struck samples' ``y_next`` is not advanced past it.
         """
         f = self._closed_loop(k)
         y1 = _RK4.step(f, 0.0, y, dt)
@@ -227,8 +229,9 @@ class SimplestWalker(Plant):
         y_plus = self.transition(y_minus)
         v_new = y_plus[:, [0, 2]]
         k_new = None if k is None else (self.hip.gain(v_new) if self.hip.policy is not None else k_e)
-        y_rest = _RK4.step(self._closed_loop(k_new), 0.0, y_plus, (dt - s)[:, None])
-        y1 = y1.index_put((idx,), y_rest)
+        if finish:
+            y_rest = _RK4.step(self._closed_loop(k_new), 0.0, y_plus, (dt - s)[:, None])
+            y1 = y1.index_put((idx,), y_rest)
         s_all = s_all.index_put((idx,), s)
         v_plus = v_plus.index_put((idx,), v_new)
         return y1, struck, s_all, v_plus, (idx, k_new)
@@ -272,7 +275,7 @@ class SimplestWalker(Plant):
         steps = math.ceil(self.max_step_time / dt)
         for n in range(steps):
             live = ~(done | fallen)
-            y1, struck, s, v_plus, _ = self._advance(y, k, dt, live)
+            y1, struck, s, v_plus, _ = self._advance(y, k, dt, live, finish=False)
             v_next = torch.where(struck[:, None], v_plus, v_next)
             step_time = torch.where(struck, n * dt + s, step_time)
             fell = live & ~struck & self._fell(y1)
