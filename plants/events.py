@@ -96,7 +96,7 @@ def hermite_root(g0: torch.Tensor, g1: torch.Tensor, d0: torch.Tensor, d1: torch
     with torch.no_grad():
         lo, hi = torch.zeros_like(g0), torch.ones_like(g0)
         x = (g0 / (g0 - g1)).clamp(0, 1)  # secant start
-        for _ in range(2):  # a starting guess for newton_root: two Newton steps on the cubic suffice
+        for _ in range(3):  # a starting guess for newton_root: three Newton steps on the cubic suffice
             x2, x3 = x * x, x * x * x
             p = (2 * x3 - 3 * x2 + 1) * g0 + (x3 - 2 * x2 + x) * d0 + (-2 * x3 + 3 * x2) * g1 + (x3 - x2) * d1
             dp = (6 * x2 - 6 * x) * (g0 - g1) + (3 * x2 - 4 * x + 1) * d0 + (3 * x2 - 2 * x) * d1
