@@ -121,7 +121,10 @@ class SimplestWalker(Plant):
         max_step_time: float = 10.0,
     ) -> None:
         super().__init__()
-        g = float(gamma) if not isinstance(gamma, torch.Tensor) else float(gamma.detach())
+        if isinstance(gamma, torch.Tensor) and gamma.requires_grad:
+            raise ValueError("`gamma` must be a number; to differentiate with respect to the slope, "
+                             "call `walker.gamma.requires_grad_()` on the walker's buffer")
+        g = float(gamma)
         if not (-0.1 < g < 0.1) or not math.isfinite(g):
             raise ValueError(f"`gamma` must lie in (-0.1, 0.1) rad, got {g}")
         self.register_buffer("gamma", torch.tensor(g))

@@ -517,3 +517,11 @@ def test_to_float64_converts_coder_and_decoders():
     out = decoder(coder(torch.tensor([[0.5, 0.4]], dtype=F64)))
     assert out.dtype == F64
     assert torch.allclose(out, torch.tensor([[0.5, 0.4]], dtype=F64))
+
+
+def test_float64_weights_follow_the_grid_dtype():
+    import numpy as np
+
+    coder = tf.VectorCoder(21, -1.0, 1.0, weights=np.array([0.0, 1.0, 0.0, 0.5]))
+    code = coder(torch.tensor([[0.0, 0.5, 0.0, 0.4]]))
+    assert code.dtype == torch.float32 and code[0, 17] == 1.0  # 0.5 + 0.2 = 0.7 -> cell 17

@@ -329,3 +329,33 @@ def test_fused_add_equals_separate_add(shape):
         for method in ("matrix", "fft", "direct"):
             got = Lateral(weight, shape, "zero", method)(a, add=add)
             torch.testing.assert_close(got, reference + add, rtol=1e-5, atol=1e-5)
+
+
+def test_prepared_operator_follows_settings_and_inference_mode():
+    field = tf.NeuralField(16, tf.WizardHat(1.0, 2.0, 0.1, radius=4), activation=tf.Sigmoid(1.0))
+    u = torch.randn(2, 16)
+    with torch.no_grad():
+        before = field.derivative(u)
+        field.spacing = 0.5
+        after = field.derivative(u)
+    assert not torch.allclose(before, after)
+    with torch.inference_mode():
+        field.derivative(u)
+    s = torch.randn(2, 16, requires_grad=True)
+    field.requires_grad_(False)
+    field.derivative(u, s).sum().backward()  # nothing cached from inference mode
+    assert s.grad is not None
+
+
+@pytest.mark.parametrize("weight, shape, boundary, match", [
+    (torch.ones(4), (8,), "zero", "odd side"),
+    (torch.ones(3, 5), (8, 8), "zero", "square stencil"),
+    (torch.ones(3), (8, 8), "zero", "one axis per grid axis"),
+    (torch.ones(11), (8,), "periodic", "wraps onto itself"),
+    (torch.ones(21), (8,), "zero", "wider than the field"),
+])
+def test_lateral_rejects_bad_stencils(weight, shape, boundary, match):
+    with pytest.raises(ValueError, match=match):
+        Lateral(weight, shape, boundary, "auto")
+    with pytest.raises(ValueError, match="`method`"):
+        Lateral(torch.ones(3), (8,), "zero", "winograd")

@@ -103,7 +103,8 @@ def test_ctrl_c_checkpoints_and_resumes(tmp_path):
 
     def interrupting():
         calls.append(1)
-        if len(calls) == 3:
+        if len(calls) == 3:  # mid-generation: the population has been asked for, then Ctrl-C
+            trainer.algorithm.ask()
             raise KeyboardInterrupt
         return step()
 
@@ -180,3 +181,37 @@ def test_cli_runs_resumes_and_refuses_a_changed_config(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     assert "--resume" in capsys.readouterr().out
+
+
+def test_truncation_points_hold_with_checkpointing(float64):
+    problem = smooth_problem()
+    problem.loop.truncate, problem.loop.checkpoint_every = 10, 4
+    x0 = problem.initial_states.clone().requires_grad_(True)
+    states, _ = problem.loop(x0)
+    (grad,) = torch.autograd.grad(states[15].sum(), x0)
+    assert torch.equal(grad, torch.zeros_like(grad))  # step 15 lies after the cut at step 10
+    (grad,) = torch.autograd.grad(problem.loop(x0)[0][8].sum(), x0)
+    assert grad.abs().sum() > 0
+
+
+def test_cmaes_is_independent_of_numpy_global_rng():
+    import numpy as np
+
+    from train.cmaes import CMAES
+
+    def go(noise):
+        algo = CMAES(torch.zeros(4, dtype=torch.float64), 0.5, seed=3)
+        for _ in range(5):
+            x = algo.ask()
+            if noise:
+                np.random.rand(7)
+            algo.tell(-(x**2).sum(1))
+        return algo
+
+    a, b = go(False), go(True)
+    assert torch.equal(a.mean, b.mean) and torch.equal(a.best, b.best)
+    c = CMAES(torch.zeros(4, dtype=torch.float64), 0.5, seed=3)
+    c.load_state_dict(a.state_dict())
+    assert torch.equal(c.mean, a.mean)
+    with pytest.raises(ValueError, match="diverged"):
+        CMAES(torch.zeros(4, dtype=torch.float64), 0.5, seed=4).load_state_dict(a.state_dict())

@@ -234,6 +234,10 @@ def test_gain_policy_is_read_once_per_step_and_effort_integrates_torque(float64)
 
 
 class TestBadInput:
+    def test_gamma_tensor_with_grad_is_refused(self):
+        with pytest.raises(ValueError, match="requires_grad_"):
+            SimplestWalker(gamma=torch.tensor(0.009, requires_grad=True))
+
     def test_gamma_range(self):
         for gamma in (0.1, -0.2, float("nan")):
             with pytest.raises(ValueError, match="`gamma`"):

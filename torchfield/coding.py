@@ -113,7 +113,7 @@ class VectorCoder(_Grid):
         if weights is None:
             self.weights = None
         else:
-            w = _floating(weights)
+            w = _floating(weights).to(self.axis0.dtype)  # the grid's dtype: codes and values must agree
             w = w.reshape(1, -1) if w.ndim == 1 else w
             if w.ndim != 2 or w.shape[0] != self.ndim:
                 raise ValueError(f"`weights` must have shape (S,) for 1D or ({self.ndim}, S), got {tuple(w.shape)}")

@@ -73,7 +73,19 @@ class Lateral:
 
     def __init__(self, weight: torch.Tensor, shape: tuple[int, ...], boundary: str, method: str = "auto") -> None:
         check_choice(boundary, "boundary", BOUNDARIES)
-        check_choice(method, "conv", METHODS)
+        check_choice(method, "method", METHODS)
+        if weight.ndim != len(shape) or len(set(weight.shape)) != 1 or weight.shape[0] % 2 == 0:
+            raise ValueError(
+                f"`weight` must be a square stencil of odd side 2r + 1 with one axis per grid axis {tuple(shape)}, "
+                f"got shape {tuple(weight.shape)}"
+            )
+        r = (weight.shape[0] - 1) // 2
+        if boundary == "periodic" and 2 * r + 1 > min(shape):
+            raise ValueError(f"a stencil of radius {r} wraps onto itself on a ring of {min(shape)} cells: "
+                             f"use radius <= {(min(shape) - 1) // 2}")
+        if boundary == "zero" and r > max(shape) - 1:
+            raise ValueError(f"a stencil of radius {r} is wider than the field {tuple(shape)}: "
+                             f"use radius <= {max(shape) - 1}")
         self.weight = weight
         self.ndim = len(shape)
         self.shape = tuple(shape)

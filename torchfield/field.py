@@ -33,7 +33,8 @@ class NeuralField(Lattice):
         activation: firing function ``f``; defaults to :class:`Heaviside`.
         boundary: ``"zero"`` (finite field) or ``"periodic"`` (ring, torus).
         spacing: cell length.
-        conv: ``"auto"``, ``"direct"`` or ``"fft"`` lateral convolution.
+        conv: the lateral-sum algorithm: ``"auto"`` (by a cost model), ``"direct"``, ``"fft"`` or
+            ``"matrix"`` (see :mod:`torchfield.convolution`).
 
     Shape:
         state ``u``: ``(B, n)`` or ``(B, h, w)``; stimulus: broadcastable to ``u``

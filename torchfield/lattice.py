@@ -49,7 +49,7 @@ class Lattice(nn.Module):
         self.spacing = float(check_positive(spacing, "spacing"))
         self.kernel = kernel
         self.radius = self._resolve_radius(kernel.radius)
-        self._memo: dict[str, tuple[tuple, Any]] = {}
+        self._memo: dict[str, tuple[tuple, tuple, Any]] = {}
         self._held: dict[str, Any] | None = None
 
     @property
@@ -95,17 +95,22 @@ class Lattice(nn.Module):
                 self._held[name] = build()
             return self._held[name]
         tensors = [t for m in self.modules() for d in (m._parameters, m._buffers) for t in d.values() if t is not None]
-        if (torch.is_grad_enabled() and any(t.requires_grad for t in tensors)) or in_transform(*tensors):
+        if (
+            (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+            or in_transform(*tensors)
+            or torch.is_inference_mode_enabled()  # inference tensors cannot serve a later autograd call
+        ):
             return build()
+        settings = (self.shape, self.spacing, self.boundary, self.conv, self.radius)
         # compare values, not version counters: `p.data.copy_(...)`, common in evolution
         # code, changes a parameter without bumping its version
         hit = self._memo.get(name)
-        if hit is not None and len(hit[0]) == len(tensors) and all(
-            a.dtype == b.dtype and a.device == b.device and torch.equal(a, b) for a, b in zip(hit[0], tensors)
+        if hit is not None and hit[0] == settings and len(hit[1]) == len(tensors) and all(
+            a.dtype == b.dtype and a.device == b.device and torch.equal(a, b) for a, b in zip(hit[1], tensors)
         ):
-            return hit[1]
+            return hit[2]
         value = build()
-        self._memo[name] = (tuple(t.detach().clone() for t in tensors), value)
+        self._memo[name] = (settings, tuple(t.detach().clone() for t in tensors), value)
         return value
 
     def extra_repr(self) -> str:

@@ -59,8 +59,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
-    if args.generations < 1 or args.population < 2:
-        p.error("--generations must be >= 1 and --population >= 2")
+    if args.generations < 1 or args.population < 4:
+        p.error("--generations must be >= 1 and --population >= 4")
     smooth = args.method == "bptt"  # BPTT trains the smooth variant (sigmoid firing, soft coding)
     problem = build_problem(args.t_end, args.dt, smooth)
     config = {k: v for k, v in vars(args).items() if k not in ("generations", "resume", "no_progress", "out")}

@@ -66,6 +66,12 @@ class PopulationSearch(SearchAlgorithm):
                 children[chosen] = op(parents[chosen], mates[chosen], self.gen)
         return children
 
+    def _clip(self, x: torch.Tensor) -> torch.Tensor:
+        bounds = getattr(self, "bounds", None)
+        if bounds is None:
+            return x
+        return torch.minimum(torch.maximum(x, bounds[0].to(x)), bounds[1].to(x))
+
     def _next_generation(self) -> None:
         self.generation += 1
         self._track_best(self.population, self.fitness)

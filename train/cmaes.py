@@ -27,7 +27,11 @@ class CMAES(SearchAlgorithm):
             raise ValueError(f"`x0` must have shape (D,), got {tuple(x0.shape)}")
         if not sigma0 > 0:
             raise ValueError(f"`sigma0` must be positive, got {sigma0!r}")
-        opts = {"seed": int(seed) if seed > 0 else 1, "verbose": -9}
+        seed = int(seed) if seed > 0 else 1
+        # cma samples from numpy's global RNG by default; its own generator keeps a run (and its
+        # replayed resume) independent of anything else that draws random numbers
+        rng = np.random.default_rng(seed)
+        opts = {"seed": seed, "verbose": -9, "randn": lambda *shape: rng.standard_normal(shape)}
         if popsize is not None:
             opts["popsize"] = int(popsize)
         if bounds is not None:
@@ -37,6 +41,7 @@ class CMAES(SearchAlgorithm):
         self._asked: list | None = None
         self._last_mean = float("nan")
         self._history: list[torch.Tensor] = []  # every told fitness: the state, replayable
+        self._asked_history: list[torch.Tensor] = []
 
     def ask(self) -> torch.Tensor:
         self._asked = self.es.ask()
@@ -55,18 +60,22 @@ class CMAES(SearchAlgorithm):
         self._asked = None
         self.generation += 1
         self._history.append(fitness.clone())
+        self._asked_history.append(x)
 
     def state_dict(self) -> dict:
         """The told fitness of every generation. ``cma``'s strategy object is not a plain tensor
         structure, so a resumed run rebuilds it by replaying ask/tell from the same seed: the
         restored state is exactly the uninterrupted one, and the file loads with ``weights_only``."""
-        return {"history": list(self._history), "generation": self.generation}
+        return {"history": list(self._history), "asked": list(self._asked_history), "generation": self.generation}
 
     def load_state_dict(self, state: dict) -> None:
         if self.generation:
             raise RuntimeError("load a CMAES state into a freshly constructed CMAES (same x0, sigma0, seed)")
-        for fitness in state["history"]:
-            self.ask()
+        for g, fitness in enumerate(state["history"]):
+            x = self.ask()
+            if "asked" in state and not torch.equal(x, state["asked"][g]):
+                raise ValueError(f"replaying the CMA-ES state diverged at generation {g}: was it built with the "
+                                 "same x0, sigma0, popsize, seed and bounds?")
             self.tell(fitness)
         if self.generation != state["generation"]:
             raise ValueError(f"replayed {self.generation} generations, checkpoint has {state['generation']}")

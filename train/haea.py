@@ -61,8 +61,7 @@ class HAEA(PopulationSearch):
         p = self.population.shape[0]
         ops = torch.multinomial(self.rates, 1, generator=self.gen)[:, 0]
         children = self._vary(self.population, self.population[self._tournament(p)], ops)
-        if self.bounds is not None:
-            children = torch.minimum(torch.maximum(children, self.bounds[0].to(children)), self.bounds[1].to(children))
+        children = self._clip(children)
         self._children, self._ops = children, ops
         return children.clone()
 

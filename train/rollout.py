@@ -61,6 +61,8 @@ class ClosedLoop(nn.Module):
         done = 0
         while done < self.steps:
             n = min(chunk, self.steps - done)
+            if self.truncate:  # chunks never straddle a truncation point
+                n = min(n, self.truncate - done % self.truncate)
             if self.checkpoint_every and torch.is_grad_enabled():
                 x, c, xc, ac = checkpoint(self._chunk, x, c, n, use_reentrant=False)
             else:

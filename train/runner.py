@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -64,15 +65,17 @@ def make_trainer(problem: RolloutProblem, method: str, *, seed: int = 0, populat
     space = problem.space
     x0 = space.get().to(torch.float64)
     if method == "cmaes":
-        return EvolutionTrainer(problem, CMAES(x0, sigma, popsize=population, seed=seed + 1))
+        bounded = bool(torch.isfinite(space.low).any() or torch.isfinite(space.high).any())
+        bounds = (space.low.numpy(), space.high.numpy()) if bounded else None
+        return EvolutionTrainer(problem, CMAES(x0, sigma, popsize=population, seed=seed + 1, bounds=bounds))
     gen = torch.Generator().manual_seed(seed)
     start = x0 + sigma * torch.randn(population, space.dim, generator=gen, dtype=torch.float64)
     start[0] = x0  # keep the hand-set parameters in the population
     mutations = [GaussianMutation(sigma, space.slice(n), name=f"mutate:{n}") for n in space.names]
     if method == "haea":
-        algo = HAEA(start, mutations + [BlendCrossover()], seed=seed, bounds=(space.low, space.high))
+        algo = HAEA(start, mutations + [BlendCrossover()], seed=seed + 1, bounds=(space.low, space.high))
     else:
-        algo = SimpleEA(start, mutations, seed=seed)
+        algo = SimpleEA(start, mutations, seed=seed + 1, bounds=(space.low, space.high))
     return EvolutionTrainer(problem, algo)
 
 
@@ -110,10 +113,19 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
         out.mkdir(parents=True, exist_ok=True)
         log_path.write_text("".join(json.dumps(h) + "\n" for h in history))
 
-    def checkpoint(generation: int) -> None:
+    def snapshot(generation: int) -> dict:
+        # a deep copy: Ctrl-C usually lands inside a generation, after `ask` has drawn from the
+        # generators; the checkpoint must hold the last *completed* generation
+        return copy.deepcopy({"config": config, "generation": generation, "trainer": trainer.state_dict(),
+                              "module": module.state_dict(), "rng": torch.get_rng_state()})
+
+    def checkpoint(state: dict) -> None:
         if ckpt is not None:
-            save_checkpoint(ckpt, {"config": config, "generation": generation, "trainer": trainer.state_dict(),
-                                   "module": module.state_dict(), "rng": torch.get_rng_state()})
+            save_checkpoint(ckpt, state)
+
+    if not isinstance(checkpoint_every, int) or checkpoint_every < 1:
+        raise ValueError(f"`checkpoint_every` must be a positive int, got {checkpoint_every!r}")
+    last_complete = snapshot(start) if ckpt is not None else None
 
     interrupted = False
     generation = start
@@ -130,11 +142,15 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
                     fh.write(json.dumps(record) + "\n")
             bar.update(1)
             bar.set_postfix(best=f"{info['best']:.4g}", mean=f"{info['mean']:.4g}")
-            if generation % checkpoint_every == 0 or generation == generations:
-                checkpoint(generation)
+            if ckpt is not None:
+                last_complete = snapshot(generation)
+                if generation % checkpoint_every == 0 or generation == generations:
+                    checkpoint(last_complete)
     except KeyboardInterrupt:
         interrupted = True
-        checkpoint(generation)
+        if last_complete is not None:
+            checkpoint(last_complete)
+            generation = last_complete["generation"]
     finally:
         bar.close()
     if out and history and not interrupted:

@@ -13,10 +13,10 @@ class SimpleEA(PopulationSearch):
     """A generational EA with elitism and culling.
 
     Each generation: the best ``elite`` fraction passes unchanged; the worst ``cull``
-    fraction cannot breed; couples of parents are drawn from the rest with probability
-    falling linearly with rank (worst of the pool least likely), and each couple gives two
-    offspring, each parent varied by an operator drawn at random (the thesis uses Gaussian
-    mutations of the input and recurrence arrays and no crossover).
+    fraction cannot breed; the other places go to offspring, each made from a parent (and,
+    for a binary operator, a mate) drawn from the rest with probability falling linearly
+    with rank, by an operator drawn at random (the thesis uses Gaussian mutations of the
+    input and recurrence arrays and no crossover).
 
     Args:
         population: initial ``(P, D)``.
@@ -26,7 +26,7 @@ class SimpleEA(PopulationSearch):
     """
 
     def __init__(self, population: torch.Tensor, operators: Sequence, *, elite: float = 0.05,
-                 cull: float = 0.05, seed: int = 0) -> None:
+                 cull: float = 0.05, seed: int = 0, bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
         if population.ndim != 2 or population.shape[0] < 4:
             raise ValueError(f"`population` must have shape (P, D) with P >= 4, got {tuple(population.shape)}")
         for name, value in (("elite", elite), ("cull", cull)):
@@ -41,6 +41,7 @@ class SimpleEA(PopulationSearch):
         self.n_elite = max(1, round(elite * p))
         self.n_cull = max(1, round(cull * p))
         self.fitness: torch.Tensor | None = None
+        self.bounds = bounds
         self._offspring: torch.Tensor | None = None
 
     def ask(self) -> torch.Tensor:
@@ -54,7 +55,7 @@ class SimpleEA(PopulationSearch):
         parents = pool[torch.multinomial(weights, n_children, replacement=True, generator=self.gen)]
         mates = pool[torch.multinomial(weights, n_children, replacement=True, generator=self.gen)]
         ops = torch.randint(len(self.operators), (n_children,), generator=self.gen)
-        children = self._vary(self.population[parents], self.population[mates], ops)
+        children = self._clip(self._vary(self.population[parents], self.population[mates], ops))
         self._elite = order[: self.n_elite]
         self._offspring = children
         return children.clone()
