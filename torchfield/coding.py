@@ -135,9 +135,7 @@ class VectorCoder(_Grid):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         v = self.value(x)
         if self.clip:
-            lo = torch.tensor(self.low, dtype=v.dtype, device=v.device)
-            hi = torch.tensor(self.high, dtype=v.dtype, device=v.device)
-            v = torch.minimum(torch.maximum(v, lo), hi)
+            v = torch.stack([v[:, i].clamp(lo, hi) for i, (lo, hi) in enumerate(zip(self.low, self.high))], dim=1)
         profiles = []
         for i, axis in enumerate(self.axes()):
             vi = v[:, i : i + 1]

@@ -42,8 +42,8 @@ class Connection(Lattice):
         self.activation = Identity() if activation is None else activation
 
     def forward(self, source: torch.Tensor) -> torch.Tensor:
-        ref = next(self.kernel.parameters(), None)
-        if ref is not None:
+        ref = self.kernel._reference()
+        if ref.numel():
             check_tensor(source, "source", ref)
         if tuple(source.shape[-self.ndim :]) != self.shape:
             raise ValueError(f"`source` must end in the grid shape {self.shape}, got {tuple(source.shape)}")

@@ -41,10 +41,6 @@ class SearchAlgorithm:
             self.best_fitness = float(fitness[i])
             self.best = x[i].detach().clone()
 
-    @property
-    def mean_fitness(self) -> float:
-        return float("nan")
-
 
 
 
@@ -56,6 +52,17 @@ class PopulationSearch(SearchAlgorithm):
     fitness: torch.Tensor | None
     gen: torch.Generator
     operators: list
+
+    def _setup(self, population: torch.Tensor, operators, seed: int, min_size: int) -> None:
+        if not isinstance(population, torch.Tensor) or population.ndim != 2 or population.shape[0] < min_size:
+            shape = tuple(population.shape) if isinstance(population, torch.Tensor) else type(population).__name__
+            raise ValueError(f"`population` must be a (P, D) tensor with P >= {min_size}, got {shape}")
+        if not operators:
+            raise ValueError("`operators` must name at least one operator")
+        self.gen = torch.Generator().manual_seed(seed)
+        self.population = population.detach().clone().to(torch.float64)
+        self.operators = list(operators)
+        self.fitness = None
 
     def _vary(self, parents: torch.Tensor, mates: torch.Tensor, ops: torch.Tensor) -> torch.Tensor:
         """Children: row ``i`` is ``operators[ops[i]](parents[i], mates[i])``."""
@@ -75,10 +82,6 @@ class PopulationSearch(SearchAlgorithm):
     def _next_generation(self) -> None:
         self.generation += 1
         self._track_best(self.population, self.fitness)
-
-    @property
-    def mean_fitness(self) -> float:
-        return float("nan") if self.fitness is None else float(self.fitness[torch.isfinite(self.fitness)].mean())
 
     def state_dict(self) -> dict:
         return {"population": self.population, "fitness": self.fitness, "generation": self.generation,

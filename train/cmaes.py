@@ -39,7 +39,6 @@ class CMAES(SearchAlgorithm):
         self.es = cma.CMAEvolutionStrategy(x0.detach().double().numpy(), float(sigma0), opts)
         self.dtype = torch.float64
         self._asked: list | None = None
-        self._last_mean = float("nan")
         self._history: list[torch.Tensor] = []  # every told fitness: the state, replayable
         self._asked_history: list[torch.Tensor] = []
 
@@ -56,7 +55,6 @@ class CMAES(SearchAlgorithm):
         cost = torch.where(torch.isfinite(fitness), -fitness, torch.full_like(fitness, 1e300))
         self.es.tell(self._asked, cost.tolist())
         self._track_best(x, fitness)
-        self._last_mean = float(fitness[torch.isfinite(fitness)].mean()) if torch.isfinite(fitness).any() else -1e300
         self._asked = None
         self.generation += 1
         self._history.append(fitness.clone())
@@ -79,10 +77,6 @@ class CMAES(SearchAlgorithm):
             self.tell(fitness)
         if self.generation != state["generation"]:
             raise ValueError(f"replayed {self.generation} generations, checkpoint has {state['generation']}")
-
-    @property
-    def mean_fitness(self) -> float:
-        return self._last_mean
 
     @property
     def mean(self) -> torch.Tensor:

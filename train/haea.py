@@ -33,17 +33,10 @@ class HAEA(PopulationSearch):
 
     def __init__(self, population: torch.Tensor, operators: Sequence, *, seed: int = 0,
                  bounds: tuple[torch.Tensor, torch.Tensor] | None = None, random_rates: bool = False) -> None:
-        if population.ndim != 2 or population.shape[0] < 2:
-            raise ValueError(f"`population` must have shape (P, D) with P >= 2, got {tuple(population.shape)}")
-        if not operators:
-            raise ValueError("`operators` must name at least one operator")
-        self.gen = torch.Generator().manual_seed(seed)
-        self.population = population.detach().clone().to(torch.float64)
-        self.operators = list(operators)
+        self._setup(population, operators, seed, min_size=2)
         p, n = population.shape[0], len(self.operators)
         rates = torch.rand(p, n, generator=self.gen, dtype=torch.float64) if random_rates else torch.ones(p, n)
         self.rates = (rates / rates.sum(dim=1, keepdim=True)).to(torch.float64)
-        self.fitness: torch.Tensor | None = None
         self.bounds = bounds
         self._children: torch.Tensor | None = None
         self._ops: torch.Tensor | None = None

@@ -53,6 +53,13 @@ def _sanitise(fitness: torch.Tensor) -> Evaluation:
     return Evaluation(torch.where(bad, torch.full_like(fitness, -math.inf), fitness), bad)
 
 
+def _combine(per_rollout: torch.Tensor) -> Evaluation:
+    """``(P, K)`` rollout fitness -> the mean per individual, worst (``-inf``) where any rollout diverged."""
+    bad = ~torch.isfinite(per_rollout).all(dim=1)
+    fitness = torch.where(bad, torch.full_like(bad, -math.inf, dtype=per_rollout.dtype), per_rollout.mean(dim=1))
+    return Evaluation(fitness, bad)
+
+
 class RolloutProblem(Problem):
     """Tune ``controller`` on ``plant`` from K initial states.
 
@@ -114,9 +121,7 @@ class RolloutProblem(Problem):
 
         with torch.no_grad(), no_validation():
             per_rollout = torch.func.vmap(one, randomness="same")(params)  # (P, K)
-        bad = ~torch.isfinite(per_rollout).all(dim=1)
-        fitness = torch.where(bad, torch.full_like(bad, -math.inf, dtype=per_rollout.dtype), per_rollout.mean(dim=1))
-        return Evaluation(fitness, bad)
+        return _combine(per_rollout)
 
     def evaluate_loop(self, population: torch.Tensor) -> Evaluation:
         """The same, one individual at a time (the reference the batched path must equal)."""
@@ -131,9 +136,7 @@ class RolloutProblem(Problem):
         finally:
             self.space.set(saved)
         per_rollout = torch.stack(out)
-        bad = ~torch.isfinite(per_rollout).all(dim=1)
-        fitness = torch.where(bad, torch.full_like(bad, -math.inf, dtype=per_rollout.dtype), per_rollout.mean(dim=1))
-        return Evaluation(fitness, bad)
+        return _combine(per_rollout)
 
     def loss(self) -> torch.Tensor:
         """``-mean fitness`` of the module's current parameters, differentiable (for BPTT)."""

@@ -27,20 +27,13 @@ class SimpleEA(PopulationSearch):
 
     def __init__(self, population: torch.Tensor, operators: Sequence, *, elite: float = 0.05,
                  cull: float = 0.05, seed: int = 0, bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
-        if population.ndim != 2 or population.shape[0] < 4:
-            raise ValueError(f"`population` must have shape (P, D) with P >= 4, got {tuple(population.shape)}")
         for name, value in (("elite", elite), ("cull", cull)):
             if not 0 <= value < 0.5:
                 raise ValueError(f"`{name}` must be a fraction in [0, 0.5), got {value!r}")
-        if not operators:
-            raise ValueError("`operators` must name at least one operator")
-        self.gen = torch.Generator().manual_seed(seed)
-        self.population = population.detach().clone().to(torch.float64)
-        self.operators = list(operators)
+        self._setup(population, operators, seed, min_size=4)
         p = population.shape[0]
         self.n_elite = max(1, round(elite * p))
         self.n_cull = max(1, round(cull * p))
-        self.fitness: torch.Tensor | None = None
         self.bounds = bounds
         self._offspring: torch.Tensor | None = None
 
