@@ -1,0 +1,62 @@
+"""Issue 5 groundwork: the chapter-3 controllers, run metrics and the evaluate command."""
+
+import json
+import math
+
+import pytest
+import torch
+
+from train.cartpole import CONTROLLERS, handtuned, run_metrics, settle_time
+from train.cartpole.__main__ import main
+
+
+def test_settle_time_definition():
+    dt = 0.1
+    theta = torch.tensor([0.5, 0.2, 0.04, 0.06, 0.03, 0.01, 0.0])
+    assert settle_time(theta, dt) == pytest.approx(0.4)  # inside from sample 4 (t = 0.4 s) to the end
+    assert settle_time(torch.tensor([0.5, 0.01, 0.2]), dt) is None
+    assert settle_time(torch.zeros(5), dt) == 0.0
+    assert settle_time(torch.tensor([2 * math.pi + 0.01, 2 * math.pi]), dt) == 0.0  # wrapped
+
+
+def test_run_metrics_values():
+    states = torch.zeros(5, 4)
+    states[:, 0] = torch.tensor([0.0, -1.0, 2.0, -3.0, 1.0])
+    forces = torch.tensor([1.0, -2.0, 3.0, 0.0])
+    m = run_metrics(states, forces, 0.5)
+    assert m["max_abs_x"] == 3.0 and m["final_abs_theta"] == 0.0 and m["settle_time"] == 0.0
+    assert m["integral_force2"] == pytest.approx((1 + 4 + 9) * 0.5)
+    expected_f1 = 100 - 100 / ((math.pi**4 + 2) * 2.0) * (1 + 2 + 3 + 1) / 10 * 0.5
+    assert m["f1"] == pytest.approx(expected_f1, rel=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(CONTROLLERS))
+@pytest.mark.parametrize("batch", [1, 5])
+def test_controller_output_shape_and_force_limit(name, batch):
+    ctl = CONTROLLERS[name](force_limit=7.0)
+    g = torch.Generator().manual_seed(batch)
+    obs = torch.randn(batch, 4, generator=g) * 2
+    state = ctl.initial_state(batch)
+    for _ in range(5):
+        step = ctl.act(state, obs)
+        state = step.state
+    assert step.action.shape == (batch,)
+    assert step.action.abs().max() <= 7.0
+
+
+def test_handtuned_stabilises_from_pi_over_6():
+    """The thesis's claim (section 3.7): from pi/6 the hand-tuned field settles within about a second or two."""
+    metrics = main(["evaluate", "--controller", "handtuned", "--theta0", str(math.pi / 6), "--t-end", "6"])
+    assert metrics["settle_time"] is not None and metrics["settle_time"] < 2.5
+    assert metrics["final_abs_theta"] < 0.05
+
+
+def test_evaluate_writes_json(tmp_path):
+    out = tmp_path / "run.json"
+    main(["evaluate", "--controller", "direct", "--theta0", "0.3", "--t-end", "1", "--json", str(out)])
+    data = json.loads(out.read_text())
+    assert {"f1", "settle_time", "final_abs_theta", "max_abs_x", "integral_force2"} <= set(data)
+    assert 0 <= data["f1"] <= 100
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--controller", "nope"])
+    assert handtuned().representation.rest.item() == pytest.approx(-0.7)

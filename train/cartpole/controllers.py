@@ -1,0 +1,72 @@
+"""The chapter-3 cart-pole controllers, built from torchfield modules (thesis sections 3.3, 3.4).
+
+All share the thesis's layout: 21 cells coding ``theta + k_omega * omega`` (``k_omega = 0.5``)
+over ``[-CODE_RANGE, CODE_RANGE]``, and an actuator wizard hat (``k=1, delta=2, H0=0``) whose
+peak position is decoded to a force in ``[-force_limit, force_limit]``.
+
+Values the thesis leaves unstated, chosen by a sweep so its hand-tuned behaviour appears
+(``handtuned`` settles from pi/6 in about 1.6 s) and documented here:
+
+* ``CODE_RANGE = 0.25`` rad: the coded value saturates at the field's ends beyond it, so the
+  decoded force is a saturating proportional-derivative law of gain 40 N/rad;
+* ``REST = -0.7``: the uniform resting potential of the processing field.
+"""
+
+from __future__ import annotations
+
+import torch
+
+import torchfield as tf
+
+CELLS = 21
+K_OMEGA = 0.5
+CODE_RANGE = 0.25
+REST = -0.7
+TAU = 0.1
+DT = 0.025
+
+
+def _coder(cells: int = CELLS) -> tf.VectorCoder:
+    # observation (x, theta, x_dot, theta_dot): the code is theta + k_omega * theta_dot
+    return tf.VectorCoder(cells, -CODE_RANGE, CODE_RANGE, weights=[0.0, 1.0, 0.0, K_OMEGA])
+
+
+def _actuator(cells: int = CELLS) -> tf.Connection:
+    return tf.Connection(cells, tf.WizardHat(1.0, 2.0, 0.0, radius=cells - 1))
+
+
+def direct(force_limit: float = 10.0) -> tf.LayeredController:
+    """The input-field architecture: the force is decoded from the (filtered) input field."""
+    return tf.LayeredController.direct(_coder(), tf.ArgmaxDecoder(CELLS, -force_limit, force_limit),
+                                       action_connection=_actuator())
+
+
+def handtuned(force_limit: float = 10.0, rest: float = REST) -> tf.LayeredController:
+    """The processing-field architecture with the thesis's hand-set kernels (section 3.3).
+
+    Input kernel wizard hat ``k=2, delta=2, H0=0.1``; processing kernel ``k=0.3, delta=2, H0=0.1``;
+    field time constant 0.1 s; Heaviside firing; uniform resting potential ``rest``.
+    """
+    field = tf.NeuralField(CELLS, tf.WizardHat(0.3, 2.0, 0.1, radius=CELLS - 1), tau=TAU, rest=rest)
+    inp = tf.Connection(CELLS, tf.WizardHat(2.0, 2.0, 0.1, radius=CELLS - 1))
+    return tf.LayeredController(_coder(), field, tf.ArgmaxDecoder(CELLS, -force_limit, force_limit),
+                                input_connection=inp, action_connection=_actuator(), dt=DT)
+
+
+def evolvable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
+    """The ``evolved`` architecture before evolution: free ArrayKernel input and recurrence
+    kernels (eq. 3-6), initialised from the hand-tuned wizard hats plus small noise."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.arange(CELLS, dtype=torch.get_default_dtype())
+
+    def free(k: float) -> tf.ArrayKernel:
+        values = k * torch.exp(-(d**2) / 4.0) - 0.1
+        return tf.ArrayKernel(values + 0.01 * torch.randn(CELLS, generator=g))
+
+    field = tf.NeuralField(CELLS, free(0.3), tau=TAU, rest=REST)
+    return tf.LayeredController(_coder(), field, tf.ArgmaxDecoder(CELLS, -force_limit, force_limit),
+                                input_connection=tf.Connection(CELLS, free(2.0)), action_connection=_actuator(),
+                                dt=DT)
+
+
+CONTROLLERS = {"direct": direct, "handtuned": handtuned, "evolvable": evolvable}
