@@ -60,3 +60,36 @@ def test_evaluate_writes_json(tmp_path):
     with pytest.raises(SystemExit):
         main(["evaluate", "--controller", "nope"])
     assert handtuned().representation.rest.item() == pytest.approx(-0.7)
+
+
+def test_evolve_two_generations_is_reproducible_and_resumable(tmp_path):
+    args = ["evolve", "--generations", "2", "--population", "6", "--t-end", "0.5", "--no-progress"]
+    a = main([*args, "--out", str(tmp_path / "a")])
+    b = main([*args, "--out", str(tmp_path / "b")])
+    assert a["best_f1"] == b["best_f1"]
+    sa = torch.load(tmp_path / "a" / "evolved.pt", weights_only=True)
+    sb = torch.load(tmp_path / "b" / "evolved.pt", weights_only=True)
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    c = main(["evolve", "--generations", "3", "--population", "6", "--t-end", "0.5", "--no-progress",
+              "--out", str(tmp_path / "a"), "--resume"])
+    assert c["generations"] == 3 and c["best_f1"] >= a["best_f1"]
+
+
+def test_compare_writes_a_table_and_figures(tmp_path):
+    table = main(["compare", "--out", str(tmp_path), "--t-end", "0.5"])
+    data = json.loads((tmp_path / "compare.json").read_text())
+    assert data == json.loads(json.dumps(table)) and {"direct", "handtuned"} <= set(data)
+    assert [r["theta0"] for r in data["handtuned"]] == pytest.approx([math.pi / 6, math.pi / 3, math.pi])
+    for name in ("fig3-5_traces", "fig3-7_input_layer", "fig3-8_processing_layer", "fig3-9_states", "pole_strip"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 5000
+
+
+def test_shipped_evolved_kernels_load_safely_and_beat_handtuned_from_pi():
+    from train.cartpole.__main__ import PARAMS, evaluate
+
+    state = torch.load(PARAMS / "evolved.pt", weights_only=True)
+    assert {"input_connection.kernel.values", "representation.kernel.values"} <= set(state)
+    evolved = evaluate("evolved", math.pi, t_end=10.0)
+    hand = evaluate("handtuned", math.pi, t_end=10.0)
+    assert evolved["f1"] > hand["f1"] + 20  # swings up; the hand-tuned field does not
+    assert evolved["final_abs_theta"] < 0.15

@@ -1,6 +1,8 @@
-"""Chapter-3 cart-pole experiments (issue 5, in progress): ``evaluate`` one controller run.
+"""Chapter-3 cart-pole experiments (issue 5, in progress).
 
     python -m train.cartpole evaluate --controller handtuned --theta0 0.5236 --t-end 10 --json out/run.json
+    python -m train.cartpole compare --out out/cartpole
+    python -m train.cartpole evolve --generations 500 --population 48 --out out/cartpole-evolve [--resume]
 """
 
 from __future__ import annotations
@@ -15,13 +17,48 @@ import torch
 from plants import CartPole
 from torchfield import no_validation
 
+from ..fitness import stability_f1
+from ..params import ParameterSpace
+from ..problem import RolloutProblem
 from ..rollout import ClosedLoop
-from .controllers import CONTROLLERS, DT
+from ..runner import make_trainer, run
+from .controllers import CONTROLLERS, DT, evolvable
 from .metrics import run_metrics
+
+PARAMS = Path(__file__).parent / "params"
+# the thesis's evolution starts: pi/6, pi/3 and the worst case, hanging down (pi); two more for robustness
+EVOLVE_STATES = [(0.0, math.pi / 6, 0.0, 0.0), (0.0, math.pi / 3, 0.0, 0.0), (0.0, math.pi, 0.0, 0.0),
+                 (0.0, -math.pi / 4, 0.0, 1.0), (0.0, -2.0, 0.0, -1.0)]
+
+
+def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
+           progress: bool = True) -> dict:
+    """HAEA (Gaussian mutations of the input and recurrence arrays, sigma 0.3, plus blend) on F1."""
+    controller = evolvable(seed=seed)
+    space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
+    problem = RolloutProblem(controller, CartPole(), torch.tensor(EVOLVE_STATES), t_end=t_end, dt=DT,
+                             fitness=lambda s, a, h: stability_f1(s, h), space=space)
+    trainer = make_trainer(problem, "haea", seed=seed, population=population, sigma=0.3)
+    config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end}
+    result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
+    if result["best_vector"] is not None:
+        space.set(result["best_vector"])
+    torch.save(controller.state_dict(), out / "evolved.pt")
+    return {"generations": result["generation"], "best_f1": result["best"], "params": str(out / "evolved.pt"),
+            "interrupted": result["interrupted"]}
+
+
+def load_controller(name: str):
+    """A controller by name; ``evolved`` is the evolvable architecture with the shipped kernels."""
+    if name == "evolved":
+        controller = evolvable()
+        controller.load_state_dict(torch.load(PARAMS / "evolved.pt", weights_only=True))
+        return controller
+    return CONTROLLERS[name]()
 
 
 def evaluate(name: str, theta0: float, omega0: float = 0.0, x0: float = 0.0, t_end: float = 10.0) -> dict:
-    controller = CONTROLLERS[name]()
+    controller = load_controller(name)
     plant = CartPole()
     loop = ClosedLoop(controller, plant, dt=DT, steps=round(t_end / DT))
     start = torch.tensor([[x0, theta0, 0.0, omega0]])
@@ -32,20 +69,93 @@ def evaluate(name: str, theta0: float, omega0: float = 0.0, x0: float = 0.0, t_e
             **run_metrics(states[:, 0], forces, DT)}
 
 
+def simulate(name: str, theta0: float, t_end: float) -> dict:
+    """One recorded run: states, forces, and the input and processing layers at each step."""
+    controller = load_controller(name)
+    plant = CartPole()
+    steps = round(t_end / DT)
+    x = torch.tensor([[0.0, theta0, 0.0, 0.0]])
+    c = controller.initial_state(1)
+    states, forces, inputs, rates = [x[0]], [], [], []
+    with torch.no_grad(), no_validation():
+        for _ in range(steps):
+            out = controller.act(c, x)
+            x = plant.step(x, out.action, dt=DT)
+            c = out.state
+            states.append(x[0])
+            forces.append(out.action.clamp(-plant.force_limit, plant.force_limit)[0])
+            inputs.append(out.input[0])
+            rates.append(out.rates[0])
+    states_t, forces_t = torch.stack(states), torch.stack(forces)
+    return {"name": name, "theta0": theta0, "t": (torch.arange(steps + 1) * DT).numpy(),
+            "states": states_t.numpy(), "inputs": torch.stack(inputs).numpy(), "rates": torch.stack(rates).numpy(),
+            "metrics": run_metrics(states_t, forces_t, DT)}
+
+
+def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None) -> dict:
+    """Every controller from theta0 = pi/6, pi/3 and pi: a JSON table and the figures."""
+    from . import figures
+
+    names = controllers or (["direct", "handtuned"] + (["evolved"] if (PARAMS / "evolved.pt").exists() else []))
+    starts = (math.pi / 6, math.pi / 3, math.pi)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {name: [simulate(name, theta0, t_end) for theta0 in starts] for name in names}
+    table = {name: [{"theta0": r["theta0"], **r["metrics"]} for r in rs] for name, rs in runs.items()}
+    (out / "compare.json").write_text(json.dumps(table, indent=2) + "\n")
+    figures.traces({n: rs[0] for n, rs in runs.items()}, out / "fig3-5_traces.png",
+                   "From theta0 = pi/6: pole angle, angular velocity and cart velocity")
+    probe = runs["handtuned"][0] if "handtuned" in runs else next(iter(runs.values()))[0]
+    cells = torch.linspace(-1, 1, probe["inputs"].shape[1]).numpy()
+    t = probe["t"][1:]
+    figures.activity(t, cells, probe["inputs"], out / "fig3-7_input_layer.png",
+                     f"{probe['name']}: input layer (theta + 0.5 omega, coded)", "activity")
+    figures.activity(t, cells, probe["rates"], out / "fig3-8_processing_layer.png",
+                     f"{probe['name']}: processing layer firing f(u)", "firing")
+    figures.states_grid(runs, out / "fig3-9_states.png")
+    best = max(runs, key=lambda n: runs[n][-1]["metrics"]["f1"])
+    figures.strip(runs[best][-1], out / "pole_strip.png")
+    return table
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m train.cartpole", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     ev = sub.add_parser("evaluate", help="metrics of one run",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ev.add_argument("--controller", choices=sorted(CONTROLLERS), required=True)
+    ev.add_argument("--controller", choices=sorted(CONTROLLERS) + (["evolved"] if (PARAMS / "evolved.pt").exists()
+                                                                    else []), required=True)
     ev.add_argument("--theta0", type=float, default=math.pi / 6, help="initial pole angle (rad, from upright)")
     ev.add_argument("--omega0", type=float, default=0.0, help="initial pole angular velocity (rad/s)")
     ev.add_argument("--x0", type=float, default=0.0, help="initial cart position (m)")
     ev.add_argument("--t-end", type=float, default=10.0, help="duration (s)")
     ev.add_argument("--json", type=Path, default=None, help="also write the metrics to this file")
+    evo = sub.add_parser("evolve", help="evolve the free kernels with HAEA on F1",
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    evo.add_argument("--generations", type=int, default=100)
+    evo.add_argument("--population", type=int, default=32)
+    evo.add_argument("--seed", type=int, default=0)
+    evo.add_argument("--t-end", type=float, default=10.0, help="rollout length (s)")
+    evo.add_argument("--out", type=Path, default=Path("out/cartpole-evolve"), help="log, checkpoints, result")
+    evo.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    evo.add_argument("--no-progress", action="store_true")
+    cmp = sub.add_parser("compare", help="every controller from pi/6, pi/3, pi: JSON table and figures",
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    cmp.add_argument("--out", type=Path, default=Path("out/cartpole"), help="folder for compare.json and figures")
+    cmp.add_argument("--t-end", type=float, default=10.0, help="duration of each run (s)")
     args = parser.parse_args(argv)
     if not (args.t_end > 0 and math.isfinite(args.t_end)):
         parser.error("--t-end must be a positive number of seconds")
+    if args.command == "compare":
+        table = compare(args.out, args.t_end)
+        print(json.dumps(table, indent=2))
+        return table
+    if args.command == "evolve":
+        if args.generations < 1 or args.population < 4:
+            parser.error("--generations must be >= 1 and --population >= 4")
+        summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,
+                         progress=not args.no_progress)
+        print(json.dumps(summary))
+        return summary
     metrics = evaluate(args.controller, args.theta0, args.omega0, args.x0, args.t_end)
     print(json.dumps(metrics, indent=2))
     if args.json is not None:

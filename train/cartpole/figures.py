@@ -1,0 +1,98 @@
+"""The chapter-3 figures: traces (fig. 3-5), layer activity over (x, t) (figs. 3-7, 3-8), states
+of every controller (fig. 3-9) and a strip of pole snapshots."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from plants.cartpole import wrap_angle as _wrap_tensor
+
+
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    return _wrap_tensor(torch.from_numpy(np.asarray(theta))).numpy()
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def traces(runs: dict, path: Path, title: str) -> None:
+    """theta, omega and cart velocity against time, one line per controller (fig. 3-5)."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
+    for i, (name, run) in enumerate(runs.items()):
+        t, s = run["t"], run["states"]
+        for ax, col, label in zip(axes, (1, 3, 2), ("theta (rad)", "omega (rad/s)", "cart v (m/s)")):
+            y = wrap_angle(s[:, col]) if col == 1 else s[:, col]
+            ax.plot(t, y, color=f"C{i}", lw=1.3, label=name)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+    axes[0].axhspan(-0.05, 0.05, color="0.85", zorder=0, label="settled band")
+    axes[0].legend(loc="upper right", fontsize=8, ncol=4)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def activity(t: np.ndarray, cells: np.ndarray, layer: np.ndarray, path: Path, title: str, label: str) -> None:
+    """A layer's activity over (cell position, time) (figs. 3-7, 3-8)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 3.4))
+    mesh = ax.pcolormesh(t, cells, layer.T, shading="auto", cmap="magma")
+    fig.colorbar(mesh, ax=ax, label=label)
+    ax.set(xlabel="time (s)", ylabel="cell (coded value)", title=title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def states_grid(table: dict, path: Path) -> None:
+    """theta and x of every controller from every start (fig. 3-9)."""
+    plt = _plt()
+    starts = sorted({run["theta0"] for runs in table.values() for run in runs})
+    fig, axes = plt.subplots(2, len(starts), figsize=(4 * len(starts), 5.5), sharex=True, squeeze=False)
+    for i, (name, runs) in enumerate(table.items()):
+        for run in runs:
+            j = starts.index(run["theta0"])
+            axes[0, j].plot(run["t"], wrap_angle(run["states"][:, 1]), color=f"C{i}", lw=1.2, label=name)
+            axes[1, j].plot(run["t"], run["states"][:, 0], color=f"C{i}", lw=1.2, label=name)
+    for j, theta0 in enumerate(starts):
+        axes[0, j].set_title(f"theta0 = {theta0:.3f} rad")
+        axes[1, j].set_xlabel("time (s)")
+        for ax in axes[:, j]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("theta (rad)")
+    axes[1, 0].set_ylabel("x (m)")
+    axes[0, -1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def strip(run: dict, path: Path, frames: int = 12, length: float = 0.5) -> None:
+    """Snapshots of cart and pole at evenly spaced times, side by side."""
+    plt = _plt()
+    s, t = run["states"], run["t"]
+    picks = np.linspace(0, len(t) - 1, frames).astype(int)
+    fig, axes = plt.subplots(1, frames, figsize=(1.3 * frames, 2.2))
+    for ax, k in zip(axes, picks):
+        theta = float(s[k, 1])
+        ax.plot([-0.25, 0.25, 0.25, -0.25, -0.25], [-0.1, -0.1, 0.05, 0.05, -0.1], color="0.3")
+        ax.plot([0, length * math.sin(theta)], [0.05, 0.05 + length * math.cos(theta)], color="C3", lw=3)
+        ax.set(xlim=(-0.7, 0.7), ylim=(-0.65, 0.65), aspect="equal", xticks=[], yticks=[])
+        ax.set_title(f"{t[k]:.1f} s", fontsize=8)
+    fig.suptitle(f"{run['name']} from theta0 = {run['theta0']:.3f} (cart re-centred in each frame)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
