@@ -16,6 +16,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(PY) -m torchfield.demo --out out
+	$(PY) -m train.cartpole compare --out out/cartpole
 
 test: $(STAMP)
 	$(PY) -m pytest
