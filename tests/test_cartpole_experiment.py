@@ -93,3 +93,14 @@ def test_shipped_evolved_kernels_load_safely_and_beat_handtuned_from_pi():
     hand = evaluate("handtuned", math.pi, t_end=10.0)
     assert evolved["f1"] > hand["f1"] + 20  # swings up; the hand-tuned field does not
     assert evolved["final_abs_theta"] < 0.15
+
+
+def test_robustness_reports_rates_per_variant():
+    from train.cartpole.__main__ import robustness
+
+    report = robustness(["direct"], t_end=3.0, thetas=4, omegas=2)
+    rates = report["success"]["direct"]
+    assert report["starts"] == 8
+    assert set(rates) == {"nominal", "m-20%", "m+20%", "l-20%", "l+20%", "overall"}
+    assert all(0.0 <= r <= 1.0 for r in rates.values())
+    assert rates["nominal"] in {k / 8 for k in range(9)}

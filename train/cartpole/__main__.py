@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from plants import CartPole
+from plants import CartPole, wrap_angle
 from torchfield import no_validation
 
 from ..fitness import stability_f1
@@ -117,6 +117,34 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
     return table
 
 
+def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omegas: int = 5) -> dict:
+    """Success rate over a grid of starts (theta0 over (-pi, pi], omega0 over [-2, 2]) for the
+    nominal plant and with pole mass and length each at +-20%.
+
+    Success: the pole is up, ``|theta| < 0.1`` rad (wrapped), throughout the final 2 s. All
+    starts of one plant variant run as one batch.
+    """
+    theta0 = torch.linspace(-math.pi, math.pi, thetas + 1)[1:]
+    omega0 = torch.linspace(-2.0, 2.0, omegas)
+    grid = torch.cartesian_prod(theta0, omega0)
+    x0 = torch.zeros(grid.shape[0], 4)
+    x0[:, 1], x0[:, 3] = grid[:, 0], grid[:, 1]
+    variants = {"nominal": {}, "m-20%": {"m": 0.08}, "m+20%": {"m": 0.12}, "l-20%": {"l": 0.4}, "l+20%": {"l": 0.6}}
+    tail = round(2.0 / DT)
+    out = {}
+    for name in names:
+        rates = {}
+        for label, change in variants.items():
+            loop = ClosedLoop(load_controller(name), CartPole(**change), dt=DT, steps=round(t_end / DT))
+            with torch.no_grad(), no_validation():
+                states, _ = loop(x0)
+            up = (wrap_angle(states[-tail:, :, 1]).abs() < 0.1).all(dim=0)
+            rates[label] = float(up.float().mean())
+        rates["overall"] = sum(rates.values()) / len(variants)
+        out[name] = rates
+    return {"starts": grid.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s", "success": out}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m train.cartpole", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -142,9 +170,21 @@ def main(argv: list[str] | None = None) -> dict:
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     cmp.add_argument("--out", type=Path, default=Path("out/cartpole"), help="folder for compare.json and figures")
     cmp.add_argument("--t-end", type=float, default=10.0, help="duration of each run (s)")
+    rob = sub.add_parser("robustness", help="success rates over a grid of starts and +-20% pole mass and length",
+                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    rob.add_argument("--t-end", type=float, default=10.0)
+    rob.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     if not (args.t_end > 0 and math.isfinite(args.t_end)):
         parser.error("--t-end must be a positive number of seconds")
+    if args.command == "robustness":
+        names = ["direct", "handtuned"] + (["evolved"] if (PARAMS / "evolved.pt").exists() else [])
+        report = robustness(names, t_end=args.t_end)
+        print(json.dumps(report, indent=2))
+        if args.json is not None:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(report, indent=2) + "\n")
+        return report
     if args.command == "compare":
         table = compare(args.out, args.t_end)
         print(json.dumps(table, indent=2))
