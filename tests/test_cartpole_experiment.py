@@ -104,3 +104,12 @@ def test_robustness_reports_rates_per_variant():
     assert set(rates) == {"nominal", "m-20%", "m+20%", "l-20%", "l+20%", "overall"}
     assert all(0.0 <= r <= 1.0 for r in rates.values())
     assert rates["nominal"] in {k / 8 for k in range(9)}
+
+
+def test_bptt_command_trains_with_finite_gradients(tmp_path):
+    summary = main(["bptt", "--iterations", "2", "--t-end", "0.5", "--out", str(tmp_path), "--no-progress"])
+    log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert summary["iterations"] == 2 and len(log) == 2
+    assert all(math.isfinite(h["grad_norm"]) and h["grad_norm"] > 0 for h in log)
+    state = torch.load(tmp_path / "bptt.pt", weights_only=True)
+    assert state["input_connection.kernel.values"].shape == (21,)

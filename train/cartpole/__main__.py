@@ -22,7 +22,7 @@ from ..params import ParameterSpace
 from ..problem import RolloutProblem
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
-from .controllers import CONTROLLERS, DT, evolvable
+from .controllers import CONTROLLERS, DT, evolvable, trainable
 from .metrics import run_metrics
 
 PARAMS = Path(__file__).parent / "params"
@@ -31,15 +31,47 @@ EVOLVE_STATES = [(0.0, math.pi / 6, 0.0, 0.0), (0.0, math.pi / 3, 0.0, 0.0), (0.
                  (0.0, -math.pi / 4, 0.0, 1.0), (0.0, -2.0, 0.0, -1.0)]
 
 
+def train_bptt(iterations: int, lr: float, seed: int, out: Path, resume: bool, t_end: float,
+               progress: bool = True, truncate: int | None = 40) -> dict:
+    """Adam through the rollout (plant, fields, surrogate gradients) on -F1, from the thesis's starts.
+
+    Gradients through a 400-step rollout of an unstable plant explode (norms of 1e14 were
+    seen); truncated BPTT (``truncate`` steps, 1 s by default) keeps them usable.
+    """
+    controller = trainable(seed=seed)
+    space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
+    problem = RolloutProblem(controller, CartPole(), start_states("thesis"), t_end=t_end, dt=DT,
+                             fitness=lambda s, a, h: stability_f1(s, h), space=space, truncate=truncate)
+    trainer = make_trainer(problem, "bptt", seed=seed, lr=lr)
+    config = {"experiment": "cartpole-bptt", "lr": lr, "seed": seed, "t_end": t_end, "truncate": truncate}
+    result = run(trainer, generations=iterations, out=out, config=config, resume=resume, progress=progress)
+    if result["best_vector"] is not None:
+        space.set(result["best_vector"])
+    torch.save(controller.state_dict(), out / "bptt.pt")
+    seconds = sum(h["seconds"] for h in result["log"])
+    return {"iterations": result["generation"], "best_f1": result["best"], "params": str(out / "bptt.pt"),
+            "train_seconds": seconds, "interrupted": result["interrupted"]}
+
+
+def start_states(kind: str) -> torch.Tensor:
+    """``thesis``: pi/6, pi/3, pi and two more; ``grid``: those plus 8 angles x omega0 = +-1."""
+    states = list(EVOLVE_STATES)
+    if kind == "grid":
+        for theta in torch.linspace(-math.pi, math.pi, 9)[1:].tolist():
+            states += [(0.0, theta, 0.0, -1.0), (0.0, theta, 0.0, 1.0)]
+    return torch.tensor(states)
+
+
 def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
-           progress: bool = True) -> dict:
+           progress: bool = True, starts: str = "thesis") -> dict:
     """HAEA (Gaussian mutations of the input and recurrence arrays, sigma 0.3, plus blend) on F1."""
     controller = evolvable(seed=seed)
     space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
-    problem = RolloutProblem(controller, CartPole(), torch.tensor(EVOLVE_STATES), t_end=t_end, dt=DT,
+    problem = RolloutProblem(controller, CartPole(), start_states(starts), t_end=t_end, dt=DT,
                              fitness=lambda s, a, h: stability_f1(s, h), space=space)
     trainer = make_trainer(problem, "haea", seed=seed, population=population, sigma=0.3)
-    config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end}
+    config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
+              "starts": starts}
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
     if result["best_vector"] is not None:
         space.set(result["best_vector"])
@@ -50,9 +82,9 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
 
 def load_controller(name: str):
     """A controller by name; ``evolved`` is the evolvable architecture with the shipped kernels."""
-    if name == "evolved":
-        controller = evolvable()
-        controller.load_state_dict(torch.load(PARAMS / "evolved.pt", weights_only=True))
+    if name in ("evolved", "bptt"):
+        controller = evolvable() if name == "evolved" else trainable()
+        controller.load_state_dict(torch.load(PARAMS / f"{name}.pt", weights_only=True))
         return controller
     return CONTROLLERS[name]()
 
@@ -96,7 +128,7 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
     """Every controller from theta0 = pi/6, pi/3 and pi: a JSON table and the figures."""
     from . import figures
 
-    names = controllers or (["direct", "handtuned"] + (["evolved"] if (PARAMS / "evolved.pt").exists() else []))
+    names = controllers or (["direct", "handtuned"] + [n for n in ("evolved", "bptt") if (PARAMS / f"{n}.pt").exists()])
     starts = (math.pi / 6, math.pi / 3, math.pi)
     out.mkdir(parents=True, exist_ok=True)
     runs = {name: [simulate(name, theta0, t_end) for theta0 in starts] for name in names}
@@ -150,8 +182,8 @@ def main(argv: list[str] | None = None) -> dict:
     sub = parser.add_subparsers(dest="command", required=True)
     ev = sub.add_parser("evaluate", help="metrics of one run",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ev.add_argument("--controller", choices=sorted(CONTROLLERS) + (["evolved"] if (PARAMS / "evolved.pt").exists()
-                                                                    else []), required=True)
+    shipped = [n for n in ("evolved", "bptt") if (PARAMS / f"{n}.pt").exists()]
+    ev.add_argument("--controller", choices=sorted(CONTROLLERS) + shipped, required=True)
     ev.add_argument("--theta0", type=float, default=math.pi / 6, help="initial pole angle (rad, from upright)")
     ev.add_argument("--omega0", type=float, default=0.0, help="initial pole angular velocity (rad/s)")
     ev.add_argument("--x0", type=float, default=0.0, help="initial cart position (m)")
@@ -165,11 +197,22 @@ def main(argv: list[str] | None = None) -> dict:
     evo.add_argument("--t-end", type=float, default=10.0, help="rollout length (s)")
     evo.add_argument("--out", type=Path, default=Path("out/cartpole-evolve"), help="log, checkpoints, result")
     evo.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    evo.add_argument("--starts", choices=("thesis", "grid"), default="thesis", help="initial states evolved on")
     evo.add_argument("--no-progress", action="store_true")
     cmp = sub.add_parser("compare", help="every controller from pi/6, pi/3, pi: JSON table and figures",
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     cmp.add_argument("--out", type=Path, default=Path("out/cartpole"), help="folder for compare.json and figures")
     cmp.add_argument("--t-end", type=float, default=10.0, help="duration of each run (s)")
+    bp = sub.add_parser("bptt", help="train the field by backprop through the rollout",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    bp.add_argument("--iterations", type=int, default=100)
+    bp.add_argument("--lr", type=float, default=0.02)
+    bp.add_argument("--seed", type=int, default=0)
+    bp.add_argument("--t-end", type=float, default=10.0)
+    bp.add_argument("--out", type=Path, default=Path("out/cartpole-bptt"))
+    bp.add_argument("--truncate", type=int, default=40, help="truncated BPTT window in steps (0: none)")
+    bp.add_argument("--resume", action="store_true")
+    bp.add_argument("--no-progress", action="store_true")
     rob = sub.add_parser("robustness", help="success rates over a grid of starts and +-20% pole mass and length",
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     rob.add_argument("--t-end", type=float, default=10.0)
@@ -177,8 +220,15 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if not (args.t_end > 0 and math.isfinite(args.t_end)):
         parser.error("--t-end must be a positive number of seconds")
+    if args.command == "bptt":
+        if args.iterations < 1 or not args.lr > 0:
+            parser.error("--iterations must be >= 1 and --lr positive")
+        summary = train_bptt(args.iterations, args.lr, args.seed, args.out, args.resume, args.t_end,
+                             progress=not args.no_progress, truncate=args.truncate or None)
+        print(json.dumps(summary))
+        return summary
     if args.command == "robustness":
-        names = ["direct", "handtuned"] + (["evolved"] if (PARAMS / "evolved.pt").exists() else [])
+        names = ["direct", "handtuned"] + [n for n in ("evolved", "bptt") if (PARAMS / f"{n}.pt").exists()]
         report = robustness(names, t_end=args.t_end)
         print(json.dumps(report, indent=2))
         if args.json is not None:
@@ -193,7 +243,7 @@ def main(argv: list[str] | None = None) -> dict:
         if args.generations < 1 or args.population < 4:
             parser.error("--generations must be >= 1 and --population >= 4")
         summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, starts=args.starts)
         print(json.dumps(summary))
         return summary
     metrics = evaluate(args.controller, args.theta0, args.omega0, args.x0, args.t_end)

@@ -69,4 +69,15 @@ def evolvable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
                                 dt=DT)
 
 
+def trainable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
+    """The ``bptt`` architecture: ``evolvable`` with a centroid readout of the actuator layer.
+
+    Backprop needs a readout with a gradient: the argmax position has none, the activity-weighted
+    centroid does. The Heaviside field trains through its surrogate gradient.
+    """
+    ctl = evolvable(force_limit, seed)
+    ctl.decoder = tf.CentroidDecoder(CELLS, -force_limit, force_limit)
+    return ctl
+
+
 CONTROLLERS = {"direct": direct, "handtuned": handtuned, "evolvable": evolvable}
