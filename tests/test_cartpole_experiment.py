@@ -113,3 +113,18 @@ def test_bptt_command_trains_with_finite_gradients(tmp_path):
     assert all(math.isfinite(h["grad_norm"]) and h["grad_norm"] > 0 for h in log)
     state = torch.load(tmp_path / "bptt.pt", weights_only=True)
     assert state["input_connection.kernel.values"].shape == (21,)
+
+
+def test_rnn_random_fails_and_the_shipped_rnn_stabilises_pi_over_6():
+    from train.cartpole.__main__ import evaluate
+    from train.cartpole.rnn import FuzzyRNN, fuzzy3
+
+    mu = fuzzy3(torch.tensor([-1.0, -0.25, 0.0, 0.25, 1.0]), 0.5)
+    torch.testing.assert_close(mu.sum(1), torch.ones(5))
+    torch.testing.assert_close(mu[1], torch.tensor([0.5, 0.5, 0.0]))
+    rnn = FuzzyRNN(order=3, force_limit=5.0)
+    step = rnn.act(rnn.initial_state(2), torch.randn(2, 4))
+    assert step.action.shape == (2,) and step.action.abs().max() <= 5.0 and step.state.shape == (2, 3)
+    assert evaluate("rnn-random", math.pi / 6, t_end=10.0)["settle_time"] is None
+    trained = evaluate("rnn", math.pi / 6, t_end=10.0)
+    assert trained["settle_time"] is not None and trained["settle_time"] < 3.0

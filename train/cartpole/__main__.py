@@ -24,6 +24,7 @@ from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
 from .controllers import CONTROLLERS, DT, evolvable, trainable
 from .metrics import run_metrics
+from .rnn import FuzzyRNN
 
 PARAMS = Path(__file__).parent / "params"
 # the thesis's evolution starts: pi/6, pi/3 and the worst case, hanging down (pi); two more for robustness
@@ -63,25 +64,44 @@ def start_states(kind: str) -> torch.Tensor:
 
 
 def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
-           progress: bool = True, starts: str = "thesis") -> dict:
-    """HAEA (Gaussian mutations of the input and recurrence arrays, sigma 0.3, plus blend) on F1."""
-    controller = evolvable(seed=seed)
-    space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
+           progress: bool = True, starts: str = "thesis", controller_name: str = "field") -> dict:
+    """Evolve on F1: the field's input and recurrence arrays (HAEA: Gaussian mutations, sigma 0.3,
+    plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA)."""
+    if controller_name == "rnn":
+        controller = FuzzyRNN(seed=0)
+        space = ParameterSpace(controller, ["mask", "w_rec", "w_in"])
+    else:
+        controller = evolvable(seed=seed)
+        space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
     problem = RolloutProblem(controller, CartPole(), start_states(starts), t_end=t_end, dt=DT,
                              fitness=lambda s, a, h: stability_f1(s, h), space=space)
-    trainer = make_trainer(problem, "haea", seed=seed, population=population, sigma=0.3)
+    method = "ea" if controller_name == "rnn" else "haea"
+    trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
-              "starts": starts}
+              "starts": starts, "controller": controller_name}
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
     if result["best_vector"] is not None:
         space.set(result["best_vector"])
-    torch.save(controller.state_dict(), out / "evolved.pt")
-    return {"generations": result["generation"], "best_f1": result["best"], "params": str(out / "evolved.pt"),
+    target = out / ("rnn.pt" if controller_name == "rnn" else "evolved.pt")
+    torch.save(controller.state_dict(), target)
+    return {"generations": result["generation"], "best_f1": result["best"], "params": str(target),
             "interrupted": result["interrupted"]}
+
+
+def available() -> list[str]:
+    """Controllers that can run now: the built ones, and those whose tuned parameters are shipped."""
+    shipped = [n for n in ("evolved", "bptt", "rnn") if (PARAMS / f"{n}.pt").exists()]
+    return sorted(CONTROLLERS) + ["rnn-random"] + shipped
 
 
 def load_controller(name: str):
     """A controller by name; ``evolved`` is the evolvable architecture with the shipped kernels."""
+    if name == "rnn-random":
+        return FuzzyRNN(seed=0)
+    if name == "rnn":
+        controller = FuzzyRNN(seed=0)
+        controller.load_state_dict(torch.load(PARAMS / "rnn.pt", weights_only=True))
+        return controller
     if name in ("evolved", "bptt"):
         controller = evolvable() if name == "evolved" else trainable()
         controller.load_state_dict(torch.load(PARAMS / f"{name}.pt", weights_only=True))
@@ -128,13 +148,14 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
     """Every controller from theta0 = pi/6, pi/3 and pi: a JSON table and the figures."""
     from . import figures
 
-    names = controllers or (["direct", "handtuned"] + [n for n in ("evolved", "bptt") if (PARAMS / f"{n}.pt").exists()])
+    names = controllers or [n for n in available() if n != "evolvable"]
     starts = (math.pi / 6, math.pi / 3, math.pi)
     out.mkdir(parents=True, exist_ok=True)
     runs = {name: [simulate(name, theta0, t_end) for theta0 in starts] for name in names}
     table = {name: [{"theta0": r["theta0"], **r["metrics"]} for r in rs] for name, rs in runs.items()}
     (out / "compare.json").write_text(json.dumps(table, indent=2) + "\n")
-    figures.traces({n: rs[0] for n, rs in runs.items()}, out / "fig3-5_traces.png",
+    three = {n: runs[n][0] for n in ("direct", "handtuned", "evolved") if n in runs}
+    figures.traces(three or {n: rs[0] for n, rs in runs.items()}, out / "fig3-5_traces.png",
                    "From theta0 = pi/6: pole angle, angular velocity and cart velocity")
     probe = runs["handtuned"][0] if "handtuned" in runs else next(iter(runs.values()))[0]
     cells = torch.linspace(-1, 1, probe["inputs"].shape[1]).numpy()
@@ -143,6 +164,11 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
                      f"{probe['name']}: input layer (theta + 0.5 omega, coded)", "activity")
     figures.activity(t, cells, probe["rates"], out / "fig3-8_processing_layer.png",
                      f"{probe['name']}: processing layer firing f(u)", "firing")
+    if "rnn-random" in runs:
+        figures.traces({"rnn-random": runs["rnn-random"][0]}, out / "fig3-2_rnn_untrained.png",
+                       "Untrained (random) RNN from theta0 = pi/6")
+    if "rnn" in runs:
+        figures.traces({"rnn": runs["rnn"][0]}, out / "fig3-3_rnn_trained.png", "Evolved RNN from theta0 = pi/6")
     figures.states_grid(runs, out / "fig3-9_states.png")
     best = max(runs, key=lambda n: runs[n][-1]["metrics"]["f1"])
     figures.strip(runs[best][-1], out / "pole_strip.png")
@@ -182,8 +208,7 @@ def main(argv: list[str] | None = None) -> dict:
     sub = parser.add_subparsers(dest="command", required=True)
     ev = sub.add_parser("evaluate", help="metrics of one run",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    shipped = [n for n in ("evolved", "bptt") if (PARAMS / f"{n}.pt").exists()]
-    ev.add_argument("--controller", choices=sorted(CONTROLLERS) + shipped, required=True)
+    ev.add_argument("--controller", choices=available(), required=True)
     ev.add_argument("--theta0", type=float, default=math.pi / 6, help="initial pole angle (rad, from upright)")
     ev.add_argument("--omega0", type=float, default=0.0, help="initial pole angular velocity (rad/s)")
     ev.add_argument("--x0", type=float, default=0.0, help="initial cart position (m)")
@@ -198,6 +223,8 @@ def main(argv: list[str] | None = None) -> dict:
     evo.add_argument("--out", type=Path, default=Path("out/cartpole-evolve"), help="log, checkpoints, result")
     evo.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     evo.add_argument("--starts", choices=("thesis", "grid"), default="thesis", help="initial states evolved on")
+    evo.add_argument("--controller", choices=("field", "rnn"), default="field",
+                     help="the field's kernels (HAEA) or the comparison RNN (the thesis's simple EA)")
     evo.add_argument("--no-progress", action="store_true")
     cmp = sub.add_parser("compare", help="every controller from pi/6, pi/3, pi: JSON table and figures",
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -228,7 +255,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(json.dumps(summary))
         return summary
     if args.command == "robustness":
-        names = ["direct", "handtuned"] + [n for n in ("evolved", "bptt") if (PARAMS / f"{n}.pt").exists()]
+        names = [n for n in available() if n != "evolvable"]
         report = robustness(names, t_end=args.t_end)
         print(json.dumps(report, indent=2))
         if args.json is not None:
@@ -243,7 +270,7 @@ def main(argv: list[str] | None = None) -> dict:
         if args.generations < 1 or args.population < 4:
             parser.error("--generations must be >= 1 and --population >= 4")
         summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,
-                         progress=not args.no_progress, starts=args.starts)
+                         progress=not args.no_progress, starts=args.starts, controller_name=args.controller)
         print(json.dumps(summary))
         return summary
     metrics = evaluate(args.controller, args.theta0, args.omega0, args.x0, args.t_end)

@@ -1,0 +1,53 @@
+"""The comparison recurrent network of thesis section 3.6 (the stability expert).
+
+A fully connected network of order ``Q``: ``x(n+1) = tanh((A o W_a) x(n) + W_b [mu(v); 1])``,
+output ``F = force_limit * x_1(n+1)`` (the first neuron). ``A`` is the bit mask that switches
+recurrent connections on or off; it is evolved as real numbers read as bits by their sign,
+so one real-valued evolutionary algorithm tunes mask and weights together. The input
+``v = theta + 0.5 omega`` is preprocessed into 3 fuzzy sets, negative, zero and positive
+(triangular memberships over ``[-width, width]``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchfield.controller import ControllerStep
+
+
+def fuzzy3(v: torch.Tensor, width: float) -> torch.Tensor:
+    """Memberships ``(B, 3)`` of ``v`` ``(B,)`` in negative, zero and positive; they sum to 1."""
+    r = (v / width).clamp(-1.0, 1.0)
+    return torch.stack([(-r).clamp(min=0), 1 - r.abs(), r.clamp(min=0)], dim=1)
+
+
+class FuzzyRNN(nn.Module):
+    """The stability expert: ``Q`` tanh neurons, fuzzy inputs, first neuron out.
+
+    Args:
+        order: ``Q``, the number of neurons.
+        force_limit: output scale (N).
+        width: fuzzy-set width for ``v = theta + 0.5 omega`` (rad).
+        seed: initial weights ~ N(0, 0.5^2), the mask ~ N(0, 1) (about half the links on).
+    """
+
+    def __init__(self, order: int = 4, force_limit: float = 10.0, width: float = 0.5, seed: int = 0) -> None:
+        super().__init__()
+        if order < 1:
+            raise ValueError(f"`order` must be a positive int, got {order!r}")
+        g = torch.Generator().manual_seed(seed)
+        self.order, self.force_limit, self.width = order, float(force_limit), float(width)
+        self.mask = nn.Parameter(torch.randn(order, order, generator=g))
+        self.w_rec = nn.Parameter(0.5 * torch.randn(order, order, generator=g))
+        self.w_in = nn.Parameter(0.5 * torch.randn(order, 4, generator=g))  # 3 fuzzy sets + bias
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        return torch.zeros(batch, self.order, dtype=self.w_rec.dtype, device=self.w_rec.device)
+
+    def act(self, state: torch.Tensor, observation: torch.Tensor) -> ControllerStep:
+        v = observation[:, 1] + 0.5 * observation[:, 3]
+        u = torch.cat([fuzzy3(v, self.width), torch.ones_like(v)[:, None]], dim=1)
+        links = self.w_rec * (self.mask > 0).to(self.w_rec.dtype)
+        new = torch.tanh(state @ links.T + u @ self.w_in.T)
+        return ControllerStep(self.force_limit * new[:, 0], new, u, new)
