@@ -128,3 +128,14 @@ def test_rnn_random_fails_and_the_shipped_rnn_stabilises_pi_over_6():
     assert evaluate("rnn-random", math.pi / 6, t_end=10.0)["settle_time"] is None
     trained = evaluate("rnn", math.pi / 6, t_end=10.0)
     assert trained["settle_time"] is not None and trained["settle_time"] < 3.0
+
+
+def test_goal_task_reaches_the_goal_with_the_pole_up(tmp_path):
+    from train.cartpole.goal import arrival_time
+
+    s = torch.zeros(5, 4)
+    s[:, 0] = torch.tensor([0.0, 1.0, 1.95, 2.05, 2.0])
+    assert arrival_time(s, 2.0, 0.5) == pytest.approx(1.0)
+    report = main(["goal", "--controller", "evolved", "--x-goal", "2.0", "--json", str(tmp_path / "g.json")])
+    assert report["arrival_time"] is not None and report["arrival_time"] < 10.0
+    assert report["final_x_error"] < 0.1 and json.loads((tmp_path / "g.json").read_text()) == report

@@ -88,6 +88,20 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
             "interrupted": result["interrupted"]}
 
 
+def goal(name: str, x_goal: float, t_end: float = 10.0) -> dict:
+    """The goal task for one controller from rest at x = 0 (pole up)."""
+    from .goal import GoalSeeking, arrival_time
+
+    plant = CartPole()
+    loop = ClosedLoop(GoalSeeking(load_controller(name), x_goal), plant, dt=DT, steps=round(t_end / DT))
+    with torch.no_grad(), no_validation():
+        states, actions = loop(torch.zeros(1, 4))
+    s = states[:, 0]
+    return {"controller": name, "x_goal": x_goal, "t_end": t_end, "arrival_time": arrival_time(s, x_goal, DT),
+            "final_x_error": float((s[-1, 0] - x_goal).abs()), "max_abs_theta": float(wrap_angle(s[:, 1]).abs().max()),
+            "integral_force2": float((actions[:, 0].clamp(-plant.force_limit, plant.force_limit) ** 2).sum() * DT)}
+
+
 def available() -> list[str]:
     """Controllers that can run now: the built ones, and those whose tuned parameters are shipped."""
     shipped = [n for n in ("evolved", "bptt", "rnn") if (PARAMS / f"{n}.pt").exists()]
@@ -240,6 +254,12 @@ def main(argv: list[str] | None = None) -> dict:
     bp.add_argument("--truncate", type=int, default=40, help="truncated BPTT window in steps (0: none)")
     bp.add_argument("--resume", action="store_true")
     bp.add_argument("--no-progress", action="store_true")
+    gl = sub.add_parser("goal", help="carry the cart to --x-goal with the pole up (planning layer)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    gl.add_argument("--controller", choices=available(), required=True)
+    gl.add_argument("--x-goal", type=float, default=2.0)
+    gl.add_argument("--t-end", type=float, default=10.0)
+    gl.add_argument("--json", type=Path, default=None)
     rob = sub.add_parser("robustness", help="success rates over a grid of starts and +-20% pole mass and length",
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     rob.add_argument("--t-end", type=float, default=10.0)
@@ -247,6 +267,13 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if not (args.t_end > 0 and math.isfinite(args.t_end)):
         parser.error("--t-end must be a positive number of seconds")
+    if args.command == "goal":
+        report = goal(args.controller, args.x_goal, args.t_end)
+        print(json.dumps(report, indent=2))
+        if args.json is not None:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(report, indent=2) + "\n")
+        return report
     if args.command == "bptt":
         if args.iterations < 1 or not args.lr > 0:
             parser.error("--iterations must be >= 1 and --lr positive")
