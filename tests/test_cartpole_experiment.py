@@ -92,7 +92,7 @@ def test_shipped_evolved_kernels_load_safely_and_beat_handtuned_from_pi():
     evolved = evaluate("evolved", math.pi, t_end=10.0)
     hand = evaluate("handtuned", math.pi, t_end=10.0)
     assert evolved["f1"] > hand["f1"] + 20  # swings up; the hand-tuned field does not
-    assert evolved["final_abs_theta"] < 0.15
+    assert evolved["settle_time"] is not None and evolved["settle_time"] < 10.0  # and stays within 0.05 rad
 
 
 def test_robustness_reports_rates_per_variant():
@@ -139,3 +139,11 @@ def test_goal_task_reaches_the_goal_with_the_pole_up(tmp_path):
     report = main(["goal", "--controller", "evolved", "--x-goal", "2.0", "--json", str(tmp_path / "g.json")])
     assert report["arrival_time"] is not None and report["arrival_time"] < 10.0
     assert report["final_x_error"] < 0.1 and json.loads((tmp_path / "g.json").read_text()) == report
+
+
+def test_two_expert_rnn_goal_run_keeps_the_pole_up():
+    from train.cartpole.__main__ import goal
+
+    report = goal("rnn-experts", 2.0, t_end=5.0)
+    assert report["max_abs_theta"] < 0.2  # the stability expert holds the pole while the positioning one acts
+    assert set(report) >= {"arrival_time", "final_x_error", "integral_force2"}

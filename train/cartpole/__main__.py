@@ -24,7 +24,21 @@ from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
 from .controllers import CONTROLLERS, DT, evolvable, trainable
 from .metrics import run_metrics
-from .rnn import FuzzyRNN
+from .rnn import FuzzyRNN, TwoExperts
+
+POSITIONING_STARTS = [(0.0, 0.0, 0.0, 0.0), (-2.0, 0.2, 0.0, 0.0), (1.0, -0.2, 0.0, 0.0), (4.0, 0.0, 0.0, 0.0)]
+GOAL = 2.0
+
+
+def experts(x_goal: float = GOAL, seed: int = 0) -> TwoExperts:
+    """The shipped stability expert (frozen) and a positioning expert (shipped if available)."""
+    stability = FuzzyRNN(seed=0)
+    stability.load_state_dict(torch.load(PARAMS / "rnn.pt", weights_only=True))
+    stability.requires_grad_(False)
+    positioning = FuzzyRNN(seed=seed + 1, error_width=2.0)
+    if (PARAMS / "rnn_positioning.pt").exists():
+        positioning.load_state_dict(torch.load(PARAMS / "rnn_positioning.pt", weights_only=True))
+    return TwoExperts(stability, positioning, x_goal)
 
 PARAMS = Path(__file__).parent / "params"
 # the thesis's evolution starts: pi/6, pi/3 and the worst case, hanging down (pi); two more for robustness
@@ -67,23 +81,37 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
            progress: bool = True, starts: str = "thesis", controller_name: str = "field") -> dict:
     """Evolve on F1: the field's input and recurrence arrays (HAEA: Gaussian mutations, sigma 0.3,
     plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA)."""
+    fitness = lambda s, a, h: stability_f1(s, h)  # noqa: E731
+    initial = start_states(starts)
     if controller_name == "rnn":
         controller = FuzzyRNN(seed=0)
         space = ParameterSpace(controller, ["mask", "w_rec", "w_in"])
+    elif controller_name == "rnn-positioning":  # the second expert, evolved with the first one fixed
+        controller = experts(seed=seed)
+        space = ParameterSpace(controller, ["positioning.mask", "positioning.w_rec", "positioning.w_in"])
+        initial = torch.tensor(POSITIONING_STARTS)
+
+        def fitness(s, a, h):  # F1 with the position error to the goal in place of |x|
+            shifted = s.clone()
+            shifted[..., 0] = s[..., 0] - GOAL
+            return stability_f1(shifted, h)
     else:
         controller = evolvable(seed=seed)
         space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
-    problem = RolloutProblem(controller, CartPole(), start_states(starts), t_end=t_end, dt=DT,
-                             fitness=lambda s, a, h: stability_f1(s, h), space=space)
-    method = "ea" if controller_name == "rnn" else "haea"
+    problem = RolloutProblem(controller, CartPole(), initial, t_end=t_end, dt=DT, fitness=fitness, space=space)
+    method = "ea" if controller_name.startswith("rnn") else "haea"
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
               "starts": starts, "controller": controller_name}
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
     if result["best_vector"] is not None:
         space.set(result["best_vector"])
-    target = out / ("rnn.pt" if controller_name == "rnn" else "evolved.pt")
-    torch.save(controller.state_dict(), target)
+    if controller_name == "rnn-positioning":
+        target = out / "rnn_positioning.pt"
+        torch.save(controller.positioning.state_dict(), target)
+    else:
+        target = out / ("rnn.pt" if controller_name == "rnn" else "evolved.pt")
+        torch.save(controller.state_dict(), target)
     return {"generations": result["generation"], "best_f1": result["best"], "params": str(target),
             "interrupted": result["interrupted"]}
 
@@ -93,7 +121,9 @@ def goal(name: str, x_goal: float, t_end: float = 10.0) -> dict:
     from .goal import GoalSeeking, arrival_time
 
     plant = CartPole()
-    loop = ClosedLoop(GoalSeeking(load_controller(name), x_goal), plant, dt=DT, steps=round(t_end / DT))
+    # the two-expert RNN seeks the goal by itself; every other stabiliser gets the planning layer
+    controller = experts(x_goal) if name == "rnn-experts" else GoalSeeking(load_controller(name), x_goal)
+    loop = ClosedLoop(controller, plant, dt=DT, steps=round(t_end / DT))
     with torch.no_grad(), no_validation():
         states, actions = loop(torch.zeros(1, 4))
     s = states[:, 0]
@@ -237,8 +267,9 @@ def main(argv: list[str] | None = None) -> dict:
     evo.add_argument("--out", type=Path, default=Path("out/cartpole-evolve"), help="log, checkpoints, result")
     evo.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     evo.add_argument("--starts", choices=("thesis", "grid"), default="thesis", help="initial states evolved on")
-    evo.add_argument("--controller", choices=("field", "rnn"), default="field",
-                     help="the field's kernels (HAEA) or the comparison RNN (the thesis's simple EA)")
+    evo.add_argument("--controller", choices=("field", "rnn", "rnn-positioning"), default="field",
+                     help="the field's kernels (HAEA), the RNN stability expert, or its positioning expert "
+                          "(evolved second, with the shipped stability expert fixed; the thesis's simple EA)")
     evo.add_argument("--no-progress", action="store_true")
     cmp = sub.add_parser("compare", help="every controller from pi/6, pi/3, pi: JSON table and figures",
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -256,7 +287,8 @@ def main(argv: list[str] | None = None) -> dict:
     bp.add_argument("--no-progress", action="store_true")
     gl = sub.add_parser("goal", help="carry the cart to --x-goal with the pole up (planning layer)",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    gl.add_argument("--controller", choices=available(), required=True)
+    gl.add_argument("--controller", required=True,
+                    choices=available() + (["rnn-experts"] if (PARAMS / "rnn_positioning.pt").exists() else []))
     gl.add_argument("--x-goal", type=float, default=2.0)
     gl.add_argument("--t-end", type=float, default=10.0)
     gl.add_argument("--json", type=Path, default=None)

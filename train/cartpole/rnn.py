@@ -23,31 +23,61 @@ def fuzzy3(v: torch.Tensor, width: float) -> torch.Tensor:
 
 
 class FuzzyRNN(nn.Module):
-    """The stability expert: ``Q`` tanh neurons, fuzzy inputs, first neuron out.
+    """An expert: ``Q`` tanh neurons, fuzzy inputs, first neuron out.
+
+    The stability expert sees the 3 fuzzy sets of ``v``; the positioning expert
+    (``error_width`` set) also sees 3 fuzzy sets of the position error ``x_goal - x``.
 
     Args:
         order: ``Q``, the number of neurons.
         force_limit: output scale (N).
         width: fuzzy-set width for ``v = theta + 0.5 omega`` (rad).
+        error_width: fuzzy-set width for the position error (m); ``None`` for the stability expert.
         seed: initial weights ~ N(0, 0.5^2), the mask ~ N(0, 1) (about half the links on).
     """
 
-    def __init__(self, order: int = 4, force_limit: float = 10.0, width: float = 0.5, seed: int = 0) -> None:
+    def __init__(self, order: int = 4, force_limit: float = 10.0, width: float = 0.5, seed: int = 0,
+                 error_width: float | None = None) -> None:
         super().__init__()
         if order < 1:
             raise ValueError(f"`order` must be a positive int, got {order!r}")
         g = torch.Generator().manual_seed(seed)
         self.order, self.force_limit, self.width = order, float(force_limit), float(width)
+        self.error_width = None if error_width is None else float(error_width)
+        self.x_goal = 0.0
+        inputs = 4 if error_width is None else 7  # fuzzy sets + bias
         self.mask = nn.Parameter(torch.randn(order, order, generator=g))
         self.w_rec = nn.Parameter(0.5 * torch.randn(order, order, generator=g))
-        self.w_in = nn.Parameter(0.5 * torch.randn(order, 4, generator=g))  # 3 fuzzy sets + bias
+        self.w_in = nn.Parameter(0.5 * torch.randn(order, inputs, generator=g))
 
     def initial_state(self, batch: int) -> torch.Tensor:
         return torch.zeros(batch, self.order, dtype=self.w_rec.dtype, device=self.w_rec.device)
 
     def act(self, state: torch.Tensor, observation: torch.Tensor) -> ControllerStep:
         v = observation[:, 1] + 0.5 * observation[:, 3]
-        u = torch.cat([fuzzy3(v, self.width), torch.ones_like(v)[:, None]], dim=1)
+        parts = [fuzzy3(v, self.width)]
+        if self.error_width is not None:
+            parts.append(fuzzy3(self.x_goal - observation[:, 0], self.error_width))
+        u = torch.cat([*parts, torch.ones_like(v)[:, None]], dim=1)
         links = self.w_rec * (self.mask > 0).to(self.w_rec.dtype)
         new = torch.tanh(state @ links.T + u @ self.w_in.T)
         return ControllerStep(self.force_limit * new[:, 0], new, u, new)
+
+
+class TwoExperts(nn.Module):
+    """Stability and positioning experts acting together: ``F = F_stability + F_positioning``."""
+
+    def __init__(self, stability: FuzzyRNN, positioning: FuzzyRNN, x_goal: float = 0.0) -> None:
+        super().__init__()
+        self.stability, self.positioning = stability, positioning
+        self.positioning.x_goal = float(x_goal)
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        return torch.cat([self.stability.initial_state(batch), self.positioning.initial_state(batch)], dim=1)
+
+    def act(self, state: torch.Tensor, observation: torch.Tensor) -> ControllerStep:
+        q = self.stability.order
+        a = self.stability.act(state[:, :q], observation)
+        b = self.positioning.act(state[:, q:], observation)
+        new = torch.cat([a.state, b.state], dim=1)
+        return ControllerStep(a.action + b.action, new, torch.cat([a.input, b.input], dim=1), new)
