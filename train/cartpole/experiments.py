@@ -1,0 +1,246 @@
+"""The chapter-3 experiments as functions: evaluate, compare, robustness, goal, evolve, bptt.
+
+The command line is ``python -m train.cartpole`` (``__main__.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+
+from plants import CartPole, wrap_angle
+from torchfield import no_validation
+
+from ..fitness import stability_f1
+from ..params import ParameterSpace
+from ..problem import RolloutProblem
+from ..rollout import ClosedLoop
+from ..runner import make_trainer, run
+from .controllers import CONTROLLERS, DT, evolvable, trainable
+from .metrics import run_metrics
+from .rnn import FuzzyRNN, TwoExperts
+
+POSITIONING_STARTS = [(0.0, 0.0, 0.0, 0.0), (-2.0, 0.2, 0.0, 0.0), (1.0, -0.2, 0.0, 0.0), (4.0, 0.0, 0.0, 0.0)]
+GOAL = 2.0
+
+
+def experts(x_goal: float = GOAL, seed: int = 0) -> TwoExperts:
+    """The shipped stability expert (frozen) and a positioning expert (shipped if available)."""
+    stability = FuzzyRNN(seed=0)
+    stability.load_state_dict(torch.load(PARAMS / "rnn.pt", weights_only=True))
+    stability.requires_grad_(False)
+    positioning = FuzzyRNN(seed=seed + 1, error_width=2.0)
+    if (PARAMS / "rnn_positioning.pt").exists():
+        positioning.load_state_dict(torch.load(PARAMS / "rnn_positioning.pt", weights_only=True))
+    return TwoExperts(stability, positioning, x_goal)
+
+PARAMS = Path(__file__).parent / "params"
+# the thesis's evolution starts: pi/6, pi/3 and the worst case, hanging down (pi); two more for robustness
+EVOLVE_STATES = [(0.0, math.pi / 6, 0.0, 0.0), (0.0, math.pi / 3, 0.0, 0.0), (0.0, math.pi, 0.0, 0.0),
+                 (0.0, -math.pi / 4, 0.0, 1.0), (0.0, -2.0, 0.0, -1.0)]
+
+
+def train_bptt(iterations: int, lr: float, seed: int, out: Path, resume: bool, t_end: float,
+               progress: bool = True, truncate: int | None = 40) -> dict:
+    """Adam through the rollout (plant, fields, surrogate gradients) on -F1, from the thesis's starts.
+
+    Gradients through a 400-step rollout of an unstable plant explode (norms of 1e14 were
+    seen); truncated BPTT (``truncate`` steps, 1 s by default) keeps them usable.
+    """
+    controller = trainable(seed=seed)
+    space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
+    problem = RolloutProblem(controller, CartPole(), start_states("thesis"), t_end=t_end, dt=DT,
+                             fitness=lambda s, a, h: stability_f1(s, h), space=space, truncate=truncate)
+    trainer = make_trainer(problem, "bptt", seed=seed, lr=lr)
+    config = {"experiment": "cartpole-bptt", "lr": lr, "seed": seed, "t_end": t_end, "truncate": truncate}
+    result = run(trainer, generations=iterations, out=out, config=config, resume=resume, progress=progress)
+    if result["best_vector"] is not None:
+        space.set(result["best_vector"])
+    torch.save(controller.state_dict(), out / "bptt.pt")
+    seconds = sum(h["seconds"] for h in result["log"])
+    return {"iterations": result["generation"], "best_f1": result["best"], "params": str(out / "bptt.pt"),
+            "train_seconds": seconds, "interrupted": result["interrupted"]}
+
+
+def start_states(kind: str) -> torch.Tensor:
+    """``thesis``: pi/6, pi/3, pi and two more; ``grid``: those plus 8 angles x omega0 = +-1."""
+    states = list(EVOLVE_STATES)
+    if kind == "grid":
+        for theta in torch.linspace(-math.pi, math.pi, 9)[1:].tolist():
+            states += [(0.0, theta, 0.0, -1.0), (0.0, theta, 0.0, 1.0)]
+    return torch.tensor(states)
+
+
+def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
+           progress: bool = True, starts: str = "thesis", controller_name: str = "field") -> dict:
+    """Evolve on F1: the field's input and recurrence arrays (HAEA: Gaussian mutations, sigma 0.3,
+    plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA)."""
+    fitness = lambda s, a, h: stability_f1(s, h)  # noqa: E731
+    initial = start_states(starts)
+    if controller_name == "rnn":
+        controller = FuzzyRNN(seed=0)
+        space = ParameterSpace(controller, ["mask", "w_rec", "w_in"])
+    elif controller_name == "rnn-positioning":  # the second expert, evolved with the first one fixed
+        controller = experts(seed=seed)
+        space = ParameterSpace(controller, ["positioning.mask", "positioning.w_rec", "positioning.w_in"])
+        initial = torch.tensor(POSITIONING_STARTS)
+
+        def fitness(s, a, h):  # F1 with the position error to the goal in place of |x|
+            shifted = s.clone()
+            shifted[..., 0] = s[..., 0] - GOAL
+            return stability_f1(shifted, h)
+    else:
+        controller = evolvable(seed=seed)
+        space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
+    problem = RolloutProblem(controller, CartPole(), initial, t_end=t_end, dt=DT, fitness=fitness, space=space)
+    method = "ea" if controller_name.startswith("rnn") else "haea"
+    trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
+    config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
+              "starts": starts, "controller": controller_name}
+    result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
+    if result["best_vector"] is not None:
+        space.set(result["best_vector"])
+    if controller_name == "rnn-positioning":
+        target = out / "rnn_positioning.pt"
+        torch.save(controller.positioning.state_dict(), target)
+    else:
+        target = out / ("rnn.pt" if controller_name == "rnn" else "evolved.pt")
+        torch.save(controller.state_dict(), target)
+    return {"generations": result["generation"], "best_f1": result["best"], "params": str(target),
+            "interrupted": result["interrupted"]}
+
+
+def goal(name: str, x_goal: float, t_end: float = 10.0) -> dict:
+    """The goal task for one controller from rest at x = 0 (pole up)."""
+    from .goal import GoalSeeking, arrival_time
+
+    plant = CartPole()
+    # the two-expert RNN seeks the goal by itself; every other stabiliser gets the planning layer
+    controller = experts(x_goal) if name == "rnn-experts" else GoalSeeking(load_controller(name), x_goal)
+    loop = ClosedLoop(controller, plant, dt=DT, steps=round(t_end / DT))
+    with torch.no_grad(), no_validation():
+        states, actions = loop(torch.zeros(1, 4))
+    s = states[:, 0]
+    return {"controller": name, "x_goal": x_goal, "t_end": t_end, "arrival_time": arrival_time(s, x_goal, DT),
+            "final_x_error": float((s[-1, 0] - x_goal).abs()), "max_abs_theta": float(wrap_angle(s[:, 1]).abs().max()),
+            "integral_force2": float((actions[:, 0].clamp(-plant.force_limit, plant.force_limit) ** 2).sum() * DT)}
+
+
+def available() -> list[str]:
+    """Controllers that can run now: the built ones, and those whose tuned parameters are shipped."""
+    shipped = [n for n in ("evolved", "bptt", "rnn") if (PARAMS / f"{n}.pt").exists()]
+    return sorted(CONTROLLERS) + ["rnn-random"] + shipped
+
+
+def load_controller(name: str):
+    """A controller by name; ``evolved`` is the evolvable architecture with the shipped kernels."""
+    if name == "rnn-random":
+        return FuzzyRNN(seed=0)
+    if name == "rnn":
+        controller = FuzzyRNN(seed=0)
+        controller.load_state_dict(torch.load(PARAMS / "rnn.pt", weights_only=True))
+        return controller
+    if name in ("evolved", "bptt"):
+        controller = evolvable() if name == "evolved" else trainable()
+        controller.load_state_dict(torch.load(PARAMS / f"{name}.pt", weights_only=True))
+        return controller
+    return CONTROLLERS[name]()
+
+
+def evaluate(name: str, theta0: float, omega0: float = 0.0, x0: float = 0.0, t_end: float = 10.0) -> dict:
+    controller = load_controller(name)
+    plant = CartPole()
+    loop = ClosedLoop(controller, plant, dt=DT, steps=round(t_end / DT))
+    start = torch.tensor([[x0, theta0, 0.0, omega0]])
+    with torch.no_grad(), no_validation():
+        states, actions = loop(start)
+    forces = actions[:, 0].clamp(-plant.force_limit, plant.force_limit)  # what the plant applied
+    return {"controller": name, "theta0": theta0, "omega0": omega0, "x0": x0, "t_end": t_end,
+            **run_metrics(states[:, 0], forces, DT)}
+
+
+def simulate(name: str, theta0: float, t_end: float) -> dict:
+    """One recorded run: states, forces, and the input and processing layers at each step."""
+    controller = load_controller(name)
+    plant = CartPole()
+    steps = round(t_end / DT)
+    x = torch.tensor([[0.0, theta0, 0.0, 0.0]])
+    c = controller.initial_state(1)
+    states, forces, inputs, rates = [x[0]], [], [], []
+    with torch.no_grad(), no_validation():
+        for _ in range(steps):
+            out = controller.act(c, x)
+            x = plant.step(x, out.action, dt=DT)
+            c = out.state
+            states.append(x[0])
+            forces.append(out.action.clamp(-plant.force_limit, plant.force_limit)[0])
+            inputs.append(out.input[0])
+            rates.append(out.rates[0])
+    states_t, forces_t = torch.stack(states), torch.stack(forces)
+    return {"name": name, "theta0": theta0, "t": (torch.arange(steps + 1) * DT).numpy(),
+            "states": states_t.numpy(), "inputs": torch.stack(inputs).numpy(), "rates": torch.stack(rates).numpy(),
+            "metrics": run_metrics(states_t, forces_t, DT)}
+
+
+def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None) -> dict:
+    """Every controller from theta0 = pi/6, pi/3 and pi: a JSON table and the figures."""
+    from . import figures
+
+    names = controllers or [n for n in available() if n != "evolvable"]
+    starts = (math.pi / 6, math.pi / 3, math.pi)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {name: [simulate(name, theta0, t_end) for theta0 in starts] for name in names}
+    table = {name: [{"theta0": r["theta0"], **r["metrics"]} for r in rs] for name, rs in runs.items()}
+    (out / "compare.json").write_text(json.dumps(table, indent=2) + "\n")
+    three = {n: runs[n][0] for n in ("direct", "handtuned", "evolved") if n in runs}
+    figures.traces(three or {n: rs[0] for n, rs in runs.items()}, out / "fig3-5_traces.png",
+                   "From theta0 = pi/6: pole angle, angular velocity and cart velocity")
+    probe = runs["handtuned"][0] if "handtuned" in runs else next(iter(runs.values()))[0]
+    cells = torch.linspace(-1, 1, probe["inputs"].shape[1]).numpy()
+    t = probe["t"][1:]
+    figures.activity(t, cells, probe["inputs"], out / "fig3-7_input_layer.png",
+                     f"{probe['name']}: input layer (theta + 0.5 omega, coded)", "activity")
+    figures.activity(t, cells, probe["rates"], out / "fig3-8_processing_layer.png",
+                     f"{probe['name']}: processing layer firing f(u)", "firing")
+    if "rnn-random" in runs:
+        figures.traces({"rnn-random": runs["rnn-random"][0]}, out / "fig3-2_rnn_untrained.png",
+                       "Untrained (random) RNN from theta0 = pi/6")
+    if "rnn" in runs:
+        figures.traces({"rnn": runs["rnn"][0]}, out / "fig3-3_rnn_trained.png", "Evolved RNN from theta0 = pi/6")
+    figures.states_grid(runs, out / "fig3-9_states.png")
+    best = max(runs, key=lambda n: runs[n][-1]["metrics"]["f1"])
+    figures.strip(runs[best][-1], out / "pole_strip.png")
+    return table
+
+
+def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omegas: int = 5) -> dict:
+    """Success rate over a grid of starts (theta0 over (-pi, pi], omega0 over [-2, 2]) for the
+    nominal plant and with pole mass and length each at +-20%.
+
+    Success: the pole is up, ``|theta| < 0.1`` rad (wrapped), throughout the final 2 s. All
+    starts of one plant variant run as one batch.
+    """
+    theta0 = torch.linspace(-math.pi, math.pi, thetas + 1)[1:]
+    omega0 = torch.linspace(-2.0, 2.0, omegas)
+    grid = torch.cartesian_prod(theta0, omega0)
+    x0 = torch.zeros(grid.shape[0], 4)
+    x0[:, 1], x0[:, 3] = grid[:, 0], grid[:, 1]
+    variants = {"nominal": {}, "m-20%": {"m": 0.08}, "m+20%": {"m": 0.12}, "l-20%": {"l": 0.4}, "l+20%": {"l": 0.6}}
+    tail = round(2.0 / DT)
+    out = {}
+    for name in names:
+        rates = {}
+        for label, change in variants.items():
+            loop = ClosedLoop(load_controller(name), CartPole(**change), dt=DT, steps=round(t_end / DT))
+            with torch.no_grad(), no_validation():
+                states, _ = loop(x0)
+            up = (wrap_angle(states[-tail:, :, 1]).abs() < 0.1).all(dim=0)
+            rates[label] = float(up.float().mean())
+        rates["overall"] = sum(rates.values()) / len(variants)
+        out[name] = rates
+    return {"starts": grid.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s", "success": out}
+
+
