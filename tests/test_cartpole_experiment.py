@@ -147,3 +147,10 @@ def test_two_expert_rnn_goal_run_keeps_the_pole_up():
     report = goal("rnn-experts", 2.0, t_end=5.0)
     assert report["max_abs_theta"] < 0.2  # the stability expert holds the pole while the positioning one acts
     assert set(report) >= {"arrival_time", "final_x_error", "integral_force2"}
+
+
+@pytest.mark.parametrize("command", [[], ["evaluate"], ["compare"], ["robustness"], ["evolve"], ["bptt"], ["goal"]])
+def test_every_help_prints(command, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([*command, "--help"])
+    assert exit_info.value.code == 0 and "usage" in capsys.readouterr().out

@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> dict:
     gl.add_argument("--x-goal", type=float, default=2.0)
     gl.add_argument("--t-end", type=float, default=10.0)
     gl.add_argument("--json", type=Path, default=None)
-    rob = sub.add_parser("robustness", help="success rates over a grid of starts and +-20% pole mass and length",
+    rob = sub.add_parser("robustness", help="success rates over a grid of starts and +-20%% pole mass and length",
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     rob.add_argument("--t-end", type=float, default=10.0)
     rob.add_argument("--json", type=Path, default=None)
