@@ -1,0 +1,1 @@
+"""Chapter 4: the simplest walker experiments (issue 6, in progress)."""
