@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 
-from .kmap import NODES, STEP, bisect_gains, grid, monotonicity
+from .kmap import NODES, STEP, bisect_gains, disagreement, grid, haea_gains, monotonicity
 
 
 def heat_map(kmap: torch.Tensor, path: Path, t_walk: float) -> None:
@@ -41,6 +41,9 @@ def main(argv: list[str] | None = None) -> dict:
     km.add_argument("--dt", type=float, default=0.02, help="RK4 step")
     km.add_argument("--k-max", type=float, default=400.0, help="largest gain searched")
     km.add_argument("--iterations", type=int, default=12, help="bisection steps")
+    km.add_argument("--haea-generations", type=int, default=0,
+                    help="also search the map with HAEA (population 8 per node, all in one batch) and report "
+                         "where it differs from bisection by more than 5%%; 0 skips it")
     km.add_argument("--out", type=Path, default=Path("out/walker"))
     args = parser.parse_args(argv)
     if not args.t_walk > 0 or not args.dt > 0 or args.iterations < 1:
@@ -50,6 +53,10 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         gains, walkable = bisect_gains(grid(), k_max=args.k_max, iterations=args.iterations, t_walk=args.t_walk,
                                        dt=args.dt)
+        haea = None
+        if args.haea_generations > 0:
+            haea, _ = haea_gains(grid(), generations=args.haea_generations, k_max=args.k_max, t_walk=args.t_walk,
+                                 dt=args.dt)
     finally:
         torch.set_default_dtype(previous)
     kmap = gains.reshape(NODES, NODES)
@@ -57,9 +64,18 @@ def main(argv: list[str] | None = None) -> dict:
     report = {"t_walk": args.t_walk, "dt": args.dt, "k_max": args.k_max, "iterations": args.iterations,
               "walkable_nodes": int(walkable.sum()), "monotonicity": monotonicity(kmap),
               "kmap": [[None if v != v else round(float(v), 4) for v in row] for row in kmap]}
+    if haea is not None:
+        differ = disagreement(haea, gains).reshape(NODES, NODES)
+        report["haea"] = {"generations": args.haea_generations, "nodes_differing_over_5pct": int(differ.sum()),
+                          "where": differ.nonzero().tolist(),
+                          "kmap": [[None if v != v else round(float(v), 4) for v in row]
+                                   for row in haea.reshape(NODES, NODES)]}
     (args.out / "kmap.json").write_text(json.dumps(report, indent=1) + "\n")
     heat_map(kmap, args.out / "fig4-1_kmap.png", args.t_walk)
-    print(json.dumps({k: v for k, v in report.items() if k != "kmap"}))
+    summary = {k: v for k, v in report.items() if k not in ("kmap", "haea")}
+    if haea is not None:
+        summary["haea_nodes_differing"] = report["haea"]["nodes_differing_over_5pct"]
+    print(json.dumps(summary))
     return report
 
 

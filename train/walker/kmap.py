@@ -7,6 +7,8 @@ the HAEA search, the controllers and the figures of chapter 4 come next.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from plants import SimplestWalker, SwingLegPD
@@ -62,3 +64,47 @@ def monotonicity(kmap: torch.Tensor) -> dict:
     along_dot = (kmap[:, 1:] < kmap[:, :-1]) & finite[:, 1:] & finite[:, :-1]
     return {"violations_theta0": int(along_theta.sum()), "violations_theta_dot0": int(along_dot.sum()),
             "monotone": bool(not along_theta.any() and not along_dot.any())}
+
+
+def haea_gains(v: torch.Tensor, *, population: int = 8, generations: int = 15, k_max: float = 400.0,
+               t_walk: float = 30.0, dt: float = 0.02, gamma: float = GAMMA, seed: int = 0):
+    """Smallest walking gain per node by HAEA, as the thesis searched it.
+
+    Every node has ``population`` candidate gains, searched as ``log k``; all nodes x population
+    walkers run as one batched simulation per generation. Fitness is ``-k`` for a gain that
+    walks and ``k - 2 k_max - 1`` for one that falls (so falling candidates climb, walking ones
+    descend). The operators are unary (two Gaussian mutations of ``log k``, scales 0.5 and
+    0.05), so HAEA's child-versus-parent replacement keeps each node's candidates to that node.
+
+    Returns ``(gains, walkable)``: the best walking gain of each node, NaN where none walked.
+    """
+    from train.haea import HAEA
+    from train.operators import GaussianMutation
+
+    n = v.shape[0]
+    g = torch.Generator().manual_seed(seed)
+    # search log k: gains span orders of magnitude, so mutations are relative
+    low, high = math.log(0.1), math.log(k_max)
+    start = low + (high - low) * torch.rand(n * population, 1, generator=g, dtype=torch.float64)
+    bounds = (torch.full((1,), low, dtype=torch.float64), torch.full((1,), high, dtype=torch.float64))
+    algo = HAEA(start, [GaussianMutation(0.5, name="coarse"), GaussianMutation(0.05, name="fine")],
+                seed=seed, bounds=bounds)
+    states = v.repeat_interleave(population, dim=0)
+
+    def fitness(x: torch.Tensor) -> torch.Tensor:
+        k = torch.exp(x[:, 0])
+        ok = walks(states, k.to(v.dtype), t_walk=t_walk, dt=dt, gamma=gamma)
+        return torch.where(ok, -k, k - 2 * k_max - 1).to(torch.float64)  # every fall below every walk
+
+    for _ in range(generations + 1):  # the first round evaluates the initial population
+        algo.tell(fitness(algo.ask()))
+    best = algo.fitness.reshape(n, population).max(dim=1).values
+    walkable = best >= -k_max
+    return torch.where(walkable, -best, torch.full_like(best, float("nan"))).to(v.dtype), walkable
+
+
+def disagreement(a: torch.Tensor, b: torch.Tensor, rel: float = 0.05) -> torch.Tensor:
+    """Nodes where two maps differ by more than ``rel`` (relative), or where only one has a gain."""
+    both = torch.isfinite(a) & torch.isfinite(b)
+    differ = both & ((a - b).abs() > rel * torch.maximum(a.abs(), b.abs()).clamp(min=1e-9))
+    return differ | (torch.isfinite(a) ^ torch.isfinite(b))
