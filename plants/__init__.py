@@ -2,9 +2,10 @@
 
 from .cartpole import CartPole, wrap_angle
 from .events import Event, attach_time, hermite_root, locate, newton_root
+from .hip import GainSchedule, SwingLegPD
 from .plant import Plant
 from .stability import fixed_point
-from .walker import SimplestWalker, SwingLegPD, WalkRecord
+from .walker import SimplestWalker, WalkRecord
 
 __all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "hermite_root", "locate", "newton_root", "Plant",
-           "fixed_point", "SimplestWalker", "SwingLegPD", "WalkRecord"]
+           "fixed_point", "GainSchedule", "SimplestWalker", "SwingLegPD", "WalkRecord"]

@@ -7,65 +7,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-from torch import nn
 
 from torchfield.integrators import RK4
 from torchfield.validation import check_dt, check_finite, check_positive, check_tensor
 
 from .events import Event, attach_time, hermite_root, newton_root
+from .hip import SwingLegPD
 from .plant import Plant
 
 _RK4 = RK4()
-
-
-class SwingLegPD(nn.Module):
-    r"""Wisse's swing-leg law (eq. 4-4, signs made physical): ``T = k (phi_ref - phi) - sqrt(k) phi_dot``.
-
-    In Garcia's coordinates the leading leg at heel strike has ``phi = 2 theta < 0``, so
-    "0.3 rad ahead of the stance leg" is ``phi_ref = -0.3``.
-
-    Args:
-        k_phi: the gain ``k >= 0``: a number, a ``(B,)`` tensor (one gain per walker; keep its
-            graph to differentiate with respect to it), or a callable of the last Poincare point
-            ``v = (theta+, theta_dot+)`` ``(B, 2) -> (B,)``, evaluated once per step (OSM, SMNF).
-        phi_ref: the reference inter-leg angle.
-    """
-
-    def __init__(self, k_phi: float | torch.Tensor | Callable[[torch.Tensor], torch.Tensor], phi_ref: float = -0.3):
-        super().__init__()
-        self.phi_ref = float(phi_ref)
-        if callable(k_phi) and not isinstance(k_phi, torch.Tensor):
-            self.policy = k_phi
-            self.k_phi = None
-        else:
-            k = k_phi if isinstance(k_phi, torch.Tensor) else torch.tensor(float(k_phi))
-            if not torch.is_floating_point(k) or k.ndim > 1:
-                raise ValueError(f"`k_phi` must be a float or a (B,) float tensor, got {k!r}")
-            if bool((k.detach() < 0).any()) or not bool(torch.isfinite(k.detach()).all()):
-                raise ValueError(f"`k_phi` must be finite and >= 0, got {k.detach().tolist()}")
-            self.policy = None
-            self.k_phi = k
-
-    def gain(self, v: torch.Tensor) -> torch.Tensor:
-        """The gain for the step that starts at Poincare point ``v`` ``(B, 2)``; ``(B,)``."""
-        if self.policy is not None:
-            k = self.policy(v)
-            if k.shape != v.shape[:1]:
-                raise ValueError(f"the `k_phi` policy must return shape ({v.shape[0]},), got {tuple(k.shape)}")
-            return k.clamp(min=0.0)
-        k = self.k_phi.to(v.dtype)
-        return k.expand(v.shape[0]) if k.ndim == 0 else k
-
-    def torque(self, state: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-        """``T`` at ``state`` ``(B, 4)`` with gains ``k`` ``(B,)``."""
-        return self.torque_from(state[:, 1], state[:, 3], k, torch.sqrt(k))
-
-    def torque_from(self, phi, phi_dot, k, sqrt_k):
-        return torch.addcmul(k * (self.phi_ref - phi), sqrt_k, phi_dot, value=-1.0)
-
-    def extra_repr(self) -> str:
-        k = "callable" if self.policy is not None else self.k_phi.tolist() if self.k_phi.ndim == 0 else "per-sample"
-        return f"k_phi={k}, phi_ref={self.phi_ref}"
 
 
 @dataclass
@@ -75,12 +25,14 @@ class WalkRecord:
     t: torch.Tensor  # (T + 1,) grid times
     states: torch.Tensor  # (T + 1, B, 4) theta, phi, theta_dot, phi_dot on the grid
     torque: torch.Tensor  # (T + 1, B) hip torque on the grid
+    gain: torch.Tensor  # (T + 1, B) swing-leg gain k_phi on the grid (0 for the passive walker)
     effort: torch.Tensor  # (B,) integral of T^2 dt up to t_end (or the fall)
     strike_times: torch.Tensor  # (B, S), NaN-padded
     poincare: torch.Tensor  # (B, S, 2) post-impact (theta, theta_dot), NaN-padded
     strikes: torch.Tensor  # (B,) heel strikes of each sample
     fallen: torch.Tensor  # (B,) bool
     fall_time: torch.Tensor  # (B,) time of the fall, NaN if none
+    hip_states: torch.Tensor | None = None  # (T + 1, B, S) a gain schedule's state, if recorded
 
 
 class SimplestWalker(Plant):
@@ -167,19 +119,32 @@ class SimplestWalker(Plant):
         theta, theta_dot = v[:, 0], v[:, 1]
         return torch.stack([theta, 2 * theta, theta_dot, (1 - torch.cos(2 * theta)) * theta_dot], dim=1)
 
-    def _closed_loop(self, k: torch.Tensor | None) -> Callable[[float, torch.Tensor], torch.Tensor]:
+    def _closed_loop(self, c: torch.Tensor | None) -> Callable[[float, torch.Tensor], torch.Tensor]:
         """Derivative of the simulated state: ``(theta, phi, theta_dot, phi_dot)``, plus the
-        running integral of ``T^2`` as a fifth component when there is a hip law."""
+        running integral of ``T^2`` as a fifth component when there is a hip law, plus the
+        state of its gain schedule, if any. ``c`` is the hip law's context (see :class:`SwingLegPD`)."""
         if self.hip is None:
             return lambda t, y: self.derivative(y)
-        sqrt_k = torch.sqrt(k)
+        hip = self.hip
+        if hip.schedule is None:
+            sqrt_k = torch.sqrt(c)
 
-        def f(t: float, y: torch.Tensor) -> torch.Tensor:
-            theta, phi, theta_dot, phi_dot, _ = y.unbind(1)
-            torque = self.hip.torque_from(phi, phi_dot, k, sqrt_k)
-            return torch.stack([*self._rates(theta, phi, theta_dot, phi_dot, torque), torque * torque], dim=1)
+            def f(t: float, y: torch.Tensor) -> torch.Tensor:
+                theta, phi, theta_dot, phi_dot, _ = y.unbind(1)
+                torque = hip.torque_from(phi, phi_dot, c, sqrt_k)
+                return torch.stack([*self._rates(theta, phi, theta_dot, phi_dot, torque), torque * torque], dim=1)
 
-        return f
+            return f
+
+        def g(t: float, y: torch.Tensor) -> torch.Tensor:
+            theta, phi, theta_dot, phi_dot = y[:, :4].unbind(1)
+            z = y[:, 5:]
+            k = hip.current_gain(z, c)
+            torque = hip.torque_from(phi, phi_dot, k, torch.sqrt(k))
+            body = torch.stack([*self._rates(theta, phi, theta_dot, phi_dot, torque), torque * torque], dim=1)
+            return torch.cat([body, hip.rate(z, c)], dim=1)
+
+        return g
 
     def _check_v(self, v: torch.Tensor) -> None:
         check_tensor(v, "v", self.gamma)
@@ -188,27 +153,28 @@ class SimplestWalker(Plant):
         check_finite(v, "v")
 
     # -- one step with per-sample events --------------------------------------------
-    def _advance(self, y: torch.Tensor, k: torch.Tensor | None, dt: float, live: torch.Tensor,
+    def _advance(self, y: torch.Tensor, c: torch.Tensor | None, dt: float, live: torch.Tensor,
                  *, finish: bool = True):
         """One RK4 step of every live sample, with heel strikes located and applied per sample.
 
-        Returns ``(y_next, struck, s, v_plus, k_next_source)`` where ``struck`` marks samples
-        that hit the ground inside the step, ``s`` ``(B,)`` their event offsets (NaN elsewhere)
-        and ``v_plus`` ``(B, 2)`` their new Poincare points. With ``finish=False`` (the stride
-        map, which stops at the strike) the struck samples' ``y_next`` is not advanced past it.
+        Returns ``(y_next, struck, s, y_plus, update)`` where ``struck`` marks samples that hit
+        the ground inside the step, ``s`` ``(B,)`` their event offsets and ``y_plus`` ``(B, D)``
+        their full post-impact states (NaN elsewhere), and ``update`` the new context of the
+        struck samples for :meth:`_update_context`. With ``finish=False`` (the stride map, which
+        stops at the strike) the struck samples' ``y_next`` is not advanced past it.
         """
-        f = self._closed_loop(k)
+        f = self._closed_loop(c)
         y1 = _RK4.step(f, 0.0, y, dt)
         g0, g1 = self.strike_condition(y), self.strike_condition(y1)
         struck = live & self.heel_strike.crossed(g0, g1, y1)
         s_all = torch.full_like(g0, float("nan"))
-        v_plus = torch.full_like(y[:, :2], float("nan"))
+        y_plus_all = torch.full_like(y, float("nan"))
         if not bool(struck.any()):
-            return y1, struck, s_all, v_plus, None
+            return y1, struck, s_all, y_plus_all, None
         idx = struck.nonzero().flatten()
         y0_e = y[idx]
-        k_e = None if k is None else k[idx]
-        f_e = self._closed_loop(k_e)
+        c_e = None if c is None else c[idx]
+        f_e = self._closed_loop(c_e)
 
         def rate(y_: torch.Tensor) -> torch.Tensor:  # dg/dt along the flow, g = phi - 2 theta
             v = f_e(0.0, y_)
@@ -231,34 +197,44 @@ class SimplestWalker(Plant):
         y_minus = y_at + velocity * (s - s_star)[:, None]
         y_plus = self.transition(y_minus)
         v_new = y_plus[:, [0, 2]]
-        k_new = None if k is None else (self.hip.gain(v_new) if self.hip.policy is not None else k_e)
+        c_new = None if c is None else (self.hip.context(v_new) if self.hip.rereads else c_e)
         if finish:
-            y_rest = _RK4.step(self._closed_loop(k_new), 0.0, y_plus, (dt - s)[:, None])
+            y_rest = _RK4.step(self._closed_loop(c_new), 0.0, y_plus, (dt - s)[:, None])
             y1 = y1.index_put((idx,), y_rest)
         s_all = s_all.index_put((idx,), s)
-        v_plus = v_plus.index_put((idx,), v_new)
-        return y1, struck, s_all, v_plus, (idx, k_new)
+        y_plus_all = y_plus_all.index_put((idx,), y_plus)
+        return y1, struck, s_all, y_plus_all, (idx, c_new)
 
-    def _start(self, v: torch.Tensor):
+    def _start(self, v: torch.Tensor, hip_state: torch.Tensor | None = None):
         self._check_v(v)
         y = self.from_poincare(v)
         if self.hip is None:
             return y, None
-        return torch.cat([y, torch.zeros_like(v[:, :1])], dim=1), self.hip.gain(v)
+        c = self.hip.context(v)
+        z = self.hip.initial_state(v, c) if hip_state is None else hip_state
+        if z.shape != (v.shape[0], self.hip.state_size):
+            raise ValueError(f"`hip_state` must have shape ({v.shape[0]}, {self.hip.state_size}), got {tuple(z.shape)}")
+        return torch.cat([y, torch.zeros_like(v[:, :1]), z], dim=1), c
 
     @staticmethod
-    def _update_k(k: torch.Tensor | None, info) -> torch.Tensor | None:
-        if k is None or info is None:
-            return k
-        idx, k_new = info
-        return k.index_put((idx,), k_new)
+    def _update_context(c: torch.Tensor | None, update) -> torch.Tensor | None:
+        if c is None or update is None:
+            return c
+        idx, c_new = update
+        return c.index_put((idx,), c_new)
 
     def _fell(self, y: torch.Tensor) -> torch.Tensor:
         return (y[:, 0].abs() > self.fall_angle) | ~torch.isfinite(y).all(dim=1)
 
+    def _gain(self, y: torch.Tensor, c: torch.Tensor | None) -> torch.Tensor:
+        return torch.zeros_like(y[:, 0]) if self.hip is None else self.hip.current_gain(y[:, 5:], c)
+
     # -- public API ---------------------------------------------------------------------
     def stride(self, v: torch.Tensor, *, dt: float = 0.01) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The stride (Poincare) map ``v_n -> v_{n+1}`` per sample.
+
+        A gain schedule starts each stride from its :meth:`~GainSchedule.initial_state`; use
+        :meth:`return_map` to carry its state from stride to stride.
 
         Args:
             v: post-impact points ``(theta+, theta_dot+)``, ``(B, 2)``.
@@ -268,18 +244,28 @@ class SimplestWalker(Plant):
             ``(v_next, step_time, fallen)``: ``(B, 2)``, ``(B,)`` and ``(B,)`` bool. Fallen samples
             have NaN ``v_next`` and ``step_time``. Differentiable in ``v``, ``gamma`` and the gains.
         """
+        v_next, _, step_time, fallen = self.return_map(v, dt=dt)
+        return v_next, step_time, fallen
+
+    def return_map(self, v: torch.Tensor, hip_state: torch.Tensor | None = None, *, dt: float = 0.01):
+        """The full return map from one heel strike to the next, ``(v, z) -> (v', z')``, with ``z``
+        the gain schedule's state ``(B, S)`` (``S = 0`` without a schedule; ``None`` starts it
+        from its initial state).
+
+        Returns ``(v_next, z_next, step_time, fallen)``; NaN where a sample fell.
+        """
         check_dt(dt)
-        y, k = self._start(v)
+        y, c = self._start(v, hip_state)
         batch = v.shape[0]
         done = torch.zeros(batch, dtype=torch.bool, device=v.device)
         fallen = torch.zeros_like(done)
-        v_next = torch.full_like(v, float("nan"))
+        y_next = torch.full_like(y, float("nan"))
         step_time = torch.full_like(v[:, 0], float("nan"))
         steps = math.ceil(self.max_step_time / dt)
         for n in range(steps):
             live = ~(done | fallen)
-            y1, struck, s, v_plus, _ = self._advance(y, k, dt, live, finish=False)
-            v_next = torch.where(struck[:, None], v_plus, v_next)
+            y1, struck, s, y_plus, _ = self._advance(y, c, dt, live, finish=False)
+            y_next = torch.where(struck[:, None], y_plus, y_next)
             step_time = torch.where(struck, n * dt + s, step_time)
             fell = live & ~struck & self._fell(y1)
             done = done | struck
@@ -288,28 +274,31 @@ class SimplestWalker(Plant):
             if not bool((~(done | fallen)).any()):
                 break
         fallen = fallen | ~done
-        return v_next, step_time, fallen
+        return y_next[:, [0, 2]], y_next[:, 5:], step_time, fallen
 
-    def rollout(self, v0: torch.Tensor, t_end: float, *, dt: float = 0.01) -> WalkRecord:
-        """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end``, recording everything (see :class:`WalkRecord`)."""
+    def rollout(self, v0: torch.Tensor, t_end: float, *, dt: float = 0.01, record_hip: bool = False) -> WalkRecord:
+        """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end``, recording everything (see
+        :class:`WalkRecord`); ``record_hip`` also keeps a gain schedule's state on the grid."""
         check_dt(dt)
         check_positive(t_end, "t_end")
-        y, k = self._start(v0)
+        y, c = self._start(v0)
         batch = v0.shape[0]
         fallen = torch.zeros(batch, dtype=torch.bool, device=v0.device)
         fall_time = torch.full_like(v0[:, 0], float("nan"))
         last_strike = torch.zeros_like(v0[:, 0])
-        states, torques = [y[:, :4]], [self._torque(y, k)]
+        gain = self._gain(y, c)
+        states, gains, torques = [y[:, :4]], [gain], [self._torque(y, gain)]
+        hip_states = [y[:, 5:]] if record_hip else None
         times: list[torch.Tensor] = []
         points: list[torch.Tensor] = []
         steps = round(t_end / dt)
         for n in range(steps):
             live = ~fallen
-            y1, struck, s, v_plus, info = self._advance(y, k, dt, live)
-            k = self._update_k(k, info)
+            y1, struck, s, y_plus, update = self._advance(y, c, dt, live)
+            c = self._update_context(c, update)
             if bool(struck.any()):
                 times.append(torch.where(struck, n * dt + s, torch.full_like(s, float("nan"))))
-                points.append(v_plus)
+                points.append(y_plus[:, [0, 2]])
                 last_strike = torch.where(struck, n * dt + s, last_strike)
             t1 = (n + 1) * dt
             fell = live & (self._fell(y1) | (t1 - last_strike > self.max_step_time))
@@ -317,16 +306,21 @@ class SimplestWalker(Plant):
             fallen = fallen | fell
             y = torch.where((live & ~fell)[:, None], y1, y)
             states.append(y[:, :4])
-            torques.append(torch.where(fallen, torch.zeros_like(s), self._torque(y, k)))
+            gain = torch.where(fallen, torch.zeros_like(s), self._gain(y, c))
+            gains.append(gain)
+            torques.append(torch.where(fallen, torch.zeros_like(s), self._torque(y, gain)))
+            if hip_states is not None:
+                hip_states.append(y[:, 5:])
         strike_times, poincare, counts = _pack(times, points, batch, v0)
         return WalkRecord(
             t=torch.arange(steps + 1, dtype=v0.dtype, device=v0.device) * dt,
-            states=torch.stack(states), torque=torch.stack(torques),
+            states=torch.stack(states), torque=torch.stack(torques), gain=torch.stack(gains),
             effort=y[:, 4] if y.shape[1] > 4 else torch.zeros_like(y[:, 0]),
             strike_times=strike_times, poincare=poincare, strikes=counts, fallen=fallen, fall_time=fall_time,
+            hip_states=None if hip_states is None else torch.stack(hip_states),
         )
 
-    def _torque(self, y: torch.Tensor, k: torch.Tensor | None) -> torch.Tensor:
+    def _torque(self, y: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
         return torch.zeros_like(y[:, 0]) if self.hip is None else self.hip.torque(y[:, :4], k)
 
     def extra_repr(self) -> str:

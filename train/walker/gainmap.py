@@ -1,0 +1,112 @@
+"""The optimal-gain map ``k_phi = M(theta0, theta_dot0)`` as a lookup, and the OSM controller's reading of it.
+
+The map lives on the 17 x 17 nodes ``theta0 = i h``, ``theta_dot0 = -j h`` (``h = 0.025``),
+indexed ``[i, j]``; nodes from which no gain walks hold NaN. The shipped map
+(``train/walker/params/kmap.json``) is the output of ``python -m train.walker kmap``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from .kmap import NODES, STEP
+
+SHIPPED = Path(__file__).with_name("params") / "kmap.json"
+READINGS = ("safe", "shift", "bilinear")
+
+
+def load_map(path: str | Path | None = None, *, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """The ``(17, 17)`` map from a ``kmap.json`` (default: the shipped one), NaN where nothing walks."""
+    path = SHIPPED if path is None else Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no gain map at {path}; run `python -m train.walker kmap --out DIR` "
+                                "and pass DIR/kmap.json")
+    rows = json.loads(path.read_text())["kmap"]
+    m = torch.tensor([[float("nan") if v is None else float(v) for v in row] for row in rows], dtype=dtype)
+    if m.shape != (NODES, NODES):
+        raise ValueError(f"{path}: the map must be {NODES} x {NODES}, got {tuple(m.shape)}")
+    return m
+
+
+def fill_unwalkable(kmap: torch.Tensor) -> torch.Tensor:
+    """The map with each NaN node replaced by its nearest walkable node's value (the larger on ties).
+
+    From those nodes nothing walks, so no gain is right there; the nearest walkable value keeps
+    an average over a neighbourhood that straddles the boundary from being pulled up or down.
+    """
+    walkable = torch.isfinite(kmap)
+    if not bool(walkable.any()):
+        raise ValueError("the gain map has no walkable node")
+    i, j = torch.meshgrid(torch.arange(NODES), torch.arange(NODES), indexing="ij")
+    nodes = torch.stack([i.flatten(), j.flatten()], dim=1).to(kmap.dtype)
+    good = nodes[walkable.flatten()]
+    values = kmap.flatten()[walkable.flatten()]
+    d = torch.cdist(nodes, good)
+    nearest = d <= d.min(dim=1, keepdim=True).values + 1e-9
+    fill = torch.where(nearest, values.expand_as(d), torch.full_like(d, -torch.inf)).max(dim=1).values
+    return torch.where(walkable.flatten(), kmap.flatten(), fill).reshape(kmap.shape)
+
+
+class GainMap(nn.Module):
+    r"""Read the gain map at Poincare points ``v = (theta+, theta_dot+)``.
+
+    Let ``(p, q) = (theta / h, -theta_dot / h)`` be ``v`` in node units, clamped to the map.
+
+    * ``"safe"`` (default): the largest walkable value at the four nodes of the grid cell that
+      holds ``(p, q)``. The gain is then at least what any corner of the cell needs, whichever
+      way the map slopes. Unwalkable corners are left out; if all four are, the map's maximum.
+    * ``"shift"``: the thesis's reading, bilinear interpolation at ``v + (h/2, -h/2)``, i.e. at
+      ``(p + 1/2, q + 1/2)``. It is safe only where the map rises with ``theta0`` and as
+      ``theta_dot0`` falls; the shipped map falls with ``theta0``, so there it reads low.
+    * ``"bilinear"``: plain bilinear interpolation at ``(p, q)``.
+
+    Interpolation treats unwalkable nodes as their nearest walkable value (:func:`fill_unwalkable`).
+
+    Shape: ``(B, 2) -> (B,)``; piecewise constant (``"safe"``) or piecewise bilinear in ``v``.
+    """
+
+    def __init__(self, kmap: torch.Tensor | None = None, *, reading: str = "safe") -> None:
+        super().__init__()
+        if reading not in READINGS:
+            raise ValueError(f"`reading` must be one of {READINGS}, got {reading!r}")
+        kmap = load_map() if kmap is None else torch.as_tensor(kmap)
+        if kmap.shape != (NODES, NODES):
+            raise ValueError(f"`kmap` must be a ({NODES}, {NODES}) map indexed [theta0, theta_dot0], got "
+                             f"{tuple(kmap.shape)}")
+        self.reading = reading
+        self.register_buffer("kmap", kmap.detach().clone())
+        self.register_buffer("filled", fill_unwalkable(self.kmap))
+
+    def forward(self, v: torch.Tensor) -> torch.Tensor:
+        if v.ndim != 2 or v.shape[1] != 2:
+            raise ValueError(f"`v` must have shape (B, 2) for (theta+, theta_dot+), got {tuple(v.shape)}")
+        v = v.to(self.kmap.dtype)
+        p = (v[:, 0] / STEP).clamp(0, NODES - 1)
+        q = (-v[:, 1] / STEP).clamp(0, NODES - 1)
+        if self.reading == "shift":
+            return self._bilinear((p + 0.5).clamp(max=NODES - 1), (q + 0.5).clamp(max=NODES - 1))
+        if self.reading == "bilinear":
+            return self._bilinear(p, q)
+        i0, j0 = self._cell(p), self._cell(q)
+        corners = torch.stack([self.kmap[i0 + a, j0 + b] for a in (0, 1) for b in (0, 1)], dim=1)
+        best = corners.nan_to_num(nan=-torch.inf).max(dim=1).values
+        return torch.where(torch.isinf(best), self.kmap.nan_to_num(nan=-torch.inf).max(), best)
+
+    @staticmethod
+    def _cell(p: torch.Tensor) -> torch.Tensor:
+        """Index of the cell's lower node (the top node belongs to the last cell)."""
+        return p.detach().floor().long().clamp(max=NODES - 2)
+
+    def _bilinear(self, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        i0, j0 = self._cell(p), self._cell(q)
+        a, b = p - i0, q - j0
+        m = self.filled
+        return ((1 - a) * (1 - b) * m[i0, j0] + a * (1 - b) * m[i0 + 1, j0]
+                + (1 - a) * b * m[i0, j0 + 1] + a * b * m[i0 + 1, j0 + 1])
+
+    def extra_repr(self) -> str:
+        return f"reading={self.reading!r}, walkable_nodes={int(torch.isfinite(self.kmap).sum())}"

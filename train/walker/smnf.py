@@ -1,0 +1,126 @@
+r"""The sliding-mode neural field (SMNF) of thesis section 4.5, built from torchfield modules.
+
+Three layers on the unit square ``[0, 1]^2``, which the Poincare region
+``theta in [0, 0.4]``, ``theta_dot in [-0.4, 0]`` is rescaled onto by
+``x = (theta / 0.4, -theta_dot / 0.4)`` (so ``x`` runs along the map's axes):
+
+* input (eq. 4-5): the last Poincare point, vector-coded as a narrow Gaussian of unit mass at
+  ``x(v_n)``, so that the input connection gives ``f_21(x) = w_21(|x - x(v_n)|)`` (eq. 4-6b) without
+  snapping ``v_n`` to a cell; it changes only at heel strikes;
+* representation (eq. 4-6a): a 17 x 17 Amari field with cells centred at ``(i + 1/2) / 17``,
+  ``tau u' = -u + sum w_22 H(u) dx^2 + h + f_21``, Mexican-hat kernels, Heaviside firing;
+* action (eq. 4-7): ``k_phi = sum W(x) u(x) / sum u(x)`` over the cells, with ``W`` the gain
+  map. The potentials enter as a soft positive part, ``softplus(beta u) / beta`` (``beta = 10``
+  per unit potential): it equals ``u`` above about ``0.3`` and vanishes below rest, so that
+  the weights make an average, and it keeps the gain continuous while a heel strike moves the
+  bump (with a hard ``[u]_+`` there is an instant with nothing to average, after the old bump
+  has faded and before the new one has risen).
+
+``W`` is the map assigned cell for cell, ``W[i, j] = M[i, j]``: the thesis's choice, which puts
+each value up to half a cell away from the node it was found at. Unwalkable nodes take their
+nearest walkable value. The field starts at ``h + f_21(v_0)``, already holding the first input.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+
+from plants import GainSchedule
+from torchfield import Connection, NeuralField, ValueMapDecoder, VectorCoder
+from torchfield.kernels import MexicanHat
+
+from .gainmap import fill_unwalkable, load_map
+from .kmap import NODES, STEP
+
+SPAN = (NODES - 1) * STEP  # 0.4: the map's extent along each axis
+
+
+@dataclass(frozen=True)
+class SMNFSettings:
+    """The hand-set SMNF (distances in units of the unit square; one cell is 1/17 = 0.059).
+
+    The input kernel raises a bump of about 6 to 13 cells above threshold (peak drive about 3,
+    against a resting level of -1). The lateral kernel is weak (the thesis's "minor role of
+    recurrence": excitation one cell wide, broad inhibition, each adding under 0.4 to the
+    potential), so the field follows its input within a step and forgets old inputs.
+    ``tau = 0.5`` s against steps of about 1 s: shorter makes the gain jump more at heel
+    strikes, longer makes it lag (both measured in the README).
+    """
+
+    tau: float = 0.5
+    rest: float = -1.0
+    in_exc: float = 5.0
+    in_exc_width: float = 0.1
+    in_inh: float = 1.25
+    in_inh_width: float = 0.3
+    lat_exc: float = 10.0
+    lat_exc_width: float = 0.06
+    lat_inh: float = 10.0
+    lat_inh_width: float = 0.3
+    readout_beta: float = 10.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class SMNF(GainSchedule):
+    """The SMNF as a :class:`plants.GainSchedule`: state ``z`` is the representation layer, ``(B, 289)``.
+
+    Args:
+        kmap: the ``(17, 17)`` gain map (default: the shipped one).
+        settings: time constant, resting level and kernel parameters (:class:`SMNFSettings`).
+    """
+
+    def __init__(self, kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> None:
+        super().__init__()
+        s = SMNFSettings() if settings is None else settings
+        self.settings = s
+        kmap = load_map() if kmap is None else torch.as_tensor(kmap)
+        shape, pitch = (NODES, NODES), 1.0 / NODES
+        width = 0.5 * pitch
+        # a Gaussian of unit mass: the input layer's "constant at one point", seen through a kernel
+        self.coder = VectorCoder(shape, (0.0, 0.0), (1.0, 1.0), mode="soft", width=width, centres="cells",
+                                 amplitude=1.0 / (2 * math.pi * width**2))
+        self.input = Connection(shape, MexicanHat(s.in_exc, s.in_exc_width, s.in_inh, s.in_inh_width),
+                                spacing=pitch)
+        self.field = NeuralField(shape, MexicanHat(s.lat_exc, s.lat_exc_width, s.lat_inh, s.lat_inh_width),
+                                 tau=s.tau, rest=s.rest, spacing=pitch)
+        self.readout = ValueMapDecoder(fill_unwalkable(kmap.to(torch.get_default_dtype())),
+                                       fallback=float(kmap.nan_to_num(nan=0.0).max()))
+        self.state_size = NODES * NODES
+
+    @staticmethod
+    def rescale(v: torch.Tensor) -> torch.Tensor:
+        """Poincare points ``(B, 2)`` onto the unit square along the map's axes."""
+        return torch.stack([v[:, 0] / SPAN, -v[:, 1] / SPAN], dim=1)
+
+    def context(self, v: torch.Tensor) -> torch.Tensor:
+        """The input drive ``f_21`` ``(B, 289)`` for the Poincare points ``v``."""
+        return self.input(self.coder(self.rescale(v))).flatten(1)
+
+    def initial_state(self, v: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        return self.field.rest.flatten() + context
+
+    def rate(self, z: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        shape = (-1, NODES, NODES)
+        return self.field.derivative(z.reshape(shape), context.reshape(shape)).flatten(1)
+
+    def gain(self, z: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        return self.readout(self.weights(z).reshape(-1, NODES, NODES))
+
+    def weights(self, z: torch.Tensor) -> torch.Tensor:
+        """The action node's weights: the soft positive part of the potentials, same shape as ``z``."""
+        beta = self.settings.readout_beta
+        return torch.nn.functional.softplus(beta * z) / beta
+
+    def centroid(self, z: torch.Tensor) -> torch.Tensor:
+        """The action node's weighted centre of the field in Poincare coordinates, ``(B, 2)``."""
+        a = self.weights(z).reshape(-1, NODES, NODES)
+        x = (torch.arange(NODES, dtype=z.dtype) + 0.5) / NODES
+        mass = a.sum(dim=(1, 2)).clamp(min=1e-12)
+        c0 = (a.sum(dim=2) * x).sum(dim=1) / mass
+        c1 = (a.sum(dim=1) * x).sum(dim=1) / mass
+        return torch.stack([c0 * SPAN, -c1 * SPAN], dim=1)
