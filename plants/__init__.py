@@ -4,8 +4,9 @@ from .cartpole import CartPole, wrap_angle
 from .events import Event, attach_time, hermite_root, locate, newton_root
 from .hip import GainSchedule, SwingLegPD
 from .plant import Plant
-from .stability import fixed_point
+from .stability import FixedPoint, FullFixedPoint, fixed_point, full_fixed_point
 from .walker import SimplestWalker, WalkRecord
 
 __all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "hermite_root", "locate", "newton_root", "Plant",
-           "fixed_point", "GainSchedule", "SimplestWalker", "SwingLegPD", "WalkRecord"]
+           "FixedPoint", "FullFixedPoint", "fixed_point", "full_fixed_point", "GainSchedule", "SimplestWalker",
+           "SwingLegPD", "WalkRecord"]

@@ -61,3 +61,53 @@ def fixed_point(
     res = (v_next - v).norm(dim=1)
     return FixedPoint(v=v, step_time=step_time, jacobian=jac, multipliers=torch.linalg.eigvals(jac),
                       residual=res, converged=(res < max(tol, 1e-9)) & ~fallen)
+
+
+@dataclass
+class FullFixedPoint:
+    """A fixed point of the full return map ``(v, z) -> (v', z')`` of a walker whose gain has a state."""
+
+    v: torch.Tensor  # (2,) Poincare point
+    z: torch.Tensor  # (S,) gain-schedule state at heel strike
+    step_time: float
+    jacobian: torch.Tensor  # (2 + S, 2 + S)
+    multipliers: torch.Tensor  # (2 + S,) complex, largest modulus first
+    residual: float
+    converged: bool
+
+
+def return_map_jacobian(walker: SimplestWalker, v: torch.Tensor, z: torch.Tensor, *, dt: float):
+    """``(x_next, step_time, fallen, J)`` for one state ``x = (v, z)`` ``(2 + S,)``, ``J = d x_next / d x``.
+
+    One backward pass: the state is copied ``D = 2 + S`` times into a batch, and since samples
+    are independent, the gradient of ``sum_b x_next[b, b]`` with respect to copy ``b`` is row ``b``.
+    """
+    d = v.numel() + z.numel()
+    x = torch.cat([v, z]).detach().expand(d, d).clone().requires_grad_(True)
+    with torch.enable_grad():
+        v_next, z_next, step_time, fallen = walker.return_map(x[:, :2], x[:, 2:], dt=dt)
+        out = torch.cat([v_next, z_next], dim=1)
+        (jac,) = torch.autograd.grad(out.diagonal().sum(), x)
+    return out[0].detach(), float(step_time[0].detach()), bool(fallen.any()), jac
+
+
+def full_fixed_point(walker: SimplestWalker, v: torch.Tensor, z: torch.Tensor, *, dt: float = 0.01,
+                     tol: float = 1e-10, max_iter: int = 8) -> FullFixedPoint:
+    """Newton's method on the full return map from ``(v, z)`` (``(2,)`` and ``(S,)``), e.g. the
+    state at a heel strike late in a long walk. The multipliers are the eigenvalues of its Jacobian."""
+    x = torch.cat([v, z]).detach().clone()
+    eye = torch.eye(x.numel(), dtype=x.dtype)
+    for _ in range(max_iter):
+        x_next, period, fallen, jac = return_map_jacobian(walker, x[:2], x[2:], dt=dt)
+        if fallen:
+            break
+        residual = x_next - x
+        if float(residual.norm()) < tol:
+            break
+        x = x + torch.linalg.solve(jac - eye, -residual)
+    x_next, period, fallen, jac = return_map_jacobian(walker, x[:2], x[2:], dt=dt)
+    res = float((x_next - x).norm())
+    mult = torch.linalg.eigvals(jac)
+    mult = mult[torch.argsort(mult.abs(), descending=True)]
+    return FullFixedPoint(v=x[:2], z=x[2:], step_time=period, jacobian=jac, multipliers=mult, residual=res,
+                          converged=(res < max(tol, 1e-8)) and not fallen)

@@ -1,0 +1,178 @@
+"""Figures of chapter 4 (4-3 to 4-6), the gait strip and the basin picture."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+
+from plants import WalkRecord
+
+from .kmap import NODES, STEP
+
+COLOURS = {"sf": "tab:red", "osm": "tab:blue", "osm-shift": "tab:gray", "smnf": "tab:green",
+           "smnf-tuned": "tab:purple"}
+SNAPSHOTS = (0, 1, 2, 5, 10, 15, 20, 50, 100)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _cumulative_effort(record: WalkRecord) -> torch.Tensor:
+    dt = float(record.t[1] - record.t[0])
+    torque2 = record.torque[:, 0] ** 2
+    return torch.cat([torque2.new_zeros(1), torch.cumsum(0.5 * (torque2[1:] + torque2[:-1]) * dt, 0)])
+
+
+def field_snapshots(record: WalkRecord, smnf, path: Path) -> None:
+    """Fig. 4-3: the representation layer at the snapshot times, centroid marked with a star."""
+    plt = _plt()
+    dt = float(record.t[1] - record.t[0])
+    times = [t for t in SNAPSHOTS if t <= float(record.t[-1]) + 1e-9]
+    states = [record.hip_states[min(round(t / dt), record.t.numel() - 1), 0] for t in times]
+    top = max(float(z.max()) for z in states)
+    low = float(smnf.field.rest.min())
+    fig, axes = plt.subplots(3, 3, figsize=(9, 8.6), sharex=True, sharey=True)
+    for ax, t, z in zip(axes.flat, times, states):
+        image = ax.imshow(z.reshape(NODES, NODES).numpy(), origin="lower", cmap="magma", vmin=low, vmax=top,
+                          extent=(0, 1, 0, 1))
+        c = smnf.centroid(z[None])[0]
+        ax.plot(-float(c[1]) / 0.4, float(c[0]) / 0.4, "*", color="cyan", ms=12, mec="k")
+        ax.set_title(f"t = {t:g} s")
+    for ax in axes.flat[len(times):]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("-theta_dot / 0.4")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("theta / 0.4")
+    fig.colorbar(image, ax=axes, shrink=0.8, label="potential u")
+    fig.suptitle("Fig. 4-3: SMNF representation layer (star: centroid of the action node's weights)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def gains_and_effort(records: dict[str, WalkRecord], path: Path) -> None:
+    """Fig. 4-4: k_phi against t, and the running integral of T^2, for every controller."""
+    plt = _plt()
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6.4), sharex=True)
+    for name, r in records.items():
+        t = r.t.numpy()
+        a.plot(t, r.gain[:, 0].numpy(), color=COLOURS.get(name), label=name, lw=1.4)
+        b.plot(t, _cumulative_effort(r).numpy(), color=COLOURS.get(name), label=name, lw=1.4)
+    a.set(ylabel="k_phi", yscale="log", title="Fig. 4-4: swing-leg gain and cumulative control effort")
+    b.set(ylabel="integral of T^2 dt", yscale="log", xlabel="t (s)")
+    b.set_ylim(bottom=1e-1)
+    a.legend(ncol=len(records), fontsize=8)
+    a.grid(alpha=0.3)
+    b.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def poincare_sections(records: dict[str, WalkRecord], kmap: torch.Tensor, path: Path) -> None:
+    """Fig. 4-5: the post-impact points of each controller over the gain map."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(records), figsize=(3.6 * len(records), 3.8), sharey=True)
+    edge = (NODES - 0.5) * STEP
+    for ax, (name, r) in zip(axes, records.items()):
+        ax.imshow(kmap.numpy(), origin="lower", cmap="Greys", extent=(0.0125, -edge, -0.0125, edge), aspect="auto",
+                  alpha=0.6)
+        n = int(r.strikes[0])
+        p = r.poincare[0, :n].numpy()
+        ax.plot(p[:, 1], p[:, 0], "-o", color=COLOURS.get(name), ms=3, lw=0.8)
+        ax.plot(p[-1:, 1], p[-1:, 0], "*", color="k", ms=10)
+        ax.set(title=name, xlabel="theta_dot+ (rad/s)")
+    axes[0].set_ylabel("theta+ (rad)")
+    fig.suptitle("Fig. 4-5: Poincare sections over the gain map (dark: high gain; star: last point)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def states_after_strike(records: dict[str, WalkRecord], path: Path, t_max: float = 10.0) -> None:
+    """Fig. 4-6: the state just after each heel strike against t, for t in [0, t_max], with the
+    continuous stance angle behind it."""
+    plt = _plt()
+    fig, axes = plt.subplots(len(records), 1, figsize=(8, 2.2 * len(records)), sharex=True)
+    for ax, (name, r) in zip(axes, records.items()):
+        keep = r.t <= t_max
+        ax.plot(r.t[keep].numpy(), r.states[keep, 0, 0].numpy(), color="0.75", lw=1, label="theta(t)")
+        n = int(r.strikes[0])
+        ts = r.strike_times[0, :n]
+        hit = ts <= t_max
+        ts = torch.cat([ts.new_zeros(1), ts[hit]]).numpy()
+        p = r.poincare[0, :n][hit]
+        v0 = r.states[0, 0, [0, 2]]
+        p = torch.cat([v0[None], p]).numpy()
+        ax.step(ts, p[:, 0], where="post", color=COLOURS.get(name), label="theta+")
+        ax.step(ts, p[:, 1], where="post", color=COLOURS.get(name), ls="--", label="theta_dot+")
+        ax.set(ylabel=name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=3, fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle("Fig. 4-6: state after heel strike (steps) and stance angle (grey)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def gait_strip(record: WalkRecord, path: Path, *, t_max: float = 8.0, frames: int = 24, title: str = "") -> None:
+    """Stick figures of the walker on its slope: stance leg from the contact point, swing leg
+    at ``theta - phi`` from the slope normal; drawn in the slope's frame."""
+    plt = _plt()
+    dt = float(record.t[1] - record.t[0])
+    n = int(record.strikes[0])
+    strikes = record.strike_times[0, :n]
+    foot, feet = 0.0, []  # contact point along the slope at each grid time
+    k = 0
+    steps = min(round(t_max / dt), record.t.numel() - 1)
+    for i in range(steps + 1):
+        t = float(record.t[i])
+        while k < n and float(strikes[k]) <= t:
+            foot += 2 * math.sin(float(record.poincare[0, k, 0]))  # the swing foot lands 2 sin(theta+) ahead
+            k += 1
+        feet.append(foot)
+    fig, ax = plt.subplots(figsize=(11, 2.6))
+    cmap = plt.get_cmap("viridis")
+    for j, i in enumerate(torch.linspace(0, steps, frames).round().long().tolist()):
+        theta, phi = float(record.states[i, 0, 0]), float(record.states[i, 0, 1])
+        x0 = feet[i]
+        hip = (x0 - math.sin(theta), math.cos(theta))
+        swing = theta - phi
+        tip = (hip[0] + math.sin(swing), hip[1] - math.cos(swing))
+        colour = cmap(j / max(frames - 1, 1))
+        ax.plot([x0, hip[0], tip[0]], [0, hip[1], tip[1]], "-", color=colour, lw=1.5)
+        ax.plot(*hip, "o", color=colour, ms=4)
+    ax.axhline(0, color="k", lw=1)
+    ax.set_aspect("equal")
+    ax.set(xlabel="distance along the slope", yticks=[],
+           title=title or f"gait over the first {t_max:g} s (colour: time)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def basin_picture(result: dict, path: Path) -> None:
+    """Where the controller walks on the basin grid, with the map's region outlined."""
+    plt = _plt()
+    points = torch.tensor(result["points"])
+    ok = torch.tensor(result["walked"])
+    fig, ax = plt.subplots(figsize=(5, 4.4))
+    ax.scatter(points[ok, 1], points[ok, 0], s=14, c="tab:green", label="walks")
+    ax.scatter(points[~ok, 1], points[~ok, 0], s=14, c="tab:red", marker="x", label="falls")
+    ax.plot([0, -0.4, -0.4, 0, 0], [0, 0, 0.4, 0.4, 0], "k--", lw=1, label="map region")
+    ax.set(xlabel="theta_dot0 (rad/s)", ylabel="theta0 (rad)",
+           title=f"{result['controller']}: walks {result['t_end']:g} s from "
+                 f"{100 * result['fraction']:.0f}% of the grid")
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
