@@ -17,6 +17,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m torchfield.demo --out out
 	$(PY) -m train.cartpole compare --out out/cartpole
+	$(PY) -m train.walker compare --out out/walker
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -181,3 +181,22 @@ def test_step_gains_of_osm_are_the_map_at_each_post_impact_point(float64):
 def test_unknown_controller_is_refused():
     with pytest.raises(ValueError, match="choose one of"):
         walker("pid")
+
+
+def test_tuning_resumes_exactly_and_never_returns_worse_than_hand_set(tmp_path, float64):
+    from train.walker.tuning import decode, encode, tune
+
+    base = SMNFSettings()
+    for name, value in decode(encode(base)).to_dict().items():
+        assert value == pytest.approx(getattr(base, name), rel=1e-12)
+    kw = dict(population=2, t_end=1.5, t_check=0.5, dt=0.05, every=8, progress=False)
+    m = load_map()
+    whole = tune(m, generations=2, out=tmp_path / "a", **kw)
+    tune(m, generations=1, out=tmp_path / "b", **kw)
+    resumed = tune(m, generations=2, out=tmp_path / "b", resume=True, **kw)
+    assert resumed["settings"] == whole["settings"] and resumed["tuned"] == whole["tuned"]
+    assert whole["tuned"]["cost"] <= whole["hand_set"]["cost"]
+    log = [json.loads(line) for line in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
+    assert [e["generation"] for e in log] == [1, 2]
+    saved = json.loads((tmp_path / "a" / "smnf_tuned.json").read_text())
+    assert set(saved["settings"]) == set(base.to_dict())

@@ -59,10 +59,12 @@ def _kmap(args) -> dict:
         gains, walkable = bisect_gains(grid(), k_max=args.k_max, iterations=args.iterations, t_walk=args.t_walk,
                                        dt=args.dt)
         seconds = time.perf_counter() - start
-        haea = None
+        haea, haea_seconds = None, None
         if args.haea_generations > 0:
+            start = time.perf_counter()
             haea, _ = haea_gains(grid(), generations=args.haea_generations, k_max=args.k_max, t_walk=args.t_walk,
                                  dt=args.dt)
+            haea_seconds = round(time.perf_counter() - start, 1)
     kmap = gains.reshape(NODES, NODES)
     args.out.mkdir(parents=True, exist_ok=True)
     report = {"t_walk": args.t_walk, "dt": args.dt, "k_max": args.k_max, "iterations": args.iterations,
@@ -71,7 +73,8 @@ def _kmap(args) -> dict:
               "kmap": [[None if v != v else round(float(v), 4) for v in row] for row in kmap]}
     if haea is not None:
         differ = disagreement(haea, gains).reshape(NODES, NODES)
-        report["haea"] = {"generations": args.haea_generations, "nodes_differing_over_5pct": int(differ.sum()),
+        report["haea"] = {"generations": args.haea_generations, "seconds": haea_seconds,
+                          "nodes_differing_over_5pct": int(differ.sum()),
                           "where": differ.nonzero().tolist(),
                           "kmap": [[None if v != v else round(float(v), 4) for v in row]
                                    for row in haea.reshape(NODES, NODES)]}
@@ -80,6 +83,7 @@ def _kmap(args) -> dict:
     summary = {k: v for k, v in report.items() if k not in ("kmap", "haea")}
     if haea is not None:
         summary["haea_nodes_differing"] = report["haea"]["nodes_differing_over_5pct"]
+        summary["haea_seconds"] = haea_seconds
     print(json.dumps(summary))
     return report
 

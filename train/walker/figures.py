@@ -38,7 +38,7 @@ def field_snapshots(record: WalkRecord, smnf, path: Path) -> None:
     times = [t for t in SNAPSHOTS if t <= float(record.t[-1]) + 1e-9]
     states = [record.hip_states[min(round(t / dt), record.t.numel() - 1), 0] for t in times]
     top = max(float(z.max()) for z in states)
-    low = float(smnf.field.rest.min())
+    low = float(smnf.field.rest.detach().min())
     fig, axes = plt.subplots(3, 3, figsize=(9, 8.6), sharex=True, sharey=True)
     for ax, t, z in zip(axes.flat, times, states):
         image = ax.imshow(z.reshape(NODES, NODES).numpy(), origin="lower", cmap="magma", vmin=low, vmax=top,
@@ -86,12 +86,13 @@ def poincare_sections(records: dict[str, WalkRecord], kmap: torch.Tensor, path: 
         ax.imshow(kmap.numpy(), origin="lower", cmap="Greys", extent=(0.0125, -edge, -0.0125, edge), aspect="auto",
                   alpha=0.6)
         n = int(r.strikes[0])
-        p = r.poincare[0, :n].numpy()
+        p = torch.cat([r.states[0, 0, [0, 2]][None], r.poincare[0, :n]]).numpy()
         ax.plot(p[:, 1], p[:, 0], "-o", color=COLOURS.get(name), ms=3, lw=0.8)
+        ax.plot(p[:1, 1], p[:1, 0], "s", color=COLOURS.get(name), ms=7)
         ax.plot(p[-1:, 1], p[-1:, 0], "*", color="k", ms=10)
         ax.set(title=name, xlabel="theta_dot+ (rad/s)")
     axes[0].set_ylabel("theta+ (rad)")
-    fig.suptitle("Fig. 4-5: Poincare sections over the gain map (dark: high gain; star: last point)")
+    fig.suptitle("Fig. 4-5: Poincare sections over the gain map (dark: high gain; square: v0, star: last point)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

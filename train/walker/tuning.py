@@ -76,8 +76,9 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     resumable) and ``out/smnf_tuned.json`` (the best setting so far). Returns that file's content."""
     from tqdm.auto import tqdm
 
-    config = {"generations": generations, "population": population, "sigma": sigma, "seed": seed,
-              "t_end": t_end, "t_check": t_check, "dt": dt, "every": every}
+    # what a resumed run must share with the original (it may ask for more generations)
+    config = {"population": population, "sigma": sigma, "seed": seed, "t_end": t_end, "t_check": t_check, "dt": dt,
+              "every": every}
     base = SMNFSettings()
     points = check_points(every)
     required, _ = walks_from(base, kmap, points, t_end=t_check, dt=dt)
@@ -88,12 +89,11 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     hand = cost(base, kmap, required, points, t_end=t_end, t_check=t_check, dt=dt)
     best = {**hand, "settings": asdict(base)}  # the tuned setting is never worse than the hand-set one
     if resume:
-        payload = load_checkpoint(ckpt, config={k: config[k] for k in config})
+        payload = load_checkpoint(ckpt, config=config)
         es.load_state_dict(payload["cmaes"])
         log = json.loads(payload["log"])
         best = json.loads(payload["best"])
-    else:
-        log_path.write_text("")
+    log_path.write_text("".join(json.dumps(e) + "\n" for e in log))  # drop entries past the checkpoint
     bar = tqdm(total=generations, initial=es.generation, desc="tune smnf", disable=not progress)
     while es.generation < generations:
         start = time.perf_counter()
@@ -116,7 +116,7 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
         bar.set_postfix(best=f"{best['cost']:.2f}")
     bar.close()
     result = {"settings": best["settings"], "tuned": {k: v for k, v in best.items() if k != "settings"},
-              "hand_set": hand, "config": config, "check_points": int(points.shape[0]),
+              "hand_set": hand, "config": {**config, "generations": generations}, "check_points": int(points.shape[0]),
               "required": int(required.sum())}
     tmp = out / "smnf_tuned.json.tmp"
     tmp.write_text(json.dumps(result, indent=1) + "\n")
