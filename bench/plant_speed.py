@@ -73,7 +73,12 @@ from pathlib import Path
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 import torch  # noqa: E402
-from machine import CpuMeter, machine_info  # noqa: E402  (bench/ is on the path when run as a script)
+
+try:
+    from bench.machine import CpuMeter, machine_info  # noqa: E402
+except ImportError:
+    from machine import CpuMeter, machine_info  # noqa: E402  # run as a script
+
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from plants import CartPole, SimplestWalker  # noqa: E402

@@ -30,10 +30,14 @@ def no_validation() -> Iterator[None]:
 
 
 def in_transform(*tensors: torch.Tensor) -> bool:
-    """True inside a ``torch.func`` transform (vmap, grad, jacrev...) or for its wrapped tensors.
+    """True inside a ``torch.func`` transform (vmap, grad, jacrev...) or for its wrapped tensors,
+    and while ``torch.compile`` traces.
 
-    Inside one, values cannot be read and ``out=`` / in-place fast paths have no batching rule.
+    Inside one, values cannot be read and ``out=`` / in-place fast paths have no batching rule;
+    under compilation, reading a value or probing functorch would break the graph.
     """
+    if torch.compiler.is_compiling():
+        return True
     return maybe_current_level() is not None or any(is_functorch_wrapped_tensor(t) for t in tensors)
 
 
