@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 
@@ -85,21 +86,38 @@ class CartPole(Plant):
         return torch.clamp(a, -self.force_limit, self.force_limit)
 
     def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
-        x_dot, theta, theta_dot = state[:, 2], state[:, 1], state[:, 3]
-        force = self.force(action, state.shape[0])
-        sin, cos = torch.sin(theta), torch.cos(theta)
+        return self.held(action, state.shape[0])(state)
+
+    def held(self, action: torch.Tensor | None, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The equations of motion under a held force: the force is checked and clipped, and the
+        constant coefficients formed, once per step rather than at each integrator stage."""
+        force = self.force(action, batch)
         M, m, l, g, tau = self.M, self.m, self.l, self.g, self.tau
         if self.pole == "point":
             # Lagrange: (M+m) x_dd + m l cos th_dd - m l th_d^2 sin = F ;  m l^2 th_dd + m l cos x_dd - m g l sin = tau
-            x_dd = (force + m * l * theta_dot**2 * sin - m * g * sin * cos - tau * cos / l) / (M + m * sin**2)
-            theta_dd = (g * sin - x_dd * cos) / l + tau / (m * l**2)
-        else:
-            # uniform rod, centre of mass at l, inertia (4/3) m l^2 about the pivot (Gymnasium's model)
-            total = M + m
-            temp = (force + m * l * theta_dot**2 * sin) / total
-            theta_dd = (g * sin - cos * temp + tau / (m * l)) / (l * (4.0 / 3.0 - m * cos**2 / total))
-            x_dd = temp - m * l * theta_dd * cos / total
-        return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
+            ml, mg, tau_l, inv_l, tau_ml2 = m * l, m * g, tau / l, 1.0 / l, tau / (m * l * l)
+
+            def rates(state: torch.Tensor) -> torch.Tensor:
+                theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
+                sin, cos = torch.sin(theta), torch.cos(theta)
+                x_dd = (force + ml * theta_dot * theta_dot * sin - (mg * sin + tau_l) * cos) / (M + m * sin * sin)
+                theta_dd = (g * sin - x_dd * cos) * inv_l + tau_ml2
+                return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
+
+            return rates
+        # uniform rod, centre of mass at l, inertia (4/3) m l^2 about the pivot (Gymnasium's model)
+        total = M + m
+        ml_total, inv_total, tau_ml, m_total = m * l / total, 1.0 / total, tau / (m * l), m / total
+
+        def rates_rod(state: torch.Tensor) -> torch.Tensor:
+            theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
+            sin, cos = torch.sin(theta), torch.cos(theta)
+            temp = force * inv_total + ml_total * theta_dot * theta_dot * sin
+            theta_dd = (g * sin - cos * temp + tau_ml) / (l * (4.0 / 3.0 - m_total * cos * cos))
+            x_dd = temp - ml_total * theta_dd * cos
+            return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
+
+        return rates_rod
 
     def energy(self, state: torch.Tensor) -> torch.Tensor:
         """Total mechanical energy ``(B,)``; conserved when ``F = tau = 0``."""

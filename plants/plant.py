@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
@@ -54,6 +56,11 @@ class Plant(nn.Module):
     def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         raise NotImplementedError
 
+    def held(self, action: torch.Tensor | None, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
+        """``state -> derivative`` under ``action`` held over a step. Subclasses may check and
+        prepare the action (and constant coefficients) once here instead of at every stage."""
+        return lambda y: self.derivative(y, action)
+
     def post_step(self, state: torch.Tensor) -> torch.Tensor:
         """Applied after every step (e.g. position wrapping). Identity by default."""
         return state
@@ -70,4 +77,5 @@ class Plant(nn.Module):
         check_dt(dt)
         integrator = get_integrator(method)
         self.check_state(state)
-        return self.post_step(integrator.step(lambda t, y: self.derivative(y, action), 0.0, state, dt))
+        rates = self.held(action, state.shape[0])
+        return self.post_step(integrator.step(lambda t, y: rates(y), 0.0, state, dt))

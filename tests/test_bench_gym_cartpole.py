@@ -73,5 +73,6 @@ def test_target_row_and_profile_at_the_target_batch():
     assert head["case"] == f"batch={gc.TARGET_BATCH}" and head["target"] == gc.TARGET
     assert head["met"] == (head["cost_ratio"] <= gc.TARGET)
     prof = result["profile"]
-    assert prof["aten_ops_per_rk4_step"] > 4 * prof["aten_ops_per_derivative"] > 0
+    # four stage evaluations per RK4 step (the held force is prepared once, so under 4x a standalone call)
+    assert 4 * prof["aten_ops_per_derivative"] > prof["aten_ops_per_rk4_step"] > 2 * prof["aten_ops_per_derivative"]
     assert any(n.startswith("budget:") for n in result["notes"])

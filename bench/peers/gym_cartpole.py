@@ -357,24 +357,16 @@ def profile_notes(p: dict, peer_us_per_step: float | None = None, target: float 
         f"profile (batch {p['batch']}, {p['threads']} thread): an RK4 step is {us['rk4_step']:.0f} us for "
         f"{p['aten_ops_per_rk4_step']:.0f} aten ops, {p['us_per_op']:.1f} us per op; one multiply of two "
         f"({p['batch']},) tensors costs {us['one_mul_B']:.1f} us and of two (1,) tensors {us['one_mul_1']:.1f} us, "
-        "so the step is bound by fixed per-op cost (Python + dispatch + allocation), "
-        f"not arithmetic: {p['aten_ops_per_derivative']:.0f} ops per derivative evaluation x 4 evaluations, "
-        "where Gymnasium's Euler evaluates the same formulas once (about 30 numpy array ops, plus its "
-        "termination and auto-reset bookkeeping).",
-        f"{p['zero_dim_scalar_ops_per_rk4_step']:.0f} of those ops per step are 0-dim arithmetic on the constant "
-        f"buffers (M + m, m * l three times, tau / (m l), -force_limit) redone in every derivative call "
-        f"({us['one_mul_0dim']:.1f} us each); precomputing them (Python floats, or once per step) removes them.",
-        f"torch.stack(..., dim=1) assembling the (B, 4) derivative from two strided state columns and two fresh "
-        f"(B,) tensors costs {us['stack_dim1']:.1f} us (the same stack along dim 0: {us['stack_dim0']:.1f} us); "
-        f"it runs 4 times per step: {100 * p['stack_share_of_rk4_step']:.0f}% of the step.",
-        f"CartPole.force (type/device checks, reshape, clamp against 0-dim tensor bounds) costs "
-        f"{us['force_clip_and_checks']:.1f} us and is redone in each of the 4 RK4 stages although the action is "
-        f"held constant: {100 * p['force_share_of_rk4_step']:.0f}% of the step.",
-        f"smaller: theta_dot**2 and cos**2 use pow ({us['pow2_B']:.1f} us against {us['one_mul_B']:.1f} us for a "
-        f"multiply), and sin/cos read strided columns of the (B, 4) state ({us['sin_strided_column']:.1f} us "
-        f"against {us['sin_contiguous']:.1f} us on a contiguous (B,)).",
-        f"4 derivative calls are {100 * p['derivative_share_of_rk4_step']:.0f}% of the RK4 step; the rest is the "
-        f"integrator's axpys. Our Euler step is {us['euler_step']:.0f} us.",
+        "so the step is bound by fixed per-op cost (Python + dispatch + allocation), not arithmetic.",
+        f"a standalone derivative call is {p['aten_ops_per_derivative']:.0f} ops ({us['derivative']:.0f} us), "
+        "including the force check and clip and the constant coefficients, which a step prepares once "
+        f"(`CartPole.held`) for its 4 stage evaluations; {p['zero_dim_scalar_ops_per_rk4_step']:.0f} 0-dim ops "
+        "per step remain.",
+        f"torch.stack(..., dim=1) assembling the (B, 4) derivative costs {us['stack_dim1']:.1f} us per stage; "
+        f"sin on a strided state column {us['sin_strided_column']:.1f} us against {us['sin_contiguous']:.1f} us "
+        "on a contiguous (B,).",
+        f"our Euler step is {us['euler_step']:.0f} us; Gymnasium's Euler evaluates the formulas once in about "
+        "30 numpy array ops, plus its termination and auto-reset bookkeeping.",
     ]
 
 
