@@ -68,7 +68,7 @@ def test_tiny_run_returns_well_formed_rows():
 
 def test_target_row_and_profile_at_the_target_batch():
     result = gc.run(quick=True, batches=(gc.TARGET_BATCH,), chunk=2, repeats=1, sample_s=0.002, check_steps=2,
-                    check_states=2, profile=True)
+                    check_states=2, profile=True, compiled=False)
     head = result["rows"][0]
     assert head["case"] == f"batch={gc.TARGET_BATCH}" and head["target"] == gc.TARGET
     assert head["met"] == (head["cost_ratio"] <= gc.TARGET)

@@ -47,6 +47,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -220,18 +221,36 @@ def check_trajectories(steps: int = 50, n: int = 16, seed: int = 0, spread: floa
 
 
 def ours_chunk(batch: int, integrator: Integrator, actions: Sequence[np.ndarray],
-               dtype: torch.dtype = torch.float32) -> Callable[[], torch.Tensor]:
-    """``len(actions)`` plant steps of a ``(batch, 4)`` state from a fixed start (call inside no_grad)."""
+               dtype: torch.dtype = torch.float32, *, compiled: bool = False) -> Callable[[], torch.Tensor]:
+    """``len(actions)`` plant steps of a ``(batch, 4)`` state from a fixed start (call inside no_grad).
+
+    ``compiled``: the step goes through ``torch.compile`` (compiled here, before any timing;
+    the chunk's ``compile_s`` and ``max_abs_diff_vs_eager`` attributes record the cost and the check).
+    """
     plant = make_plant(dtype)
     start = to_ours(start_states(batch), dtype)
     forces = [action_forces(a, dtype) for a in actions]
 
+    def eager_step(y: torch.Tensor, force: torch.Tensor) -> torch.Tensor:
+        return plant.step(y, force, dt=DT, method=integrator)
+
+    step = eager_step
+    compile_s, diff = None, None
+    if compiled:
+        torch._dynamo.reset()
+        step = torch.compile(eager_step)
+        t0 = time.perf_counter()
+        out = step(start, forces[0])
+        compile_s = time.perf_counter() - t0
+        diff = float((out - eager_step(start, forces[0])).abs().max())
+
     def run_chunk() -> torch.Tensor:
         y = start
         for force in forces:
-            y = plant.step(y, force, dt=DT, method=integrator)
+            y = step(y, force)
         return y
 
+    run_chunk.compile_s, run_chunk.max_abs_diff_vs_eager = compile_s, diff
     return run_chunk
 
 
@@ -375,13 +394,14 @@ def profile_notes(p: dict, peer_us_per_step: float | None = None, target: float 
 
 def run(quick: bool = False, batches: Sequence[int] = (1, TARGET_BATCH), *, chunk: int = 50,
         repeats: int | None = None, sample_s: float | None = None, threads: int | None = 1,
-        profile: bool | None = None, check_steps: int = 50, check_states: int = 16) -> dict:
+        profile: bool | None = None, check_steps: int = 50, check_states: int = 16, compiled: bool = True) -> dict:
     """Check equivalence, then time both sides at each batch size.
 
     ``batch == 1`` compares with Gymnasium's single env (unwrapped ``CartPoleEnv`` and
     ``gymnasium.make("CartPole-v1")``), larger batches with its ``CartPoleVectorEnv``
     (``make_vec(..., vectorization_mode="vector_entry_point")``). ``profile``: ``None`` profiles
     our RK4 step only when the target is missed, ``True`` always (at the largest batch).
+    ``compiled`` adds a ``torch.compile`` RK4 row at batches from the target batch up.
     """
     repeats = repeats if repeats is not None else (3 if quick else 9)
     sample_s = sample_s if sample_s is not None else (0.02 if quick else 0.15)
@@ -425,6 +445,13 @@ def run(quick: bool = False, batches: Sequence[int] = (1, TARGET_BATCH), *, chun
                 rows.append(_row(f"batch={batch}", batch, chunk, rk4, vec, ours_label="CartPole rod, float32, RK4",
                                  peer_label=peer_label, integrators="RK4 (ours) vs Euler (gym)", target=target,
                                  **timing))
+                if compiled and batch >= TARGET_BATCH:
+                    fused = ours_chunk(batch, RK4(), actions, compiled=True)
+                    rows.append(_row(f"batch={batch} (RK4, torch.compile)", batch, chunk, fused, vec,
+                                     ours_label="CartPole rod, float32, RK4 compiled", peer_label=peer_label,
+                                     integrators="RK4 (ours) vs Euler (gym)", target=target, **timing))
+                    rows[-1]["compile_s"] = round(fused.compile_s, 1)
+                    rows[-1]["max_abs_diff_vs_eager"] = fused.max_abs_diff_vs_eager
                 rows.append(_row(f"batch={batch} (equal work)", batch, chunk, euler, vec,
                                  ours_label="CartPole rod, float32, Euler", peer_label=peer_label,
                                  integrators="Euler (ours) vs Euler (gym)", **timing))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import torch
 
@@ -78,6 +79,7 @@ def basin_grid(n: int, theta_max: float = 0.6, theta_dot_min: float = -0.6) -> t
 def basin(name: str, *, n: int = 20, t_end: float = 100.0, dt: float = 0.02, chunk: int = 400,
           kmap: torch.Tensor | None = None, settings=None) -> dict:
     """Whether controller ``name`` walks ``t_end`` from each point of :func:`basin_grid` ``(n)``."""
+    start = time.perf_counter()
     points = basin_grid(n)
     walker = make_walker(name, kmap, settings)
     walked = []
@@ -88,7 +90,7 @@ def basin(name: str, *, n: int = 20, t_end: float = 100.0, dt: float = 0.02, chu
     in_map = (points[:, 0] <= 0.4 + 1e-9) & (points[:, 1] >= -0.4 - 1e-9)
     return {"controller": name, "grid": n, "t_end": t_end, "dt": dt, "fraction": float(ok.double().mean()),
             "fraction_in_map_region": float(ok[in_map].double().mean()),
-            "points": points.tolist(), "walked": ok.tolist()}
+            "seconds": round(time.perf_counter() - start, 1), "points": points.tolist(), "walked": ok.tolist()}
 
 
 def _passive_fixed_point(dt: float) -> dict:
