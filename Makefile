@@ -23,10 +23,8 @@ test: $(STAMP)
 	$(PY) -m pytest
 
 bench: $(STAMP)
-	$(PY) bench/field_step.py --out bench/results/field_step.json
-	$(PY) bench/lateral_cost.py --out bench/results/lateral_cost.json
-	$(PY) bench/plant_speed.py --out bench/results/plant_speed.json
-	$(PY) bench/population.py --out bench/results/population.json
+	$(PY) -m pip install --quiet -e ".[bench]"
+	$(PY) -m bench --json bench/results/bench.json
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

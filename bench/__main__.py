@@ -21,6 +21,8 @@ from pathlib import Path
 
 import torch
 
+from torchfield.allocator import reuse_freed_memory
+
 BENCHMARKS = {
     "field_vs_neuralfields": "bench.peers.neuralfields_step",
     "cartpole_vs_gymnasium": "bench.peers.gym_cartpole",
@@ -73,6 +75,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), default=None)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     args = parser.parse_args(argv)
+    reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)
     from .machine import machine_info
 
     if args.threads is not None:

@@ -22,7 +22,7 @@ import torch
 from plants import CartPole
 from torchfield import NeuralField, WizardHat, no_validation
 
-from .timing import median_pair
+from .timing import median_pair, median_time
 
 BATCH = 4096
 FIELDS = (((21,), 10), ((256,), 20), ((17, 17), 8))
@@ -32,6 +32,20 @@ def _passes(step, shape: tuple[int, ...], *, repeats: int, target: float) -> tup
     a, b = torch.randn(shape), torch.randn(shape)
     t_step, t_add = median_pair(step, lambda: torch.add(a, b), repeats=repeats, target=target)
     return t_step, t_add, t_step / t_add
+
+
+def cold_pass(shape: tuple[int, ...], *, repeats: int, target: float, buffers: int = 8) -> float:
+    """Seconds of one ``torch.add`` whose operands rotate through ``buffers`` pairs, so that, like
+    a step's stage tensors, they are not all resident in the L2 cache."""
+    pairs = [(torch.randn(shape), torch.randn(shape)) for _ in range(buffers)]
+    state = {"i": 0}
+
+    def add():
+        a, b = pairs[state["i"] % buffers]
+        state["i"] += 1
+        return torch.add(a, b)
+
+    return median_time(add, repeats=repeats, target=target)
 
 
 def field_case(shape, radius, batch: int, *, repeats: int, target: float, method: str = "rk4") -> dict:
@@ -45,8 +59,10 @@ def field_case(shape, radius, batch: int, *, repeats: int, target: float, method
 
     with torch.no_grad(), no_validation():
         t_step, t_add, passes = _passes(step, (batch,) + field.shape, repeats=repeats, target=target)
+        t_cold = cold_pass((batch,) + field.shape, repeats=repeats, target=target)
     return {"case": f"field {'x'.join(map(str, shape))} r={radius} {method}", "batch": batch,
             "step_us": round(t_step * 1e6, 1), "pass_us": round(t_add * 1e6, 2), "passes": round(passes, 1),
+            "cold_pass_us": round(t_cold * 1e6, 2), "cold_passes": round(t_step / t_cold, 1),
             "target": "<= 20" if method == "rk4" else None, "met": bool(passes <= 20) if method == "rk4" else None}
 
 
@@ -80,14 +96,17 @@ def closed_loop_case(batch: int, *, repeats: int, target: float) -> dict:
             "pass_us": round(t_add * 1e6, 2), "passes": round(passes, 1), "target": None, "met": None}
 
 
-def run(quick: bool = False, batch: int = BATCH) -> dict:
+def run(quick: bool = False, batch: int | None = None) -> dict:
+    batch = BATCH if batch is None else batch
     repeats, target = (3, 0.02) if quick else (7, 0.05)
     rows = [field_case(shape, r, batch, repeats=repeats, target=target) for shape, r in FIELDS]
     rows.append(field_case((21,), 10, batch, repeats=repeats, target=target, method="euler"))
     rows.append(plant_case(batch, repeats=repeats, target=target))
     rows.append(closed_loop_case(batch, repeats=repeats, target=target))
     return {"name": "roofline: steps in elementwise passes", "check": {}, "rows": rows,
-            "notes": ["a pass is one torch.add(a, b) over the step's state, timed interleaved with the step",
+            "notes": ["a pass is one torch.add(a, b) over the step's state, timed interleaved with the step; "
+                      "a cold pass rotates its operands through 8 buffer pairs, so they are not all in L2, as a "
+                      "step's live stage tensors are not",
                       "the plant's state is tiny (4 floats per sample), so its passes count dispatch overhead, "
                       "not memory traffic"]}
 

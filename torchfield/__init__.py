@@ -1,7 +1,8 @@
 """torchfield: differentiable Amari neural fields for PyTorch."""
 
-from . import activations, coding, integrators, kernels
+from . import activations, allocator, coding, integrators, kernels
 from .activations import Heaviside, Identity, Sigmoid, TanhRate
+from .allocator import reuse_freed_memory
 from .coding import ArgmaxDecoder, CentroidDecoder, ValueMapDecoder, VectorCoder
 from .connection import Connection
 from .controller import ControllerStep, LayeredController
@@ -14,7 +15,7 @@ from .validation import no_validation
 __version__ = "0.1.0"
 
 __all__ = [
-    "activations", "coding", "integrators", "kernels",
+    "activations", "allocator", "coding", "integrators", "kernels", "reuse_freed_memory",
     "Heaviside", "Identity", "Sigmoid", "TanhRate",
     "ArgmaxDecoder", "CentroidDecoder", "ValueMapDecoder", "VectorCoder",
     "Connection", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",

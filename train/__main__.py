@@ -19,6 +19,7 @@ import torch
 
 import torchfield as tf
 from plants import CartPole
+from torchfield.allocator import reuse_freed_memory
 
 from .fitness import stability_f1
 from .params import ParameterSpace
@@ -59,6 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)
     if args.generations < 1 or args.population < 4:
         p.error("--generations must be >= 1 and --population >= 4")
     smooth = args.method == "bptt"  # BPTT trains the smooth variant (sigmoid firing, soft coding)

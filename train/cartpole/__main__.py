@@ -12,6 +12,8 @@ import json
 import math
 from pathlib import Path
 
+from torchfield.allocator import reuse_freed_memory
+
 from .experiments import (  # noqa: F401  (re-exported for tests and users)
     PARAMS,
     available,
@@ -84,6 +86,7 @@ def main(argv: list[str] | None = None) -> dict:
     rob.add_argument("--t-end", type=float, default=10.0)
     rob.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
+    reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)
     if not (args.t_end > 0 and math.isfinite(args.t_end)):
         parser.error("--t-end must be a positive number of seconds")
     if args.command == "goal":

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import torch
 
+from torchfield.allocator import reuse_freed_memory
+
 from .controllers import COMPARED, NAMES
 from .kmap import NODES, STEP, bisect_gains, disagreement, grid, haea_gains, monotonicity
 
@@ -246,6 +248,7 @@ def main(argv: list[str] | None = None) -> dict:
     tu.set_defaults(run=_tune)
 
     args = parser.parse_args(argv)
+    reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)
     for name in ("dt", "t_end", "t_walk"):
         if hasattr(args, name) and not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive")
