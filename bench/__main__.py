@@ -30,6 +30,7 @@ BENCHMARKS = {
     "roofline": "bench.roofline",
     "population": "bench.generation",
     "compiled": "bench.compiled",
+    "allocator": "bench.allocator_effect",
 }
 
 

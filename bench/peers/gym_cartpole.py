@@ -498,8 +498,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="a short run (well under 20 s)")
     parser.add_argument("--batches", type=int, nargs="+", default=[1, TARGET_BATCH])
     parser.add_argument("--profile", action="store_true", help="profile our RK4 step even if the target is met")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads; 0 keeps torch's default")
     args = parser.parse_args(argv)
-    result = run(quick=args.quick, batches=tuple(args.batches), profile=True if args.profile else None)
+    result = run(quick=args.quick, batches=tuple(args.batches), profile=True if args.profile else None,
+                 threads=args.threads or None)
     print(json.dumps(result, indent=2))
 
 
