@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import torch
 
-from torchfield.validation import check_choice, check_finite, check_positive, check_tensor
+from torchfield.validation import check_choice, check_finite, check_positive, check_tensor, in_transform
 
 from .plant import Plant
 
@@ -90,9 +90,17 @@ class CartPole(Plant):
 
     def held(self, action: torch.Tensor | None, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
         """The equations of motion under a held force: the force is checked and clipped, and the
-        constant coefficients formed, once per step rather than at each integrator stage."""
+        constant coefficients formed, once per step rather than at each integrator stage.
+
+        When no constant needs a gradient (and no ``torch.func`` transform or compilation is
+        tracing), the coefficients are Python numbers and each stage fuses its arithmetic into
+        about a dozen kernels; otherwise the same formulas run on the buffers as tensors.
+        """
         force = self.force(action, batch)
-        M, m, l, g, tau = self.M, self.m, self.l, self.g, self.tau
+        consts = (self.M, self.m, self.l, self.g, self.tau)
+        if in_transform(*consts) or any(c.requires_grad for c in consts):
+            return self._rates_tensor(force)
+        M, m, l, g, tau = (float(c) for c in consts)
         if self.pole == "point":
             # Lagrange: (M+m) x_dd + m l cos th_dd - m l th_d^2 sin = F ;  m l^2 th_dd + m l cos x_dd - m g l sin = tau
             ml, mg, tau_l, inv_l, tau_ml2 = m * l, m * g, tau / l, 1.0 / l, tau / (m * l * l)
@@ -100,21 +108,52 @@ class CartPole(Plant):
             def rates(state: torch.Tensor) -> torch.Tensor:
                 theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
                 sin, cos = torch.sin(theta), torch.cos(theta)
-                x_dd = (force + ml * theta_dot * theta_dot * sin - (mg * sin + tau_l) * cos) / (M + m * sin * sin)
-                theta_dd = (g * sin - x_dd * cos) * inv_l + tau_ml2
+                lean = torch.addcmul(force, theta_dot * theta_dot, sin, value=ml)  # F + m l th_d^2 sin
+                lean = torch.addcmul(lean, torch.add(sin, tau_l / mg, alpha=1.0) if tau else sin, cos, value=-mg)
+                x_dd = lean / torch.add(sin * sin, M / m, alpha=1.0).mul_(m)  # / (M + m sin^2)
+                theta_dd = torch.addcmul(sin * (g * inv_l), x_dd, cos, value=-inv_l)
+                if tau:
+                    theta_dd = theta_dd + tau_ml2
                 return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
 
             return rates
         # uniform rod, centre of mass at l, inertia (4/3) m l^2 about the pivot (Gymnasium's model)
         total = M + m
-        ml_total, inv_total, tau_ml, m_total = m * l / total, 1.0 / total, tau / (m * l), m / total
+        ml_total, tau_ml, f_total = m * l / total, tau / (m * l), force / total
 
         def rates_rod(state: torch.Tensor) -> torch.Tensor:
             theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
             sin, cos = torch.sin(theta), torch.cos(theta)
-            temp = force * inv_total + ml_total * theta_dot * theta_dot * sin
-            theta_dd = (g * sin - cos * temp + tau_ml) / (l * (4.0 / 3.0 - m_total * cos * cos))
-            x_dd = temp - ml_total * theta_dd * cos
+            temp = torch.addcmul(f_total, theta_dot * theta_dot, sin, value=ml_total)
+            numerator = torch.addcmul(sin * g, cos, temp, value=-1.0)
+            if tau_ml:
+                numerator = numerator + tau_ml
+            theta_dd = numerator / (cos * cos).mul_(-l * m / total).add_(l * 4.0 / 3.0)
+            x_dd = torch.addcmul(temp, theta_dd, cos, value=-ml_total)
+            return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
+
+        return rates_rod
+
+    def _rates_tensor(self, force: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """The equations on the constant buffers as tensors (gradients with respect to them, transforms)."""
+        M, m, l, g, tau = self.M, self.m, self.l, self.g, self.tau
+        if self.pole == "point":
+            def rates(state: torch.Tensor) -> torch.Tensor:
+                theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
+                sin, cos = torch.sin(theta), torch.cos(theta)
+                x_dd = (force + m * l * theta_dot**2 * sin - m * g * sin * cos - tau * cos / l) / (M + m * sin**2)
+                theta_dd = (g * sin - x_dd * cos) / l + tau / (m * l**2)
+                return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
+
+            return rates
+
+        def rates_rod(state: torch.Tensor) -> torch.Tensor:
+            theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
+            sin, cos = torch.sin(theta), torch.cos(theta)
+            total = M + m
+            temp = (force + m * l * theta_dot**2 * sin) / total
+            theta_dd = (g * sin - cos * temp + tau / (m * l)) / (l * (4.0 / 3.0 - m * cos**2 / total))
+            x_dd = temp - m * l * theta_dd * cos / total
             return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
 
         return rates_rod

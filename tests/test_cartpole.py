@@ -683,3 +683,18 @@ def test_nan_action_is_rejected(cp64):
 def test_nan_tau_is_rejected(float64):
     with pytest.raises(ValueError, match="`tau`"):
         CartPole(tau=float("nan"))
+
+
+@pytest.mark.parametrize("pole", ["point", "rod"])
+@pytest.mark.parametrize("tau", [0.0, 0.3])
+def test_fused_rates_equal_the_tensor_formulas(float64, pole, tau):
+    """The fused float-coefficient stages and the tensor-buffer ones are the same equations."""
+    cp = CartPole(pole=pole, tau=tau)
+    g = torch.Generator().manual_seed(3)
+    state = torch.randn(64, 4, generator=g)
+    force = 15.0 * torch.randn(64, generator=g)  # some beyond the limit: both clip the same way
+    fused = cp.held(force, 64)(state)
+    tensor = cp._rates_tensor(cp.force(force, 64))(state)
+    torch.testing.assert_close(fused, tensor, rtol=1e-13, atol=1e-12)
+    cp.m.requires_grad_(True)  # a constant that needs a gradient takes the tensor path
+    torch.testing.assert_close(cp.derivative(state, force), tensor, rtol=1e-13, atol=1e-12)
