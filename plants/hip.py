@@ -8,6 +8,13 @@ import torch
 from torch import nn
 
 
+def safe_sqrt(k: torch.Tensor) -> torch.Tensor:
+    """``sqrt(k)`` for gains ``k >= 0``, with a zero (not infinite) derivative at ``k = 0``, so that a
+    gain of exactly zero (the passive walker, a map node that needs no gain) keeps gradients finite."""
+    positive = k > 0
+    return torch.where(positive, torch.sqrt(torch.where(positive, k, torch.ones_like(k))), torch.zeros_like(k))
+
+
 class GainSchedule(nn.Module):
     r"""A swing-leg gain with its own state ``z``, integrated with the walker.
 
@@ -126,7 +133,7 @@ class SwingLegPD(nn.Module):
 
     def torque(self, state: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
         """``T`` at ``state`` ``(B, 4)`` with gains ``k`` ``(B,)``."""
-        return self.torque_from(state[:, 1], state[:, 3], k, torch.sqrt(k))
+        return self.torque_from(state[:, 1], state[:, 3], k, safe_sqrt(k))
 
     def torque_from(self, phi, phi_dot, k, sqrt_k):
         return torch.addcmul(k * (self.phi_ref - phi), sqrt_k, phi_dot, value=-1.0)

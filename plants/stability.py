@@ -92,11 +92,13 @@ def return_map_jacobian(walker: SimplestWalker, v: torch.Tensor, z: torch.Tensor
 
 
 def full_fixed_point(walker: SimplestWalker, v: torch.Tensor, z: torch.Tensor, *, dt: float = 0.01,
-                     tol: float = 1e-10, max_iter: int = 8) -> FullFixedPoint:
+                     tol: float = 1e-10, max_iter: int = 8, accept: float = 1e-7) -> FullFixedPoint:
     """Newton's method on the full return map from ``(v, z)`` (``(2,)`` and ``(S,)``), e.g. the
-    state at a heel strike late in a long walk. The multipliers are the eigenvalues of its Jacobian."""
+    state at a heel strike late in a long walk. The multipliers are the eigenvalues of its Jacobian.
+    ``converged`` means a residual below ``accept`` (the event times are located to 1e-12, and
+    a map of a few hundred dimensions stalls a little above ``tol``)."""
     x = torch.cat([v, z]).detach().clone()
-    eye = torch.eye(x.numel(), dtype=x.dtype)
+    eye = torch.eye(x.numel(), dtype=x.dtype, device=x.device)
     for _ in range(max_iter):
         x_next, period, fallen, jac = return_map_jacobian(walker, x[:2], x[2:], dt=dt)
         if fallen:
@@ -110,4 +112,4 @@ def full_fixed_point(walker: SimplestWalker, v: torch.Tensor, z: torch.Tensor, *
     mult = torch.linalg.eigvals(jac)
     mult = mult[torch.argsort(mult.abs(), descending=True)]
     return FullFixedPoint(v=x[:2], z=x[2:], step_time=period, jacobian=jac, multipliers=mult, residual=res,
-                          converged=(res < max(tol, 1e-8)) and not fallen)
+                          converged=(res < max(tol, accept)) and not fallen)

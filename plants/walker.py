@@ -12,7 +12,7 @@ from torchfield.integrators import RK4
 from torchfield.validation import check_dt, check_finite, check_positive, check_tensor
 
 from .events import Event, attach_time, hermite_root, newton_root
-from .hip import SwingLegPD
+from .hip import SwingLegPD, safe_sqrt
 from .plant import Plant
 
 _RK4 = RK4()
@@ -127,7 +127,7 @@ class SimplestWalker(Plant):
             return lambda t, y: self.derivative(y)
         hip = self.hip
         if hip.schedule is None:
-            sqrt_k = torch.sqrt(c)
+            sqrt_k = safe_sqrt(c)
 
             def f(t: float, y: torch.Tensor) -> torch.Tensor:
                 theta, phi, theta_dot, phi_dot, _ = y.unbind(1)
@@ -140,7 +140,7 @@ class SimplestWalker(Plant):
             theta, phi, theta_dot, phi_dot = y[:, :4].unbind(1)
             z = y[:, 5:]
             k = hip.current_gain(z, c)
-            torque = hip.torque_from(phi, phi_dot, k, torch.sqrt(k))
+            torque = hip.torque_from(phi, phi_dot, k, safe_sqrt(k))
             body = torch.stack([*self._rates(theta, phi, theta_dot, phi_dot, torque), torque * torque], dim=1)
             return torch.cat([body, hip.rate(z, c)], dim=1)
 
@@ -331,11 +331,12 @@ def _pack(times, points, batch, like):
     """Per-sample, left-aligned strike times and Poincare points from per-step, sparse lists."""
     if not times:
         empty = like.new_full((batch, 0), float("nan"))
-        return empty, like.new_full((batch, 0, 2), float("nan")), torch.zeros(batch, dtype=torch.long)
+        counts = torch.zeros(batch, dtype=torch.long, device=like.device)
+        return empty, like.new_full((batch, 0, 2), float("nan")), counts
     t = torch.stack(times, dim=1)  # (B, E) NaN where no strike at that event step
     p = torch.stack(points, dim=1)  # (B, E, 2)
     hit = ~torch.isnan(t)
-    counts = hit.sum(dim=1)
+    counts = hit.sum(dim=1)  # on the strike times' device
     width = int(counts.max())
     order = torch.argsort((~hit).to(torch.int8), dim=1, stable=True)[:, :width]  # strikes first, in time order
     t = torch.gather(t, 1, order)

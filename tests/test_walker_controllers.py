@@ -200,3 +200,28 @@ def test_tuning_resumes_exactly_and_never_returns_worse_than_hand_set(tmp_path, 
     assert [e["generation"] for e in log] == [1, 2]
     saved = json.loads((tmp_path / "a" / "smnf_tuned.json").read_text())
     assert set(saved["settings"]) == set(base.to_dict())
+
+
+def test_convergence_is_measured_against_the_fixed_point(float64):
+    from train.walker.experiments import summarise
+
+    summary, record = evaluate("osm", V0, t_end=30.0, dt=0.02)
+    assert summary["steps_to_converge"] is None  # no fixed point given: no claim
+    n = summary["steps"]
+    path = torch.cat([torch.tensor([list(V0)]), record.poincare[0, :n]])
+    v_star = path[-1] + torch.tensor([5e-4, 0.0])
+    near = (path - v_star).norm(dim=1) < 1e-3
+    first = max(i for i in range(n + 1) if not near[i]) + 1  # from here on every point is near
+    s = summarise(record, torch.tensor([list(V0)]), v_star=v_star)
+    assert s["steps_to_converge"] == first
+    assert s["time_to_converge"] == pytest.approx(float(record.strike_times[0, first - 1]))
+    far = summarise(record, torch.tensor([list(V0)]), v_star=path[-1] + 0.01)
+    assert far["steps_to_converge"] is None and far["final_distance_to_fixed_point"] > 1e-3
+
+
+def test_a_zero_gain_keeps_gradients_finite(float64):
+    k = torch.tensor([0.0, 4.0], requires_grad=True)
+    w = SimplestWalker(gamma=GAMMA, hip=SwingLegPD(k))
+    v_next, _, fallen = w.stride(torch.tensor([[0.15, -0.16], [0.15, -0.16]]), dt=0.02)
+    (grad,) = torch.autograd.grad(v_next.sum(), k)
+    assert not fallen.any() and torch.isfinite(grad).all() and grad[1] != 0

@@ -101,7 +101,7 @@ def _evaluate(args) -> dict:
 
     with double_precision():
         summary, _ = evaluate(args.controller, (args.theta0, args.theta_dot0), t_end=args.t_end, dt=args.dt,
-                              kmap=_map_arg(args))
+                              kmap=_map_arg(args), fixed_point=args.gait)
     text = json.dumps(summary, indent=1)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -122,7 +122,7 @@ def _compare(args) -> dict:
         for name in names:
             start = time.perf_counter()
             table[name], records[name] = evaluate(name, V0, t_end=args.t_end, dt=args.dt, kmap=kmap,
-                                                  record_hip=name == "smnf")
+                                                  record_hip=name == "smnf", fixed_point=True, multipliers=False)
             seconds[name] = round(time.perf_counter() - start, 2)
         sf = table["sf"]["integral_tau2"]
         ratios = {name: round(sf / table[name]["integral_tau2"], 2) for name in COMPARED if table[name]["walked"]}
@@ -207,6 +207,8 @@ def main(argv: list[str] | None = None) -> dict:
     ev.add_argument("--theta-dot0", type=float, default=-0.39)
     ev.add_argument("--t-end", type=float, default=100.0)
     ev.add_argument("--json", type=Path, default=None, help="write the full result here")
+    ev.add_argument("--gait", action="store_true", help="also find the fixed point the walk settles on, "
+                                                        "its multipliers and the time to converge to it")
     controller_args(ev, 0.01)
     ev.set_defaults(run=_evaluate)
 
@@ -252,6 +254,8 @@ def main(argv: list[str] | None = None) -> dict:
     for name in ("dt", "t_end", "t_walk"):
         if hasattr(args, name) and not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive")
+    if hasattr(args, "t_end") and args.t_end < args.dt:
+        parser.error(f"--t-end ({args.t_end}) must be at least one step --dt ({args.dt})")
     if getattr(args, "grid", 2) < 2:
         parser.error("--grid must be at least 2")
     return args.run(args)

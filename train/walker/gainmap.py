@@ -85,6 +85,8 @@ class GainMap(nn.Module):
         if v.ndim != 2 or v.shape[1] != 2:
             raise ValueError(f"`v` must have shape (B, 2) for (theta+, theta_dot+), got {tuple(v.shape)}")
         v = v.to(self.kmap.dtype)
+        if not bool(torch.isfinite(v).all()):
+            raise ValueError("`v` holds NaN or infinite Poincare points; a fallen walker has no gain to read")
         p = (v[:, 0] / STEP).clamp(0, NODES - 1)
         q = (-v[:, 1] / STEP).clamp(0, NODES - 1)
         if self.reading == "shift":

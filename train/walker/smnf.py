@@ -16,6 +16,12 @@ Three layers on the unit square ``[0, 1]^2``, which the Poincare region
   bump (with a hard ``[u]_+`` there is an instant with nothing to average, after the old bump
   has faded and before the new one has risen).
 
+The coded input is a narrow Gaussian sampled at the cell centres, so near the square's edges
+part of its mass falls outside the grid and the drive is weaker: its peak is about 3.2 to 3.5
+inside, 2.9 at the thesis's start ``v0 = (0.02, -0.39)`` and 0.9 at the corners, where no cell
+fires and the action node reads the field's faint remainder. Points beyond the map are clipped
+to its edge.
+
 ``W`` is the map assigned cell for cell, ``W[i, j] = M[i, j]``: the thesis's choice, which puts
 each value up to half a cell away from the node it was found at. Unwalkable nodes take their
 nearest walkable value. The field starts at ``h + f_21(v_0)``, already holding the first input.
@@ -119,7 +125,7 @@ class SMNF(GainSchedule):
     def centroid(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weighted centre of the field in Poincare coordinates, ``(B, 2)``."""
         a = self.weights(z).reshape(-1, NODES, NODES)
-        x = (torch.arange(NODES, dtype=z.dtype) + 0.5) / NODES
+        x = (torch.arange(NODES, dtype=z.dtype, device=z.device) + 0.5) / NODES
         mass = a.sum(dim=(1, 2)).clamp(min=1e-12)
         c0 = (a.sum(dim=2) * x).sum(dim=1) / mass
         c1 = (a.sum(dim=1) * x).sum(dim=1) / mass

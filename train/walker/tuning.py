@@ -14,6 +14,7 @@ check points run as one batch.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -72,13 +73,14 @@ def cost(settings: SMNFSettings, kmap: torch.Tensor, required: torch.Tensor, poi
 def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigma: float = 0.4, seed: int = 0,
          t_end: float = 100.0, t_check: float = 30.0, dt: float = 0.02, every: int = 2,
          out: Path = Path("out/walker/tune"), resume: bool = False, progress: bool = True) -> dict:
-    """CMA-ES from the hand-set settings; writes ``out/log.jsonl``, ``out/checkpoint.pt`` (atomic,
-    resumable) and ``out/smnf_tuned.json`` (the best setting so far). Returns that file's content."""
+    """CMA-ES from the hand-set settings; writes ``out/log.jsonl`` and ``out/checkpoint.pt`` (atomic,
+    resumable, holding the best setting so far) each generation, and ``out/smnf_tuned.json`` at
+    the end. Returns that file's content."""
     from tqdm.auto import tqdm
 
     # what a resumed run must share with the original (it may ask for more generations)
     config = {"population": population, "sigma": sigma, "seed": seed, "t_end": t_end, "t_check": t_check, "dt": dt,
-              "every": every}
+              "every": every, "kmap": hashlib.sha256(kmap.double().numpy().tobytes()).hexdigest()[:16]}
     base = SMNFSettings()
     points = check_points(every)
     required, _ = walks_from(base, kmap, points, t_end=t_check, dt=dt)
