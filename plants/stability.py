@@ -20,10 +20,13 @@ class FixedPoint:
 
 
 def stride_jacobian(walker: SimplestWalker, v: torch.Tensor, *, dt: float):
-    """``(v_next, step_time, fallen, J)`` with ``J[b] = d v_next[b] / d v[b]`` by autograd."""
+    """``(v_next, step_time, fallen, J)`` with ``J[b] = d v_next[b] / d v[b]`` by autograd; ``J[b]``
+    is zero where sample ``b`` fell (its next point does not exist; ``fallen`` says so)."""
     v = v.detach().requires_grad_(True)
     with torch.enable_grad():
         v_next, step_time, fallen = walker.stride(v, dt=dt)
+        if not v_next.requires_grad:  # every sample fell: nothing to differentiate
+            return v_next.detach(), step_time.detach(), fallen, v.new_zeros(v.shape[0], 2, 2)
         rows = [torch.autograd.grad(v_next[:, i].sum(), v, retain_graph=i == 0)[0] for i in range(2)]
     return v_next.detach(), step_time.detach(), fallen, torch.stack(rows, dim=1)
 
@@ -87,6 +90,8 @@ def return_map_jacobian(walker: SimplestWalker, v: torch.Tensor, z: torch.Tensor
     with torch.enable_grad():
         v_next, z_next, step_time, fallen = walker.return_map(x[:, :2], x[:, 2:], dt=dt)
         out = torch.cat([v_next, z_next], dim=1)
+        if not out.requires_grad:  # the walker fell: nothing to differentiate
+            return out[0].detach(), float(step_time[0].detach()), True, torch.zeros_like(x)
         (jac,) = torch.autograd.grad(out.diagonal().sum(), x)
     return out[0].detach(), float(step_time[0].detach()), bool(fallen.any()), jac
 

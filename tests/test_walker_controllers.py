@@ -225,3 +225,10 @@ def test_a_zero_gain_keeps_gradients_finite(float64):
     v_next, _, fallen = w.stride(torch.tensor([[0.15, -0.16], [0.15, -0.16]]), dt=0.02)
     (grad,) = torch.autograd.grad(v_next.sum(), k)
     assert not fallen.any() and torch.isfinite(grad).all() and grad[1] != 0
+
+
+def test_fixed_point_from_a_start_that_falls_reports_it(float64):
+    from plants import fixed_point
+
+    fp = fixed_point(SimplestWalker(gamma=GAMMA), torch.tensor([[0.4, 0.0]]), dt=0.02)  # falls backward
+    assert not fp.converged.any() and torch.isnan(fp.residual).all()

@@ -80,6 +80,8 @@ class GainMap(nn.Module):
         self.reading = reading
         self.register_buffer("kmap", kmap.detach().clone())
         self.register_buffer("filled", fill_unwalkable(self.kmap))
+        # where all four corners of a cell are unwalkable: the map's largest gain
+        self.register_buffer("fallback", self.kmap.nan_to_num(nan=-torch.inf).max())
 
     def forward(self, v: torch.Tensor) -> torch.Tensor:
         if v.ndim != 2 or v.shape[1] != 2:
@@ -96,7 +98,7 @@ class GainMap(nn.Module):
         i0, j0 = self._cell(p), self._cell(q)
         corners = torch.stack([self.kmap[i0 + a, j0 + b] for a in (0, 1) for b in (0, 1)], dim=1)
         best = corners.nan_to_num(nan=-torch.inf).max(dim=1).values
-        return torch.where(torch.isinf(best), self.kmap.nan_to_num(nan=-torch.inf).max(), best)
+        return torch.where(torch.isinf(best), self.fallback, best)
 
     @staticmethod
     def _cell(p: torch.Tensor) -> torch.Tensor:

@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass
 import torch
 
 from plants import GainSchedule
-from torchfield import Connection, NeuralField, ValueMapDecoder, VectorCoder
+from torchfield import CentroidDecoder, Connection, NeuralField, ValueMapDecoder, VectorCoder
 from torchfield.kernels import MexicanHat
 
 from .gainmap import fill_unwalkable, load_map
@@ -94,6 +94,7 @@ class SMNF(GainSchedule):
                                 spacing=pitch)
         self.field = NeuralField(shape, MexicanHat(s.lat_exc, s.lat_exc_width, s.lat_inh, s.lat_inh_width),
                                  tau=s.tau, rest=s.rest, spacing=pitch)
+        self.locate = CentroidDecoder(shape, (0.0, 0.0), (1.0, 1.0), centres="cells")
         self.readout = ValueMapDecoder(fill_unwalkable(kmap.to(torch.get_default_dtype())),
                                        fallback=float(kmap.nan_to_num(nan=0.0).max()))
         self.state_size = NODES * NODES
@@ -124,9 +125,5 @@ class SMNF(GainSchedule):
 
     def centroid(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weighted centre of the field in Poincare coordinates, ``(B, 2)``."""
-        a = self.weights(z).reshape(-1, NODES, NODES)
-        x = (torch.arange(NODES, dtype=z.dtype, device=z.device) + 0.5) / NODES
-        mass = a.sum(dim=(1, 2)).clamp(min=1e-12)
-        c0 = (a.sum(dim=2) * x).sum(dim=1) / mass
-        c1 = (a.sum(dim=1) * x).sum(dim=1) / mass
-        return torch.stack([c0 * SPAN, -c1 * SPAN], dim=1)
+        x = self.locate(self.weights(z).reshape(-1, NODES, NODES))  # on the unit square
+        return torch.stack([x[:, 0] * SPAN, -x[:, 1] * SPAN], dim=1)

@@ -23,13 +23,13 @@ from pathlib import Path
 
 import torch
 
-from plants import SimplestWalker, SwingLegPD
 from torchfield import no_validation
 
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..cmaes import CMAES
-from .kmap import GAMMA, NODES, STEP
-from .smnf import SMNF, SMNFSettings
+from .controllers import walker as make_walker
+from .kmap import NODES, STEP
+from .smnf import SMNFSettings
 
 TUNED = tuple(f.name for f in fields(SMNFSettings) if f.name != "readout_beta")
 LOST_PENALTY = 1000.0
@@ -54,7 +54,7 @@ def check_points(every: int = 2) -> torch.Tensor:
 
 def walks_from(settings: SMNFSettings, kmap: torch.Tensor, v: torch.Tensor, *, t_end: float, dt: float):
     """``(walked (K,), effort (K,))`` of the SMNF with ``settings`` from each of ``v``."""
-    walker = SimplestWalker(gamma=GAMMA, hip=SwingLegPD(SMNF(kmap, settings)))
+    walker = make_walker("smnf", kmap, settings)
     with torch.no_grad(), no_validation():
         record = walker.rollout(v, t_end=t_end, dt=dt)
     return ~record.fallen, record.effort
