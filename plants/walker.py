@@ -8,14 +8,12 @@ from dataclasses import dataclass
 
 import torch
 
-from torchfield.integrators import RK4
+from torchfield.integrators import Integrator, get_integrator
 from torchfield.validation import check_dt, check_finite, check_positive, check_tensor
 
 from .events import Event, attach_time, hermite_root, newton_root
 from .hip import SwingLegPD, safe_sqrt
 from .plant import Plant
-
-_RK4 = RK4()
 
 
 @dataclass
@@ -71,6 +69,7 @@ class SimplestWalker(Plant):
         *,
         fall_angle: float = math.pi / 2,
         max_step_time: float = 10.0,
+        method: str | Integrator = "rk4",
     ) -> None:
         super().__init__()
         if isinstance(gamma, torch.Tensor) and gamma.requires_grad:
@@ -83,6 +82,7 @@ class SimplestWalker(Plant):
         self.hip = hip
         self.fall_angle = float(check_positive(fall_angle, "fall_angle"))
         self.max_step_time = float(check_positive(max_step_time, "max_step_time"))
+        self.integrator = get_integrator(method)
         self.heel_strike = Event(self.strike_condition, direction=1, guard=lambda y: y[:, 0] < 0)
 
     # -- physics -------------------------------------------------------------------
@@ -164,7 +164,7 @@ class SimplestWalker(Plant):
         stops at the strike) the struck samples' ``y_next`` is not advanced past it.
         """
         f = self._closed_loop(c)
-        y1 = _RK4.step(f, 0.0, y, dt)
+        y1 = self.integrator.step(f, 0.0, y, dt)
         g0, g1 = self.strike_condition(y), self.strike_condition(y1)
         struck = live & self.heel_strike.crossed(g0, g1, y1)
         s_all = torch.full_like(g0, float("nan"))
@@ -186,11 +186,11 @@ class SimplestWalker(Plant):
             guess = hermite_root(g_lo, g1[idx].detach(), rate(y0_d) * dt, rate(y1[idx].detach()) * dt) * dt
 
             def g_and_rate(s: torch.Tensor):
-                y_s = _RK4.step(f_e, 0.0, y0_d, s[:, None])
+                y_s = self.integrator.step(f_e, 0.0, y0_d, s[:, None])
                 return self.strike_condition(y_s), rate(y_s)
 
             s_star = newton_root(g_and_rate, guess, g_lo, dt, xtol=self.heel_strike.xtol)
-        y_at = _RK4.step(f_e, 0.0, y0_e, s_star[:, None])  # graph to y0 and parameters at fixed s
+        y_at = self.integrator.step(f_e, 0.0, y0_e, s_star[:, None])  # graph to y0 and parameters at fixed s
         velocity = f_e(0.0, y_at.detach())
         s = attach_time(s_star, self.strike_condition(y_at), velocity[:, 1] - 2 * velocity[:, 0])
         # y(s) = y(s*) + f (s - s*): the value is y(s*), the gradient adds dy/ds ds/dp
@@ -199,7 +199,7 @@ class SimplestWalker(Plant):
         v_new = y_plus[:, [0, 2]]
         c_new = None if c is None else (self.hip.context(v_new) if self.hip.rereads else c_e)
         if finish:
-            y_rest = _RK4.step(self._closed_loop(c_new), 0.0, y_plus, (dt - s)[:, None])
+            y_rest = self.integrator.step(self._closed_loop(c_new), 0.0, y_plus, (dt - s)[:, None])
             y1 = y1.index_put((idx,), y_rest)
         s_all = s_all.index_put((idx,), s)
         y_plus_all = y_plus_all.index_put((idx,), y_plus)
