@@ -1,13 +1,13 @@
-"""Run every benchmark side by side with its peer and write one JSON file and a Markdown table.
+"""Run the registered benchmarks and write one JSON file and a Markdown table.
 
     python -m bench                      # full run -> bench/results/bench.json, bench/results/bench.md
-    python -m bench --quick              # under 2 minutes on 2 cores
+    python -m bench --quick              # every comparison at small sizes
     python -m bench --only roofline compiled --json /tmp/b.json
 
-Each figure is a median over repeated samples after a warm-up; each comparison is a ratio of
-medians sampled alternately in the same run, because absolute times drift on a shared
-machine. A benchmark whose peer is not installed (the ``bench`` extra:
-``pip install -e ".[bench]"``) is recorded as skipped with the reason.
+Every benchmark is a module in :data:`BENCHMARKS` with ``run(quick: bool) -> dict``, returning
+``name``, ``rows`` (one dict per table row), ``notes`` and, for a comparison, ``check`` (what
+was verified before timing, with ``passed``). A benchmark whose peer is not installed (the
+``bench`` extra: ``pip install -e ".[bench]"``) is recorded as skipped with the reason.
 """
 
 from __future__ import annotations
@@ -15,26 +15,65 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
+import platform
 import time
 import traceback
 from pathlib import Path
 
 import torch
 
+import torchfield
 from torchfield.allocator import reuse_freed_memory
 
 BENCHMARKS = {
-    "field_vs_neuralfields": "bench.peers.neuralfields_step",
-    "cartpole_vs_gymnasium": "bench.peers.gym_cartpole",
-    "walker_strides": "bench.peers.walker_strides",
+    "field_vs_neuralfields": "bench.field_vs_neuralfields",
+    "cartpole_vs_gymnasium": "bench.cartpole_vs_gymnasium",
+    "walker_strides": "bench.walker_strides",
     "roofline": "bench.roofline",
-    "population": "bench.generation",
+    "lateral_cost": "bench.lateral_cost",
+    "population": "bench.population",
     "compiled": "bench.compiled",
-    "allocator": "bench.allocator_effect",
+    "allocator": "bench.allocator",
 }
 
 
-def _cell(value) -> str:
+def machine() -> dict:
+    """CPU model, cores, torch threads and versions."""
+    cpu = platform.processor()
+    if os.path.exists("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")), cpu)
+    return {"cpu": cpu, "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "torch": torch.__version__, "torchfield": torchfield.__version__, "python": platform.python_version(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability()}
+
+
+def _busy_seconds() -> float:
+    """CPU seconds the whole machine has spent busy (``/proc/stat``), or 0 where there is none."""
+    if not os.path.exists("/proc/stat"):
+        return 0.0
+    with open("/proc/stat") as fh:
+        ticks = [int(x) for x in fh.readline().split()[1:8]]
+    return (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def run_one(key: str, quick: bool) -> dict:
+    """One benchmark's result, with its wall time and the cores other processes kept busy meanwhile
+    (a busy co-tenant stalls OpenMP threads, so such figures are unreliable)."""
+    busy0, own0, wall0 = _busy_seconds(), time.process_time(), time.perf_counter()
+    try:
+        res = importlib.import_module(BENCHMARKS[key]).run(quick=quick)
+    except ModuleNotFoundError as err:
+        res = {"name": key, "skipped": f"{err.name} is not installed (pip install -e '.[bench]')"}
+    except Exception as err:  # one failing benchmark must not lose the others' results
+        res = {"name": key, "skipped": f"failed: {type(err).__name__}: {err}", "traceback": traceback.format_exc()}
+    wall = time.perf_counter() - wall0
+    foreign = (_busy_seconds() - busy0) - (time.process_time() - own0)
+    return {**res, "seconds": round(wall, 1), "other_processes_cores": round(max(0.0, foreign) / wall, 2)}
+
+
+def _cell(value: object) -> str:
     if isinstance(value, bool):
         return "yes" if value else "**no**"
     if isinstance(value, float):
@@ -43,67 +82,50 @@ def _cell(value) -> str:
 
 
 def markdown(results: dict) -> str:
-    """One table per benchmark: its rows' keys as columns, in order of first appearance."""
-    lines = [f"Machine: {results['machine'].get('cpu', '?')}, {results['machine'].get('torch_threads', '?')} torch "
-             f"threads, torch {results['machine'].get('torch', '?')}; "
+    """One table per benchmark (its rows' keys as columns, in order of first appearance), its
+    checks and its notes."""
+    m = results["machine"]
+    lines = [f"Machine: {m['cpu']}, {m['torch_threads']} torch threads, torch {m['torch']}; "
              f"{'quick' if results['quick'] else 'full'} run of {results['seconds']:.0f} s.", ""]
     for key, res in results["benchmarks"].items():
-        lines.append(f"**{res.get('name', key)}**" + (f" (skipped: {res['skipped']})" if "skipped" in res else ""))
-        lines.append("")
+        skipped = f" (skipped: {res['skipped']})" if "skipped" in res else ""
+        lines += [f"**{res.get('name', key)}** (`{key}`, {res['seconds']} s; other processes kept "
+                  f"{res['other_processes_cores']} cores busy){skipped}", ""]
         rows = res.get("rows", [])
+        cols = list(dict.fromkeys(c for row in rows for c in row))
         if rows:
-            cols: list[str] = []
-            for row in rows:
-                cols += [c for c in row if c not in cols]
-            lines.append("| " + " | ".join(cols) + " |")
-            lines.append("|" + "---|" * len(cols))
-            for row in rows:
-                lines.append("| " + " | ".join(_cell(row.get(c)) for c in cols) + " |")
+            lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+            lines += ["| " + " | ".join(_cell(row.get(c)) for c in cols) + " |" for row in rows]
             lines.append("")
-        for note in res.get("notes", []):
-            lines.append(f"- {note}")
-        if res.get("notes"):
-            lines.append("")
+        checks = [f"{k} {_cell(v)}" for k, v in res.get("check", {}).items()]
+        notes = ([f"check: {', '.join(checks)}"] if checks else []) + res.get("notes", [])
+        lines += [f"- {note}" for note in notes] + ([""] if notes else [])
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="fewer repeats and sizes (under 2 minutes)")
+    parser.add_argument("--quick", action="store_true", help="every comparison at small sizes")
     parser.add_argument("--json", type=Path, default=Path("bench/results/bench.json"))
-    parser.add_argument("--markdown", type=Path, default=None, help="default: the --json path with .md")
     parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), default=None)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     args = parser.parse_args(argv)
-    reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)
-    from .machine import machine_info
-
+    reuse_freed_memory()  # keep freed tensor memory, as the experiment commands do (torchfield.allocator)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     start = time.perf_counter()
-    results: dict = {"quick": args.quick, "machine": {**machine_info(), "torch_threads": torch.get_num_threads()},
-                     "benchmarks": {}}
+    results: dict = {"quick": args.quick, "machine": machine(), "benchmarks": {}}
     for key in args.only or BENCHMARKS:
-        t0 = time.perf_counter()
         print(f"[bench] {key} ...", flush=True)
-        try:
-            module = importlib.import_module(BENCHMARKS[key])
-            res = module.run(quick=args.quick)
-        except ModuleNotFoundError as err:
-            res = {"name": key, "skipped": f"{err.name} is not installed (pip install -e '.[bench]')", "rows": []}
-        except Exception as err:  # one failing benchmark must not lose the others' results
-            res = {"name": key, "skipped": f"failed: {type(err).__name__}: {err}", "rows": [],
-                   "traceback": traceback.format_exc()}
-        res["seconds"] = round(time.perf_counter() - t0, 1)
-        results["benchmarks"][key] = res
-        print(f"[bench] {key} done in {res['seconds']} s", flush=True)
+        results["benchmarks"][key] = run_one(key, args.quick)
+        print(f"[bench] {key} done in {results['benchmarks'][key]['seconds']} s", flush=True)
     results["seconds"] = time.perf_counter() - start
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(results, indent=1, default=str) + "\n")
-    md = markdown(results)
-    (args.markdown or args.json.with_suffix(".md")).write_text(md + "\n")
-    print(md)
+    text = markdown(results)
+    args.json.with_suffix(".md").write_text(text + "\n")
+    print(text)
     return results
 
 

@@ -1,22 +1,20 @@
-#!/usr/bin/env python
-"""One generation of population fitness: batched (one vmapped simulation) against a per-individual loop.
+"""Population evaluation: one batched generation against a per-individual loop, and thesis-sized runs.
 
-P controllers x K initial states over a T-second cart-pole rollout at step h (defaults: the
-thesis's P = 64, K = 4, T = 10 s, h = 0.025), timed side by side in one run; the two must
-give the same fitness. Writes JSON.
-
-    python bench/population.py --out bench/results/population.json
+* A generation of ``P`` cart-pole field controllers x ``K`` starts (the thesis's P = 64, K = 4,
+  10 s at h = 0.025 in the full run): ``RolloutProblem.evaluate`` (one vmapped simulation)
+  against ``evaluate_loop`` (one individual at a time, timed on a subset and scaled). Both must
+  give the same fitness. Target: 20x.
+* Full run only, wall times of the thesis-sized commands: ``python -m train.cartpole evolve``
+  (HAEA, 150 generations of 32 on 21 starts) and ``python -m train.walker kmap`` (289 nodes,
+  30 s walks, 12 bisection steps; target: within 5 minutes).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import os
-import platform
+import tempfile
 import time
-from pathlib import Path
+from collections.abc import Callable
 
 import torch
 
@@ -26,63 +24,61 @@ from train.fitness import stability_f1
 from train.params import ParameterSpace
 from train.problem import RolloutProblem
 
+from .timing import medians
 
-def make_problem(t_end: float, dt: float, k: int) -> RolloutProblem:
+
+def make_problem(t_end: float, dt: float, states: int) -> RolloutProblem:
+    """A 21-cell field controller with free input and recurrent kernels on ``states`` cart-pole starts."""
     g = torch.Generator().manual_seed(0)
     n = 21
-    coder = tf.VectorCoder(n, -1.0, 1.0, weights=[0.0, 1.0, 0.0, 0.5])
     field = tf.NeuralField(n, tf.ArrayKernel(0.3 * torch.randn(11, generator=g)), tau=0.1, rest=-0.5)
-    inp = tf.Connection(n, tf.ArrayKernel(0.3 * torch.randn(11, generator=g)))
-    act = tf.Connection(n, tf.WizardHat(1.0, 2.0, 0.0, radius=10))
-    ctl = tf.LayeredController(coder, field, tf.ArgmaxDecoder(n, -10.0, 10.0), input_connection=inp,
-                               action_connection=act, dt=dt)
-    angles = torch.tensor([math.pi / 6, math.pi / 3, math.pi, -0.3, 0.5, -1.0, 2.0, -2.5])[:k]
-    x0 = torch.zeros(k, 4)
-    x0[:, 1] = angles
+    ctl = tf.LayeredController(
+        tf.VectorCoder(n, -1.0, 1.0, weights=[0.0, 1.0, 0.0, 0.5]), field, tf.ArgmaxDecoder(n, -10.0, 10.0),
+        input_connection=tf.Connection(n, tf.ArrayKernel(0.3 * torch.randn(11, generator=g))),
+        action_connection=tf.Connection(n, tf.WizardHat(1.0, 2.0, 0.0, radius=10)), dt=dt)
+    x0 = torch.zeros(states, 4)
+    x0[:, 1] = torch.tensor([math.pi / 6, math.pi / 3, math.pi, -0.3, 0.5, -1.0, 2.0, -2.5])[:states]
     space = ParameterSpace(ctl, ["input_connection.kernel.values", "representation.kernel.values"])
     return RolloutProblem(ctl, CartPole(), x0, t_end=t_end, dt=dt, fitness=lambda s, a, h: stability_f1(s, h),
                           space=space)
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", type=Path, default=Path("bench/results/population.json"))
-    p.add_argument("--population", type=int, default=64)
-    p.add_argument("--states", type=int, default=4)
-    p.add_argument("--t-end", type=float, default=10.0)
-    p.add_argument("--dt", type=float, default=0.025)
-    p.add_argument("--loop-individuals", type=int, default=16,
-                   help="individuals timed in the loop (its time is scaled to the population)")
-    p.add_argument("--threads", type=int, default=1)
-    args = p.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    problem = make_problem(args.t_end, args.dt, args.states)
-    g = torch.Generator().manual_seed(1)
-    pop = problem.space.get() + 0.3 * torch.randn(args.population, problem.dim, generator=g)
-    problem.evaluate(pop[:2])  # warm-up
-    t0 = time.perf_counter()
-    batched = problem.evaluate(pop)
-    t_batched = time.perf_counter() - t0
-    m = min(args.loop_individuals, args.population)
-    t0 = time.perf_counter()
-    loop = problem.evaluate_loop(pop[:m])
-    t_loop = (time.perf_counter() - t0) * args.population / m
-    diff = float((batched.fitness[:m] - loop.fitness).abs().max())
-    result = {
-        "benchmark": "population", "torch": torch.__version__, "threads": torch.get_num_threads(),
-        "cpu_count": os.cpu_count(), "platform": platform.platform(),
-        "population": args.population, "states": args.states, "t_end": args.t_end, "dt": args.dt,
-        "steps": round(args.t_end / args.dt), "batched_s": t_batched, "loop_s": t_loop,
-        "loop_measured_individuals": m, "speedup": t_loop / t_batched, "max_fitness_difference": diff,
-        "target_speedup": 20.0,
-    }
-    print(f"P={args.population} x K={args.states}, {result['steps']} steps: batched {t_batched:.2f} s, "
-          f"loop {t_loop:.2f} s ({m} individuals timed) -> {t_loop / t_batched:.1f}x; "
-          f"max |fitness difference| {diff:.2e}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    return 0
+def generation(*, population: int, states: int, t_end: float, dt: float, loop_individuals: int,
+               repeats: int = 1) -> dict:
+    """The batched generation and the loop (over ``loop_individuals``, scaled), timed in turn."""
+    problem = make_problem(t_end, dt, states)
+    pop = problem.space.get() + 0.3 * torch.randn(population, problem.dim, generator=torch.Generator().manual_seed(1))
+    m = min(loop_individuals, population)
+    diff = float((problem.evaluate(pop).fitness[:m] - problem.evaluate_loop(pop[:m]).fitness).abs().max())
+    t_batched, t_loop = medians([lambda: problem.evaluate(pop), lambda: problem.evaluate_loop(pop[:m])],
+                                repeats=repeats, target=0.0, warmup=0)
+    speedup = t_loop * population / m / t_batched
+    return {"case": f"generation P={population} x K={states}, {round(t_end / dt)} steps", "batched_s": t_batched,
+            "loop_s": t_loop * population / m, "speedup": speedup, "max_fitness_difference": diff,
+            "target": ">= 20x", "met": speedup >= 20}
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def wall_time(case: str, main: Callable[[list[str]], object], argv: list[str], limit_s: float | None = None) -> dict:
+    """Seconds one run of a command's ``main(argv + ["--out", tmp])`` takes."""
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        main([*argv, "--out", out])
+        seconds = time.perf_counter() - start
+    return {"case": case, "wall_s": seconds, "target": None if limit_s is None else f"<= {limit_s:g} s",
+            "met": None if limit_s is None else seconds <= limit_s}
+
+
+def run(quick: bool = False) -> dict:
+    if quick:
+        return {"name": "population evaluation", "notes": ["quick run: a small generation; no thesis-sized runs"],
+                "rows": [generation(population=16, states=2, t_end=2.0, dt=0.025, loop_individuals=4)]}
+    from train.cartpole.__main__ import main as cartpole_main
+    from train.walker.__main__ import main as walker_main
+
+    rows = [generation(population=64, states=4, t_end=10.0, dt=0.025, loop_individuals=16, repeats=3),
+            wall_time("cart-pole evolve (HAEA 150 gen x 32, 21 starts)", cartpole_main,
+                      ["evolve", "--generations", "150", "--population", "32", "--starts", "grid"]),
+            wall_time("walker kmap (bisection, 289 nodes, 30 s walks, 12 steps)", walker_main,
+                      ["kmap", "--t-walk", "30", "--iterations", "12"], limit_s=300)]
+    return {"name": "population evaluation and thesis-sized runs", "rows": rows,
+            "notes": ["the loop is timed on a subset of the individuals and scaled to the population"]}

@@ -1,14 +1,35 @@
-"""Issue 7: the benchmark harness runs in a tiny configuration, and the allocator setting."""
+"""The benchmark harness, the shared timing, and the benchmarks without a peer, on tiny configurations."""
 
 import json
 import sys
-from pathlib import Path
+import time
 
 import pytest
+import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+import bench.__main__ as harness
+from bench import compiled, lateral_cost, population, roofline
+from bench.timing import calibrate, median_time, medians, threads
+
+
+def test_medians_order_and_scale_functions_timed_in_turn():
+    short, long = medians([lambda: time.sleep(0.0005), lambda: time.sleep(0.004)], repeats=3, target=0.01)
+    assert 0.0004 < short < 0.003 and 0.0035 < long < 0.02
+    assert long / short > 1.5
+    assert median_time(lambda: time.sleep(0.002), repeats=1, target=0.004) > 0.0018
+
+
+def test_calibrate_sizes_the_inner_loop_to_the_target():
+    assert calibrate(lambda: time.sleep(0.02), target=0.005) == 1
+    inner = calibrate(lambda: time.sleep(0.001), target=0.02)
+    assert 3 <= inner <= 25
+
+
+def test_threads_sets_and_restores():
+    before = torch.get_num_threads()
+    with threads(1) as n:
+        assert n == 1 == torch.get_num_threads()
+    assert torch.get_num_threads() == before
 
 
 def test_reuse_freed_memory_accepts_and_validates():
@@ -21,46 +42,73 @@ def test_reuse_freed_memory_accepts_and_validates():
             reuse_freed_memory(bad)
 
 
-def test_harness_writes_json_and_markdown(tmp_path, monkeypatch):
-    import bench.__main__ as harness
-    import bench.roofline as roofline
+def test_every_registered_benchmark_is_a_module_with_run():
+    import importlib
+    import inspect
 
+    for key, name in harness.BENCHMARKS.items():
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as err:  # a peer of the `bench` extra
+            assert err.name in ("neuralfields", "gymnasium", "torchdiffeq"), key
+            continue
+        assert list(inspect.signature(module.run).parameters)[0] == "quick", key
+        assert not hasattr(module, "main"), f"{key}: benchmarks run through python -m bench only"
+
+
+def test_harness_writes_json_and_markdown(tmp_path, monkeypatch):
     monkeypatch.setattr(roofline, "BATCH", 16)
     out = tmp_path / "b.json"
     results = harness.main(["--quick", "--only", "roofline", "--json", str(out)])
     data = json.loads(out.read_text())
     rows = data["benchmarks"]["roofline"]["rows"]
-    assert [r["batch"] for r in rows] == [16] * len(rows) and len(rows) == 6
-    assert all(r["passes"] > 0 and r["step_us"] > 0 for r in rows)
+    assert [r["batch"] for r in rows] == [16] * 6
+    for r in rows:
+        assert r["passes"] == pytest.approx(r["step_us"] / r["pass_us"]) and r["passes"] > 0
+        assert r["cold_passes"] == pytest.approx(r["step_us"] / r["cold_pass_us"])
+        graded = r["case"].startswith("field") and r["case"].endswith("rk4")  # the 20-pass target
+        assert (r["target"] is not None) == graded and (r["met"] is not None) == graded
+    assert data["benchmarks"]["roofline"]["seconds"] > 0 and "other_processes_cores" in data["benchmarks"]["roofline"]
     assert {"cpu", "torch", "torch_threads"} <= set(data["machine"])
     md = out.with_suffix(".md").read_text()
-    assert "| case |" in md and "roofline" in md and results["quick"] is True
+    assert "| case |" in md and "(`roofline`" in md and results["quick"] is True
 
 
-def test_harness_records_a_missing_peer_as_skipped(tmp_path, monkeypatch):
-    import bench.__main__ as harness
-
-    monkeypatch.setitem(harness.BENCHMARKS, "roofline", "bench.peers.no_such_peer")
-    data = harness.main(["--quick", "--only", "roofline", "--json", str(tmp_path / "s.json")])
-    assert "skipped" in data["benchmarks"]["roofline"]
-    assert "skipped" in (tmp_path / "s.md").read_text()
-
-
-def test_generation_benchmark_runs_tiny_and_batched_equals_loop():
-    from bench.generation import generation_case
-
-    row = generation_case(population=4, states=2, t_end=0.5, dt=0.025, loop_individuals=2)
-    assert row["max_fitness_difference"] < 1e-3 and row["batched_s"] > 0 and row["loop_s"] > 0
+def test_harness_records_a_missing_peer_or_a_failure_as_skipped(tmp_path, monkeypatch):
+    monkeypatch.setitem(harness.BENCHMARKS, "roofline", "bench.no_such_peer")
+    monkeypatch.setitem(harness.BENCHMARKS, "compiled", "json")  # a module without run()
+    data = harness.main(["--quick", "--only", "roofline", "compiled", "--json", str(tmp_path / "s.json")])
+    assert "not installed" in data["benchmarks"]["roofline"]["skipped"]
+    assert "AttributeError" in data["benchmarks"]["compiled"]["skipped"]
+    assert (tmp_path / "s.md").read_text().count("skipped") == 2
 
 
-def test_compiled_benchmark_checks_agreement_before_timing():
-    import torch
-
-    from bench.compiled import run
-
-    result = run(quick=True, batch=16)
-    assert [r["case"] for r in result["rows"]] == ["field 21 rk4", "cart-pole plant rk4"]
+def test_lateral_algorithms_agree_before_they_are_timed(monkeypatch):
+    monkeypatch.setattr(lateral_cost, "QUICK_CASES", (((21,), 10), ((9, 9), 2)))
+    monkeypatch.setattr(lateral_cost, "QUICK_BATCHES", (1, 3))
+    result = lateral_cost.run(quick=True)
+    assert result["check"]["passed"] and result["check"]["max_rel_diff_between_algorithms"] < 1e-5
+    assert len(result["rows"]) == 4
     for row in result["rows"]:
-        assert row["elements_differing"] == 0 and row["max_abs_diff"] < 1e-5
-        assert row["eager_us"] > 0 and row["compiled_us"] > 0
+        assert row["auto"] in lateral_cost.ALGORITHMS and row["auto_over_best"] >= 1.0
+        assert all(row[f"{m}_us"] > 0 for m in lateral_cost.ALGORITHMS)
+
+
+def test_generation_batched_equals_loop():
+    row = population.generation(population=3, states=1, t_end=0.25, dt=0.025, loop_individuals=2)
+    assert row["max_fitness_difference"] < 1e-4
+    assert row["batched_s"] > 0 and row["loop_s"] > 0
+    assert row["speedup"] == pytest.approx(row["loop_s"] / row["batched_s"])
+
+
+def test_compiled_step_is_checked_against_eager():
+    from plants import CartPole
+
+    plant = CartPole()
+    x, force = 0.1 * torch.randn(8, 4), torch.randn(8)
+    row = compiled.compare("plant", lambda x, f: plant.step(x, f, dt=0.025), (x, force), backend="aot_eager",
+                           repeats=1, target=0.001)
     torch._dynamo.reset()
+    assert row["elements_differing"] == 0 and row["max_abs_diff"] < 1e-6
+    assert row["eager_us"] > 0 and row["compiled_us"] > 0
+    assert row["speedup"] == pytest.approx(row["eager_us"] / row["compiled_us"])
