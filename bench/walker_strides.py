@@ -51,9 +51,9 @@ def post_impact(v) -> list[float]:
 
 
 def _rhs(t: float, y) -> list[float]:
-    theta, phi, theta_dot, _ = y
+    theta, phi, theta_dot, phi_dot = y
     s = math.sin(theta - GAMMA)
-    return [theta_dot, y[3], s, s + math.sin(phi) * (theta_dot * theta_dot - math.cos(theta - GAMMA))]
+    return [theta_dot, phi_dot, s, s + math.sin(phi) * (theta_dot * theta_dot - math.cos(theta - GAMMA))]
 
 
 def _strike(t: float, y) -> float:
@@ -179,11 +179,29 @@ def _matched(configs: list[dict], side: str, error: float) -> tuple[dict, bool]:
     return min(peers, key=lambda c: c["error"]), False
 
 
+def _row(c: dict, timed: list[dict]) -> dict:
+    """A table row; ours carry the ratios to scipy's two rtol-1e-10 loops and to the matched peers."""
+    row = {"side": c["side"], "config": c["config"], "strides_per_s": c["rate"], "fixed_point_error": c["error"],
+           "max_abs_diff_vs_ref": c["diff"]}
+    if c["side"] != "ours":
+        return row
+    rate = {p["config"]: p["rate"] for p in timed}
+    matched, as_accurate = _matched(timed, "scipy", c["error"])
+    tde_matched, _ = _matched(timed, "torchdiffeq", c["error"])
+    return {**row, **{f"x {name}": c["rate"] / rate[name] for name in ("DOP853 rtol=1e-10", "RK45 rtol=1e-10")},
+            "x matched scipy": c["rate"] / matched["rate"],
+            "matched scipy": matched["config"] + ("" if as_accurate else " (less accurate)"),
+            "x matched torchdiffeq": c["rate"] / tde_matched["rate"],
+            "target": f">= {RATIO_TARGET:g}x matched, error < {ERROR_TARGET:g}",
+            "met": c["error"] < ERROR_TARGET and c["rate"] / matched["rate"] >= RATIO_TARGET}
+
+
 def run(quick: bool = False, batches: tuple[int, ...] = (1024, 4096), dts: tuple[float, ...] = DTS,
         scipy_states: int | None = None, tde_states: int | None = None) -> dict:
     """Check the references, then time every configuration in turn (one torch thread, no grad, no
     validation); rows for ours carry the side-by-side ratios."""
-    n_sc, n_tde = scipy_states or (8 if quick else 32), tde_states or (2 if quick else 8)
+    n_sc = min(scipy_states or (8 if quick else 32), min(batches))
+    n_tde = min(tde_states or (2 if quick else 8), n_sc)
     repeats, target = (3, 0.03) if quick else (7, 0.15)
     v_star, residual = continuous_fixed_point()
     with threads(1), torch.no_grad(), no_validation():
@@ -204,22 +222,7 @@ def run(quick: bool = False, batches: tuple[int, ...] = (1024, 4096), dts: tuple
         for c, seconds in zip(timed, medians([c["fn"] for c in timed], repeats=repeats, target=target)):
             c["rate"] = c["states"] / seconds
         profile = top_ops(head["fn"], calls=1)
-    by_config = {c["config"]: c for c in timed}
-    rows = []
-    for c in timed:
-        row = {"side": c["side"], "config": c["config"], "strides_per_s": c["rate"], "fixed_point_error": c["error"],
-               "max_abs_diff_vs_ref": c["diff"]}
-        if c["side"] == "ours":
-            matched, as_accurate = _matched(timed, "scipy", c["error"])
-            tde_matched, _ = _matched(timed, "torchdiffeq", c["error"])
-            row.update({f"x {name}": c["rate"] / by_config[name]["rate"] for name in ("DOP853 rtol=1e-10",
-                                                                                         "RK45 rtol=1e-10")})
-            row.update({"x matched scipy": c["rate"] / matched["rate"],
-                        "matched scipy": matched["config"] + ("" if as_accurate else " (less accurate)"),
-                        "x matched torchdiffeq": c["rate"] / tde_matched["rate"],
-                        "target": f">= {RATIO_TARGET:g}x matched, error < {ERROR_TARGET:g}",
-                        "met": c["error"] < ERROR_TARGET and c["rate"] / matched["rate"] >= RATIO_TARGET})
-        rows.append(row)
+    rows = [_row(c, timed) for c in timed]
     check = {"v_star_residual": residual, "v_star_vs_garcia": float(np.abs(v_star - GARCIA_V_STAR).max()),
              "torchdiffeq_vs_ref": float(agreement), "ours_fallen": sum(c["fallen"] for c in ours),
              "headline_dt": head["dt"], "headline_error": head["error"]}
