@@ -2,11 +2,14 @@
 
 from .cartpole import CartPole, wrap_angle
 from .events import Event, attach_time, hermite_root, locate, newton_root
-from .hip import GainSchedule, SwingLegPD
+from .hip import ConstantGain, GainLaw, GainSchedule, StrikePolicy, SwingLegPD
+from .hybrid import HybridSystem, Trajectory, first_event, simulate
 from .plant import Plant
 from .stability import FixedPoint, FullFixedPoint, fixed_point, full_fixed_point
-from .walker import SimplestWalker, WalkRecord
+from .walker import SimplestWalker
+from .walking import Walking, WalkRecord
 
 __all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "hermite_root", "locate", "newton_root", "Plant",
-           "FixedPoint", "FullFixedPoint", "fixed_point", "full_fixed_point", "GainSchedule", "SimplestWalker",
-           "SwingLegPD", "WalkRecord"]
+           "ConstantGain", "GainLaw", "StrikePolicy", "HybridSystem", "Trajectory", "first_event", "simulate",
+           "Walking", "FixedPoint", "FullFixedPoint", "fixed_point", "full_fixed_point", "GainSchedule",
+           "SimplestWalker", "SwingLegPD", "WalkRecord"]

@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import torch
 
+from torchfield.integrators import Integrator
 from torchfield.validation import check_choice, check_finite, check_positive, check_tensor, in_transform
 
 from .plant import Plant
@@ -40,6 +41,7 @@ class CartPole(Plant):
         wrap: if set, ``x`` is wrapped into ``[-wrap, wrap)`` after each step (thesis fig. 3-9
             uses 5); ``None`` (default) leaves the track unbounded.
         tau: constant pole torque (N m).
+        method: the integrator (default ``"rk4"``, the thesis's).
 
     Shape: state ``(B, 4)``; action (force) ``(B,)``, ``(B, 1)`` or a scalar.
     """
@@ -57,8 +59,9 @@ class CartPole(Plant):
         pole: str = "point",
         wrap: float | None = None,
         tau: float = 0.0,
+        method: str | Integrator = "rk4",
     ) -> None:
-        super().__init__()
+        super().__init__(method=method)
         for name, value in (("M", M), ("m", m), ("l", l), ("g", g), ("force_limit", force_limit)):
             check_positive(value, name)
         self.pole = check_choice(pole, "pole", ("point", "rod"))

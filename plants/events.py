@@ -1,6 +1,7 @@
 """State events located per sample inside a fixed integrator step, with gradients through the event time.
 
-An :class:`Event` is a real condition ``g(state)`` with a direction and an optional guard.
+An :class:`Event` is a real condition ``g(state)`` with a direction, an optional guard and
+its rate ``dg/dt`` along a vector field (a JVP of the condition, never derived by hand).
 Within a step ``y0 -> y1 = Phi_h(y0)``, each sample whose ``g`` crosses zero in the event's
 direction (and whose guard holds) gets its own event time: the root ``s`` in ``(0, h]`` of
 ``g(Phi_s(y0)) = 0``, where ``Phi_s`` is the integrator's own step of length ``s``, so the
@@ -42,6 +43,11 @@ class Event:
     def __post_init__(self) -> None:
         if self.direction not in (-1, 0, 1):
             raise ValueError(f"`direction` must be -1, 0 or +1, got {self.direction!r}")
+
+    def rate(self, state: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
+        """``dg/dt = grad g(state) . velocity`` along the flow, ``(B,)``: the condition's derivative
+        in the direction of the vector field, by forward-mode differentiation of ``condition``."""
+        return torch.func.jvp(self.condition, (state.detach(),), (velocity.detach(),))[1]
 
     def crossed(self, g0: torch.Tensor, g1: torch.Tensor, y1: torch.Tensor) -> torch.Tensor:
         """Samples whose condition crossed zero over the step, in the event's direction."""

@@ -1,4 +1,5 @@
-"""The interface every plant shares: batched state, a derivative, and steps through torchfield's integrators."""
+"""The interface every plant shares: batched state, a derivative, an optional event and jump, and
+steps on the hybrid simulator with any of torchfield's integrators."""
 
 from __future__ import annotations
 
@@ -7,8 +8,12 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from torchfield.integrators import Integrator, get_integrator
+from torchfield.integrators import Derivative, Integrator, get_integrator
 from torchfield.validation import check_dt, check_finite, check_tensor
+
+from .events import Event
+from .hybrid import HybridSystem
+from .hybrid import step as hybrid_step
 
 
 class Plant(nn.Module):
@@ -17,11 +22,22 @@ class Plant(nn.Module):
     Subclasses set ``state_names`` and implement :meth:`derivative`; physical constants are
     buffers (or parameters, where gradients should reach them), so ``.to(device, dtype)``
     moves them. Options such as wrapping act in :meth:`post_step`, never inside the physics.
+    A plant with a state event (a heel strike) sets ``event`` and implements :meth:`jump`;
+    :meth:`step` then locates and applies it per sample.
+
+    Args:
+        method: the integrator of :meth:`step` and of the plant's simulations: ``"euler"``,
+            ``"midpoint"``, ``"rk4"`` or an :class:`~torchfield.integrators.Integrator`.
 
     Shape: ``state`` ``(B, len(state_names))``; ``action`` ``(B,)`` or ``(B, action_dim)``.
     """
 
     state_names: tuple[str, ...] = ()
+    event: Event | None = None
+
+    def __init__(self, *, method: str | Integrator = "rk4") -> None:
+        super().__init__()
+        self.integrator = get_integrator(method)
 
     @property
     def state_dim(self) -> int:
@@ -56,6 +72,10 @@ class Plant(nn.Module):
     def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         raise NotImplementedError
 
+    def jump(self, state: torch.Tensor) -> torch.Tensor:
+        """The state right after :attr:`event` (plants with an event implement it)."""
+        raise NotImplementedError(f"{type(self).__name__} has no jump map")
+
     def held(self, action: torch.Tensor | None, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
         """``state -> derivative`` under ``action`` held over a step. Subclasses may check and
         prepare the action (and constant coefficients) once here instead of at every stage."""
@@ -71,11 +91,32 @@ class Plant(nn.Module):
         action: torch.Tensor | None = None,
         *,
         dt: float,
-        method: str | Integrator = "rk4",
+        method: str | Integrator | None = None,
     ) -> torch.Tensor:
-        """One step of length ``dt`` with the action held constant (zero-order hold)."""
+        """One step of length ``dt`` with the action held constant (zero-order hold), with the
+        plant's event located and applied per sample inside it (at most one per sample).
+
+        ``method`` overrides the plant's integrator for this step.
+        """
         check_dt(dt)
-        integrator = get_integrator(method)
+        integrator = self.integrator if method is None else get_integrator(method)
         self.check_state(state)
-        rates = self.held(action, state.shape[0])
-        return self.post_step(integrator.step(lambda t, y: rates(y), 0.0, state, dt))
+        if self.event is None:
+            rates = self.held(action, state.shape[0])
+            return self.post_step(integrator.step(lambda t, y: rates(y), 0.0, state, dt))
+        if isinstance(action, torch.Tensor) and action.ndim == 0:
+            action = action.expand(state.shape[0])  # one action per sample: struck samples take theirs
+        return self.post_step(hybrid_step(Held(self), state, action, dt, integrator).y)
+
+
+class Held(HybridSystem):
+    """A plant under an action held over the step, as a hybrid system: ``q`` is the action ``(B,)``."""
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant, self.event = plant, plant.event
+
+    def flow(self, action: torch.Tensor | None) -> Derivative:
+        return lambda t, y: self.plant.derivative(y, action)
+
+    def jump(self, y: torch.Tensor, action: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        return self.plant.jump(y), action

@@ -115,7 +115,7 @@ def test_batch_equals_one_at_a_time(float64):
     v = torch.tensor([[0.2, -0.2], [0.25, -0.3], [0.18, -0.19], [0.3, -0.35], [0.22, -0.25]])
     rec = walker.rollout(v, t_end=9.0, dt=0.01)
     for i in range(5):
-        solo = SimplestWalker(gamma=0.009, hip=SwingLegPD(walker.hip.k_phi[i]))
+        solo = SimplestWalker(gamma=0.009, hip=SwingLegPD(walker.hip.law.k[i]))
         one = solo.rollout(v[i : i + 1], t_end=9.0, dt=0.01)
         n = one.strikes.item()
         assert rec.strikes[i].item() == n

@@ -1,0 +1,234 @@
+r"""The hybrid-system simulator every plant runs on: flows, per-sample events and jumps, on a fixed grid.
+
+A hybrid system has a continuous state ``y`` ``(B, D)`` and a discrete state ``q`` (a
+``(B, C)`` tensor, ``None``, or, for systems without events, anything) held between updates:
+
+.. math::
+    \dot y = f_q(y) \text{ between events}, \qquad
+    (y, q) \leftarrow \mathrm{jump}(y, q) \text{ when } g(y) \text{ crosses zero}, \qquad
+    q \leftarrow \mathrm{sample}(y, q) \text{ at each grid time } t_n = n\,dt.
+
+``sample`` is a sampled controller's zero-order hold (the cart-pole's field controller);
+``jump`` a state reset such as a heel strike, which may also re-read the discrete state
+(a gain chosen per stride). Each fixed step uses any :class:`torchfield.integrators.Integrator`.
+Inside a step, the samples whose condition crosses zero (in the event's direction, with its
+guard) are located per sample on the integrator's own discrete solution, jumped, and
+integrated over the rest of the step; the event time carries its implicit-function gradient
+(:func:`plants.events.attach_time`). One event per sample per step is handled.
+
+A sample *stops* where ``terminal(y)`` holds at a step's end, or where no event has come
+within ``max_gap`` of the last (or of the start): it is frozen and flagged, the rest go on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from torchfield.integrators import Derivative, Integrator
+
+from .events import Event, attach_time, hermite_root, newton_root
+
+
+class HybridSystem:
+    """What the simulator integrates. Subclasses implement :meth:`flow`; the rest is optional."""
+
+    event: Event | None = None
+    max_gap: float | None = None
+
+    def flow(self, q: Any) -> Derivative:
+        """The vector field ``(t, y) -> dy/dt`` with the discrete state ``q`` held."""
+        raise NotImplementedError
+
+    def jump(self, y: torch.Tensor, q: Any) -> tuple[torch.Tensor, Any]:
+        """``(y+, q+)`` from the pre-event state of the samples whose event fired."""
+        raise NotImplementedError(f"{type(self).__name__} has an event but no jump map")
+
+    def sample(self, y: torch.Tensor, q: Any) -> Any:
+        """The discrete state after sampling at a grid time (identity: nothing is sampled)."""
+        return q
+
+    def post_step(self, y: torch.Tensor) -> torch.Tensor:
+        """A map applied after every step, outside the dynamics (e.g. wrapping a position)."""
+        return y
+
+    def terminal(self, y: torch.Tensor) -> torch.Tensor | None:
+        """``(B,)`` bool: samples that stop here; ``None`` if the system never stops."""
+        return None
+
+
+@dataclass
+class Step:
+    """One step of :func:`step`. ``s`` and ``y_plus`` are ``(B,)`` and ``(B, D)``, NaN except where ``hit``."""
+
+    y: torch.Tensor
+    q: Any
+    hit: torch.Tensor | None = None  # (B,) bool; None for a system without an event
+    s: torch.Tensor | None = None  # event offsets in the step; None when nothing hit
+    y_plus: torch.Tensor | None = None  # post-jump states; None when nothing hit
+
+
+def _take(q: Any, idx: torch.Tensor) -> Any:
+    return None if q is None else q[idx]
+
+
+def _put(q: Any, idx: torch.Tensor, value: Any) -> Any:
+    return None if q is None else q.index_put((idx,), value)
+
+
+def step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: Integrator, *,
+         live: torch.Tensor | None = None, finish: bool = True) -> Step:
+    """One step of ``dt`` from ``(y, q)`` with the system's event located and applied per sample.
+
+    Args:
+        live: ``(B,)`` bool; only these samples may fire the event (default all).
+        finish: integrate the samples that fired over the rest of the step (``False`` leaves
+            their ``y`` at the step's end without the event; the return map stops at the event).
+    """
+    f = system.flow(q)
+    y1 = integrator.step(f, 0.0, y, dt)
+    event = system.event
+    if event is None:
+        return Step(y1, q)
+    g0, g1 = event.condition(y), event.condition(y1)
+    hit = event.crossed(g0, g1, y1)
+    if live is not None:
+        hit = hit & live
+    if not bool(hit.any()):
+        return Step(y1, q, hit)
+    idx = hit.nonzero().flatten()
+    y0_e, q_e = y[idx], _take(q, idx)
+    f_e = system.flow(q_e)
+
+    def rate(x: torch.Tensor) -> torch.Tensor:
+        return event.rate(x, f_e(0.0, x))
+
+    with torch.no_grad():
+        y0_d, g_lo = y0_e.detach(), g0[idx].detach()
+        guess = hermite_root(g_lo, g1[idx].detach(), rate(y0_d) * dt, rate(y1[idx].detach()) * dt) * dt
+
+        def g_and_rate(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            y_s = integrator.step(f_e, 0.0, y0_d, s[:, None])
+            return event.condition(y_s), rate(y_s)
+
+        s_star = newton_root(g_and_rate, guess, g_lo, dt, xtol=event.xtol)
+    y_at = integrator.step(f_e, 0.0, y0_e, s_star[:, None])  # graph to y0 and parameters at fixed s
+    velocity = f_e(0.0, y_at.detach())
+    s = attach_time(s_star, event.condition(y_at), event.rate(y_at, velocity))
+    # y(s) = y(s*) + f (s - s*): the value is y(s*), the gradient adds dy/ds ds/dp
+    y_minus = y_at + velocity * (s - s_star)[:, None]
+    y_plus, q_plus = system.jump(y_minus, q_e)
+    if finish:
+        y_rest = integrator.step(system.flow(q_plus), 0.0, y_plus, (dt - s)[:, None])
+        y1 = y1.index_put((idx,), y_rest)
+    s_all = torch.full_like(g0, math.nan).index_put((idx,), s)
+    y_plus_all = torch.full_like(y, math.nan).index_put((idx,), y_plus)
+    return Step(y1, _put(q, idx, q_plus), hit, s_all, y_plus_all)
+
+
+@dataclass
+class Trajectory:
+    """What :func:`simulate` returns. ``E`` is the most events of any sample."""
+
+    t: torch.Tensor  # (T + 1,) grid times
+    observed: torch.Tensor  # (T + 1, ...) observe(y, q) on the grid, q the state held over the step before
+    y: torch.Tensor  # (B, D) final state
+    q: Any  # final discrete state
+    event_times: torch.Tensor  # (B, E), NaN-padded
+    event_states: torch.Tensor  # (B, E, D) post-jump states, NaN-padded
+    events: torch.Tensor  # (B,) long
+    stopped: torch.Tensor  # (B,) bool
+    stop_step: torch.Tensor  # (B,) long: grid index at which a sample stopped (steps + 1 if it did not)
+
+
+def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps: int, integrator: Integrator,
+             observe: Callable[[torch.Tensor, Any], torch.Tensor] | None = None) -> Trajectory:
+    """Run ``steps`` grid steps from ``(y, q)``: sample, step with events, post-step, stop checks.
+
+    ``observe(y, q)`` (default ``y``) is recorded at every grid time, after the step that ends
+    there; stopped samples stay frozen at their last state. A system without an event,
+    ``terminal`` or ``max_gap`` runs without any data-dependent control flow, so the loop
+    works under ``torch.func.vmap``.
+    """
+    observe = observe or (lambda y_, q_: y_)
+    batch = y.shape[0]
+    stopped = torch.zeros(batch, dtype=torch.bool, device=y.device)
+    stop_step = torch.full((batch,), steps + 1, dtype=torch.long, device=y.device)
+    last_event = torch.zeros_like(y[:, 0])
+    times: list[torch.Tensor] = []
+    points: list[torch.Tensor] = []
+    observed = [observe(y, q)]
+    for n in range(steps):
+        q = system.sample(y, q)
+        st = step(system, y, q, dt, integrator, live=~stopped if system.event is not None else None)
+        q = st.q
+        if st.s is not None:
+            t_hit = n * dt + st.s
+            times.append(t_hit)
+            points.append(st.y_plus)
+            last_event = torch.where(st.hit, t_hit, last_event)
+        y1 = system.post_step(st.y)
+        end = system.terminal(y1)
+        if system.max_gap is not None:
+            gap = (n + 1) * dt - last_event > system.max_gap
+            end = gap if end is None else end | gap
+        if end is None:
+            y = y1
+        else:
+            fell = ~stopped & end
+            stop_step = torch.where(fell, n + 1, stop_step)
+            stopped = stopped | fell
+            y = torch.where(stopped[:, None], y, y1)
+        observed.append(observe(y, q))
+    event_times, event_states, counts = _pack(times, points, y)
+    return Trajectory(t=torch.arange(steps + 1, dtype=y.dtype, device=y.device) * dt, observed=torch.stack(observed),
+                      y=y, q=q, event_times=event_times, event_states=event_states, events=counts, stopped=stopped,
+                      stop_step=stop_step)
+
+
+def first_event(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, max_time: float,
+                integrator: Integrator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Integrate each sample to its first event, for at most ``max_time``.
+
+    Returns ``(y_plus, event_time, stopped)``: the post-jump state ``(B, D)`` and the event time
+    ``(B,)``, both NaN where a sample stopped (``terminal``) or met no event in time.
+    """
+    batch = y.shape[0]
+    done = torch.zeros(batch, dtype=torch.bool, device=y.device)
+    stopped = torch.zeros_like(done)
+    y_next = torch.full_like(y, math.nan)
+    event_time = torch.full_like(y[:, 0], math.nan)
+    for n in range(math.ceil(max_time / dt)):
+        live = ~(done | stopped)
+        q = system.sample(y, q)
+        st = step(system, y, q, dt, integrator, live=live, finish=False)
+        hit = st.hit if st.s is not None else torch.zeros_like(done)
+        if st.s is not None:
+            y_next = torch.where(hit[:, None], st.y_plus, y_next)
+            event_time = torch.where(hit, n * dt + st.s, event_time)
+        end = system.terminal(st.y)
+        fell = live & ~hit & (end if end is not None else torch.zeros_like(done))
+        done, stopped = done | hit, stopped | fell
+        y = torch.where((live & ~hit & ~fell)[:, None], st.y, y)
+        if not bool((~(done | stopped)).any()):
+            break
+    return y_next, event_time, stopped | ~done
+
+
+def _pack(times: list[torch.Tensor], points: list[torch.Tensor], like: torch.Tensor):
+    """Per-sample, left-aligned event times and states from per-step lists (NaN where no event)."""
+    batch, dim = like.shape
+    if not times:
+        counts = torch.zeros(batch, dtype=torch.long, device=like.device)
+        return like.new_full((batch, 0), math.nan), like.new_full((batch, 0, dim), math.nan), counts
+    t = torch.stack(times, dim=1)  # (B, E)
+    p = torch.stack(points, dim=1)  # (B, E, D)
+    hit = ~torch.isnan(t)
+    counts = hit.sum(dim=1)
+    width = int(counts.max())
+    order = torch.argsort((~hit).to(torch.int8), dim=1, stable=True)[:, :width]  # events first, in time order
+    return torch.gather(t, 1, order), torch.gather(p, 1, order[:, :, None].expand(-1, -1, dim)), counts

@@ -1,0 +1,145 @@
+r"""The simplest walker and its hip law as one hybrid system, and the walks it runs.
+
+The simulated state is ``y = (theta, phi, theta_dot, phi_dot, E, z)``: the walker's state,
+the running effort ``E = \int T^2 dt`` (when there is a hip law) and the gain law's own state
+``z`` ``(S,)``. The discrete state is the law's context ``c``, held between heel strikes and
+re-read from the new Poincare point at each one when the law ``rereads``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+
+from torchfield.integrators import Derivative
+from torchfield.validation import check_dt, check_positive
+
+from .hip import safe_sqrt
+from .hybrid import HybridSystem, first_event, simulate
+
+if TYPE_CHECKING:
+    from .walker import SimplestWalker
+
+
+@dataclass
+class WalkRecord:
+    """What :meth:`SimplestWalker.rollout` returns. ``S`` is the most heel strikes of any sample."""
+
+    t: torch.Tensor  # (T + 1,) grid times
+    states: torch.Tensor  # (T + 1, B, 4) theta, phi, theta_dot, phi_dot on the grid
+    torque: torch.Tensor  # (T + 1, B) hip torque on the grid
+    gain: torch.Tensor  # (T + 1, B) swing-leg gain k_phi on the grid (0 for the passive walker)
+    effort: torch.Tensor  # (B,) integral of T^2 dt up to t_end (or the fall)
+    strike_times: torch.Tensor  # (B, S), NaN-padded
+    poincare: torch.Tensor  # (B, S, 2) post-impact (theta, theta_dot), NaN-padded
+    strikes: torch.Tensor  # (B,) heel strikes of each sample
+    fallen: torch.Tensor  # (B,) bool
+    fall_time: torch.Tensor  # (B,) time of the fall, NaN if none
+    hip_states: torch.Tensor | None = None  # (T + 1, B, S) a gain schedule's state, if recorded
+
+
+class Walking(HybridSystem):
+    """``walker`` with its hip law as a :class:`~plants.hybrid.HybridSystem` (see the module docstring)."""
+
+    def __init__(self, walker: SimplestWalker) -> None:
+        self.walker, self.hip = walker, walker.hip
+        self.event = walker.event
+        self.max_gap = walker.max_step_time
+
+    def flow(self, c: torch.Tensor | None) -> Derivative:
+        walker, hip = self.walker, self.hip
+        if hip is None:
+            return lambda t, y: walker.derivative(y)
+        law = hip.law
+        if law.state_size == 0:  # a stateless law's gain is constant over the step: its square root once
+            k = hip.current_gain(y_empty(c), c)
+            sqrt_k = safe_sqrt(k)
+
+            def stateless(t: float, y: torch.Tensor) -> torch.Tensor:
+                theta, phi, theta_dot, phi_dot, _ = y.unbind(1)
+                torque = hip.torque_from(phi, phi_dot, k, sqrt_k)
+                return torch.stack([*walker.rates(theta, phi, theta_dot, phi_dot, torque), torque * torque], dim=1)
+
+            return stateless
+
+        def stateful(t: float, y: torch.Tensor) -> torch.Tensor:
+            theta, phi, theta_dot, phi_dot = y[:, :4].unbind(1)
+            z = y[:, 5:]
+            k = hip.current_gain(z, c)
+            torque = hip.torque_from(phi, phi_dot, k, safe_sqrt(k))
+            body = torch.stack([*walker.rates(theta, phi, theta_dot, phi_dot, torque), torque * torque], dim=1)
+            return torch.cat([body, law.rate(z, c)], dim=1)
+
+        return stateful
+
+    def jump(self, y: torch.Tensor, c: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        y_plus = self.walker.transition(y)
+        if c is None or not self.hip.law.rereads:
+            return y_plus, c
+        return y_plus, self.hip.context(y_plus[:, [0, 2]])
+
+    def terminal(self, y: torch.Tensor) -> torch.Tensor:
+        return self.walker.fallen(y)
+
+    def start(self, v: torch.Tensor, z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(y, c)`` at the Poincare points ``v`` ``(B, 2)``, the law's state ``z`` (default its initial one)."""
+        y = self.walker.from_poincare(self.walker.check_v(v))
+        if self.hip is None:
+            return y, None
+        c = self.hip.context(v)
+        z = self.hip.law.initial_state(v, c) if z is None else z
+        if z.shape != (v.shape[0], self.hip.state_size):
+            raise ValueError(f"`hip_state` must have shape ({v.shape[0]}, {self.hip.state_size}), got {tuple(z.shape)}")
+        return torch.cat([y, torch.zeros_like(v[:, :1]), z], dim=1), c
+
+    def gain(self, y: torch.Tensor, c: torch.Tensor | None) -> torch.Tensor:
+        return torch.zeros_like(y[:, 0]) if self.hip is None else self.hip.current_gain(y[:, 5:], c)
+
+    def torque(self, y: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        return torch.zeros_like(y[:, 0]) if self.hip is None else self.hip.torque(y[:, :4], k)
+
+
+def y_empty(c: torch.Tensor) -> torch.Tensor:
+    """The empty state ``(B, 0)`` of a stateless gain law."""
+    return c.new_zeros(c.shape[0], 0)
+
+
+def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 0.01,
+         record_hip: bool = False) -> WalkRecord:
+    """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt``."""
+    check_dt(dt)
+    check_positive(t_end, "t_end")
+    system = Walking(walker)
+    y, c = system.start(v0)
+
+    def observe(y_: torch.Tensor, c_: torch.Tensor | None) -> torch.Tensor:
+        k = system.gain(y_, c_)
+        parts = [y_[:, :4], system.torque(y_, k)[:, None], k[:, None]]
+        return torch.cat(parts + [y_[:, 5:]] if record_hip else parts, dim=1)
+
+    traj = simulate(system, y, c, dt=dt, steps=round(t_end / dt), integrator=walker.integrator, observe=observe)
+    grid = torch.arange(traj.observed.shape[0], device=v0.device)[:, None]
+    down = grid >= traj.stop_step[None, :]  # fallen from the step that saw the fall on: no torque, no gain
+    torque = traj.observed[:, :, 4].masked_fill(down, 0.0)
+    gain = traj.observed[:, :, 5].masked_fill(down, 0.0)
+    stop_time = (traj.stop_step.double() * dt).to(v0.dtype)
+    return WalkRecord(
+        t=traj.t, states=traj.observed[:, :, :4], torque=torque, gain=gain,
+        effort=traj.y[:, 4] if traj.y.shape[1] > 4 else torch.zeros_like(traj.y[:, 0]),
+        strike_times=traj.event_times, poincare=traj.event_states[:, :, [0, 2]], strikes=traj.events,
+        fallen=traj.stopped, fall_time=torch.where(traj.stopped, stop_time, torch.full_like(stop_time, float("nan"))),
+        hip_states=traj.observed[:, :, 6:] if record_hip else None,
+    )
+
+
+def return_map(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor | None = None, *,
+               dt: float = 0.01) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(v_next, z_next, step_time, fallen)`` from one heel strike to the next (NaN where fallen)."""
+    check_dt(dt)
+    system = Walking(walker)
+    y, c = system.start(v, hip_state)
+    y_next, step_time, fallen = first_event(system, y, c, dt=dt, max_time=walker.max_step_time,
+                                            integrator=walker.integrator)
+    return y_next[:, [0, 2]], y_next[:, 5:], step_time, fallen
