@@ -85,7 +85,7 @@ def markdown(results: dict) -> str:
     """One table per benchmark (its rows' keys as columns, in order of first appearance), its
     checks and its notes."""
     m = results["machine"]
-    lines = [f"Machine: {m['cpu']}, {m['torch_threads']} torch threads, torch {m['torch']}; "
+    lines = [f"Machine: {m['cpu']}, {m['cpu_count']} cores, torch {m['torch']} (threads: {m['torch_threads']}); "
              f"{'quick' if results['quick'] else 'full'} run of {results['seconds']:.0f} s.", ""]
     for key, res in results["benchmarks"].items():
         skipped = f" (skipped: {res['skipped']})" if "skipped" in res else ""

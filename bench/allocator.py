@@ -46,5 +46,5 @@ def run(quick: bool = False) -> dict:
         times[mode] = json.loads(proc.stdout.strip().splitlines()[-1])
     rows = [{"case": f"field {key} rk4, batch 4096", "default_us": us, "reuse_us": times["reuse"][key],
              "speedup": us / times["reuse"][key]} for key, us in times["default"].items()]
-    notes = [f"each setting runs in its own fresh process, at {torch.get_num_threads()} torch threads"]
+    notes = [f"each setting runs in its own fresh process (torch threads: {torch.get_num_threads()})"]
     return {"name": "allocator: default glibc against reuse_freed_memory", "rows": rows, "notes": notes}
