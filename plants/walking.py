@@ -8,12 +8,14 @@ re-read from the new Poincare point at each one when the law ``rereads``.
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import torch
 
 from torchfield.integrators import Derivative
+from torchfield.lattice import holding
 from torchfield.validation import check_dt, check_positive
 
 from .hip import safe_sqrt
@@ -106,6 +108,11 @@ def y_empty(c: torch.Tensor) -> torch.Tensor:
     return c.new_zeros(c.shape[0], 0)
 
 
+def _held(walker: SimplestWalker):
+    """The hip law's kernels built once for the whole walk (see :func:`torchfield.lattice.holding`)."""
+    return nullcontext() if walker.hip is None else holding(walker.hip)
+
+
 def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 0.01,
          record_hip: bool = False) -> WalkRecord:
     """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt``."""
@@ -119,7 +126,8 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
         parts = [y_[:, :4], system.torque(y_, k)[:, None], k[:, None]]
         return torch.cat(parts + [y_[:, 5:]] if record_hip else parts, dim=1)
 
-    traj = simulate(system, y, c, dt=dt, steps=round(t_end / dt), integrator=walker.integrator, observe=observe)
+    with _held(walker):
+        traj = simulate(system, y, c, dt=dt, steps=round(t_end / dt), integrator=walker.integrator, observe=observe)
     grid = torch.arange(traj.observed.shape[0], device=v0.device)[:, None]
     down = grid >= traj.stop_step[None, :]  # fallen from the step that saw the fall on: no torque, no gain
     torque = traj.observed[:, :, 4].masked_fill(down, 0.0)
@@ -140,6 +148,7 @@ def return_map(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor 
     check_dt(dt)
     system = Walking(walker)
     y, c = system.start(v, hip_state)
-    y_next, step_time, fallen = first_event(system, y, c, dt=dt, max_time=walker.max_step_time,
-                                            integrator=walker.integrator)
+    with _held(walker):
+        y_next, step_time, fallen = first_event(system, y, c, dt=dt, max_time=walker.max_step_time,
+                                                integrator=walker.integrator)
     return y_next[:, [0, 2]], y_next[:, 5:], step_time, fallen

@@ -13,7 +13,7 @@ from plants.plant import Plant
 from torchfield.validation import no_validation
 
 from .params import ParameterSpace
-from .rollout import ClosedLoop
+from .rollout import ClosedLoop, closed_loop
 
 
 @dataclass
@@ -53,30 +53,42 @@ def _sanitise(fitness: torch.Tensor) -> Evaluation:
     return Evaluation(torch.where(bad, torch.full_like(fitness, -math.inf), fitness), bad)
 
 
-def _combine(per_rollout: torch.Tensor) -> Evaluation:
-    """``(P, K)`` rollout fitness -> the mean per individual, worst (``-inf``) where any rollout diverged."""
+def _combine(per_rollout: torch.Tensor, reduce: str = "mean") -> Evaluation:
+    """``(P, K)`` rollout fitness -> the mean (or sum) per individual, worst (``-inf``) where any
+    rollout diverged."""
     bad = ~torch.isfinite(per_rollout).all(dim=1)
-    fitness = torch.where(bad, torch.full_like(bad, -math.inf, dtype=per_rollout.dtype), per_rollout.mean(dim=1))
+    value = per_rollout.mean(dim=1) if reduce == "mean" else per_rollout.sum(dim=1)
+    fitness = torch.where(bad, torch.full_like(bad, -math.inf, dtype=per_rollout.dtype), value)
     return Evaluation(fitness, bad)
 
 
 class RolloutProblem(Problem):
-    """Tune ``controller`` on ``plant`` from K initial states.
+    """Tune ``controller`` on ``plant`` from K initial states, on either plant.
 
-    The population is evaluated in one batched simulation: the P parameter sets are stacked
-    (``ParameterSpace.stacked``) and ``torch.func.vmap`` maps ``functional_call`` of the
-    closed loop over them, each call simulating the K initial states as a batch, so P x K
-    rollouts run as one. An individual's fitness is the mean over its K rollouts; a rollout
-    that diverges (NaN or inf) gives that individual the worst fitness, ``-inf``, and is
-    reported in :attr:`Evaluation.diverged`, without stopping the generation.
+    The rollout module comes from :func:`~train.rollout.closed_loop`: a sampled controller's
+    :class:`~train.rollout.ClosedLoop` (the cart-pole), or the walker's :class:`~train.rollout.Walk`,
+    whose controller is its hip's gain law. An individual's fitness reduces its K rollouts'
+    fitness (``reduce``: their mean or sum); a rollout that diverges (NaN or inf) gives that
+    individual the worst fitness, ``-inf``, and is reported in :attr:`Evaluation.diverged`,
+    without stopping the generation.
+
+    Populations are evaluated in one batched simulation where the rollout has no events: the
+    P parameter sets are stacked (``ParameterSpace.stacked``) and ``torch.func.vmap`` maps
+    ``functional_call`` of the loop over them, each call simulating the K initial states as a
+    batch. A walker's heel strikes are located per sample, which ``vmap`` cannot trace, so
+    there each individual's K walks run as one batch, individual after individual.
 
     Args:
         controller: the module to tune.
         plant: the plant.
-        initial_states: ``(K, S)``.
+        initial_states: ``(K, S)`` (the walker: Poincare points ``(K, 2)``).
         t_end, dt: rollout length and step.
-        fitness: ``(states (T+1, N, S), actions (T, N), dt) -> (N,)``, higher is better.
+        fitness: higher is better, ``(N,)`` from the loop's outputs and ``dt``:
+            ``fitness(states (T+1, N, S), actions (T, N), dt)`` for a sampled controller,
+            ``fitness(record, dt)`` for the walker (a :class:`plants.WalkRecord`).
         space: which parameters are tuned (default: all that require grad).
+        truncate, checkpoint_every: see :class:`~train.rollout.ClosedLoop`.
+        reduce: ``"mean"`` (default) or ``"sum"`` over an individual's K rollouts.
     """
 
     def __init__(
@@ -87,58 +99,63 @@ class RolloutProblem(Problem):
         *,
         t_end: float,
         dt: float,
-        fitness: Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor],
+        fitness: Callable[..., torch.Tensor],
         space: ParameterSpace | None = None,
         truncate: int | None = None,
         checkpoint_every: int | None = None,
+        reduce: str = "mean",
     ) -> None:
-        if initial_states.ndim != 2 or initial_states.shape[1] != plant.state_dim:
-            raise ValueError(
-                f"`initial_states` must have shape (K, {plant.state_dim}), got {tuple(initial_states.shape)}"
-            )
+        width = 2 if plant.event is not None else plant.state_dim
+        if initial_states.ndim != 2 or initial_states.shape[1] != width:
+            raise ValueError(f"`initial_states` must have shape (K, {width}), got {tuple(initial_states.shape)}")
         steps = round(t_end / dt)
         if steps < 1:
             raise ValueError(f"`t_end`={t_end} is shorter than one step of `dt`={dt}")
-        self.loop = ClosedLoop(controller, plant, dt=dt, steps=steps, truncate=truncate,
-                               checkpoint_every=checkpoint_every)
+        if reduce not in ("mean", "sum"):
+            raise ValueError(f"`reduce` must be 'mean' or 'sum', got {reduce!r}")
+        self.loop = closed_loop(controller, plant, dt=dt, steps=steps, truncate=truncate,
+                                checkpoint_every=checkpoint_every)
+        self.batched = isinstance(self.loop, ClosedLoop)
         self.controller, self.plant = controller, plant
         self.initial_states = initial_states
-        self.dt, self.fitness_fn = dt, fitness
+        self.dt, self.fitness_fn, self.reduce = dt, fitness, reduce
         self.space = space or ParameterSpace(controller)
         self.dim = self.space.dim
 
-    def _fitness(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return self.fitness_fn(states, actions, self.dt)
+    def _fitness(self, outputs: tuple) -> torch.Tensor:
+        return self.fitness_fn(*outputs, self.dt)
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
-        """Fitness of ``(P, D)`` parameter vectors, all P x K rollouts in one batched simulation."""
+        """Fitness of ``(P, D)`` parameter vectors: P x K rollouts in one batched simulation (or
+        one batch of K per individual, on the walker)."""
         params = {f"controller.{k}": v for k, v in self.space.stacked(population).items()}
         x0 = self.initial_states
 
         def one(p: dict[str, torch.Tensor]) -> torch.Tensor:
-            states, actions = torch.func.functional_call(self.loop, p, (x0,))
-            return self._fitness(states, actions)
+            return self._fitness(torch.func.functional_call(self.loop, p, (x0,)))
 
         with torch.no_grad(), no_validation():
-            per_rollout = torch.func.vmap(one, randomness="same")(params)  # (P, K)
-        return _combine(per_rollout)
+            if self.batched:
+                per_rollout = torch.func.vmap(one, randomness="same")(params)  # (P, K)
+            else:
+                per_rollout = torch.stack([one({k: v[i] for k, v in params.items()})
+                                           for i in range(population.shape[0])])
+        return _combine(per_rollout, self.reduce)
 
     def evaluate_loop(self, population: torch.Tensor) -> Evaluation:
-        """The same, one individual at a time (the reference the batched path must equal)."""
+        """The same, one individual at a time through the module itself (the reference the
+        batched path must equal)."""
         out = []
         saved = self.space.get()
         try:
             with torch.no_grad(), no_validation():
                 for x in population:
                     self.space.set(x)
-                    states, actions = self.loop(self.initial_states)
-                    out.append(self._fitness(states, actions))
+                    out.append(self._fitness(self.loop(self.initial_states)))
         finally:
             self.space.set(saved)
-        per_rollout = torch.stack(out)
-        return _combine(per_rollout)
+        return _combine(torch.stack(out), self.reduce)
 
     def loss(self) -> torch.Tensor:
         """``-mean fitness`` of the module's current parameters, differentiable (for BPTT)."""
-        states, actions = self.loop(self.initial_states)
-        return -self._fitness(states, actions).mean()
+        return -self._fitness(self.loop(self.initial_states)).mean()

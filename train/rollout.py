@@ -1,22 +1,54 @@
-"""Closed-loop rollouts of a controller on a plant, as a module (so functional_call can swap parameters)."""
+"""Closed-loop rollouts on the hybrid simulator, as modules (so ``functional_call`` can swap parameters).
+
+Two ways a controller meets a plant, one simulator (:func:`plants.hybrid.simulate`):
+
+* :class:`ClosedLoop`: a sampled controller (the cart-pole's field controller) chooses the
+  plant's input at each grid time and holds it over the step;
+* :class:`Walk`: a gain law inside the walker's hip (the SMNF, a gain map) acts continuously
+  and is re-read at heel strikes.
+
+:func:`closed_loop` picks the right one for a plant, and :class:`~train.problem.RolloutProblem`
+evaluates populations through either.
+"""
 
 from __future__ import annotations
+
+from typing import Any
 
 import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
+from plants import SimplestWalker, WalkRecord
+from plants.hybrid import HybridSystem, simulate
 from plants.plant import Plant
+from torchfield.integrators import Derivative
 from torchfield.lattice import holding
+
+
+class Sampled(HybridSystem):
+    """``plant`` under a sampled ``controller``: ``q = (controller state, action)``; at every grid
+    time the controller reads the plant state and picks the action held over the next step."""
+
+    def __init__(self, controller: nn.Module, plant: Plant) -> None:
+        self.controller, self.plant = controller, plant
+
+    def sample(self, y: torch.Tensor, q: tuple[Any, Any]) -> tuple[Any, torch.Tensor]:
+        out = self.controller.act(q[0], y)
+        return out.state, out.action.reshape(y.shape[0])
+
+    def flow(self, q: tuple[Any, Any]) -> Derivative:
+        rates = self.plant.held(q[1], q[1].shape[0])
+        return lambda t, y: rates(y)
+
+    def post_step(self, y: torch.Tensor) -> torch.Tensor:
+        return self.plant.post_step(y)
 
 
 class ClosedLoop(nn.Module):
     """``controller`` (a :class:`torchfield.LayeredController` or anything with
-    ``initial_state(n)`` and ``act(state, observation)``) driving ``plant`` for ``steps`` steps.
-
-    Each step: the controller sees the plant state and returns a force; the plant integrates
-    one step of ``dt`` holding it. Parameters live in ``controller`` and ``plant``, so
-    ``torch.func.functional_call(loop, params, (x0,))`` evaluates any parameter set.
+    ``initial_state(n)`` and ``act(state, observation)``) driving ``plant`` for ``steps`` steps
+    of ``dt``, with the plant's integrator.
 
     Args:
         truncate: for BPTT, detach the controller and plant states every ``truncate`` steps
@@ -33,21 +65,23 @@ class ClosedLoop(nn.Module):
         for name, value in (("steps", steps), ("truncate", truncate), ("checkpoint_every", checkpoint_every)):
             if value is not None and (not isinstance(value, int) or value < 1):
                 raise ValueError(f"`{name}` must be a positive int, got {value!r}")
+        if plant.event is not None:
+            raise ValueError(f"{type(plant).__name__} has events; run it with `Walk` or `closed_loop`")
         self.controller, self.plant = controller, plant
         self.dt, self.steps = float(dt), steps
         self.truncate, self.checkpoint_every = truncate, checkpoint_every
 
-    def _chunk(self, x: torch.Tensor, c, n: int):
-        xs, actions = [], []
-        for _ in range(n):
-            out = self.controller.act(c, x)
-            x = self.plant.step(x, out.action, dt=self.dt)
-            c = out.state
-            xs.append(x)
-            actions.append(out.action.reshape(x.shape[0]))
-        return x, c, torch.stack(xs), torch.stack(actions)
+    def _chunk(self, x: torch.Tensor, c: Any, n: int):
+        def observe(y: torch.Tensor, q: tuple[Any, Any]) -> torch.Tensor:
+            action = torch.zeros_like(y[:, 0]) if q[1] is None else q[1]
+            return torch.cat([y, action[:, None]], dim=1)
+
+        traj = simulate(Sampled(self.controller, self.plant), x, (c, None), dt=self.dt, steps=n,
+                        integrator=self.plant.integrator, observe=observe)
+        return traj.y, traj.q[0], traj.observed[1:, :, :-1], traj.observed[1:, :, -1]
 
     def forward(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        self.plant.check_state(x0, "x0")
         if self.checkpoint_every and torch.is_grad_enabled():
             # recomputed chunks must rebuild exactly what the forward built: no held kernels
             return self._run(x0)
@@ -74,3 +108,32 @@ class ClosedLoop(nn.Module):
                 x = x.detach()
                 c = None if c is None else c.detach()
         return torch.cat(xs), torch.cat(actions)
+
+
+class Walk(nn.Module):
+    """The walker with its hip's gain law for ``steps`` steps of ``dt``: ``forward(v0 (N, 2))``
+    returns a :class:`plants.WalkRecord`. The law's kernels are built once per walk."""
+
+    def __init__(self, walker: SimplestWalker, *, dt: float, steps: int) -> None:
+        super().__init__()
+        if walker.hip is None:
+            raise ValueError("the walker has no hip law to tune; pass SimplestWalker(hip=SwingLegPD(law))")
+        self.walker, self.dt, self.steps = walker, float(dt), steps
+        self.controller = walker.hip.law
+
+    def forward(self, v0: torch.Tensor) -> tuple[WalkRecord]:
+        return (self.walker.rollout(v0, self.steps * self.dt, dt=self.dt),)
+
+
+def closed_loop(controller: nn.Module, plant: Plant, *, dt: float, steps: int, truncate: int | None = None,
+                checkpoint_every: int | None = None) -> nn.Module:
+    """The rollout module of ``controller`` on ``plant``: :class:`Walk` for the walker, whose
+    controller is its hip's gain law, :class:`ClosedLoop` for a sampled controller otherwise."""
+    if isinstance(plant, SimplestWalker):
+        if plant.hip is None or plant.hip.law is not controller:
+            raise ValueError("on the walker the controller is its hip's gain law: pass "
+                             "plant=SimplestWalker(hip=SwingLegPD(controller)) and the same controller")
+        if truncate or checkpoint_every:
+            raise ValueError("`truncate` and `checkpoint_every` apply to sampled controllers, not the walker")
+        return Walk(plant, dt=dt, steps=steps)
+    return ClosedLoop(controller, plant, dt=dt, steps=steps, truncate=truncate, checkpoint_every=checkpoint_every)
