@@ -33,12 +33,15 @@ class Event:
         direction: ``+1`` counts crossings from below (``g`` rising), ``-1`` from above, ``0`` both.
         guard: ``state -> (B,) bool``; a crossing counts only where it holds at the step's end.
         xtol: tolerance on the event time.
+        affine: the condition is affine in the state (a plane such as the heel-strike surface):
+            its rate is then ``g(velocity) - g(0)``, exact and far cheaper than a JVP.
     """
 
     condition: Condition
     direction: int = 1
     guard: Callable[[torch.Tensor], torch.Tensor] | None = None
     xtol: float = 1e-12
+    affine: bool = False
 
     def __post_init__(self) -> None:
         if self.direction not in (-1, 0, 1):
@@ -46,8 +49,12 @@ class Event:
 
     def rate(self, state: torch.Tensor, velocity: torch.Tensor) -> torch.Tensor:
         """``dg/dt = grad g(state) . velocity`` along the flow, ``(B,)``: the condition's derivative
-        in the direction of the vector field, by forward-mode differentiation of ``condition``."""
-        return torch.func.jvp(self.condition, (state.detach(),), (velocity.detach(),))[1]
+        in the direction of the vector field, by forward-mode differentiation of ``condition``
+        (or, for an affine condition, as ``g(velocity) - g(0)``)."""
+        velocity = velocity.detach()
+        if self.affine:
+            return self.condition(velocity) - self.condition(torch.zeros_like(velocity))
+        return torch.func.jvp(self.condition, (state.detach(),), (velocity,))[1]
 
     def crossed(self, g0: torch.Tensor, g1: torch.Tensor, y1: torch.Tensor) -> torch.Tensor:
         """Samples whose condition crossed zero over the step, in the event's direction."""

@@ -69,7 +69,7 @@ class SimplestWalker(Plant):
         self.hip = hip
         self.fall_angle = float(check_positive(fall_angle, "fall_angle"))
         self.max_step_time = float(check_positive(max_step_time, "max_step_time"))
-        self.event = Event(self.strike_condition, direction=1, guard=lambda y: y[:, 0] < 0)
+        self.event = Event(self.strike_condition, direction=1, guard=lambda y: y[:, 0] < 0, affine=True)
 
     @property
     def heel_strike(self) -> Event:

@@ -20,7 +20,9 @@ class ParameterSpace:
         module: the controller (any ``nn.Module``).
         names: parameter names to tune (as in ``named_parameters()``); default: all that
             require grad.
-        bounds: optional ``{name: (low, high)}``; vectors are clipped to them.
+        bounds: optional ``{name: (low, high)}`` in the space's coordinates; vectors are clipped to them.
+        log: names searched as ``log |value|``, for positive scales such as time constants and
+            widths (mutations become relative); each entry keeps the sign it has now.
 
     Example::
 
@@ -34,6 +36,7 @@ class ParameterSpace:
         module: nn.Module,
         names: Sequence[str] | None = None,
         bounds: dict[str, tuple[float, float]] | None = None,
+        log: Sequence[str] = (),
     ) -> None:
         params = dict(module.named_parameters())
         if names is None:
@@ -59,6 +62,33 @@ class ParameterSpace:
             sl = self.slice(name)
             low[sl], high[sl] = lo, hi
         self.low, self.high = low, high
+        sign = torch.ones(self.dim, dtype=ref.dtype)
+        for name in log:
+            if name not in self.names:
+                raise ValueError(f"`log` names {name!r}, which is not tuned; tuned: {self.names}")
+            values = params[name].detach().reshape(-1)
+            if bool((values == 0).any()):
+                raise ValueError(f"`log` parameter {name!r} has a zero entry; its log is not defined")
+            sign[self.slice(name)] = torch.sign(values).to(sign)
+        self.log = [n for n in self.names if n in log]
+        self._log_mask = torch.zeros(self.dim, dtype=torch.bool)
+        for name in self.log:
+            self._log_mask[self.slice(name)] = True
+        self._sign = sign
+
+    def to_values(self, x: torch.Tensor) -> torch.Tensor:
+        """Space coordinates ``(..., D)`` -> parameter values (``sign exp(x)`` on the log entries)."""
+        if not self.log:
+            return x
+        mask, sign = self._log_mask.to(x.device), self._sign.to(x)
+        return torch.where(mask, sign * torch.exp(torch.where(mask, x, torch.zeros_like(x))), x)
+
+    def from_values(self, values: torch.Tensor) -> torch.Tensor:
+        """Parameter values -> space coordinates (``log |value|`` on the log entries)."""
+        if not self.log:
+            return values
+        mask = self._log_mask.to(values.device)
+        return torch.where(mask, torch.log(torch.where(mask, values.abs(), torch.ones_like(values))), values)
 
     def slice(self, name: str) -> slice:
         """The entries of parameter ``name`` in the flat vector."""
@@ -75,7 +105,7 @@ class ParameterSpace:
     def get(self) -> torch.Tensor:
         """The current values, ``(D,)`` (a detached copy)."""
         params = self._params()
-        return torch.cat([params[n].detach().reshape(-1) for n in self.names]).clone()
+        return self.from_values(torch.cat([params[n].detach().reshape(-1) for n in self.names])).clone()
 
     def clip(self, x: torch.Tensor) -> torch.Tensor:
         return torch.minimum(torch.maximum(x, self.low.to(x)), self.high.to(x))
@@ -89,7 +119,7 @@ class ParameterSpace:
 
     def set(self, x: torch.Tensor) -> None:
         """Write a ``(D,)`` vector (clipped to the bounds) into the module's parameters."""
-        x = self.clip(self.check(x).reshape(-1))
+        x = self.to_values(self.clip(self.check(x).reshape(-1)))
         params = self._params()
         with torch.no_grad():
             for name, chunk in zip(self.names, self.split(x)):
@@ -104,7 +134,8 @@ class ParameterSpace:
         """``(P, D)`` -> ``{name: (P, *shape)}``: the stacked parameters of P individuals."""
         ref = self._params()[self.names[0]]
         population = self.clip(self.check(population, "population").to(dtype=ref.dtype, device=ref.device))
-        return dict(zip(self.names, self.split(population)))
+        return dict(zip(self.names, self.split(self.to_values(population))))
 
     def __repr__(self) -> str:
-        return f"ParameterSpace(dim={self.dim}, names={self.names})"
+        log = f", log={self.log}" if self.log else ""
+        return f"ParameterSpace(dim={self.dim}, names={self.names}{log})"

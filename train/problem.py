@@ -159,3 +159,33 @@ class RolloutProblem(Problem):
     def loss(self) -> torch.Tensor:
         """``-mean fitness`` of the module's current parameters, differentiable (for BPTT)."""
         return -self._fitness(self.loop(self.initial_states)).mean()
+
+
+class ProblemSum(Problem):
+    """Several problems over one module and space, their fitnesses added: an objective made of
+    rollouts of different lengths or starts (say, effort over a long walk plus a penalty for
+    each start of a shorter check that falls).
+
+    Each part evaluates the population its own way; an individual diverges where any part does.
+    """
+
+    def __init__(self, *parts: RolloutProblem) -> None:
+        if not parts:
+            raise ValueError("`ProblemSum` needs at least one problem")
+        first = parts[0]
+        for p in parts[1:]:
+            if p.controller is not first.controller or p.space.names != first.space.names:
+                raise ValueError("every part of a ProblemSum must tune the same controller and parameter space")
+        self.parts = parts
+        self.controller, self.space, self.dim = first.controller, first.space, first.dim
+
+    def evaluate(self, population: torch.Tensor) -> Evaluation:
+        results = [p.evaluate(population) for p in self.parts]
+        fitness = results[0].fitness
+        diverged = results[0].diverged
+        for r in results[1:]:
+            fitness, diverged = fitness + r.fitness, diverged | r.diverged
+        return Evaluation(fitness, diverged)
+
+    def loss(self) -> torch.Tensor:
+        return sum(p.loss() for p in self.parts)

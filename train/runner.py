@@ -15,7 +15,7 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .cmaes import CMAES
 from .haea import HAEA
 from .operators import BlendCrossover, GaussianMutation
-from .problem import RolloutProblem
+from .problem import Problem
 from .simple_ea import SimpleEA
 
 METHODS = ("haea", "ea", "cmaes", "bptt")
@@ -50,13 +50,15 @@ class EvolutionTrainer:
         self.algorithm.load_state_dict(state)
 
 
-def make_trainer(problem: RolloutProblem, method: str, *, seed: int = 0, population: int = 32,
-                 sigma: float = 0.3, lr: float = 1e-2, clip: float | None = 1.0):
+def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: int = 32,
+                 sigma: float = 0.3, lr: float = 1e-2, clip: float | None = 1.0,
+                 start: torch.Tensor | None = None, operators: list | None = None):
     """The trainer for ``method`` (``"haea"``, ``"ea"``, ``"cmaes"`` or ``"bptt"``) on one problem.
 
-    Evolution starts from the module's current parameters plus ``sigma`` Gaussian noise; its
-    mutation operators act on one tuned parameter each (the thesis's "input array" and
-    "recurrence array" mutations), and HAEA adds the blend crossover.
+    Evolution starts from the module's current parameters plus ``sigma`` Gaussian noise (or
+    from the population ``start`` ``(P, D)``); its mutation operators act on one tuned
+    parameter each (the thesis's "input array" and "recurrence array" mutations), and HAEA
+    adds the blend crossover, unless ``operators`` names them.
     """
     if method not in METHODS:
         raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}; got {method!r}")
@@ -68,14 +70,19 @@ def make_trainer(problem: RolloutProblem, method: str, *, seed: int = 0, populat
         bounded = bool(torch.isfinite(space.low).any() or torch.isfinite(space.high).any())
         bounds = (space.low.numpy(), space.high.numpy()) if bounded else None
         return EvolutionTrainer(problem, CMAES(x0, sigma, popsize=population, seed=seed + 1, bounds=bounds))
-    gen = torch.Generator().manual_seed(seed)
-    start = x0 + sigma * torch.randn(population, space.dim, generator=gen, dtype=torch.float64)
-    start[0] = x0  # keep the hand-set parameters in the population
+    if start is None:
+        gen = torch.Generator().manual_seed(seed)
+        start = x0 + sigma * torch.randn(population, space.dim, generator=gen, dtype=torch.float64)
+        start[0] = x0  # keep the hand-set parameters in the population
+    elif start.ndim != 2 or start.shape[1] != space.dim:
+        raise ValueError(f"`start` must have shape (P, {space.dim}), got {tuple(start.shape)}")
     mutations = [GaussianMutation(sigma, space.slice(n), name=f"mutate:{n}") for n in space.names]
     if method == "haea":
-        algo = HAEA(start, mutations + [BlendCrossover()], seed=seed + 1, bounds=(space.low, space.high))
+        ops = operators if operators is not None else mutations + [BlendCrossover()]
+        algo = HAEA(start, ops, seed=seed + 1, bounds=(space.low, space.high))
     else:
-        algo = SimpleEA(start, mutations, seed=seed + 1, bounds=(space.low, space.high))
+        algo = SimpleEA(start, operators if operators is not None else mutations, seed=seed + 1,
+                        bounds=(space.low, space.high))
     return EvolutionTrainer(problem, algo)
 
 

@@ -1,17 +1,22 @@
-"""The optimal-gain map of thesis section 4.3 (issue 6, groundwork): the smallest swing-leg gain
-``k_phi`` with which the walker, started from a Poincare point, walks for ``t_walk`` seconds.
+"""The optimal-gain map of thesis section 4.3: the smallest swing-leg gain ``k_phi`` with which
+the walker, started from a Poincare point, walks for ``t_walk`` seconds.
 
-This part finds the map by bisection, all nodes in one batched simulation per bisection step;
-the HAEA search, the controllers and the figures of chapter 4 come next.
+Two searches, each with every node in one batched simulation per round: bisection, and HAEA
+(the thesis's search) as a :class:`GainMapProblem` run by :func:`train.runner.run`.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import torch
+from torch import nn
 
 from plants import SimplestWalker, SwingLegPD
+
+from ..params import ParameterSpace
+from ..problem import Evaluation, Problem
 
 GAMMA = 0.004
 NODES, STEP = 17, 0.025  # theta0 in [0, 0.4], theta_dot0 in [-0.4, 0]
@@ -66,39 +71,58 @@ def monotonicity(kmap: torch.Tensor) -> dict:
             "monotone": bool(not along_theta.any() and not along_dot.any())}
 
 
-def haea_gains(v: torch.Tensor, *, population: int = 8, generations: int = 15, k_max: float = 400.0,
-               t_walk: float = 30.0, dt: float = 0.02, gamma: float = GAMMA, seed: int = 0):
-    """Smallest walking gain per node by HAEA, as the thesis searched it.
+class GainMapProblem(Problem):
+    """The smallest walking gain at every node at once, as one problem for the shared trainers.
 
-    Every node has ``population`` candidate gains, searched as ``log k``; all nodes x population
-    walkers run as one batched simulation per generation. Fitness is ``-k`` for a gain that
-    walks and ``k - 2 k_max - 1`` for one that falls (so falling candidates climb, walking ones
-    descend). The operators are unary (two Gaussian mutations of ``log k``, scales 0.5 and
-    0.05), so HAEA's child-versus-parent replacement keeps each node's candidates to that node.
+    An individual is one candidate ``log k`` for one node: the population holds ``population``
+    candidates per node, node after node, and all of them walk as one batch. Fitness is
+    ``-k`` for a gain that walks ``t_walk`` seconds and ``k - 2 k_max - 1`` for one that falls
+    (so falling candidates climb, walking ones descend). Gains are searched as ``log k`` in
+    ``[log 0.1, log k_max]``: they span orders of magnitude, so mutations are relative.
+    """
+
+    def __init__(self, v: torch.Tensor, *, population: int, k_max: float = 400.0, t_walk: float = 30.0,
+                 dt: float = 0.02, gamma: float = GAMMA) -> None:
+        self.controller = nn.ParameterDict({"log_k": nn.Parameter(torch.zeros(1, dtype=torch.float64))})
+        self.space = ParameterSpace(self.controller, ["log_k"], bounds={"log_k": (math.log(0.1), math.log(k_max))})
+        self.dim = 1
+        self.states = v.repeat_interleave(population, dim=0)
+        self.k_max, self.t_walk, self.dt, self.gamma = k_max, t_walk, dt, gamma
+
+    def evaluate(self, population: torch.Tensor) -> Evaluation:
+        k = torch.exp(self.space.clip(population)[:, 0])
+        ok = walks(self.states, k.to(self.states.dtype), t_walk=self.t_walk, dt=self.dt, gamma=self.gamma)
+        fitness = torch.where(ok, -k, k - 2 * self.k_max - 1).to(torch.float64)  # every fall below every walk
+        return Evaluation(fitness, torch.zeros_like(ok))
+
+
+def haea_gains(v: torch.Tensor, *, population: int = 8, generations: int = 15, k_max: float = 400.0,
+               t_walk: float = 30.0, dt: float = 0.02, gamma: float = GAMMA, seed: int = 0,
+               out: Path | None = None, resume: bool = False, progress: bool = False):
+    """Smallest walking gain per node by HAEA, as the thesis searched it (see :class:`GainMapProblem`).
+
+    The search starts from gains drawn uniformly in ``log k``; its operators are unary (two
+    Gaussian mutations of ``log k``, scales 0.5 and 0.05), so HAEA's child-versus-parent
+    replacement keeps each node's candidates to that node. The first of the ``generations + 1``
+    rounds evaluates the initial population. With ``out`` the run is logged, checkpointed and
+    resumable like every other training run.
 
     Returns ``(gains, walkable)``: the best walking gain of each node, NaN where none walked.
     """
-    from train.haea import HAEA
     from train.operators import GaussianMutation
+    from train.runner import make_trainer, run
 
     n = v.shape[0]
+    problem = GainMapProblem(v, population=population, k_max=k_max, t_walk=t_walk, dt=dt, gamma=gamma)
+    low, high = float(problem.space.low[0]), float(problem.space.high[0])
     g = torch.Generator().manual_seed(seed)
-    # search log k: gains span orders of magnitude, so mutations are relative
-    low, high = math.log(0.1), math.log(k_max)
     start = low + (high - low) * torch.rand(n * population, 1, generator=g, dtype=torch.float64)
-    bounds = (torch.full((1,), low, dtype=torch.float64), torch.full((1,), high, dtype=torch.float64))
-    algo = HAEA(start, [GaussianMutation(0.5, name="coarse"), GaussianMutation(0.05, name="fine")],
-                seed=seed, bounds=bounds)
-    states = v.repeat_interleave(population, dim=0)
-
-    def fitness(x: torch.Tensor) -> torch.Tensor:
-        k = torch.exp(x[:, 0])
-        ok = walks(states, k.to(v.dtype), t_walk=t_walk, dt=dt, gamma=gamma)
-        return torch.where(ok, -k, k - 2 * k_max - 1).to(torch.float64)  # every fall below every walk
-
-    for _ in range(generations + 1):  # the first round evaluates the initial population
-        algo.tell(fitness(algo.ask()))
-    best = algo.fitness.reshape(n, population).max(dim=1).values
+    trainer = make_trainer(problem, "haea", seed=seed, start=start,
+                           operators=[GaussianMutation(0.5, name="coarse"), GaussianMutation(0.05, name="fine")])
+    config = {"search": "gain map", "nodes": n, "population": population, "k_max": k_max, "t_walk": t_walk,
+              "dt": dt, "gamma": gamma, "seed": seed}
+    run(trainer, generations=generations + 1, out=out, config=config, resume=resume, progress=progress)
+    best = trainer.algorithm.fitness.reshape(n, population).max(dim=1).values
     walkable = best >= -k_max
     return torch.where(walkable, -best, torch.full_like(best, float("nan"))).to(v.dtype), walkable
 

@@ -1,4 +1,4 @@
-r"""Tuning the SMNF (beyond the thesis): CMA-ES over its time constant, resting level and kernels.
+r"""Tuning the SMNF: its time constant, resting level and kernels, by any trainer of :mod:`train.runner`.
 
 The cost of a setting is
 
@@ -6,44 +6,53 @@ The cost of a setting is
     J = \int_0^{t_{end}} T^2\,dt \;(\text{from } v_0) \;+\; 1000 \cdot (\text{check points lost}),
 
 where the check points are the Poincare points of a grid over the map's region from which the
-hand-set SMNF walks ``t_check`` seconds: a setting may not walk from fewer of them. Each
-parameter is searched as ``log |value|`` (the resting level stays negative, the rest positive).
-A generation's candidates run one after another (their kernels differ); each candidate's
-check points run as one batch.
+hand-set SMNF walks ``t_check`` seconds: a setting may not walk from fewer of them. The problem
+is a :class:`~train.problem.ProblemSum` of two walker :class:`~train.problem.RolloutProblem`\ s
+(fitness ``-J``) over the SMNF's own parameters, each searched as ``log |value|`` (the resting
+level stays negative, the rest positive); it runs through :func:`train.runner.run`, with its
+checkpoints, exact resume, JSONL log and progress bar.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import math
-import time
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
 from torchfield import no_validation
 
-from ..checkpoint import load_checkpoint, save_checkpoint
-from ..cmaes import CMAES
+from ..params import ParameterSpace
+from ..problem import ProblemSum, RolloutProblem
+from ..report import write_json
+from ..runner import make_trainer, run
 from .controllers import walker as make_walker
 from .kmap import NODES, STEP
-from .smnf import SMNFSettings
+from .smnf import SMNF, SMNFSettings
 
-TUNED = tuple(f.name for f in fields(SMNFSettings) if f.name != "readout_beta")
+# each setting and the SMNF parameter that holds it, in the order of the search vector
+PARAMETERS = {"tau": "field.tau", "rest": "field.rest",
+              "in_exc": "input.kernel.a_exc", "in_exc_width": "input.kernel.s_exc",
+              "in_inh": "input.kernel.a_inh", "in_inh_width": "input.kernel.s_inh",
+              "lat_exc": "field.kernel.a_exc", "lat_exc_width": "field.kernel.s_exc",
+              "lat_inh": "field.kernel.a_inh", "lat_inh_width": "field.kernel.s_inh"}
+TUNED = tuple(PARAMETERS)
 LOST_PENALTY = 1000.0
 V0 = (0.02, -0.39)
 
 
 def encode(settings: SMNFSettings) -> torch.Tensor:
+    """The search vector of ``settings``: ``log |value|`` of each tuned setting, in :data:`TUNED` order."""
     return torch.tensor([math.log(abs(getattr(settings, n))) for n in TUNED], dtype=torch.float64)
 
 
-def decode(x: torch.Tensor) -> SMNFSettings:
+def decode(x: torch.Tensor, base: SMNFSettings | None = None) -> SMNFSettings:
+    """The settings of search vector ``x`` (the readout's sharpness from ``base``)."""
     values = {n: math.exp(float(v)) for n, v in zip(TUNED, x)}
     values["rest"] = -values["rest"]
-    return SMNFSettings(**values)
+    return SMNFSettings(**values, readout_beta=(base or SMNFSettings()).readout_beta)
 
 
 def check_points(every: int = 2) -> torch.Tensor:
@@ -60,67 +69,56 @@ def walks_from(settings: SMNFSettings, kmap: torch.Tensor, v: torch.Tensor, *, t
     return ~record.fallen, record.effort
 
 
-def cost(settings: SMNFSettings, kmap: torch.Tensor, required: torch.Tensor, points: torch.Tensor, *,
-         t_end: float, t_check: float, dt: float) -> dict:
-    walked0, effort = walks_from(settings, kmap, torch.tensor([V0], dtype=torch.float64), t_end=t_end, dt=dt)
-    walked, _ = walks_from(settings, kmap, points, t_end=t_check, dt=dt)
-    lost = int((required & ~walked).sum())
-    value = float(effort[0]) if bool(walked0[0]) else math.inf
-    return {"cost": value + LOST_PENALTY * lost, "effort": float(effort[0]), "walked": bool(walked0[0]),
-            "lost": lost, "check_walked": int(walked.sum())}
+def problem(kmap: torch.Tensor, required: torch.Tensor, points: torch.Tensor, *, t_end: float, t_check: float,
+            dt: float, base: SMNFSettings | None = None) -> ProblemSum:
+    """Fitness ``-J`` of SMNF parameter vectors (see the module docstring), starting from ``base``."""
+    walker = make_walker("smnf", kmap, base or SMNFSettings())
+    law: SMNF = walker.hip.law
+    names = list(PARAMETERS.values())
+    space = ParameterSpace(law, names, log=names)
+
+    def effort(record, dt_: float) -> torch.Tensor:
+        return torch.where(record.fallen, torch.full_like(record.effort, -math.inf), -record.effort)
+
+    def lost(record, dt_: float) -> torch.Tensor:
+        return -LOST_PENALTY * (required & record.fallen).to(record.effort.dtype)
+
+    v0 = torch.tensor([V0], dtype=points.dtype)
+    return ProblemSum(RolloutProblem(law, walker, v0, t_end=t_end, dt=dt, fitness=effort, space=space),
+                      RolloutProblem(law, walker, points, t_end=t_check, dt=dt, fitness=lost, space=space,
+                                     reduce="sum"))
+
+
+def _cost(prob: ProblemSum, x: torch.Tensor, required: torch.Tensor) -> dict:
+    """The parts of ``J`` at search vector ``x``."""
+    effort_part, check_part = (p.evaluate(x[None]).fitness[0] for p in prob.parts)
+    lost = round(-float(check_part) / LOST_PENALTY)
+    walked = math.isfinite(float(effort_part))
+    return {"cost": -float(effort_part + check_part), "walked": walked,
+            "effort": -float(effort_part) if walked else math.inf, "lost": lost}
 
 
 def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigma: float = 0.4, seed: int = 0,
-         t_end: float = 100.0, t_check: float = 30.0, dt: float = 0.02, every: int = 2,
+         t_end: float = 100.0, t_check: float = 30.0, dt: float = 0.02, every: int = 2, method: str = "cmaes",
          out: Path = Path("out/walker/tune"), resume: bool = False, progress: bool = True) -> dict:
-    """CMA-ES from the hand-set settings; writes ``out/log.jsonl`` and ``out/checkpoint.pt`` (atomic,
-    resumable, holding the best setting so far) each generation, and ``out/smnf_tuned.json`` at
-    the end. Returns that file's content."""
-    from tqdm.auto import tqdm
-
-    # what a resumed run must share with the original (it may ask for more generations)
-    config = {"population": population, "sigma": sigma, "seed": seed, "t_end": t_end, "t_check": t_check, "dt": dt,
-              "every": every, "kmap": hashlib.sha256(kmap.double().numpy().tobytes()).hexdigest()[:16]}
+    """Tune from the hand-set settings with ``method`` (default CMA-ES); writes the runner's
+    ``out/log.jsonl``, ``out/checkpoint.pt`` and learning curve, and ``out/smnf_tuned.json`` at the
+    end (the best setting found, or the hand-set one if nothing beat it). Returns that file's content."""
+    config = {"method": method, "population": population, "sigma": sigma, "seed": seed, "t_end": t_end,
+              "t_check": t_check, "dt": dt, "every": every,
+              "kmap": hashlib.sha256(kmap.double().numpy().tobytes()).hexdigest()[:16]}
     base = SMNFSettings()
     points = check_points(every)
     required, _ = walks_from(base, kmap, points, t_end=t_check, dt=dt)
-    es = CMAES(encode(base), sigma, popsize=population, seed=seed + 1)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt, log_path = out / "checkpoint.pt", out / "log.jsonl"
-    log: list[dict] = []
-    hand = cost(base, kmap, required, points, t_end=t_end, t_check=t_check, dt=dt)
-    best = {**hand, "settings": asdict(base)}  # the tuned setting is never worse than the hand-set one
-    if resume:
-        payload = load_checkpoint(ckpt, config=config)
-        es.load_state_dict(payload["cmaes"])
-        log = json.loads(payload["log"])
-        best = json.loads(payload["best"])
-    log_path.write_text("".join(json.dumps(e) + "\n" for e in log))  # drop entries past the checkpoint
-    bar = tqdm(total=generations, initial=es.generation, desc="tune smnf", disable=not progress)
-    while es.generation < generations:
-        start = time.perf_counter()
-        xs = es.ask()
-        results = [cost(decode(x), kmap, required, points, t_end=t_end, t_check=t_check, dt=dt) for x in xs]
-        costs = torch.tensor([r["cost"] for r in results], dtype=torch.float64)
-        es.tell(-costs)
-        i = int(torch.argmin(costs))
-        if float(costs[i]) < best["cost"]:
-            best = {**results[i], "settings": asdict(decode(xs[i]))}
-        entry = {"generation": es.generation, "best_cost": best["cost"], "generation_best": float(costs[i]),
-                 "mean_cost": float(costs[torch.isfinite(costs)].mean()) if bool(torch.isfinite(costs).any())
-                 else None, "seconds": round(time.perf_counter() - start, 2)}
-        log.append(entry)
-        with log_path.open("a") as fh:
-            fh.write(json.dumps(entry) + "\n")
-        save_checkpoint(ckpt, {"config": config, "cmaes": es.state_dict(), "log": json.dumps(log),
-                               "best": json.dumps(best)})
-        bar.update(1)
-        bar.set_postfix(best=f"{best['cost']:.2f}")
-    bar.close()
-    result = {"settings": best["settings"], "tuned": {k: v for k, v in best.items() if k != "settings"},
-              "hand_set": hand, "config": {**config, "generations": generations}, "check_points": int(points.shape[0]),
+    prob = problem(kmap, required, points, t_end=t_end, t_check=t_check, dt=dt, base=base)
+    hand = _cost(prob, encode(base), required)
+    trainer = make_trainer(prob, method, seed=seed, population=population, sigma=sigma)
+    result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
+    best_x = result["best_vector"]
+    tuned = hand if best_x is None else _cost(prob, best_x, required)
+    settings = base if best_x is None or tuned["cost"] >= hand["cost"] else decode(best_x, base)
+    report = {"settings": asdict(settings), "tuned": tuned if settings is not base else hand, "hand_set": hand,
+              "config": {**config, "generations": generations}, "check_points": int(points.shape[0]),
               "required": int(required.sum())}
-    tmp = out / "smnf_tuned.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    tmp.replace(out / "smnf_tuned.json")
-    return result
+    write_json(Path(out) / "smnf_tuned.json", report, indent=1)
+    return report
