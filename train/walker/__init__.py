@@ -1,1 +1,1 @@
-"""Chapter 4: the simplest walker experiments (issue 6, in progress)."""
+"""Chapter 4: the simplest walker's controllers, experiments, gain-map search and SMNF tuning."""
