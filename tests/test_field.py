@@ -31,7 +31,9 @@ def explicit_lateral(a, profile, radius, boundary, cell):
     return out
 
 
-CASES = [((9,), "zero"), ((9,), "periodic"), ((5, 6), "zero"), ((7, 7), "periodic"), ((7, 8), "periodic")]
+# (3, 9) with radius 4: the stencil is wider than the first axis
+CASES = [((9,), "zero"), ((9,), "periodic"), ((5, 6), "zero"), ((3, 9), "zero"), ((7, 7), "periodic"),
+         ((7, 8), "periodic")]
 
 
 @pytest.mark.parametrize("shape, boundary", CASES)
@@ -90,6 +92,22 @@ def test_auto_picks_by_cost(shape, radius, batch, expected):
     op = Lateral(tf.WizardHat(1.0, 2.0, 0.1, radius=radius).weight(len(shape)), shape, "zero", "auto")
     assert op.choose(batch) == expected
     assert Lateral(op.weight, shape, "zero", "fft").choose(batch) == "fft"  # explicit choices are kept
+
+
+@pytest.mark.parametrize("shape", [(21,), (200,), (2048,), (2049,), (4096,), (17, 17), (33, 33), (128, 128)])
+@pytest.mark.parametrize("boundary", ["zero", "periodic"])
+def test_auto_plan_is_the_cheapest_algorithm_at_every_batch(shape, boundary):
+    """The plan worked out at construction gives what minimising the cost model per call gives."""
+    from torchfield.conv_choice import auto_plan, candidates, cost, planned
+
+    widest = max(shape) - 1 if boundary == "zero" else (min(shape) - 1) // 2
+    dense = list(range(0, 2500)) + sorted({int(1.1**k) for k in range(220)})
+    for radius in sorted({0, 2, 4, 8, 16, 99, 200, widest} & set(range(widest + 1))):
+        plan = auto_plan(shape, radius, boundary)
+        edges = [b for first, _ in plan for b in range(max(first - 3, 0), first + 4)]
+        for batch in dense + edges:
+            best = min(candidates(shape), key=lambda m: cost(m, shape, radius, boundary, batch))
+            assert planned(plan, batch) == best, (shape, radius, batch, plan)
 
 
 def test_riemann_sum_converges_to_the_integral(float64):

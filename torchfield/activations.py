@@ -4,6 +4,9 @@
 ``f(u) = 1 if u > threshold else 0``; its backward pass uses the derivative of the
 sigmoid ``1 / (1 + exp(-beta (u - threshold)))`` instead of the step's zero/infinite
 derivative (a surrogate gradient), so a Heaviside field trains by backprop.
+
+Each takes ``device=`` and ``dtype=`` for its parameters and buffers, which follow later
+dtype casts exactly (see :mod:`torchfield.exact`).
 """
 
 from __future__ import annotations
@@ -11,7 +14,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .validation import check_positive, in_transform
+from .exact import ExactValues, constant
+from .validation import check_positive, in_transform, shown
 
 
 class _SurrogateStep(torch.autograd.Function):
@@ -42,7 +46,7 @@ class _SurrogateStep(torch.autograd.Function):
         return grad_output * slope, None, None
 
 
-class Heaviside(nn.Module):
+class Heaviside(ExactValues):
     """``f(u) = 1[u > threshold]`` with a sigmoid surrogate gradient of steepness ``beta``.
 
     Args:
@@ -52,10 +56,10 @@ class Heaviside(nn.Module):
     Shape: any; elementwise.
     """
 
-    def __init__(self, threshold: float = 0.0, beta: float = 10.0) -> None:
+    def __init__(self, threshold: float = 0.0, beta: float = 10.0, *, device=None, dtype=None) -> None:
         super().__init__()
         self.beta = float(check_positive(beta, "beta"))
-        self.register_buffer("threshold", torch.tensor(float(threshold)))
+        self.exact_buffer("threshold", constant, float(threshold), device=device, dtype=dtype)
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         transformed = in_transform(u)
@@ -68,38 +72,38 @@ class Heaviside(nn.Module):
         return torch.gt(u, self.threshold, out=torch.empty_like(u))
 
     def extra_repr(self) -> str:
-        return f"threshold={self.threshold.item():.4g}, beta={self.beta:.4g}"
+        return f"threshold={shown(self.threshold)}, beta={self.beta:.4g}"
 
 
-class Sigmoid(nn.Module):
+class Sigmoid(ExactValues):
     """``f(u) = 1 / (1 + exp(-beta (u - threshold)))``; ``beta`` and ``threshold`` are parameters."""
 
-    def __init__(self, beta: float = 1.0, threshold: float = 0.0) -> None:
+    def __init__(self, beta: float = 1.0, threshold: float = 0.0, *, device=None, dtype=None) -> None:
         super().__init__()
         check_positive(beta, "beta")
-        self.beta = nn.Parameter(torch.tensor(float(beta)))
-        self.threshold = nn.Parameter(torch.tensor(float(threshold)))
+        self.exact_parameter("beta", constant, float(beta), device=device, dtype=dtype)
+        self.exact_parameter("threshold", constant, float(threshold), device=device, dtype=dtype)
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.beta * (u - self.threshold))
 
     def extra_repr(self) -> str:
-        return f"beta={self.beta.item():.4g}, threshold={self.threshold.item():.4g}"
+        return f"beta={shown(self.beta)}, threshold={shown(self.threshold)}"
 
 
-class TanhRate(nn.Module):
+class TanhRate(ExactValues):
     """``f(u) = (1 + tanh(mu u)) / 2``, the rate function of the CPG literature; ``mu`` is a parameter."""
 
-    def __init__(self, mu: float = 1.0) -> None:
+    def __init__(self, mu: float = 1.0, *, device=None, dtype=None) -> None:
         super().__init__()
         check_positive(mu, "mu")
-        self.mu = nn.Parameter(torch.tensor(float(mu)))
+        self.exact_parameter("mu", constant, float(mu), device=device, dtype=dtype)
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         return 0.5 * (1 + torch.tanh(self.mu * u))
 
     def extra_repr(self) -> str:
-        return f"mu={self.mu.item():.4g}"
+        return f"mu={shown(self.mu)}"
 
 
 class Identity(nn.Module):

@@ -10,20 +10,28 @@ A coder places a value ``v`` on a grid of cell positions spanning ``[low, high]`
 field codes a point ``(v1, v2)`` (the walker's Poincare point). Cell positions are the
 grid's ``"nodes"`` (``linspace(low, high, n)``: both ends are cells, 0 maps to the centre of
 a symmetric range) or ``"cells"`` (cell centres, ``low + (i + 1/2) (high - low) / n``).
+
+Coders and decoders take ``device=`` and ``dtype=`` for their buffers (and a learnable map),
+which follow later dtype casts exactly (see :mod:`torchfield.exact`): cell positions are
+recomputed in the new dtype, not rounded from the old one.
 """
 
 from __future__ import annotations
 
 import torch
-from torch import nn
 
+from .exact import ExactValues, constant, given_values
 from .validation import check_choice, check_tensor
 
 
-def _floating(values) -> torch.Tensor:
-    """A tensor of ``values`` that keeps a floating dtype it was given (else the default dtype)."""
-    t = torch.as_tensor(values)
-    return t if torch.is_floating_point(t) else t.to(torch.get_default_dtype())
+def positions(centres: str, n: int, low: float, high: float, *, dtype=None, device=None) -> torch.Tensor:
+    """Cell positions along one axis of ``n`` cells over ``[low, high]`` (see the module doc)."""
+    if centres == "nodes":
+        if n > 1:
+            return torch.linspace(low, high, n, dtype=dtype, device=device)
+        return torch.tensor([(low + high) / 2], dtype=dtype, device=device)
+    cells = torch.arange(n, dtype=dtype or torch.get_default_dtype(), device=device)
+    return low + (cells + 0.5) * (high - low) / n
 
 
 def _axes(shape, low, high) -> tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]:
@@ -40,22 +48,17 @@ def _axes(shape, low, high) -> tuple[tuple[int, ...], tuple[float, ...], tuple[f
     return dims, tuple(map(float, lows)), tuple(map(float, highs))
 
 
-class _Grid(nn.Module):
+class _Grid(ExactValues):
     """Cell positions along each axis of a 1D or 2D field, held as buffers."""
 
-    def __init__(self, shape, low, high, centres: str = "nodes") -> None:
+    def __init__(self, shape, low, high, centres: str = "nodes", *, device=None, dtype=None) -> None:
         super().__init__()
         self.shape, self.low, self.high = _axes(shape, low, high)
         self.centres = check_choice(centres, "centres", ("nodes", "cells"))
         self.pitch = []
         for i, (n, lo, hi) in enumerate(zip(self.shape, self.low, self.high)):
-            if centres == "nodes":
-                pos = torch.linspace(lo, hi, n) if n > 1 else torch.tensor([(lo + hi) / 2])
-                self.pitch.append((hi - lo) / max(n - 1, 1))
-            else:
-                pos = lo + (torch.arange(n, dtype=torch.get_default_dtype()) + 0.5) * (hi - lo) / n
-                self.pitch.append((hi - lo) / n)
-            self.register_buffer(f"axis{i}", pos)
+            self.pitch.append((hi - lo) / max(n - 1, 1) if centres == "nodes" else (hi - lo) / n)
+            self.exact_buffer(f"axis{i}", positions, centres, n, lo, hi, device=device, dtype=dtype)
 
     @property
     def ndim(self) -> int:
@@ -69,7 +72,8 @@ class _Grid(nn.Module):
         return torch.stack(torch.meshgrid(*self.axes(), indexing="ij"), dim=-1)
 
     def midpoint(self) -> torch.Tensor:
-        return torch.tensor([(lo + hi) / 2 for lo, hi in zip(self.low, self.high)], dtype=self.axis0.dtype)
+        return torch.tensor([(lo + hi) / 2 for lo, hi in zip(self.low, self.high)], dtype=self.axis0.dtype,
+                            device=self.axis0.device)
 
 
 class VectorCoder(_Grid):
@@ -86,6 +90,7 @@ class VectorCoder(_Grid):
         centres: ``"nodes"`` or ``"cells"`` (see module docs).
         clip: values beyond the range are clipped to its ends. With ``clip=False`` a hard
             code of an out-of-range value is all zeros and a soft bump is simply off-centre.
+        device, dtype: of the cell positions and ``weights`` (default: the default ones).
 
     Shape: input ``(B,)`` or ``(B, S)`` (1D), ``(B, 2)`` or ``(B, S)`` (2D) -> ``(B, *shape)``.
     """
@@ -102,8 +107,10 @@ class VectorCoder(_Grid):
         amplitude: float = 1.0,
         centres: str = "nodes",
         clip: bool = True,
+        device=None,
+        dtype=None,
     ) -> None:
-        super().__init__(shape, low, high, centres)
+        super().__init__(shape, low, high, centres, device=device, dtype=dtype)
         self.mode = check_choice(mode, "mode", ("hard", "soft"))
         self.amplitude = float(amplitude)
         self.clip = bool(clip)
@@ -113,11 +120,12 @@ class VectorCoder(_Grid):
         if weights is None:
             self.weights = None
         else:
-            w = _floating(weights).to(self.axis0.dtype)  # the grid's dtype: codes and values must agree
+            w = given_values(weights)[0]
             w = w.reshape(1, -1) if w.ndim == 1 else w
             if w.ndim != 2 or w.shape[0] != self.ndim:
                 raise ValueError(f"`weights` must have shape (S,) for 1D or ({self.ndim}, S), got {tuple(w.shape)}")
-            self.register_buffer("weights", w.clone())
+            # the grid's dtype and device: codes and values must agree
+            self.hold("weights", w, device=self.axis0.device, dtype=self.axis0.dtype)
 
     def value(self, x: torch.Tensor) -> torch.Tensor:
         """The coded value(s) ``(B, ndim)`` from an input ``x``."""
@@ -165,12 +173,15 @@ class VectorCoder(_Grid):
 class _Decoder(_Grid):
     """Shared readout machinery: a grid, a zero-activity fallback, and output squeezing."""
 
-    def __init__(self, shape, low, high, *, centres: str = "nodes", fallback=None, eps: float = 1e-9) -> None:
-        super().__init__(shape, low, high, centres)
-        fb = self.midpoint() if fallback is None else torch.as_tensor(fallback, dtype=torch.get_default_dtype())
-        if fb.numel() not in (1, self.ndim):
-            raise ValueError(f"`fallback` must be a scalar or {self.ndim} values (one per axis), got {fb.tolist()}")
-        self.register_buffer("fallback", fb.reshape(-1).expand(self.ndim).clone())
+    def __init__(self, shape, low, high, *, centres: str = "nodes", fallback=None, eps: float = 1e-9,
+                 device=None, dtype=None) -> None:
+        super().__init__(shape, low, high, centres, device=device, dtype=dtype)
+        middle = [(lo + hi) / 2 for lo, hi in zip(self.low, self.high)]
+        given = given_values(middle if fallback is None else fallback)[0]
+        if given.numel() not in (1, self.ndim):
+            raise ValueError(f"`fallback` must be a scalar or {self.ndim} values (one per axis), "
+                             f"got shape {tuple(given.shape)}")
+        self.hold("fallback", given.reshape(-1).expand(self.ndim), device=device, dtype=dtype)
         self.eps = float(eps)
 
     def _check(self, a: torch.Tensor) -> torch.Tensor:
@@ -186,6 +197,9 @@ class _Decoder(_Grid):
 class ArgmaxDecoder(_Decoder):
     """Position of the most active cell. A flat field (no peak) decodes to ``fallback``
     (default: the middle of the range). Not differentiable.
+
+    Args: ``shape, low, high, centres`` as for :class:`VectorCoder`; ``fallback``; ``eps``, the
+    activity spread below which a field counts as flat; ``device, dtype`` of the buffers.
 
     Shape: ``(B, *shape)`` -> ``(B,)`` (1D) or ``(B, 2)`` (2D).
     """
@@ -221,26 +235,27 @@ class CentroidDecoder(_Decoder):
         return self._out(_weighted_mean(a, self.points().reshape(-1, self.ndim), self.fallback, self.eps))
 
 
-class ValueMapDecoder(nn.Module):
+class ValueMapDecoder(ExactValues):
     """Weighted average of a value map, ``sum_x W(x) a(x) / sum_x a(x)`` (thesis eq. 4-7).
 
     Args:
         values: the map ``W``, of the field's shape (a fixed buffer; ``learnable=True`` makes it a parameter).
         fallback: output when the activity sums to zero (default 0.0).
+        device, dtype: of the map (default: those of a ``values`` tensor, else the default ones)
+            and of ``fallback`` (default: the default ones).
 
     Shape: ``(B, *shape)`` -> ``(B,)``.
     """
 
-    def __init__(self, values, *, fallback: float = 0.0, learnable: bool = False, eps: float = 1e-9) -> None:
+    def __init__(self, values, *, fallback: float = 0.0, learnable: bool = False, eps: float = 1e-9,
+                 device=None, dtype=None) -> None:
         super().__init__()
-        w = _floating(values).detach().clone()
+        w, natural, own_device = given_values(values)
         if w.ndim not in (1, 2):
             raise ValueError(f"`values` must be a 1D or 2D map, got shape {tuple(w.shape)}")
-        if learnable:
-            self.values = nn.Parameter(w)
-        else:
-            self.register_buffer("values", w)
-        self.register_buffer("fallback", torch.tensor([float(fallback)]))
+        device = own_device if device is None else device
+        self.hold("values", w, parameter=learnable, device=device, dtype=dtype or natural)
+        self.exact_buffer("fallback", constant, [float(fallback)], device=device, dtype=dtype)
         self.eps = float(eps)
 
     def forward(self, activity: torch.Tensor) -> torch.Tensor:

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from .activations import Identity
-from .lattice import Lattice
+from .lattice import Lattice, moved
 from .validation import check_tensor
 
 
@@ -24,6 +24,8 @@ class Connection(Lattice):
             :class:`~torchfield.activations.Identity` passes a static input layer (a buffer of
             coded values) through; pass the source field's activation for a dynamic one.
         boundary, spacing, conv: as for :class:`~torchfield.NeuralField`.
+        device, dtype: the kernel and the activation are moved there (``.to``), exactly for
+            values given as Python numbers (see :mod:`torchfield.exact`).
 
     Shape: source ``(B, *shape)`` -> stimulus ``(B, *shape)``.
     """
@@ -37,9 +39,11 @@ class Connection(Lattice):
         boundary: str = "zero",
         spacing: float = 1.0,
         conv: str = "auto",
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
     ) -> None:
-        super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv)
-        self.activation = Identity() if activation is None else activation
+        super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv, device=device, dtype=dtype)
+        self.activation = Identity() if activation is None else moved(activation, device, dtype)
 
     def forward(self, source: torch.Tensor) -> torch.Tensor:
         ref = self.kernel._reference()

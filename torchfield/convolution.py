@@ -14,48 +14,26 @@ Three equivalent algorithms, all built from the same convolution weight:
 
 :class:`Lateral` prepares the operator once (so an RK4 step or a whole trajectory builds the
 kernel once) and, with ``method="auto"``, picks the cheapest algorithm for the batch size it
-is called with from a cost model calibrated by ``bench/field_step.py``.
+is called with from the cost model of :mod:`torchfield.conv_choice`, calibrated by
+``bench/field_step.py``. The model is evaluated when the operator (or the field that owns it)
+is built, never inside a traced call, and nothing is cached outside the operator.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 
 import torch
 import torch.nn.functional as F
 
+from .conv_choice import COST, MATRIX_MAX_CELLS, Plan, auto_plan, cost, fast_length, fft_size, planned
 from .validation import check_choice
+
+__all__ = ["BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "Lateral", "dense_operator", "fast_length",
+           "lateral"]
 
 BOUNDARIES = ("zero", "periodic")
 METHODS = ("auto", "direct", "fft", "matrix")
-
-# Cost model of ``method="auto"``, in microseconds, fitted on a 2-core AVX-512 CPU with
-# bench/lateral_cost.py: ``overhead + per_unit * work`` where work is
-#   matrix: n^2 (B + 12)       (a GEMM, plus streaming the matrix once at small batches)
-#   direct: B n K^d            (multiply-adds; 2D stencils of K <= 9 run a much faster kernel)
-#   fft:    B L log2 L         (L: cells of the padded grid)
-COST = {
-    "matrix": (6.9e-6, 5.5),
-    "direct": (2.4e-4, 11.5),
-    "direct2d_small": (2.2e-5, 30.0),
-    "direct2d": (3.0e-4, 30.0),
-    "fft": (1.1e-4, 40.0),
-    "fft2d": (3.4e-4, 40.0),
-}
-MATRIX_MAX_CELLS = 2048  # the dense matrix stays under 16 MB in float32
-
-
-def fast_length(n: int) -> int:
-    """The smallest 5-smooth integer >= n (a fast FFT size)."""
-    while True:
-        m = n
-        for p in (2, 3, 5):
-            while m % p == 0:
-                m //= p
-        if m == 1:
-            return n
-        n += 1
 
 
 class Lateral:
@@ -66,12 +44,18 @@ class Lateral:
         shape: spatial shape of the field, ``(n,)`` or ``(h, w)``.
         boundary: ``"zero"`` or ``"periodic"``.
         method: ``"direct"``, ``"fft"``, ``"matrix"`` or ``"auto"``.
+        plan: for ``"auto"``, the batch plan of :func:`~torchfield.conv_choice.auto_plan` for
+            this grid, radius and boundary, when the caller has it already (a field computes
+            it once at construction); otherwise it is computed here.
 
     Calling it on ``a`` of shape ``(*batch, *shape)`` returns the same shape. Gradients flow
     to ``a`` and to ``weight`` through every algorithm.
     """
 
-    def __init__(self, weight: torch.Tensor, shape: tuple[int, ...], boundary: str, method: str = "auto") -> None:
+    def __init__(
+        self, weight: torch.Tensor, shape: tuple[int, ...], boundary: str, method: str = "auto",
+        plan: Plan | None = None,
+    ) -> None:
         check_choice(boundary, "boundary", BOUNDARIES)
         check_choice(method, "method", METHODS)
         if weight.ndim != len(shape) or len(set(weight.shape)) != 1 or weight.shape[0] % 2 == 0:
@@ -91,8 +75,12 @@ class Lateral:
         self.shape = tuple(shape)
         self.cells = math.prod(shape)
         self.boundary = boundary
-        self.radius = (weight.shape[-1] - 1) // 2
+        self.radius = r
         self.requested = method
+        if method != "auto":
+            self.plan = None
+        else:
+            self.plan = auto_plan(self.shape, r, boundary) if plan is None else plan
         self._dims = tuple(range(-self.ndim, 0))
         self._cache: dict = {}
 
@@ -102,28 +90,12 @@ class Lateral:
         return self.choose(1)
 
     def choose(self, batch: int) -> str:
-        if self.requested != "auto":
-            return self.requested
-        key = ("choice", batch)
-        if key not in self._cache:
-            methods = ("direct", "fft") if self.cells > MATRIX_MAX_CELLS else ("matrix", "direct", "fft")
-            self._cache[key] = min(methods, key=lambda m: self.cost(m, batch))
-        return self._cache[key]
+        """The algorithm for ``batch`` samples: the requested one, or the plan's for ``auto``."""
+        return self.requested if self.plan is None else planned(self.plan, batch)
 
     def cost(self, method: str, batch: int) -> float:
         """Estimated microseconds of one call on ``batch`` samples (the ``auto`` cost model)."""
-        k = 2 * self.radius + 1
-        if method == "matrix":
-            key, work = "matrix", self.cells**2 * (batch + 12)
-        elif method == "direct":
-            key = "direct" if self.ndim == 1 else "direct2d_small" if k <= 9 else "direct2d"
-            work = batch * self.cells * k**self.ndim
-        else:
-            padded = math.prod(self._fft_size())
-            key = "fft" if self.ndim == 1 else "fft2d"
-            work = batch * padded * math.log2(max(padded, 2))
-        per, overhead = COST[key]
-        return overhead + per * work
+        return cost(method, self.shape, self.radius, self.boundary, batch)
 
     def __call__(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
         """``add + sum_j w(x_i - x_j) a_j``; ``add`` (broadcastable to ``a``) is fused into the
@@ -138,11 +110,7 @@ class Lateral:
     # -- dense matrix ----------------------------------------------------------------
     def _matrix(self) -> torch.Tensor:
         if "matrix" not in self._cache:
-            w = self.weight
-            index, mask = _toeplitz_index(self.shape, self.radius, self.boundary, w.device)
-            zero = torch.zeros((), dtype=w.dtype, device=w.device)
-            gathered = w[index] if self.ndim == 1 else w[index[0], index[1]]
-            self._cache["matrix"] = torch.where(mask, gathered, zero)
+            self._cache["matrix"] = dense_operator(self.weight, self.shape, self.boundary)
         return self._cache["matrix"]
 
     def _matrix_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
@@ -177,10 +145,7 @@ class Lateral:
 
     # -- FFT ------------------------------------------------------------------------
     def _fft_size(self) -> tuple[int, ...]:
-        if self.boundary == "periodic":
-            return self.shape
-        # a circular convolution of length >= n + r has no wrap-around into the n outputs
-        return tuple(fast_length(n + self.radius) for n in self.shape)
+        return fft_size(self.shape, self.radius, self.boundary)
 
     def _spectrum(self) -> torch.Tensor:
         if "fft" not in self._cache:
@@ -199,29 +164,31 @@ class Lateral:
         return out[(Ellipsis,) + tuple(slice(0, n) for n in self.shape)]
 
 
-@functools.lru_cache(maxsize=64)
-def _toeplitz_index(shape: tuple[int, ...], r: int, boundary: str, device: torch.device):
-    """Stencil indices and mask of the dense operator ``M[j, i] = w(x_i - x_j)``, ``(cells, cells)``.
+def dense_operator(weight: torch.Tensor, shape: tuple[int, ...], boundary: str) -> torch.Tensor:
+    """The dense operator ``M[j, i] = w(x_i - x_j)``, ``(cells, cells)``, so that ``a @ M`` is the lateral sum.
 
-    Per axis the offset ``i - j`` (wrapped on a ring) indexes the stencil; outside the
-    stencil the mask is False. Cached: it depends on the grid only, not on the weight.
+    Per axis, ``diagonals[m]`` holds the weight at offset ``m - (n - 1)``, for every offset a
+    pair of cells can have: the stencil padded with zeros, or on a ring the circulant column
+    repeated. Windows of ``n`` consecutive diagonals (``unfold``) are the matrix rows in
+    reverse order. Built from tensor operations only, so it traces, exports and runs on the
+    meta device, and the gradient reaches every stencil entry.
     """
-    index, inside = [], []
-    for n in shape:
-        i = torch.arange(n, device=device)
-        d = i[None, :] - i[:, None]
-        if boundary == "periodic":
-            d = (d + n // 2) % n - n // 2
-        inside.append(d.abs() <= r)
-        index.append((d + r).clamp(0, 2 * r))
-    if len(shape) == 1:
-        return index[0], inside[0]
-    cells = shape[0] * shape[1]
-    (i0, i1), (m0, m1) = index, inside
-    rows = i0[:, None, :, None].expand(shape[0], shape[1], shape[0], shape[1]).reshape(cells, cells)
-    cols = i1[None, :, None, :].expand(shape[0], shape[1], shape[0], shape[1]).reshape(cells, cells)
-    mask = (m0[:, None, :, None] & m1[None, :, None, :]).reshape(cells, cells)
-    return (rows, cols), mask
+    ndim, r = len(shape), (weight.shape[0] - 1) // 2
+    if boundary == "zero":
+        widths: list[int] = []
+        for n in reversed(shape):
+            widths += [n - 1 - r, n - 1 - r]  # negative: a stencil wider than this axis is cut
+        diagonals = F.pad(weight, widths)
+    else:
+        # column[k] = w at offset k (mod n): the stencil padded to the ring and rolled to offset 0
+        dims = tuple(range(ndim))
+        column = torch.roll(F.pad(weight, _pad_to(weight.shape, shape)), shifts=(-r,) * ndim, dims=dims)
+        diagonals = column.repeat((2,) * ndim)[tuple(slice(1, 2 * n) for n in shape)]
+    windows = diagonals
+    for axis, n in enumerate(shape):
+        windows = windows.unfold(axis, n, 1)  # windows[s..., t...] = diagonals[s + t]
+    cells = math.prod(shape)
+    return windows.flip(tuple(range(ndim))).reshape(cells, cells)
 
 
 def _pad_to(stencil: torch.Size, shape: tuple[int, ...]) -> tuple[int, ...]:

@@ -7,10 +7,11 @@ from torch import nn
 
 from .activations import Heaviside
 from .convolution import Lateral
+from .exact import constant, given_values
 from .integrators import Integrator, get_integrator
 from .kernels import Kernel
-from .lattice import Lattice
-from .validation import check_dt, check_finite, check_positive, check_tensor
+from .lattice import Lattice, moved
+from .validation import check_dt, check_finite, check_positive, check_tensor, shown
 
 
 class NeuralField(Lattice):
@@ -33,8 +34,11 @@ class NeuralField(Lattice):
         activation: firing function ``f``; defaults to :class:`Heaviside`.
         boundary: ``"zero"`` (finite field) or ``"periodic"`` (ring, torus).
         spacing: cell length.
-        conv: the lateral-sum algorithm: ``"auto"`` (by a cost model), ``"direct"``, ``"fft"`` or
-            ``"matrix"`` (see :mod:`torchfield.convolution`).
+        conv: the lateral-sum algorithm: ``"auto"`` (by a cost model, evaluated here once),
+            ``"direct"``, ``"fft"`` or ``"matrix"`` (see :mod:`torchfield.convolution`).
+        device, dtype: where ``tau``, ``rest`` and the default activation are made; a kernel or
+            activation passed in is moved there (``.to``). Values given as Python numbers
+            follow later dtype casts exactly (see :mod:`torchfield.exact`).
 
     Shape:
         state ``u``: ``(B, n)`` or ``(B, h, w)``; stimulus: broadcastable to ``u``
@@ -58,15 +62,18 @@ class NeuralField(Lattice):
         boundary: str = "zero",
         spacing: float = 1.0,
         conv: str = "auto",
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
     ) -> None:
-        super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv)
-        self.activation = Heaviside() if activation is None else activation
-        self.tau = nn.Parameter(torch.tensor(float(check_positive(tau, "tau"))))
-        rest_t = torch.as_tensor(rest, dtype=torch.get_default_dtype()).detach().clone()
-        if rest_t.shape not in (torch.Size(()), torch.Size(self.shape)):
-            raise ValueError(f"`rest` must be a scalar or of the field's shape {self.shape}, got {tuple(rest_t.shape)}")
-        check_finite(rest_t, "rest")
-        self.rest = nn.Parameter(rest_t)
+        super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv, device=device, dtype=dtype)
+        factory = {"device": device, "dtype": dtype}
+        self.activation = Heaviside(**factory) if activation is None else moved(activation, device, dtype)
+        self.exact_parameter("tau", constant, float(check_positive(tau, "tau")), **factory)
+        given, _, own_device = given_values(rest)
+        if given.shape not in (torch.Size(()), torch.Size(self.shape)):
+            raise ValueError(f"`rest` must be a scalar or of the field's shape {self.shape}, got {tuple(given.shape)}")
+        check_finite(given, "rest")
+        self.hold("rest", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
 
     # -- state and checks ------------------------------------------------------------
     def initial_state(self, batch_size: int) -> torch.Tensor:
@@ -172,4 +179,4 @@ class NeuralField(Lattice):
         return torch.stack(states)
 
     def extra_repr(self) -> str:
-        return f"{super().extra_repr()}, tau={self.tau.item():.4g}"
+        return f"{super().extra_repr()}, tau={shown(self.tau)}"

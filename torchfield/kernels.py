@@ -9,6 +9,12 @@ kernel serves 1D and 2D fields. Parametric kernels read ``d`` in physical units
 Kernels form a vector space (thesis eqs. 3-2, 3-3): ``k1 + k2``, ``k1 - k2``, ``c * k``
 and ``-k`` are kernels whose parameters are those of their parts.
 
+Every kernel takes ``device=`` and ``dtype=`` (as ``nn.Linear`` does) and makes its parameters
+there directly. Parameters given as Python numbers follow the module's dtype exactly: a
+kernel built in float32 and cast with ``.double()`` has the float64 values of one built with
+``dtype=torch.float64`` (see :mod:`torchfield.exact`), as long as the parameter has not been
+changed since construction; a trained parameter is cast as it stands.
+
 Example::
 
     >>> w = WizardHat(k=2.0, delta=2.0, h0=0.1, radius=10)
@@ -25,23 +31,8 @@ import math
 import torch
 from torch import nn
 
-from .validation import check_positive
-
-
-def _scalar(value: float | torch.Tensor, name: str) -> nn.Parameter:
-    if isinstance(value, torch.Tensor):
-        if value.numel() != 1:
-            raise ValueError(f"`{name}` must be a scalar, got shape {tuple(value.shape)}")
-        tensor = value.detach().clone().reshape(())
-    elif isinstance(value, (int, float)) and not isinstance(value, bool):
-        if not math.isfinite(value):
-            raise ValueError(f"`{name}` must be finite, got {value}")
-        tensor = torch.tensor(float(value))
-    else:
-        raise TypeError(f"`{name}` must be a float, got {type(value).__name__}")
-    if not torch.is_floating_point(tensor):
-        tensor = tensor.to(torch.get_default_dtype())
-    return nn.Parameter(tensor)
+from .exact import ExactValues, constant, given_values
+from .validation import check_positive, shown
 
 
 def _check_radius(radius: int | None) -> int | None:
@@ -62,12 +53,13 @@ def offsets(radius: int, ndim: int, *, dtype: torch.dtype, device: torch.device)
     raise ValueError(f"`ndim` must be 1 or 2, got {ndim!r}")
 
 
-class Kernel(nn.Module):
+class Kernel(ExactValues):
     """Base class of isotropic kernels.
 
     Subclasses implement :meth:`profile`, the kernel value at distance ``d`` (in cells)
     for a grid of the given ``spacing``. ``radius`` (cells) is the cut-off; ``None``
-    lets the field that uses the kernel choose the widest one it allows.
+    lets the field that uses the kernel choose the widest one it allows. Parameters made
+    with :meth:`scalar_parameter` follow dtype casts exactly while untouched (see the module doc).
     """
 
     radius: int | None
@@ -78,6 +70,22 @@ class Kernel(nn.Module):
 
     def profile(self, d: torch.Tensor, spacing: float) -> torch.Tensor:
         raise NotImplementedError
+
+    def scalar_parameter(self, name: str, value: float | torch.Tensor, *, device=None, dtype=None) -> nn.Parameter:
+        """Register the scalar parameter ``name``, on ``device`` in ``dtype`` (default: the
+        tensor's own, else the default ones), remembered exactly (see :mod:`torchfield.exact`)."""
+        if isinstance(value, torch.Tensor):
+            if value.numel() != 1:
+                raise ValueError(f"`{name}` must be a scalar, got shape {tuple(value.shape)}")
+            value = value.detach().reshape(())
+            device = value.device if device is None else device
+            dtype = dtype or (value.dtype if torch.is_floating_point(value) else torch.get_default_dtype())
+            return self.hold(name, value, parameter=True, device=device, dtype=dtype)
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise TypeError(f"`{name}` must be a float, got {type(value).__name__}")
+        if not math.isfinite(value):
+            raise ValueError(f"`{name}` must be finite, got {value}")
+        return self.exact_parameter(name, constant, float(value), device=device, dtype=dtype)
 
     def support(self, d: torch.Tensor, radius: int) -> torch.Tensor:
         """Cells inside the cut-off: the closed ball of ``radius`` cells."""
@@ -106,7 +114,7 @@ class Kernel(nn.Module):
             raise ValueError(f"{type(self).__name__} has radius=None; pass `radius` (in cells)")
         ref = self._reference()
         d = offsets(r, ndim, dtype=ref.dtype, device=ref.device)
-        return torch.where(self.support(d, r), self.profile(d, spacing), torch.zeros((), dtype=d.dtype))
+        return torch.where(self.support(d, r), self.profile(d, spacing), d.new_zeros(()))
 
     # kernel algebra -----------------------------------------------------------------
     def __add__(self, other: Kernel) -> Kernel:
@@ -133,51 +141,53 @@ class Kernel(nn.Module):
 class WizardHat(Kernel):
     """``w(d) = k exp(-d^2 / delta^2) - h0`` (thesis eq. 3-5): excitation near, inhibition far."""
 
-    def __init__(self, k: float, delta: float, h0: float, radius: int | None = None) -> None:
+    def __init__(
+        self, k: float, delta: float, h0: float, radius: int | None = None, *, device=None, dtype=None
+    ) -> None:
         super().__init__(radius)
         check_positive(delta, "delta")
-        self.k = _scalar(k, "k")
-        self.delta = _scalar(delta, "delta")
-        self.h0 = _scalar(h0, "h0")
+        factory = {"device": device, "dtype": dtype}
+        self.scalar_parameter("k", k, **factory)
+        self.scalar_parameter("delta", delta, **factory)
+        self.scalar_parameter("h0", h0, **factory)
 
     def profile(self, d: torch.Tensor, spacing: float) -> torch.Tensor:
         x = d * spacing
         return self.k * torch.exp(-((x / self.delta) ** 2)) - self.h0
 
     def extra_repr(self) -> str:
-        return f"k={self.k.item():.4g}, delta={self.delta.item():.4g}, h0={self.h0.item():.4g}, radius={self.radius}"
+        return f"k={shown(self.k)}, delta={shown(self.delta)}, h0={shown(self.h0)}, radius={self.radius}"
 
 
 class Gaussian(Kernel):
     """``w(d) = amplitude * exp(-d^2 / (2 sigma^2))``."""
 
-    def __init__(self, amplitude: float, sigma: float, radius: int | None = None) -> None:
+    def __init__(self, amplitude: float, sigma: float, radius: int | None = None, *, device=None, dtype=None) -> None:
         super().__init__(radius)
         check_positive(sigma, "sigma")
-        self.amplitude = _scalar(amplitude, "amplitude")
-        self.sigma = _scalar(sigma, "sigma")
+        self.scalar_parameter("amplitude", amplitude, device=device, dtype=dtype)
+        self.scalar_parameter("sigma", sigma, device=device, dtype=dtype)
 
     def profile(self, d: torch.Tensor, spacing: float) -> torch.Tensor:
         x = d * spacing
         return self.amplitude * torch.exp(-0.5 * (x / self.sigma) ** 2)
 
     def extra_repr(self) -> str:
-        return f"amplitude={self.amplitude.item():.4g}, sigma={self.sigma.item():.4g}, radius={self.radius}"
+        return f"amplitude={shown(self.amplitude)}, sigma={shown(self.sigma)}, radius={self.radius}"
 
 
 class MexicanHat(Kernel):
     """Difference of Gaussians ``a_exc exp(-d^2/(2 s_exc^2)) - a_inh exp(-d^2/(2 s_inh^2))``."""
 
     def __init__(
-        self, a_exc: float, s_exc: float, a_inh: float, s_inh: float, radius: int | None = None
+        self, a_exc: float, s_exc: float, a_inh: float, s_inh: float, radius: int | None = None, *,
+        device=None, dtype=None,
     ) -> None:
         super().__init__(radius)
         check_positive(s_exc, "s_exc")
         check_positive(s_inh, "s_inh")
-        self.a_exc = _scalar(a_exc, "a_exc")
-        self.s_exc = _scalar(s_exc, "s_exc")
-        self.a_inh = _scalar(a_inh, "a_inh")
-        self.s_inh = _scalar(s_inh, "s_inh")
+        for name, value in (("a_exc", a_exc), ("s_exc", s_exc), ("a_inh", a_inh), ("s_inh", s_inh)):
+            self.scalar_parameter(name, value, device=device, dtype=dtype)
 
     def profile(self, d: torch.Tensor, spacing: float) -> torch.Tensor:
         x = d * spacing
@@ -186,8 +196,8 @@ class MexicanHat(Kernel):
 
     def extra_repr(self) -> str:
         return (
-            f"a_exc={self.a_exc.item():.4g}, s_exc={self.s_exc.item():.4g}, "
-            f"a_inh={self.a_inh.item():.4g}, s_inh={self.s_inh.item():.4g}, radius={self.radius}"
+            f"a_exc={shown(self.a_exc)}, s_exc={shown(self.s_exc)}, "
+            f"a_inh={shown(self.a_inh)}, s_inh={shown(self.s_inh)}, radius={self.radius}"
         )
 
 
@@ -198,16 +208,18 @@ class ArrayKernel(Kernel):
     does not grow with the field. In 2D the value for offset ``(i, j)`` is
     ``values[round(sqrt(i^2 + j^2))]``: radial bins of one cell width, cut off beyond the
     last bin. Distances are in cells whatever the spacing.
+
+    ``values`` keeps the floating dtype and device of a tensor it is given, unless ``dtype`` or
+    ``device`` say otherwise.
     """
 
-    def __init__(self, values: torch.Tensor | list[float]) -> None:
-        values = torch.as_tensor(values)
-        if values.ndim != 1 or values.numel() == 0:
-            raise ValueError(f"`values` must be a non-empty 1D array of w(0..radius), got shape {tuple(values.shape)}")
-        if not torch.is_floating_point(values):
-            values = values.to(torch.get_default_dtype())
-        super().__init__(values.numel() - 1)
-        self.values = nn.Parameter(values.detach().clone())
+    def __init__(self, values: torch.Tensor | list[float], *, device=None, dtype=None) -> None:
+        given, natural, own_device = given_values(values)
+        if given.ndim != 1 or given.numel() == 0:
+            raise ValueError(f"`values` must be a non-empty 1D array of w(0..radius), got shape {tuple(given.shape)}")
+        super().__init__(given.numel() - 1)
+        dtype = dtype or natural
+        self.hold("values", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
 
     def support(self, d: torch.Tensor, radius: int) -> torch.Tensor:
         return torch.round(d) <= min(radius, self.values.numel() - 1)
@@ -248,10 +260,11 @@ class ScaledKernel(Kernel):
     def __init__(self, scale: float | torch.Tensor, kernel: Kernel) -> None:
         super().__init__(kernel.radius)
         self.kernel = kernel
-        self.register_buffer("scale", torch.as_tensor(scale, dtype=kernel._reference().dtype).clone())
+        ref = kernel._reference()
+        self.hold("scale", given_values(scale)[0], device=ref.device, dtype=ref.dtype)
 
     def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
         return self.scale * self.kernel.weight(ndim, spacing, radius)
 
     def extra_repr(self) -> str:
-        return f"scale={self.scale.item():.4g}"
+        return f"scale={shown(self.scale)}"

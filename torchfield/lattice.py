@@ -9,9 +9,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from .conv_choice import Plan, auto_plan
 from .convolution import BOUNDARIES, METHODS, Lateral
+from .exact import ExactValues
 from .kernels import Kernel
-from .validation import check_choice, check_positive, in_transform
+from .validation import check_choice, check_positive, readable
 
 
 def normalise_shape(shape: int | tuple[int, ...]) -> tuple[int, ...]:
@@ -24,11 +26,15 @@ def normalise_shape(shape: int | tuple[int, ...]) -> tuple[int, ...]:
     return dims
 
 
-class Lattice(nn.Module):
+class Lattice(ExactValues):
     """A ``kernel`` convolved over a 1D or 2D grid of ``shape`` cells of length ``spacing``.
 
     ``cell`` is the cell measure (``spacing`` or ``spacing**2``), which turns the lateral
     sum into a Riemann sum of the integral ``int w(x - x') a(x') dx'``.
+
+    With ``conv="auto"`` the batch plan of the cost model (:mod:`torchfield.conv_choice`) is
+    worked out here, once, so a traced step only compares its batch with a few integers.
+    ``device`` and ``dtype``, when given, move the kernel there (``kernel.to``).
     """
 
     def __init__(
@@ -39,6 +45,8 @@ class Lattice(nn.Module):
         boundary: str = "zero",
         spacing: float = 1.0,
         conv: str = "auto",
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__()
         self.shape = normalise_shape(shape)
@@ -47,10 +55,12 @@ class Lattice(nn.Module):
         self.boundary = check_choice(boundary, "boundary", BOUNDARIES)
         self.conv = check_choice(conv, "conv", METHODS)
         self.spacing = float(check_positive(spacing, "spacing"))
-        self.kernel = kernel
+        self.kernel = moved(kernel, device, dtype)
         self.radius = self._resolve_radius(kernel.radius)
         self._memo: dict[str, tuple[tuple, tuple, Any]] = {}
         self._held: dict[str, Any] | None = None
+        self._plans: dict[tuple, Plan] = {}
+        self.conv_plan()
 
     @property
     def ndim(self) -> int:
@@ -74,19 +84,31 @@ class Lattice(nn.Module):
             )
         return radius
 
+    def conv_plan(self) -> Plan | None:
+        """The ``conv="auto"`` batch plan for the current grid, radius and boundary (``None``
+        for a fixed algorithm): worked out once per setting, outside traced code."""
+        if self.conv != "auto":
+            return None
+        key = (self.shape, self.radius, self.boundary)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = auto_plan(*key)
+        return plan
+
     def lateral_operator(self, scale: float | None = None) -> Lateral:
         """The prepared sum ``cell * sum_j w(x_i - x_j) a_j``, optionally times ``scale``."""
         weight = self.kernel.weight(self.ndim, self.spacing, self.radius) * self.cell
         if scale is not None:
             weight = weight * scale
-        return Lateral(weight, self.shape, self.boundary, self.conv)
+        return Lateral(weight, self.shape, self.boundary, self.conv, plan=self.conv_plan())
 
     def memoized(self, name: str, build: Callable[[], Any]) -> Any:
         """``build()``, reused while no parameter or buffer has changed and no gradient is needed.
 
         With gradients on, each call builds afresh: a cached operator would tie every step
         to one autograd graph that a ``backward()`` frees. Under ``torch.func`` transforms the
-        parameters are substitutes and nothing is cached.
+        parameters are substitutes, and in a trace or on the meta device they have no values
+        to compare, so nothing is cached.
         """
         # read the parameter dicts directly: parameters() is slow at this call rate, and the dicts
         # are what functional_call swaps
@@ -97,7 +119,7 @@ class Lattice(nn.Module):
         tensors = [t for m in self.modules() for d in (m._parameters, m._buffers) for t in d.values() if t is not None]
         if (
             (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
-            or in_transform(*tensors)
+            or not readable(*tensors)
             or torch.is_inference_mode_enabled()  # inference tensors cannot serve a later autograd call
         ):
             return build()
@@ -115,6 +137,12 @@ class Lattice(nn.Module):
 
     def extra_repr(self) -> str:
         return f"shape={self.shape}, boundary={self.boundary!r}, spacing={self.spacing:g}, radius={self.radius}"
+
+
+def moved(module: nn.Module, device: torch.device | str | None, dtype: torch.dtype | None) -> nn.Module:
+    """``module.to(device, dtype)`` for the arguments given; ``module`` itself when neither is."""
+    kwargs = {k: v for k, v in (("device", device), ("dtype", dtype)) if v is not None}
+    return module.to(**kwargs) if kwargs else module
 
 
 @contextlib.contextmanager

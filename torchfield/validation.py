@@ -1,9 +1,10 @@
 """Argument checks shared by every module, with messages that say how to fix the input.
 
 Checks that need to look at tensor *values* (finiteness) cost a device sync. They are
-skipped inside ``torch.func`` transforms, where a tensor's values cannot be read, and
-globally inside ``with torchfield.no_validation():`` for hot loops that have already
-validated their inputs once.
+skipped wherever a tensor's values cannot be read (inside ``torch.func`` transforms, while
+``torch.compile`` or ``torch.export`` traces, for tensors on the meta device and fake
+tensors), and globally inside ``with torchfield.no_validation():`` for hot loops that have
+already validated their inputs once. Shape, dtype and device checks always apply.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Iterator
 
 import torch
 from torch._C._functorch import is_functorch_wrapped_tensor, maybe_current_level
+from torch._subclasses.fake_tensor import FakeTensor
 
 _ENABLED = True
 
@@ -41,12 +43,27 @@ def in_transform(*tensors: torch.Tensor) -> bool:
     return maybe_current_level() is not None or any(is_functorch_wrapped_tensor(t) for t in tensors)
 
 
+def readable(*tensors: torch.Tensor) -> bool:
+    """True when the values of every tensor can be read now: not in a transform or a trace
+    (:func:`in_transform`), not on the meta device, not a fake tensor."""
+    if in_transform(*tensors):
+        return False
+    return not any(t.is_meta or isinstance(t, FakeTensor) for t in tensors)
+
+
+def shown(x: torch.Tensor) -> str:
+    """A scalar's value for ``extra_repr`` (``4g``), or its device and shape where it cannot be read."""
+    if x.numel() == 1 and readable(x):
+        return f"{x.item():.4g}"
+    return f"<{x.device.type} tensor of shape {tuple(x.shape)}>"
+
+
 def check_dt(dt: float | torch.Tensor, name: str = "dt") -> float | torch.Tensor:
     """A time step must be one positive, finite number."""
     if isinstance(dt, torch.Tensor):
         if dt.numel() != 1:
             raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(dt.shape)}")
-        if not _ENABLED or in_transform(dt):
+        if not _ENABLED or not readable(dt):
             return dt
         value = float(dt.detach())
     elif isinstance(dt, (int, float)) and not isinstance(dt, bool):
@@ -61,6 +78,8 @@ def check_dt(dt: float | torch.Tensor, name: str = "dt") -> float | torch.Tensor
 def check_positive(value: float, name: str) -> float:
     """A scalar constructor argument that must be > 0 and finite (tau, sigma, steepness)."""
     if isinstance(value, torch.Tensor):
+        if not readable(value):
+            return value
         bad = not bool(torch.isfinite(value).all()) or bool((value <= 0).any())
         shown = value.tolist()
     else:
@@ -74,8 +93,9 @@ def check_positive(value: float, name: str) -> float:
 
 
 def check_finite(x: torch.Tensor, name: str) -> None:
-    """Raise if ``x`` holds NaN or inf (skipped under torch.func and ``no_validation``)."""
-    if not _ENABLED or in_transform(x):
+    """Raise if ``x`` holds NaN or inf (skipped where values cannot be read, see :func:`readable`,
+    and under ``no_validation``)."""
+    if not _ENABLED or not readable(x):
         return
     if not bool(torch.isfinite(x).all()):
         bad = int((~torch.isfinite(x)).sum())
