@@ -1,4 +1,4 @@
-"""Issue 5 groundwork: the chapter-3 controllers, run metrics and the evaluate command."""
+"""The chapter-3 controllers, run metrics, and the commands of ``python -m train.cartpole``."""
 
 import json
 import math
@@ -6,17 +6,20 @@ import math
 import pytest
 import torch
 
-from train.cartpole import CONTROLLERS, handtuned, run_metrics, settle_time
+from train.cartpole import CONTROLLERS, handtuned, run_metrics, settle_time, upright
 from train.cartpole.__main__ import main
 
 
 def test_settle_time_definition():
     dt = 0.1
     theta = torch.tensor([0.5, 0.2, 0.04, 0.06, 0.03, 0.01, 0.0])
-    assert settle_time(theta, dt) == pytest.approx(0.4)  # inside from sample 4 (t = 0.4 s) to the end
-    assert settle_time(torch.tensor([0.5, 0.01, 0.2]), dt) is None
-    assert settle_time(torch.zeros(5), dt) == 0.0
-    assert settle_time(torch.tensor([2 * math.pi + 0.01, 2 * math.pi]), dt) == 0.0  # wrapped
+    assert settle_time(upright(theta), dt) == pytest.approx(0.4)  # inside from sample 4 (t = 0.4 s) to the end
+    assert settle_time(upright(torch.tensor([0.5, 0.01, 0.2])), dt) is None
+    assert settle_time(upright(torch.zeros(5)), dt) == 0.0
+    assert settle_time(upright(torch.tensor([2 * math.pi + 0.01, 2 * math.pi])), dt) == 0.0  # wrapped
+    assert upright(torch.tensor([0.09, -0.09]), 0.1).all() and not upright(torch.tensor([0.06])).any()
+    x = torch.tensor([0.0, 1.0, 1.95, 2.05, 2.0])  # the goal task's arrival: near x = 2 with the pole up
+    assert settle_time(((x - 2.0).abs() < 0.1) & upright(torch.zeros(5), 0.1), 0.5) == pytest.approx(1.0)
 
 
 def test_run_metrics_values():
@@ -85,7 +88,7 @@ def test_compare_writes_a_table_and_figures(tmp_path):
 
 
 def test_shipped_evolved_kernels_load_safely_and_beat_handtuned_from_pi():
-    from train.cartpole.__main__ import PARAMS, evaluate
+    from train.cartpole.experiments import PARAMS, evaluate
 
     state = torch.load(PARAMS / "evolved.pt", weights_only=True)
     assert {"input_connection.kernel.values", "representation.kernel.values"} <= set(state)
@@ -96,7 +99,7 @@ def test_shipped_evolved_kernels_load_safely_and_beat_handtuned_from_pi():
 
 
 def test_robustness_reports_rates_per_variant():
-    from train.cartpole.__main__ import robustness
+    from train.cartpole.experiments import robustness
 
     report = robustness(["direct"], t_end=3.0, thetas=4, omegas=2)
     rates = report["success"]["direct"]
@@ -116,7 +119,7 @@ def test_bptt_command_trains_with_finite_gradients(tmp_path):
 
 
 def test_rnn_random_fails_and_the_shipped_rnn_stabilises_pi_over_6():
-    from train.cartpole.__main__ import evaluate
+    from train.cartpole.experiments import evaluate
     from train.cartpole.rnn import FuzzyRNN, fuzzy3
 
     mu = fuzzy3(torch.tensor([-1.0, -0.25, 0.0, 0.25, 1.0]), 0.5)
@@ -131,18 +134,13 @@ def test_rnn_random_fails_and_the_shipped_rnn_stabilises_pi_over_6():
 
 
 def test_goal_task_reaches_the_goal_with_the_pole_up(tmp_path):
-    from train.cartpole.goal import arrival_time
-
-    s = torch.zeros(5, 4)
-    s[:, 0] = torch.tensor([0.0, 1.0, 1.95, 2.05, 2.0])
-    assert arrival_time(s, 2.0, 0.5) == pytest.approx(1.0)
     report = main(["goal", "--controller", "evolved", "--x-goal", "2.0", "--json", str(tmp_path / "g.json")])
     assert report["arrival_time"] is not None and report["arrival_time"] < 10.0
     assert report["final_x_error"] < 0.1 and json.loads((tmp_path / "g.json").read_text()) == report
 
 
 def test_two_expert_rnn_goal_run_keeps_the_pole_up():
-    from train.cartpole.__main__ import goal
+    from train.cartpole.experiments import goal
 
     report = goal("rnn-experts", 2.0, t_end=5.0)
     assert report["max_abs_theta"] < 0.2  # the stability expert holds the pole while the positioning one acts

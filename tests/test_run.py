@@ -176,8 +176,12 @@ def test_cli_runs_resumes_and_refuses_a_changed_config(tmp_path, capsys):
     resumed = main(["--generations", "4", "--resume", *common])
     assert resumed["generations"] == 4 and resumed["best_fitness"] >= first["best_fitness"]
     assert len((out / "log.jsonl").read_text().splitlines()) == 4
-    with pytest.raises(CheckpointError, match="differs in: sigma"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as refused:  # the CheckpointError becomes one line at the shell
         main(["--generations", "5", "--resume", "--sigma", "0.5", *common])
+    err = capsys.readouterr().err
+    assert refused.value.code == 2 and err.startswith("error: ") and "differs in: sigma" in err
+    assert err.count("\n") == 1
     with pytest.raises(SystemExit):
         main(["--help"])
     assert "--resume" in capsys.readouterr().out

@@ -1,4 +1,4 @@
-"""Issue 6: the chapter-4 controllers (SF, OSM, SMNF), gain schedules in the walker, and the commands."""
+"""The chapter-4 controllers (SF, OSM, SMNF), gain schedules in the walker, and ``python -m train.walker``."""
 
 import json
 import math
@@ -144,7 +144,7 @@ def test_return_map_jacobian_matches_finite_differences(float64):
 
 def test_exact_firing_restores_the_surrogate():
     h = hip("smnf")
-    unit = h.schedule.field.activation
+    unit = h.law.field.activation
     with exact_firing(h):
         assert unit.beta == 1e12
     assert unit.beta == 10.0

@@ -3,9 +3,9 @@
     python -m train --method haea --generations 50 --out out/train
     python -m train --method haea --generations 100 --out out/train --resume   # carry on
 
-A small, self-contained run of the training machinery (the chapter-3 experiment itself is
-``python -m train.cartpole``, a later issue). Writes ``log.jsonl``, ``checkpoint.pt``,
-``learning_curve.png`` and ``result.json`` to ``--out``.
+A small, self-contained run of the training machinery; the chapter-3 experiments are
+``python -m train.cartpole``. Writes ``log.jsonl``, ``checkpoint.pt``, ``learning_curve.png``
+and ``result.json`` to ``--out``.
 """
 
 from __future__ import annotations
@@ -18,17 +18,23 @@ from pathlib import Path
 import torch
 
 import torchfield as tf
-from plants import CartPole
-from torchfield.allocator import reuse_freed_memory
 
-from .fitness import stability_f1
-from .params import ParameterSpace
+from .cartpole.problem import cartpole_problem
+from .cli import CommandLine, at_least, option, positive
 from .problem import RolloutProblem
+from .report import write_json
 from .runner import METHODS, make_trainer, run
+
+cli = CommandLine("python -m train", __doc__.splitlines()[0])
+main = cli.main
 
 
 def build_problem(t_end: float, dt: float, smooth: bool) -> RolloutProblem:
-    """The processing-field architecture with free input and recurrence kernels (thesis 3.4)."""
+    """The processing-field architecture with free input and recurrence kernels (thesis 3.4).
+
+    ``smooth``: sigmoid firing, soft coding and a centroid readout (what BPTT trains) in place
+    of Heaviside firing, hard coding and the argmax readout.
+    """
     g = torch.Generator().manual_seed(0)
     n = 21
     coder = tf.VectorCoder(n, -1.0, 1.0, weights=[0.0, 1.0, 0.0, 0.5], mode="soft" if smooth else "hard")
@@ -40,39 +46,32 @@ def build_problem(t_end: float, dt: float, smooth: bool) -> RolloutProblem:
     decoder = tf.CentroidDecoder(n, -10.0, 10.0) if smooth else tf.ArgmaxDecoder(n, -10.0, 10.0)
     ctl = tf.LayeredController(coder, field, decoder, input_connection=inp, action_connection=act, dt=dt)
     x0 = torch.tensor([[0.0, math.pi / 6, 0, 0], [0.0, math.pi / 3, 0, 0], [0.0, math.pi, 0, 0], [0.0, -0.3, 0, 0]])
-    space = ParameterSpace(ctl, ["input_connection.kernel.values", "representation.kernel.values"])
-    return RolloutProblem(ctl, CartPole(), x0, t_end=t_end, dt=dt, fitness=lambda s, a, h: stability_f1(s, h),
-                          space=space)
+    return cartpole_problem(ctl, x0, t_end=t_end, dt=dt)
 
 
-def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(prog="python -m train", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--method", choices=METHODS, default="haea", help="trainer")
-    p.add_argument("--generations", type=int, default=30, help="generations (or BPTT iterations)")
-    p.add_argument("--population", type=int, default=32, help="population size (evolution)")
-    p.add_argument("--sigma", type=float, default=0.3, help="mutation / CMA-ES step size")
-    p.add_argument("--lr", type=float, default=0.02, help="BPTT learning rate")
-    p.add_argument("--t-end", type=float, default=5.0, help="rollout length (s)")
-    p.add_argument("--dt", type=float, default=0.025, help="control and integration step (s)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("out/train"), help="run folder")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = p.parse_args(argv)
-    reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)
-    if args.generations < 1 or args.population < 4:
-        p.error("--generations must be >= 1 and --population >= 4")
-    smooth = args.method == "bptt"  # BPTT trains the smooth variant (sigmoid firing, soft coding)
+@cli.command(None, "train the controller",
+             option("--method", choices=METHODS, default="haea", help="trainer"),
+             option("--generations", type=at_least(1), default=30, help="generations (or BPTT iterations)"),
+             option("--population", type=at_least(4), default=32, help="population size (evolution)"),
+             option("--sigma", type=positive, default=0.3, help="mutation / CMA-ES step size"),
+             option("--lr", type=positive, default=0.02, help="BPTT learning rate"),
+             option("--t-end", type=positive, default=5.0, help="rollout length (s)"),
+             option("--dt", type=positive, default=0.025, help="control and integration step (s)"),
+             option("--seed", type=int, default=0, help="seeds the initial population and the trainer"),
+             option("--out", type=Path, default=Path("out/train"), help="run folder"),
+             option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
+             option("--no-progress", action="store_true", help="no progress bar"))
+def _train(args: argparse.Namespace) -> dict:
+    smooth = args.method == "bptt"  # BPTT trains the smooth variant
     problem = build_problem(args.t_end, args.dt, smooth)
-    config = {k: v for k, v in vars(args).items() if k not in ("generations", "resume", "no_progress", "out")}
+    config = {k: getattr(args, k) for k in ("method", "population", "sigma", "lr", "t_end", "dt", "seed")}
     trainer = make_trainer(problem, args.method, seed=args.seed, population=args.population, sigma=args.sigma,
                            lr=args.lr)
     result = run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
                  progress=not args.no_progress)
     summary = {"method": args.method, "generations": result["generation"], "best_fitness": result["best"],
                "interrupted": result["interrupted"]}
-    (args.out / "result.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(args.out / "result.json", summary, indent=2)
     print(json.dumps(summary))
     return summary
 

@@ -1,30 +1,32 @@
-"""The chapter-3 experiments as functions: evaluate, compare, robustness, goal, evolve, bptt.
+"""The chapter-3 experiments as functions: evaluate, simulate, compare, robustness, goal, evolve, bptt.
 
 The command line is ``python -m train.cartpole`` (``__main__.py``).
 """
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from plants import CartPole, wrap_angle
 from torchfield import no_validation
 
-from ..fitness import stability_f1
-from ..params import ParameterSpace
-from ..problem import RolloutProblem
+from ..report import write_json
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
 from .controllers import CONTROLLERS, DT, evolvable, trainable
-from .metrics import run_metrics
+from .metrics import run_metrics, settle_time, upright
+from .problem import cartpole_problem, f1_to_goal, start_states
 from .rnn import FuzzyRNN, TwoExperts
 
+PARAMS = Path(__file__).parent / "params"
 POSITIONING_STARTS = [(0.0, 0.0, 0.0, 0.0), (-2.0, 0.2, 0.0, 0.0), (1.0, -0.2, 0.0, 0.0), (4.0, 0.0, 0.0, 0.0)]
 GOAL = 2.0
+RNN_WEIGHTS = ("mask", "w_rec", "w_in")
+EVOLVED = ("field", "rnn", "rnn-positioning")
 
 
 def experts(x_goal: float = GOAL, seed: int = 0) -> TwoExperts:
@@ -37,10 +39,13 @@ def experts(x_goal: float = GOAL, seed: int = 0) -> TwoExperts:
         positioning.load_state_dict(torch.load(PARAMS / "rnn_positioning.pt", weights_only=True))
     return TwoExperts(stability, positioning, x_goal)
 
-PARAMS = Path(__file__).parent / "params"
-# the thesis's evolution starts: pi/6, pi/3 and the worst case, hanging down (pi); two more for robustness
-EVOLVE_STATES = [(0.0, math.pi / 6, 0.0, 0.0), (0.0, math.pi / 3, 0.0, 0.0), (0.0, math.pi, 0.0, 0.0),
-                 (0.0, -math.pi / 4, 0.0, 1.0), (0.0, -2.0, 0.0, -1.0)]
+
+def rollout(controller: nn.Module, plant: CartPole, start: torch.Tensor,
+            t_end: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(states (T + 1, N, 4), actions (T, N))`` of the closed loop from ``start`` ``(N, 4)``, no gradients."""
+    loop = ClosedLoop(controller, plant, dt=DT, steps=round(t_end / DT))
+    with torch.no_grad(), no_validation():
+        return loop(start)
 
 
 def train_bptt(iterations: int, lr: float, seed: int, out: Path, resume: bool, t_end: float,
@@ -51,58 +56,46 @@ def train_bptt(iterations: int, lr: float, seed: int, out: Path, resume: bool, t
     seen); truncated BPTT (``truncate`` steps, 1 s by default) keeps them usable.
     """
     controller = trainable(seed=seed)
-    space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
-    problem = RolloutProblem(controller, CartPole(), start_states("thesis"), t_end=t_end, dt=DT,
-                             fitness=lambda s, a, h: stability_f1(s, h), space=space, truncate=truncate)
+    problem = cartpole_problem(controller, start_states("thesis"), t_end=t_end, truncate=truncate)
     trainer = make_trainer(problem, "bptt", seed=seed, lr=lr)
     config = {"experiment": "cartpole-bptt", "lr": lr, "seed": seed, "t_end": t_end, "truncate": truncate}
     result = run(trainer, generations=iterations, out=out, config=config, resume=resume, progress=progress)
     if result["best_vector"] is not None:
-        space.set(result["best_vector"])
+        problem.space.set(result["best_vector"])
     torch.save(controller.state_dict(), out / "bptt.pt")
     seconds = sum(h["seconds"] for h in result["log"])
     return {"iterations": result["generation"], "best_f1": result["best"], "params": str(out / "bptt.pt"),
             "train_seconds": seconds, "interrupted": result["interrupted"]}
 
 
-def start_states(kind: str) -> torch.Tensor:
-    """``thesis``: pi/6, pi/3, pi and two more; ``grid``: those plus 8 angles x omega0 = +-1."""
-    states = list(EVOLVE_STATES)
-    if kind == "grid":
-        for theta in torch.linspace(-math.pi, math.pi, 9)[1:].tolist():
-            states += [(0.0, theta, 0.0, -1.0), (0.0, theta, 0.0, 1.0)]
-    return torch.tensor(states)
-
-
 def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
            progress: bool = True, starts: str = "thesis", controller_name: str = "field") -> dict:
     """Evolve on F1: the field's input and recurrence arrays (HAEA: Gaussian mutations, sigma 0.3,
-    plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA)."""
-    fitness = lambda s, a, h: stability_f1(s, h)  # noqa: E731
-    initial = start_states(starts)
-    if controller_name == "rnn":
-        controller = FuzzyRNN(seed=0)
-        space = ParameterSpace(controller, ["mask", "w_rec", "w_in"])
-    elif controller_name == "rnn-positioning":  # the second expert, evolved with the first one fixed
-        controller = experts(seed=seed)
-        space = ParameterSpace(controller, ["positioning.mask", "positioning.w_rec", "positioning.w_in"])
-        initial = torch.tensor(POSITIONING_STARTS)
+    plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA).
 
-        def fitness(s, a, h):  # F1 with the position error to the goal in place of |x|
-            shifted = s.clone()
-            shifted[..., 0] = s[..., 0] - GOAL
-            return stability_f1(shifted, h)
-    else:
+    ``controller_name``: ``"field"``, ``"rnn"`` (the stability expert) or ``"rnn-positioning"``
+    (the positioning expert, evolved from :data:`POSITIONING_STARTS` toward :data:`GOAL` with the
+    shipped stability expert fixed; ``starts`` does not apply to it).
+    """
+    if controller_name == "field":
         controller = evolvable(seed=seed)
-        space = ParameterSpace(controller, ["input_connection.kernel.values", "representation.kernel.values"])
-    problem = RolloutProblem(controller, CartPole(), initial, t_end=t_end, dt=DT, fitness=fitness, space=space)
-    method = "ea" if controller_name.startswith("rnn") else "haea"
+        problem = cartpole_problem(controller, start_states(starts), t_end=t_end)
+    elif controller_name == "rnn":
+        controller = FuzzyRNN(seed=0)
+        problem = cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=RNN_WEIGHTS)
+    elif controller_name == "rnn-positioning":
+        controller = experts(seed=seed)
+        problem = cartpole_problem(controller, torch.tensor(POSITIONING_STARTS), t_end=t_end,
+                                   tuned=[f"positioning.{n}" for n in RNN_WEIGHTS], fitness=f1_to_goal(GOAL))
+    else:
+        raise ValueError(f"`controller_name` must be one of {', '.join(EVOLVED)}, got {controller_name!r}")
+    method = "haea" if controller_name == "field" else "ea"
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
               "starts": starts, "controller": controller_name}
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
     if result["best_vector"] is not None:
-        space.set(result["best_vector"])
+        problem.space.set(result["best_vector"])
     if controller_name == "rnn-positioning":
         target = out / "rnn_positioning.pt"
         torch.save(controller.positioning.state_dict(), target)
@@ -113,18 +106,21 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
             "interrupted": result["interrupted"]}
 
 
-def goal(name: str, x_goal: float, t_end: float = 10.0) -> dict:
-    """The goal task for one controller from rest at x = 0 (pole up)."""
-    from .goal import GoalSeeking, arrival_time
+def goal(name: str, x_goal: float, t_end: float = 10.0, tol: float = 0.1) -> dict:
+    """The goal task for one controller from rest at x = 0 (pole up).
+
+    ``arrival_time``: the first time from which ``|x - x_goal| < tol`` and ``|theta| < tol``
+    hold to the end (``None`` if they do not hold at the end).
+    """
+    from .goal import GoalSeeking
 
     plant = CartPole()
     # the two-expert RNN seeks the goal by itself; every other stabiliser gets the planning layer
     controller = experts(x_goal) if name == "rnn-experts" else GoalSeeking(load_controller(name), x_goal)
-    loop = ClosedLoop(controller, plant, dt=DT, steps=round(t_end / DT))
-    with torch.no_grad(), no_validation():
-        states, actions = loop(torch.zeros(1, 4))
+    states, actions = rollout(controller, plant, torch.zeros(1, 4), t_end)
     s = states[:, 0]
-    return {"controller": name, "x_goal": x_goal, "t_end": t_end, "arrival_time": arrival_time(s, x_goal, DT),
+    arrived = ((s[:, 0] - x_goal).abs() < tol) & upright(s[:, 1], tol)
+    return {"controller": name, "x_goal": x_goal, "t_end": t_end, "arrival_time": settle_time(arrived, DT),
             "final_x_error": float((s[-1, 0] - x_goal).abs()), "max_abs_theta": float(wrap_angle(s[:, 1]).abs().max()),
             "integral_force2": float((actions[:, 0].clamp(-plant.force_limit, plant.force_limit) ** 2).sum() * DT)}
 
@@ -135,7 +131,7 @@ def available() -> list[str]:
     return sorted(CONTROLLERS) + ["rnn-random"] + shipped
 
 
-def load_controller(name: str):
+def load_controller(name: str) -> nn.Module:
     """A controller by name; ``evolved`` is the evolvable architecture with the shipped kernels."""
     if name == "rnn-random":
         return FuzzyRNN(seed=0)
@@ -151,12 +147,9 @@ def load_controller(name: str):
 
 
 def evaluate(name: str, theta0: float, omega0: float = 0.0, x0: float = 0.0, t_end: float = 10.0) -> dict:
-    controller = load_controller(name)
+    """The metrics (:func:`~train.cartpole.metrics.run_metrics`) of controller ``name`` from one start."""
     plant = CartPole()
-    loop = ClosedLoop(controller, plant, dt=DT, steps=round(t_end / DT))
-    start = torch.tensor([[x0, theta0, 0.0, omega0]])
-    with torch.no_grad(), no_validation():
-        states, actions = loop(start)
+    states, actions = rollout(load_controller(name), plant, torch.tensor([[x0, theta0, 0.0, omega0]]), t_end)
     forces = actions[:, 0].clamp(-plant.force_limit, plant.force_limit)  # what the plant applied
     return {"controller": name, "theta0": theta0, "omega0": omega0, "x0": x0, "t_end": t_end,
             **run_metrics(states[:, 0], forces, DT)}
@@ -194,7 +187,7 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
     out.mkdir(parents=True, exist_ok=True)
     runs = {name: [simulate(name, theta0, t_end) for theta0 in starts] for name in names}
     table = {name: [{"theta0": r["theta0"], **r["metrics"]} for r in rs] for name, rs in runs.items()}
-    (out / "compare.json").write_text(json.dumps(table, indent=2) + "\n")
+    write_json(out / "compare.json", table, indent=2)
     three = {n: runs[n][0] for n in ("direct", "handtuned", "evolved") if n in runs}
     figures.traces(three or {n: rs[0] for n, rs in runs.items()}, out / "fig3-5_traces.png",
                    "From theta0 = pi/6: pole angle, angular velocity and cart velocity")
@@ -234,13 +227,9 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
     for name in names:
         rates = {}
         for label, change in variants.items():
-            loop = ClosedLoop(load_controller(name), CartPole(**change), dt=DT, steps=round(t_end / DT))
-            with torch.no_grad(), no_validation():
-                states, _ = loop(x0)
-            up = (wrap_angle(states[-tail:, :, 1]).abs() < 0.1).all(dim=0)
+            states, _ = rollout(load_controller(name), CartPole(**change), x0, t_end)
+            up = upright(states[-tail:, :, 1], 0.1).all(dim=0)
             rates[label] = float(up.float().mean())
         rates["overall"] = sum(rates.values()) / len(variants)
         out[name] = rates
     return {"starts": grid.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s", "success": out}
-
-

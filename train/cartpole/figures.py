@@ -11,23 +11,17 @@ import torch
 
 from plants.cartpole import wrap_angle as _wrap_tensor
 
+from ..report import pyplot, save_figure
+
 
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """:func:`plants.cartpole.wrap_angle` for NumPy arrays."""
     return _wrap_tensor(torch.from_numpy(np.asarray(theta))).numpy()
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def traces(runs: dict, path: Path, title: str) -> None:
     """theta, omega and cart velocity against time, one line per controller (fig. 3-5)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
     for i, (name, run) in enumerate(runs.items()):
         t, s = run["t"], run["states"]
@@ -40,26 +34,22 @@ def traces(runs: dict, path: Path, title: str) -> None:
     axes[0].legend(loc="upper right", fontsize=8, ncol=4)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def activity(t: np.ndarray, cells: np.ndarray, layer: np.ndarray, path: Path, title: str, label: str) -> None:
     """A layer's activity over (cell position, time) (figs. 3-7, 3-8)."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 3.4))
     mesh = ax.pcolormesh(t, cells, layer.T, shading="auto", cmap="magma")
     fig.colorbar(mesh, ax=ax, label=label)
     ax.set(xlabel="time (s)", ylabel="cell (coded value)", title=title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def states_grid(table: dict, path: Path) -> None:
     """theta and x of every controller from every start (fig. 3-9)."""
-    plt = _plt()
+    plt = pyplot()
     starts = sorted({run["theta0"] for runs in table.values() for run in runs})
     fig, axes = plt.subplots(2, len(starts), figsize=(4 * len(starts), 5.5), sharex=True, squeeze=False)
     for i, (name, runs) in enumerate(table.items()):
@@ -75,14 +65,12 @@ def states_grid(table: dict, path: Path) -> None:
     axes[0, 0].set_ylabel("theta (rad)")
     axes[1, 0].set_ylabel("x (m)")
     axes[0, -1].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def strip(run: dict, path: Path, frames: int = 12, length: float = 0.5) -> None:
     """Snapshots of cart and pole at evenly spaced times, side by side."""
-    plt = _plt()
+    plt = pyplot()
     s, t = run["states"], run["t"]
     picks = np.linspace(0, len(t) - 1, frames).astype(int)
     fig, axes = plt.subplots(1, frames, figsize=(1.3 * frames, 2.2))
@@ -93,6 +81,4 @@ def strip(run: dict, path: Path, frames: int = 12, length: float = 0.5) -> None:
         ax.set(xlim=(-0.7, 0.7), ylim=(-0.65, 0.65), aspect="equal", xticks=[], yticks=[])
         ax.set_title(f"{t[k]:.1f} s", fontsize=8)
     fig.suptitle(f"{run['name']} from theta0 = {run['theta0']:.3f} (cart re-centred in each frame)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)

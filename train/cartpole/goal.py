@@ -9,6 +9,8 @@ as the cart arrives and slows. The stabiliser itself is unchanged.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import nn
 
@@ -24,25 +26,15 @@ class GoalSeeking(nn.Module):
         self.stabiliser = stabiliser
         self.x_goal, self.kp, self.kd, self.lean = float(x_goal), float(kp), float(kd), float(lean)
 
-    def initial_state(self, batch: int):
+    def initial_state(self, batch: int) -> Any:
         return self.stabiliser.initial_state(batch)
 
     def reference(self, observation: torch.Tensor) -> torch.Tensor:
         x, x_dot = observation[:, 0], observation[:, 2]
         return (self.kp * (self.x_goal - x) - self.kd * x_dot).clamp(-self.lean, self.lean)
 
-    def act(self, state, observation: torch.Tensor) -> ControllerStep:
+    def act(self, state: Any, observation: torch.Tensor) -> ControllerStep:
         shifted = observation.clone()
         shifted[:, 1] = observation[:, 1] - self.reference(observation)
         return self.stabiliser.act(state, shifted)
 
-
-def arrival_time(states: torch.Tensor, x_goal: float, dt: float, tol: float = 0.1) -> float | None:
-    """First time from which ``|x - x_goal| < tol`` and ``|theta| < tol`` hold to the end, or None."""
-    from plants.cartpole import wrap_angle
-
-    ok = ((states[:, 0] - x_goal).abs() < tol) & (wrap_angle(states[:, 1]).abs() < tol)
-    if not bool(ok[-1]):
-        return None
-    bad = (~ok).nonzero().flatten()
-    return 0.0 if bad.numel() == 0 else float(bad[-1] + 1) * dt

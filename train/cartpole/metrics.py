@@ -1,8 +1,6 @@
-"""Metrics of one cart-pole run (issue 5's `evaluate` keys)."""
+"""Metrics of one cart-pole run: the keys that ``python -m train.cartpole evaluate`` reports."""
 
 from __future__ import annotations
-
-import math
 
 import torch
 
@@ -13,10 +11,19 @@ from ..fitness import stability_f1
 SETTLED = 0.05  # rad
 
 
-def settle_time(theta: torch.Tensor, dt: float, tol: float = SETTLED) -> float | None:
-    """First time from which ``|theta|`` (wrapped to (-pi, pi]) stays below ``tol`` to the end;
-    ``None`` if it is not below ``tol`` at the end. ``theta``: ``(T + 1,)`` including t = 0."""
-    inside = wrap_angle(theta).abs() < tol
+def upright(theta: torch.Tensor, tol: float = SETTLED) -> torch.Tensor:
+    """Whether ``|theta|``, wrapped to (-pi, pi], is below ``tol``, elementwise."""
+    return wrap_angle(theta).abs() < tol
+
+
+def settle_time(inside: torch.Tensor, dt: float) -> float | None:
+    """First time from which ``inside`` holds at every later sample; ``None`` if it fails at the end.
+
+    Args:
+        inside: ``(T + 1,)`` bool, sample ``k`` at ``t = k dt`` (from t = 0), e.g. :func:`upright`
+            for the settle time, or that and the cart near its goal for the arrival time.
+        dt: time between samples.
+    """
     if not bool(inside[-1]):
         return None
     outside = (~inside).nonzero().flatten()
@@ -33,12 +40,9 @@ def run_metrics(states: torch.Tensor, forces: torch.Tensor, dt: float) -> dict:
     theta = states[:, 1]
     return {
         "f1": float(stability_f1(states[:, None, :], dt)[0]),
-        "settle_time": settle_time(theta, dt),
+        "settle_time": settle_time(upright(theta), dt),
         "final_abs_theta": float(wrap_angle(theta[-1]).abs()),
         "max_abs_x": float(states[:, 0].abs().max()),
         "integral_force2": float((forces**2).sum() * dt),
     }
 
-
-def is_finite_metrics(metrics: dict) -> bool:
-    return all(v is None or (isinstance(v, float) and math.isfinite(v)) for v in metrics.values())

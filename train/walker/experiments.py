@@ -1,20 +1,30 @@
-"""The chapter-4 experiments: one walk, the comparison from v0, basins and closed-loop stability."""
+"""The chapter-4 experiments: the gain map, one walk, the comparison from v0, basins and closed-loop stability.
+
+The command line is ``python -m train.walker`` (``__main__.py``).
+"""
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 import torch
 
 from plants import SimplestWalker, WalkRecord, fixed_point, full_fixed_point
 from torchfield import no_validation
 
+from ..report import write_json
+from .controllers import COMPARED, hip
 from .controllers import walker as make_walker
-from .kmap import GAMMA
+from .kmap import GAMMA, NODES, bisect_gains, disagreement, grid, haea_gains, monotonicity
+from .smnf import SMNFSettings
 
 V0 = (0.02, -0.39)  # the thesis's start, near the most demanding corner of the map
 CONVERGED = 1e-3  # |v_n - v_final| below this counts as at the fixed point
+WALKED_IN_COMPARE = (*COMPARED, "osm-shift")  # the thesis's table and the literal map reading beside it
 
 
 def step_gains(record: WalkRecord, b: int = 0) -> list[float]:
@@ -35,7 +45,7 @@ def _window_mean(t: torch.Tensor, torque2: torch.Tensor, start: float, end: floa
 
 
 def summarise(record: WalkRecord, v0: torch.Tensor, b: int = 0, v_star: torch.Tensor | None = None) -> dict:
-    """The issue's JSON keys for sample ``b``, and the measures the thesis's claims are judged by.
+    """The summary of sample ``b`` that ``evaluate`` reports, with the measures the thesis's claims are judged by.
 
     ``v_star``: the closed-loop fixed point (see :func:`gait`). Convergence is the first heel
     strike from which every later Poincare point lies within ``CONVERGED`` of it (``None`` if the
@@ -76,8 +86,9 @@ def summarise(record: WalkRecord, v0: torch.Tensor, b: int = 0, v_star: torch.Te
     }
 
 
-def evaluate(name: str, v0=V0, *, t_end: float = 100.0, dt: float = 0.01, record_hip: bool = False,
-             kmap: torch.Tensor | None = None, settings=None, fixed_point: bool = False,
+def evaluate(name: str, v0: Sequence[float] = V0, *, t_end: float = 100.0, dt: float = 0.01,
+             record_hip: bool = False, kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None,
+             fixed_point: bool = False,
              multipliers: bool = True) -> tuple[dict, WalkRecord]:
     """Walk controller ``name`` from Poincare point ``v0`` for ``t_end``; ``(summary, record)``.
 
@@ -98,6 +109,64 @@ def evaluate(name: str, v0=V0, *, t_end: float = 100.0, dt: float = 0.01, record
     return summary, record
 
 
+def _rounded(kmap: torch.Tensor) -> list[list[float | None]]:
+    """The map's rows for JSON: gains to 4 decimals, ``None`` where no gain walks."""
+    return [[None if v != v else round(float(v), 4) for v in row] for row in kmap]
+
+
+def gain_map(out: Path, *, t_walk: float = 30.0, dt: float = 0.02, k_max: float = 400.0, iterations: int = 12,
+             haea_generations: int = 0) -> tuple[dict, torch.Tensor]:
+    """The 17 x 17 optimal-gain map by batched bisection, and with ``haea_generations > 0`` by HAEA too.
+
+    Writes ``out/kmap.json`` (the format :func:`~train.walker.gainmap.load_map` reads) and
+    returns ``(report, kmap)``; ``report["haea"]`` says where HAEA's map differs from
+    bisection's by more than 5%.
+    """
+    start = time.perf_counter()
+    gains, walkable = bisect_gains(grid(), k_max=k_max, iterations=iterations, t_walk=t_walk, dt=dt)
+    seconds = time.perf_counter() - start
+    kmap = gains.reshape(NODES, NODES)
+    report = {"t_walk": t_walk, "dt": dt, "k_max": k_max, "iterations": iterations,
+              "bisection_seconds": round(seconds, 1), "walkable_nodes": int(walkable.sum()),
+              "monotonicity": monotonicity(kmap), "kmap": _rounded(kmap)}
+    if haea_generations > 0:
+        start = time.perf_counter()
+        haea, _ = haea_gains(grid(), generations=haea_generations, k_max=k_max, t_walk=t_walk, dt=dt)
+        differ = disagreement(haea, gains).reshape(NODES, NODES)
+        report["haea"] = {"generations": haea_generations, "seconds": round(time.perf_counter() - start, 1),
+                          "nodes_differing_over_5pct": int(differ.sum()), "where": differ.nonzero().tolist(),
+                          "kmap": _rounded(haea.reshape(NODES, NODES))}
+    write_json(out / "kmap.json", report, indent=1)
+    return report, kmap
+
+
+def compare(out: Path, kmap: torch.Tensor, *, t_end: float = 100.0, dt: float = 0.01) -> dict:
+    """Every controller of :data:`WALKED_IN_COMPARE` from ``V0``.
+
+    Writes ``out/compare.json`` (each controller's summary, the effort ratios SF / controller,
+    seconds per walk) and figures 4-3 to 4-6 and the SMNF's gait strip; returns the JSON's content.
+    """
+    from . import figures
+
+    table, records, seconds = {}, {}, {}
+    for name in WALKED_IN_COMPARE:
+        start = time.perf_counter()
+        table[name], records[name] = evaluate(name, V0, t_end=t_end, dt=dt, kmap=kmap, record_hip=name == "smnf",
+                                              fixed_point=True, multipliers=False)
+        seconds[name] = round(time.perf_counter() - start, 2)
+    sf = table["sf"]["integral_tau2"]
+    ratios = {name: round(sf / table[name]["integral_tau2"], 2) for name in COMPARED if table[name]["walked"]}
+    report = {"v0": list(V0), "t_end": t_end, "dt": dt, **table, "effort_ratio_sf_over": ratios, "seconds": seconds}
+    write_json(out / "compare.json", report, indent=1)
+    shown = {n: records[n] for n in COMPARED}
+    figures.field_snapshots(records["smnf"], hip("smnf", kmap).law, out / "fig4-3_field.png")
+    figures.gains_and_effort(records, out / "fig4-4_gain_effort.png")
+    figures.poincare_sections(shown, kmap, out / "fig4-5_poincare.png")
+    figures.states_after_strike(shown, out / "fig4-6_states.png")
+    figures.gait_strip(records["smnf"], out / "gait_smnf.png", title="SMNF gait, first 8 s (colour: time)")
+    return report
+
+
 def basin_grid(n: int, theta_max: float = 0.6, theta_dot_min: float = -0.6) -> torch.Tensor:
     """An ``n x n`` grid of Poincare points over ``[0, theta_max] x [theta_dot_min, 0]`` (1.5 times
     the map's region each way by default), ``(n*n, 2)`` row-major over theta0."""
@@ -106,7 +175,7 @@ def basin_grid(n: int, theta_max: float = 0.6, theta_dot_min: float = -0.6) -> t
 
 
 def basin(name: str, *, n: int = 20, t_end: float = 100.0, dt: float = 0.02, chunk: int = 400,
-          kmap: torch.Tensor | None = None, settings=None) -> dict:
+          kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> dict:
     """Whether controller ``name`` walks ``t_end`` from each point of :func:`basin_grid` ``(n)``."""
     start = time.perf_counter()
     points = basin_grid(n)
@@ -123,6 +192,7 @@ def basin(name: str, *, n: int = 20, t_end: float = 100.0, dt: float = 0.02, chu
 
 
 def _passive_fixed_point(dt: float) -> dict:
+    """The passive walker's gait on the chapter's slope (no hip torque), found from a long walk."""
     walker = SimplestWalker(gamma=GAMMA)
     with torch.no_grad():
         guess = walker.rollout(torch.tensor([[0.16, -0.16]], dtype=torch.float64), t_end=400.0, dt=0.02)
@@ -132,7 +202,9 @@ def _passive_fixed_point(dt: float) -> dict:
     return _fp_dict(fp.v[0], float(fp.step_time[0]), fp.multipliers[0], float(fp.residual[0]), bool(fp.converged[0]))
 
 
-def _fp_dict(v, period, multipliers, residual, converged, **extra) -> dict:
+def _fp_dict(v: torch.Tensor, period: float, multipliers: torch.Tensor, residual: float, converged: bool,
+             **extra: Any) -> dict:
+    """A fixed point, its step time and leading Floquet multipliers (as ``[real, imag]``) for JSON."""
     mods = multipliers.abs()
     return {"fixed_point": [float(x) for x in v], "step_time": period,
             "multipliers": [[float(m.real), float(m.imag)] for m in multipliers[:4]],
@@ -140,7 +212,8 @@ def _fp_dict(v, period, multipliers, residual, converged, **extra) -> dict:
             "converged": converged, **extra}
 
 
-def gait(walker, record: WalkRecord, *, dt: float, multipliers: bool = True, max_strides: int = 400) -> dict | None:
+def gait(walker: SimplestWalker, record: WalkRecord, *, dt: float, multipliers: bool = True,
+         max_strides: int = 400) -> dict | None:
     """The closed-loop fixed point that the walk in ``record`` (sample 0) settles on, with its
     Floquet multipliers: Newton on the 2-D stride map, or on the full return map (Poincare
     point plus the gain schedule's state) for a gain with a state. ``None`` before any strike.
@@ -173,18 +246,19 @@ def gait(walker, record: WalkRecord, *, dt: float, multipliers: bool = True, max
             if not multipliers and moved < 1e-6:
                 break
     if not multipliers:
-        c = walker.hip.schedule.context(v[None])
+        c = walker.hip.law.context(v[None])
         return {"fixed_point": [float(x) for x in v], "step_time": float(period[0]), "residual": moved,
                 "converged": moved < 1e-5, "strides_followed": followed, "method": "followed the return map",
                 "gain": float(walker.hip.current_gain(z[None], c)[0])}
     with exact_firing(walker):
         fp = full_fixed_point(walker, v, z, dt=dt)
-    c = walker.hip.schedule.context(fp.v[None])
+    c = walker.hip.law.context(fp.v[None])
     return _fp_dict(fp.v, fp.step_time, fp.multipliers, fp.residual, fp.converged,
                     state_dimension=int(fp.jacobian.shape[0]), gain=float(walker.hip.current_gain(fp.z[None], c)[0]))
 
 
-def stability(name: str, *, dt: float = 0.01, kmap: torch.Tensor | None = None, settings=None) -> dict:
+def stability(name: str, *, dt: float = 0.01, kmap: torch.Tensor | None = None,
+              settings: SMNFSettings | None = None) -> dict:
     """The closed-loop gait that controller ``name`` settles on from v0, its Floquet multipliers
     (eigenvalues of the return map's Jacobian, by autograd), and the passive walker's gait."""
     summary, _ = evaluate(name, t_end=100.0, dt=dt, kmap=kmap, settings=settings, fixed_point=True)
@@ -208,13 +282,13 @@ class exact_firing:
         self.units = [m for m in module.modules() if isinstance(m, Heaviside)]
         self.beta = beta
 
-    def __enter__(self):
+    def __enter__(self) -> exact_firing:
         self.saved = [u.beta for u in self.units]
         for u in self.units:
             u.beta = self.beta
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> bool:
         for u, b in zip(self.units, self.saved):
             u.beta = b
         return False

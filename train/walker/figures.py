@@ -1,4 +1,4 @@
-"""Figures of chapter 4 (4-3 to 4-6), the gait strip and the basin picture."""
+"""Figures of chapter 4 (4-1, 4-3 to 4-6), the gait strip and the basin picture."""
 
 from __future__ import annotations
 
@@ -9,20 +9,13 @@ import torch
 
 from plants import WalkRecord
 
+from ..report import pyplot, save_figure
 from .kmap import NODES, STEP
+from .smnf import SMNF
 
 COLOURS = {"sf": "tab:red", "osm": "tab:blue", "osm-shift": "tab:gray", "smnf": "tab:green",
            "smnf-tuned": "tab:purple"}
 SNAPSHOTS = (0, 1, 2, 5, 10, 15, 20, 50, 100)
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _cumulative_effort(record: WalkRecord) -> torch.Tensor:
@@ -31,9 +24,22 @@ def _cumulative_effort(record: WalkRecord) -> torch.Tensor:
     return torch.cat([torque2.new_zeros(1), torch.cumsum(0.5 * (torque2[1:] + torque2[:-1]) * dt, 0)])
 
 
-def field_snapshots(record: WalkRecord, smnf, path: Path) -> None:
+def kmap_heat_map(kmap: torch.Tensor, path: Path, t_walk: float) -> None:
+    """Fig. 4-1: the smallest walking gain over the map's nodes, blank where no gain walks."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.6, 4.6))
+    edge = (NODES - 0.5) * STEP
+    image = ax.imshow(kmap.numpy(), origin="lower", cmap="viridis", extent=(0.0125, -edge, -0.0125, edge),
+                      aspect="auto")
+    fig.colorbar(image, ax=ax, label="smallest walking k_phi")
+    ax.set(xlabel="theta_dot0 (rad/s)", ylabel="theta0 (rad)",
+           title=f"Smallest walking gain (gamma 0.004, {t_walk:g} s)\nblank: no gain walks")
+    save_figure(fig, path, dpi=120)
+
+
+def field_snapshots(record: WalkRecord, smnf: SMNF, path: Path) -> None:
     """Fig. 4-3: the representation layer at the snapshot times, centroid marked with a star."""
-    plt = _plt()
+    plt = pyplot()
     dt = float(record.t[1] - record.t[0])
     times = [t for t in SNAPSHOTS if t <= float(record.t[-1]) + 1e-9]
     states = [record.hip_states[min(round(t / dt), record.t.numel() - 1), 0] for t in times]
@@ -54,13 +60,12 @@ def field_snapshots(record: WalkRecord, smnf, path: Path) -> None:
         ax.set_ylabel("theta / 0.4")
     fig.colorbar(image, ax=axes, shrink=0.8, label="potential u")
     fig.suptitle("Fig. 4-3: SMNF representation layer (star: centroid of the action node's weights)")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110, tight=False)
 
 
 def gains_and_effort(records: dict[str, WalkRecord], path: Path) -> None:
     """Fig. 4-4: k_phi against t, and the running integral of T^2, for every controller."""
-    plt = _plt()
+    plt = pyplot()
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6.4), sharex=True)
     for name, r in records.items():
         t = r.t.numpy()
@@ -72,14 +77,12 @@ def gains_and_effort(records: dict[str, WalkRecord], path: Path) -> None:
     a.legend(ncol=len(records), fontsize=8)
     a.grid(alpha=0.3)
     b.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def poincare_sections(records: dict[str, WalkRecord], kmap: torch.Tensor, path: Path) -> None:
     """Fig. 4-5: the post-impact points of each controller over the gain map."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(records), figsize=(3.6 * len(records), 3.8), sharey=True)
     edge = (NODES - 0.5) * STEP
     for ax, (name, r) in zip(axes, records.items()):
@@ -93,15 +96,13 @@ def poincare_sections(records: dict[str, WalkRecord], kmap: torch.Tensor, path: 
         ax.set(title=name, xlabel="theta_dot+ (rad/s)")
     axes[0].set_ylabel("theta+ (rad)")
     fig.suptitle("Fig. 4-5: Poincare sections over the gain map (dark: high gain; square: v0, star: last point)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def states_after_strike(records: dict[str, WalkRecord], path: Path, t_max: float = 10.0) -> None:
     """Fig. 4-6: the state just after each heel strike against t, for t in [0, t_max], with the
     continuous stance angle behind it."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(len(records), 1, figsize=(8, 2.2 * len(records)), sharex=True)
     for ax, (name, r) in zip(axes, records.items()):
         keep = r.t <= t_max
@@ -120,15 +121,13 @@ def states_after_strike(records: dict[str, WalkRecord], path: Path, t_max: float
     axes[0].legend(ncol=3, fontsize=8, loc="upper right")
     axes[-1].set_xlabel("t (s)")
     fig.suptitle("Fig. 4-6: state after heel strike (steps) and stance angle (grey)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def gait_strip(record: WalkRecord, path: Path, *, t_max: float = 8.0, frames: int = 24, title: str = "") -> None:
     """Stick figures of the walker on its slope: stance leg from the contact point, swing leg
     at ``theta - phi`` from the slope normal; drawn in the slope's frame."""
-    plt = _plt()
+    plt = pyplot()
     dt = float(record.t[1] - record.t[0])
     n = int(record.strikes[0])
     strikes = record.strike_times[0, :n]
@@ -156,14 +155,12 @@ def gait_strip(record: WalkRecord, path: Path, *, t_max: float = 8.0, frames: in
     ax.set_aspect("equal")
     ax.set(xlabel="distance along the slope", yticks=[],
            title=title or f"gait over the first {t_max:g} s (colour: time)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def basin_picture(result: dict, path: Path) -> None:
     """Where the controller walks on the basin grid, with the map's region outlined."""
-    plt = _plt()
+    plt = pyplot()
     points = torch.tensor(result["points"])
     ok = torch.tensor(result["walked"])
     fig, ax = plt.subplots(figsize=(5, 4.4))
@@ -174,6 +171,4 @@ def basin_picture(result: dict, path: Path) -> None:
            title=f"{result['controller']}: walks {result['t_end']:g} s from "
                  f"{100 * result['fraction']:.0f}% of the grid")
     ax.legend(fontsize=8, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)

@@ -1,0 +1,71 @@
+"""The cart-pole as a training problem: fitness F1 of a controller's rollouts from a set of starts.
+
+Every cart-pole trainer (``python -m train``, ``python -m train.cartpole evolve`` and
+``bptt``) builds its :class:`~train.problem.RolloutProblem` with :func:`cartpole_problem`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import torch
+from torch import nn
+
+from plants import CartPole
+
+from ..fitness import stability_f1
+from ..params import ParameterSpace
+from ..problem import RolloutProblem
+from .controllers import DT
+
+Fitness = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
+FIELD_KERNELS = ("input_connection.kernel.values", "representation.kernel.values")  # input and recurrence arrays
+# the thesis's evolution starts: pi/6, pi/3 and the worst case, hanging down (pi); two more for robustness
+EVOLVE_STATES = [(0.0, math.pi / 6, 0.0, 0.0), (0.0, math.pi / 3, 0.0, 0.0), (0.0, math.pi, 0.0, 0.0),
+                 (0.0, -math.pi / 4, 0.0, 1.0), (0.0, -2.0, 0.0, -1.0)]
+
+
+def f1(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
+    """F1 (:func:`train.fitness.stability_f1`) of each rollout; the forces do not count."""
+    return stability_f1(states, dt)
+
+
+def f1_to_goal(x_goal: float) -> Fitness:
+    """F1 with the cart's distance to ``x_goal`` in place of ``|x|`` (the positioning task)."""
+
+    def fitness(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
+        shifted = states.clone()
+        shifted[..., 0] = states[..., 0] - x_goal
+        return stability_f1(shifted, dt)
+
+    return fitness
+
+
+def start_states(kind: str) -> torch.Tensor:
+    """``thesis``: pi/6, pi/3, pi and two more; ``grid``: those plus 8 angles x omega0 = +-1."""
+    if kind not in ("thesis", "grid"):
+        raise ValueError(f"`kind` must be 'thesis' or 'grid', got {kind!r}")
+    states = list(EVOLVE_STATES)
+    if kind == "grid":
+        for theta in torch.linspace(-math.pi, math.pi, 9)[1:].tolist():
+            states += [(0.0, theta, 0.0, -1.0), (0.0, theta, 0.0, 1.0)]
+    return torch.tensor(states)
+
+
+def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_end: float, dt: float = DT,
+                     tuned: Sequence[str] = FIELD_KERNELS, fitness: Fitness = f1,
+                     truncate: int | None = None) -> RolloutProblem:
+    """Tune the parameters ``tuned`` of ``controller`` on the thesis's cart-pole for ``fitness``.
+
+    Args:
+        controller: the module to tune (``initial_state`` / ``act``).
+        initial_states: ``(K, 4)`` starts ``(x, theta, x_dot, theta_dot)``.
+        t_end, dt: rollout length and step (s).
+        tuned: parameter names, as in ``controller.named_parameters()``.
+        fitness: ``(states, actions, dt) -> (N,)``, higher is better (default F1).
+        truncate: truncated-BPTT window in steps (``None``: the whole rollout).
+    """
+    space = ParameterSpace(controller, list(tuned))
+    return RolloutProblem(controller, CartPole(), initial_states, t_end=t_end, dt=dt, fitness=fitness,
+                          space=space, truncate=truncate)
