@@ -1,4 +1,4 @@
-"""Issue 6 groundwork: the bisection search of the optimal-gain map."""
+"""The optimal-gain map: bisection, HAEA's agreement with it, monotonicity, and the kmap command."""
 
 import math
 

@@ -1,1 +1,4 @@
-"""Trainers (see issue 4)."""
+"""Training for torchfield controllers: batched problems (``problem``), search algorithms (``haea``,
+``simple_ea``, ``cmaes``), backprop through the rollout (``bptt``) and one run manager for all of
+them (``runner``). The thesis's experiments are ``train.cartpole`` (chapter 3) and ``train.walker``
+(chapter 4)."""

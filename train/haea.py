@@ -1,4 +1,5 @@
-"""HAEA, the Hybrid Adaptive Evolutionary Algorithm (Gomez 2004), as used by the thesis."""
+"""HAEA, the Hybrid Adaptive Evolutionary Algorithm (J. Gomez, "Self adaptation of operator rates in
+evolutionary algorithms", GECCO 2004), as used by the thesis."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from .algorithm import PopulationSearch
 class HAEA(PopulationSearch):
     """Each individual carries its own operator rates and learns which operator serves it.
 
-    Per generation and per individual ``x_i`` (see ``shared/reference/NOTES.md``):
+    Per generation and per individual ``x_i``:
 
     1. pick an operator by roulette on ``r_i``; apply it to ``x_i`` (and, for a binary
        operator, to a mate chosen by a tournament of two) to make one child;

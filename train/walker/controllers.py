@@ -22,7 +22,7 @@ from .kmap import GAMMA
 from .smnf import SMNF, SMNFSettings
 
 NAMES = ("sf", "osm", "osm-shift", "smnf", "smnf-tuned")
-COMPARED = ("sf", "osm", "smnf", "smnf-tuned")  # the table; osm-shift is reported beside it
+COMPARED = ("sf", "osm", "smnf", "smnf-tuned")  # the thesis's comparison; osm-shift is reported beside it
 SF_GAIN = 100.0
 TUNED = Path(__file__).with_name("params") / "smnf_tuned.json"
 
