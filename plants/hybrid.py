@@ -13,8 +13,10 @@ A hybrid system has a continuous state ``y`` ``(B, D)`` and a discrete state ``q
 (a gain chosen per stride). Each fixed step uses any :class:`torchfield.integrators.Integrator`.
 Inside a step, the samples whose condition crosses zero (in the event's direction, with its
 guard) are located per sample on the integrator's own discrete solution, jumped, and
-integrated over the rest of the step; the event time carries its implicit-function gradient
-(:func:`plants.events.attach_time`). One event per sample per step is handled.
+integrated over the rest of the step. The event time carries its implicit-function gradient
+(:func:`plants.events.attach_time`) with the rate of the integrator's own step map, so event
+gradients are those of the discrete solution under every integrator. One event per sample
+per step is handled.
 
 A sample *stops* where ``terminal(y)`` holds at a step's end, or where no event has come
 within ``max_gap`` of the last (or of the start): it is frozen and flagged, the rest go on.
@@ -72,6 +74,17 @@ class Step:
     y_plus: torch.Tensor | None = None  # post-jump states; None when nothing hit
 
 
+def _map_rate(event: Event, integrator: Integrator, f: Derivative, y0: torch.Tensor,
+              s: torch.Tensor) -> torch.Tensor:
+    """``d/ds g(Phi_s(y0))`` at the located offsets ``s`` ``(n,)``, by one backward pass (samples are
+    independent, so the gradient of the sum is each sample's own rate)."""
+    with torch.enable_grad():
+        s_var = s.detach().clone().requires_grad_(True)
+        g = event.condition(integrator.step(f, 0.0, y0.detach(), s_var[:, None]))
+        (rate,) = torch.autograd.grad(g.sum(), s_var)
+    return rate
+
+
 def _take(q: Any, idx: torch.Tensor) -> Any:
     return None if q is None else q[idx]
 
@@ -117,10 +130,14 @@ def step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: I
 
         s_star = newton_root(g_and_rate, guess, g_lo, dt, xtol=event.xtol)
     y_at = integrator.step(f_e, 0.0, y0_e, s_star[:, None])  # graph to y0 and parameters at fixed s
-    velocity = f_e(0.0, y_at.detach())
-    s = attach_time(s_star, event.condition(y_at), event.rate(y_at, velocity))
-    # y(s) = y(s*) + f (s - s*): the value is y(s*), the gradient adds dy/ds ds/dp
-    y_minus = y_at + velocity * (s - s_star)[:, None]
+    g_at = event.condition(y_at)
+    if g_at.requires_grad:
+        # the event state is Phi(y0, s) with s carrying ds/dp = -(dg/dp at fixed s) / (dg/ds), dg/ds
+        # the discrete map's own rate: exact for every integrator (f at the event state is not, for Euler)
+        s = attach_time(s_star, g_at, _map_rate(event, integrator, f_e, y0_d, s_star))
+        y_minus = integrator.step(f_e, 0.0, y0_e, s[:, None])
+    else:
+        s, y_minus = s_star, y_at
     y_plus, q_plus = system.jump(y_minus, q_e)
     if finish:
         y_rest = integrator.step(system.flow(q_plus), 0.0, y_plus, (dt - s)[:, None])

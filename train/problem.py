@@ -116,6 +116,8 @@ class RolloutProblem(Problem):
         self.loop = closed_loop(controller, plant, dt=dt, steps=steps, truncate=truncate,
                                 checkpoint_every=checkpoint_every)
         self.batched = isinstance(self.loop, ClosedLoop)
+        # where the controller's parameters sit in the loop, for functional_call
+        self.prefix = next(name for name, m in self.loop.named_modules() if m is controller)
         self.controller, self.plant = controller, plant
         self.initial_states = initial_states
         self.dt, self.fitness_fn, self.reduce = dt, fitness, reduce
@@ -128,7 +130,7 @@ class RolloutProblem(Problem):
     def evaluate(self, population: torch.Tensor) -> Evaluation:
         """Fitness of ``(P, D)`` parameter vectors: P x K rollouts in one batched simulation (or
         one batch of K per individual, on the walker)."""
-        params = {f"controller.{k}": v for k, v in self.space.stacked(population).items()}
+        params = {f"{self.prefix}.{k}": v for k, v in self.space.stacked(population).items()}
         x0 = self.initial_states
 
         def one(p: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -119,7 +119,11 @@ class Walk(nn.Module):
         if walker.hip is None:
             raise ValueError("the walker has no hip law to tune; pass SimplestWalker(hip=SwingLegPD(law))")
         self.walker, self.dt, self.steps = walker, float(dt), steps
-        self.controller = walker.hip.law
+
+    @property
+    def controller(self) -> nn.Module:
+        """The gain law (registered once, under ``walker.hip.law``)."""
+        return self.walker.hip.law
 
     def forward(self, v0: torch.Tensor) -> tuple[WalkRecord]:
         return (self.walker.rollout(v0, self.steps * self.dt, dt=self.dt),)
