@@ -17,7 +17,7 @@ from __future__ import annotations
 import itertools
 import math
 
-# fitted on a 2-core AVX-512 CPU with bench/lateral_cost.py: (per_unit, overhead)
+# fitted on a 2-core AVX-512 CPU (checked by `python -m bench --only lateral_cost`): (per_unit, overhead)
 COST = {
     "matrix": (6.9e-6, 5.5),
     "direct": (2.4e-4, 11.5),

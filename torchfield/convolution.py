@@ -14,8 +14,8 @@ Three equivalent algorithms, all built from the same convolution weight:
 
 :class:`Lateral` prepares the operator once (so an RK4 step or a whole trajectory builds the
 kernel once) and, with ``method="auto"``, picks the cheapest algorithm for the batch size it
-is called with from the cost model of :mod:`torchfield.conv_choice`, calibrated by
-``bench/field_step.py``. The model is evaluated when the operator (or the field that owns it)
+is called with from the cost model of :mod:`torchfield.conv_choice` (``python -m bench --only lateral_cost``
+checks it). The model is evaluated when the operator (or the field that owns it)
 is built, never inside a traced call, and nothing is cached outside the operator.
 """
 
