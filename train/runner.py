@@ -167,19 +167,15 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
 
 
 def learning_curve(history: list[dict], path: Path, title: str = "") -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Best and mean fitness per generation, written to ``path``."""
+    from .report import pyplot, save_figure
 
     g = [h["generation"] for h in history]
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    fig, ax = pyplot().subplots(figsize=(6, 3.6))
     ax.plot(g, [h["best"] for h in history], label="best", color="C3")
     ax.plot(g, [h["mean"] if math.isfinite(h["mean"]) else float("nan") for h in history], label="mean",
             color="C0", alpha=0.7)
     ax.set(xlabel="generation", ylabel="fitness", title=f"learning curve {title}".strip())
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
