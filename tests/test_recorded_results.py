@@ -89,7 +89,7 @@ def test_cli_table_and_json(tmp_path, monkeypatch, capsys):
             recorded.Row("cartpole/x", 0.0, 1.0, math.inf, False)]
     monkeypatch.setattr(recorded, "run", lambda kind, path: rows)
     path = tmp_path / "out" / "table.json"
-    assert recorded.main(["--full", "--json", str(path)]) == 1
+    assert recorded.main(["--full", "--json", str(path)])["ok"] is False
     text = capsys.readouterr().out
     assert "9402.611747495657" in text and "DIFFERS" in text and "1 of 3 figures agree" in text
     report = json.loads(path.read_text())

@@ -24,9 +24,7 @@ import argparse
 import contextlib
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,9 +33,10 @@ from typing import Any
 import torch
 
 from torchfield import no_validation
-from torchfield.allocator import reuse_freed_memory
 
 from .cartpole import experiments as cartpole_experiments
+from .cli import CommandLine, option
+from .report import write_json
 from .walker import experiments as walker_experiments
 from .walker.controllers import walker as make_walker
 
@@ -231,23 +230,6 @@ def format_table(rows: list[Row]) -> str:
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(line, widths)).rstrip() for line in cells)
 
 
-def write_json(report: dict, path: str | Path) -> None:
-    """Write ``report`` to ``path`` atomically (a temporary file beside it, then a rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp's 0600 would outlive the rename
-        with os.fdopen(fd, "w") as f:
-            json.dump(report, f, indent=1, allow_nan=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def _report(kind: str, rows: list[Row], seconds: float, reference: str) -> dict:
     def clean(row: Row) -> dict:  # an infinite difference (a float against a recorded 0) is written as null
         d = asdict(row)
@@ -259,20 +241,20 @@ def _report(kind: str, rows: list[Row], seconds: float, reference: str) -> dict:
             "seconds": round(seconds, 1), "ok": all(r.ok for r in rows), "rows": [clean(r) for r in rows]}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m train.recorded",
-        description="Rerun the chapter-3 and chapter-4 experiments and check them against the figures "
-                    "recorded from the reference implementation (commit 5271f42). Exits 1 if any differs.")
-    parser.add_argument("--full", action="store_true",
-                        help=f"the full compare runs (100 s walks, 10 s cart-pole runs; about 2 minutes of CPU), "
-                             f"checked to {FULL_RTOL:g} relative; without it the short runs, to {SHORT_RTOL:g}")
-    parser.add_argument("--json", type=Path, default=None, metavar="PATH",
-                        help="also write the table here as JSON (atomically)")
-    parser.add_argument("--figures", type=Path, default=RECORDED, metavar="PATH",
-                        help="the recorded figures to check against (default: train/recorded_figures.json)")
-    args = parser.parse_args(argv)
-    reuse_freed_memory()  # a process-wide speed setting; results do not depend on it
+cli = CommandLine("python -m train.recorded",
+                  "Rerun the chapter-3 and chapter-4 experiments and check them against the figures recorded "
+                  "from the reference implementation (commit 5271f42); exits 1 if any differs.")
+main = cli.main
+
+
+@cli.command(None, "check the figures",
+             option("--full", action="store_true",
+                    help=f"the full compare runs (100 s walks, 10 s cart-pole runs; about 2 minutes of CPU), checked "
+                         f"to {FULL_RTOL:g} relative; without it the short runs, to {SHORT_RTOL:g}"),
+             option("--json", type=Path, default=None, metavar="PATH", help="also write the table here as JSON"),
+             option("--figures", type=Path, default=RECORDED, metavar="PATH",
+                    help="the recorded figures to check against"))
+def _check(args: argparse.Namespace) -> dict:
     kind = "full" if args.full else "short"
     start = time.perf_counter()
     rows = run(kind, args.figures)
@@ -281,10 +263,11 @@ def main(argv: list[str] | None = None) -> int:
     bad = [r for r in rows if not r.ok]
     print(f"{kind}: {len(rows) - len(bad)} of {len(rows)} figures agree with the reference "
           f"(rtol {SHORT_RTOL if kind == 'short' else FULL_RTOL:g}) in {seconds:.1f} s")
+    report = _report(kind, rows, seconds, load(args.figures)["reference_commit"])
     if args.json is not None:
-        write_json(_report(kind, rows, seconds, load(args.figures)["reference_commit"]), args.json)
-    return 1 if bad else 0
+        write_json(args.json, report)
+    return report
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(0 if main()["ok"] else 1)
