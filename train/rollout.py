@@ -132,9 +132,11 @@ class Walk(nn.Module):
 def closed_loop(controller: nn.Module, plant: Plant, *, dt: float, steps: int, truncate: int | None = None,
                 checkpoint_every: int | None = None) -> nn.Module:
     """The rollout module of ``controller`` on ``plant``: :class:`Walk` for the walker, whose
-    controller is its hip's gain law, :class:`ClosedLoop` for a sampled controller otherwise."""
+    controller is its hip's gain law (or the policy module a :class:`plants.StrikePolicy` wraps),
+    :class:`ClosedLoop` for a sampled controller otherwise."""
     if isinstance(plant, SimplestWalker):
-        if plant.hip is None or plant.hip.law is not controller:
+        law = None if plant.hip is None else plant.hip.law
+        if law is None or (law is not controller and getattr(law, "policy", None) is not controller):
             raise ValueError("on the walker the controller is its hip's gain law: pass "
                              "plant=SimplestWalker(hip=SwingLegPD(controller)) and the same controller")
         if truncate or checkpoint_every:

@@ -121,7 +121,9 @@ def haea_gains(v: torch.Tensor, *, population: int = 8, generations: int = 15, k
                            operators=[GaussianMutation(0.5, name="coarse"), GaussianMutation(0.05, name="fine")])
     config = {"search": "gain map", "nodes": n, "population": population, "k_max": k_max, "t_walk": t_walk,
               "dt": dt, "gamma": gamma, "seed": seed}
-    run(trainer, generations=generations + 1, out=out, config=config, resume=resume, progress=progress)
+    result = run(trainer, generations=generations + 1, out=out, config=config, resume=resume, progress=progress)
+    if result["interrupted"]:  # the checkpoint holds the last complete generation: resume from it
+        raise KeyboardInterrupt
     best = trainer.algorithm.fitness.reshape(n, population).max(dim=1).values
     walkable = best >= -k_max
     return torch.where(walkable, -best, torch.full_like(best, float("nan"))).to(v.dtype), walkable

@@ -114,6 +114,8 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     hand = _cost(prob, encode(base), required)
     trainer = make_trainer(prob, method, seed=seed, population=population, sigma=sigma)
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
+    if result["interrupted"]:  # no settings from a partial run; the checkpoint resumes it
+        raise KeyboardInterrupt
     best_x = result["best_vector"]
     tuned = hand if best_x is None else _cost(prob, best_x, required)
     settings = base if best_x is None or tuned["cost"] >= hand["cost"] else decode(best_x, base)
