@@ -8,7 +8,14 @@ from collections.abc import Callable
 import torch
 
 from torchfield.integrators import Integrator
-from torchfield.validation import check_choice, check_finite, check_positive, check_tensor, in_transform
+from torchfield.validation import (
+    check_choice,
+    check_finite,
+    check_positive,
+    check_positive_in,
+    check_tensor,
+    in_transform,
+)
 
 from .plant import Plant
 
@@ -72,6 +79,10 @@ class CartPole(Plant):
             raise ValueError(f"`tau` (pole torque) must be a finite number, got {tau!r}")
         for name, value in (("M", M), ("m", m), ("l", l), ("g", g), ("force_limit", force_limit), ("tau", tau)):
             self.register_buffer(name, torch.tensor(float(value)))
+        # as stored: M=1e39 is inf and l=1e-300 is 0 in float32
+        for name in ("M", "m", "l", "g", "force_limit"):
+            check_positive_in(float(locals()[name]), name, self.M.dtype, inverse=False)
+        check_finite(self.tau, "tau", always=True, fix=f"it overflows {self.tau.dtype}; pass a smaller pole torque")
 
     def force(self, action: torch.Tensor | None, batch: int) -> torch.Tensor:
         """The applied force, ``(B,)``, clipped to ``[-force_limit, force_limit]``."""

@@ -15,6 +15,7 @@ their context, constant over a step.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -136,6 +137,8 @@ class SwingLegPD(nn.Module):
     def __init__(self, k_phi: float | torch.Tensor | Callable[[torch.Tensor], torch.Tensor] | GainLaw,
                  phi_ref: float = -0.3) -> None:
         super().__init__()
+        if not isinstance(phi_ref, (int, float)) or isinstance(phi_ref, bool) or not math.isfinite(phi_ref):
+            raise ValueError(f"`phi_ref` must be a finite angle in radians, got {phi_ref!r}; pass e.g. phi_ref=-0.3")
         self.phi_ref = float(phi_ref)
         self.law = as_gain_law(k_phi)
 

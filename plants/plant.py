@@ -98,9 +98,9 @@ class Plant(nn.Module):
 
         ``method`` overrides the plant's integrator for this step.
         """
-        check_dt(dt)
         integrator = self.integrator if method is None else get_integrator(method)
         self.check_state(state)
+        check_dt(dt, dtype=state.dtype)
         if self.event is None:
             rates = self.held(action, state.shape[0])
             return self.post_step(integrator.step(lambda t, y: rates(y), 0.0, state, dt))

@@ -18,10 +18,13 @@ recomputed in the new dtype, not rounded from the old one.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-from .exact import ExactValues, constant, given_values
-from .validation import check_choice, check_tensor
+from .exact import ExactValues, constant
+from .kernels import given_numbers
+from .validation import check_choice, check_finite, check_positive_in, check_tensor, readable
 
 
 def positions(centres: str, n: int, low: float, high: float, *, dtype=None, device=None) -> torch.Tensor:
@@ -43,6 +46,10 @@ def _axes(shape, low, high) -> tuple[tuple[int, ...], tuple[float, ...], tuple[f
     if len(lows) != len(dims) or len(highs) != len(dims):
         raise ValueError(f"`low` and `high` need one value per field axis ({len(dims)}), got {low!r} and {high!r}")
     for lo, hi in zip(lows, highs):
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (lo, hi)):
+            raise TypeError(f"`low` and `high` must be numbers, got low={low!r}, high={high!r}")
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"`low` and `high` must be finite, got low={low!r}, high={high!r}")
         if not float(lo) < float(hi):
             raise ValueError(f"`low` must be below `high` on every axis, got low={low!r}, high={high!r}")
     return dims, tuple(map(float, lows)), tuple(map(float, highs))
@@ -56,9 +63,24 @@ class _Grid(ExactValues):
         self.shape, self.low, self.high = _axes(shape, low, high)
         self.centres = check_choice(centres, "centres", ("nodes", "cells"))
         self.pitch = []
+        grid_dtype = dtype or torch.get_default_dtype()
         for i, (n, lo, hi) in enumerate(zip(self.shape, self.low, self.high)):
+            if not bool(torch.isfinite(torch.tensor([lo, hi], dtype=torch.float64, device="cpu").to(grid_dtype)).all()):
+                raise ValueError(f"`low`={lo!r} and `high`={hi!r} overflow {grid_dtype}; pass a range within "
+                                 f"+-{torch.finfo(grid_dtype).max:.3g}")
             self.pitch.append((hi - lo) / max(n - 1, 1) if centres == "nodes" else (hi - lo) / n)
-            self.exact_buffer(f"axis{i}", positions, centres, n, lo, hi, device=device, dtype=dtype)
+            axis = self.exact_buffer(f"axis{i}", positions, centres, n, lo, hi, device=device, dtype=dtype)
+            if readable(axis) and not (bool(torch.isfinite(axis).all()) and (n == 1 or bool((axis.diff() > 0).all()))):
+                raise ValueError(f"`low`={lo!r} and `high`={hi!r} give cell positions that {axis.dtype} cannot "
+                                 "hold apart or at all; pass a range within its limits")
+            # offsets are divided by the pitch in the grid's dtype
+            try:
+                check_positive_in(self.pitch[-1], "pitch", axis.dtype)
+            except ValueError:
+                raise ValueError(
+                    f"`low`={lo!r} and `high`={hi!r} give a cell pitch of {self.pitch[-1]:.3g}, which {axis.dtype} "
+                    "cannot hold (or invert); widen the range or build in a wider dtype"
+                ) from None
 
     @property
     def ndim(self) -> int:
@@ -113,14 +135,17 @@ class VectorCoder(_Grid):
         super().__init__(shape, low, high, centres, device=device, dtype=dtype)
         self.mode = check_choice(mode, "mode", ("hard", "soft"))
         self.amplitude = float(amplitude)
+        if not math.isfinite(self.amplitude):
+            raise ValueError(f"`amplitude` must be finite, got {amplitude!r}")
         self.clip = bool(clip)
         self.width = float(width) if width is not None else min(self.pitch)
-        if self.width <= 0:
-            raise ValueError(f"`width` must be positive, got {width!r}")
+        if not 0 < self.width < math.inf:
+            raise ValueError(f"`width` must be positive and finite, got {width!r}")
+        check_positive_in(self.width, "width", self.axis0.dtype)
         if weights is None:
             self.weights = None
         else:
-            w = given_values(weights)[0]
+            w = given_numbers(weights, "weights")[0]
             w = w.reshape(1, -1) if w.ndim == 1 else w
             if w.ndim != 2 or w.shape[0] != self.ndim:
                 raise ValueError(f"`weights` must have shape (S,) for 1D or ({self.ndim}, S), got {tuple(w.shape)}")
@@ -130,6 +155,7 @@ class VectorCoder(_Grid):
     def value(self, x: torch.Tensor) -> torch.Tensor:
         """The coded value(s) ``(B, ndim)`` from an input ``x``."""
         check_tensor(x, "x", self.axis0)
+        check_finite(x, "x")
         if self.weights is not None:
             if x.ndim != 2 or x.shape[1] != self.weights.shape[1]:
                 raise ValueError(f"`x` must have shape (B, {self.weights.shape[1]}), got {tuple(x.shape)}")
@@ -154,6 +180,9 @@ class VectorCoder(_Grid):
         code = profiles[0] if self.ndim == 1 else profiles[0][:, :, None] * profiles[1][:, None, :]
         return self.amplitude * code
 
+    # a NaN value (allowed only under no_validation) codes NaN, never an all-zero "nothing here"
+    # that a controller downstream would read as a believable input
+
     def _one_hot(self, i: int, axis: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         offset = (v - self.low[i]) / self.pitch[i]
         index = torch.round(offset) if self.centres == "nodes" else torch.floor(offset)
@@ -164,7 +193,8 @@ class VectorCoder(_Grid):
             index = torch.where(v == self.high[i], torch.full_like(index, n - 1.0), index)
             index = torch.where((v < self.low[i]) | (v > self.high[i]), torch.full_like(index, -1.0), index)
         cells = torch.arange(n, device=v.device, dtype=v.dtype)
-        return (cells == index).to(v.dtype)
+        hot = (cells == index).to(v.dtype)
+        return torch.where(torch.isnan(v), torch.full_like(hot, torch.nan), hot)
 
     def extra_repr(self) -> str:
         return f"shape={self.shape}, low={self.low}, high={self.high}, mode={self.mode!r}, centres={self.centres!r}"
@@ -177,7 +207,7 @@ class _Decoder(_Grid):
                  device=None, dtype=None) -> None:
         super().__init__(shape, low, high, centres, device=device, dtype=dtype)
         middle = [(lo + hi) / 2 for lo, hi in zip(self.low, self.high)]
-        given = given_values(middle if fallback is None else fallback)[0]
+        given = given_numbers(middle if fallback is None else fallback, "fallback")[0]
         if given.numel() not in (1, self.ndim):
             raise ValueError(f"`fallback` must be a scalar or {self.ndim} values (one per axis), "
                              f"got shape {tuple(given.shape)}")
@@ -186,6 +216,7 @@ class _Decoder(_Grid):
 
     def _check(self, a: torch.Tensor) -> torch.Tensor:
         check_tensor(a, "activity", self.axis0)
+        check_finite(a, "activity")
         if a.ndim != self.ndim + 1 or tuple(a.shape[1:]) != self.shape:
             raise ValueError(f"`activity` must have shape (B, {', '.join(map(str, self.shape))}), got {tuple(a.shape)}")
         return a
@@ -209,16 +240,21 @@ class ArgmaxDecoder(_Decoder):
         points = self.points().reshape(-1, self.ndim)
         best = points[a.argmax(dim=1)]
         flat = (a.max(dim=1).values - a.min(dim=1).values) <= self.eps
-        return self._out(torch.where(flat[:, None], self.fallback, best))
+        out = torch.where(flat[:, None], self.fallback, best)
+        # NaN activity (only under no_validation) decodes to NaN, not to the NaN cell's position
+        lost = torch.isnan(a).any(dim=1, keepdim=True)
+        return self._out(torch.where(lost, torch.full_like(out, torch.nan), out))
 
 
 def _weighted_mean(a: torch.Tensor, values: torch.Tensor, fallback: torch.Tensor, eps: float) -> torch.Tensor:
     """``sum_x values(x) a(x) / sum_x a(x)`` per sample, or ``fallback`` where ``|sum a| <= eps``.
 
-    ``a``: ``(B, C)``; ``values``: ``(C, K)``; returns ``(B, K)``. Never NaN, also in the gradient.
+    ``a``: ``(B, C)``; ``values``: ``(C, K)``; returns ``(B, K)``. Never NaN for finite ``a``,
+    also in the gradient; NaN where ``a`` holds NaN or inf (only under no_validation), not the
+    fallback, so a diverged state cannot pass for a quiet field.
     """
     total = a.sum(dim=1, keepdim=True)
-    live = total.abs() > eps
+    live = ~(total.abs() <= eps)  # NaN totals count as live, and divide to NaN
     mean = (a @ values) / torch.where(live, total, torch.ones_like(total))
     return torch.where(live, mean, fallback)
 
@@ -250,7 +286,7 @@ class ValueMapDecoder(ExactValues):
     def __init__(self, values, *, fallback: float = 0.0, learnable: bool = False, eps: float = 1e-9,
                  device=None, dtype=None) -> None:
         super().__init__()
-        w, natural, own_device = given_values(values)
+        w, natural, own_device = given_numbers(values, "values")
         if w.ndim not in (1, 2):
             raise ValueError(f"`values` must be a 1D or 2D map, got shape {tuple(w.shape)}")
         device = own_device if device is None else device
@@ -260,6 +296,7 @@ class ValueMapDecoder(ExactValues):
 
     def forward(self, activity: torch.Tensor) -> torch.Tensor:
         check_tensor(activity, "activity", self.values)
+        check_finite(activity, "activity")
         if tuple(activity.shape[1:]) != tuple(self.values.shape):
             raise ValueError(f"`activity` needs shape (B, *{tuple(self.values.shape)}), got {tuple(activity.shape)}")
         a = activity.flatten(1)

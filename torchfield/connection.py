@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from .activations import Identity
+from .field import check_spacing
 from .lattice import Lattice, moved
 from .validation import check_tensor
 
@@ -43,6 +44,8 @@ class Connection(Lattice):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv, device=device, dtype=dtype)
+        ref = self.kernel._reference()
+        check_spacing(self.spacing, self.ndim, ref.dtype if ref.is_floating_point() else torch.get_default_dtype())
         self.activation = Identity() if activation is None else moved(activation, device, dtype)
 
     def forward(self, source: torch.Tensor) -> torch.Tensor:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -11,7 +13,25 @@ from .exact import constant, given_values
 from .integrators import Integrator, get_integrator
 from .kernels import Kernel
 from .lattice import Lattice, moved
-from .validation import check_dt, check_finite, check_positive, check_tensor, shown
+from .validation import check_dt, check_finite, check_positive, check_positive_in, check_tensor, shown
+
+
+def check_spacing(spacing: float, ndim: int, dtype: torch.dtype) -> None:
+    """The cell length and the cell measure ``spacing**ndim`` must be positive and finite in the
+    grid's ``dtype`` (``spacing=1e-30`` gives a 2D cell of 0 in float32: no lateral input)."""
+    check_positive_in(spacing, "spacing", dtype, inverse=False)
+    try:
+        cell = spacing**ndim
+    except OverflowError:
+        cell = math.inf
+    if not 0.0 < cell < math.inf:
+        raise ValueError(f"`spacing`={spacing!r} gives a cell measure spacing**{ndim}={cell!r}; "
+                         "pass a spacing nearer 1")
+    try:
+        check_positive_in(cell, "cell", dtype, inverse=False)
+    except ValueError:
+        raise ValueError(f"`spacing`={spacing!r} gives a cell measure spacing**{ndim}={cell:.3g}, which is 0 in "
+                         f"{dtype}; pass a spacing nearer 1 or build in a wider dtype") from None
 
 
 class NeuralField(Lattice):
@@ -69,11 +89,15 @@ class NeuralField(Lattice):
         factory = {"device": device, "dtype": dtype}
         self.activation = Heaviside(**factory) if activation is None else moved(activation, device, dtype)
         self.exact_parameter("tau", constant, float(check_positive(tau, "tau")), **factory)
+        # in the field's dtype: tau=1e-300 is 0 in float32 (a NaN field), 1e39 is inf
+        check_positive_in(tau, "tau", self.tau.dtype)
+        check_spacing(self.spacing, self.ndim, self.tau.dtype)
         given, _, own_device = given_values(rest)
         if given.shape not in (torch.Size(()), torch.Size(self.shape)):
             raise ValueError(f"`rest` must be a scalar or of the field's shape {self.shape}, got {tuple(given.shape)}")
-        check_finite(given, "rest")
+        check_finite(given, "rest", always=True, fix="pass a finite resting level")
         self.hold("rest", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
+        check_finite(self.rest, "rest", always=True, fix=f"it overflows {self.rest.dtype}; pass a smaller `rest`")
 
     # -- state and checks ------------------------------------------------------------
     def initial_state(self, batch_size: int) -> torch.Tensor:
@@ -138,9 +162,9 @@ class NeuralField(Lattice):
         method: str | Integrator = "rk4",
     ) -> torch.Tensor:
         """One fixed step of length ``dt`` with the stimulus held constant; returns the new ``u``."""
-        check_dt(dt)
         integrator = get_integrator(method)
         self._check_state(u)
+        check_dt(dt, dtype=u.dtype)
         self._check_stimulus(stimulus, tuple(u.shape[:1]))
         lateral, inv_tau = self.prepare()
         drive = self._drive(stimulus, inv_tau)
@@ -158,9 +182,9 @@ class NeuralField(Lattice):
 
         ``u0`` defaults to :meth:`initial_state`. Gradients flow through the whole trajectory.
         """
-        check_dt(dt)
         integrator = get_integrator(method)
         check_tensor(stimuli, "stimuli", self.tau)
+        check_dt(dt, dtype=stimuli.dtype)
         if stimuli.ndim != self.ndim + 2 or tuple(stimuli.shape[2:]) != self.shape:
             raise ValueError(
                 f"`stimuli` must have shape (T, B, {', '.join(map(str, self.shape))}), got {tuple(stimuli.shape)}"

@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from .exact import ExactValues, constant, given_values
-from .validation import check_positive, shown
+from .validation import check_finite, check_positive, readable, shown
 
 
 def _check_radius(radius: int | None) -> int | None:
@@ -41,6 +41,36 @@ def _check_radius(radius: int | None) -> int | None:
     if not isinstance(radius, int) or isinstance(radius, bool) or radius < 0:
         raise ValueError(f"`radius` must be a non-negative int (in cells) or None, got {radius!r}")
     return radius
+
+
+def given_numbers(values, name: str):
+    """:func:`~torchfield.exact.given_values` of a user's argument, with a TypeError naming it
+    where the data are not numbers (strings, ``None``, ragged lists)."""
+    try:
+        given = given_values(values)
+    except (TypeError, ValueError, RuntimeError) as error:
+        raise TypeError(f"`{name}` must be a tensor or a list of numbers, got {values!r} ({error})") from None
+    if given[0].dtype == torch.bool or given[0].is_complex():
+        raise TypeError(f"`{name}` must hold real numbers, got dtype {given[0].dtype}")
+    return given
+
+
+def _check_stored(tensor: torch.Tensor, name: str, given, positive: bool = False) -> None:
+    """A kernel value must stay finite in the dtype it is stored in (``1e39`` is inf in float32),
+    and a width positive (``1e-300`` is 0 in float32, and ``d / 0`` NaN)."""
+    if not readable(tensor):
+        return
+    t = tensor.detach()
+    if positive and bool((t <= 0).any()):
+        raise ValueError(
+            f"`{name}`={given!r} is stored as 0 in {t.dtype}; pass `{name}` of at least "
+            f"{torch.finfo(t.dtype).tiny:.3g}, or build in a wider dtype"
+        )
+    if not bool(torch.isfinite(t).all()):
+        raise ValueError(
+            f"`{name}` is not finite in {tensor.dtype} (got {given!r}, stored as {tensor.detach().tolist()}); "
+            f"pass finite values within +-{torch.finfo(tensor.dtype).max:.3g}, or build in a wider dtype"
+        )
 
 
 def offsets(radius: int, ndim: int, *, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -78,14 +108,18 @@ class Kernel(ExactValues):
             if value.numel() != 1:
                 raise ValueError(f"`{name}` must be a scalar, got shape {tuple(value.shape)}")
             value = value.detach().reshape(())
+            check_finite(value, name, always=True, fix=f"pass a finite `{name}`")
             device = value.device if device is None else device
             dtype = dtype or (value.dtype if torch.is_floating_point(value) else torch.get_default_dtype())
-            return self.hold(name, value, parameter=True, device=device, dtype=dtype)
-        if not isinstance(value, (int, float)) or isinstance(value, bool):
-            raise TypeError(f"`{name}` must be a float, got {type(value).__name__}")
-        if not math.isfinite(value):
-            raise ValueError(f"`{name}` must be finite, got {value}")
-        return self.exact_parameter(name, constant, float(value), device=device, dtype=dtype)
+            held = self.hold(name, value, parameter=True, device=device, dtype=dtype)
+        else:
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise TypeError(f"`{name}` must be a float, got {type(value).__name__}")
+            if not math.isfinite(value):
+                raise ValueError(f"`{name}` must be finite, got {value}")
+            held = self.exact_parameter(name, constant, float(value), device=device, dtype=dtype)
+        _check_stored(held, name, value)
+        return held
 
     def support(self, d: torch.Tensor, radius: int) -> torch.Tensor:
         """Cells inside the cut-off: the closed ball of ``radius`` cells."""
@@ -148,7 +182,7 @@ class WizardHat(Kernel):
         check_positive(delta, "delta")
         factory = {"device": device, "dtype": dtype}
         self.scalar_parameter("k", k, **factory)
-        self.scalar_parameter("delta", delta, **factory)
+        _check_stored(self.scalar_parameter("delta", delta, **factory), "delta", delta, positive=True)
         self.scalar_parameter("h0", h0, **factory)
 
     def profile(self, d: torch.Tensor, spacing: float) -> torch.Tensor:
@@ -166,7 +200,7 @@ class Gaussian(Kernel):
         super().__init__(radius)
         check_positive(sigma, "sigma")
         self.scalar_parameter("amplitude", amplitude, device=device, dtype=dtype)
-        self.scalar_parameter("sigma", sigma, device=device, dtype=dtype)
+        _check_stored(self.scalar_parameter("sigma", sigma, device=device, dtype=dtype), "sigma", sigma, positive=True)
 
     def profile(self, d: torch.Tensor, spacing: float) -> torch.Tensor:
         x = d * spacing
@@ -187,7 +221,8 @@ class MexicanHat(Kernel):
         check_positive(s_exc, "s_exc")
         check_positive(s_inh, "s_inh")
         for name, value in (("a_exc", a_exc), ("s_exc", s_exc), ("a_inh", a_inh), ("s_inh", s_inh)):
-            self.scalar_parameter(name, value, device=device, dtype=dtype)
+            held = self.scalar_parameter(name, value, device=device, dtype=dtype)
+            _check_stored(held, name, value, positive=name.startswith("s_"))
 
     def profile(self, d: torch.Tensor, spacing: float) -> torch.Tensor:
         x = d * spacing
@@ -214,12 +249,14 @@ class ArrayKernel(Kernel):
     """
 
     def __init__(self, values: torch.Tensor | list[float], *, device=None, dtype=None) -> None:
-        given, natural, own_device = given_values(values)
+        given, natural, own_device = given_numbers(values, "values")
         if given.ndim != 1 or given.numel() == 0:
             raise ValueError(f"`values` must be a non-empty 1D array of w(0..radius), got shape {tuple(given.shape)}")
+        check_finite(given, "values", always=True, fix="pass finite kernel values")
         super().__init__(given.numel() - 1)
         dtype = dtype or natural
         self.hold("values", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
+        _check_stored(self.values, "values", values)
 
     def support(self, d: torch.Tensor, radius: int) -> torch.Tensor:
         return torch.round(d) <= min(radius, self.values.numel() - 1)
@@ -261,7 +298,10 @@ class ScaledKernel(Kernel):
         super().__init__(kernel.radius)
         self.kernel = kernel
         ref = kernel._reference()
-        self.hold("scale", given_values(scale)[0], device=ref.device, dtype=ref.dtype)
+        given = given_numbers(scale, "scale")[0]
+        check_finite(given, "scale", always=True, fix="pass a finite scale")
+        self.hold("scale", given, device=ref.device, dtype=ref.dtype)
+        _check_stored(self.scale, "scale", scale)
 
     def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
         return self.scale * self.kernel.weight(ndim, spacing, radius)

@@ -10,6 +10,7 @@ already validated their inputs once. Shape, dtype and device checks always apply
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 from collections.abc import Iterator
 
@@ -58,8 +59,9 @@ def shown(x: torch.Tensor) -> str:
     return f"<{x.device.type} tensor of shape {tuple(x.shape)}>"
 
 
-def check_dt(dt: float | torch.Tensor, name: str = "dt") -> float | torch.Tensor:
-    """A time step must be one positive, finite number."""
+def check_dt(dt: float | torch.Tensor, name: str = "dt", dtype: torch.dtype | None = None) -> float | torch.Tensor:
+    """A time step must be one positive, finite number; with ``dtype`` (the state's), also once
+    rounded to it (``dt=1e-300`` is 0 in float32, a step that never moves)."""
     if isinstance(dt, torch.Tensor):
         if dt.numel() != 1:
             raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(dt.shape)}")
@@ -72,7 +74,24 @@ def check_dt(dt: float | torch.Tensor, name: str = "dt") -> float | torch.Tensor
         raise TypeError(f"`{name}` must be a positive float, got {type(dt).__name__}")
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"`{name}` must be positive and finite, got {value}; pass e.g. {name}=0.025")
+    if dtype is not None and not isinstance(dt, torch.Tensor) and not torch.compiler.is_compiling():
+        check_positive_in(value, name, dtype)
     return dt
+
+
+def check_positive_in(value: float, name: str, dtype: torch.dtype, *, inverse: bool = True) -> float:
+    """``value`` (already positive and finite) must stay so once rounded to ``dtype``, and so
+    must its reciprocal where ``inverse`` (``1/tau`` scales the field's drive): ``tau=1e-300``
+    is 0 in float32, ``tau=1e39`` is inf."""
+    if not dtype.is_floating_point or _representable(float(value), dtype, inverse):
+        return value
+    info = torch.finfo(dtype)
+    stored = torch.tensor(float(value), dtype=torch.float64, device="cpu").to(dtype)
+    low = max(info.tiny, 1.0 / info.max) if inverse else info.tiny
+    raise ValueError(
+        f"`{name}`={value!r} is not a positive finite number in {dtype} (stored as {stored.item()}); "
+        f"pass `{name}` between {low:.3g} and {info.max:.3g}, or build in a wider dtype"
+    )
 
 
 def check_positive(value: float, name: str) -> float:
@@ -92,14 +111,23 @@ def check_positive(value: float, name: str) -> float:
     return value
 
 
-def check_finite(x: torch.Tensor, name: str) -> None:
+@functools.lru_cache(maxsize=256)
+def _representable(value: float, dtype: torch.dtype, inverse: bool) -> bool:
+    # cached: a field's step checks the same dt in the same dtype every call
+    stored = torch.tensor(value, dtype=torch.float64, device="cpu").to(dtype)
+    ok = bool(torch.isfinite(stored)) and bool(stored > 0)
+    return ok and (not inverse or bool(torch.isfinite(1.0 / stored)))
+
+
+def check_finite(x: torch.Tensor, name: str, *, always: bool = False,
+                 fix: str = "check the upstream computation") -> None:
     """Raise if ``x`` holds NaN or inf (skipped where values cannot be read, see :func:`readable`,
-    and under ``no_validation``)."""
-    if not _ENABLED or not readable(x):
+    and under ``no_validation`` unless ``always``: constructor arguments are checked once, always)."""
+    if not (_ENABLED or always) or not readable(x):
         return
     if not bool(torch.isfinite(x).all()):
         bad = int((~torch.isfinite(x)).sum())
-        raise ValueError(f"`{name}` holds {bad} NaN or infinite value(s); check the upstream computation")
+        raise ValueError(f"`{name}` holds {bad} NaN or infinite value(s); {fix}")
 
 
 def check_tensor(x: object, name: str, like: torch.Tensor) -> torch.Tensor:

@@ -54,13 +54,18 @@ class ParameterSpace:
         ref = params[self.names[0]]
         low = torch.full((self.dim,), -torch.inf, dtype=ref.dtype)
         high = torch.full((self.dim,), torch.inf, dtype=ref.dtype)
-        for name, (lo, hi) in (bounds or {}).items():
+        for name, pair in (bounds or {}).items():
             if name not in self.names:
                 raise ValueError(f"`bounds` names {name!r}, which is not tuned; tuned: {self.names}")
+            if not isinstance(pair, (tuple, list)) or len(pair) != 2 or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in pair):
+                raise TypeError(f"`bounds[{name!r}]` must be a pair of numbers (low, high), got {pair!r}")
+            lo, hi = pair
             if not lo < hi:
                 raise ValueError(f"`bounds[{name!r}]` must have low < high, got ({lo}, {hi})")
             sl = self.slice(name)
-            low[sl], high[sl] = lo, hi
+            # rounded to the parameter's dtype: a bound beyond its range is no bound (+-inf)
+            low[sl], high[sl] = (torch.tensor(float(v), dtype=torch.float64).to(ref.dtype) for v in (lo, hi))
         self.low, self.high = low, high
         sign = torch.ones(self.dim, dtype=ref.dtype)
         for name in log:

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from plants.plant import Plant
-from torchfield.validation import no_validation
+from torchfield.validation import check_dt, check_finite, check_positive, no_validation
 
 from .params import ParameterSpace
 from .rollout import ClosedLoop, closed_loop
@@ -53,10 +53,23 @@ def _sanitise(fitness: torch.Tensor) -> Evaluation:
     return Evaluation(torch.where(bad, torch.full_like(fitness, -math.inf), fitness), bad)
 
 
-def _combine(per_rollout: torch.Tensor, reduce: str = "mean") -> Evaluation:
+_MAX_STEPS = 10**8  # beyond this a rollout is a typo in dt, not an experiment
+
+
+def _check_population(population: torch.Tensor, dim: int) -> None:
+    if not isinstance(population, torch.Tensor):
+        raise TypeError(f"`population` must be a (P, {dim}) tensor, got {type(population).__name__}")
+    if population.ndim != 2 or population.shape[1] != dim or population.shape[0] == 0:
+        raise ValueError(f"`population` must have shape (P, {dim}) with P >= 1 individuals, "
+                         f"got {tuple(population.shape)}")
+
+
+def _combine(per_rollout: torch.Tensor, reduce: str = "mean", population: torch.Tensor | None = None) -> Evaluation:
     """``(P, K)`` rollout fitness -> the mean (or sum) per individual, worst (``-inf``) where any
-    rollout diverged."""
+    rollout diverged or the individual's own parameters are not finite."""
     bad = ~torch.isfinite(per_rollout).all(dim=1)
+    if population is not None:
+        bad = bad | ~torch.isfinite(population).all(dim=1).to(bad.device)
     value = per_rollout.mean(dim=1) if reduce == "mean" else per_rollout.sum(dim=1)
     fitness = torch.where(bad, torch.full_like(bad, -math.inf, dtype=per_rollout.dtype), value)
     return Evaluation(fitness, bad)
@@ -106,9 +119,19 @@ class RolloutProblem(Problem):
         reduce: str = "mean",
     ) -> None:
         width = 2 if plant.event is not None else plant.state_dim
-        if initial_states.ndim != 2 or initial_states.shape[1] != width:
-            raise ValueError(f"`initial_states` must have shape (K, {width}), got {tuple(initial_states.shape)}")
+        if not isinstance(initial_states, torch.Tensor):
+            raise TypeError(f"`initial_states` must be a (K, {width}) tensor, got {type(initial_states).__name__}")
+        if initial_states.ndim != 2 or initial_states.shape[1] != width or initial_states.shape[0] == 0:
+            raise ValueError(f"`initial_states` must have shape (K, {width}) with K >= 1, "
+                             f"got {tuple(initial_states.shape)}")
+        # a NaN start would be scored (as diverged, -inf) every generation instead of fixed once
+        check_finite(initial_states, "initial_states", always=True, fix="pass finite initial states")
+        check_dt(dt, dtype=initial_states.dtype if initial_states.is_floating_point() else None)
+        check_positive(t_end, "t_end")
         steps = round(t_end / dt)
+        if steps > _MAX_STEPS:
+            raise ValueError(f"`t_end`={t_end} / `dt`={dt} is {steps:.3g} steps, more than {_MAX_STEPS:.0e}; "
+                             "pass a larger `dt` or a shorter `t_end`")
         if steps < 1:
             raise ValueError(f"`t_end`={t_end} is shorter than one step of `dt`={dt}")
         if reduce not in ("mean", "sum"):
@@ -129,7 +152,9 @@ class RolloutProblem(Problem):
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
         """Fitness of ``(P, D)`` parameter vectors: P x K rollouts in one batched simulation (or
-        one batch of K per individual, on the walker)."""
+        one batch of K per individual, on the walker). An individual with a NaN or inf
+        parameter is diverged, whatever its rollouts give."""
+        _check_population(population, self.dim)
         params = {f"{self.prefix}.{k}": v for k, v in self.space.stacked(population).items()}
         x0 = self.initial_states
 
@@ -142,11 +167,12 @@ class RolloutProblem(Problem):
             else:
                 per_rollout = torch.stack([one({k: v[i] for k, v in params.items()})
                                            for i in range(population.shape[0])])
-        return _combine(per_rollout, self.reduce)
+        return _combine(per_rollout, self.reduce, population)
 
     def evaluate_loop(self, population: torch.Tensor) -> Evaluation:
         """The same, one individual at a time through the module itself (the reference the
         batched path must equal)."""
+        _check_population(population, self.dim)
         out = []
         saved = self.space.get()
         try:
@@ -156,7 +182,7 @@ class RolloutProblem(Problem):
                     out.append(self._fitness(self.loop(self.initial_states)))
         finally:
             self.space.set(saved)
-        return _combine(torch.stack(out), self.reduce)
+        return _combine(torch.stack(out), self.reduce, population)
 
     def loss(self) -> torch.Tensor:
         """``-mean fitness`` of the module's current parameters, differentiable (for BPTT)."""
