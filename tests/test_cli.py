@@ -70,7 +70,7 @@ def test_a_program_without_subcommands_and_registry_mistakes(capsys):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["train", "--generations", "0"], "argument --generations: must be at least 1, got 0"),
+    (["train", "--generations", "-1"], "argument --generations: must be at least 0, got -1"),
     (["train.cartpole", "evaluate", "--controller", "direct", "--t-end", "-1"], "argument --t-end"),
     (["train.walker", "evaluate", "--controller", "sf", "--kmap", "missing.json"], "no gain map at missing.json"),
     (["train.walker", "basin", "--controller", "sf", "--t-end", "0.01", "--dt", "0.02"],
@@ -112,3 +112,157 @@ def test_every_command_has_help(program, capsys):
             cli.main(["--help"] if name is None else [name, "--help"])
         out = capsys.readouterr().out
         assert exit_info.value.code == 0 and out.startswith("usage: python -m ") and "--" in out
+
+
+# ---- every command of the three programs, with bad values: one `error:` line, status 2, no traceback ----
+
+PROGRAMS = ("train.__main__", "train.cartpole.__main__", "train.walker.__main__")
+
+
+def _bad_values(settings: dict) -> list[str]:
+    kind = settings.get("type")
+    if kind is positive:
+        return ["-1", "0", "nan", "inf", "abc"]
+    if getattr(kind, "__name__", "").startswith("int >= "):
+        low = int(kind.__name__.split()[-1])
+        return [str(low - 1), "2.5", "nan", "abc"]
+    if kind is int:
+        return ["1.5", "abc"]
+    if kind is float:
+        return ["abc", ""]
+    if "choices" in settings:
+        return ["bogus"]
+    return []
+
+
+def _bad_inputs() -> list[tuple[str, list[str]]]:
+    import importlib
+
+    cases = []
+    for program in PROGRAMS:
+        cli = importlib.import_module(program).cli
+        for name, command in cli.commands.items():
+            base = [] if name is None else [name]
+            for opt in command.options:  # required options get a good value
+                if opt.settings.get("required"):
+                    base += [opt.flags[0], str(opt.settings["choices"][0])]
+            flags = {opt.flags[0]: opt for opt in command.options}
+            for opt in command.options:
+                for value in _bad_values(opt.settings):
+                    rest = [a for i, a in enumerate(base) if opt.flags[0] not in base[i - 1:i + 1]]
+                    cases.append((program, [*rest, opt.flags[0], value]))
+            cases.append((program, [*base, "--no-such-option"]))
+            if "--kmap" in flags:
+                for bad in ("missing.json", "{corrupt", '{"kmap": [[1, 2], [3]]}', '{"kmap": 3}', "[]"):
+                    cases.append((program, [*base, "--kmap", bad]))
+            if "--out" in flags and "--resume" in flags:
+                cases += [(program, [*base, "--out", "/proc/torchfield-x"]),
+                          (program, [*base, "--out", "FILE"]),
+                          (program, [*base, "--resume", "--out", "EMPTY"]),
+                          (program, [*base, "--resume", "--overwrite", "--out", "EMPTY"])]
+    return cases
+
+
+BAD_INPUTS = _bad_inputs()
+
+
+@pytest.mark.parametrize("program, argv", BAD_INPUTS, ids=[f"{p.split('.')[-2]}:{' '.join(a)}" for p, a in BAD_INPUTS])
+def test_every_command_refuses_bad_input_in_one_line(program, argv, tmp_path, capsys, monkeypatch):
+    import importlib
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "FILE").write_text("not a folder")
+    (tmp_path / "EMPTY").mkdir()
+    argv = list(argv)
+    if "--kmap" in argv:  # write the bad map the case names (missing.json stays missing)
+        i = argv.index("--kmap") + 1
+        if argv[i] != "missing.json":
+            (tmp_path / "bad.json").write_text(argv[i])
+            argv[i] = str(tmp_path / "bad.json")
+    with pytest.raises(SystemExit) as exit_info:
+        importlib.import_module(program).cli.main(argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2, err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "Traceback" not in err, err
+    if "--kmap" in argv:
+        assert "bad.json" in err or "missing.json" in err  # the message names the file
+
+
+def test_the_bad_input_table_covers_every_command():
+    import importlib
+
+    covered = {(p, a[0] if p != "train.__main__" else None) for p, a in BAD_INPUTS}
+    every = {(p, n) for p in PROGRAMS for n in importlib.import_module(p).cli.commands}
+    assert covered == every and len(BAD_INPUTS) > 150
+
+
+def test_debug_shows_the_traceback(monkeypatch):
+    with pytest.raises(ValueError, match="`dt` must be positive"):
+        toy().main(["--debug", "refuse", "--what", "value"])
+    with pytest.raises(ValueError):
+        toy().main(["refuse", "--what", "value", "--debug"])
+    monkeypatch.setenv("TORCHFIELD_DEBUG", "1")
+    with pytest.raises(FileNotFoundError):
+        toy().main(["refuse", "--what", "file"])
+
+
+def test_an_os_error_on_a_path_is_one_line(capsys):
+    cli = CommandLine("toy", "A toy program.")
+
+    @cli.command("write", "write a file", option("--out", required=True))
+    def _write(args: argparse.Namespace) -> dict:
+        Path(args.out).write_text("x")
+        return {}
+
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["write", "--out", "/proc/torchfield-x/y"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1
+    assert err.startswith("error: /proc/torchfield-x/y: No such file or directory")
+
+
+def test_ctrl_c_says_where_the_run_stopped_and_how_to_resume(tmp_path, capsys, monkeypatch):
+    from train.__main__ import main
+    from train.runner import EvolutionTrainer
+
+    step, calls = EvolutionTrainer.step, []
+
+    def interrupted(self):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return step(self)
+
+    monkeypatch.setattr(EvolutionTrainer, "step", interrupted)
+    common = ["--population", "4", "--t-end", "0.1", "--out", str(tmp_path), "--no-progress"]
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--generations", "5", *common])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 130 and err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("interrupted: `python -m train` stopped after generation 2 of 5, checkpointed in ")
+    assert "--resume" in err
+    assert main(["--generations", "5", "--resume", *common])["generations"] == 5
+
+    cli = toy()
+    cli.commands["half"] = cli.commands["half"].__class__("half", "h", cli.commands["half"].options,
+                                                           lambda args: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["half", "--x", "1"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 130 and err.startswith("interrupted: `toy half` stopped") and err.count("\n") == 1
+
+
+def test_zero_generations_evaluates_the_start_and_walker_sf_needs_no_map(tmp_path, capsys, monkeypatch):
+    from train.__main__ import main
+
+    summary = main(["--generations", "0", "--population", "4", "--t-end", "0.1", "--out", str(tmp_path),
+                    "--no-progress"])
+    assert summary["evaluate_only"] and "best_fitness" not in summary and summary["fitness"] > 0
+    from train.walker import __main__ as walker_cli
+    from train.walker import gainmap
+
+    def no_map(*a, **k):
+        raise AssertionError("the SF controller must not load a map")
+
+    monkeypatch.setattr(gainmap, "load_map", no_map)
+    assert walker_cli._gain_map(argparse.Namespace(controller="sf", kmap=None)) is None

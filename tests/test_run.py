@@ -145,9 +145,18 @@ class Exploit:
 def test_a_malicious_checkpoint_never_runs_code(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     path = tmp_path / "checkpoint.pt"
-    with open(path, "wb") as fh:
-        torch.save({"format": "torchfield-train-1", "payload": Exploit()}, fh)
+    import hashlib
+    import io
+
+    buffer = io.BytesIO()
+    torch.save({"format": "torchfield-train-1", "payload": Exploit()}, buffer)
+    body = buffer.getvalue()  # with a correct digest: only weights_only stands in the way
+    path.write_bytes(b"torchfield-checkpoint-2 sha256=" + hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
     with pytest.raises(CheckpointError, match="unsafe to load"):
+        load_checkpoint(path)
+    assert not (tmp_path / "PWNED").exists()
+    path.write_bytes(body)  # a bare pickle is refused before it is read at all
+    with pytest.raises(CheckpointError, match="not a torchfield"):
         load_checkpoint(path)
     assert not (tmp_path / "PWNED").exists()
 
@@ -219,3 +228,34 @@ def test_cmaes_is_independent_of_numpy_global_rng():
     assert torch.equal(c.mean, a.mean)
     with pytest.raises(ValueError, match="diverged"):
         CMAES(torch.zeros(4, dtype=torch.float64), 0.5, seed=4).load_state_dict(a.state_dict())
+
+
+@pytest.mark.parametrize("generations", [2.5, -3, True, 2.0, "4", None])
+def test_generations_must_be_a_whole_number(generations, tmp_path):
+    with pytest.raises(ValueError, match="`generations` must be a whole number >= 0"):
+        run(make_trainer(smooth_problem(), "haea", population=4), generations=generations, out=tmp_path / "r",
+            progress=False)
+    assert not (tmp_path / "r").exists()  # refused before the folder is touched
+
+
+def test_zero_generations_evaluates_only_and_labels_nothing_tuned(tmp_path):
+    result = run(make_trainer(smooth_problem(), "haea", population=4), generations=0, out=tmp_path / "r",
+                 progress=False)
+    assert result["evaluate_only"] and result["best_vector"] is None and result["log"] == []
+    assert [json.loads(x) for x in (tmp_path / "r" / "log.jsonl").read_text().splitlines()] == [
+        {"generation": 0, "evaluate_only": True, "trained": False}]
+    assert not (tmp_path / "r" / "checkpoint.pt").exists()
+    trained = run(make_trainer(smooth_problem(), "haea", population=4), generations=1, out=tmp_path / "r",
+                  overwrite=True, progress=False)
+    assert not trained["evaluate_only"] and trained["log"][0]["generation"] == 1
+
+
+def test_a_folder_holding_a_run_is_not_reused_silently(tmp_path):
+    def trainer():
+        return make_trainer(smooth_problem(), "haea", seed=1, population=4)
+
+    first = run(trainer(), generations=2, out=tmp_path, config={"seed": 1}, progress=False)
+    with pytest.raises(ValueError, match="already holds a run"):
+        run(trainer(), generations=2, out=tmp_path, config={"seed": 1}, progress=False)
+    again = run(trainer(), generations=2, out=tmp_path, config={"seed": 1}, overwrite=True, progress=False)
+    assert again["best"] == first["best"] and len((tmp_path / "log.jsonl").read_text().splitlines()) == 2

@@ -23,6 +23,7 @@ from .cartpole.problem import cartpole_problem
 from .cli import CommandLine, at_least, option, positive
 from .problem import RolloutProblem
 from .report import write_json
+from .rundir import check_run_folder
 from .runner import METHODS, make_trainer, run
 
 cli = CommandLine("python -m train", __doc__.splitlines()[0])
@@ -51,7 +52,8 @@ def build_problem(t_end: float, dt: float, smooth: bool) -> RolloutProblem:
 
 @cli.command(None, "train the controller",
              option("--method", choices=METHODS, default="haea", help="trainer"),
-             option("--generations", type=at_least(1), default=30, help="generations (or BPTT iterations)"),
+             option("--generations", type=at_least(0), default=30,
+                    help="generations (or BPTT iterations); 0 evaluates the starting controller only"),
              option("--population", type=at_least(4), default=32, help="population size (evolution)"),
              option("--sigma", type=positive, default=0.3, help="mutation / CMA-ES step size"),
              option("--lr", type=positive, default=0.02, help="BPTT learning rate"),
@@ -60,17 +62,23 @@ def build_problem(t_end: float, dt: float, smooth: bool) -> RolloutProblem:
              option("--seed", type=int, default=0, help="seeds the initial population and the trainer"),
              option("--out", type=Path, default=Path("out/train"), help="run folder"),
              option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
+             option("--overwrite", action="store_true", help="replace the run already in --out"),
              option("--no-progress", action="store_true", help="no progress bar"))
 def _train(args: argparse.Namespace) -> dict:
+    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     smooth = args.method == "bptt"  # BPTT trains the smooth variant
     problem = build_problem(args.t_end, args.dt, smooth)
     config = {k: getattr(args, k) for k in ("method", "population", "sigma", "lr", "t_end", "dt", "seed")}
     trainer = make_trainer(problem, args.method, seed=args.seed, population=args.population, sigma=args.sigma,
                            lr=args.lr)
     result = run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
-                 progress=not args.no_progress)
-    summary = {"method": args.method, "generations": result["generation"], "best_fitness": result["best"],
-               "interrupted": result["interrupted"]}
+                 overwrite=args.overwrite, progress=not args.no_progress)
+    if result["evaluate_only"]:  # nothing trained: report the starting controller's own fitness
+        fitness = float(problem.evaluate(problem.space.get().to(torch.float64)[None]).fitness[0])
+        summary = {"method": args.method, "generations": 0, "evaluate_only": True, "fitness": fitness}
+    else:
+        summary = {"method": args.method, "generations": result["generation"], "best_fitness": result["best"],
+                   "interrupted": result["interrupted"]}
     write_json(args.out / "result.json", summary, indent=2)
     print(json.dumps(summary))
     return summary

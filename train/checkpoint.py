@@ -1,57 +1,123 @@
-"""Atomic, safe checkpoints: written to a temporary file and renamed; read with ``weights_only=True``."""
+"""Atomic, self-checking checkpoints: a SHA-256 digest over the content, read with ``weights_only=True``.
+
+A checkpoint file is one header line and the ``torch.save`` bytes of the payload::
+
+    torchfield-checkpoint-2 sha256=<64 hex digits of the SHA-256 of the bytes after this line>\n
+    <torch.save bytes>
+
+The digest covers every byte after the header and the header is checked character by
+character, so a flipped byte anywhere in the file is refused before anything is unpickled.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
 import pickle
+import secrets
 import zipfile
 from pathlib import Path
 
 import torch
 
 FORMAT = "torchfield-train-1"
+MAGIC = b"torchfield-checkpoint-2 sha256="
+HEADER = len(MAGIC) + 64 + 1  # magic, hex digest, newline
 
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, truncated, corrupt, or from a different run configuration."""
 
 
+def encode(payload: dict) -> bytes:
+    """The bytes of a checkpoint file holding ``payload``: the digest header, then ``torch.save``'s bytes."""
+    buffer = io.BytesIO()
+    torch.save({"format": FORMAT, **payload}, buffer)
+    body = buffer.getvalue()
+    return MAGIC + hashlib.sha256(body).hexdigest().encode("ascii") + b"\n" + body
+
+
 def save_checkpoint(path: str | Path, payload: dict) -> None:
     """Write ``payload`` (tensors, numbers, strings, lists, dicts) atomically to ``path``.
 
-    The file is written beside ``path`` under a temporary name, flushed to disk, then renamed
-    over ``path``, so an interrupted write never leaves a half-written checkpoint behind.
+    The file is written beside ``path`` under a name unique to this process and call, flushed
+    to disk, then renamed over ``path`` (and the folder synced), so an interrupted write never
+    leaves a half-written checkpoint behind and two writers never share a temporary file.
     """
     path = Path(path)
+    data = encode(payload)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        torch.save({"format": FORMAT, **payload}, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _sync_folder(path.parent)
+
+
+def _sync_folder(folder: Path) -> None:
+    # the rename is durable only once the folder's entry is on disk; not every platform allows it
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _corrupt(path: Path, why: str) -> CheckpointError:
+    return CheckpointError(f"checkpoint {path} is truncated, corrupt or unsafe to load ({why}); "
+                           "delete it to start afresh, or restore a good copy")
+
+
+def decode(data: bytes, path: Path) -> dict:
+    """The payload in a checkpoint file's bytes, after its digest is checked (no code runs)."""
+    digest = data[len(MAGIC):HEADER - 1]
+    if not data.startswith(MAGIC):
+        if data.startswith(b"PK"):
+            raise CheckpointError(f"{path} is not a torchfield training checkpoint (no {MAGIC[:-8].decode()} "
+                                  "header; a plain torch.save file or one from an older version)")
+        raise _corrupt(path, "no torchfield checkpoint header")
+    if len(data) < HEADER or data[HEADER - 1:HEADER] != b"\n" or not all(c in b"0123456789abcdef" for c in digest):
+        raise _corrupt(path, "damaged header")
+    body = data[HEADER:]
+    if hashlib.sha256(body).hexdigest().encode("ascii") != digest:
+        raise _corrupt(path, "its SHA-256 digest does not match its content")
+    try:
+        payload = torch.load(io.BytesIO(body), map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, OSError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise _corrupt(path, first) from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a torchfield training checkpoint (format {FORMAT!r})")
+    return payload
 
 
 def load_checkpoint(path: str | Path, *, config: dict | None = None) -> dict:
-    """Read a checkpoint safely (``weights_only=True``: no code runs) and check it fits ``config``.
+    """Read a checkpoint safely (digest checked, then ``weights_only=True``: no code runs) and check it fits ``config``.
 
     Raises:
-        CheckpointError: the file is missing, truncated or corrupt, not a torchfield
-            checkpoint, or was written by a run whose configuration differs from ``config``.
+        CheckpointError: the file is missing, truncated or corrupt (any changed byte), not a
+            torchfield checkpoint, or was written by a run whose configuration differs from ``config``.
     """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}; start without --resume to begin a new run")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, OSError, ValueError) as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(
-            f"checkpoint {path} is truncated, corrupt or unsafe to load ({first}); "
-            "delete it to start afresh, or restore a good copy"
-        ) from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not a torchfield training checkpoint (format {FORMAT!r})")
+        data = path.read_bytes()
+    except OSError as err:
+        raise CheckpointError(f"checkpoint {path} cannot be read ({err.strerror or err})") from None
+    payload = decode(data, path)
     if config is not None and payload.get("config") != config:
         saved = payload.get("config") or {}
         diff = sorted(k for k in set(saved) | set(config) if saved.get(k) != config.get(k))

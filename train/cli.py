@@ -5,7 +5,9 @@ registered with its argparse options; :meth:`CommandLine.main` builds the parser
 ``argv``, runs the chosen handler and returns what it returns. Bad input gives one line
 ``error: ...`` on stderr and exit status 2, without a traceback, whether argparse finds it or
 the library raises ``ValueError`` (``CheckpointError`` included), ``TypeError`` or
-``FileNotFoundError``.
+``FileNotFoundError``, or an ``OSError`` on a path (an unwritable ``--out``). Ctrl-C prints
+one line saying where the run stopped and how to resume it, exit status 130. ``--debug`` (or
+``TORCHFIELD_DEBUG=1``) shows the traceback instead.
 
 Example::
 
@@ -23,7 +25,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import sys
+from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NoReturn
@@ -33,6 +37,8 @@ from torchfield.allocator import reuse_freed_memory
 Handler = Callable[[argparse.Namespace], dict]
 # what the library raises for input it refuses (CheckpointError is a ValueError)
 REFUSED = (ValueError, TypeError, FileNotFoundError)
+INTERRUPTED = 130  # the shell's status for a process stopped by SIGINT (128 + 2)
+DEBUG = "TORCHFIELD_DEBUG"
 
 
 @dataclass(frozen=True)
@@ -66,8 +72,48 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _one_line(error: BaseException) -> str:
-    text = str(error).strip() or type(error).__name__
+    if isinstance(error, OSError) and error.strerror and error.filename is not None:
+        text = f"{error.filename}: {error.strerror}"  # not "[Errno 13] Permission denied: '/proc/x'"
+    else:
+        text = str(error).strip() or type(error).__name__
     return " ".join(line.strip() for line in text.splitlines())
+
+
+def _stopped_at(args: argparse.Namespace) -> tuple[int, Path] | None:
+    """``(generation, folder)`` of the checkpoint a run command left in ``--out``, if any."""
+    from .checkpoint import CheckpointError, load_checkpoint
+
+    out = getattr(args, "out", None)
+    if out is None or not hasattr(args, "resume"):
+        return None
+    try:
+        return int(load_checkpoint(Path(out) / "checkpoint.pt")["generation"]), Path(out)
+    except (CheckpointError, KeyError, TypeError):
+        return None
+
+
+def _interruption(args: argparse.Namespace, prog: str) -> str:
+    """One line: where an interrupted command stopped and how to carry on."""
+    if not hasattr(args, "resume"):
+        return f"interrupted: `{prog}` stopped (Ctrl-C) before it finished; nothing was saved"
+    total = next((getattr(args, k) for k in ("generations", "iterations") if hasattr(args, k)), None)
+    stopped = _stopped_at(args)
+    if stopped is None:
+        return (f"interrupted: `{prog}` stopped (Ctrl-C) before its first checkpoint in {args.out}; "
+                "rerun it with --overwrite to start again")
+    generation, out = stopped
+    of = f" of {total}" if total is not None else ""
+    return (f"interrupted: `{prog}` stopped after generation {generation}{of}, checkpointed in {out}; "
+            "rerun the same command with --resume to continue")
+
+
+def _run_cut_short(args: argparse.Namespace, result: object) -> bool:
+    """Whether a run command returned before its last generation (the runner turns Ctrl-C into a return)."""
+    if isinstance(result, dict) and result.get("interrupted"):
+        return True
+    total = next((getattr(args, k) for k in ("generations", "iterations") if hasattr(args, k)), None)
+    stopped = _stopped_at(args) if total else None
+    return stopped is not None and stopped[0] < total
 
 
 class CommandLine:
@@ -102,6 +148,7 @@ class CommandLine:
         """The argparse parser of every registered command."""
         formatter = argparse.ArgumentDefaultsHelpFormatter
         root = _Parser(prog=self.prog, description=self.description, formatter_class=formatter)
+        root.add_argument("--debug", action="store_true", help=f"show the traceback of an error (or set {DEBUG}=1)")
         if None in self.commands:
             _add_options(root, self.commands[None])
             return root
@@ -109,8 +156,11 @@ class CommandLine:
         for command in self.commands.values():
             # argparse %-formats help strings ("20%%") but prints descriptions as they are
             description = command.help.replace("%%", "%")
-            _add_options(sub.add_parser(command.name, help=command.help, description=description,
-                                        formatter_class=formatter), command)
+            parser = sub.add_parser(command.name, help=command.help, description=description, formatter_class=formatter)
+            # SUPPRESS: a subcommand's default must not undo `prog --debug COMMAND`
+            parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                                help=f"show the traceback of an error (or set {DEBUG}=1)")
+            _add_options(parser, command)
         return root
 
     def main(self, argv: list[str] | None = None) -> dict:
@@ -118,13 +168,25 @@ class CommandLine:
         parser = self.parser()
         args = parser.parse_args(argv)
         reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)
+        debug = args.debug or os.environ.get(DEBUG, "") not in ("", "0")
+        prog = self.prog if args.command is None else f"{self.prog} {args.command}"
         try:
             with self.context():
-                return args.handler(args)
-        except REFUSED as error:
-            prog = self.prog if args.command is None else f"{self.prog} {args.command}"
+                result = args.handler(args)
+        except KeyboardInterrupt:
+            if debug:
+                raise
+            print(_interruption(args, prog), file=sys.stderr)
+            raise SystemExit(INTERRUPTED) from None
+        except (*REFUSED, OSError) as error:
+            if debug:
+                raise
             print(f"error: {_one_line(error)} (in `{prog}`)", file=sys.stderr)
             raise SystemExit(2) from None
+        if _run_cut_short(args, result):
+            print(_interruption(args, prog), file=sys.stderr)
+            raise SystemExit(INTERRUPTED)
+        return result
 
 
 def _add_options(parser: argparse.ArgumentParser, command: Command) -> None:

@@ -5,6 +5,9 @@ from __future__ import annotations
 import copy
 import json
 import math
+import numbers
+import os
+import secrets
 import time
 from pathlib import Path
 
@@ -16,9 +19,12 @@ from .cmaes import CMAES
 from .haea import HAEA
 from .operators import BlendCrossover, GaussianMutation
 from .problem import Problem
+from .rundir import RunFolder
 from .simple_ea import SimpleEA
 
 METHODS = ("haea", "ea", "cmaes", "bptt")
+# the one log line of a run with generations=0: nothing was trained, so nothing is "tuned"
+EVALUATE_ONLY = {"generation": 0, "evaluate_only": True, "trained": False}
 
 
 class EvolutionTrainer:
@@ -87,27 +93,42 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
 
 
 def run(trainer, *, generations: int, out: str | Path | None = None, config: dict | None = None,
-        resume: bool = False, checkpoint_every: int = 1, progress: bool = True) -> dict:
+        resume: bool = False, overwrite: bool = False, checkpoint_every: int = 1, progress: bool = True) -> dict:
     """Train for ``generations`` (or BPTT iterations), resuming from ``out/checkpoint.pt`` if asked.
 
     Writes ``out/log.jsonl`` (one JSON object per generation: ``generation``, ``best``,
     ``mean``, ``diverged``, ``seconds``), ``out/checkpoint.pt`` (atomic) and, at the end,
     ``out/learning_curve.png``. A resumed run ends exactly where an uninterrupted one would.
-    Ctrl-C writes a checkpoint and returns with ``interrupted=True``.
+    Ctrl-C writes a checkpoint and returns with ``interrupted=True``. ``generations=0`` trains
+    nothing ("evaluate only"): the log holds one line saying so and ``best_vector`` is ``None``.
 
-    Returns: ``{"generation", "best", "interrupted", "log"}``.
+    ``out`` is checked and locked (:class:`train.rundir.RunFolder`) before anything is computed:
+    a folder another live run holds, or one that already holds a run, is refused unless
+    ``resume`` (continue it) or ``overwrite`` (replace it) is set.
+
+    Returns: ``{"generation", "best", "best_vector", "interrupted", "evaluate_only", "log"}``.
     """
+    if isinstance(generations, bool) or not isinstance(generations, numbers.Integral) or generations < 0:
+        raise ValueError(f"`generations` must be a whole number >= 0 (0: evaluate only), got {generations!r}")
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 1:
+        raise ValueError(f"`checkpoint_every` must be a positive int, got {checkpoint_every!r}")
+    if resume and out is None:
+        raise ValueError("`resume` needs `out`, the folder of the run to resume")
+    if out is None:
+        return _train(trainer, int(generations), None, dict(config or {}), False, checkpoint_every, progress)
+    with RunFolder(out, resume=resume, overwrite=overwrite):
+        return _train(trainer, int(generations), Path(out), dict(config or {}), resume, checkpoint_every, progress)
+
+
+def _train(trainer, generations: int, out: Path | None, config: dict, resume: bool, checkpoint_every: int,
+           progress: bool) -> dict:
     from tqdm.auto import tqdm
 
-    config = dict(config or {})
-    out = Path(out) if out is not None else None
     module = trainer.problem.controller
     log_path = out / "log.jsonl" if out else None
     ckpt = out / "checkpoint.pt" if out else None
     start, history = 0, []
     if resume:
-        if out is None:
-            raise ValueError("`resume` needs `out`, the folder of the run to resume")
         payload = load_checkpoint(ckpt, config=config)
         trainer.load_state_dict(payload["trainer"])
         module.load_state_dict(payload["module"])
@@ -116,9 +137,14 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
         history = [json.loads(line) for line in log_path.read_text().splitlines()[:start]] if log_path.exists() else []
     elif "seed" in config:
         torch.manual_seed(int(config["seed"]))
+    evaluate_only = generations == 0 and start == 0
+    if evaluate_only:
+        if log_path:
+            _write_atomically(log_path, json.dumps(EVALUATE_ONLY) + "\n")
+        return {"generation": 0, "best": trainer.best_fitness, "best_vector": None, "interrupted": False,
+                "evaluate_only": True, "log": []}
     if out:
-        out.mkdir(parents=True, exist_ok=True)
-        log_path.write_text("".join(json.dumps(h) + "\n" for h in history))
+        _write_atomically(log_path, "".join(json.dumps(h) + "\n" for h in history))
 
     def snapshot(generation: int) -> dict:
         # a deep copy: Ctrl-C usually lands inside a generation, after `ask` has drawn from the
@@ -130,8 +156,6 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
         if ckpt is not None:
             save_checkpoint(ckpt, state)
 
-    if not isinstance(checkpoint_every, int) or checkpoint_every < 1:
-        raise ValueError(f"`checkpoint_every` must be a positive int, got {checkpoint_every!r}")
     last_complete = snapshot(start) if ckpt is not None else None
 
     interrupted = False
@@ -163,7 +187,21 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
     if out and history and not interrupted:
         learning_curve(history, out / "learning_curve.png", title=config.get("method", ""))
     return {"generation": generation, "best": trainer.best_fitness, "best_vector": trainer.best,
-            "interrupted": interrupted, "log": history}
+            "interrupted": interrupted, "evaluate_only": False, "log": history}
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    # a run killed while it rewrites the log on resume must not lose the generations it kept
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def learning_curve(history: list[dict], path: Path, title: str = "") -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..cli import CommandLine, at_least, option, positive
 from ..report import write_json
+from ..rundir import check_run_folder
 from .experiments import EVOLVED, PARAMS, available, compare, evaluate, evolve, goal, robustness, train_bptt
 
 cli = CommandLine("python -m train.cartpole", __doc__.splitlines()[0])
@@ -22,6 +23,7 @@ main = cli.main
 T_END = option("--t-end", type=positive, default=10.0, help="duration of each run (s)")
 JSON = option("--json", type=Path, default=None, help="also write the result to this file")
 RESUME = option("--resume", action="store_true", help="continue from the checkpoint in --out")
+OVERWRITE = option("--overwrite", action="store_true", help="replace the run already in --out")
 NO_PROGRESS = option("--no-progress", action="store_true", help="no progress bar")
 SEED = option("--seed", type=int, default=0, help="seeds the initial kernels and the trainer")
 
@@ -75,13 +77,15 @@ def _goal(args: argparse.Namespace) -> dict:
              SEED,
              T_END,
              option("--out", type=Path, default=Path("out/cartpole-evolve"), help="log, checkpoints, result"),
-             RESUME,
+             RESUME, OVERWRITE,
              option("--starts", choices=("thesis", "grid"), default="thesis", help="initial states evolved on"),
              option("--controller", choices=EVOLVED, default="field",
                     help="the field's kernels (HAEA), the RNN stability expert, or its positioning expert "
                          "(evolved second, with the shipped stability expert fixed; the thesis's simple EA)"),
              NO_PROGRESS)
 def _evolve(args: argparse.Namespace) -> dict:
+    # checked (and, with --overwrite, cleared) before any work; experiments.evolve has no overwrite of its own
+    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,
                      progress=not args.no_progress, starts=args.starts, controller_name=args.controller)
     print(json.dumps(summary))
@@ -95,8 +99,9 @@ def _evolve(args: argparse.Namespace) -> dict:
              T_END,
              option("--out", type=Path, default=Path("out/cartpole-bptt"), help="log, checkpoints, result"),
              option("--truncate", type=at_least(0), default=40, help="truncated BPTT window in steps (0: none)"),
-             RESUME, NO_PROGRESS)
+             RESUME, OVERWRITE, NO_PROGRESS)
 def _bptt(args: argparse.Namespace) -> dict:
+    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     summary = train_bptt(args.iterations, args.lr, args.seed, args.out, args.resume, args.t_end,
                          progress=not args.no_progress, truncate=args.truncate or None)
     print(json.dumps(summary))

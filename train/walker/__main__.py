@@ -58,11 +58,15 @@ def _walk_length(args: argparse.Namespace) -> None:
         raise ValueError(f"--t-end ({args.t_end}) must be at least one step --dt ({args.dt})")
 
 
-def _gain_map(args: argparse.Namespace) -> torch.Tensor:
-    """The map ``--kmap`` names, or the shipped one."""
+def _gain_map(args: argparse.Namespace) -> torch.Tensor | None:
+    """The map ``--kmap`` names, or the shipped one; ``None`` for the SF controller, which reads no map
+    (a ``--kmap`` given with it is still checked, so a mistyped path is not silently ignored)."""
     from .gainmap import load_map
 
-    return load_map(args.kmap)
+    if getattr(args, "controller", None) == "sf" and args.kmap is None:
+        return None
+    kmap = load_map(args.kmap)
+    return None if getattr(args, "controller", None) == "sf" else kmap
 
 
 @cli.command("kmap", "the 17 x 17 optimal-gain map by batched bisection (and HAEA)",
@@ -161,11 +165,16 @@ def _stability(args: argparse.Namespace) -> dict:
              option("--t-check", type=positive, default=30.0, help="length of the walks from the check grid (s)"),
              option("--out", type=Path, default=Path("out/walker/tune"), help="log, checkpoint, smnf_tuned.json"),
              option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
+             option("--overwrite", action="store_true", help="replace the run already in --out"),
              _dt(0.02), KMAP)
 def _tune(args: argparse.Namespace) -> dict:
+    from ..rundir import check_run_folder
     from .tuning import tune
 
     _walk_length(args)
+    # before the check walks: the folder is checked (and, with --overwrite, cleared) here, because
+    # tuning.tune does not forward `overwrite` to the runner
+    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     result = tune(_gain_map(args), generations=args.generations, population=args.population, sigma=args.sigma,
                   seed=args.seed, t_end=args.t_end, t_check=args.t_check, dt=args.dt, out=args.out,
                   resume=args.resume)

@@ -25,11 +25,20 @@ def load_map(path: str | Path | None = None, *, dtype: torch.dtype = torch.float
     if not path.is_file():
         raise FileNotFoundError(f"no gain map at {path}; run `python -m train.walker kmap --out DIR` "
                                 "and pass DIR/kmap.json")
-    rows = json.loads(path.read_text())["kmap"]
-    m = torch.tensor([[float("nan") if v is None else float(v) for v in row] for row in rows], dtype=dtype)
-    if m.shape != (NODES, NODES):
-        raise ValueError(f"{path}: the map must be {NODES} x {NODES}, got {tuple(m.shape)}")
-    return m
+    expected = (f'expected JSON {{"kmap": {NODES} rows of {NODES} numbers (null where nothing walks)}}, '
+                "as `python -m train.walker kmap` writes it")
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, OSError) as err:  # not JSON, not text, unreadable
+        raise ValueError(f"{path} is not a gain map ({type(err).__name__}: {err}); {expected}") from None
+    rows = data.get("kmap") if isinstance(data, dict) else None
+    if not isinstance(rows, list) or len(rows) != NODES or not all(
+            isinstance(row, list) and len(row) == NODES for row in rows):
+        shape = (f"{len(rows)} rows" if isinstance(rows, list) else "no \"kmap\" list")
+        raise ValueError(f"{path} is not a {NODES} x {NODES} gain map (it has {shape}); {expected}")
+    if not all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for row in rows for v in row):
+        raise ValueError(f"{path} holds a gain that is not a number or null; {expected}")
+    return torch.tensor([[float("nan") if v is None else float(v) for v in row] for row in rows], dtype=dtype)
 
 
 def fill_unwalkable(kmap: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,161 @@
+"""A run folder (``--out``): checked before any work, locked while a run writes to it, never silently reused.
+
+A run holds ``out/.lock`` for its whole life: an exclusive ``flock`` on that file (which the
+kernel drops when the process dies, however it dies) and, inside it, the holder's pid and host
+for the error message. A lock left behind by a dead process is simply taken over. A folder that
+already holds a run (``checkpoint.pt`` or ``log.jsonl``) is refused unless the new run resumes
+it or overwrites it.
+
+Example::
+
+    with RunFolder("out/train", resume=False, overwrite=False):
+        ...  # write log.jsonl and checkpoint.pt
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+from pathlib import Path
+
+LOCK = ".lock"
+RUN_FILES = ("checkpoint.pt", "log.jsonl")
+DISCARDED = ("checkpoint.pt", "log.jsonl", "learning_curve.png")
+_TMP = re.compile(r"^\..+\.(\d+)\.[0-9a-f]+\.tmp$")  # what save_checkpoint and the runner write first
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this host."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # it exists, under another user
+    return True
+
+
+class RunFolder:
+    """The lock on one run folder, and the checks made before a run starts in it.
+
+    Args:
+        out: the folder; created if missing.
+        resume: the run continues the one in ``out``.
+        overwrite: the run replaces the one in ``out`` (its checkpoint, log and curve are removed).
+
+    Raises:
+        ValueError: ``out`` is a file or cannot be written, another live process runs in it, or
+            it already holds a run and neither ``resume`` nor ``overwrite`` is set.
+    """
+
+    def __init__(self, out: str | Path, *, resume: bool = False, overwrite: bool = False) -> None:
+        if resume and overwrite:
+            raise ValueError("pass either resume (continue the run in --out) or overwrite (replace it), not both")
+        self.out, self.resume, self.overwrite = Path(out), bool(resume), bool(overwrite)
+        self._fd: int | None = None
+
+    def __enter__(self) -> RunFolder:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def acquire(self) -> RunFolder:
+        """Check the folder, take its lock, and refuse (or clear, with ``overwrite``) a run already there."""
+        out = self.out
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out} is a file, not a folder; pick a folder for the run")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ValueError(f"cannot create the run folder {out} ({err.strerror or err}); pick another --out") from None
+        self._lock()
+        try:
+            existing = [name for name in RUN_FILES if (out / name).exists()]
+            if existing and not (self.resume or self.overwrite):
+                raise ValueError(f"{out} already holds a run ({', '.join(existing)}); pass --resume to continue it, "
+                                 "--overwrite to replace it, or pick another --out")
+            if self.overwrite:
+                for name in DISCARDED:
+                    (out / name).unlink(missing_ok=True)
+            self._remove_stale_temporaries()
+        except BaseException:
+            self.release()
+            raise
+        return self
+
+    def release(self) -> None:
+        """Drop the lock (and its file); safe to call twice."""
+        if self._fd is None:
+            return
+        try:
+            (self.out / LOCK).unlink(missing_ok=True)  # while still holding it, so no one locks a dead file
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+    def _lock(self) -> None:
+        import fcntl
+
+        path = self.out / LOCK
+        while True:
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as err:
+                raise ValueError(f"cannot write to the run folder {self.out} ({err.strerror or err}); "
+                                 "pick another --out") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _read_holder(fd)
+                os.close(fd)
+                pid, host = holder.get("pid", "?"), holder.get("host", "?")
+                raise ValueError(f"{self.out} is in use by process {pid} on {host}; wait for it or pick "
+                                 "another --out") from None
+            except OSError as err:
+                os.close(fd)
+                raise ValueError(f"cannot lock the run folder {self.out} ({err.strerror or err}); "
+                                 "pick another --out") from None
+            # the holder may have removed the file between our open and our lock: lock the new one
+            try:
+                same = os.fstat(fd).st_ino == os.stat(path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            # the lock is ours; whatever pid the file names is dead (or it would still hold the lock)
+            text = json.dumps({"pid": os.getpid(), "host": socket.gethostname()}) + "\n"
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, text.encode(), 0)
+            os.fsync(fd)
+            self._fd = fd
+            return
+
+    def _remove_stale_temporaries(self) -> None:
+        for path in self.out.iterdir():
+            match = _TMP.match(path.name)
+            if match and not pid_alive(int(match.group(1))):
+                path.unlink(missing_ok=True)
+
+
+def _read_holder(fd: int) -> dict:
+    try:
+        holder = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+    except (ValueError, OSError):
+        return {}
+    return holder if isinstance(holder, dict) else {}
+
+
+def check_run_folder(out: str | Path, *, resume: bool = False, overwrite: bool = False) -> None:
+    """Make the checks of :class:`RunFolder` now, before costly setup (``overwrite`` clears the old run now).
+
+    The run itself takes the lock again when it starts.
+    """
+    with RunFolder(out, resume=resume, overwrite=overwrite):
+        pass
