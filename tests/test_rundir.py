@@ -57,6 +57,8 @@ def test_an_existing_run_needs_resume_or_overwrite(tmp_path):
     with pytest.raises(ValueError, match=r"already holds a run \(checkpoint.pt, log.jsonl\); pass --resume"):
         check_run_folder(run)
     assert not (run / LOCK).exists()  # a refused run leaves no lock behind
+    with pytest.raises(ValueError, match="no checkpoint at .*; start without --resume"):
+        check_run_folder(tmp_path / "empty", resume=True)
     check_run_folder(run, resume=True)
     assert (run / "checkpoint.pt").exists()
     check_run_folder(run, overwrite=True)

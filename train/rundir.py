@@ -80,6 +80,8 @@ class RunFolder:
             if existing and not (self.resume or self.overwrite):
                 raise ValueError(f"{out} already holds a run ({', '.join(existing)}); pass --resume to continue it, "
                                  "--overwrite to replace it, or pick another --out")
+            if self.resume and not (out / "checkpoint.pt").is_file():  # refused now, not after costly setup
+                raise ValueError(f"no checkpoint at {out / 'checkpoint.pt'}; start without --resume to begin a new run")
             if self.overwrite:
                 for name in DISCARDED:
                     (out / name).unlink(missing_ok=True)
