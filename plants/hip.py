@@ -16,6 +16,7 @@ their context, constant over a step.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 
 import torch
@@ -116,7 +117,7 @@ def as_gain_law(k_phi: float | torch.Tensor | Callable[[torch.Tensor], torch.Ten
         return k_phi
     if callable(k_phi) and not isinstance(k_phi, torch.Tensor):
         return StrikePolicy(k_phi)
-    if isinstance(k_phi, (bool, str)) or not isinstance(k_phi, (int, float, torch.Tensor)):
+    if isinstance(k_phi, (bool, str)) or not isinstance(k_phi, (numbers.Real, torch.Tensor)):
         raise TypeError(f"`k_phi` must be a number, a (B,) tensor, a callable of v or a GainLaw; got {k_phi!r}")
     return ConstantGain(k_phi)
 

@@ -104,6 +104,8 @@ class Plant(nn.Module):
         if self.event is None:
             rates = self.held(action, state.shape[0])
             return self.post_step(integrator.step(lambda t, y: rates(y), 0.0, state, dt))
+        if action is not None and not isinstance(action, torch.Tensor):
+            action = torch.as_tensor(action, dtype=state.dtype, device=state.device)
         if isinstance(action, torch.Tensor) and action.ndim == 0:
             action = action.expand(state.shape[0])  # one action per sample: struck samples take theirs
         return self.post_step(hybrid_step(Held(self), state, action, dt, integrator).y)

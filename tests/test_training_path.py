@@ -13,7 +13,8 @@ from plants import CartPole, GainLaw, SimplestWalker, SwingLegPD
 from train.checkpoint import load_checkpoint
 from train.fitness import stability_f1
 from train.params import ParameterSpace
-from train.problem import RolloutProblem
+from train.problem import ProblemSum, RolloutProblem
+from train.runner import make_trainer
 
 V0 = (0.02, -0.39)
 
@@ -162,3 +163,41 @@ def test_parameter_space_log_coordinates_round_trip_and_refuse_zero(float64):
     zero.plain = nn.Parameter(torch.tensor([2.0, -3.0, 0.0]))
     with pytest.raises(ValueError, match="zero entry"):
         ParameterSpace(zero, ["plain"], log=["plain"])
+
+
+def test_loss_reduces_like_evaluate_and_a_problem_sum_adds_its_parts(float64):
+    law = AffinePolicy()
+    walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(law))
+    space = ParameterSpace(law)
+    mean = RolloutProblem(law, walker, WALK_STARTS, t_end=2.0, dt=0.02, fitness=walk_fitness, space=space)
+    total = RolloutProblem(law, walker, WALK_STARTS, t_end=2.0, dt=0.02, fitness=walk_fitness, space=space,
+                           reduce="sum")
+    x = space.get()[None]
+    for problem in (mean, total):
+        assert -problem.loss().item() == pytest.approx(problem.evaluate(x).fitness[0].item(), rel=1e-12)
+    both = ProblemSum(mean, total)
+    assert -both.loss().item() == pytest.approx(both.evaluate(x).fitness[0].item(), rel=1e-12)
+    other = RolloutProblem(law, walker, WALK_STARTS, t_end=2.0, dt=0.02, fitness=walk_fitness,
+                           space=ParameterSpace(law, log=["k0"]))
+    with pytest.raises(ValueError, match="one ParameterSpace"):
+        ProblemSum(mean, other)  # the same names read in other coordinates
+
+
+def test_make_trainer_refuses_options_its_method_ignores(float64):
+    _, problem = walker_problem()
+    with pytest.raises(ValueError, match="'start'"):
+        make_trainer(problem, "cmaes", start=problem.space.get()[None].repeat(4, 1))
+    with pytest.raises(ValueError, match="'operators'"):
+        make_trainer(problem, "bptt", operators=[])
+
+
+def test_a_walker_step_takes_a_number_as_its_torque_and_a_numpy_gain(float64):
+    import numpy as np
+
+    walker = SimplestWalker(gamma=0.009, hip=SwingLegPD(np.float32(0.5)))
+    y = walker.from_poincare(torch.tensor([[0.2, -0.2]]))
+    by_number, by_tensor = y, y
+    for _ in range(420):  # past the first heel strike
+        by_number = walker.step(by_number, 0.0, dt=0.01)
+        by_tensor = walker.step(by_tensor, torch.zeros(1), dt=0.01)
+    assert torch.equal(by_number, by_tensor) and by_number[0, 0] > 0

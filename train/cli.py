@@ -27,9 +27,9 @@ import contextlib
 import math
 import os
 import sys
-from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, NoReturn
 
 from torchfield.allocator import reuse_freed_memory

@@ -185,8 +185,10 @@ class RolloutProblem(Problem):
         return _combine(torch.stack(out), self.reduce, population)
 
     def loss(self) -> torch.Tensor:
-        """``-mean fitness`` of the module's current parameters, differentiable (for BPTT)."""
-        return -self._fitness(self.loop(self.initial_states)).mean()
+        """``-fitness`` of the module's current parameters, reduced over the K rollouts as
+        :meth:`evaluate` reduces them, differentiable (for BPTT)."""
+        fitness = self._fitness(self.loop(self.initial_states))
+        return -(fitness.sum() if self.reduce == "sum" else fitness.mean())
 
 
 class ProblemSum(Problem):
@@ -202,8 +204,9 @@ class ProblemSum(Problem):
             raise ValueError("`ProblemSum` needs at least one problem")
         first = parts[0]
         for p in parts[1:]:
-            if p.controller is not first.controller or p.space.names != first.space.names:
-                raise ValueError("every part of a ProblemSum must tune the same controller and parameter space")
+            if p.controller is not first.controller or p.space is not first.space:
+                raise ValueError("every part of a ProblemSum must tune the same controller through one "
+                                 "ParameterSpace object: pass space=the same space to each part")
         self.parts = parts
         self.controller, self.space, self.dim = first.controller, first.space, first.dim
 

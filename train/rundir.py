@@ -73,7 +73,8 @@ class RunFolder:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as err:
-            raise ValueError(f"cannot create the run folder {out} ({err.strerror or err}); pick another --out") from None
+            reason = err.strerror or err
+            raise ValueError(f"cannot create the run folder {out} ({reason}); pick another --out") from None
         self._lock()
         try:
             existing = [name for name in RUN_FILES if (out / name).exists()]

@@ -68,6 +68,9 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
     """
     if method not in METHODS:
         raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}; got {method!r}")
+    unused = [name for name, value in (("start", start), ("operators", operators)) if value is not None]
+    if method in ("bptt", "cmaes") and unused:
+        raise ValueError(f"{' and '.join(map(repr, unused))} apply to 'haea' and 'ea', not {method!r}; leave them out")
     if method == "bptt":
         return BPTT(problem, lr=lr, clip=clip)
     space = problem.space

@@ -172,12 +172,11 @@ def _tune(args: argparse.Namespace) -> dict:
     from .tuning import tune
 
     _walk_length(args)
-    # before the check walks: the folder is checked (and, with --overwrite, cleared) here, because
-    # tuning.tune does not forward `overwrite` to the runner
+    # before the check walks: the folder is checked here, and again (under its lock) by the runner
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     result = tune(_gain_map(args), generations=args.generations, population=args.population, sigma=args.sigma,
                   seed=args.seed, t_end=args.t_end, t_check=args.t_check, dt=args.dt, out=args.out,
-                  resume=args.resume)
+                  resume=args.resume, overwrite=args.overwrite)
     print(json.dumps({k: v for k, v in result.items() if k != "settings"}))
     return result
 

@@ -100,10 +100,12 @@ def _cost(prob: ProblemSum, x: torch.Tensor, required: torch.Tensor) -> dict:
 
 def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigma: float = 0.4, seed: int = 0,
          t_end: float = 100.0, t_check: float = 30.0, dt: float = 0.02, every: int = 2, method: str = "cmaes",
-         out: Path = Path("out/walker/tune"), resume: bool = False, progress: bool = True) -> dict:
+         out: Path = Path("out/walker/tune"), resume: bool = False, overwrite: bool = False,
+         progress: bool = True) -> dict:
     """Tune from the hand-set settings with ``method`` (default CMA-ES); writes the runner's
     ``out/log.jsonl``, ``out/checkpoint.pt`` and learning curve, and ``out/smnf_tuned.json`` at the
-    end (the best setting found, or the hand-set one if nothing beat it). Returns that file's content."""
+    end (the best setting found, or the hand-set one if nothing beat it; with ``generations=0`` the
+    hand-set one, evaluated and labelled ``evaluate_only``, ``tuned`` null). Returns that file's content."""
     config = {"method": method, "population": population, "sigma": sigma, "seed": seed, "t_end": t_end,
               "t_check": t_check, "dt": dt, "every": every,
               "kmap": hashlib.sha256(kmap.double().numpy().tobytes()).hexdigest()[:16]}
@@ -113,13 +115,15 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     prob = problem(kmap, required, points, t_end=t_end, t_check=t_check, dt=dt, base=base)
     hand = _cost(prob, encode(base), required)
     trainer = make_trainer(prob, method, seed=seed, population=population, sigma=sigma)
-    result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
+    result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
+                 progress=progress)
     if result["interrupted"]:  # no settings from a partial run; the checkpoint resumes it
         raise KeyboardInterrupt
     best_x = result["best_vector"]
     tuned = hand if best_x is None else _cost(prob, best_x, required)
     settings = base if best_x is None or tuned["cost"] >= hand["cost"] else decode(best_x, base)
-    report = {"settings": asdict(settings), "tuned": tuned if settings is not base else hand, "hand_set": hand,
+    report = {"settings": asdict(settings), "evaluate_only": generations == 0,
+              "tuned": None if generations == 0 else (tuned if settings is not base else hand), "hand_set": hand,
               "config": {**config, "generations": generations}, "check_points": int(points.shape[0]),
               "required": int(required.sum())}
     write_json(Path(out) / "smnf_tuned.json", report, indent=1)
