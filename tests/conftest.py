@@ -1,5 +1,9 @@
+"""Shared fixtures and test modules."""
+
 import pytest
 import torch
+
+import torchfield as tf
 
 
 @pytest.fixture
@@ -9,3 +13,17 @@ def float64():
     torch.set_default_dtype(torch.float64)
     yield
     torch.set_default_dtype(previous)
+
+
+class LinearFeedback(torch.nn.Module):
+    """A controller ``F = -gains . state``: any module with ``initial_state``/``act`` works as one."""
+
+    def __init__(self):
+        super().__init__()
+        self.gains = torch.nn.Parameter(torch.tensor([-1.0, -30.0, -2.0, -5.0]))
+
+    def initial_state(self, n):
+        return None
+
+    def act(self, state, observation):
+        return tf.ControllerStep(-(observation @ self.gains), None, observation, observation)

@@ -14,6 +14,7 @@ from collections import Counter
 
 import pytest
 import torch
+from conftest import LinearFeedback
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -214,26 +215,12 @@ def test_walker(gamma, k_phi, phi_ref, v):
 
 
 # -- problems --------------------------------------------------------------------------------
-class Gains(torch.nn.Module):
-    def __init__(self):
-        super().__init__()
-        self.gains = torch.nn.Parameter(torch.tensor([-1.0, -30.0, -2.0, -5.0]))
-
-    def initial_state(self, n):
-        return None
-
-    def act(self, state, observation):
-        from torchfield import ControllerStep
-
-        return ControllerStep(-(observation @ self.gains), None, observation, observation)
-
-
 @SLOW
 @given(st.lists(signed, min_size=4, max_size=4), st.one_of(st.floats(0.1, 0.3), st.sampled_from(EDGE)),
        st.one_of(st.floats(0.01, 0.05), st.sampled_from(EDGE)), st.integers(0, 3),
        st.lists(st.one_of(st.floats(-40, 5), st.sampled_from([math.nan, math.inf])), min_size=4, max_size=4))
 def test_rollout_problem(x0, t_end, dt, population_size, individual):
-    problem = attempt(lambda: RolloutProblem(Gains(), CartPole(), torch.tensor([x0]), t_end=t_end, dt=dt,
+    problem = attempt(lambda: RolloutProblem(LinearFeedback(), CartPole(), torch.tensor([x0]), t_end=t_end, dt=dt,
                                              fitness=lambda s, a, dt: stability_f1(s, dt)),
                       ["initial_states", "t_end", "dt"])
     if problem is None:
@@ -253,7 +240,7 @@ def test_rollout_problem(x0, t_end, dt, population_size, individual):
 @given(st.dictionaries(st.sampled_from(["gains", "nothing"]), st.tuples(signed, signed), max_size=2),
        st.lists(signed, min_size=0, max_size=6))
 def test_parameter_space(bounds, vector):
-    space = attempt(lambda: ParameterSpace(Gains(), bounds=bounds), ["bounds", "names", "gains", "nothing"])
+    space = attempt(lambda: ParameterSpace(LinearFeedback(), bounds=bounds), ["bounds", "names", "gains", "nothing"])
     if space is None:
         return
     x = torch.tensor(vector)

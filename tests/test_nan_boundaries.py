@@ -5,8 +5,8 @@ import math
 
 import pytest
 import torch
+from conftest import LinearFeedback
 
-import torchfield as tf
 from plants.cartpole import CartPole
 from torchfield import Connection, NeuralField, no_validation
 from torchfield.coding import ArgmaxDecoder, CentroidDecoder, ValueMapDecoder, VectorCoder
@@ -152,20 +152,6 @@ def test_field_step_under_no_validation_propagates_nan():
         out = field.step(u, s, dt=0.05)
     assert torch.isfinite(out[0]).all() and math.isnan(out[1, 3].item())
 
-
-
-class LinearFeedback(torch.nn.Module):
-    """F = -gains . state."""
-
-    def __init__(self):
-        super().__init__()
-        self.gains = torch.nn.Parameter(torch.tensor([-1.0, -30.0, -2.0, -5.0]))
-
-    def initial_state(self, n):
-        return None
-
-    def act(self, state, observation):
-        return tf.ControllerStep(-(observation @ self.gains), None, observation, observation)
 
 
 def _cartpole_problem(x0=None, **kw):

@@ -4,6 +4,7 @@ import math
 
 import pytest
 import torch
+from conftest import LinearFeedback
 
 import torchfield as tf
 from plants import CartPole
@@ -85,20 +86,6 @@ def test_batched_population_equals_per_individual_loop(float64):
     torch.testing.assert_close(batched.fitness, loop.fitness, rtol=0, atol=1e-9)
     assert batched.fitness.unique().numel() > 1  # the individuals really differ
     torch.testing.assert_close(problem.space.get(), problem.space.get())  # the loop restored the module
-
-
-class LinearFeedback(torch.nn.Module):
-    """F = -gains . state: any module with initial_state/act works as a controller."""
-
-    def __init__(self):
-        super().__init__()
-        self.gains = torch.nn.Parameter(torch.tensor([-1.0, -30.0, -2.0, -5.0]))
-
-    def initial_state(self, n):
-        return None
-
-    def act(self, state, observation):
-        return tf.ControllerStep(-(observation @ self.gains), None, observation, observation)
 
 
 def test_diverged_individual_gets_worst_fitness_and_the_rest_carry_on(float64):

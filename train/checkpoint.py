@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import hashlib
 import io
-import os
 import pickle
-import secrets
 import zipfile
 from pathlib import Path
 
 import torch
+
+from .report import write_atomically
 
 FORMAT = "torchfield-train-1"
 MAGIC = b"torchfield-checkpoint-2 sha256="
@@ -45,34 +45,7 @@ def save_checkpoint(path: str | Path, payload: dict) -> None:
     to disk, then renamed over ``path`` (and the folder synced), so an interrupted write never
     leaves a half-written checkpoint behind and two writers never share a temporary file.
     """
-    path = Path(path)
-    data = encode(payload)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _sync_folder(path.parent)
-
-
-def _sync_folder(folder: Path) -> None:
-    # the rename is durable only once the folder's entry is on disk; not every platform allows it
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    write_atomically(path, encode(payload))
 
 
 def _corrupt(path: Path, why: str) -> CheckpointError:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -16,20 +17,46 @@ def write_json(path: str | Path, data: Any, *, indent: int | None = 1) -> Path:
     ``path``, so a reader never sees a half-written file and an interrupted run leaves the
     previous one in place.
     """
-    path = Path(path)
     text = json.dumps(data, indent=indent) + "\n"  # fails before anything is written if data is not JSON
+    return write_atomically(path, text)
+
+
+def write_atomically(path: str | Path, data: str | bytes) -> Path:
+    """Write ``data`` to ``path`` so that a reader never sees a half-written file.
+
+    The data goes to a temporary file beside ``path`` whose name is unique to this process and
+    call (two writers never share one), is flushed to disk and renamed over ``path``; the folder
+    is then synced so that the rename itself is durable. An interrupted write leaves the
+    previous file in place and no temporary file behind.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")  # per process: two writers never share one
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
+        with open(tmp, "wb" if isinstance(data, bytes) else "w") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    _sync_folder(path.parent)
     return path
+
+
+def _sync_folder(folder: Path) -> None:
+    # the rename is durable only once the folder's entry is on disk; not every platform allows it
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def pyplot() -> ModuleType:

@@ -6,8 +6,6 @@ import copy
 import json
 import math
 import numbers
-import os
-import secrets
 import time
 from pathlib import Path
 
@@ -19,6 +17,7 @@ from .cmaes import CMAES
 from .haea import HAEA
 from .operators import BlendCrossover, GaussianMutation
 from .problem import Problem
+from .report import write_atomically
 from .rundir import RunFolder
 from .simple_ea import SimpleEA
 
@@ -143,11 +142,11 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
     evaluate_only = generations == 0 and start == 0
     if evaluate_only:
         if log_path:
-            _write_atomically(log_path, json.dumps(EVALUATE_ONLY) + "\n")
+            write_atomically(log_path, json.dumps(EVALUATE_ONLY) + "\n")
         return {"generation": 0, "best": trainer.best_fitness, "best_vector": None, "interrupted": False,
                 "evaluate_only": True, "log": []}
     if out:
-        _write_atomically(log_path, "".join(json.dumps(h) + "\n" for h in history))
+        write_atomically(log_path, "".join(json.dumps(h) + "\n" for h in history))
 
     def snapshot(generation: int) -> dict:
         # a deep copy: Ctrl-C usually lands inside a generation, after `ask` has drawn from the
@@ -191,20 +190,6 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
         learning_curve(history, out / "learning_curve.png", title=config.get("method", ""))
     return {"generation": generation, "best": trainer.best_fitness, "best_vector": trainer.best,
             "interrupted": interrupted, "evaluate_only": False, "log": history}
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    # a run killed while it rewrites the log on resume must not lose the generations it kept
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def learning_curve(history: list[dict], path: Path, title: str = "") -> None:
