@@ -201,3 +201,12 @@ def test_a_walker_step_takes_a_number_as_its_torque_and_a_numpy_gain(float64):
         by_number = walker.step(by_number, 0.0, dt=0.01)
         by_tensor = walker.step(by_tensor, torch.zeros(1), dt=0.01)
     assert torch.equal(by_number, by_tensor) and by_number[0, 0] > 0
+
+
+def test_a_non_finite_vector_is_never_written_into_the_module(float64):
+    law, problem = walker_problem()
+    before = problem.space.get()
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="`x` must be finite"):
+            problem.space.set(torch.tensor([bad, 0.0]))
+        assert torch.equal(problem.space.get(), before)

@@ -123,8 +123,12 @@ class ParameterSpace:
         return x
 
     def set(self, x: torch.Tensor) -> None:
-        """Write a ``(D,)`` vector (clipped to the bounds) into the module's parameters."""
-        x = self.to_values(self.clip(self.check(x).reshape(-1)))
+        """Write a finite ``(D,)`` vector (clipped to the bounds) into the module's parameters."""
+        x = self.check(x).reshape(-1)
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError(f"`x` must be finite to be written into the module, got {x.tolist()}; "
+                             "a diverged candidate's vector is not a parameter setting")
+        x = self.to_values(self.clip(x))
         params = self._params()
         with torch.no_grad():
             for name, chunk in zip(self.names, self.split(x)):

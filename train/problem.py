@@ -178,6 +178,9 @@ class RolloutProblem(Problem):
         try:
             with torch.no_grad(), no_validation():
                 for x in population:
+                    if not bool(torch.isfinite(x).all()):  # never written into the module: diverged
+                        out.append(torch.full(self.initial_states.shape[:1], float("nan"), dtype=x.dtype))
+                        continue
                     self.space.set(x)
                     out.append(self._fitness(self.loop(self.initial_states)))
         finally:
