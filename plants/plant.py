@@ -101,24 +101,32 @@ class Plant(nn.Module):
         integrator = self.integrator if method is None else get_integrator(method)
         self.check_state(state)
         check_dt(dt, dtype=state.dtype)
-        if self.event is None:
-            rates = self.held(action, state.shape[0])
-            return self.post_step(integrator.step(lambda t, y: rates(y), 0.0, state, dt))
-        if action is not None and not isinstance(action, torch.Tensor):
+        if self.event is not None and action is not None:
+            # one action per sample, so that the samples that fire the event take their own
             action = torch.as_tensor(action, dtype=state.dtype, device=state.device)
-        if isinstance(action, torch.Tensor) and action.ndim == 0:
-            action = action.expand(state.shape[0])  # one action per sample: struck samples take theirs
-        return self.post_step(hybrid_step(Held(self), state, action, dt, integrator).y)
+            if action.ndim == 0:
+                action = action.expand(state.shape[0])
+        return self.post_step(hybrid_step(Held(self, state.shape[0]), state, action, dt, integrator).y)
 
 
 class Held(HybridSystem):
-    """A plant under an action held over the step, as a hybrid system: ``q`` is the action ``(B,)``."""
+    """A plant under an action held over the step, as a hybrid system: ``q`` is the action.
 
-    def __init__(self, plant: Plant) -> None:
-        self.plant, self.event = plant, plant.event
+    The plant's :meth:`Plant.held` prepares the action once per flow (per step, and once more
+    for the samples that fire the event, with their rows of the action). ``batch`` (default: the
+    action's rows) is what a whole-batch action is checked against."""
+
+    def __init__(self, plant: Plant, batch: int | None = None) -> None:
+        self.plant, self.event, self.batch = plant, plant.event, batch
 
     def flow(self, action: torch.Tensor | None) -> Derivative:
-        return lambda t, y: self.plant.derivative(y, action)
+        # with an event the action is one row per sample (see Plant.step), and the samples that
+        # fire it come with their rows; without one the action is checked against the whole batch
+        rows = isinstance(action, torch.Tensor) and action.ndim >= 1
+        subset = self.event is not None and rows
+        batch = action.shape[0] if subset or (self.batch is None and rows) else (self.batch or 1)
+        rates = self.plant.held(action, batch)
+        return lambda t, y: rates(y)
 
     def jump(self, y: torch.Tensor, action: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
         return self.plant.jump(y), action
