@@ -181,8 +181,8 @@ def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps:
     observed = [observe(y, q)]
     for n in range(steps):
         q = system.sample(y, q)
-        st = step(system, y, q, dt, integrator, live=~stopped if system.event is not None else None)
-        q = st.q
+        st = _step_live(system, y, q, dt, integrator, stopped)
+        q_held, q = q, st.q
         if st.s is not None:
             t_hit = n * dt + st.s
             times.append(t_hit)
@@ -191,12 +191,14 @@ def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps:
         y1 = system.post_step(st.y)
         end = system.terminal(y1)
         if system.max_gap is not None:
-            gap = (n + 1) * dt - last_event > system.max_gap
+            gap = (n + 1) * dt - last_event > system.max_gap + 1e-6 * dt  # 7 * 0.1 - 0 is not past 0.7
             end = gap if end is None else end | gap
         if end is None:
             y = y1
         else:
             fell = ~stopped & end
+            if bool(fell.any()):  # their discarded step may be inf, and 0 * inf = NaN in shared gradients
+                y1 = system.post_step(_step_live(system, y, q_held, dt, integrator, stopped | fell).y)
             stop_step = torch.where(fell, n + 1, stop_step)
             stopped = stopped | fell
             y = torch.where(stopped[:, None], y, y1)
@@ -205,6 +207,28 @@ def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps:
     return Trajectory(t=torch.arange(steps + 1, dtype=y.dtype, device=y.device) * dt, observed=torch.stack(observed),
                       y=y, q=q, event_times=event_times, event_states=event_states, events=counts, stopped=stopped,
                       stop_step=stop_step)
+
+
+def _step_live(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: Integrator,
+               stopped: torch.Tensor, finish: bool = True) -> Step:
+    """:func:`step` of the samples that have not stopped; stopped ones keep ``(y, q)`` and never fire.
+
+    Stopped samples are left out of the step rather than stepped and masked: a sample stopped at a
+    non-finite state would otherwise send ``0 * inf = NaN`` into the shared parameters' gradients.
+    """
+    if not bool(stopped.any()) or not (q is None or isinstance(q, torch.Tensor)):
+        return step(system, y, q, dt, integrator, live=None if system.event is None else ~stopped, finish=finish)
+    idx = (~stopped).nonzero().flatten()
+    if idx.numel() == 0:
+        none = torch.zeros_like(stopped) if system.event is not None else None
+        return Step(y, q, none)
+    sub = step(system, y[idx], _take(q, idx), dt, integrator, finish=finish)
+    hit = None if sub.hit is None else torch.zeros_like(stopped).index_put((idx,), sub.hit)
+    if sub.s is None:
+        return Step(y.index_put((idx,), sub.y), _put(q, idx, sub.q), hit)
+    s = torch.full_like(y[:, 0], math.nan).index_put((idx,), sub.s)
+    y_plus = torch.full_like(y, math.nan).index_put((idx,), sub.y_plus)
+    return Step(y.index_put((idx,), sub.y), _put(q, idx, sub.q), hit, s, y_plus)
 
 
 def first_event(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, max_time: float,
@@ -219,10 +243,10 @@ def first_event(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, max
     stopped = torch.zeros_like(done)
     y_next = torch.full_like(y, math.nan)
     event_time = torch.full_like(y[:, 0], math.nan)
-    for n in range(math.ceil(max_time / dt)):
+    for n in range(math.ceil(max_time / dt - 1e-9)):  # 1.1 / 0.1 is 11.000000000000002
         live = ~(done | stopped)
         q = system.sample(y, q)
-        st = step(system, y, q, dt, integrator, live=live, finish=False)
+        st = _step_live(system, y, q, dt, integrator, ~live, finish=False)
         hit = st.hit if st.s is not None else torch.zeros_like(done)
         if st.s is not None:
             y_next = torch.where(hit[:, None], st.y_plus, y_next)

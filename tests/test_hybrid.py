@@ -304,3 +304,36 @@ def test_gain_laws_that_encode_one_constant_walk_identically(float64):
         for field in ("strike_times", "poincare", "fall_time"):
             torch.testing.assert_close(getattr(rec, field), getattr(ref, field), rtol=0, atol=0, equal_nan=True)
     assert (records["schedule"].hip_states == 0.25).all()  # its state never moved
+
+
+class Blowup(HybridSystem):
+    """``dy/dt = p y^3``, stopped once a state is no longer finite."""
+
+    def __init__(self, p: torch.Tensor, max_gap: float | None = None) -> None:
+        self.p, self.max_gap = p, max_gap
+
+    def flow(self, q):
+        return lambda t, y: self.p * y**3
+
+    def terminal(self, y):
+        return ~torch.isfinite(y).all(dim=1)
+
+
+def test_a_sample_stopped_at_inf_leaves_the_others_gradients_finite():
+    p = torch.tensor(1.0, requires_grad=True)
+    y0 = torch.tensor([[10.0], [0.1]])  # the first blows up to inf within a few steps
+    traj = simulate(Blowup(p), y0, None, dt=0.1, steps=20, integrator=get_integrator("euler"))
+    assert traj.stopped.tolist() == [True, False] and traj.y[0, 0] > 1e10  # frozen before its step to inf
+    (grad,) = torch.autograd.grad(traj.y[1, 0], p)
+    # the survivor alone, simulated by itself, gives the same finite gradient
+    alone = simulate(Blowup(p), y0[1:], None, dt=0.1, steps=20, integrator=get_integrator("euler"))
+    (expected,) = torch.autograd.grad(alone.y[0, 0], p)
+    assert torch.isfinite(grad) and torch.allclose(grad, expected, rtol=1e-6)
+
+
+def test_max_gap_stops_after_the_gap_not_a_rounding_error_before():
+    never = Blowup(torch.tensor(0.0), max_gap=0.7)
+    never.terminal = lambda y: None
+    y0 = torch.ones(1, 1, dtype=torch.float64)
+    traj = simulate(never, y0, None, dt=0.1, steps=10, integrator=get_integrator("euler"))
+    assert traj.stop_step.tolist() == [8]  # 0.8 is past 0.7; 7 * 0.1 = 0.7000000000000001 is not
