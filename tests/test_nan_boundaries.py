@@ -113,6 +113,16 @@ def test_tau_checked_in_the_field_dtype(tau, stored):
     assert field.tau.item() == tau
 
 
+def test_tau_checked_again_when_the_field_is_cast():
+    field = _field(tau=1e5, dtype=torch.float32)
+    with pytest.raises(ValueError, match="`tau`=100000.0 is not .* in torch.float16 .stored as inf"):
+        field.half()
+    assert field.tau.dtype == torch.float32 and field.tau.item() == 1e5  # the refused cast changed nothing
+    assert field.to(torch.bfloat16).tau.dtype == torch.bfloat16  # 1e5 is finite there
+    with pytest.raises(ValueError, match="`spacing`"):
+        _field(shape=(4, 4), spacing=1e-4, dtype=torch.float32).half()  # cell 1e-8 is 0 in float16
+
+
 def test_spacing_and_rest_checked_in_the_field_dtype():
     with pytest.raises(ValueError, match="`spacing"):
         _field(shape=(4, 4), spacing=1e-30, dtype=torch.float32)  # cell measure 1e-60 is 0
@@ -135,6 +145,8 @@ def test_dt_checked_against_the_state_dtype():
     assert torch.isfinite(field64.step(field64.initial_state(1), dt=1e-300)).all()
     with pytest.raises(ValueError, match="`dt`.*float32"):
         CartPole().step(torch.zeros(2, 4), dt=1e-300)
+    with pytest.raises(ValueError, match="`dt`=1e-300 .*float32"):  # a float64 tensor dt, rounded to the state
+        field.step(u, dt=torch.tensor(1e-300, dtype=torch.float64))
 
 
 @pytest.mark.parametrize("name, value", [("M", 1e39), ("l", 1e-300), ("g", 1e-50)])

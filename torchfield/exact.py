@@ -111,7 +111,12 @@ class ExactValues(nn.Module):
 
     # ``_apply`` is the one hook every cast (``to``, ``double``, ``half``...) goes through, as
     # torch's own RNN modules use it to re-flatten their weights after a move
+    def check_cast(self, cast: Callable[[torch.Tensor], torch.Tensor]) -> None:
+        """Called with a cast's tensor map before the cast applies: raise ``ValueError`` if a
+        scalar would not survive it (``tau=1e5`` is inf in float16). Nothing by default."""
+
     def _apply(self, fn, recurse: bool = True):
+        self.check_cast(fn)  # before anything is cast: a refused cast leaves this module as it was
         recipes = self.__dict__.get("_recipes", {})  # absent from modules pickled before recipes existed
         before = {name: self._tensor(name).dtype for name, recipe in recipes.items() if self._untouched(name, *recipe)}
         result = super()._apply(fn, recurse)

@@ -13,7 +13,7 @@ from .exact import constant, given_values
 from .integrators import Integrator, get_integrator
 from .kernels import Kernel
 from .lattice import Lattice, moved
-from .validation import check_dt, check_finite, check_positive, check_positive_in, check_tensor, shown
+from .validation import check_dt, check_finite, check_positive, check_positive_in, check_tensor, readable, shown
 
 
 def check_spacing(spacing: float, ndim: int, dtype: torch.dtype) -> None:
@@ -98,6 +98,16 @@ class NeuralField(Lattice):
         check_finite(given, "rest", always=True, fix="pass a finite resting level")
         self.hold("rest", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
         check_finite(self.rest, "rest", always=True, fix=f"it overflows {self.rest.dtype}; pass a smaller `rest`")
+
+    def check_cast(self, cast) -> None:
+        """``tau`` and ``spacing`` must stay positive and finite in the dtype a cast moves to."""
+        tau = self._parameters.get("tau")
+        if tau is None or not readable(tau):
+            return
+        dtype = cast(tau.detach()[None]).dtype
+        if dtype != tau.dtype and dtype.is_floating_point:
+            check_positive_in(float(tau.detach()), "tau", dtype)
+            check_spacing(self.spacing, self.ndim, dtype)
 
     # -- state and checks ------------------------------------------------------------
     def initial_state(self, batch_size: int) -> torch.Tensor:

@@ -74,7 +74,7 @@ def check_dt(dt: float | torch.Tensor, name: str = "dt", dtype: torch.dtype | No
         raise TypeError(f"`{name}` must be a positive float, got {type(dt).__name__}")
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"`{name}` must be positive and finite, got {value}; pass e.g. {name}=0.025")
-    if dtype is not None and not isinstance(dt, torch.Tensor) and not torch.compiler.is_compiling():
+    if dtype is not None and not torch.compiler.is_compiling():  # a tensor dt is rounded to the state's dtype too
         check_positive_in(value, name, dtype)
     return dt
 
