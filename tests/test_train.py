@@ -198,6 +198,25 @@ def test_same_seed_same_run_and_resume_equivalence():
         HAEA(torch.zeros(5, 10), [GaussianMutation(0.3), BlendCrossover()]).load_state_dict(state)
 
 
+START = torch.randn(4, 3, generator=torch.Generator().manual_seed(0))
+
+
+@pytest.mark.parametrize("make", [lambda: HAEA(START, [GaussianMutation(0.3)], seed=1),
+                                  lambda: SimpleEA(torch.zeros(4, 3), [GaussianMutation(0.3)], seed=1),
+                                  lambda: CMAES(torch.zeros(3), 0.5, popsize=4, seed=1)])
+def test_tell_takes_numpy_and_lists_like_tensors(make):
+    import numpy as np
+
+    runs = []
+    for convert in (lambda v: torch.tensor(v, dtype=torch.float64), np.array, list):
+        algo = make()
+        for _ in range(3):
+            x = algo.ask()
+            algo.tell(convert((-(x**2).sum(dim=1)).tolist()))
+        runs.append((algo.best_fitness, algo.ask()))
+    assert all(r[0] == runs[0][0] and torch.equal(r[1], runs[0][1]) for r in runs)
+
+
 def test_bad_algorithm_input():
     with pytest.raises(ValueError, match="`population`"):
         HAEA(torch.zeros(1, 3), [GaussianMutation(0.3)])
@@ -207,7 +226,11 @@ def test_bad_algorithm_input():
         GaussianMutation(0.0)
     algo = HAEA(torch.zeros(4, 3), [GaussianMutation(0.3)])
     algo.ask()
-    with pytest.raises(ValueError, match="`fitness` must be a tensor of shape \\(4,\\)"):
+    with pytest.raises(ValueError, match="`fitness` must have shape \\(4,\\)"):
         algo.tell(torch.zeros(3))
+    with pytest.raises(TypeError, match="`fitness` must be a tensor, numpy array or list"):
+        algo.tell("good")
+    with pytest.raises(ValueError, match="`fitness` holds \\+inf"):
+        algo.tell([1.0, 2.0, float("inf"), 0.0])
     with pytest.raises(ValueError, match="`elite`"):
         SimpleEA(torch.zeros(8, 3), [GaussianMutation(0.3)], elite=0.7)

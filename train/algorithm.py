@@ -29,11 +29,23 @@ class SearchAlgorithm:
         raise NotImplementedError
 
     def _check_fitness(self, fitness: torch.Tensor, expected: int) -> torch.Tensor:
-        if not isinstance(fitness, torch.Tensor) or fitness.shape != (expected,):
-            shape = tuple(fitness.shape) if isinstance(fitness, torch.Tensor) else type(fitness).__name__
-            raise ValueError(f"`fitness` must be a tensor of shape ({expected},) for the asked batch, got {shape}")
+        """``fitness`` (a tensor, numpy array or list of numbers) as float64 ``(expected,)``, NaN as -inf."""
+        if not isinstance(fitness, torch.Tensor):
+            try:
+                fitness = torch.as_tensor(fitness, dtype=torch.float64)
+            except (TypeError, ValueError, RuntimeError):
+                raise TypeError(f"`fitness` must be a tensor, numpy array or list of numbers, "
+                                f"got {type(fitness).__name__}") from None
+        if fitness.shape != (expected,):
+            raise ValueError(f"`fitness` must have shape ({expected},) for the asked batch, got {tuple(fitness.shape)}")
+        if fitness.is_complex() or fitness.dtype == torch.bool:
+            raise TypeError(f"`fitness` must be real numbers, got {fitness.dtype}")
+        fitness = fitness.detach().to("cpu", torch.float64)
+        if bool((fitness == float("inf")).any()):
+            raise ValueError("`fitness` holds +inf, which would be the best forever; score a diverged "
+                             "candidate NaN or -inf")
         # NaN is the worst fitness: never selected, never the best
-        return torch.nan_to_num(fitness.detach().to(torch.float64), nan=-float("inf"))
+        return torch.nan_to_num(fitness, nan=-float("inf"))
 
     def _track_best(self, x: torch.Tensor, fitness: torch.Tensor) -> None:
         i = int(torch.argmax(fitness))
