@@ -117,6 +117,33 @@ def test_ctrl_c_checkpoints_and_resumes(tmp_path):
     assert resumed["best"] == reference["best"]
 
 
+def test_a_second_ctrl_c_waits_for_the_last_checkpoint_and_results(tmp_path):
+    import os
+    import signal
+
+    config = {"method": "haea", "seed": 1}
+    trainer = make_trainer(smooth_problem(), "haea", seed=1, population=8)
+    step, calls, written = trainer.step, [], []
+
+    def interrupting():
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return step()
+
+    def finish(result: dict) -> None:
+        os.kill(os.getpid(), signal.SIGINT)  # the impatient second Ctrl-C, while results are written
+        (tmp_path / "run" / "params.json").write_text(json.dumps({"generation": result["generation"]}))
+        written.append(result["interrupted"])
+
+    trainer.step = interrupting
+    with pytest.raises(KeyboardInterrupt):  # delivered once everything is written
+        run(trainer, generations=5, out=tmp_path / "run", config=config, progress=False, finish=finish)
+    assert written == [True] and json.loads((tmp_path / "run" / "params.json").read_text()) == {"generation": 2}
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt", config=config)["generation"] == 2
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Ctrl-C works as before afterwards
+
+
 def test_bad_checkpoints_give_clear_errors(tmp_path):
     path = tmp_path / "checkpoint.pt"
     with pytest.raises(CheckpointError, match="no checkpoint"):

@@ -61,8 +61,10 @@ def test_an_existing_run_needs_resume_or_overwrite(tmp_path):
         check_run_folder(tmp_path / "empty", resume=True)
     check_run_folder(run, resume=True)
     assert (run / "checkpoint.pt").exists()
-    check_run_folder(run, overwrite=True)
-    assert sorted(p.name for p in run.iterdir()) == []
+    check_run_folder(run, overwrite=True)  # allowed, and nothing is removed until the run takes the lock
+    assert sorted(p.name for p in run.iterdir()) == ["checkpoint.pt", "log.jsonl"]
+    with RunFolder(run, overwrite=True):
+        assert sorted(p.name for p in run.iterdir()) == [LOCK]
     with pytest.raises(ValueError, match="not both"):
         check_run_folder(run, resume=True, overwrite=True)
 

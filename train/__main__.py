@@ -71,15 +71,18 @@ def _train(args: argparse.Namespace) -> dict:
     config = {k: getattr(args, k) for k in ("method", "population", "sigma", "lr", "t_end", "dt", "seed")}
     trainer = make_trainer(problem, args.method, seed=args.seed, population=args.population, sigma=args.sigma,
                            lr=args.lr)
-    result = run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
-                 overwrite=args.overwrite, progress=not args.no_progress)
-    if result["evaluate_only"]:  # nothing trained: report the starting controller's own fitness
-        fitness = float(problem.evaluate(problem.space.get().to(torch.float64)[None]).fitness[0])
-        summary = {"method": args.method, "generations": 0, "evaluate_only": True, "fitness": fitness}
-    else:
-        summary = {"method": args.method, "generations": result["generation"], "best_fitness": result["best"],
-                   "interrupted": result["interrupted"]}
-    write_json(args.out / "result.json", summary, indent=2)
+    def summarise(result: dict) -> None:  # written inside the run's lock, with the last checkpoint
+        if result["evaluate_only"]:  # nothing trained: report the starting controller's own fitness
+            fitness = float(problem.evaluate(problem.space.get().to(torch.float64)[None]).fitness[0])
+            summary.update(method=args.method, generations=0, evaluate_only=True, fitness=fitness)
+        else:
+            summary.update(method=args.method, generations=result["generation"], best_fitness=result["best"],
+                           interrupted=result["interrupted"])
+        write_json(args.out / "result.json", summary, indent=2)
+
+    summary: dict = {}
+    run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
+        overwrite=args.overwrite, progress=not args.no_progress, finish=summarise)
     print(json.dumps(summary))
     return summary
 

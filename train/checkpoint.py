@@ -48,6 +48,14 @@ def save_checkpoint(path: str | Path, payload: dict) -> None:
     write_atomically(path, encode(payload))
 
 
+def save_weights(path: str | Path, state: dict) -> Path:
+    """Write a module's ``state_dict`` atomically as a plain ``torch.save`` file (what
+    ``module.load_state_dict(torch.load(path, weights_only=True))`` reads back)."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return write_atomically(path, buffer.getvalue())
+
+
 def _corrupt(path: Path, why: str) -> CheckpointError:
     return CheckpointError(f"checkpoint {path} is truncated, corrupt or unsafe to load ({why}); "
                            "delete it to start afresh, or restore a good copy")

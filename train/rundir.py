@@ -22,7 +22,10 @@ from pathlib import Path
 
 LOCK = ".lock"
 RUN_FILES = ("checkpoint.pt", "log.jsonl")
-DISCARDED = ("checkpoint.pt", "log.jsonl", "learning_curve.png")
+# what --overwrite removes: the runner's files and the results the training commands write beside them,
+# so a replaced run's parameters or summary never sit next to the new run's log
+DISCARDED = ("checkpoint.pt", "log.jsonl", "learning_curve.png", "result.json", "evolved.pt", "bptt.pt", "rnn.pt",
+             "rnn_positioning.pt", "smnf_tuned.json")
 _TMP = re.compile(r"^\..+\.(\d+)\.[0-9a-f]+\.tmp$")  # what save_checkpoint and the runner write first
 
 
@@ -46,16 +49,19 @@ class RunFolder:
         out: the folder; created if missing.
         resume: the run continues the one in ``out``.
         overwrite: the run replaces the one in ``out`` (its checkpoint, log and curve are removed).
+        clear: with ``overwrite``, remove the old run's files once the lock is taken (``False``:
+            only check that the folder may be used).
 
     Raises:
         ValueError: ``out`` is a file or cannot be written, another live process runs in it, or
             it already holds a run and neither ``resume`` nor ``overwrite`` is set.
     """
 
-    def __init__(self, out: str | Path, *, resume: bool = False, overwrite: bool = False) -> None:
+    def __init__(self, out: str | Path, *, resume: bool = False, overwrite: bool = False, clear: bool = True) -> None:
         if resume and overwrite:
             raise ValueError("pass either resume (continue the run in --out) or overwrite (replace it), not both")
         self.out, self.resume, self.overwrite = Path(out), bool(resume), bool(overwrite)
+        self.clears = bool(clear)
         self._fd: int | None = None
 
     def __enter__(self) -> RunFolder:
@@ -83,7 +89,7 @@ class RunFolder:
                                  "--overwrite to replace it, or pick another --out")
             if self.resume and not (out / "checkpoint.pt").is_file():  # refused now, not after costly setup
                 raise ValueError(f"no checkpoint at {out / 'checkpoint.pt'}; start without --resume to begin a new run")
-            if self.overwrite:
+            if self.overwrite and self.clears:
                 for name in DISCARDED:
                     (out / name).unlink(missing_ok=True)
             self._remove_stale_temporaries()
@@ -156,9 +162,7 @@ def _read_holder(fd: int) -> dict:
 
 
 def check_run_folder(out: str | Path, *, resume: bool = False, overwrite: bool = False) -> None:
-    """Make the checks of :class:`RunFolder` now, before costly setup (``overwrite`` clears the old run now).
-
-    The run itself takes the lock again when it starts.
-    """
-    with RunFolder(out, resume=resume, overwrite=overwrite):
+    """Make the checks of :class:`RunFolder` now, before costly setup, and change nothing: with
+    ``overwrite`` the old run stays until the run itself takes the lock and replaces it."""
+    with RunFolder(out, resume=resume, overwrite=overwrite, clear=False):
         pass

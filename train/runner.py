@@ -7,6 +7,7 @@ import json
 import math
 import numbers
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -15,6 +16,7 @@ from .bptt import BPTT
 from .checkpoint import load_checkpoint, save_checkpoint
 from .cmaes import CMAES
 from .haea import HAEA
+from .interrupts import held_interrupt
 from .operators import BlendCrossover, GaussianMutation
 from .problem import Problem
 from .report import write_atomically
@@ -95,7 +97,8 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
 
 
 def run(trainer, *, generations: int, out: str | Path | None = None, config: dict | None = None,
-        resume: bool = False, overwrite: bool = False, checkpoint_every: int = 1, progress: bool = True) -> dict:
+        resume: bool = False, overwrite: bool = False, checkpoint_every: int = 1, progress: bool = True,
+        finish: Callable[[dict], None] | None = None) -> dict:
     """Train for ``generations`` (or BPTT iterations), resuming from ``out/checkpoint.pt`` if asked.
 
     Writes ``out/log.jsonl`` (one JSON object per generation: ``generation``, ``best``,
@@ -108,6 +111,10 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
     a folder another live run holds, or one that already holds a run, is refused unless
     ``resume`` (continue it) or ``overwrite`` (replace it) is set.
 
+    ``finish(result)`` writes the caller's own results (trained parameters, a summary) while
+    ``out`` is still locked. It runs after training ends or is cut short by Ctrl-C, together
+    with the last checkpoint and curve; a second Ctrl-C waits until all of them are written.
+
     Returns: ``{"generation", "best", "best_vector", "interrupted", "evaluate_only", "log"}``.
     """
     if isinstance(generations, bool) or not isinstance(generations, numbers.Integral) or generations < 0:
@@ -117,13 +124,14 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
     if resume and out is None:
         raise ValueError("`resume` needs `out`, the folder of the run to resume")
     if out is None:
-        return _train(trainer, int(generations), None, dict(config or {}), False, checkpoint_every, progress)
+        return _train(trainer, int(generations), None, dict(config or {}), False, checkpoint_every, progress, finish)
     with RunFolder(out, resume=resume, overwrite=overwrite):
-        return _train(trainer, int(generations), Path(out), dict(config or {}), resume, checkpoint_every, progress)
+        return _train(trainer, int(generations), Path(out), dict(config or {}), resume, checkpoint_every, progress,
+                      finish)
 
 
 def _train(trainer, generations: int, out: Path | None, config: dict, resume: bool, checkpoint_every: int,
-           progress: bool) -> dict:
+           progress: bool, finish: Callable[[dict], None] | None) -> dict:
     from tqdm.auto import tqdm
 
     module = trainer.problem.controller
@@ -141,10 +149,14 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
         torch.manual_seed(int(config["seed"]))
     evaluate_only = generations == 0 and start == 0
     if evaluate_only:
-        if log_path:
-            write_atomically(log_path, json.dumps(EVALUATE_ONLY) + "\n")
-        return {"generation": 0, "best": trainer.best_fitness, "best_vector": None, "interrupted": False,
-                "evaluate_only": True, "log": []}
+        result = {"generation": 0, "best": trainer.best_fitness, "best_vector": None, "interrupted": False,
+                  "evaluate_only": True, "log": []}
+        with held_interrupt():
+            if log_path:
+                write_atomically(log_path, json.dumps(EVALUATE_ONLY) + "\n")
+            if finish is not None:
+                finish(result)
+        return result
     if out:
         write_atomically(log_path, "".join(json.dumps(h) + "\n" for h in history))
 
@@ -181,15 +193,19 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
                     checkpoint(last_complete)
     except KeyboardInterrupt:
         interrupted = True
-        if last_complete is not None:
-            checkpoint(last_complete)
-            generation = last_complete["generation"]
     finally:
         bar.close()
-    if out and history and not interrupted:
-        learning_curve(history, out / "learning_curve.png", title=config.get("method", ""))
-    return {"generation": generation, "best": trainer.best_fitness, "best_vector": trainer.best,
-            "interrupted": interrupted, "evaluate_only": False, "log": history}
+    with held_interrupt():  # a second Ctrl-C waits for the last checkpoint and the caller's results
+        if interrupted and last_complete is not None:
+            checkpoint(last_complete)
+            generation = last_complete["generation"]
+        if out and history and not interrupted:
+            learning_curve(history, out / "learning_curve.png", title=config.get("method", ""))
+        result = {"generation": generation, "best": trainer.best_fitness, "best_vector": trainer.best,
+                  "interrupted": interrupted, "evaluate_only": False, "log": history}
+        if finish is not None:
+            finish(result)
+    return result
 
 
 def learning_curve(history: list[dict], path: Path, title: str = "") -> None:

@@ -84,10 +84,10 @@ def _goal(args: argparse.Namespace) -> dict:
                          "(evolved second, with the shipped stability expert fixed; the thesis's simple EA)"),
              NO_PROGRESS)
 def _evolve(args: argparse.Namespace) -> dict:
-    # checked (and, with --overwrite, cleared) before any work; experiments.evolve has no overwrite of its own
-    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
+    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,
-                     progress=not args.no_progress, starts=args.starts, controller_name=args.controller)
+                     progress=not args.no_progress, starts=args.starts, controller_name=args.controller,
+                     overwrite=args.overwrite)
     print(json.dumps(summary))
     return summary
 
@@ -103,7 +103,7 @@ def _evolve(args: argparse.Namespace) -> dict:
 def _bptt(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     summary = train_bptt(args.iterations, args.lr, args.seed, args.out, args.resume, args.t_end,
-                         progress=not args.no_progress, truncate=args.truncate or None)
+                         progress=not args.no_progress, truncate=args.truncate or None, overwrite=args.overwrite)
     print(json.dumps(summary))
     return summary
 

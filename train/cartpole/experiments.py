@@ -14,6 +14,7 @@ from torch import nn
 from plants import CartPole, wrap_angle
 from torchfield import no_validation
 
+from ..checkpoint import save_weights
 from ..report import write_json
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
@@ -49,7 +50,7 @@ def rollout(controller: nn.Module, plant: CartPole, start: torch.Tensor,
 
 
 def train_bptt(iterations: int, lr: float, seed: int, out: Path, resume: bool, t_end: float,
-               progress: bool = True, truncate: int | None = 40) -> dict:
+               progress: bool = True, truncate: int | None = 40, overwrite: bool = False) -> dict:
     """Adam through the rollout (plant, fields, surrogate gradients) on -F1, from the thesis's starts.
 
     Gradients through a 400-step rollout of an unstable plant explode (norms of 1e14 were
@@ -59,17 +60,28 @@ def train_bptt(iterations: int, lr: float, seed: int, out: Path, resume: bool, t
     problem = cartpole_problem(controller, start_states("thesis"), t_end=t_end, truncate=truncate)
     trainer = make_trainer(problem, "bptt", seed=seed, lr=lr)
     config = {"experiment": "cartpole-bptt", "lr": lr, "seed": seed, "t_end": t_end, "truncate": truncate}
-    result = run(trainer, generations=iterations, out=out, config=config, resume=resume, progress=progress)
-    if result["best_vector"] is not None:
-        problem.space.set(result["best_vector"])
-    torch.save(controller.state_dict(), out / "bptt.pt")
+    target = out / "bptt.pt"
+    result = run(trainer, generations=iterations, out=out, config=config, resume=resume, overwrite=overwrite,
+                 progress=progress, finish=_keep_best(problem, controller, target))
     seconds = sum(h["seconds"] for h in result["log"])
-    return {"iterations": result["generation"], "best_f1": result["best"], "params": str(out / "bptt.pt"),
+    return {"iterations": result["generation"], "best_f1": result["best"], "params": str(target),
             "train_seconds": seconds, "interrupted": result["interrupted"]}
 
 
+def _keep_best(problem, module: nn.Module, target: Path):
+    """The runner's ``finish``: load the best vector found into ``module`` and save its parameters."""
+
+    def finish(result: dict) -> None:
+        if result["best_vector"] is not None:
+            problem.space.set(result["best_vector"])
+        save_weights(target, module.state_dict())
+
+    return finish
+
+
 def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
-           progress: bool = True, starts: str = "thesis", controller_name: str = "field") -> dict:
+           progress: bool = True, starts: str = "thesis", controller_name: str = "field",
+           overwrite: bool = False) -> dict:
     """Evolve on F1: the field's input and recurrence arrays (HAEA: Gaussian mutations, sigma 0.3,
     plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA).
 
@@ -93,16 +105,11 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
               "starts": starts, "controller": controller_name}
-    result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
-    if result["best_vector"] is not None:
-        problem.space.set(result["best_vector"])
-    if controller_name == "rnn-positioning":
-        target = out / "rnn_positioning.pt"
-        torch.save(controller.positioning.state_dict(), target)
-    else:
-        target = out / ("rnn.pt" if controller_name == "rnn" else "evolved.pt")
-        torch.save(controller.state_dict(), target)
-    return {"generations": result["generation"], "best_f1": result["best"], "params": str(target),
+    saved = {"field": (controller, "evolved.pt"), "rnn": (controller, "rnn.pt")}
+    module, name = saved.get(controller_name) or (controller.positioning, "rnn_positioning.pt")
+    result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
+                 progress=progress, finish=_keep_best(problem, module, out / name))
+    return {"generations": result["generation"], "best_f1": result["best"], "params": str(out / name),
             "interrupted": result["interrupted"]}
 
 
