@@ -35,6 +35,19 @@ from torchfield.integrators import Derivative, Integrator
 
 from .events import Event, attach_time, hermite_root, newton_root
 
+MAX_STEPS = 10**8  # beyond this a run is a typo in dt or t_end, not an experiment
+
+
+def grid_steps(t_end: float, dt: float) -> int:
+    """The number of grid steps ``round(t_end / dt)`` of a run, at least 1 and at most :data:`MAX_STEPS`."""
+    steps = t_end / dt
+    if not steps < MAX_STEPS + 0.5:
+        raise ValueError(f"`t_end`={t_end} / `dt`={dt} is {steps:.3g} steps, more than {MAX_STEPS:.0e}; "
+                         "pass a larger `dt` or a shorter `t_end`")
+    if round(steps) < 1:
+        raise ValueError(f"`t_end`={t_end} is shorter than one step of `dt`={dt}")
+    return round(steps)
+
 
 class HybridSystem:
     """What the simulator integrates. Subclasses implement :meth:`flow`; the rest is optional."""
@@ -171,6 +184,8 @@ def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps:
     ``terminal`` or ``max_gap`` runs without any data-dependent control flow, so the loop
     works under ``torch.func.vmap``.
     """
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= MAX_STEPS:
+        raise ValueError(f"`steps` must be a whole number in [0, {MAX_STEPS:.0e}], got {steps!r}")
     observe = observe or (lambda y_, q_: y_)
     batch = y.shape[0]
     stopped = torch.zeros(batch, dtype=torch.bool, device=y.device)

@@ -60,6 +60,8 @@ class SimplestWalker(Plant):
         if isinstance(gamma, torch.Tensor) and gamma.requires_grad:
             raise ValueError("`gamma` must be a number; to differentiate with respect to the slope, "
                              "call `walker.gamma.requires_grad_()` on the walker's buffer")
+        if isinstance(gamma, (bool, str)) or not isinstance(gamma, (int, float, torch.Tensor)):
+            raise TypeError(f"`gamma` must be a slope angle in radians, got {type(gamma).__name__}")
         g = float(gamma)
         if not (-0.1 < g < 0.1) or not math.isfinite(g):
             raise ValueError(f"`gamma` must lie in (-0.1, 0.1) rad, got {g}")

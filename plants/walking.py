@@ -19,7 +19,7 @@ from torchfield.lattice import holding
 from torchfield.validation import check_dt, check_positive
 
 from .hip import safe_sqrt
-from .hybrid import HybridSystem, first_event, simulate
+from .hybrid import HybridSystem, first_event, grid_steps, simulate
 
 if TYPE_CHECKING:
     from .walker import SimplestWalker
@@ -118,6 +118,7 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
     """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt``."""
     check_dt(dt)
     check_positive(t_end, "t_end")
+    steps = grid_steps(t_end, dt)
     system = Walking(walker)
     y, c = system.start(v0)
 
@@ -127,7 +128,7 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
         return torch.cat(parts + [y_[:, 5:]] if record_hip else parts, dim=1)
 
     with _held(walker):
-        traj = simulate(system, y, c, dt=dt, steps=round(t_end / dt), integrator=walker.integrator, observe=observe)
+        traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator, observe=observe)
     grid = torch.arange(traj.observed.shape[0], device=v0.device)[:, None]
     down = grid >= traj.stop_step[None, :]  # fallen from the step that saw the fall on: no torque, no gain
     torque = traj.observed[:, :, 4].masked_fill(down, 0.0)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from train.cli import CommandLine, at_least, option, positive
+from train.cli import CommandLine, at_least, finite, option, positive
 from train.report import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -128,6 +128,8 @@ def _bad_values(settings: dict) -> list[str]:
         return [str(low - 1), "2.5", "nan", "abc"]
     if kind is int:
         return ["1.5", "abc"]
+    if kind is finite:
+        return ["nan", "inf", "-inf", "1e400", "abc", ""]
     if kind is float:
         return ["abc", ""]
     if "choices" in settings:

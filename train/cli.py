@@ -219,6 +219,36 @@ def at_least(low: int) -> Callable[[str], int]:
     return whole
 
 
+def finite(text: str) -> float:
+    """argparse type: any finite number (a start state, a goal)."""
+    value = _number(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+def writable_folder(path: Path, what: str = "--out") -> Path:
+    """Check, before any work, that results can be written into folder ``path`` (made if missing)."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {path} is a file, not a folder; pick a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".torchfield-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise ValueError(f"cannot write into {what} {path} ({err.strerror or err}); pick another folder") from None
+    return path
+
+
+def writable_file(path: Path, what: str = "--json") -> Path:
+    """Check, before any work, that file ``path`` can be written (its folder is made if missing)."""
+    if path.is_dir():
+        raise ValueError(f"{what} {path} is a folder; name a file, e.g. {path / 'result.json'}")
+    writable_folder(path.parent if str(path.parent) else Path("."), f"the folder of {what}")
+    return path
+
+
 def _number(text: str) -> float:
     try:
         return float(text)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from plants.hybrid import grid_steps
 from plants.plant import Plant
 from torchfield.validation import check_dt, check_finite, check_positive, no_validation
 
@@ -53,7 +54,6 @@ def _sanitise(fitness: torch.Tensor) -> Evaluation:
     return Evaluation(torch.where(bad, torch.full_like(fitness, -math.inf), fitness), bad)
 
 
-_MAX_STEPS = 10**8  # beyond this a rollout is a typo in dt, not an experiment
 
 
 def _check_population(population: torch.Tensor, dim: int) -> None:
@@ -128,12 +128,7 @@ class RolloutProblem(Problem):
         check_finite(initial_states, "initial_states", always=True, fix="pass finite initial states")
         check_dt(dt, dtype=initial_states.dtype if initial_states.is_floating_point() else None)
         check_positive(t_end, "t_end")
-        steps = round(t_end / dt)
-        if steps > _MAX_STEPS:
-            raise ValueError(f"`t_end`={t_end} / `dt`={dt} is {steps:.3g} steps, more than {_MAX_STEPS:.0e}; "
-                             "pass a larger `dt` or a shorter `t_end`")
-        if steps < 1:
-            raise ValueError(f"`t_end`={t_end} is shorter than one step of `dt`={dt}")
+        steps = grid_steps(t_end, dt)
         if reduce not in ("mean", "sum"):
             raise ValueError(f"`reduce` must be 'mean' or 'sum', got {reduce!r}")
         self.loop = closed_loop(controller, plant, dt=dt, steps=steps, truncate=truncate,

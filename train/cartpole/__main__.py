@@ -12,7 +12,7 @@ import json
 import math
 from pathlib import Path
 
-from ..cli import CommandLine, at_least, option, positive
+from ..cli import CommandLine, at_least, finite, option, positive, writable_file, writable_folder
 from ..report import write_json
 from ..rundir import check_run_folder
 from .experiments import EVOLVED, PARAMS, available, compare, evaluate, evolve, goal, robustness, train_bptt
@@ -28,6 +28,12 @@ NO_PROGRESS = option("--no-progress", action="store_true", help="no progress bar
 SEED = option("--seed", type=int, default=0, help="seeds the initial kernels and the trainer")
 
 
+def _json_target(args: argparse.Namespace) -> None:
+    """``--json`` checked before the run, so a bad path costs no work."""
+    if args.json is not None:
+        writable_file(args.json)
+
+
 def _report(result: dict, path: Path | None) -> dict:
     """Print ``result`` as indented JSON and, with ``path``, write it there too."""
     print(json.dumps(result, indent=2))
@@ -38,11 +44,12 @@ def _report(result: dict, path: Path | None) -> dict:
 
 @cli.command("evaluate", "metrics of one run",
              option("--controller", choices=available(), required=True, help="the controller to run"),
-             option("--theta0", type=float, default=math.pi / 6, help="initial pole angle (rad, from upright)"),
-             option("--omega0", type=float, default=0.0, help="initial pole angular velocity (rad/s)"),
-             option("--x0", type=float, default=0.0, help="initial cart position (m)"),
+             option("--theta0", type=finite, default=math.pi / 6, help="initial pole angle (rad, from upright)"),
+             option("--omega0", type=finite, default=0.0, help="initial pole angular velocity (rad/s)"),
+             option("--x0", type=finite, default=0.0, help="initial cart position (m)"),
              T_END, JSON)
 def _evaluate(args: argparse.Namespace) -> dict:
+    _json_target(args)
     return _report(evaluate(args.controller, args.theta0, args.omega0, args.x0, args.t_end), args.json)
 
 
@@ -50,11 +57,13 @@ def _evaluate(args: argparse.Namespace) -> dict:
              option("--out", type=Path, default=Path("out/cartpole"), help="folder for compare.json and figures"),
              T_END)
 def _compare(args: argparse.Namespace) -> dict:
+    writable_folder(args.out)
     return _report(compare(args.out, args.t_end), None)
 
 
 @cli.command("robustness", "success rates over a grid of starts and +-20%% pole mass and length", T_END, JSON)
 def _robustness(args: argparse.Namespace) -> dict:
+    _json_target(args)
     return _report(robustness([n for n in available() if n != "evolvable"], t_end=args.t_end), args.json)
 
 
@@ -65,9 +74,10 @@ def _goal_controllers() -> list[str]:
 @cli.command("goal", "carry the cart to --x-goal with the pole up (planning layer)",
              option("--controller", choices=_goal_controllers(), required=True,
                     help="the stabiliser under the planning layer, or the two-expert RNN"),
-             option("--x-goal", type=float, default=2.0, help="where the cart should come to rest (m)"),
+             option("--x-goal", type=finite, default=2.0, help="where the cart should come to rest (m)"),
              T_END, JSON)
 def _goal(args: argparse.Namespace) -> dict:
+    _json_target(args)
     return _report(goal(args.controller, args.x_goal, args.t_end), args.json)
 
 

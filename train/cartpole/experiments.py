@@ -12,7 +12,9 @@ import torch
 from torch import nn
 
 from plants import CartPole, wrap_angle
+from plants.hybrid import grid_steps
 from torchfield import no_validation
+from torchfield.validation import check_finite
 
 from ..checkpoint import save_weights
 from ..report import write_json
@@ -44,8 +46,9 @@ def experts(x_goal: float = GOAL, seed: int = 0) -> TwoExperts:
 def rollout(controller: nn.Module, plant: CartPole, start: torch.Tensor,
             t_end: float) -> tuple[torch.Tensor, torch.Tensor]:
     """``(states (T + 1, N, 4), actions (T, N))`` of the closed loop from ``start`` ``(N, 4)``, no gradients."""
-    loop = ClosedLoop(controller, plant, dt=DT, steps=round(t_end / DT))
-    with torch.no_grad(), no_validation():
+    check_finite(start, "start", always=True, fix="start from finite states (x, theta, x_dot, theta_dot)")
+    loop = ClosedLoop(controller, plant, dt=DT, steps=grid_steps(t_end, DT))
+    with torch.no_grad(), no_validation():  # checked once here, not at every step
         return loop(start)
 
 
@@ -121,6 +124,8 @@ def goal(name: str, x_goal: float, t_end: float = 10.0, tol: float = 0.1) -> dic
     """
     from .goal import GoalSeeking
 
+    if not math.isfinite(x_goal):
+        raise ValueError(f"`x_goal` must be a finite position (m), got {x_goal}")
     plant = CartPole()
     # the two-expert RNN seeks the goal by itself; every other stabiliser gets the planning layer
     controller = experts(x_goal) if name == "rnn-experts" else GoalSeeking(load_controller(name), x_goal)
@@ -166,7 +171,7 @@ def simulate(name: str, theta0: float, t_end: float) -> dict:
     """One recorded run: states, forces, and the input and processing layers at each step."""
     controller = load_controller(name)
     plant = CartPole()
-    steps = round(t_end / DT)
+    steps = grid_steps(t_end, DT)
     x = torch.tensor([[0.0, theta0, 0.0, 0.0]])
     c = controller.initial_state(1)
     states, forces, inputs, rates = [x[0]], [], [], []

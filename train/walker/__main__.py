@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from ..cli import CommandLine, Option, at_least, option, positive
+from ..cli import CommandLine, Option, at_least, finite, option, positive, writable_file, writable_folder
 from ..report import write_json
 from .controllers import NAMES
 
@@ -58,6 +58,14 @@ def _walk_length(args: argparse.Namespace) -> None:
         raise ValueError(f"--t-end ({args.t_end}) must be at least one step --dt ({args.dt})")
 
 
+def _outputs(args: argparse.Namespace) -> None:
+    """``--out`` and ``--json`` checked before any walk, so a bad path costs no work."""
+    if getattr(args, "out", None) is not None:
+        writable_folder(args.out)
+    if getattr(args, "json", None) is not None:
+        writable_file(args.json)
+
+
 def _gain_map(args: argparse.Namespace) -> torch.Tensor | None:
     """The map ``--kmap`` names, or the shipped one; ``None`` for the SF controller, which reads no map
     (a ``--kmap`` given with it is still checked, so a mistyped path is not silently ignored)."""
@@ -82,6 +90,8 @@ def _kmap(args: argparse.Namespace) -> dict:
     from .experiments import gain_map
     from .figures import kmap_heat_map
 
+    _outputs(args)
+
     report, kmap = gain_map(args.out, t_walk=args.t_walk, dt=args.dt, k_max=args.k_max, iterations=args.iterations,
                             haea_generations=args.haea_generations)
     kmap_heat_map(kmap, args.out / "fig4-1_kmap.png", args.t_walk)
@@ -95,8 +105,8 @@ def _kmap(args: argparse.Namespace) -> dict:
 
 @cli.command("evaluate", "walk one controller from one Poincare point",
              CONTROLLER,
-             option("--theta0", type=float, default=0.02, help="stance angle just after heel strike (rad)"),
-             option("--theta-dot0", type=float, default=-0.39, help="its rate just after heel strike (rad/s)"),
+             option("--theta0", type=finite, default=0.02, help="stance angle just after heel strike (rad)"),
+             option("--theta-dot0", type=finite, default=-0.39, help="its rate just after heel strike (rad/s)"),
              _t_end(100.0),
              option("--json", type=Path, default=None, help="write the full result here"),
              option("--gait", action="store_true", help="also find the fixed point the walk settles on, "
@@ -105,6 +115,7 @@ def _kmap(args: argparse.Namespace) -> dict:
 def _evaluate(args: argparse.Namespace) -> dict:
     from .experiments import evaluate
 
+    _outputs(args)
     _walk_length(args)
     summary, _ = evaluate(args.controller, (args.theta0, args.theta_dot0), t_end=args.t_end, dt=args.dt,
                           kmap=_gain_map(args), fixed_point=args.gait)
@@ -119,6 +130,7 @@ def _evaluate(args: argparse.Namespace) -> dict:
 def _compare(args: argparse.Namespace) -> dict:
     from .experiments import WALKED_IN_COMPARE, compare
 
+    _outputs(args)
     _walk_length(args)
     report = compare(args.out, _gain_map(args), t_end=args.t_end, dt=args.dt)
     shown = {n: {k: report[n][k] for k in ("walked", "steps", "integral_tau2")} for n in WALKED_IN_COMPARE}
@@ -135,6 +147,7 @@ def _basin(args: argparse.Namespace) -> dict:
     from .experiments import basin
     from .figures import basin_picture
 
+    _outputs(args)
     _walk_length(args)
     result = basin(args.controller, n=args.grid, t_end=args.t_end, dt=args.dt, kmap=_gain_map(args))
     write_json(args.out / f"basin_{args.controller}.json", result, indent=None)
@@ -148,6 +161,8 @@ def _basin(args: argparse.Namespace) -> dict:
              _dt(0.01), KMAP)
 def _stability(args: argparse.Namespace) -> dict:
     from .experiments import stability
+
+    _outputs(args)
 
     result = stability(args.controller, dt=args.dt, kmap=_gain_map(args))
     if args.json:

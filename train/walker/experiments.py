@@ -15,6 +15,7 @@ import torch
 
 from plants import SimplestWalker, WalkRecord, fixed_point, full_fixed_point
 from torchfield import no_validation
+from torchfield.validation import check_finite
 
 from ..report import write_json
 from .controllers import COMPARED, hip
@@ -99,7 +100,8 @@ def evaluate(name: str, v0: Sequence[float] = V0, *, t_end: float = 100.0, dt: f
         raise ValueError(f"`t_end` ({t_end}) must be at least one step `dt` ({dt})")
     walker = make_walker(name, kmap, settings)
     v = torch.tensor([list(v0)], dtype=walker.gamma.dtype)
-    with torch.no_grad(), no_validation():
+    check_finite(v, "v0", always=True, fix="start from a finite Poincare point (theta+, theta_dot+)")
+    with torch.no_grad(), no_validation():  # checked once here, not at every step
         record = walker.rollout(v, t_end=t_end, dt=dt, record_hip=record_hip or fixed_point)
     found = gait(walker, record, dt=dt, multipliers=multipliers) if fixed_point else None
     summary = summarise(record, v, v_star=None if found is None or not found["converged"]

@@ -38,7 +38,14 @@ def load_map(path: str | Path | None = None, *, dtype: torch.dtype = torch.float
         raise ValueError(f"{path} is not a {NODES} x {NODES} gain map (it has {shape}); {expected}")
     if not all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for row in rows for v in row):
         raise ValueError(f"{path} holds a gain that is not a number or null; {expected}")
-    return torch.tensor([[float("nan") if v is None else float(v) for v in row] for row in rows], dtype=dtype)
+    kmap = torch.tensor([[float("nan") if v is None else float(v) for v in row] for row in rows], dtype=dtype)
+    known = kmap[~torch.isnan(kmap)]
+    if not bool(torch.isfinite(known).all()) or bool((known < 0).any()):
+        raise ValueError(f"{path} holds an infinite or negative gain (a walking gain is a finite k >= 0, "
+                         f"or null); {expected}")
+    if known.numel() == 0:
+        raise ValueError(f"{path} has no walkable node (every gain is null); {expected}")
+    return kmap
 
 
 def fill_unwalkable(kmap: torch.Tensor) -> torch.Tensor:
