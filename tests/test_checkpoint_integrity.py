@@ -1,6 +1,7 @@
 """Checkpoints refuse any changed byte, and a run killed at random moments resumes bit-identically."""
 
 import json
+import math
 import os
 import random
 import shutil
@@ -99,3 +100,47 @@ def test_a_run_killed_at_random_moments_resumes_to_the_same_result(tmp_path):
     assert finished == reference
     logs = [[json.loads(x) for x in (d / "log.jsonl").read_text().splitlines()] for d in (out, tmp_path / "whole")]
     assert _strip(logs[0]) == _strip(logs[1]) and len(logs[0]) == 24
+
+
+@pytest.mark.parametrize("extra, what", [
+    (lambda: torch.nn.Linear(2, 2), "Linear"), (lambda: (lambda: 1), "function"), (lambda: object(), "object"),
+    (lambda: __import__("numpy").float64(1.0), "numpy.float64"), (lambda: {"deep": [1, slice(1)]}, "slice"),
+])
+def test_a_payload_that_could_never_be_loaded_is_refused_before_writing(tmp_path, extra, what):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"generation": 1})
+    before = path.read_bytes()
+    with pytest.raises(TypeError, match="`payload`") as caught:
+        save_checkpoint(path, {"generation": 2, "trainer": {"x": extra()}})
+    assert what in str(caught.value) and "payload['trainer']['x']" in str(caught.value)
+    assert path.read_bytes() == before  # the last good checkpoint is kept
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]
+    with pytest.raises(TypeError, match="`payload` must be a dict"):
+        encode([1, 2])
+
+
+def test_every_plain_value_round_trips(tmp_path):
+    from collections import OrderedDict
+
+    payload = {"a": {1, 2}, "b": (1, 2j, b"x", None, True, torch.Size([2]), torch.float32, torch.device("cpu")),
+               "c": OrderedDict(w=torch.nn.Parameter(torch.ones(2))), "d": [-math.inf, math.nan]}
+    save_checkpoint(tmp_path / "c.pt", payload)
+    back = load_checkpoint(tmp_path / "c.pt")
+    assert back["a"] == {1, 2} and back["b"][5] == torch.Size([2]) and torch.equal(back["c"]["w"], torch.ones(2))
+
+
+def test_checkpoint_errors_carry_no_terminal_colour_codes(tmp_path):
+    import hashlib
+    import io
+    from fractions import Fraction
+
+    from train.checkpoint import MAGIC
+
+    buffer = io.BytesIO()
+    torch.save({"format": "torchfield-train-1", "x": Fraction(1, 2)}, buffer)  # what a weights_only load refuses
+    body = buffer.getvalue()
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
+    with pytest.raises(CheckpointError) as caught:
+        load_checkpoint(path)
+    assert "\x1b" not in str(caught.value) and "Weights only load failed" in str(caught.value)

@@ -202,6 +202,58 @@ def test_bad_config():
     assert math.isfinite(problem.loss().item())
 
 
+@pytest.mark.parametrize("method", ["haea", "ea", "cmaes"])
+def test_make_trainer_refuses_a_bad_population_or_sigma(method):
+    problem = smooth_problem()
+    least = 4 if method == "ea" else 2
+    for population in (0, -1, 2.5, "8", True, least - 1):
+        with pytest.raises(ValueError, match=f"`population` must be a whole number >= {least}"):
+            make_trainer(problem, method, population=population)
+    for sigma in (math.nan, math.inf, 0.0, -1.0, "0.3"):
+        with pytest.raises((ValueError, TypeError), match="`sigma`"):
+            make_trainer(problem, method, population=4, sigma=sigma)
+    make_trainer(problem, method, population=least)
+
+
+def test_make_trainer_refuses_a_bad_start_lr_or_clip():
+    problem = smooth_problem()
+    for start in (torch.full((4, 4), math.nan, dtype=torch.float64), torch.full((4, 4), math.inf)):
+        with pytest.raises(ValueError, match="`start`"):
+            make_trainer(problem, "haea", start=start)
+    with pytest.raises(TypeError, match="`start`"):
+        make_trainer(problem, "haea", start=[[0.0] * 4] * 4)
+    for lr in (math.nan, math.inf, 0.0, -1.0, "0.01"):
+        with pytest.raises((ValueError, TypeError), match="`lr`"):
+            make_trainer(problem, "bptt", lr=lr)
+    for clip in (math.nan, math.inf, -1.0, 0.0, "1"):  # 0 is refused, not read as "no clipping"
+        with pytest.raises((ValueError, TypeError), match="`clip`"):
+            make_trainer(problem, "bptt", clip=clip)
+    assert make_trainer(problem, "bptt", clip=None).clip is None
+
+
+class Hopeless:
+    """Every candidate's fitness is NaN."""
+
+    def __init__(self):
+        from train.problem import FunctionProblem
+
+        self.controller = torch.nn.Linear(3, 1, bias=False)
+        self.space = ParameterSpace(self.controller)
+        self.inner = FunctionProblem(lambda x: torch.full(x.shape[:1], math.nan, dtype=x.dtype), 3)
+
+    def evaluate(self, x):
+        return self.inner.evaluate(x)
+
+
+@pytest.mark.parametrize("method", ["haea", "ea", "cmaes"])
+def test_a_run_where_nothing_worked_logs_minus_inf_and_no_best_vector(method, tmp_path):
+    result = run(make_trainer(Hopeless(), method, population=4), generations=2, out=tmp_path / "r", progress=False)
+    assert result["best_vector"] is None and result["best"] == -math.inf
+    assert all(h["best"] == -math.inf and h["mean"] == -math.inf and h["diverged"] > 0 for h in result["log"])
+    logged = [json.loads(line) for line in (tmp_path / "r" / "log.jsonl").read_text().splitlines()]
+    assert [h["best"] for h in logged] == [-math.inf, -math.inf]
+
+
 def test_cli_runs_resumes_and_refuses_a_changed_config(tmp_path, capsys):
     from train.__main__ import main
 

@@ -234,3 +234,107 @@ def test_bad_algorithm_input():
         algo.tell([1.0, 2.0, float("inf"), 0.0])
     with pytest.raises(ValueError, match="`elite`"):
         SimpleEA(torch.zeros(8, 3), [GaussianMutation(0.3)], elite=0.7)
+
+
+# ---------------------------------------------------------------------------------------------
+# bad inputs: clean errors naming the argument, and -inf kept as -inf (issue 12)
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("make", [
+    lambda x, p: HAEA(x, [GaussianMutation(0.3)], seed=0),
+    lambda x, p: SimpleEA(x, [GaussianMutation(0.3)], seed=0),
+    lambda x, p: CMAES(x[0], 0.3, popsize=p, seed=1),
+], ids=["haea", "ea", "cmaes"])
+def test_a_generation_where_everything_diverged_has_best_minus_inf(make):
+    algo = make(torch.zeros(6, 3, dtype=torch.float64), 6)
+    for _ in range(3):
+        x = algo.ask()
+        algo.tell(torch.where(torch.arange(x.shape[0]) % 2 == 0, math.nan, -math.inf))
+    assert algo.best is None and algo.best_fitness == -math.inf
+    x = algo.ask()  # selection still works with every fitness -inf, and a finite one is taken
+    algo.tell(torch.cat([torch.tensor([-5.0], dtype=torch.float64), torch.full((x.shape[0] - 1,), -math.inf)]))
+    assert algo.best_fitness == -5.0 and torch.equal(algo.best, x[0])
+
+
+def test_check_fitness_keeps_minus_inf():
+    f = HAEA(torch.zeros(3, 2), [GaussianMutation()])._check_fitness([math.nan, -math.inf, 1.0], 3)
+    assert f.tolist() == [-math.inf, -math.inf, 1.0]
+
+
+@pytest.mark.parametrize("sigma", [math.nan, math.inf, 0.0, -0.3, "0.3", None, torch.ones(2)])
+def test_gaussian_mutation_refuses_a_bad_sigma(sigma):
+    with pytest.raises((ValueError, TypeError), match="`sigma`"):
+        GaussianMutation(sigma)
+
+
+def test_cmaes_refuses_bad_arguments():
+    x0 = torch.zeros(2, dtype=torch.float64)
+    for bad in (torch.tensor([math.nan, 0.0]), torch.tensor([math.inf, 0.0]), [0.0, 0.0]):
+        with pytest.raises((ValueError, TypeError), match="`x0`"):
+            CMAES(bad, 0.3)
+    for bad in (math.inf, math.nan, 0.0, "0.3"):
+        with pytest.raises((ValueError, TypeError), match="`sigma0`"):
+            CMAES(x0, bad)
+    for bad in (1, 0, 2.5, "8", True):
+        with pytest.raises(ValueError, match="`popsize` must be a whole number >= 2"):
+            CMAES(x0, 0.3, popsize=bad)
+
+
+def test_population_must_be_finite():
+    with pytest.raises(ValueError, match="`population`"):
+        HAEA(torch.tensor([[0.0, math.nan], [0.0, 0.0]]), [GaussianMutation()])
+    with pytest.raises(TypeError, match="`population`"):
+        SimpleEA([[0.0]] * 4, [GaussianMutation()])
+
+
+def test_set_refuses_a_log_entry_that_overflows_and_writes_nothing():
+    module = LinearFeedback()
+    before = module.gains.detach().clone()
+    space = ParameterSpace(module, log=["gains"])
+    for x in (torch.full((space.dim,), 1000.0), torch.tensor([0.0, 0.0, 0.0, 89.0])):  # exp(89) > float32 max
+        with pytest.raises(ValueError, match="`x` gives non-finite values for 'gains'"):
+            space.set(x)
+        assert torch.equal(module.gains.detach(), before)
+    space.set(torch.zeros(space.dim))  # exp(0) = 1, with each entry's sign
+    assert torch.equal(module.gains.detach(), torch.sign(before))
+
+
+def test_write_json_writes_non_finite_floats_as_null(tmp_path):
+    import json
+
+    from train.report import write_json
+
+    path = write_json(tmp_path / "r.json", {"f1": math.nan, "x": [math.inf, (1.5, -math.inf)], "d": {"y": 2.0}})
+
+    def refuse(name):
+        raise ValueError(name)
+
+    assert json.loads(path.read_text(), parse_constant=refuse) == {"f1": None, "x": [None, [1.5, None]],
+                                                                   "d": {"y": 2.0}}
+
+
+@pytest.mark.parametrize("text, says", [
+    ("{", "not JSON"), ('{"tau": 0.5}', '"settings"'), ('{"settings": {"speed": 1}}', "'speed'"),
+    ('{"settings": [0.5]}', "a list"), ('{"settings": {"tau": "fast"}}', "`settings.tau` must be a number"),
+    ('{"settings": {"tau": NaN}}', "`settings.tau` must be a finite"), ('{"settings": {"rest": Infinity}}', "rest"),
+    ('{"settings": {"tau": -0.5}}', "`settings.tau` must be positive"),
+    ('{"settings": {"lat_inh_width": 0}}', "positive"), ('{"settings": {"readout_beta": true}}', "number"),
+])
+def test_load_tuned_names_the_file_and_what_is_wrong(tmp_path, text, says):
+    from train.walker.controllers import load_tuned
+
+    path = tmp_path / "smnf_tuned.json"
+    path.write_text(text)
+    with pytest.raises(ValueError) as caught:
+        load_tuned(path)
+    assert str(path) in str(caught.value) and says in str(caught.value)
+
+
+def test_load_tuned_reads_partial_and_shipped_settings(tmp_path):
+    from train.walker.controllers import load_tuned
+    from train.walker.smnf import SMNFSettings
+
+    path = tmp_path / "smnf_tuned.json"
+    path.write_text('{"settings": {"tau": 1, "rest": -2.0}}')
+    assert load_tuned(path) == SMNFSettings(tau=1.0, rest=-2.0)
+    assert load_tuned().tau > 0

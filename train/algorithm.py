@@ -2,7 +2,26 @@
 
 from __future__ import annotations
 
+import numbers
+
 import torch
+
+from torchfield.validation import check_finite, check_positive
+
+
+def check_count(value: object, name: str, minimum: int) -> int:
+    """``value`` must be a whole number (not a bool, float or string) of at least ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"`{name}` must be a whole number >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def check_scale(value: object, name: str) -> float:
+    """``value`` (a number or a one-element tensor) must be positive and finite; returned as a float."""
+    if isinstance(value, torch.Tensor) and value.numel() != 1:
+        raise ValueError(f"`{name}` must be a single positive number, got a tensor of shape {tuple(value.shape)}")
+    check_positive(value, name)
+    return float(value)
 
 
 class SearchAlgorithm:
@@ -29,7 +48,11 @@ class SearchAlgorithm:
         raise NotImplementedError
 
     def _check_fitness(self, fitness: torch.Tensor, expected: int) -> torch.Tensor:
-        """``fitness`` (a tensor, numpy array or list of numbers) as float64 ``(expected,)``, NaN as -inf."""
+        """``fitness`` (a tensor, numpy array or list of numbers) as float64 ``(expected,)``, NaN as -inf.
+
+        ``-inf`` stays ``-inf`` (not the most negative float): a generation where every candidate
+        diverged has best fitness ``-inf``, and :meth:`_track_best` never takes such a candidate.
+        """
         if not isinstance(fitness, torch.Tensor):
             try:
                 fitness = torch.as_tensor(fitness, dtype=torch.float64)
@@ -45,9 +68,10 @@ class SearchAlgorithm:
             raise ValueError("`fitness` holds +inf, which would be the best forever; score a diverged "
                              "candidate NaN or -inf")
         # NaN is the worst fitness: never selected, never the best
-        return torch.nan_to_num(fitness, nan=-float("inf"))
+        return torch.where(torch.isnan(fitness), torch.full_like(fitness, -float("inf")), fitness)
 
     def _track_best(self, x: torch.Tensor, fitness: torch.Tensor) -> None:
+        # only a finite fitness can be the best: with every candidate at -inf, `best` stays None
         i = int(torch.argmax(fitness))
         if float(fitness[i]) > self.best_fitness:
             self.best_fitness = float(fitness[i])
@@ -66,9 +90,14 @@ class PopulationSearch(SearchAlgorithm):
     operators: list
 
     def _setup(self, population: torch.Tensor, operators, seed: int, min_size: int) -> None:
-        if not isinstance(population, torch.Tensor) or population.ndim != 2 or population.shape[0] < min_size:
-            shape = tuple(population.shape) if isinstance(population, torch.Tensor) else type(population).__name__
-            raise ValueError(f"`population` must be a (P, D) tensor with P >= {min_size}, got {shape}")
+        if not isinstance(population, torch.Tensor):
+            raise TypeError(f"`population` must be a (P, D) tensor with P >= {min_size}, "
+                            f"got {type(population).__name__}")
+        if population.ndim != 2 or population.shape[0] < min_size:
+            raise ValueError(f"`population` must be a (P, D) tensor with P >= {min_size}, "
+                             f"got {tuple(population.shape)}")
+        check_finite(population, "population", always=True,
+                     fix="every individual must be a finite parameter vector")
         if not operators:
             raise ValueError("`operators` must name at least one operator")
         self.gen = torch.Generator().manual_seed(seed)

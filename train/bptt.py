@@ -6,6 +6,8 @@ import math
 
 import torch
 
+from torchfield.validation import check_positive
+
 from .problem import RolloutProblem
 
 
@@ -20,13 +22,15 @@ class BPTT:
 
     Args:
         problem: a :class:`RolloutProblem`; only its ``space`` parameters are trained.
-        lr: Adam learning rate.
-        clip: maximum gradient norm (``None``: no clipping).
+        lr: Adam learning rate, positive and finite.
+        clip: maximum gradient norm, positive and finite (``None``: no clipping; ``0`` is refused,
+            not read as "off").
     """
 
     def __init__(self, problem: RolloutProblem, *, lr: float = 1e-2, clip: float | None = 1.0) -> None:
-        if not lr > 0:
-            raise ValueError(f"`lr` must be positive, got {lr!r}")
+        check_positive(lr, "lr")
+        if clip is not None:
+            check_positive(clip, "clip")
         self.problem = problem
         params = dict(problem.controller.named_parameters())
         self.params = [params[n] for n in problem.space.names]
@@ -47,7 +51,7 @@ class BPTT:
             self.generation += 1
             return {"best": self.best_fitness, "mean": fitness, "diverged": 1, "grad_norm": float("nan")}
         loss.backward()
-        norm = torch.nn.utils.clip_grad_norm_(self.params, self.clip if self.clip else float("inf"))
+        norm = torch.nn.utils.clip_grad_norm_(self.params, self.clip if self.clip is not None else float("inf"))
         if fitness > self.best_fitness:
             self.best_fitness, self.best = fitness, self.problem.space.get()
         self.optimizer.step()

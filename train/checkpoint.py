@@ -11,9 +11,11 @@ character, so a flipped byte anywhere in the file is refused before anything is 
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import io
 import pickle
+import re
 import zipfile
 from pathlib import Path
 
@@ -30,8 +32,53 @@ class CheckpointError(ValueError):
     """A checkpoint that is missing, truncated, corrupt, or from a different run configuration."""
 
 
+# what ``torch.load(..., weights_only=True)`` reads back, by exact type: a subclass (numpy's
+# float64 is a float, a defaultdict a dict) is pickled by its own class, which it refuses
+_LEAVES = (type(None), bool, int, float, complex, str, bytes, torch.Tensor, torch.nn.Parameter,
+           torch.Size, torch.dtype, torch.device)
+_CONTAINERS = (dict, collections.OrderedDict, list, tuple, set)
+_ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]")  # the colour codes torch's unpickler puts in its message
+
+
+def check_payload(payload: object, name: str = "payload") -> None:
+    """Raise ``TypeError`` naming ``payload`` and the key path of the first value a
+    ``weights_only`` load would refuse (a module, a function, any other object): a checkpoint
+    that saves but can never be loaded back would lose the run."""
+    if type(payload) not in (dict, collections.OrderedDict):
+        raise TypeError(f"`{name}` must be a dict, got {type(payload).__name__}")
+    _walk(payload, name, set())
+
+
+def _walk(value: object, where: str, seen: set[int]) -> None:
+    kind = type(value)
+    if kind in _LEAVES:
+        return
+    if kind not in _CONTAINERS:
+        hint = "; save its state_dict() instead" if isinstance(value, torch.nn.Module) else ""
+        raise TypeError(
+            f"`payload` holds a {kind.__module__}.{kind.__qualname__} at {where}, which "
+            "torch.load(weights_only=True) cannot read back; a checkpoint may hold only tensors, numbers, "
+            f"strings, None and lists, tuples and dicts of them{hint}")
+    if id(value) in seen:
+        raise TypeError(f"`payload` refers to itself at {where}; a checkpoint must be a tree of plain values")
+    seen.add(id(value))
+    if kind in (dict, collections.OrderedDict):
+        for key, item in value.items():
+            _walk(key, f"{where} (a key)", seen)
+            _walk(item, f"{where}[{key!r}]", seen)
+    else:
+        for i, item in enumerate(value):
+            _walk(item, f"{where}[{i}]", seen)
+    seen.discard(id(value))
+
+
 def encode(payload: dict) -> bytes:
-    """The bytes of a checkpoint file holding ``payload``: the digest header, then ``torch.save``'s bytes."""
+    """The bytes of a checkpoint file holding ``payload``: the digest header, then ``torch.save``'s bytes.
+
+    Raises:
+        TypeError: ``payload`` holds something a ``weights_only`` load refuses (see :func:`check_payload`).
+    """
+    check_payload(payload)
     buffer = io.BytesIO()
     torch.save({"format": FORMAT, **payload}, buffer)
     body = buffer.getvalue()
@@ -40,6 +87,10 @@ def encode(payload: dict) -> bytes:
 
 def save_checkpoint(path: str | Path, payload: dict) -> None:
     """Write ``payload`` (tensors, numbers, strings, lists, dicts) atomically to ``path``.
+
+    Anything else (a module, a function, a numpy scalar, any other object) raises ``TypeError``
+    naming ``payload`` and where it holds it, before anything is written: ``load_checkpoint``
+    reads with ``weights_only=True`` and could never read it back.
 
     The file is written beside ``path`` under a name unique to this process and call, flushed
     to disk, then renamed over ``path`` (and the folder synced), so an interrupted write never
@@ -77,7 +128,8 @@ def decode(data: bytes, path: Path) -> dict:
     try:
         payload = torch.load(io.BytesIO(body), map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, OSError, ValueError) as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        text = _ANSI.sub("", str(err)).strip()
+        first = text.splitlines()[0].strip() if text else type(err).__name__
         raise _corrupt(path, first) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a torchfield training checkpoint (format {FORMAT!r})")

@@ -5,16 +5,18 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .algorithm import SearchAlgorithm
+from torchfield.validation import check_finite
+
+from .algorithm import SearchAlgorithm, check_count, check_scale
 
 
 class CMAES(SearchAlgorithm):
     """Covariance-matrix adaptation (Hansen), maximising fitness (``cma`` minimises ``-fitness``).
 
     Args:
-        x0: start mean ``(D,)``.
-        sigma0: initial step size.
-        popsize: candidates per generation (``cma``'s default ``4 + 3 ln D`` if None).
+        x0: start mean ``(D,)``, finite.
+        sigma0: initial step size, positive and finite.
+        popsize: candidates per generation, a whole number >= 2 (``cma``'s default ``4 + 3 ln D`` if None).
         seed: ``cma``'s seed (must be positive).
         bounds: optional ``(low, high)`` floats or ``(D,)`` tensors.
     """
@@ -23,20 +25,24 @@ class CMAES(SearchAlgorithm):
                  bounds: tuple | None = None) -> None:
         import cma
 
+        if not isinstance(x0, torch.Tensor):
+            raise TypeError(f"`x0` must be a (D,) tensor, got {type(x0).__name__}")
         if x0.ndim != 1:
             raise ValueError(f"`x0` must have shape (D,), got {tuple(x0.shape)}")
-        if not sigma0 > 0:
-            raise ValueError(f"`sigma0` must be positive, got {sigma0!r}")
+        check_finite(x0, "x0", always=True, fix="start the search from a finite mean")
+        sigma0 = check_scale(sigma0, "sigma0")
+        if popsize is not None:
+            popsize = check_count(popsize, "popsize", 2)
         seed = int(seed) if seed > 0 else 1
         # cma samples from numpy's global RNG by default; its own generator keeps a run (and its
         # replayed resume) independent of anything else that draws random numbers
         rng = np.random.default_rng(seed)
         opts = {"seed": seed, "verbose": -9, "randn": lambda *shape: rng.standard_normal(shape)}
         if popsize is not None:
-            opts["popsize"] = int(popsize)
+            opts["popsize"] = popsize
         if bounds is not None:
             opts["bounds"] = [np.asarray(b, dtype=float).tolist() for b in bounds]
-        self.es = cma.CMAEvolutionStrategy(x0.detach().double().numpy(), float(sigma0), opts)
+        self.es = cma.CMAEvolutionStrategy(x0.detach().double().numpy(), sigma0, opts)
         self.dtype = torch.float64
         self._asked: list | None = None
         self._history: list[torch.Tensor] = []  # every told fitness: the state, replayable

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from .algorithm import check_scale
+
 
 class GaussianMutation:
     """``child = parent + sigma * N(0, I)`` on the entries ``indices`` (all by default).
@@ -16,9 +18,7 @@ class GaussianMutation:
     arity = 1
 
     def __init__(self, sigma: float = 0.3, indices: slice | torch.Tensor | None = None, name: str = "gaussian"):
-        if not sigma > 0:
-            raise ValueError(f"`sigma` must be positive, got {sigma!r}")
-        self.sigma, self.indices, self.name = float(sigma), indices, name
+        self.sigma, self.indices, self.name = check_scale(sigma, "sigma"), indices, name
 
     def __call__(self, parents: torch.Tensor, mates: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         noise = torch.randn(parents.shape, generator=gen, dtype=parents.dtype) * self.sigma

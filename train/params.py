@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -123,15 +124,31 @@ class ParameterSpace:
         return x
 
     def set(self, x: torch.Tensor) -> None:
-        """Write a finite ``(D,)`` vector (clipped to the bounds) into the module's parameters."""
+        """Write a finite ``(D,)`` vector (clipped to the bounds) into the module's parameters.
+
+        Raises ``ValueError`` naming `x`, and writes nothing, if ``x`` is not finite or if its
+        parameter values are not (``exp`` of a huge log entry, or a value outside the
+        parameter's dtype).
+        """
         x = self.check(x).reshape(-1)
         if not bool(torch.isfinite(x).all()):
             raise ValueError(f"`x` must be finite to be written into the module, got {x.tolist()}; "
                              "a diverged candidate's vector is not a parameter setting")
-        x = self.to_values(self.clip(x))
+        values = self.to_values(self.clip(x))
         params = self._params()
+        # every chunk is checked in its parameter's dtype before any is written: exp(1000) on a
+        # log entry (or a value beyond float32's range) would write inf into the module
+        chunks = [chunk.to(params[name].dtype) for name, chunk in zip(self.names, self.split(values))]
+        bad = [name for name, chunk in zip(self.names, chunks) if not bool(torch.isfinite(chunk).all())]
+        if bad:
+            dtype = params[bad[0]].dtype
+            hint = (f"; a log entry must stay below log(max {dtype}) = {math.log(torch.finfo(dtype).max):.1f}"
+                    if any(n in self.log for n in bad) else "")
+            raise ValueError(f"`x` gives non-finite values for {', '.join(map(repr, bad))} once converted to "
+                             f"parameter values in {dtype} (largest entry of x: {float(x.max()):.6g}); "
+                             f"nothing was written{hint}")
         with torch.no_grad():
-            for name, chunk in zip(self.names, self.split(x)):
+            for name, chunk in zip(self.names, chunks):
                 params[name].copy_(chunk)
 
     def split(self, x: torch.Tensor) -> list[torch.Tensor]:

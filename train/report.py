@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import secrets
 from pathlib import Path
@@ -13,12 +14,32 @@ from typing import Any
 def write_json(path: str | Path, data: Any, *, indent: int | None = 1) -> Path:
     """Write ``data`` as JSON (and a final newline) to ``path``, creating its folder.
 
+    The file is standard JSON: a non-finite float (NaN, inf, -inf), which JSON cannot hold,
+    is written as ``null``, wherever it sits in nested dicts, lists and tuples (a NaN metric
+    or a ``-inf`` best fitness reads back as ``None``). Anything else JSON cannot hold raises
+    before anything is written.
+
     The text goes to a temporary file beside ``path``, is flushed to disk and renamed over
     ``path``, so a reader never sees a half-written file and an interrupted run leaves the
     previous one in place.
     """
-    text = json.dumps(data, indent=indent) + "\n"  # fails before anything is written if data is not JSON
+    # fails before anything is written if data is not JSON
+    text = json.dumps(_finite_or_null(data), indent=indent, allow_nan=False) + "\n"
     return write_atomically(path, text)
+
+
+def _finite_or_null(data: Any, inside: frozenset[int] = frozenset()) -> Any:
+    """``data`` with every non-finite float replaced by ``None`` (JSON's ``null``), recursively."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, (dict, list, tuple)):
+        if id(data) in inside:
+            raise ValueError("`data` refers to itself (a circular reference); JSON must be a tree")
+        inside = inside | {id(data)}
+        if isinstance(data, dict):
+            return {key: _finite_or_null(value, inside) for key, value in data.items()}
+        return [_finite_or_null(value, inside) for value in data]
+    return data
 
 
 def write_atomically(path: str | Path, data: str | bytes) -> Path:

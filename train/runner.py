@@ -12,6 +12,9 @@ from pathlib import Path
 
 import torch
 
+from torchfield.validation import check_finite
+
+from .algorithm import check_count, check_scale
 from .bptt import BPTT
 from .checkpoint import load_checkpoint, save_checkpoint
 from .cmaes import CMAES
@@ -24,6 +27,7 @@ from .rundir import RunFolder
 from .simple_ea import SimpleEA
 
 METHODS = ("haea", "ea", "cmaes", "bptt")
+MIN_POPULATION = {"haea": 2, "ea": 4, "cmaes": 2}  # HAEA needs a mate, the EA an elite, a culled one and parents
 # the one log line of a run with generations=0: nothing was trained, so nothing is "tuned"
 EVALUATE_ONLY = {"generation": 0, "evaluate_only": True, "trained": False}
 
@@ -66,6 +70,11 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
     from the population ``start`` ``(P, D)``); its mutation operators act on one tuned
     parameter each (the thesis's "input array" and "recurrence array" mutations), and HAEA
     adds the blend crossover, unless ``operators`` names them.
+
+    ``population`` must be a whole number (at least 2 for HAEA and CMA-ES, 4 for the EA),
+    ``sigma`` a positive finite number and ``start`` finite; BPTT's ``lr`` and ``clip`` are
+    positive finite numbers (``clip=None`` turns clipping off). A bad value raises
+    ``ValueError``/``TypeError`` naming it before anything is built.
     """
     if method not in METHODS:
         raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}; got {method!r}")
@@ -74,6 +83,8 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
         raise ValueError(f"{' and '.join(map(repr, unused))} apply to 'haea' and 'ea', not {method!r}; leave them out")
     if method == "bptt":
         return BPTT(problem, lr=lr, clip=clip)
+    population = check_count(population, "population", MIN_POPULATION[method])
+    sigma = check_scale(sigma, "sigma")
     space = problem.space
     x0 = space.get().to(torch.float64)
     if method == "cmaes":
@@ -84,8 +95,12 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
         gen = torch.Generator().manual_seed(seed)
         start = x0 + sigma * torch.randn(population, space.dim, generator=gen, dtype=torch.float64)
         start[0] = x0  # keep the hand-set parameters in the population
+    elif not isinstance(start, torch.Tensor):
+        raise TypeError(f"`start` must be a (P, {space.dim}) tensor, got {type(start).__name__}")
     elif start.ndim != 2 or start.shape[1] != space.dim:
         raise ValueError(f"`start` must have shape (P, {space.dim}), got {tuple(start.shape)}")
+    else:
+        check_finite(start, "start", always=True, fix="every starting individual must be a finite parameter vector")
     mutations = [GaussianMutation(sigma, space.slice(n), name=f"mutate:{n}") for n in space.names]
     if method == "haea":
         ops = operators if operators is not None else mutations + [BlendCrossover()]

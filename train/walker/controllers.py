@@ -11,6 +11,8 @@
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import fields
 from pathlib import Path
 
 import torch
@@ -27,12 +29,66 @@ SF_GAIN = 100.0
 TUNED = Path(__file__).with_name("params") / "smnf_tuned.json"
 
 
+POSITIVE = ("tau", "in_exc_width", "in_inh_width", "lat_exc_width", "lat_inh_width", "readout_beta")
+
+
 def load_tuned(path: str | Path | None = None) -> SMNFSettings:
-    """The tuned SMNF's settings (default: the shipped ones)."""
+    """The tuned SMNF's settings (default: the shipped ones).
+
+    The file is a JSON object whose ``"settings"`` object names fields of :class:`SMNFSettings`
+    (those left out keep their defaults), each a finite number; the time constant, the widths
+    and ``readout_beta`` positive.
+
+    Raises:
+        FileNotFoundError: there is no file at ``path``.
+        ValueError: the file cannot be read as such settings; the message names the file and
+            what is wrong.
+    """
     path = TUNED if path is None else Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no tuned SMNF settings at {path}; run `python -m train.walker tune`")
-    return SMNFSettings(**json.loads(path.read_text())["settings"])
+
+    def bad(what: str) -> ValueError:
+        return ValueError(f"tuned SMNF settings {path}: {what}; rerun `python -m train.walker tune` "
+                          "or restore the shipped file")
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise bad("not UTF-8 text") from None
+    except ValueError as err:  # JSONDecodeError, or an integer too long to convert
+        raise bad(f"not JSON ({err})") from None
+    if not isinstance(data, dict) or "settings" not in data:
+        raise bad(f'must be a JSON object with a "settings" object, got {_kind(data)}'
+                  + (f" with keys {sorted(data)}" if isinstance(data, dict) else ""))
+    settings = data["settings"]
+    if not isinstance(settings, dict):
+        raise bad(f'"settings" must be an object of SMNFSettings fields, got {_kind(settings)}')
+    known = [f.name for f in fields(SMNFSettings)]
+    unknown = sorted(set(settings) - set(known))
+    if unknown:
+        raise bad(f'"settings" has unknown field(s) {", ".join(map(repr, unknown))}; '
+                  f"the fields are {', '.join(known)}")
+    values = {}
+    for name, value in settings.items():
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad(f"`settings.{name}` must be a number, got {_kind(value)} {shown}")
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond any float
+            number = math.inf
+        if not math.isfinite(number):
+            raise bad(f"`settings.{name}` must be a finite number, got {shown}")
+        if name in POSITIVE and not number > 0:
+            raise bad(f"`settings.{name}` must be positive, got {shown}")
+        values[name] = number
+    return SMNFSettings(**values)
+
+
+def _kind(value: object) -> str:
+    names = {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}
+    return names.get(type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__)
 
 
 def hip(name: str, kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> SwingLegPD:
