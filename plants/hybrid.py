@@ -87,6 +87,49 @@ class Step:
     y_plus: torch.Tensor | None = None  # post-jump states; None when nothing hit
 
 
+def _advance(system: HybridSystem, integrator: Integrator, dt: float):
+    """``(y, q) -> (y1, g0, g1, hit)``: a whole batch's step with the event detected but not applied,
+    the part of every step that runs the flow; fused by ``torch.compile`` where ``system.compiled``."""
+
+    def advance(y: torch.Tensor, q: Any):
+        y1 = integrator.step(system.flow(q), 0.0, y, dt)
+        event = system.event
+        if event is None:
+            return y1, None, None, None
+        g0, g1 = event.condition(y), event.condition(y1)
+        return y1, g0, g1, event.crossed(g0, g1, y1)
+
+    return _compiled(system, f"advance {type(integrator).__name__}", advance, dt)
+
+
+def _settle(system: HybridSystem, observe: Callable[[torch.Tensor, Any], torch.Tensor], dt: float):
+    """``(y, y1, q, stopped, last_event, t_next) -> (fell, y_next, observed)``: the end of a step of a
+    system that stops (``terminal`` or ``max_gap``), fused by ``torch.compile`` where ``system.compiled``."""
+
+    def settle(y, y1, q, stopped, last_event, t_next):
+        y1 = system.post_step(y1)
+        end = system.terminal(y1)
+        if system.max_gap is not None:
+            gap = t_next - last_event > system.max_gap + 1e-6 * dt  # 7 * 0.1 - 0 is not past 0.7
+            end = gap if end is None else end | gap
+        fell = ~stopped & end
+        y_next = torch.where((stopped | fell)[:, None], y, y1)
+        return fell, y_next, observe(y_next, q)
+
+    return _compiled(system, "settle", settle, dt)
+
+
+def _compiled(system: HybridSystem, name: str, fn: Callable, dt: float) -> Callable:
+    """``fn`` itself, or where ``system.compiled`` its ``torch.compile`` (made once per system, part and step)."""
+    if not getattr(system, "compiled", False):
+        return fn
+    cache = system.__dict__.setdefault("_compiled_parts", {})
+    key = (name, float(dt))
+    if key not in cache:
+        cache[key] = torch.compile(fn)
+    return cache[key]
+
+
 def _map_rate(event: Event, integrator: Integrator, f: Derivative, y0: torch.Tensor,
               s: torch.Tensor) -> torch.Tensor:
     """``d/ds g(Phi_s(y0))`` at the located offsets ``s`` ``(n,)``, by one backward pass (samples are
@@ -115,13 +158,10 @@ def step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: I
         finish: integrate the samples that fired over the rest of the step (``False`` leaves
             their ``y`` at the step's end without the event; the return map stops at the event).
     """
-    f = system.flow(q)
-    y1 = integrator.step(f, 0.0, y, dt)
+    y1, g0, g1, hit = _advance(system, integrator, dt)(y, q)
     event = system.event
     if event is None:
         return Step(y1, q)
-    g0, g1 = event.condition(y), event.condition(y1)
-    hit = event.crossed(g0, g1, y1)
     if live is not None:
         hit = hit & live
     if not bool(hit.any()):
@@ -194,6 +234,8 @@ def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps:
     times: list[torch.Tensor] = []
     points: list[torch.Tensor] = []
     observed = [observe(y, q)]
+    stops = system.max_gap is not None or system.terminal(y) is not None
+    settle = _settle(system, observe, dt) if stops else None
     for n in range(steps):
         q = system.sample(y, q)
         st = _step_live(system, y, q, dt, integrator, stopped)
@@ -203,21 +245,22 @@ def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps:
             times.append(t_hit)
             points.append(st.y_plus)
             last_event = torch.where(st.hit, t_hit, last_event)
-        y1 = system.post_step(st.y)
-        end = system.terminal(y1)
-        if system.max_gap is not None:
-            gap = (n + 1) * dt - last_event > system.max_gap + 1e-6 * dt  # 7 * 0.1 - 0 is not past 0.7
-            end = gap if end is None else end | gap
-        if end is None:
-            y = y1
-        else:
-            fell = ~stopped & end
-            if bool(fell.any()):  # their discarded step may be inf, and 0 * inf = NaN in shared gradients
-                y1 = system.post_step(_step_live(system, y, q_held, dt, integrator, stopped | fell).y)
+        if settle is None:
+            y = system.post_step(st.y)
+            observed.append(observe(y, q))
+            continue
+        # a tensor, so that a compiled settle is not specialised to each step's time
+        t_next = torch.tensor((n + 1) * dt, dtype=torch.float64, device=y.device)
+        fell, y_next, seen = settle(y, st.y, q, stopped, last_event, t_next)
+        if bool(fell.any()):
+            # step again without them: their discarded step may be inf, and 0 * inf = NaN in shared gradients
+            y1 = system.post_step(_step_live(system, y, q_held, dt, integrator, stopped | fell).y)
             stop_step = torch.where(fell, n + 1, stop_step)
             stopped = stopped | fell
-            y = torch.where(stopped[:, None], y, y1)
-        observed.append(observe(y, q))
+            y_next = torch.where(stopped[:, None], y, y1)
+            seen = observe(y_next, q)
+        y = y_next
+        observed.append(seen)
     event_times, event_states, counts = _pack(times, points, y)
     return Trajectory(t=torch.arange(steps + 1, dtype=y.dtype, device=y.device) * dt, observed=torch.stack(observed),
                       y=y, q=q, event_times=event_times, event_states=event_states, events=counts, stopped=stopped,

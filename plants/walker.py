@@ -43,6 +43,11 @@ class SimplestWalker(Plant):
         fall_angle: stance-angle bound (default pi/2).
         max_step_time: longest step before the walker is declared fallen (default 10).
         method: the integrator, ``"euler"``, ``"midpoint"``, ``"rk4"`` or an ``Integrator``.
+        compiled: fuse each grid step of :meth:`rollout` with ``torch.compile`` (the flow with the
+            event test, and the stop checks with the recording). The first walk of each batch
+            size compiles for some seconds; later walks reuse it. Worth it for long walks with a
+            stateful hip law such as a neural field. Results agree with the eager step to
+            rounding (5e-15 over a 5 s SMNF walk).
     """
 
     state_names = ("theta", "phi", "theta_dot", "phi_dot")
@@ -55,8 +60,12 @@ class SimplestWalker(Plant):
         fall_angle: float = math.pi / 2,
         max_step_time: float = 10.0,
         method: str | Integrator = "rk4",
+        compiled: bool = False,
     ) -> None:
         super().__init__(method=method)
+        if not isinstance(compiled, bool):
+            raise TypeError(f"`compiled` must be True or False, got {compiled!r}")
+        self.compiled = compiled
         if isinstance(gamma, torch.Tensor) and gamma.requires_grad:
             raise ValueError("`gamma` must be a number; to differentiate with respect to the slope, "
                              "call `walker.gamma.requires_grad_()` on the walker's buffer")

@@ -8,6 +8,7 @@ re-read from the new Poincare point at each one when the law ``rereads``.
 
 from __future__ import annotations
 
+import weakref
 from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -43,12 +44,27 @@ class WalkRecord:
 
 
 class Walking(HybridSystem):
-    """``walker`` with its hip law as a :class:`~plants.hybrid.HybridSystem` (see the module docstring)."""
+    """``walker`` with its hip law as a :class:`~plants.hybrid.HybridSystem` (see the module docstring).
+
+    The hip law, slope limits and ``compiled`` are read from the walker at each use, so one system
+    serves a walker for its whole life (:func:`system_of`), and so does what it has compiled.
+    """
 
     def __init__(self, walker: SimplestWalker) -> None:
-        self.walker, self.hip = walker, walker.hip
+        self.walker = walker
         self.event = walker.event
-        self.max_gap = walker.max_step_time
+
+    @property
+    def hip(self):
+        return self.walker.hip
+
+    @property
+    def max_gap(self) -> float:
+        return self.walker.max_step_time
+
+    @property
+    def compiled(self) -> bool:
+        return self.walker.compiled
 
     def flow(self, c: torch.Tensor | None) -> Derivative:
         walker, hip = self.walker, self.hip
@@ -113,13 +129,24 @@ def _held(walker: SimplestWalker):
     return nullcontext() if walker.hip is None else holding(walker.hip)
 
 
+_SYSTEMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def system_of(walker: SimplestWalker) -> Walking:
+    """The walker's :class:`Walking` system, made once per walker (its compiled parts are kept with it)."""
+    system = _SYSTEMS.get(walker)
+    if system is None:
+        system = _SYSTEMS[walker] = Walking(walker)
+    return system
+
+
 def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 0.01,
          record_hip: bool = False) -> WalkRecord:
     """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt``."""
     check_dt(dt)
     check_positive(t_end, "t_end")
     steps = grid_steps(t_end, dt)
-    system = Walking(walker)
+    system = system_of(walker)
     y, c = system.start(v0)
 
     def observe(y_: torch.Tensor, c_: torch.Tensor | None) -> torch.Tensor:
@@ -147,7 +174,7 @@ def return_map(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor 
                dt: float = 0.01) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(v_next, z_next, step_time, fallen)`` from one heel strike to the next (NaN where fallen)."""
     check_dt(dt)
-    system = Walking(walker)
+    system = system_of(walker)
     y, c = system.start(v, hip_state)
     with _held(walker):
         y_next, step_time, fallen = first_event(system, y, c, dt=dt, max_time=walker.max_step_time,

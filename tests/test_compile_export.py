@@ -221,3 +221,21 @@ def test_changed_parameters_are_cast_as_they_stand():
     loaded = tf.WizardHat(0.0, 1.0, 0.0, radius=3)
     loaded.load_state_dict(tf.WizardHat(0.3, 1.0, 0.0, radius=3).state_dict())
     assert loaded.double().k.item() == float(torch.tensor(0.3))  # loaded values are not construction values
+
+
+def test_a_compiled_smnf_walk_matches_the_eager_walk(float64):
+    from plants import SimplestWalker
+    from train.walker.controllers import hip
+    from train.walker.kmap import GAMMA
+
+    v = torch.tensor([[0.02, -0.39], [0.25, 0.1]])  # the second falls backwards (past 0.3 rad) at 0.35 s
+    walks = []
+    for compiled in (False, True):
+        walker = SimplestWalker(gamma=GAMMA, hip=hip("smnf"), fall_angle=0.3, compiled=compiled)
+        with torch.no_grad(), tf.no_validation():
+            walks.append([walker.rollout(v, 1.0, dt=0.01), walker.rollout(v, 0.5, dt=0.01)])  # the second reuses it
+    for eager, fused in zip(*walks):
+        assert eager.strikes.tolist() == fused.strikes.tolist() and eager.fallen.tolist() == fused.fallen.tolist()
+        assert torch.allclose(eager.states, fused.states, rtol=0, atol=1e-12)
+        assert torch.allclose(eager.strike_times.nan_to_num(), fused.strike_times.nan_to_num(), rtol=0, atol=1e-12)
+    assert walks[0][0].fallen.tolist() == [False, True] and walks[0][0].strikes.tolist() == [1, 0]
