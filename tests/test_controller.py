@@ -163,7 +163,7 @@ def test_the_representation_carries_memory_between_steps():
 @pytest.mark.parametrize("variant", ["layered", "direct"])
 def test_forward_before_reset_raises(variant):
     ctl = make_1d() if variant == "layered" else make_direct()
-    with pytest.raises(RuntimeError):
+    with pytest.raises(ValueError, match="call `controller.reset"):
         ctl(observations(3))
     ctl.reset(3)
     with pytest.raises(ValueError):

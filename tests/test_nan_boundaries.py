@@ -198,3 +198,170 @@ def test_nan_individuals_are_diverged_and_worst(method):
     assert everything.diverged.all() and (everything.fitness == -math.inf).all()
     with pytest.raises(ValueError, match="`population`"):
         evaluate(population[:0])
+
+
+# -- a NaN potential fires NaN, never "nothing" --------------------------------------------------
+
+from torchfield import Heaviside, Identity, Sigmoid  # noqa: E402
+
+INF = float("inf")
+
+
+def _potentials(**kw):
+    return torch.tensor([NAN, -INF, -1.0, 0.0, 0.2, 0.3, INF], **kw)
+
+
+def _expected(u, threshold):
+    return torch.where(torch.isnan(u), u, (u > threshold).to(u.dtype))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_heaviside_keeps_nan_in_every_path(dtype):
+    h = Heaviside(threshold=0.2, beta=5.0, dtype=dtype)
+    u = _potentials(dtype=dtype)
+    want = _expected(u, torch.tensor(0.2, dtype=dtype))
+    assert torch.isnan(want[0]) and want[1:].tolist() == [0.0, 0.0, 0.0, 0.0, 1.0, 1.0]
+    with torch.no_grad():  # the plain step
+        assert torch.equal(h(u).isnan(), want.isnan()) and torch.equal(h(u).nan_to_num(), want.nan_to_num())
+    g = u.clone().requires_grad_()  # the surrogate forward
+    out = h(g)
+    assert torch.equal(out.isnan(), want.isnan()) and torch.equal(out.detach().nan_to_num(), want.nan_to_num())
+    # inside a transform: the plain step under vmap, the surrogate under vmap(grad)
+    forward = torch.func.vmap(h)(u[None].expand(3, -1))
+    assert torch.isnan(forward[:, 0]).all() and torch.equal(forward[:, 1:], want[1:].expand(3, -1))
+    def surrogate(x):
+        y = h(x)
+        return y.nan_to_num().sum(), y
+
+    _, inside = torch.func.vmap(torch.func.grad(surrogate, has_aux=True))(u[None].expand(2, -1))
+    assert torch.isnan(inside[:, 0]).all() and torch.equal(inside[:, 1:], want[1:].expand(2, -1))
+
+
+def test_heaviside_surrogate_gradient_unchanged_for_finite_potentials():
+    h = Heaviside(threshold=0.1, beta=4.0, dtype=torch.float64)
+    u = torch.linspace(-2.0, 2.0, 41, dtype=torch.float64, requires_grad=True)
+    h(u).sum().backward()
+    s = torch.sigmoid(4.0 * (u.detach() - 0.1))
+    assert torch.equal(u.grad, 4.0 * s * (1 - s))
+    assert torch.equal(h(u).detach(), (u.detach() > 0.1).to(torch.float64))
+
+
+def test_nan_field_reads_out_nan_under_no_validation():
+    field = _field(rest=-0.5)
+    u = field.initial_state(2)
+    u[1, 3] = NAN
+    with no_validation():
+        rates = field.activation(field.step(u, dt=0.05))
+    assert torch.isfinite(rates[0]).all() and torch.isnan(rates[1]).any()
+    decoded = ArgmaxDecoder(8, -1.0, 1.0)
+    with no_validation():
+        out = decoded(rates)
+    assert torch.isfinite(out[0]) and torch.isnan(out[1])
+
+
+# -- constructor arguments ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("make, name, error", [
+    (lambda: Heaviside(threshold=NAN), "threshold", ValueError),
+    (lambda: Heaviside(threshold=INF), "threshold", ValueError),
+    (lambda: Heaviside(threshold="x"), "threshold", TypeError),
+    (lambda: Heaviside(threshold=1e39, dtype=torch.float32), "threshold", ValueError),
+    (lambda: Sigmoid(threshold=NAN), "threshold", ValueError),
+    (lambda: Sigmoid(threshold=-INF), "threshold", ValueError),
+    (lambda: Sigmoid(beta=1e39, dtype=torch.float32), "beta", ValueError),
+    (lambda: _field(tau=torch.tensor([1.0, 2.0])), "tau", ValueError),
+    (lambda: _field(rest="low"), "rest", TypeError),
+    (lambda: _field(activation="heaviside"), "activation", TypeError),
+    (lambda: _field(activation=1.0), "activation", TypeError),
+    (lambda: _field(activation=Heaviside), "activation", TypeError),  # the class, not an instance
+    (lambda: _field(device="gpu:7"), "device", ValueError),
+    (lambda: Connection(8, Gaussian(1.0, 1.0, radius=2), activation="relu"), "activation", TypeError),
+    (lambda: Gaussian(1.0, 1.0, radius=2) * torch.tensor([1.0, 2.0]), "scale", ValueError),
+    (lambda: Gaussian(1.0, 1.0, radius=2).weight(spacing=NAN), "spacing", ValueError),
+    (lambda: Gaussian(1.0, 1.0, radius=2).weight(spacing=0.0), "spacing", ValueError),
+    (lambda: VectorCoder((3, 3), -1.0, 1.0), "low", ValueError),
+    (lambda: VectorCoder(5, -1.0, 1.0, width="a"), "width", TypeError),
+    (lambda: VectorCoder(5, -1.0, 1.0, amplitude="a"), "amplitude", TypeError),
+    (lambda: VectorCoder(5, -1.0, 1.0, weights=[NAN, 1.0]), "weights", ValueError),
+    (lambda: VectorCoder(5, -1.0, 1.0, weights=[1.0, 1e39], dtype=torch.float32), "weights", ValueError),
+    (lambda: CentroidDecoder(5, -1.0, 1.0, eps=NAN), "eps", ValueError),
+    (lambda: ArgmaxDecoder(5, -1.0, 1.0, eps=-1.0), "eps", ValueError),
+    (lambda: ArgmaxDecoder(5, -1.0, 1.0, eps="x"), "eps", TypeError),
+    (lambda: CentroidDecoder(5, -1.0, 1.0, fallback=NAN), "fallback", ValueError),
+    (lambda: ValueMapDecoder([NAN, 1.0]), "values", ValueError),
+    (lambda: ValueMapDecoder([]), "values", ValueError),
+    (lambda: ValueMapDecoder([1.0, -INF]), "values", ValueError),
+    (lambda: ValueMapDecoder([1.0, 2.0], fallback=NAN), "fallback", ValueError),
+    (lambda: ValueMapDecoder([1.0, 2.0], fallback="x"), "fallback", TypeError),
+    (lambda: ValueMapDecoder([1.0, 2.0], eps=NAN), "eps", ValueError),
+])
+def test_constructor_arguments_refused_by_name(make, name, error):
+    with pytest.raises(error, match=f"`{name}`"):
+        make()
+
+
+def test_activations_accepted_as_modules_or_callables():
+    assert _field(activation=Sigmoid(2.0)).activation.beta.item() == 2.0
+    field = _field(activation=torch.tanh, dtype=torch.float64)  # a function is kept as it is
+    assert field.activation is torch.tanh
+    assert isinstance(Connection(8, Gaussian(1.0, 1.0, radius=2)).activation, Identity)
+    assert ArgmaxDecoder(5, -1.0, 1.0, eps=0.0).eps == 0.0
+
+
+# -- states and sources --------------------------------------------------------------------------
+
+def _bad(value, shape=(2, 8)):
+    x = torch.zeros(shape)
+    x[1, 3] = value
+    return x
+
+
+@pytest.mark.parametrize("value", [NAN, INF, -INF])
+def test_field_refuses_non_finite_states(value):
+    field = _field(rest=-0.5)
+    with pytest.raises(ValueError, match="`u`"):
+        field.step(_bad(value), dt=0.05)
+    with pytest.raises(ValueError, match="`u`"):
+        field.derivative(_bad(value))
+    with pytest.raises(ValueError, match="`u0`"):
+        field(torch.zeros(3, 2, 8), _bad(value), dt=0.05)
+    with pytest.raises(ValueError, match="`source`"):
+        Connection(8, Gaussian(1.0, 1.0, radius=2))(_bad(value))
+    with no_validation():
+        out = field.step(_bad(value), dt=0.05)
+        lateral = Connection(8, Gaussian(1.0, 1.0, radius=2))(_bad(value))
+    assert torch.isfinite(out[0]).all() and not torch.isfinite(out[1]).all()
+    assert torch.isfinite(lateral[0]).all() and not torch.isfinite(lateral[1]).all()
+
+
+def test_state_checks_skipped_inside_transforms():
+    field = _field(rest=-0.5)
+    u = _bad(NAN)
+    out = torch.func.vmap(lambda x: field.step(x[None], dt=0.05)[0])(u)  # values cannot be read there
+    assert torch.isfinite(out[0]).all() and torch.isnan(out[1]).any()
+
+
+@pytest.mark.parametrize("value", [INF, -INF])
+@pytest.mark.parametrize("coder", coders() + [VectorCoder(5, -1.0, 1.0, clip=False)],
+                         ids=["hard", "cells", "soft", "2d", "hard-noclip"])
+def test_coder_codes_inf_as_nan_unchecked(coder, value):
+    x = torch.tensor([[0.3, value]]) if coder.ndim == 2 else torch.tensor([0.3, value])
+    with pytest.raises(ValueError, match="`x`"):
+        coder(x)
+    with no_validation():
+        code = coder(x)
+    assert torch.isnan(code[-1]).all()
+    if coder.ndim == 1:
+        assert torch.isfinite(code[0]).all() and code[0].max() > 0
+
+
+@pytest.mark.parametrize("shape", [(5,), (3, 3)])
+@pytest.mark.parametrize("value", [INF, -INF])
+def test_argmax_decodes_inf_as_nan_unchecked(shape, value):
+    decoder = ArgmaxDecoder(shape[0], -1.0, 1.0) if len(shape) == 1 else ArgmaxDecoder(shape, (-1.0,) * 2, (1.0,) * 2)
+    a = torch.zeros((2, *shape))
+    a[0].view(-1)[1] = 1.0
+    a[1].view(-1)[1] = value
+    with no_validation():
+        out = decoder(a)
+    assert torch.isfinite(out[0]).all() and torch.isnan(out[1]).all()

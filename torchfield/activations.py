@@ -15,7 +15,20 @@ import torch
 from torch import nn
 
 from .exact import ExactValues, constant
-from .validation import check_positive, in_transform, shown
+from .validation import check_finite, check_number, check_positive, check_positive_in, in_transform, shown
+
+
+def _step(u: torch.Tensor, threshold: torch.Tensor, transformed: bool) -> torch.Tensor:
+    """``1[u > threshold]`` in ``u``'s dtype, and NaN where ``u`` is NaN: a NaN potential must not
+    pass for a cell at rest (``NaN > threshold`` is False), or a diverged field would fire nothing
+    and a controller read out a believable action."""
+    # u.clamp(0, 0) is 0 everywhere (+-inf included) but NaN at NaN, so adding it keeps every
+    # finite and infinite step exact; one float pass, much cheaper than isnan + where on CPU
+    if transformed:  # out= and in-place fast paths have no batching rule
+        return (u > threshold).to(u.dtype) + u.clamp(0.0, 0.0)
+    # writing the comparison straight into a float tensor is one pass; bool-then-cast is
+    # several times slower on CPU
+    return torch.gt(u, threshold, out=torch.empty_like(u)).add_(u.clamp(0.0, 0.0))
 
 
 class _SurrogateStep(torch.autograd.Function):
@@ -25,11 +38,7 @@ class _SurrogateStep(torch.autograd.Function):
 
     @staticmethod
     def forward(u: torch.Tensor, threshold: torch.Tensor, beta: float) -> torch.Tensor:
-        if in_transform(u, threshold):
-            return (u > threshold).to(u.dtype)
-        # writing the comparison straight into a float tensor is one pass; bool-then-cast is
-        # several times slower on CPU
-        return torch.gt(u, threshold, out=torch.empty_like(u))
+        return _step(u, threshold, in_transform(u, threshold))
 
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:
@@ -47,7 +56,8 @@ class _SurrogateStep(torch.autograd.Function):
 
 
 class Heaviside(ExactValues):
-    """``f(u) = 1[u > threshold]`` with a sigmoid surrogate gradient of steepness ``beta``.
+    """``f(u) = 1[u > threshold]`` with a sigmoid surrogate gradient of steepness ``beta``; a NaN
+    potential gives NaN (never "not firing").
 
     Args:
         threshold: firing threshold (a fixed buffer).
@@ -59,17 +69,20 @@ class Heaviside(ExactValues):
     def __init__(self, threshold: float = 0.0, beta: float = 10.0, *, device=None, dtype=None) -> None:
         super().__init__()
         self.beta = float(check_positive(beta, "beta"))
-        self.exact_buffer("threshold", constant, float(threshold), device=device, dtype=dtype)
+        self.exact_buffer("threshold", constant, float(check_number(threshold, "threshold")), device=device,
+                          dtype=dtype)
+        check_finite(self.threshold, "threshold", always=True,
+                     fix=f"it overflows {self.threshold.dtype}; pass a smaller `threshold`")
+        # the surrogate slope is computed in the threshold's dtype: beta=1e39 is inf in float32
+        check_positive_in(self.beta, "beta", self.threshold.dtype, inverse=False)
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         transformed = in_transform(u)
         if torch.is_grad_enabled() and (u.requires_grad or transformed):
             return _SurrogateStep.apply(u, self.threshold, self.beta)
         # no gradient wanted: skip the autograd.Function machinery (most of the cost at small
-        # sizes, and more under vmap); out= has no batching rule, so not inside transforms
-        if transformed:
-            return (u > self.threshold).to(u.dtype)
-        return torch.gt(u, self.threshold, out=torch.empty_like(u))
+        # sizes, and more under vmap)
+        return _step(u, self.threshold, transformed)
 
     def extra_repr(self) -> str:
         return f"threshold={shown(self.threshold)}, beta={self.beta:.4g}"
@@ -81,8 +94,12 @@ class Sigmoid(ExactValues):
     def __init__(self, beta: float = 1.0, threshold: float = 0.0, *, device=None, dtype=None) -> None:
         super().__init__()
         check_positive(beta, "beta")
+        check_number(threshold, "threshold")
         self.exact_parameter("beta", constant, float(beta), device=device, dtype=dtype)
+        check_positive_in(float(beta), "beta", self.beta.dtype, inverse=False)  # 1e39 is inf in float32
         self.exact_parameter("threshold", constant, float(threshold), device=device, dtype=dtype)
+        check_finite(self.threshold, "threshold", always=True,
+                     fix=f"it overflows {self.threshold.dtype}; pass a smaller `threshold`")
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.beta * (u - self.threshold))
@@ -98,6 +115,7 @@ class TanhRate(ExactValues):
         super().__init__()
         check_positive(mu, "mu")
         self.exact_parameter("mu", constant, float(mu), device=device, dtype=dtype)
+        check_positive_in(float(mu), "mu", self.mu.dtype, inverse=False)  # 1e39 is inf in float32
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         return 0.5 * (1 + torch.tanh(self.mu * u))

@@ -24,7 +24,15 @@ import torch
 
 from .exact import ExactValues, constant
 from .kernels import given_numbers
-from .validation import check_choice, check_finite, check_positive_in, check_tensor, readable
+from .validation import (
+    check_choice,
+    check_finite,
+    check_number,
+    check_positive,
+    check_positive_in,
+    check_tensor,
+    readable,
+)
 
 
 def positions(centres: str, n: int, low: float, high: float, *, dtype=None, device=None) -> torch.Tensor:
@@ -41,8 +49,8 @@ def _axes(shape, low, high) -> tuple[tuple[int, ...], tuple[float, ...], tuple[f
     from .lattice import normalise_shape
 
     dims = normalise_shape(shape)
-    lows = (low,) if len(dims) == 1 and not isinstance(low, (tuple, list)) else tuple(low)
-    highs = (high,) if len(dims) == 1 and not isinstance(high, (tuple, list)) else tuple(high)
+    lows = tuple(low) if isinstance(low, (tuple, list)) else (low,)
+    highs = tuple(high) if isinstance(high, (tuple, list)) else (high,)
     if len(lows) != len(dims) or len(highs) != len(dims):
         raise ValueError(f"`low` and `high` need one value per field axis ({len(dims)}), got {low!r} and {high!r}")
     for lo, hi in zip(lows, highs):
@@ -134,13 +142,9 @@ class VectorCoder(_Grid):
     ) -> None:
         super().__init__(shape, low, high, centres, device=device, dtype=dtype)
         self.mode = check_choice(mode, "mode", ("hard", "soft"))
-        self.amplitude = float(amplitude)
-        if not math.isfinite(self.amplitude):
-            raise ValueError(f"`amplitude` must be finite, got {amplitude!r}")
+        self.amplitude = float(check_number(amplitude, "amplitude"))
         self.clip = bool(clip)
-        self.width = float(width) if width is not None else min(self.pitch)
-        if not 0 < self.width < math.inf:
-            raise ValueError(f"`width` must be positive and finite, got {width!r}")
+        self.width = float(check_positive(width, "width")) if width is not None else min(self.pitch)
         check_positive_in(self.width, "width", self.axis0.dtype)
         if weights is None:
             self.weights = None
@@ -149,8 +153,11 @@ class VectorCoder(_Grid):
             w = w.reshape(1, -1) if w.ndim == 1 else w
             if w.ndim != 2 or w.shape[0] != self.ndim:
                 raise ValueError(f"`weights` must have shape (S,) for 1D or ({self.ndim}, S), got {tuple(w.shape)}")
+            check_finite(w, "weights", always=True, fix="pass finite weights")
             # the grid's dtype and device: codes and values must agree
             self.hold("weights", w, device=self.axis0.device, dtype=self.axis0.dtype)
+            check_finite(self.weights, "weights", always=True,
+                         fix=f"they overflow {self.weights.dtype}; pass smaller weights")
 
     def value(self, x: torch.Tensor) -> torch.Tensor:
         """The coded value(s) ``(B, ndim)`` from an input ``x``."""
@@ -168,6 +175,9 @@ class VectorCoder(_Grid):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         v = self.value(x)
+        # a non-finite value (allowed only under no_validation) codes NaN in every mode: +-inf would
+        # otherwise clip to an end cell, or code all zeros without clipping
+        v = torch.nan_to_num(v, nan=math.nan, posinf=math.nan, neginf=math.nan)  # one pass over (B, ndim)
         if self.clip:
             v = torch.stack([v[:, i].clamp(lo, hi) for i, (lo, hi) in enumerate(zip(self.low, self.high))], dim=1)
         profiles = []
@@ -211,8 +221,11 @@ class _Decoder(_Grid):
         if given.numel() not in (1, self.ndim):
             raise ValueError(f"`fallback` must be a scalar or {self.ndim} values (one per axis), "
                              f"got shape {tuple(given.shape)}")
+        check_finite(given, "fallback", always=True, fix="pass a finite fallback")
         self.hold("fallback", given.reshape(-1).expand(self.ndim), device=device, dtype=dtype)
-        self.eps = float(eps)
+        check_finite(self.fallback, "fallback", always=True,
+                     fix=f"it overflows {self.fallback.dtype}; pass a smaller `fallback`")
+        self.eps = _check_eps(eps)
 
     def _check(self, a: torch.Tensor) -> torch.Tensor:
         check_tensor(a, "activity", self.axis0)
@@ -241,9 +254,18 @@ class ArgmaxDecoder(_Decoder):
         best = points[a.argmax(dim=1)]
         flat = (a.max(dim=1).values - a.min(dim=1).values) <= self.eps
         out = torch.where(flat[:, None], self.fallback, best)
-        # NaN activity (only under no_validation) decodes to NaN, not to the NaN cell's position
-        lost = torch.isnan(a).any(dim=1, keepdim=True)
-        return self._out(torch.where(lost, torch.full_like(out, torch.nan), out))
+        # NaN or inf activity (only under no_validation) decodes to NaN, not to that cell's position
+        sound = torch.isfinite(a).all(dim=1, keepdim=True)
+        return self._out(torch.where(sound, out, torch.full_like(out, torch.nan)))
+
+
+def _check_eps(eps: float) -> float:
+    """The flat-field tolerance: a finite number >= 0."""
+    check_number(eps, "eps")
+    if float(eps) < 0:
+        raise ValueError(f"`eps` must be a non-negative finite number (the activity below which a field "
+                         f"counts as quiet), got {float(eps)}")
+    return float(eps)
 
 
 def _weighted_mean(a: torch.Tensor, values: torch.Tensor, fallback: torch.Tensor, eps: float) -> torch.Tensor:
@@ -287,12 +309,18 @@ class ValueMapDecoder(ExactValues):
                  device=None, dtype=None) -> None:
         super().__init__()
         w, natural, own_device = given_numbers(values, "values")
-        if w.ndim not in (1, 2):
-            raise ValueError(f"`values` must be a 1D or 2D map, got shape {tuple(w.shape)}")
+        if w.ndim not in (1, 2) or w.numel() == 0:
+            raise ValueError(f"`values` must be a non-empty 1D or 2D map, got shape {tuple(w.shape)}")
+        check_finite(w, "values", always=True, fix="pass a finite value map")
         device = own_device if device is None else device
         self.hold("values", w, parameter=learnable, device=device, dtype=dtype or natural)
-        self.exact_buffer("fallback", constant, [float(fallback)], device=device, dtype=dtype)
-        self.eps = float(eps)
+        check_finite(self.values, "values", always=True,
+                     fix=f"they overflow {self.values.dtype}; pass smaller values or build in a wider dtype")
+        self.exact_buffer("fallback", constant, [float(check_number(fallback, "fallback"))], device=device,
+                          dtype=dtype)
+        check_finite(self.fallback, "fallback", always=True,
+                     fix=f"it overflows {self.fallback.dtype}; pass a smaller `fallback`")
+        self.eps = _check_eps(eps)
 
     def forward(self, activity: torch.Tensor) -> torch.Tensor:
         check_tensor(activity, "activity", self.values)

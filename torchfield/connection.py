@@ -7,8 +7,8 @@ from torch import nn
 
 from .activations import Identity
 from .field import check_spacing
-from .lattice import Lattice, moved
-from .validation import check_tensor
+from .lattice import Lattice, given_activation
+from .validation import check_finite, check_tensor
 
 
 class Connection(Lattice):
@@ -21,7 +21,8 @@ class Connection(Lattice):
     Args:
         shape: grid shape shared by source and target (``n`` or ``(h, w)``).
         kernel: the connection kernel ``w``.
-        activation: ``f`` applied to the source before the sum. The default
+        activation: ``f`` applied to the source before the sum, an ``nn.Module`` (or a
+            callable ``u -> f(u)``). The default
             :class:`~torchfield.activations.Identity` passes a static input layer (a buffer of
             coded values) through; pass the source field's activation for a dynamic one.
         boundary, spacing, conv: as for :class:`~torchfield.NeuralField`.
@@ -46,7 +47,7 @@ class Connection(Lattice):
         super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv, device=device, dtype=dtype)
         ref = self.kernel._reference()
         check_spacing(self.spacing, self.ndim, ref.dtype if ref.is_floating_point() else torch.get_default_dtype())
-        self.activation = Identity() if activation is None else moved(activation, device, dtype)
+        self.activation = given_activation(activation, device, dtype, default=Identity)
 
     def forward(self, source: torch.Tensor) -> torch.Tensor:
         ref = self.kernel._reference()
@@ -54,4 +55,7 @@ class Connection(Lattice):
             check_tensor(source, "source", ref)
         if tuple(source.shape[-self.ndim :]) != self.shape:
             raise ValueError(f"`source` must end in the grid shape {self.shape}, got {tuple(source.shape)}")
+        # NaN or inf activity would smear over the kernel's reach (skipped where values cannot be
+        # read and under no_validation, where it propagates)
+        check_finite(source, "source", fix="the source layer diverged or was coded from a non-finite value")
         return self.memoized("lateral", self.lateral_operator)(self.activation(source))

@@ -112,7 +112,7 @@ class LayeredController(nn.Module):
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         """Stateful step: the action for ``observation``, advancing the held state."""
         if not hasattr(self, "_batch"):
-            raise RuntimeError("call `controller.reset(batch_size)` before the first step")
+            raise ValueError("no controller state yet: call `controller.reset(batch_size)` before the first step")
         if observation.shape[0] != self._batch:
             raise ValueError(f"`observation` has batch {observation.shape[0]} but reset() was for {self._batch}")
         step = self.act(self.state, observation)

@@ -9,10 +9,10 @@ from torch import nn
 
 from .activations import Heaviside
 from .convolution import Lateral
-from .exact import constant, given_values
+from .exact import constant
 from .integrators import Integrator, get_integrator
-from .kernels import Kernel
-from .lattice import Lattice, moved
+from .kernels import Kernel, given_numbers
+from .lattice import Lattice, given_activation
 from .validation import check_dt, check_finite, check_positive, check_positive_in, check_tensor, readable, shown
 
 
@@ -51,7 +51,8 @@ class NeuralField(Lattice):
             ``radius=None`` spans the whole field.
         tau: time constant, > 0 (a learnable parameter; freeze it with ``requires_grad_(False)``).
         rest: resting level ``h``, a scalar or a tensor of ``shape`` (learnable).
-        activation: firing function ``f``; defaults to :class:`Heaviside`.
+        activation: firing function ``f``, an ``nn.Module`` (or a callable ``u -> f(u)``);
+            defaults to :class:`Heaviside`.
         boundary: ``"zero"`` (finite field) or ``"periodic"`` (ring, torus).
         spacing: cell length.
         conv: the lateral-sum algorithm: ``"auto"`` (by a cost model, evaluated here once),
@@ -87,12 +88,12 @@ class NeuralField(Lattice):
     ) -> None:
         super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv, device=device, dtype=dtype)
         factory = {"device": device, "dtype": dtype}
-        self.activation = Heaviside(**factory) if activation is None else moved(activation, device, dtype)
+        self.activation = given_activation(activation, device, dtype, default=lambda: Heaviside(**factory))
         self.exact_parameter("tau", constant, float(check_positive(tau, "tau")), **factory)
         # in the field's dtype: tau=1e-300 is 0 in float32 (a NaN field), 1e39 is inf
         check_positive_in(tau, "tau", self.tau.dtype)
         check_spacing(self.spacing, self.ndim, self.tau.dtype)
-        given, _, own_device = given_values(rest)
+        given, _, own_device = given_numbers(rest, "rest")
         if given.shape not in (torch.Size(()), torch.Size(self.shape)):
             raise ValueError(f"`rest` must be a scalar or of the field's shape {self.shape}, got {tuple(given.shape)}")
         check_finite(given, "rest", always=True, fix="pass a finite resting level")
@@ -124,6 +125,9 @@ class NeuralField(Lattice):
                 f"`{name}` must have shape (B, {', '.join(map(str, self.shape))}), got {tuple(u.shape)}; "
                 "add a batch dimension with u.unsqueeze(0)"
             )
+        # a NaN or inf potential would be integrated on as if it were a state (skipped where values
+        # cannot be read and under no_validation, where it propagates as NaN)
+        check_finite(u, name, fix="the field diverged or was started from a non-finite state")
 
     def _check_stimulus(self, s: torch.Tensor | None, batch_shape: tuple[int, ...], name: str = "stimulus") -> None:
         if s is None:

@@ -146,6 +146,7 @@ class Kernel(ExactValues):
         r = self.radius if radius is None else _check_radius(radius)
         if r is None:
             raise ValueError(f"{type(self).__name__} has radius=None; pass `radius` (in cells)")
+        check_positive(spacing, "spacing")  # a zero or NaN cell length scales every distance to 0 or NaN
         ref = self._reference()
         d = offsets(r, ndim, dtype=ref.dtype, device=ref.device)
         return torch.where(self.support(d, r), self.profile(d, spacing), d.new_zeros(()))
@@ -299,6 +300,8 @@ class ScaledKernel(Kernel):
         self.kernel = kernel
         ref = kernel._reference()
         given = given_numbers(scale, "scale")[0]
+        if given.numel() != 1:
+            raise ValueError(f"`scale` must be a single number, got a tensor of shape {tuple(given.shape)}")
         check_finite(given, "scale", always=True, fix="pass a finite scale")
         self.hold("scale", given, device=ref.device, dtype=ref.dtype)
         _check_stored(self.scale, "scale", scale)

@@ -50,6 +50,7 @@ class Lattice(ExactValues):
     ) -> None:
         super().__init__()
         self.shape = normalise_shape(shape)
+        check_device(device)
         if not isinstance(kernel, Kernel):
             raise TypeError(f"`kernel` must be a torchfield.kernels.Kernel, got {type(kernel).__name__}")
         self.boundary = check_choice(boundary, "boundary", BOUNDARIES)
@@ -137,6 +138,31 @@ class Lattice(ExactValues):
 
     def extra_repr(self) -> str:
         return f"shape={self.shape}, boundary={self.boundary!r}, spacing={self.spacing:g}, radius={self.radius}"
+
+
+def check_device(device: object) -> None:
+    """``device`` must be ``None``, a ``torch.device`` or a string / index ``torch.device`` reads."""
+    if device is None or isinstance(device, torch.device):
+        return
+    try:
+        torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"`device` must be a torch.device or a device string such as 'cpu' or 'cuda:0', "
+                         f"got {device!r}") from None
+
+
+def given_activation(activation: object, device, dtype, *, default: Callable[[], nn.Module]) -> Callable:
+    """The firing function of a field or connection: ``default()`` for ``None``, an ``nn.Module``
+    moved to ``device`` / ``dtype``, or a plain callable ``u -> f(u)`` (a function has no tensors)."""
+    if activation is None:
+        return default()
+    if isinstance(activation, nn.Module):
+        return moved(activation, device, dtype)
+    if callable(activation) and not isinstance(activation, type):
+        return activation
+    hint = "an instance, e.g. `Heaviside()`" if isinstance(activation, type) else "e.g. `torchfield.Heaviside()`"
+    raise TypeError(f"`activation` must be an nn.Module or a callable u -> f(u) ({hint}), "
+                    f"got {type(activation).__name__} {activation!r}")
 
 
 def moved(module: nn.Module, device: torch.device | str | None, dtype: torch.dtype | None) -> nn.Module:

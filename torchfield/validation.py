@@ -97,6 +97,8 @@ def check_positive_in(value: float, name: str, dtype: torch.dtype, *, inverse: b
 def check_positive(value: float, name: str) -> float:
     """A scalar constructor argument that must be > 0 and finite (tau, sigma, steepness)."""
     if isinstance(value, torch.Tensor):
+        if value.numel() != 1:
+            raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(value.shape)}")
         if not readable(value):
             return value
         bad = not bool(torch.isfinite(value).all()) or bool((value <= 0).any())
@@ -108,6 +110,25 @@ def check_positive(value: float, name: str) -> float:
         shown = value
     if bad:
         raise ValueError(f"`{name}` must be positive and finite, got {shown}")
+    return value
+
+
+def check_number(value: float, name: str) -> float:
+    """A scalar constructor argument of either sign that must be finite (threshold, amplitude, fallback)."""
+    if isinstance(value, torch.Tensor):
+        if value.numel() != 1:
+            raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(value.shape)}")
+        if not readable(value):
+            return value
+        bad = not bool(torch.isfinite(value).all())
+        shown = value.item()
+    else:
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise TypeError(f"`{name}` must be a finite number, got {type(value).__name__}")
+        bad = not math.isfinite(value)
+        shown = value
+    if bad:
+        raise ValueError(f"`{name}` must be a finite number, got {shown}")
     return value
 
 
