@@ -91,6 +91,7 @@ from train.report import write_atomically, write_json  # noqa: E402
 from train.rundir import RunFolder  # noqa: E402
 from train.runner import EvolutionTrainer, make_trainer, run  # noqa: E402
 from train.simple_ea import SimpleEA  # noqa: E402
+from train.walker.__main__ import double_precision as float64  # noqa: E402
 from train.walker.controllers import load_tuned  # noqa: E402
 from train.walker.controllers import walker as named_walker  # noqa: E402
 from train.walker.gainmap import load_map  # noqa: E402
@@ -393,15 +394,6 @@ def flagged(expected: list[bool]) -> Callable[[Any], bool]:
 
     return holds
 
-
-@contextlib.contextmanager
-def float64() -> Iterator[None]:
-    previous = torch.get_default_dtype()
-    torch.set_default_dtype(torch.float64)
-    try:
-        yield
-    finally:
-        torch.set_default_dtype(previous)
 
 
 def in64(fn: Callable[[Workspace], Any]) -> Callable[[Workspace], Any]:
