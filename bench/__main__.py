@@ -35,6 +35,8 @@ BENCHMARKS = {
     "population": "bench.population",
     "compiled": "bench.compiled",
     "allocator": "bench.allocator",
+    "before_after": "bench.before_after",
+    "walker_vs_diffrax": "bench.walker_vs_diffrax",
 }
 
 
@@ -110,15 +112,19 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--json", type=Path, default=Path("bench/results/bench.json"))
     parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), default=None)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--device", default="cpu", help="default device of the tensors the benchmarks make "
+                        "(the peers run where they run; `python -m bench.gpu` is the GPU check)")
     args = parser.parse_args(argv)
     reuse_freed_memory()  # keep freed tensor memory, as the experiment commands do (torchfield.allocator)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     start = time.perf_counter()
     results: dict = {"quick": args.quick, "machine": machine(), "benchmarks": {}}
+    results["machine"]["device"] = args.device
     for key in args.only or BENCHMARKS:
         print(f"[bench] {key} ...", flush=True)
-        results["benchmarks"][key] = run_one(key, args.quick)
+        with torch.device(args.device):
+            results["benchmarks"][key] = run_one(key, args.quick)
         print(f"[bench] {key} done in {results['benchmarks'][key]['seconds']} s", flush=True)
     results["seconds"] = time.perf_counter() - start
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -112,3 +112,17 @@ def test_compiled_step_is_checked_against_eager():
     assert row["elements_differing"] == 0 and row["max_abs_diff"] < 1e-6
     assert row["eager_us"] > 0 and row["compiled_us"] > 0
     assert row["speedup"] == pytest.approx(row["eager_us"] / row["compiled_us"])
+
+
+def test_gpu_script_runs_its_checks_on_the_cpu_and_says_when_untested(monkeypatch):
+    from bench import gpu
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert gpu.main([]) == {"untested": "no GPU available (torch.cuda.is_available() is False)"}
+    previous = torch.get_default_dtype()
+    try:
+        result = gpu.main(["--device", "cpu", "--quick", "--no-compile"])  # the same code, CPU against CPU
+    finally:
+        torch.set_default_dtype(previous)
+    assert result["all_agree"] and len(result["rows"]) == 6
+    assert {r["case"].split(",")[0] for r in result["rows"]} >= {"walker strides rk4 dt 0.1", "SMNF closed loop"}

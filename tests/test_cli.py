@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from train.cli import CommandLine, at_least, finite, option, positive
 from train.report import write_json
@@ -268,3 +269,25 @@ def test_zero_generations_evaluates_the_start_and_walker_sf_needs_no_map(tmp_pat
 
     monkeypatch.setattr(gainmap, "load_map", no_map)
     assert walker_cli._gain_map(argparse.Namespace(controller="sf", kmap=None)) is None
+
+
+@pytest.mark.parametrize("program", PROGRAMS)
+def test_device_option_refuses_a_device_this_machine_lacks(program, capsys):
+    import importlib
+
+    cli = importlib.import_module(program).cli
+    name = next(iter(cli.commands))
+    base = [] if name is None else [name]
+    for bad, words in [("gpu", "must be a torch device"), ("cuda:99", "cuda:99")]:
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main([*base, "--device", bad])
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 2 and err.startswith("error: argument --device: ") and words in err
+        assert err.count("\n") == 1
+
+
+def test_device_option_sets_the_default_device():
+    cli = CommandLine("toy", "A toy program.")
+    cli.command("where", "the default device")(lambda args: {"device": str(torch.empty(0).device)})
+    assert cli.main(["where", "--device", "cpu"]) == {"device": "cpu"}
+    assert cli.main(["--device", "cpu", "where"]) == {"device": "cpu"}

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
+import torch
+
 from torchfield.allocator import reuse_freed_memory
 
 Handler = Callable[[argparse.Namespace], dict]
@@ -149,6 +151,8 @@ class CommandLine:
         formatter = argparse.ArgumentDefaultsHelpFormatter
         root = _Parser(prog=self.prog, description=self.description, formatter_class=formatter)
         root.add_argument("--debug", action="store_true", help=f"show the traceback of an error (or set {DEBUG}=1)")
+        root.add_argument("--device", type=device, default="cpu",
+                          help="where tensors are made and the work runs: cpu, cuda, cuda:1, mps")
         if None in self.commands:
             _add_options(root, self.commands[None])
             return root
@@ -160,6 +164,8 @@ class CommandLine:
             # SUPPRESS: a subcommand's default must not undo `prog --debug COMMAND`
             parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                                 help=f"show the traceback of an error (or set {DEBUG}=1)")
+            parser.add_argument("--device", type=device, default=argparse.SUPPRESS,
+                                help="where tensors are made and the work runs: cpu, cuda, cuda:1, mps")
             _add_options(parser, command)
         return root
 
@@ -171,7 +177,7 @@ class CommandLine:
         debug = args.debug or os.environ.get(DEBUG, "") not in ("", "0")
         prog = self.prog if args.command is None else f"{self.prog} {args.command}"
         try:
-            with self.context():
+            with self.context(), torch.device(args.device):  # the default device of every tensor made
                 result = args.handler(args)
         except KeyboardInterrupt:
             if debug:
@@ -247,6 +253,20 @@ def writable_file(path: Path, what: str = "--json") -> Path:
         raise ValueError(f"{what} {path} is a folder; name a file, e.g. {path / 'result.json'}")
     writable_folder(path.parent if str(path.parent) else Path("."), f"the folder of {what}")
     return path
+
+
+def device(text: str) -> str:
+    """argparse type: a torch device that exists on this machine."""
+    try:
+        dev = torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(f"must be a torch device such as cpu or cuda:0, got {text!r}") from None
+    available = {"cpu": lambda: True, "cuda": torch.cuda.is_available, "mps": torch.backends.mps.is_available}
+    if dev.type not in available or not available[dev.type]():
+        raise argparse.ArgumentTypeError(f"{text!r} is not available on this machine (torch {torch.__version__})")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise argparse.ArgumentTypeError(f"{text!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return str(dev)
 
 
 def _number(text: str) -> float:
