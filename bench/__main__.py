@@ -25,6 +25,7 @@ import torch
 
 import torchfield
 from torchfield.allocator import reuse_freed_memory
+from train.cli import on_device
 
 BENCHMARKS = {
     "field_vs_neuralfields": "bench.field_vs_neuralfields",
@@ -123,7 +124,7 @@ def main(argv: list[str] | None = None) -> dict:
     results["machine"]["device"] = args.device
     for key in args.only or BENCHMARKS:
         print(f"[bench] {key} ...", flush=True)
-        with torch.device(args.device):
+        with on_device(args.device):
             results["benchmarks"][key] = run_one(key, args.quick)
         print(f"[bench] {key} done in {results['benchmarks'][key]['seconds']} s", flush=True)
     results["seconds"] = time.perf_counter() - start

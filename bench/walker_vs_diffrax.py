@@ -12,13 +12,14 @@ Target: 2x. Needs the ``bench`` extra (jax, diffrax).
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import torch
 
 from torchfield import no_validation
 
-from .timing import medians
+from .timing import medians, threads
 from .walker_strides import GAMMA, GARCIA_V_STAR, continuous_fixed_point, make_walker, scipy_stride, walker_states
 
 NAME = "walker strides vs diffrax"
@@ -70,6 +71,10 @@ def diffrax_strides(solver: str, dt: float | None, rtol: float | None):
 
 
 def run(quick: bool = False) -> dict:
+    # one thread each: XLA's spinning pool and torch's OpenMP threads on the same two cores slow
+    # each other down by up to 5x when timed in turn (set before jax starts)
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
     try:
         import diffrax  # noqa: F401
     except ImportError as err:
@@ -108,7 +113,8 @@ def run(quick: bool = False) -> dict:
         v_t = torch.from_numpy(v_np)
         fns = [(lambda c=c, v=v_t: c["make"](v)) if c["side"] == "torchfield" else (lambda c=c, v=v_np: c["make"](v))
                for c in configs]
-        times = medians(fns, repeats=3 if quick else 5, target=0.2)
+        with threads(1):
+            times = medians(fns, repeats=3 if quick else 5, target=0.2)
         rates = [batch / t for t in times]
         for c, rate in zip(configs, rates):
             rows.append({"case": f"{c['side']} {c['config']}, batch {batch}", "strides_per_s": rate,
@@ -123,7 +129,7 @@ def run(quick: bool = False) -> dict:
                          "speedup": ratio, "target": f">= {TARGET:g}x", "met": ratio >= TARGET and check["passed"]})
     notes = [f"fixed point v* = ({v_star[0]:.10f}, {v_star[1]:.10f}) by Newton on scipy DOP853 at rtol 1e-12",
              "diffrax: jit(vmap(diffeqsolve)) with Event + optimistix Newton; timed after its compile",
-             f"torch threads {torch.get_num_threads()}; jax on CPU with x64"]
+             "one thread each (torch.set_num_threads(1); XLA without its Eigen pool); jax on CPU with x64"]
     if not math.isfinite(tight_fp):
         notes.append("diffrax found no strike from v*")
     return {"name": NAME, "check": check, "rows": rows, "notes": notes}

@@ -177,7 +177,7 @@ class CommandLine:
         debug = args.debug or os.environ.get(DEBUG, "") not in ("", "0")
         prog = self.prog if args.command is None else f"{self.prog} {args.command}"
         try:
-            with self.context(), torch.device(args.device):  # the default device of every tensor made
+            with self.context(), on_device(args.device):
                 result = args.handler(args)
         except KeyboardInterrupt:
             if debug:
@@ -253,6 +253,12 @@ def writable_file(path: Path, what: str = "--json") -> Path:
         raise ValueError(f"{what} {path} is a folder; name a file, e.g. {path / 'result.json'}")
     writable_folder(path.parent if str(path.parent) else Path("."), f"the folder of {what}")
     return path
+
+
+def on_device(name: str) -> contextlib.AbstractContextManager:
+    """Make ``name`` the default device of every tensor made inside; nothing for the CPU, which it
+    already is (the device context is a torch function mode, with a cost on every operation)."""
+    return contextlib.nullcontext() if torch.device(name) == torch.device("cpu") else torch.device(name)
 
 
 def device(text: str) -> str:
