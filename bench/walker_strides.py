@@ -122,13 +122,13 @@ def tde_stride(v, rtol: float) -> np.ndarray:
     return np.array([-theta, math.cos(2.0 * theta) * theta_dot])
 
 
-def make_walker() -> SimplestWalker:
+def make_walker(method: str = "rk4") -> SimplestWalker:
     """The passive walker, built under a float64 default dtype (built in float32 and then cast, its
     gamma would be float32's 0.0089999996, which moves the fixed point by about 1e-9)."""
     previous = torch.get_default_dtype()
     torch.set_default_dtype(torch.float64)
     try:
-        return SimplestWalker(gamma=GAMMA, method="rk4")
+        return SimplestWalker(gamma=GAMMA, method=method)
     finally:
         torch.set_default_dtype(previous)
 

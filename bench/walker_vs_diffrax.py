@@ -24,7 +24,7 @@ from .walker_strides import GAMMA, GARCIA_V_STAR, continuous_fixed_point, make_w
 
 NAME = "walker strides vs diffrax"
 AGREE, ERROR, TARGET = 1e-9, 1e-7, 2.0
-OURS = (0.2, 0.1, 0.05, 0.025)  # RK4 grid steps
+OURS = (("rk4", 0.2), ("rk4", 0.1), ("rk4", 0.05), ("dopri5", 0.3), ("dopri5", 0.2), ("dopri5", 0.1))
 # (label, solver name, fixed step or None, rtol or None)
 PEERS = [("Tsit5 dt=0.2", "Tsit5", 0.2, None), ("Tsit5 dt=0.1", "Tsit5", 0.1, None),
          ("Dopri8 dt=0.4", "Dopri8", 0.4, None), ("Dopri8 dt=0.2", "Dopri8", 0.2, None),
@@ -91,18 +91,18 @@ def run(quick: bool = False) -> dict:
     check = {"reference_fixed_point": v_star.tolist(), "reference_residual": residual,
              "diffrax_fixed_point_error": tight_fp, "diffrax_next_points_diff": tight_next,
              "passed": tight_fp <= AGREE and tight_next <= AGREE}
-    walker = make_walker()
+    def ours(method: str, dt: float):
+        walker = make_walker(method)
 
-    def ours(dt: float):
         def strides(v: torch.Tensor):
             with torch.no_grad(), no_validation():
                 return walker.stride(v, dt=dt)
         return strides
 
     configs = []
-    for dt in OURS:
-        fp = float((ours(dt)(torch.from_numpy(v_star[None]))[0][0].numpy() - v_star).__abs__().max())
-        configs.append({"side": "torchfield", "config": f"rk4 dt={dt:g}", "error": fp, "make": ours(dt)})
+    for method, dt in OURS:
+        fp = float(np.abs(ours(method, dt)(torch.from_numpy(v_star[None]))[0][0].numpy() - v_star).max())
+        configs.append({"side": "torchfield", "config": f"{method} dt={dt:g}", "error": fp, "make": ours(method, dt)})
     for label, solver, dt, rtol in PEERS:
         fn = diffrax_strides(solver, dt, rtol)
         fp = float(np.abs(fn(v_star[None])[0] - v_star).max())

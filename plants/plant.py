@@ -27,7 +27,7 @@ class Plant(nn.Module):
 
     Args:
         method: the integrator of :meth:`step` and of the plant's simulations: ``"euler"``,
-            ``"midpoint"``, ``"rk4"`` or an :class:`~torchfield.integrators.Integrator`.
+            ``"midpoint"``, ``"rk4"``, ``"dopri5"`` or an :class:`~torchfield.integrators.Integrator`.
 
     Shape: ``state`` ``(B, len(state_names))``; ``action`` ``(B,)`` or ``(B, action_dim)``.
     """

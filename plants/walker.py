@@ -42,7 +42,7 @@ class SimplestWalker(Plant):
         hip: a hip torque law such as :class:`SwingLegPD`, or ``None`` for the passive walker.
         fall_angle: stance-angle bound (default pi/2).
         max_step_time: longest step before the walker is declared fallen (default 10).
-        method: the integrator, ``"euler"``, ``"midpoint"``, ``"rk4"`` or an ``Integrator``.
+        method: the integrator, ``"euler"``, ``"midpoint"``, ``"rk4"``, ``"dopri5"`` or an ``Integrator``.
         compiled: fuse each grid step of :meth:`rollout` with ``torch.compile`` (the flow with the
             event test, and the stop checks with the recording). The first walk of each batch
             size compiles for some seconds; later walks reuse it. Worth it for long walks with a

@@ -160,7 +160,7 @@ def test_euler_stride_converges_to_the_rk4_stride_at_first_order(float64):
     assert errors[-1] < 1e-3
 
 
-@pytest.mark.parametrize("method", ["rk4", "euler"])
+@pytest.mark.parametrize("method", ["rk4", "euler", "dopri5"])
 def test_stride_gradients_match_central_differences(method, float64):
     v0 = torch.tensor([V_STAR, [0.19, -0.2]])
     walker = SimplestWalker(gamma=0.009, method=method)
@@ -187,7 +187,7 @@ def test_stride_gradients_match_central_differences(method, float64):
     assert dv_dgamma.item() == pytest.approx(fd_gamma.item(), rel=1e-5)
 
 
-@pytest.mark.parametrize("method", ["rk4", "euler"])
+@pytest.mark.parametrize("method", ["rk4", "euler", "dopri5"])
 def test_effort_gradient_wrt_per_sample_gains_matches_central_differences(method, float64):
     v0 = torch.tensor([V0]).repeat(3, 1)
     k = torch.tensor([60.0, 100.0, 150.0], requires_grad=True)
@@ -337,3 +337,13 @@ def test_max_gap_stops_after_the_gap_not_a_rounding_error_before():
     y0 = torch.ones(1, 1, dtype=torch.float64)
     traj = simulate(never, y0, None, dt=0.1, steps=10, integrator=get_integrator("euler"))
     assert traj.stop_step.tolist() == [8]  # 0.8 is past 0.7; 7 * 0.1 = 0.7000000000000001 is not
+
+
+def test_dopri5_stride_converges_at_fifth_order_with_its_events(float64):
+    v = torch.tensor([V_STAR])
+    reference, _, _ = SimplestWalker(gamma=0.009, method="rk4").stride(v, dt=0.002)
+    walker = SimplestWalker(gamma=0.009, method="dopri5")
+    dts = [0.4, 0.2, 0.1]
+    errors = [float((walker.stride(v, dt=dt)[0] - reference).abs().max()) for dt in dts]
+    assert 4.5 < slope(dts, errors) < 5.8  # the located event keeps the scheme's order
+    assert errors[1] < 1e-7  # dt 0.2 is within the 1e-7 fixed-point budget

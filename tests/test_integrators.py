@@ -8,19 +8,20 @@ import torch
 from scipy.integrate import solve_ivp
 
 import torchfield as tf
-from torchfield.integrators import RK4, Euler, Midpoint, get_integrator, integrate
+from torchfield.integrators import DOPRI5, RK4, Euler, ExplicitRK, Midpoint, get_integrator, integrate
 
 
 def slope(dts, errors):
     return np.polyfit(np.log(dts), np.log(errors), 1)[0]
 
 
-@pytest.mark.parametrize("integrator, order", [(Euler(), 1), (Midpoint(), 2), (RK4(), 4)])
+@pytest.mark.parametrize("integrator, order", [(Euler(), 1), (Midpoint(), 2), (RK4(), 4), (DOPRI5, 5)])
 def test_order_on_a_nonautonomous_ode(integrator, order):
     # y' = -y + sin(3 t) y^2 / (1 + y^2): nonlinear and time-dependent, so the t argument is exercised
     f = lambda t, y: -y + math.sin(3 * t) * y**2 / (1 + y**2)  # noqa: E731
-    ref = solve_ivp(lambda t, y: f(t, y), (0, 2), [1.5], rtol=1e-13, atol=1e-14).y[0, -1]
-    dts = [0.2, 0.1, 0.05, 0.025]
+    ref = solve_ivp(lambda t, y: f(t, y), (0, 2), [1.5], method="DOP853", rtol=1e-14, atol=1e-15).y[0, -1]
+    # halved steps from where each order is asymptotic, with errors well above rounding
+    dts = [0.1, 0.05, 0.025, 0.0125] if order == 5 else [0.2, 0.1, 0.05, 0.025]
     errors = []
     for dt in dts:
         traj = integrate(lambda t, y: f(t, y), torch.tensor([1.5], dtype=torch.float64), dt=dt,
@@ -59,7 +60,7 @@ def test_integrate_trajectory_and_bad_arguments():
     assert traj.shape == (11, 2)
     torch.testing.assert_close(traj[-1], torch.full((2,), math.exp(-1.0)), rtol=1e-6, atol=0)
     with pytest.raises(ValueError, match="`method`"):
-        get_integrator("dopri5")
+        get_integrator("dopri8")
     with pytest.raises(ValueError, match="`dt`"):
         integrate(lambda t, y: -y, torch.ones(2), dt=-0.1, steps=3)
     with pytest.raises(ValueError, match="`steps`"):
@@ -77,3 +78,17 @@ def test_integrators_are_stateless_and_differentiable():
     (grad,) = torch.autograd.grad(y.sum(), y0)
     assert grad.item() == pytest.approx(math.exp(-1.0), rel=1e-6)
     assert torch.autograd.gradcheck(lambda y: rk4.step(lambda t, y: torch.sin(y) * y, 0.0, y, 0.3), (y0,))
+
+
+def test_a_tableau_reproduces_rk4_and_refuses_a_malformed_one():
+    classical = ExplicitRK("rk4-tableau", 4, a=[[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]],
+                           b=[1 / 6, 1 / 3, 1 / 3, 1 / 6], c=[0.0, 0.5, 0.5, 1.0])
+    y = torch.tensor([[1.5, -0.3]], dtype=torch.float64)
+    f = lambda t, y: -y + math.sin(3 * t) * y**2  # noqa: E731
+    assert torch.allclose(classical.step(f, 0.1, y, 0.2), RK4().step(f, 0.1, y, 0.2), rtol=1e-15, atol=0)
+    steps = torch.tensor([[0.1], [0.2]], dtype=torch.float64)  # per-sample steps, as event location uses
+    both = DOPRI5.step(lambda t, y: -y, 0.0, y.expand(2, 2), steps)
+    assert torch.allclose(both[1], DOPRI5.step(lambda t, y: -y, 0.0, y[0], 0.2), rtol=1e-15, atol=0)
+    assert get_integrator("dopri5") is DOPRI5 and DOPRI5.order == 5
+    with pytest.raises(ValueError, match="Butcher tableau"):
+        ExplicitRK("bad", 2, a=[[], [0.5, 0.5]], b=[0.0, 1.0], c=[0.0, 0.5])

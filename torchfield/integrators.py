@@ -82,6 +82,50 @@ class RK4(Integrator):
         return axpy(y, acc, dt / 6.0)
 
 
+class ExplicitRK(Integrator):
+    r"""An explicit Runge-Kutta method given by its Butcher tableau ``(a, b, c)``:
+
+    .. math::
+        k_i = f\Big(t + c_i\,dt,\; y + dt \sum_{j<i} a_{ij} k_j\Big), \qquad
+        y(t + dt) \approx y + dt \sum_i b_i k_i .
+
+    Zero coefficients cost nothing. ``dt`` may be a tensor that broadcasts against ``y``
+    (per-sample steps, as event location takes them).
+    """
+
+    def __init__(self, name: str, order: int, a: list[list[float]], b: list[float], c: list[float]) -> None:
+        if not (len(a) == len(b) == len(c)) or any(len(row) != i for i, row in enumerate(a)):
+            raise ValueError("a Butcher tableau has rows a_i of length i, and as many b and c as rows")
+        self.name, self.order = name, order
+        self.a, self.b, self.c = a, b, c
+
+    def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
+        ks: list[torch.Tensor] = []
+        for row, c in zip(self.a, self.c):
+            ks.append(f(t + c * dt, _combine(y, row, ks, dt)))
+        return _combine(y, self.b, ks, dt)
+
+
+def _combine(y: torch.Tensor, weights: list[float], ks: list[torch.Tensor], dt: float | torch.Tensor) -> torch.Tensor:
+    """``y + dt sum_j w_j k_j`` over the nonzero weights."""
+    out = y
+    for w, k in zip(weights, ks):
+        if w != 0.0:
+            out = axpy(out, k, w * dt)
+    return out
+
+
+# Dormand and Prince (1980), the fifth-order solution of their 5(4) pair, used at a fixed step
+DOPRI5 = ExplicitRK(
+    "dopri5", 5,
+    a=[[], [1 / 5], [3 / 40, 9 / 40], [44 / 45, -56 / 15, 32 / 9],
+       [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
+       [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656]],
+    b=[35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
+    c=[0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0],
+)
+
+
 def axpy(y: torch.Tensor, k: torch.Tensor, a: float | torch.Tensor) -> torch.Tensor:
     """``y + a k`` as one fused kernel when ``a`` is a Python number."""
     if isinstance(a, (int, float)):
@@ -89,11 +133,11 @@ def axpy(y: torch.Tensor, k: torch.Tensor, a: float | torch.Tensor) -> torch.Ten
     return y + a * k
 
 
-INTEGRATORS: dict[str, Integrator] = {cls.name: cls() for cls in (Euler, Midpoint, RK4)}
+INTEGRATORS: dict[str, Integrator] = {**{cls.name: cls() for cls in (Euler, Midpoint, RK4)}, "dopri5": DOPRI5}
 
 
 def get_integrator(method: str | Integrator) -> Integrator:
-    """Resolve ``"euler"``, ``"midpoint"``, ``"rk4"`` or an :class:`Integrator` instance."""
+    """Resolve ``"euler"``, ``"midpoint"``, ``"rk4"``, ``"dopri5"`` or an :class:`Integrator` instance."""
     if isinstance(method, Integrator):
         return method
     if isinstance(method, str) and method in INTEGRATORS:
