@@ -638,7 +638,7 @@ def test_bad_dt_type(cp64, dt):
 
 def test_bad_method(cp64):
     with pytest.raises(ValueError, match="`method`"):
-        cp64.step(torch.zeros(1, 4), None, dt=0.01, method="dopri5")
+        cp64.step(torch.zeros(1, 4), None, dt=0.01, method="dopri8")
 
 
 @pytest.mark.parametrize("name", ["M", "m", "l", "g", "force_limit"])
