@@ -139,6 +139,11 @@ class SimplestWalker(Plant):
 
         Returns ``(v_next (B, 2), step_time (B,), fallen (B,) bool)``; NaN where a sample fell.
         Differentiable in ``v``, ``gamma`` and the gains.
+
+        Step size and error, passive walker on Garcia's gait (gamma 0.009, float64), as the
+        fixed-point error ``|P(v*) - v*|``: the default ``dt=0.01`` with RK4 gives 1.5e-12;
+        ``dt=0.1`` gives 4.4e-9 at about 10x the strides per second, ``dt=0.2`` 4.6e-7 at about
+        15x; ``method="dopri5"`` at ``dt=0.2`` gives 4.0e-8.
         """
         v_next, _, step_time, fallen = return_map(self, v, dt=dt)
         return v_next, step_time, fallen
