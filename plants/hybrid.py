@@ -99,7 +99,7 @@ def _advance(system: HybridSystem, integrator: Integrator, dt: float):
         g0, g1 = event.condition(y), event.condition(y1)
         return y1, g0, g1, event.crossed(g0, g1, y1)
 
-    return _compiled(system, f"advance {type(integrator).__name__}", advance, dt)
+    return _compiled(system, ("advance", integrator), advance, dt)
 
 
 def _settle(system: HybridSystem, observe: Callable[[torch.Tensor, Any], torch.Tensor], dt: float):
@@ -116,11 +116,12 @@ def _settle(system: HybridSystem, observe: Callable[[torch.Tensor, Any], torch.T
         y_next = torch.where((stopped | fell)[:, None], y, y1)
         return fell, y_next, observe(y_next, q)
 
-    return _compiled(system, "settle", settle, dt)
+    return _compiled(system, ("settle", observe), settle, dt)
 
 
-def _compiled(system: HybridSystem, name: str, fn: Callable, dt: float) -> Callable:
-    """``fn`` itself, or where ``system.compiled`` its ``torch.compile`` (made once per system, part and step)."""
+def _compiled(system: HybridSystem, name: tuple, fn: Callable, dt: float) -> Callable:
+    """``fn`` itself, or where ``system.compiled`` its ``torch.compile``, made once per system, part
+    (with what it closes over: the integrator, the recording) and step."""
     if not getattr(system, "compiled", False):
         return fn
     cache = system.__dict__.setdefault("_compiled_parts", {})

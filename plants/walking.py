@@ -112,6 +112,19 @@ class Walking(HybridSystem):
             raise ValueError(f"`hip_state` must have shape ({v.shape[0]}, {self.hip.state_size}), got {tuple(z.shape)}")
         return torch.cat([y, torch.zeros_like(v[:, :1]), z], dim=1), c
 
+    def recorder(self, record_hip: bool):
+        """What a walk records on the grid: ``(theta, phi, theta_dot, phi_dot, torque, gain[, z])``.
+        One function per setting for the system's life, so a compiled step made for it is reused."""
+        made = self.__dict__.setdefault("_recorders", {})
+        if record_hip not in made:
+            def observe(y_: torch.Tensor, c_: torch.Tensor | None) -> torch.Tensor:
+                k = self.gain(y_, c_)
+                parts = [y_[:, :4], self.torque(y_, k)[:, None], k[:, None]]
+                return torch.cat(parts + [y_[:, 5:]] if record_hip else parts, dim=1)
+
+            made[record_hip] = observe
+        return made[record_hip]
+
     def gain(self, y: torch.Tensor, c: torch.Tensor | None) -> torch.Tensor:
         return torch.zeros_like(y[:, 0]) if self.hip is None else self.hip.current_gain(y[:, 5:], c)
 
@@ -148,14 +161,9 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
     steps = grid_steps(t_end, dt)
     system = system_of(walker)
     y, c = system.start(v0)
-
-    def observe(y_: torch.Tensor, c_: torch.Tensor | None) -> torch.Tensor:
-        k = system.gain(y_, c_)
-        parts = [y_[:, :4], system.torque(y_, k)[:, None], k[:, None]]
-        return torch.cat(parts + [y_[:, 5:]] if record_hip else parts, dim=1)
-
     with _held(walker):
-        traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator, observe=observe)
+        traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator,
+                        observe=system.recorder(record_hip))
     grid = torch.arange(traj.observed.shape[0], device=v0.device)[:, None]
     down = grid >= traj.stop_step[None, :]  # fallen from the step that saw the fall on: no torque, no gain
     torque = traj.observed[:, :, 4].masked_fill(down, 0.0)

@@ -233,9 +233,13 @@ def test_a_compiled_smnf_walk_matches_the_eager_walk(float64):
     for compiled in (False, True):
         walker = SimplestWalker(gamma=GAMMA, hip=hip("smnf"), fall_angle=0.3, compiled=compiled)
         with torch.no_grad(), tf.no_validation():
-            walks.append([walker.rollout(v, 1.0, dt=0.01), walker.rollout(v, 0.5, dt=0.01)])  # the second reuses it
+            walks.append([walker.rollout(v, 1.0, dt=0.01), walker.rollout(v, 0.5, dt=0.01),  # the second reuses it
+                          walker.rollout(v, 0.3, dt=0.01, record_hip=True)])  # a recording of its own
     for eager, fused in zip(*walks):
         assert eager.strikes.tolist() == fused.strikes.tolist() and eager.fallen.tolist() == fused.fallen.tolist()
         assert torch.allclose(eager.states, fused.states, rtol=0, atol=1e-12)
         assert torch.allclose(eager.strike_times.nan_to_num(), fused.strike_times.nan_to_num(), rtol=0, atol=1e-12)
+        assert (eager.hip_states is None) == (fused.hip_states is None)
+        if eager.hip_states is not None:
+            assert torch.allclose(eager.hip_states, fused.hip_states, rtol=0, atol=1e-12)
     assert walks[0][0].fallen.tolist() == [False, True] and walks[0][0].strikes.tolist() == [1, 0]
