@@ -11,6 +11,8 @@ dtype casts exactly (see :mod:`torchfield.exact`).
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -27,8 +29,10 @@ def _step(u: torch.Tensor, threshold: torch.Tensor, transformed: bool) -> torch.
     if transformed:  # out= and in-place fast paths have no batching rule
         return (u > threshold).to(u.dtype) + u.clamp(0.0, 0.0)
     # writing the comparison straight into a float tensor is one pass; bool-then-cast is
-    # several times slower on CPU
-    return torch.gt(u, threshold, out=torch.empty_like(u)).add_(u.clamp(0.0, 0.0))
+    # several times slower on CPU. The NaN mask is a bool tensor, an eighth of a float64
+    # temporary: a large float temporary per call cost a field step 20% at batch 400
+    fired = torch.gt(u, threshold, out=torch.empty_like(u))
+    return fired.masked_fill_(torch.isnan(u), math.nan)
 
 
 class _SurrogateStep(torch.autograd.Function):
