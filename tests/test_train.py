@@ -237,7 +237,7 @@ def test_bad_algorithm_input():
 
 
 # ---------------------------------------------------------------------------------------------
-# bad inputs: clean errors naming the argument, and -inf kept as -inf (issue 12)
+# bad inputs: clean errors naming the argument, and -inf kept as -inf
 # ---------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("make", [
