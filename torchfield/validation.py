@@ -96,39 +96,30 @@ def check_positive_in(value: float, name: str, dtype: torch.dtype, *, inverse: b
 
 def check_positive(value: float, name: str) -> float:
     """A scalar constructor argument that must be > 0 and finite (tau, sigma, steepness)."""
-    if isinstance(value, torch.Tensor):
-        if value.numel() != 1:
-            raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(value.shape)}")
-        if not readable(value):
-            return value
-        bad = not bool(torch.isfinite(value).all()) or bool((value <= 0).any())
-        shown = value.tolist()
-    else:
-        if not isinstance(value, (int, float)) or isinstance(value, bool):
-            raise TypeError(f"`{name}` must be a positive number, got {type(value).__name__}")
-        bad = not math.isfinite(value) or value <= 0
-        shown = value
-    if bad:
-        raise ValueError(f"`{name}` must be positive and finite, got {shown}")
-    return value
+    return _check_scalar(value, name, positive=True)
 
 
 def check_number(value: float, name: str) -> float:
     """A scalar constructor argument of either sign that must be finite (threshold, amplitude, fallback)."""
+    return _check_scalar(value, name, positive=False)
+
+
+def _check_scalar(value: float, name: str, *, positive: bool) -> float:
+    """One number (a Python number or a one-element tensor) that is finite, and ``> 0`` where ``positive``."""
     if isinstance(value, torch.Tensor):
         if value.numel() != 1:
             raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(value.shape)}")
         if not readable(value):
             return value
-        bad = not bool(torch.isfinite(value).all())
-        shown = value.item()
+        number = value.detach().item()
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        number = value
     else:
-        if not isinstance(value, (int, float)) or isinstance(value, bool):
-            raise TypeError(f"`{name}` must be a finite number, got {type(value).__name__}")
-        bad = not math.isfinite(value)
-        shown = value
-    if bad:
-        raise ValueError(f"`{name}` must be a finite number, got {shown}")
+        raise TypeError(f"`{name}` must be a {'positive' if positive else 'finite'} number, "
+                        f"got {type(value).__name__}")
+    if not math.isfinite(number) or (positive and number <= 0):
+        raise ValueError(f"`{name}` must be {'positive and finite' if positive else 'a finite number'}, "
+                         f"got {number}")
     return value
 
 

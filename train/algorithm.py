@@ -18,10 +18,7 @@ def check_count(value: object, name: str, minimum: int) -> int:
 
 def check_scale(value: object, name: str) -> float:
     """``value`` (a number or a one-element tensor) must be positive and finite; returned as a float."""
-    if isinstance(value, torch.Tensor) and value.numel() != 1:
-        raise ValueError(f"`{name}` must be a single positive number, got a tensor of shape {tuple(value.shape)}")
-    check_positive(value, name)
-    return float(value)
+    return float(check_positive(value, name))
 
 
 class SearchAlgorithm:
