@@ -36,6 +36,8 @@ import torch
 
 from torchfield.allocator import reuse_freed_memory
 
+from .rundir import make_folder
+
 Handler = Callable[[argparse.Namespace], dict]
 # what the library raises for input it refuses (CheckpointError is a ValueError)
 REFUSED = (ValueError, TypeError, FileNotFoundError)
@@ -235,10 +237,8 @@ def finite(text: str) -> float:
 
 def writable_folder(path: Path, what: str = "--out") -> Path:
     """Check, before any work, that results can be written into folder ``path`` (made if missing)."""
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"{what} {path} is a file, not a folder; pick a folder")
+    make_folder(path, what, "pick another folder")
     try:
-        path.mkdir(parents=True, exist_ok=True)
         probe = path / f".torchfield-probe-{os.getpid()}"
         probe.write_bytes(b"")
         probe.unlink()

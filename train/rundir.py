@@ -29,6 +29,18 @@ DISCARDED = ("checkpoint.pt", "log.jsonl", "learning_curve.png", "result.json", 
 _TMP = re.compile(r"^\..+\.(\d+)\.[0-9a-f]+\.tmp$")  # what save_checkpoint and the runner write first
 
 
+def make_folder(path: Path, what: str, fix: str = "pick another --out") -> Path:
+    """``path`` as a folder, made if missing; ``ValueError`` naming ``what`` where it is a file or
+    cannot be made (a read-only or missing parent)."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {path} is a file, not a folder; pick a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"cannot create {what} {path} ({err.strerror or err}); {fix}") from None
+    return path
+
+
 def pid_alive(pid: int) -> bool:
     """Whether a process ``pid`` exists on this host."""
     if pid <= 0:
@@ -73,14 +85,7 @@ class RunFolder:
 
     def acquire(self) -> RunFolder:
         """Check the folder, take its lock, and refuse (or clear, with ``overwrite``) a run already there."""
-        out = self.out
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"--out {out} is a file, not a folder; pick a folder for the run")
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            reason = err.strerror or err
-            raise ValueError(f"cannot create the run folder {out} ({reason}); pick another --out") from None
+        out = make_folder(self.out, "the run folder")
         self._lock()
         try:
             existing = [name for name in RUN_FILES if (out / name).exists()]
