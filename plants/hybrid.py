@@ -237,6 +237,7 @@ def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps:
     observed = [observe(y, q)]
     stops = system.max_gap is not None or system.terminal(y) is not None
     settle = _settle(system, observe, dt) if stops else None
+    compiled = getattr(system, "compiled", False)
     for n in range(steps):
         q = system.sample(y, q)
         st = _step_live(system, y, q, dt, integrator, stopped)
@@ -250,8 +251,9 @@ def simulate(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps:
             y = system.post_step(st.y)
             observed.append(observe(y, q))
             continue
-        # a tensor, so that a compiled settle is not specialised to each step's time
-        t_next = torch.tensor((n + 1) * dt, dtype=torch.float64, device=y.device)
+        t_next = (n + 1) * dt
+        if compiled:  # a tensor, so that the compiled settle is not specialised to each step's time
+            t_next = torch.tensor(t_next, dtype=torch.float64, device=y.device)
         fell, y_next, seen = settle(y, st.y, q, stopped, last_event, t_next)
         if bool(fell.any()):
             # step again without them: their discarded step may be inf, and 0 * inf = NaN in shared gradients
