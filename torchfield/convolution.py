@@ -11,6 +11,12 @@ Three equivalent algorithms, all built from the same convolution weight:
 * ``"fft"``: a product of spectra, cost ~ B L log L with L the padded grid;
 * ``"matrix"``: the dense Toeplitz (or circulant) matrix of the weight, one GEMM, cost ~ B n^2.
   On CPU it is the fastest for the small fields of the thesis (21 cells, 17 x 17).
+* ``"sparse"``: the same matrix, summed over the input's nonzero cells only (a compressed-row
+  product), cost ~ B k n for k active cells a sample. A Heaviside field with a small bump
+  (10 of the walker's 289 cells) is the case it is for. The result equals ``"matrix"`` up to
+  the order of the additions. It needs no gradient: where autograd records the call, where a
+  ``torch.func`` transform or ``torch.compile`` traces it, and below ``SPARSE_MIN_ROWS`` samples
+  (where building the compressed rows costs more than the GEMM saves), it runs as ``"matrix"``.
 
 :class:`Lateral` prepares the operator once (so an RK4 step or a whole trajectory builds the
 kernel once) and, with ``method="auto"``, picks the cheapest algorithm for the batch size it
@@ -22,18 +28,20 @@ is built, never inside a traced call, and nothing is cached outside the operator
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 import torch.nn.functional as F
 
 from .conv_choice import COST, MATRIX_MAX_CELLS, Plan, auto_plan, cost, fast_length, fft_size, planned
-from .validation import check_choice
+from .validation import check_choice, in_transform
 
-__all__ = ["BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "Lateral", "dense_operator", "fast_length",
+__all__ = ["BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "SPARSE_MIN_ROWS", "Lateral", "dense_operator", "fast_length",
            "lateral"]
 
 BOUNDARIES = ("zero", "periodic")
-METHODS = ("auto", "direct", "fft", "matrix")
+METHODS = ("auto", "direct", "fft", "matrix", "sparse")
+SPARSE_MIN_ROWS = 32  # measured on the walker's 17 x 17 field: sparse loses at batch 16, wins from 64
 
 
 class Lateral:
@@ -43,7 +51,8 @@ class Lateral:
         weight: ``(2r+1,)`` or ``(2r+1, 2r+1)`` stencil, centred on offset 0.
         shape: spatial shape of the field, ``(n,)`` or ``(h, w)``.
         boundary: ``"zero"`` or ``"periodic"``.
-        method: ``"direct"``, ``"fft"``, ``"matrix"`` or ``"auto"``.
+        method: ``"direct"``, ``"fft"``, ``"matrix"``, ``"sparse"`` or ``"auto"`` (which never picks
+            ``"sparse"``: the cost model cannot see how many cells will be active).
         plan: for ``"auto"``, the batch plan of :func:`~torchfield.conv_choice.auto_plan` for
             this grid, radius and boundary, when the caller has it already (a field computes
             it once at construction); otherwise it is computed here.
@@ -104,6 +113,8 @@ class Lateral:
         method = self.choose(batch)
         if method == "matrix":
             return self._matrix_apply(a, add)
+        if method == "sparse":
+            return self._sparse_apply(a, add)
         out = self._fft(a) if method == "fft" else self._direct(a)
         return out if add is None else out + add
 
@@ -124,6 +135,25 @@ class Lateral:
         else:
             return (flat @ self._matrix()).reshape(a.shape) + add
         return torch.addmm(bias, flat, self._matrix()).reshape(a.shape)
+
+    def _sparse_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
+        matrix = self._matrix()
+        recorded = torch.is_grad_enabled() and (a.requires_grad or matrix.requires_grad)
+        rows = a.numel() // self.cells if self.cells else 0
+        if rows < SPARSE_MIN_ROWS or recorded or in_transform(a, matrix) or a.layout != torch.strided:
+            return self._matrix_apply(a, add)
+        flat = a.reshape(rows, self.cells)
+        active = flat != 0
+        crow = torch.zeros(rows + 1, dtype=torch.int64, device=a.device)
+        torch.cumsum(active.sum(1), 0, out=crow[1:])
+        where = active.reshape(-1).nonzero().squeeze(1)
+        with warnings.catch_warnings():  # torch calls its CSR support beta at every construction
+            warnings.simplefilter("ignore", UserWarning)
+            compressed = torch.sparse_csr_tensor(crow, where % self.cells, flat.reshape(-1)[where],
+                                                 (rows, self.cells))
+            out = compressed @ matrix
+        out = out.reshape(a.shape)
+        return out if add is None else out + add
 
     # -- direct convolution ------------------------------------------------------------
     def _direct(self, a: torch.Tensor) -> torch.Tensor:

@@ -56,7 +56,7 @@ class NeuralField(Lattice):
         boundary: ``"zero"`` (finite field) or ``"periodic"`` (ring, torus).
         spacing: cell length.
         conv: the lateral-sum algorithm: ``"auto"`` (by a cost model, evaluated here once),
-            ``"direct"``, ``"fft"`` or ``"matrix"`` (see :mod:`torchfield.convolution`).
+            ``"direct"``, ``"fft"``, ``"matrix"`` or ``"sparse"`` (see :mod:`torchfield.convolution`).
         device, dtype: where ``tau``, ``rest`` and the default activation are made; a kernel or
             activation passed in is moved there (``.to``). Values given as Python numbers
             follow later dtype casts exactly (see :mod:`torchfield.exact`).

@@ -93,7 +93,7 @@ class SMNF(GainSchedule):
         self.input = Connection(shape, MexicanHat(s.in_exc, s.in_exc_width, s.in_inh, s.in_inh_width),
                                 spacing=pitch)
         self.field = NeuralField(shape, MexicanHat(s.lat_exc, s.lat_exc_width, s.lat_inh, s.lat_inh_width),
-                                 tau=s.tau, rest=s.rest, spacing=pitch)
+                                 tau=s.tau, rest=s.rest, spacing=pitch, conv="sparse")
         self.locate = CentroidDecoder(shape, (0.0, 0.0), (1.0, 1.0), centres="cells")
         self.readout = ValueMapDecoder(fill_unwalkable(kmap.to(torch.get_default_dtype())),
                                        fallback=float(kmap.nan_to_num(nan=0.0).max()))
