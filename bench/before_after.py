@@ -35,11 +35,15 @@ CASES = [
 ]
 FULL_CASES = [
     ("walker basin, SMNF, 400 starts, 100 s", ["basin", "--grid", "20", "--t-end", "100"], 10.0, ["fraction"]),
+    ("walker tune, CMA-ES 1 x 8, 20 s walks", ["tune", "--generations", "1", "--population", "8", "--t-end", "20",
+                                               "--t-check", "10"], 10.0, ["hand_effort"]),
     ("cart-pole evolve, HAEA 150 x 32, 21 starts", ["evolve", "--generations", "150", "--population", "32"], 3.0,
      ["best_f1"]),
 ]
 QUICK_CASES = [
     ("walker basin, SMNF, 100 starts, 5 s", ["basin", "--grid", "10", "--t-end", "5"], 10.0, ["fraction"]),
+    ("walker tune, CMA-ES 1 x 4, 3 s walks", ["tune", "--generations", "1", "--population", "4", "--t-end", "3",
+                                              "--t-check", "2"], 10.0, ["hand_effort"]),
     ("cart-pole evolve, HAEA 3 x 16, 21 starts", ["evolve", "--generations", "3", "--population", "16"], 3.0,
      ["best_f1"]),
 ]
@@ -90,6 +94,10 @@ def compare(case: str, args: list[str], target: float, keys: list[str], *, repea
 
 
 def run(quick: bool = False, threads: int = 0) -> dict:
+    """Every case in fresh processes, each with ``threads`` torch threads (default: this process's)."""
+    import torch
+
+    threads = threads or torch.get_num_threads()
     if not (BASE / "train").is_dir():
         return {"name": "closed-loop jobs against the older tree", "skipped":
                 f"no older tree at {BASE}: `git worktree add ../base 5271f42` (or set TORCHFIELD_BASE)"}
@@ -99,6 +107,6 @@ def run(quick: bool = False, threads: int = 0) -> dict:
         rows += compare(case, args, target, keys, repeats=1 if quick else 2, threads=threads)
     return {"name": "closed-loop jobs against the older tree", "rows": rows,
             "notes": [f"older tree: {BASE}; each run in a fresh process, torch threads "
-                      f"{threads or 'as torch sets them'}; best of the repeats; "
+                      f"{threads}; best of the repeats; "
                       "'compiled' builds the walkers with compiled=True (first-walk compile time included "
                       "in basin, excluded from the per-step rows)"]}

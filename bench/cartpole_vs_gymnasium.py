@@ -7,7 +7,8 @@ theta_dot)``. Its default ``kinematics_integrator="euler"`` is explicit Euler, `
 which is torchfield's ``Euler``: :func:`check_trajectories` steps both from the same starts
 under the same actions and compares. Ours is timed with RK4 (four evaluations of ``f`` a step)
 and, for equal work, with Euler, at one torch thread (numpy's elementwise ops use one core).
-Target: at batch 4096 an RK4 step costs at most 1.5x Gymnasium's vectorized Euler step.
+RK4 is also timed as ``torch.compile(plant.step)``, which fuses each step into one kernel.
+Target: at batch 4096 an RK4 step costs at most 1.0x Gymnasium's vectorized Euler step.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from .timing import medians, threads, top_ops
 NAME = "cart-pole vs Gymnasium"
 DT, FORCE = 0.02, 10.0
 SWAP = [0, 2, 1, 3]  # Gymnasium (x, x_dot, theta, theta_dot) <-> ours (x, theta, x_dot, theta_dot)
-TARGET, TARGET_BATCH = 1.5, 4096
+TARGET, TARGET_BATCH = 1.0, 4096
 TOL64, TOL32 = 1e-12, 1e-4
 
 
@@ -104,17 +105,27 @@ def check_trajectories(steps: int = 50, n: int = 16, seed: int = 0) -> dict:
     return check
 
 
-def our_chunk(batch: int, method: str, actions: Sequence[np.ndarray]) -> Callable[[], torch.Tensor]:
-    """``len(actions)`` float32 plant steps of a ``(batch, 4)`` state from a fixed start."""
+def our_chunk(batch: int, method: str, actions: Sequence[np.ndarray],
+              compiled: bool = False) -> Callable[[], torch.Tensor]:
+    """``len(actions)`` float32 plant steps of a ``(batch, 4)`` state from a fixed start
+    (``compiled``: each step through ``torch.compile``, compiled here on a first chunk)."""
     plant = make_plant()
     start = torch.from_numpy(start_states(batch)[:, SWAP].copy()).float()
     fs = [forces(a) for a in actions]
 
+    def step(y: torch.Tensor, force: torch.Tensor) -> torch.Tensor:
+        return plant.step(y, force, dt=DT, method=method)
+
+    step = torch.compile(step) if compiled else step
+
     def chunk() -> torch.Tensor:
         y = start
         for force in fs:
-            y = plant.step(y, force, dt=DT, method=method)
+            y = step(y, force)
         return y
+
+    if compiled:
+        chunk()
 
     return chunk
 
@@ -148,22 +159,32 @@ def run(quick: bool = False, batches: Sequence[int] = (1, TARGET_BATCH), chunk: 
         for batch in batches:
             actions = [rng.integers(0, 2, size=batch) for _ in range(chunk)]
             rk4, euler = our_chunk(batch, "rk4", actions), our_chunk(batch, "euler", actions)
-            t_rk4, t_euler, t_gym = medians([rk4, euler, gym_chunk(batch, actions)], repeats=repeats, target=target)
+            fused = our_chunk(batch, "rk4", actions, compiled=True)
+            t_rk4, t_euler, t_fused, t_gym = medians([rk4, euler, fused, gym_chunk(batch, actions)], repeats=repeats,
+                                                     target=target)
             peer = "CartPoleEnv" if batch == 1 else "CartPoleVectorEnv"
-            for method, t in (("rk4", t_rk4), ("euler", t_euler)):
-                graded = method == "rk4" and batch >= TARGET_BATCH
+            for method, t in (("rk4", t_rk4), ("euler", t_euler), ("rk4 compiled", t_fused)):
+                graded = method.startswith("rk4") and batch >= TARGET_BATCH
                 rows.append({"case": f"batch={batch} ours {method} vs {peer} euler", "batch": batch,
                              "ours_us_per_step": 1e6 * t / chunk, "peer_us_per_step": 1e6 * t_gym / chunk,
                              "ours_steps_per_s": batch * chunk / t, "peer_steps_per_s": batch * chunk / t_gym,
                              "cost_ratio": t / t_gym, "target": f"<= {TARGET:g}x" if graded else None,
                              "met": t / t_gym <= TARGET if graded else None})
-            if rows[-2]["met"] is False:
+            if rows[-3]["met"] is False:
                 profile = top_ops(our_chunk(batch, "rk4", actions[:1]))
-                notes.append(f"batch {batch}: our RK4 step costs {rows[-2]['cost_ratio']:.2f}x, over the "
+                notes.append(f"batch {batch}: our RK4 step costs {rows[-3]['cost_ratio']:.2f}x, over the "
                              f"{TARGET:g}x target; profile of one step: {profile}")
+            if rows[-1]["met"] is False:
+                profile = top_ops(our_chunk(batch, "rk4", actions[:1], compiled=True),
+                                  kinds=("aten::", "## Call CompiledFxGraph", "TorchDynamo"))
+                notes.append(f"batch {batch}: the compiled RK4 step costs {rows[-1]['cost_ratio']:.2f}x; "
+                             f"profile of one step: {profile}")
     notes += [
         "Gymnasium steps float64 numpy state and returns float32 observations; ours is float32. Its vector step "
         "includes its auto-reset bookkeeping (a random draw, masked writes) and the observation copy",
+        "the compiled step is one fused C++ loop, but inductor emits scalar std::sin / std::cos there: the "
+        "angle is a strided column of the (B, 4) state, a load it does not vectorize (8 scalar sines and "
+        "cosines per sample per RK4 step, against Gymnasium's one each, vectorized by numpy)",
         "batch 1 measures per-call overhead on both sides: each torch op of our step pays its fixed dispatch cost "
         "on a (1, 4) state, while Gymnasium's single env works on Python and numpy scalars",
     ]

@@ -84,17 +84,18 @@ def threads(n: int | None) -> Iterator[int]:
         torch.set_num_threads(previous)
 
 
-def top_ops(fn: Callable[[], object], *, calls: int = 3, top: int = 4) -> str:
-    """One line on where ``fn`` spends its time (torch.profiler over ``calls`` calls): ATen op
-    calls per call (nested ones included), and the ``top`` ops by self CPU time per call."""
+def top_ops(fn: Callable[[], object], *, calls: int = 3, top: int = 4, kinds: tuple[str, ...] = ("aten::",)) -> str:
+    """One line on where ``fn`` spends its time (torch.profiler over ``calls`` calls): op calls
+    per call (nested ones included), and the ``top`` ops by self CPU time per call. ``kinds``:
+    the event-name prefixes counted (add ``"## Call CompiledFxGraph"`` for compiled code)."""
     from torch.profiler import ProfilerActivity, profile
 
     fn()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(calls):
             fn()
-    events = sorted((e for e in prof.key_averages() if e.key.startswith("aten::")),
+    events = sorted((e for e in prof.key_averages() if e.key.startswith(kinds)),
                     key=lambda e: e.self_cpu_time_total, reverse=True)
     count = sum(e.count for e in events) / calls
     listed = ", ".join(f"{e.key} {e.self_cpu_time_total / calls:.0f} us" for e in events[:top])
-    return f"{count:.0f} ATen op calls per call; most self time: {listed}"
+    return f"{count:.0f} op calls per call; most self time: {listed}"

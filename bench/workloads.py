@@ -4,8 +4,9 @@
 
 Run by path with the tree to time as the working folder (``bench.before_after`` does this), the
 file uses only what both trees have: ``train.walker.controllers.walker``, ``SimplestWalker.rollout``,
-``train.walker.experiments.basin`` and ``train.cartpole.experiments.evolve``. It prints one JSON
-object: the timing, and the figures the two trees must agree on.
+``train.walker.experiments.basin``, ``train.walker.tuning.tune`` and
+``train.cartpole.experiments.evolve``. It prints one JSON object: the timing, and the figures
+the two trees must agree on.
 """
 
 from __future__ import annotations
@@ -84,6 +85,21 @@ def basin(grid: int, t_end: float, compiled: bool) -> dict:
     return {"seconds": time.perf_counter() - start, "fraction": result["fraction"]}
 
 
+def tune(generations: int, population: int, t_end: float, t_check: float) -> dict:
+    """Seconds of the SMNF's CMA-ES tuning (the hand-set settings evaluated, then the generations)."""
+    from train.walker.gainmap import load_map
+    from train.walker.tuning import tune as run_tuning
+
+    torch.set_default_dtype(torch.float64)
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        result = run_tuning(load_map(), generations=generations, population=population, t_end=t_end,
+                            t_check=t_check, out=Path(out), progress=False)
+        seconds = time.perf_counter() - start
+    tuned = result.get("tuned") or result["hand_set"]
+    return {"seconds": seconds, "hand_effort": float(result["hand_set"]["effort"]), "best_cost": float(tuned["cost"])}
+
+
 def evolve(generations: int, population: int) -> dict:
     """Seconds of the cart-pole evolution (HAEA on F1 from the 21 grid starts, 10 s runs)."""
     from train.cartpole.experiments import evolve as run_evolution
@@ -96,11 +112,12 @@ def evolve(generations: int, population: int) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("workload", choices=("smnf", "basin", "evolve"))
+    parser.add_argument("workload", choices=("smnf", "basin", "tune", "evolve"))
     parser.add_argument("--batch", type=int, default=1)
     parser.add_argument("--mode", choices=("nograd", "grad"), default="nograd")
     parser.add_argument("--t-end", type=float, default=1.0)
     parser.add_argument("--grid", type=int, default=20)
+    parser.add_argument("--t-check", type=float, default=10.0)
     parser.add_argument("--generations", type=int, default=150)
     parser.add_argument("--population", type=int, default=32)
     parser.add_argument("--repeats", type=int, default=3)
@@ -113,6 +130,8 @@ def main(argv: list[str] | None = None) -> dict:
         result = smnf(args.batch, args.mode, args.t_end, args.compiled, args.repeats)
     elif args.workload == "basin":
         result = basin(args.grid, args.t_end, args.compiled)
+    elif args.workload == "tune":
+        result = tune(args.generations, args.population, args.t_end, args.t_check)
     else:
         result = evolve(args.generations, args.population)
     print(json.dumps(result))

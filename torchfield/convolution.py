@@ -36,8 +36,8 @@ import torch.nn.functional as F
 from .conv_choice import COST, MATRIX_MAX_CELLS, Plan, auto_plan, cost, fast_length, fft_size, planned
 from .validation import check_choice, in_transform
 
-__all__ = ["BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "SPARSE_MIN_ROWS", "Lateral", "dense_operator", "fast_length",
-           "lateral"]
+__all__ = ["BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "SPARSE_MIN_ROWS", "Lateral", "dense_operator",
+           "fast_length", "lateral"]
 
 BOUNDARIES = ("zero", "periodic")
 METHODS = ("auto", "direct", "fft", "matrix", "sparse")
