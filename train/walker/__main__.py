@@ -6,6 +6,7 @@
     python -m train.walker basin --controller osm --grid 20
     python -m train.walker stability --controller smnf
     python -m train.walker tune --generations 12
+    python -m train.walker gradients --t-end 5 30 --firing 10 heaviside
 
 Every command runs in float64 (the walker's events and maps need it); the caller's default
 dtype is restored after.
@@ -193,6 +194,41 @@ def _tune(args: argparse.Namespace) -> dict:
                   seed=args.seed, t_end=args.t_end, t_check=args.t_check, dt=args.dt, out=args.out,
                   resume=args.resume, overwrite=args.overwrite)
     print(json.dumps({k: v for k, v in result.items() if k != "settings"}))
+    return result
+
+
+def _firing(text: str) -> float | None:
+    if text == "heaviside":
+        return None
+    try:
+        return positive(text)
+    except argparse.ArgumentTypeError:
+        message = f"expected 'heaviside' or a positive sigmoid steepness, got {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
+
+
+@cli.command("gradients", "the SMNF's effort gradient by backprop through heel strikes, against central differences",
+             option("--t-end", type=positive, nargs="+", default=[5.0, 30.0], help="walk lengths from v0 (s)"),
+             option("--firing", type=_firing, nargs="+", default=[10.0, None],
+                    help="'heaviside' (surrogate gradient) or a sigmoid steepness (exact gradient), one or more"),
+             option("--rel-step", type=positive, default=1e-5,
+                    help="central-difference step, relative to each setting"),
+             _dt(0.01), KMAP, OUT)
+def _gradients(args: argparse.Namespace) -> dict:
+    from .figures import gradient_check_figure
+    from .gradients import check
+
+    _outputs(args)
+    for t_end in args.t_end:
+        if t_end < args.dt:
+            raise ValueError(f"--t-end ({t_end}) must be at least one step --dt ({args.dt})")
+    result = check(args.t_end, args.firing, _gain_map(args), dt=args.dt, rel_step=args.rel_step)
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / "gradients.json", result, indent=1)
+    gradient_check_figure(result, args.out / "gradients.png")
+    summary = [{k: r[k] for k in ("firing", "t_end", "strikes", "effort", "norm", "max_relative_difference")}
+               for r in result["runs"]]
+    print(json.dumps(summary))
     return result
 
 

@@ -29,7 +29,7 @@ SF_GAIN = 100.0
 TUNED = Path(__file__).with_name("params") / "smnf_tuned.json"
 
 
-POSITIVE = ("tau", "in_exc_width", "in_inh_width", "lat_exc_width", "lat_inh_width", "readout_beta")
+POSITIVE = ("tau", "in_exc_width", "in_inh_width", "lat_exc_width", "lat_inh_width", "readout_beta", "firing_beta")
 
 
 def load_tuned(path: str | Path | None = None) -> SMNFSettings:
@@ -71,6 +71,9 @@ def load_tuned(path: str | Path | None = None) -> SMNFSettings:
                   f"the fields are {', '.join(known)}")
     values = {}
     for name, value in settings.items():
+        if name == "firing_beta" and value is None:  # the Heaviside field
+            values[name] = None
+            continue
         shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad(f"`settings.{name}` must be a number, got {_kind(value)} {shown}")

@@ -172,3 +172,28 @@ def basin_picture(result: dict, path: Path) -> None:
                  f"{100 * result['fraction']:.0f}% of the grid")
     ax.legend(fontsize=8, loc="upper left")
     save_figure(fig, path, dpi=110)
+
+
+def gradient_check_figure(result: dict, path: Path) -> None:
+    """Left: the effort gradient's norm against walk length, per firing. Right: autograd against
+    central differences, the relative difference per setting for each walk."""
+    plt = pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    firings = sorted({r["firing"] for r in result["runs"]})
+    for k, firing in enumerate(firings):
+        runs = sorted((r for r in result["runs"] if r["firing"] == firing), key=lambda r: r["t_end"])
+        left.plot([r["t_end"] for r in runs], [r["norm"] for r in runs], "o-", label=firing)
+        for j, run in enumerate(runs):
+            diffs = [max(row["relative_difference"], 1e-16) for row in run["rows"]]
+            x = [i + 0.8 * (k * len(runs) + j) / (len(firings) * len(runs)) for i in range(len(diffs))]
+            right.scatter(x, diffs, s=12, label=f"{firing}, {run['t_end']:g} s")
+    left.set(xlabel="walk from v0 (s)", ylabel="|dE/d settings|", yscale="log",
+             title="Effort gradient through every heel strike")
+    left.legend(fontsize=8)
+    names = [row["setting"] for row in result["runs"][0]["rows"]]
+    right.set_xticks(range(len(names)), names, rotation=60, fontsize=7)
+    right.axhline(1e-3, color="k", lw=0.8, ls="--")
+    right.set(yscale="log", ylabel="|autograd - central diff| / |central diff|",
+              title="Autograd against central differences")
+    right.legend(fontsize=6)
+    save_figure(fig, path, dpi=110)

@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass
 import torch
 
 from plants import GainSchedule
-from torchfield import CentroidDecoder, Connection, NeuralField, ValueMapDecoder, VectorCoder
+from torchfield import CentroidDecoder, Connection, NeuralField, Sigmoid, ValueMapDecoder, VectorCoder
 from torchfield.kernels import MexicanHat
 
 from .gainmap import fill_unwalkable, load_map
@@ -54,6 +54,10 @@ class SMNFSettings:
     potential), so the field follows its input within a step and forgets old inputs.
     ``tau = 0.5`` s against steps of about 1 s: shorter makes the gain jump more at heel
     strikes, longer makes it lag (both measured in the README).
+
+    ``firing_beta``: ``None`` fires by the Heaviside step (the thesis's field; its gradient is
+    the sigmoid surrogate of steepness 10); a number fires by the smooth rate
+    ``1 / (1 + exp(-firing_beta u))``, whose gradient is exact.
     """
 
     tau: float = 0.5
@@ -67,6 +71,7 @@ class SMNFSettings:
     lat_inh: float = 10.0
     lat_inh_width: float = 0.3
     readout_beta: float = 10.0
+    firing_beta: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -92,8 +97,10 @@ class SMNF(GainSchedule):
                                  amplitude=1.0 / (2 * math.pi * width**2))
         self.input = Connection(shape, MexicanHat(s.in_exc, s.in_exc_width, s.in_inh, s.in_inh_width),
                                 spacing=pitch)
+        firing = None if s.firing_beta is None else Sigmoid(beta=s.firing_beta)
         self.field = NeuralField(shape, MexicanHat(s.lat_exc, s.lat_exc_width, s.lat_inh, s.lat_inh_width),
-                                 tau=s.tau, rest=s.rest, spacing=pitch, conv="sparse")
+                                 tau=s.tau, rest=s.rest, spacing=pitch, activation=firing,
+                                 conv="sparse" if firing is None else "matrix")
         self.locate = CentroidDecoder(shape, (0.0, 0.0), (1.0, 1.0), centres="cells")
         self.readout = ValueMapDecoder(fill_unwalkable(kmap.to(torch.get_default_dtype())),
                                        fallback=float(kmap.nan_to_num(nan=0.0).max()))

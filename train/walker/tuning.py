@@ -49,10 +49,11 @@ def encode(settings: SMNFSettings) -> torch.Tensor:
 
 
 def decode(x: torch.Tensor, base: SMNFSettings | None = None) -> SMNFSettings:
-    """The settings of search vector ``x`` (the readout's sharpness from ``base``)."""
+    """The settings of search vector ``x`` (the readout's sharpness and the firing from ``base``)."""
     values = {n: math.exp(float(v)) for n, v in zip(TUNED, x)}
     values["rest"] = -values["rest"]
-    return SMNFSettings(**values, readout_beta=(base or SMNFSettings()).readout_beta)
+    base = base or SMNFSettings()
+    return SMNFSettings(**values, readout_beta=base.readout_beta, firing_beta=base.firing_beta)
 
 
 def check_points(every: int = 2) -> torch.Tensor:

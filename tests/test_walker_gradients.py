@@ -1,0 +1,63 @@
+"""The SMNF's effort gradient through heel strikes against central differences, and its settings."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from train.walker.controllers import load_tuned
+from train.walker.gradients import central_differences, effort_gradient
+from train.walker.smnf import SMNFSettings
+
+SOME = ("tau", "rest", "in_exc_width", "lat_inh")
+
+
+def _compare(settings, t_end):
+    ad = effort_gradient(settings, t_end=t_end)
+    fd = central_differences(settings, t_end=t_end, names=SOME)
+    return ad, fd
+
+
+def test_smooth_field_gradient_matches_central_differences_over_heel_strikes(float64):
+    ad, fd = _compare(SMNFSettings(firing_beta=10.0), 3.0)
+    assert ad["strikes"] == 3 and not ad["fallen"]
+    for name in SOME:
+        assert ad["gradient"][name] == pytest.approx(fd[name], rel=1e-6), name
+
+
+def test_heaviside_surrogate_gradient_points_the_right_way(float64):
+    """The surrogate misses the derivative of the threshold crossings: a few percent here."""
+    ad, fd = _compare(SMNFSettings(), 2.0)
+    assert ad["strikes"] == 2
+    for name in SOME:
+        a, f = ad["gradient"][name], fd[name]
+        assert a * f > 0 and abs(a - f) <= 0.1 * abs(f), (name, a, f)
+
+
+def test_smooth_firing_is_a_setting_of_its_own(float64):
+    from torchfield import Heaviside, Sigmoid
+    from train.walker.controllers import walker
+
+    assert isinstance(walker("smnf").hip.law.field.activation, Heaviside)
+    field = walker("smnf", settings=SMNFSettings(firing_beta=4.0)).hip.law.field
+    assert isinstance(field.activation, Sigmoid) and float(field.activation.beta.detach()) == 4.0
+
+
+@pytest.mark.parametrize("value, ok", [(None, True), (8.0, True), (0.0, False), (-1.0, False), ("x", False)])
+def test_tuned_file_firing_beta(tmp_path, value, ok):
+    path = tmp_path / "tuned.json"
+    path.write_text(json.dumps({"settings": {**SMNFSettings().to_dict(), "firing_beta": value}}))
+    if ok:
+        assert load_tuned(path).firing_beta == value
+    else:
+        with pytest.raises(ValueError, match="firing_beta"):
+            load_tuned(path)
+
+
+def test_gradients_command_refuses_a_bad_firing(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "train.walker", "gradients", "--firing", "soft", "--out",
+                           str(tmp_path)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith("error:") and len(proc.stderr.strip().splitlines()) == 1
+    assert "heaviside" in proc.stderr and not any(tmp_path.iterdir())
