@@ -63,13 +63,16 @@ class EvolutionTrainer:
 
 def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: int = 32,
                  sigma: float = 0.3, lr: float = 1e-2, clip: float | None = 1.0,
-                 start: torch.Tensor | None = None, operators: list | None = None):
+                 start: torch.Tensor | None = None, operators: list | None = None, guard: Problem | None = None):
     """The trainer for ``method`` (``"haea"``, ``"ea"``, ``"cmaes"`` or ``"bptt"``) on one problem.
 
     Evolution starts from the module's current parameters plus ``sigma`` Gaussian noise (or
     from the population ``start`` ``(P, D)``); its mutation operators act on one tuned
     parameter each (the thesis's "input array" and "recurrence array" mutations), and HAEA
     adds the blend crossover, unless ``operators`` names them.
+
+    ``guard`` (BPTT only) is a problem checked after every gradient step, which undoes a step
+    that lowers its fitness (see :class:`~train.bptt.BPTT`).
 
     ``population`` must be a whole number (at least 2 for HAEA and CMA-ES, 4 for the EA),
     ``sigma`` a positive finite number and ``start`` finite; BPTT's ``lr`` and ``clip`` are
@@ -82,7 +85,9 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
     if method in ("bptt", "cmaes") and unused:
         raise ValueError(f"{' and '.join(map(repr, unused))} apply to 'haea' and 'ea', not {method!r}; leave them out")
     if method == "bptt":
-        return BPTT(problem, lr=lr, clip=clip)
+        return BPTT(problem, lr=lr, clip=clip, guard=guard)
+    if guard is not None:
+        raise ValueError(f"`guard` applies to 'bptt', not {method!r}: evolution ranks on the whole problem")
     population = check_count(population, "population", MIN_POPULATION[method])
     sigma = check_scale(sigma, "sigma")
     space = problem.space

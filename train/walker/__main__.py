@@ -172,8 +172,13 @@ def _stability(args: argparse.Namespace) -> dict:
     return result
 
 
-@cli.command("tune", "tune the SMNF's time constant and kernels by CMA-ES (minimal effort from v0, no start lost)",
-             option("--generations", type=at_least(0), default=12, help="CMA-ES generations (0: keep the hand-set)"),
+@cli.command("tune", "tune the SMNF's time constant and kernels by CMA-ES or by gradient (minimal effort from v0, "
+                     "no start lost)",
+             option("--method", choices=("cmaes", "bptt"), default="cmaes",
+                    help="cmaes: evolution; bptt: Adam on the effort's gradient through heel strikes"),
+             option("--generations", type=at_least(0), default=12,
+                    help="CMA-ES generations or gradient steps (0: keep the hand-set)"),
+             option("--lr", type=positive, default=0.1, help="bptt: Adam step, relative to each setting"),
              option("--population", type=at_least(2), default=8, help="CMA-ES candidates per generation"),
              option("--sigma", type=positive, default=0.4, help="initial CMA-ES step in log-parameter space"),
              option("--seed", type=int, default=0, help="seeds CMA-ES"),
@@ -191,7 +196,8 @@ def _tune(args: argparse.Namespace) -> dict:
     # before the check walks: the folder is checked here, and again (under its lock) by the runner
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     result = tune(_gain_map(args), generations=args.generations, population=args.population, sigma=args.sigma,
-                  seed=args.seed, t_end=args.t_end, t_check=args.t_check, dt=args.dt, out=args.out,
+                  seed=args.seed, t_end=args.t_end, t_check=args.t_check, dt=args.dt, method=args.method,
+                  lr=args.lr, out=args.out,
                   resume=args.resume, overwrite=args.overwrite)
     print(json.dumps({k: v for k, v in result.items() if k != "settings"}))
     return result

@@ -101,21 +101,30 @@ def _cost(prob: ProblemSum, x: torch.Tensor, required: torch.Tensor) -> dict:
 
 def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigma: float = 0.4, seed: int = 0,
          t_end: float = 100.0, t_check: float = 30.0, dt: float = 0.02, every: int = 2, method: str = "cmaes",
-         out: Path = Path("out/walker/tune"), resume: bool = False, overwrite: bool = False,
+         lr: float = 0.1, out: Path = Path("out/walker/tune"), resume: bool = False, overwrite: bool = False,
          progress: bool = True) -> dict:
     """Tune from the hand-set settings with ``method`` (default CMA-ES); writes the runner's
     ``out/log.jsonl``, ``out/checkpoint.pt`` and learning curve, and ``out/smnf_tuned.json`` at the
     end (the best setting found, or the hand-set one if nothing beat it; with ``generations=0`` the
-    hand-set one, evaluated and labelled ``evaluate_only``, ``tuned`` null). Returns that file's content."""
-    config = {"method": method, "population": population, "sigma": sigma, "seed": seed, "t_end": t_end,
-              "t_check": t_check, "dt": dt, "every": every,
+    hand-set one, evaluated and labelled ``evaluate_only``, ``tuned`` null). Returns that file's content.
+
+    ``method="bptt"`` descends the effort's gradient through every heel strike (Adam in the
+    same log coordinates, step ``lr``), and the check walks guard each step: one that loses a
+    check point is undone and the step halved (:class:`~train.bptt.BPTT`). The evolution
+    methods rank candidates on the whole cost."""
+    config = {"method": method, "t_end": t_end, "t_check": t_check, "dt": dt, "every": every,
               "kmap": hashlib.sha256(kmap.double().numpy().tobytes()).hexdigest()[:16]}
+    config.update({"lr": lr} if method == "bptt" else {"population": population, "sigma": sigma, "seed": seed})
     base = SMNFSettings()
     points = check_points(every)
     required, _ = walks_from(base, kmap, points, t_end=t_check, dt=dt)
     prob = problem(kmap, required, points, t_end=t_end, t_check=t_check, dt=dt, base=base)
     hand = _cost(prob, encode(base), required)
-    trainer = make_trainer(prob, method, seed=seed, population=population, sigma=sigma)
+    if method == "bptt":
+        effort_part, check_part = prob.parts
+        trainer = make_trainer(effort_part, method, lr=lr, clip=None, guard=check_part)
+    else:
+        trainer = make_trainer(prob, method, seed=seed, population=population, sigma=sigma)
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
                  progress=progress)
     if result["interrupted"]:  # no settings from a partial run; the checkpoint resumes it

@@ -1,0 +1,124 @@
+"""Gradient training in the space's coordinates: log steps, undone steps, a guard, and the SMNF tuned by
+its effort gradient through the shared runner (exact resume included)."""
+
+import json
+import math
+
+import pytest
+import torch
+from test_training_path import WALK_STARTS, AffinePolicy, walk_fitness
+
+from plants import SimplestWalker, SwingLegPD
+from train.bptt import BPTT
+from train.params import ParameterSpace
+from train.problem import RolloutProblem
+from train.runner import make_trainer, run
+
+
+def _problem(fitness=walk_fitness, log=(), starts=WALK_STARTS):
+    law = AffinePolicy()
+    walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(law))
+    space = ParameterSpace(law, ["k0", "slope"], log=list(log))
+    return law, space, RolloutProblem(law, walker, starts, t_end=2.0, dt=0.02, fitness=fitness, space=space)
+
+
+def test_a_log_entry_takes_a_relative_step(float64):
+    """Adam's first step is lr times the gradient's sign (up to its eps, 1e-8 against gradients of
+    about 10): on a log entry that is a factor exp(-+lr)."""
+    law, space, problem = _problem(log=["k0"])
+    trainer = BPTT(problem, lr=0.1, clip=None)
+    k0, slope = float(law.k0.detach()), float(law.slope.detach())
+    trainer.step()
+    trainer.space.set(trainer.x.detach())
+    ratio = float(law.k0.detach()) / k0
+    assert ratio == pytest.approx(math.exp(0.1), rel=1e-7) or ratio == pytest.approx(math.exp(-0.1), rel=1e-7)
+    assert abs(float(law.slope.detach()) - slope) == pytest.approx(0.1, rel=1e-7)
+
+
+def test_log_coordinates_give_the_chain_rule_gradient(float64):
+    law, space, problem = _problem(log=["k0"])
+    trainer = BPTT(problem, lr=1e-3, clip=None)
+    loss = problem.loss()
+    loss.backward()
+    grad = trainer._gradient()
+    assert float(grad[0]) == pytest.approx(float(law.k0.grad) * float(law.k0.detach()), rel=1e-12)
+    assert float(grad[1]) == pytest.approx(float(law.slope.grad), rel=1e-12)
+
+
+def test_a_guard_undoes_a_step_that_lowers_its_fitness_and_halves_the_step(float64):
+    law, space, problem = _problem()
+    x0 = space.get()
+
+    class Refuses:  # a guard whose fitness falls the moment the parameters move
+        controller, space_ = law, space
+
+        def evaluate(self, population):
+            from train.problem import Evaluation
+            moved = (population - x0).abs().sum(-1)
+            return Evaluation(-moved, torch.zeros(population.shape[0], dtype=torch.bool))
+
+    guard = Refuses()
+    guard.space = space
+    trainer = BPTT(problem, lr=0.5, clip=None, guard=guard)
+    info = trainer.step()
+    assert info["rejected"] == 1 and info["lr"] == 0.25
+    torch.testing.assert_close(space.get(), x0, rtol=0, atol=0)
+    assert all(not s for s in trainer.optimizer.state.values())  # Adam's moments went back too
+
+
+def test_a_step_that_diverges_is_undone(float64):
+    calls = []
+
+    def fitness(record, dt):
+        calls.append(1)
+        value = -record.effort
+        return value if len(calls) == 1 else torch.full_like(value, -math.inf)
+
+    law, space, problem = _problem(fitness=fitness)
+    trainer = BPTT(problem, lr=0.5, clip=None)
+    x0 = space.get()
+    trainer.step()
+    assert not torch.equal(space.get(), x0)
+    info = trainer.step()
+    assert info["diverged"] == 1 and info["rejected"] == 1 and info["lr"] == 0.25
+    torch.testing.assert_close(trainer.x.detach(), x0, rtol=0, atol=0)
+
+
+def test_guard_must_share_the_module_and_space(float64):
+    _, _, problem = _problem()
+    _, _, other = _problem()
+    with pytest.raises(ValueError, match="guard"):
+        BPTT(problem, guard=other)
+    with pytest.raises(ValueError, match="guard"):
+        make_trainer(problem, "cmaes", guard=problem)
+
+
+def test_a_guarded_run_resumes_exactly(tmp_path, float64):
+    def trained(out, generations, resume=False):
+        law, space, problem = _problem(log=["k0"])
+        _, _, guard = _problem(log=["k0"])
+        guard = RolloutProblem(law, problem.plant, WALK_STARTS[:1], t_end=1.0, dt=0.02,
+                               fitness=lambda r, dt: -1e3 * r.fallen.double(), space=space)
+        trainer = BPTT(problem, lr=0.2, clip=None, guard=guard)
+        return run(trainer, generations=generations, out=out, config={"k": 1}, resume=resume, progress=False)
+
+    whole = trained(tmp_path / "whole", 4)
+    trained(tmp_path / "part", 2)
+    resumed = trained(tmp_path / "part", 4, resume=True)
+    torch.testing.assert_close(resumed["best_vector"], whole["best_vector"], rtol=0, atol=0)
+    assert resumed["log"][2:] and [{k: v for k, v in e.items() if k != "seconds"} for e in resumed["log"]] == \
+        [{k: v for k, v in e.items() if k != "seconds"} for e in whole["log"]]
+
+
+def test_smnf_bptt_tuning_lowers_the_effort_and_keeps_the_check_points(tmp_path, float64):
+    from train.walker.gainmap import load_map
+    from train.walker.tuning import tune
+
+    report = tune(load_map(), method="bptt", generations=2, lr=0.1, t_end=2.0, t_check=1.0, dt=0.05, every=8,
+                  out=tmp_path, progress=False)
+    assert report["tuned"]["effort"] < report["hand_set"]["effort"]
+    assert report["tuned"]["lost"] == 0
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [e["generation"] for e in log] == [1, 2] and all(math.isfinite(e["grad_norm"]) for e in log)
+    saved = json.loads((tmp_path / "smnf_tuned.json").read_text())
+    assert saved["config"]["method"] == "bptt" and saved["config"]["lr"] == 0.1
