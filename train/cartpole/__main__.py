@@ -1,4 +1,4 @@
-"""Chapter-3 cart-pole experiments: evaluate, compare, robustness, goal, evolve and bptt.
+"""Chapter-3 cart-pole experiments: evaluate, compare, robustness, goal, evolve, bptt and gradients.
 
     python -m train.cartpole evaluate --controller handtuned --theta0 0.5236 --t-end 10 --json out/run.json
     python -m train.cartpole compare --out out/cartpole
@@ -109,13 +109,30 @@ def _evolve(args: argparse.Namespace) -> dict:
              T_END,
              option("--out", type=Path, default=Path("out/cartpole-bptt"), help="log, checkpoints, result"),
              option("--truncate", type=at_least(0), default=40, help="truncated BPTT window in steps (0: none)"),
+             option("--coder", choices=("hard", "soft"), default="hard",
+                    help="hard: the one-hot code (no gradient from state to force); soft: a Gaussian bump"),
+             option("--starts", choices=("thesis", "grid"), default="thesis",
+                    help="thesis: its 5 starts; grid: those and 16 more (21)"),
              RESUME, OVERWRITE, NO_PROGRESS)
 def _bptt(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     summary = train_bptt(args.iterations, args.lr, args.seed, args.out, args.resume, args.t_end,
-                         progress=not args.no_progress, truncate=args.truncate or None, overwrite=args.overwrite)
+                         progress=not args.no_progress, truncate=args.truncate or None, overwrite=args.overwrite,
+                         coder=args.coder, starts=args.starts)
     print(json.dumps(summary))
     return summary
+
+
+@cli.command("gradients", "gradient norm of -F1 against rollout length, per kernel, and where the loop passes none",
+             option("--t-end", type=positive, nargs="+", default=[0.5, 1.0, 2.0, 5.0, 10.0],
+                    help="rollout lengths (s)"),
+             option("--truncate", type=at_least(0), default=0, help="truncated BPTT window in steps (0: none)"),
+             SEED, JSON)
+def _gradients(args: argparse.Namespace) -> dict:
+    from .gradients import horizon_norms
+
+    _json_target(args)
+    return _report(horizon_norms(args.t_end, truncate=args.truncate or None, seed=args.seed), args.json)
 
 
 if __name__ == "__main__":

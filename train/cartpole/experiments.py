@@ -53,16 +53,24 @@ def rollout(controller: nn.Module, plant: CartPole, start: torch.Tensor,
 
 
 def train_bptt(iterations: int, lr: float, seed: int, out: Path, resume: bool, t_end: float,
-               progress: bool = True, truncate: int | None = 40, overwrite: bool = False) -> dict:
-    """Adam through the rollout (plant, fields, surrogate gradients) on -F1, from the thesis's starts.
+               progress: bool = True, truncate: int | None = 40, overwrite: bool = False, coder: str = "hard",
+               starts: str = "thesis") -> dict:
+    """Adam through the rollout (plant, fields, surrogate gradients) on -F1 from ``starts``.
 
-    Gradients through a 400-step rollout of an unstable plant explode (norms of 1e14 were
-    seen); truncated BPTT (``truncate`` steps, 1 s by default) keeps them usable.
+    ``coder="hard"`` is the chapter's one-hot code, which passes no gradient from the plant's
+    state to the force, so backprop sees the loop as open; ``"soft"`` codes the same value as a
+    Gaussian bump, which does (:mod:`train.cartpole.gradients` measures both). Gradients
+    through long rollouts explode (norms of 1e14 at 10 s); truncated BPTT (``truncate`` steps,
+    1 s by default) keeps them usable.
     """
-    controller = trainable(seed=seed)
-    problem = cartpole_problem(controller, start_states("thesis"), t_end=t_end, truncate=truncate)
+    from .gradients import controller as bptt_controller
+
+    controller = bptt_controller(coder, seed=seed)
+    problem = cartpole_problem(controller, start_states(starts), t_end=t_end, truncate=truncate)
     trainer = make_trainer(problem, "bptt", seed=seed, lr=lr)
     config = {"experiment": "cartpole-bptt", "lr": lr, "seed": seed, "t_end": t_end, "truncate": truncate}
+    if coder != "hard" or starts != "thesis":
+        config.update(coder=coder, starts=starts)
     target = out / "bptt.pt"
     result = run(trainer, generations=iterations, out=out, config=config, resume=resume, overwrite=overwrite,
                  progress=progress, finish=_keep_best(problem, controller, target))

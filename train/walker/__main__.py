@@ -7,6 +7,7 @@
     python -m train.walker stability --controller smnf
     python -m train.walker tune --generations 12
     python -m train.walker gradients --t-end 5 30 --firing 10 heaviside
+    python -m train.walker curves out/walker/tune out/walker/tune-bptt --out out/walker
 
 Every command runs in float64 (the walker's events and maps need it); the caller's default
 dtype is restored after.
@@ -201,6 +202,33 @@ def _tune(args: argparse.Namespace) -> dict:
                   resume=args.resume, overwrite=args.overwrite)
     print(json.dumps({k: v for k, v in result.items() if k != "settings"}))
     return result
+
+
+@cli.command("curves", "best cost against wall time for finished or interrupted tuning runs",
+             option("runs", type=Path, nargs="+", help="tuning run folders (each with a log.jsonl)"),
+             option("--out", type=Path, default=Path("out/walker"), help="folder for tuning_curves.png"))
+def _curves(args: argparse.Namespace) -> dict:
+    from .figures import tuning_curves
+
+    _outputs(args)
+    runs, hand = {}, None
+    for folder in args.runs:
+        log_path = folder / "log.jsonl"
+        if not log_path.is_file():
+            raise ValueError(f"{folder} holds no log.jsonl; pass the --out folder of a tuning run")
+        log = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+        log = [e for e in log if "generation" in e]
+        report = folder / "smnf_tuned.json"
+        method = json.loads(report.read_text())["config"]["method"] if report.is_file() else folder.name
+        if report.is_file():
+            hand = json.loads(report.read_text())["hand_set"]["cost"]
+        runs[f"{method} ({folder.name})"] = log
+    args.out.mkdir(parents=True, exist_ok=True)
+    tuning_curves(runs, args.out / "tuning_curves.png", hand_set=hand)
+    summary = {label: {"generations": len(log), "minutes": round(sum(e["seconds"] for e in log) / 60, 2),
+                       "best_cost": -log[-1]["best"] if log else None} for label, log in runs.items()}
+    print(json.dumps(summary))
+    return summary
 
 
 def _firing(text: str) -> float | None:

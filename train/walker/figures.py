@@ -197,3 +197,24 @@ def gradient_check_figure(result: dict, path: Path) -> None:
               title="Autograd against central differences")
     right.legend(fontsize=6)
     save_figure(fig, path, dpi=110)
+
+
+def tuning_curves(runs: dict[str, list[dict]], path: Path, *, hand_set: float | None = None) -> None:
+    """Best cost (the effort from v0 while no check point is lost) against wall time, one line per
+    tuning run; ``runs`` maps a label to the run's ``log.jsonl`` entries."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    for label, log in runs.items():
+        seconds, best, t = [0.0], [-log[0]["best"] if log else math.nan], 0.0
+        for entry in log:
+            t += entry["seconds"]
+            seconds.append(t / 60)
+            best.append(-entry["best"])
+        ax.step(seconds[1:], best[1:], where="post", label=label)
+    if hand_set is not None:
+        ax.axhline(hand_set, color="k", lw=0.8, ls=":", label="hand-set SMNF")
+    ax.set(xlabel="wall time (min)", ylabel="best cost: integral T^2 from v0 (+1000 per lost start)",
+           title="Tuning the SMNF: best cost against wall time")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save_figure(fig, path, dpi=120)

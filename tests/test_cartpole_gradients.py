@@ -1,0 +1,46 @@
+"""Backprop through the cart-pole loop: where the loop passes gradient, and how the norm grows with horizon."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from train.cartpole.gradients import controller, horizon_norms, loop_sensitivity
+
+
+def test_only_a_soft_coder_passes_gradient_from_the_state_to_the_force():
+    upright = torch.zeros(11, 4)
+    upright[:, 1] = torch.linspace(-0.2, 0.2, 11)
+    assert torch.all(loop_sensitivity(controller("hard"), upright) == 0)
+    assert torch.all(loop_sensitivity(controller("soft"), upright) > 0)
+    hanging = torch.tensor([[0.0, 3.0, 0.0, 0.0]])  # beyond the code's range: the code saturates
+    assert torch.all(loop_sensitivity(controller("soft"), hanging) == 0)
+
+
+def test_gradient_norm_grows_with_the_horizon():
+    rows = horizon_norms([0.5, 4.0])["rows"]
+    for coder in ("hard", "soft"):
+        short, long = (r for r in rows if r["coder"] == coder)
+        for name, norm in short["norms"].items():
+            assert 0 < norm < 100 and long["norms"][name] > 10 * norm, (coder, name)
+
+
+def test_gradients_command_writes_json(tmp_path):
+    out = tmp_path / "g.json"
+    proc = subprocess.run([sys.executable, "-m", "train.cartpole", "gradients", "--t-end", "0.25", "--json", str(out)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(out.read_text())["rows"]
+    assert {r["coder"] for r in rows} == {"hard", "soft"} and all(r["t_end"] == 0.25 for r in rows)
+
+
+@pytest.mark.parametrize("coder", ["hard", "soft"])
+def test_bptt_command_takes_a_coder_and_the_grid(tmp_path, coder):
+    proc = subprocess.run([sys.executable, "-m", "train.cartpole", "bptt", "--coder", coder, "--starts", "grid",
+                           "--iterations", "1", "--t-end", "0.5", "--out", str(tmp_path), "--no-progress"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["iterations"] == 1 and 0 < summary["best_f1"] <= 100
