@@ -45,12 +45,12 @@ def test_log_coordinates_give_the_chain_rule_gradient(float64):
     assert float(grad[1]) == pytest.approx(float(law.slope.grad), rel=1e-12)
 
 
-def test_a_guard_undoes_a_step_that_lowers_its_fitness_and_halves_the_step(float64):
+def test_a_guard_rejects_every_proposal_that_lowers_its_fitness(float64):
     law, space, problem = _problem()
     x0 = space.get()
 
     class Refuses:  # a guard whose fitness falls the moment the parameters move
-        controller, space_ = law, space
+        controller = law
 
         def evaluate(self, population):
             from train.problem import Evaluation
@@ -59,29 +59,31 @@ def test_a_guard_undoes_a_step_that_lowers_its_fitness_and_halves_the_step(float
 
     guard = Refuses()
     guard.space = space
-    trainer = BPTT(problem, lr=0.5, clip=None, guard=guard)
+    trainer = BPTT(problem, lr=0.5, clip=None, guard=guard, tries=3)
     info = trainer.step()
-    assert info["rejected"] == 1 and info["lr"] == 0.25
+    assert info["rejected"] == 3 and info["lr"] == 0.5 / 8
     torch.testing.assert_close(space.get(), x0, rtol=0, atol=0)
     assert all(not s for s in trainer.optimizer.state.values())  # Adam's moments went back too
 
 
-def test_a_step_that_diverges_is_undone(float64):
-    calls = []
+def test_the_line_search_halves_until_the_rollout_stays_finite(float64):
+    """Proposals further than 0.1 from the start diverge: lr 0.4 -> 0.2 -> 0.1 is taken on the third try."""
+    law, space, problem = _problem()
+    x0 = space.get().clone()
+    fitness_of = problem._fitness
 
-    def fitness(record, dt):
-        calls.append(1)
-        value = -record.effort
-        return value if len(calls) == 1 else torch.full_like(value, -math.inf)
+    def guarded_fitness(outputs):
+        far = float((space.get() - x0).abs().max()) > 0.1 + 1e-9
+        value = fitness_of(outputs)
+        return torch.full_like(value, -math.inf) if far else value
 
-    law, space, problem = _problem(fitness=fitness)
-    trainer = BPTT(problem, lr=0.5, clip=None)
-    x0 = space.get()
-    trainer.step()
-    assert not torch.equal(space.get(), x0)
+    problem._fitness = guarded_fitness
+    trainer = BPTT(problem, lr=0.4, clip=None)
     info = trainer.step()
-    assert info["diverged"] == 1 and info["rejected"] == 1 and info["lr"] == 0.25
-    torch.testing.assert_close(trainer.x.detach(), x0, rtol=0, atol=0)
+    assert info["rejected"] == 2 and info["lr"] == pytest.approx(0.1)
+    assert float((space.get() - x0).abs().max()) == pytest.approx(0.1, rel=1e-6)
+    trainer.step()  # the next step starts from the accepted point, at most 0.1 away: all further ones fail
+    assert float((space.get() - x0).abs().max()) <= 0.1 + 1e-9
 
 
 def test_guard_must_share_the_module_and_space(float64):
