@@ -156,7 +156,15 @@ class SimplestWalker(Plant):
 
     def rollout(self, v0: torch.Tensor, t_end: float, *, dt: float = 0.01, record_hip: bool = False) -> WalkRecord:
         """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end``, recording everything (see
-        :class:`WalkRecord`); ``record_hip`` also keeps a gain schedule's state on the grid."""
+        :class:`WalkRecord`); ``record_hip`` also keeps a gain schedule's state on the grid.
+
+        The default grid step, RK4 at ``dt=0.01``, against ``dt=0.0025`` over 10 s from
+        ``(0.02, -0.39)`` on the chapter's slope: with a constant gain (the SF walker) the effort
+        is within 1.9e-6 relative and the heel-strike times within 4e-7 s, and the error falls as
+        ``dt**4``. A Heaviside field in the hip law (the SMNF) makes the flow jump where cells
+        cross threshold inside a step, which RK4 does not locate: effort within 4.7e-6, strike
+        times within 1.4e-4 s, falling about as ``dt**2``.
+        """
         return walk(self, v0, t_end, dt=dt, record_hip=record_hip)
 
     def extra_repr(self) -> str:
