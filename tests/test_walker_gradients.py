@@ -61,3 +61,17 @@ def test_gradients_command_refuses_a_bad_firing(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("error:") and len(proc.stderr.strip().splitlines()) == 1
     assert "heaviside" in proc.stderr and not any(tmp_path.iterdir())
+
+
+def test_curves_command_draws_finished_and_interrupted_runs(tmp_path):
+    for name, bests in (("a", [-60.0, -55.0]), ("b", [-58.0])):
+        folder = tmp_path / name
+        folder.mkdir()
+        lines = [json.dumps({"generation": i + 1, "best": b, "mean": b, "seconds": 10.0}) for i, b in enumerate(bests)]
+        (folder / "log.jsonl").write_text("\n".join(lines) + "\n")
+    proc = subprocess.run([sys.executable, "-m", "train.walker", "curves", str(tmp_path / "a"), str(tmp_path / "b"),
+                           "--hand-set", "61", "--out", str(tmp_path / "fig")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["a (a)"] == {"generations": 2, "minutes": 0.33, "best_cost": 55.0}
+    assert (tmp_path / "fig" / "tuning_curves.png").stat().st_size > 1000

@@ -206,6 +206,8 @@ def _tune(args: argparse.Namespace) -> dict:
 
 @cli.command("curves", "best cost against wall time for finished or interrupted tuning runs",
              option("runs", type=Path, nargs="+", help="tuning run folders (each with a log.jsonl)"),
+             option("--hand-set", type=positive, default=None,
+                    help="the hand-set cost, drawn as a line (default: read from a finished run's smnf_tuned.json)"),
              option("--out", type=Path, default=Path("out/walker"), help="folder for tuning_curves.png"))
 def _curves(args: argparse.Namespace) -> dict:
     from .figures import tuning_curves
@@ -218,13 +220,19 @@ def _curves(args: argparse.Namespace) -> dict:
             raise ValueError(f"{folder} holds no log.jsonl; pass the --out folder of a tuning run")
         log = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
         log = [e for e in log if "generation" in e]
-        report = folder / "smnf_tuned.json"
-        method = json.loads(report.read_text())["config"]["method"] if report.is_file() else folder.name
+        report, checkpoint = folder / "smnf_tuned.json", folder / "checkpoint.pt"
         if report.is_file():
-            hand = json.loads(report.read_text())["hand_set"]["cost"]
+            data = json.loads(report.read_text())
+            method, hand = data["config"]["method"], data["hand_set"]["cost"]
+        elif checkpoint.is_file():  # an interrupted run
+            from ..checkpoint import load_checkpoint
+
+            method = load_checkpoint(checkpoint)["config"].get("method", folder.name)
+        else:
+            method = folder.name
         runs[f"{method} ({folder.name})"] = log
     args.out.mkdir(parents=True, exist_ok=True)
-    tuning_curves(runs, args.out / "tuning_curves.png", hand_set=hand)
+    tuning_curves(runs, args.out / "tuning_curves.png", hand_set=args.hand_set or hand)
     summary = {label: {"generations": len(log), "minutes": round(sum(e["seconds"] for e in log) / 60, 2),
                        "best_cost": -log[-1]["best"] if log else None} for label, log in runs.items()}
     print(json.dumps(summary))

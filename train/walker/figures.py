@@ -201,16 +201,20 @@ def gradient_check_figure(result: dict, path: Path) -> None:
 
 def tuning_curves(runs: dict[str, list[dict]], path: Path, *, hand_set: float | None = None) -> None:
     """Best cost (the effort from v0 while no check point is lost) against wall time, one line per
-    tuning run; ``runs`` maps a label to the run's ``log.jsonl`` entries."""
+    tuning run; ``runs`` maps a label to the run's ``log.jsonl`` entries. With ``hand_set`` each
+    line starts there at time 0 and never rises above it (a tuning run returns the hand-set
+    setting while it has found nothing better)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4))
     for label, log in runs.items():
-        seconds, best, t = [0.0], [-log[0]["best"] if log else math.nan], 0.0
+        seconds, best, t = [], [], 0.0
         for entry in log:
             t += entry["seconds"]
             seconds.append(t / 60)
             best.append(-entry["best"])
-        ax.step(seconds[1:], best[1:], where="post", label=label)
+        if hand_set is not None:  # every run starts from the hand-set setting, and keeps it while nothing is better
+            seconds, best = [0.0, *seconds], [hand_set, *(min(b, hand_set) for b in best)]
+        ax.step(seconds, best, where="post", label=label)
     if hand_set is not None:
         ax.axhline(hand_set, color="k", lw=0.8, ls=":", label="hand-set SMNF")
     ax.set(xlabel="wall time (min)", ylabel="best cost: integral T^2 from v0 (+1000 per lost start)",
