@@ -41,11 +41,14 @@ def test_tiny_run_grades_the_target_batch(monkeypatch):
     assert result["check"]["passed"]
     assert [r["case"] for r in result["rows"]] == [
         "batch=1 ours rk4 vs CartPoleEnv euler", "batch=1 ours euler vs CartPoleEnv euler",
-        "batch=8 ours rk4 vs CartPoleVectorEnv euler", "batch=8 ours euler vs CartPoleVectorEnv euler"]
+        "batch=1 ours rk4 compiled vs CartPoleEnv euler",
+        "batch=8 ours rk4 vs CartPoleVectorEnv euler", "batch=8 ours euler vs CartPoleVectorEnv euler",
+        "batch=8 ours rk4 compiled vs CartPoleVectorEnv euler"]
     for row in result["rows"]:
         assert math.isfinite(row["cost_ratio"]) and row["cost_ratio"] > 0
         assert row["cost_ratio"] == pytest.approx(row["ours_us_per_step"] / row["peer_us_per_step"])
-    head = result["rows"][2]
-    assert head["met"] == (head["cost_ratio"] <= gc.TARGET)
-    assert [r["met"] for r in result["rows"]].count(None) == 3
-    assert any("profile" in n for n in result["notes"]) == (head["met"] is False)
+    head, fused = result["rows"][3], result["rows"][5]
+    for row in (head, fused):
+        assert row["met"] == (row["cost_ratio"] <= gc.TARGET)
+    assert [r["met"] for r in result["rows"]].count(None) == 4
+    assert any("profile" in n for n in result["notes"]) == (head["met"] is False or fused["met"] is False)
