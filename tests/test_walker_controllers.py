@@ -188,7 +188,8 @@ def test_tuning_resumes_exactly_and_never_returns_worse_than_hand_set(tmp_path, 
 
     base = SMNFSettings()
     for name, value in decode(encode(base)).to_dict().items():
-        assert value == pytest.approx(getattr(base, name), rel=1e-12)
+        expected = getattr(base, name)
+        assert value == (expected if expected is None else pytest.approx(expected, rel=1e-12)), name
     kw = dict(population=2, t_end=1.5, t_check=0.5, dt=0.05, every=8, progress=False)
     m = load_map()
     whole = tune(m, generations=2, out=tmp_path / "a", **kw)
