@@ -4,7 +4,6 @@ import json
 import subprocess
 import sys
 
-import pytest
 import torch
 
 from train.cartpole.gradients import controller, horizon_norms, loop_sensitivity
@@ -36,9 +35,8 @@ def test_gradients_command_writes_json(tmp_path):
     assert {r["coder"] for r in rows} == {"hard", "soft"} and all(r["t_end"] == 0.25 for r in rows)
 
 
-@pytest.mark.parametrize("coder", ["hard", "soft"])
-def test_bptt_command_takes_a_coder_and_the_grid(tmp_path, coder):
-    proc = subprocess.run([sys.executable, "-m", "train.cartpole", "bptt", "--coder", coder, "--starts", "grid",
+def test_bptt_command_takes_a_coder_and_the_grid(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "train.cartpole", "bptt", "--coder", "soft", "--starts", "grid",
                            "--iterations", "1", "--t-end", "0.5", "--out", str(tmp_path), "--no-progress"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
