@@ -89,10 +89,7 @@ class BPTT:
         flat = torch.cat([p.grad.reshape(-1) if p.grad is not None else torch.zeros(p.numel(), dtype=p.dtype)
                           for p in self.params]).to(torch.float64)
         values = self.space.to_values(self.x.detach())
-        mask = torch.zeros_like(flat, dtype=torch.bool)
-        for name in self.space.log:
-            mask[self.space.slice(name)] = True
-        return torch.where(mask, flat * values, flat)
+        return torch.where(self.space.log_mask.to(flat.device), flat * values, flat)
 
     def _propose(self, grad: torch.Tensor) -> torch.Tensor:
         self.x.grad = grad

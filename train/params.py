@@ -82,6 +82,11 @@ class ParameterSpace:
             self._log_mask[self.slice(name)] = True
         self._sign = sign
 
+    @property
+    def log_mask(self) -> torch.Tensor:
+        """``(D,)`` bool: the entries searched as ``log |value|``."""
+        return self._log_mask
+
     def to_values(self, x: torch.Tensor) -> torch.Tensor:
         """Space coordinates ``(..., D)`` -> parameter values (``sign exp(x)`` on the log entries)."""
         if not self.log:
