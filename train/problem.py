@@ -14,7 +14,7 @@ from plants.plant import Plant
 from torchfield.validation import check_dt, check_finite, check_positive, no_validation
 
 from .params import ParameterSpace
-from .rollout import ClosedLoop, closed_loop
+from .rollout import ClosedLoop, PopulationSampled, closed_loop
 
 
 @dataclass
@@ -102,6 +102,11 @@ class RolloutProblem(Problem):
         space: which parameters are tuned (default: all that require grad).
         truncate, checkpoint_every: see :class:`~train.rollout.ClosedLoop`.
         reduce: ``"mean"`` (default) or ``"sum"`` over an individual's K rollouts.
+        compiled: for a sampled controller, run the population's P x K rollouts as one stack
+            and fuse each step (the controller mapped over the P parameter sets, and the
+            plant's step) with ``torch.compile`` (:class:`~train.rollout.PopulationSampled`).
+            The first generation compiles for some seconds, later ones of the same size reuse
+            it; worth it for long runs. The fitness agrees with the eager path to rounding.
     """
 
     def __init__(
@@ -117,7 +122,10 @@ class RolloutProblem(Problem):
         truncate: int | None = None,
         checkpoint_every: int | None = None,
         reduce: str = "mean",
+        compiled: bool = False,
     ) -> None:
+        if not isinstance(compiled, bool):
+            raise TypeError(f"`compiled` must be True or False, got {compiled!r}")
         width = 2 if plant.event is not None else plant.state_dim
         if not isinstance(initial_states, torch.Tensor):
             raise TypeError(f"`initial_states` must be a (K, {width}) tensor, got {type(initial_states).__name__}")
@@ -134,6 +142,12 @@ class RolloutProblem(Problem):
         self.loop = closed_loop(controller, plant, dt=dt, steps=steps, truncate=truncate,
                                 checkpoint_every=checkpoint_every)
         self.batched = isinstance(self.loop, ClosedLoop)
+        if compiled and not self.batched:
+            raise ValueError("`compiled` applies to sampled controllers; build a compiled walker instead "
+                             "(SimplestWalker(..., compiled=True))")
+        self.compiled = compiled
+        self._population: PopulationSampled | None = None
+        self._warm: set[tuple] = set()
         # where the controller's parameters sit in the loop, for functional_call
         self.prefix = next(name for name, m in self.loop.named_modules() if m is controller)
         self.controller, self.plant = controller, plant
@@ -157,12 +171,30 @@ class RolloutProblem(Problem):
             return self._fitness(torch.func.functional_call(self.loop, p, (x0,)))
 
         with torch.no_grad(), no_validation():
-            if self.batched:
+            if self.compiled:
+                per_rollout = self._evaluate_stacked(population, x0)
+            elif self.batched:
                 per_rollout = torch.func.vmap(one, randomness="same")(params)  # (P, K)
             else:
                 per_rollout = torch.stack([one({k: v[i] for k, v in params.items()})
                                            for i in range(population.shape[0])])
         return _combine(per_rollout, self.reduce, population)
+
+    def _evaluate_stacked(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+        """``(P, K)`` fitness of the population's rollouts run as one compiled stack."""
+        if self._population is None:  # kept, with what it compiles, for the problem's life
+            self._population = PopulationSampled(self.controller, self.plant, compiled=True)
+        self._population.params = self.space.stacked(population)
+        key = (tuple(population.shape), population.dtype, tuple(x0.shape), x0.dtype)
+        if key in self._warm:
+            # compiled for exactly these shapes already: skip re-checking every guard at each of
+            # the thousands of steps (dynamo still tells apart the graphs it holds)
+            with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+                states, actions = self.loop.population(self._population, x0)
+        else:
+            states, actions = self.loop.population(self._population, x0)
+            self._warm.add(key)
+        return self._fitness((states, actions)).reshape(population.shape[0], x0.shape[0])
 
     def evaluate_loop(self, population: torch.Tensor) -> Evaluation:
         """The same, one individual at a time through the module itself (the reference the

@@ -45,6 +45,69 @@ class Sampled(HybridSystem):
         return self.plant.post_step(y)
 
 
+def _with_action(y: torch.Tensor, q: tuple[Any, Any]) -> torch.Tensor:
+    """A sampled rollout's record at a grid time: the state and the action just chosen (0 before any)."""
+    action = torch.zeros_like(y[:, 0]) if q[1] is None else q[1]
+    return torch.cat([y, action[:, None]], dim=1)
+
+
+class _Act(nn.Module):
+    """``controller.act`` as a module's forward, so ``functional_call`` can swap its parameters."""
+
+    def __init__(self, controller: nn.Module) -> None:
+        super().__init__()
+        self.controller = controller
+
+    def forward(self, state: Any, observation: torch.Tensor) -> tuple[Any, torch.Tensor]:
+        out = self.controller.act(state, observation)
+        return out.state, out.action.reshape(observation.shape[0])
+
+
+class PopulationSampled(Sampled):
+    r"""P sampled controllers, one per parameter set, each driving its own K copies of ``plant``.
+
+    The continuous state is the ``(P K, S)`` stack of all rollouts, so the simulator's loop runs
+    once for the whole population; at each grid time ``torch.func.vmap`` maps the controller's
+    ``act`` over the P parameter sets, each on its ``(K, S)`` slice. With ``compiled`` both the
+    mapped ``act`` and the plant's step are fused by ``torch.compile``: the mapping sits inside
+    the compiled function, where a compiled step called inside ``vmap`` would run eagerly.
+
+    Set :attr:`params` (``name -> (P, ...)``, named as in ``controller``) before each simulation;
+    the system, and what it has compiled, is kept for many populations of one size.
+    """
+
+    def __init__(self, controller: nn.Module, plant: Plant, *, compiled: bool = False) -> None:
+        super().__init__(controller, plant)
+        self.compiled = compiled
+        self.params: dict[str, torch.Tensor] = {}
+        act = _Act(controller)
+
+        def mapped(params: dict[str, torch.Tensor], state: Any, observation: torch.Tensor):
+            def one(p: dict[str, torch.Tensor], c: Any, x: torch.Tensor):
+                return torch.func.functional_call(act, p, (c, x))
+
+            dim = None if state is None else 0  # a stateless controller has no state to map
+            return torch.func.vmap(one, in_dims=(0, dim, 0), out_dims=(dim, 0), randomness="same")(
+                params, state, observation)
+
+        self._mapped = torch.compile(mapped) if compiled else mapped
+
+    def initial(self, x0: torch.Tensor) -> tuple[torch.Tensor, Any]:
+        """The stacked start ``(P K, S)`` (every individual from the K starts ``x0``) and the
+        controllers' states ``(P, K, ...)``."""
+        population = next(iter(self.params.values())).shape[0]
+        c = self.controller.initial_state(x0.shape[0])
+        if c is not None:
+            c = c.detach()[None].expand(population, *c.shape).clone()
+        return x0.repeat(population, 1), c
+
+    def sample(self, y: torch.Tensor, q: tuple[Any, Any]) -> tuple[Any, torch.Tensor]:
+        population = next(iter(self.params.values())).shape[0]
+        prefixed = {f"controller.{k}": v for k, v in self.params.items()}
+        state, action = self._mapped(prefixed, q[0], y.reshape(population, -1, y.shape[1]))
+        return state, action.reshape(y.shape[0])
+
+
 class ClosedLoop(nn.Module):
     """``controller`` (a :class:`torchfield.LayeredController` or anything with
     ``initial_state(n)`` and ``act(state, observation)``) driving ``plant`` for ``steps`` steps
@@ -71,14 +134,18 @@ class ClosedLoop(nn.Module):
         self.dt, self.steps = float(dt), steps
         self.truncate, self.checkpoint_every = truncate, checkpoint_every
 
-    def _chunk(self, x: torch.Tensor, c: Any, n: int):
-        def observe(y: torch.Tensor, q: tuple[Any, Any]) -> torch.Tensor:
-            action = torch.zeros_like(y[:, 0]) if q[1] is None else q[1]
-            return torch.cat([y, action[:, None]], dim=1)
-
-        traj = simulate(Sampled(self.controller, self.plant), x, (c, None), dt=self.dt, steps=n,
-                        integrator=self.plant.integrator, observe=observe)
+    def _chunk(self, x: torch.Tensor, c: Any, n: int, system: Sampled | None = None):
+        traj = simulate(system or Sampled(self.controller, self.plant), x, (c, None), dt=self.dt, steps=n,
+                        integrator=self.plant.integrator, observe=_with_action)
         return traj.y, traj.q[0], traj.observed[1:, :, :-1], traj.observed[1:, :, -1]
+
+    def population(self, system: PopulationSampled, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every individual of ``system.params`` from each of the K starts ``x0``, in one simulation
+        (no gradient): ``(states (steps + 1, P K, S), actions (steps, P K))``, individual-major."""
+        self.plant.check_state(x0, "x0")
+        y, c = system.initial(x0)
+        _, _, xs, actions = self._chunk(y, c, self.steps, system)
+        return torch.cat([y[None], xs]), actions
 
     def forward(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         self.plant.check_state(x0, "x0")

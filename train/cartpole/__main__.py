@@ -92,12 +92,14 @@ def _goal(args: argparse.Namespace) -> dict:
              option("--controller", choices=EVOLVED, default="field",
                     help="the field's kernels (HAEA), the RNN stability expert, or its positioning expert "
                          "(evolved second, with the shipped stability expert fixed; the thesis's simple EA)"),
+             option("--compile", choices=("auto", "on", "off"), default="auto",
+                    help="fuse each generation's rollouts with torch.compile (auto: from 20 generations on)"),
              NO_PROGRESS)
 def _evolve(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,
                      progress=not args.no_progress, starts=args.starts, controller_name=args.controller,
-                     overwrite=args.overwrite)
+                     overwrite=args.overwrite, compiled={"auto": None, "on": True, "off": False}[args.compile])
     print(json.dumps(summary))
     return summary
 

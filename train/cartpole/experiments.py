@@ -30,6 +30,7 @@ POSITIONING_STARTS = [(0.0, 0.0, 0.0, 0.0), (-2.0, 0.2, 0.0, 0.0), (1.0, -0.2, 0
 GOAL = 2.0
 RNN_WEIGHTS = ("mask", "w_rec", "w_in")
 EVOLVED = ("field", "rnn", "rnn-positioning")
+COMPILE_FROM = 20  # generations; below, compiling (10-30 s) costs more than it saves
 
 
 def experts(x_goal: float = GOAL, seed: int = 0) -> TwoExperts:
@@ -92,24 +93,32 @@ def _keep_best(problem, module: nn.Module, target: Path):
 
 def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
            progress: bool = True, starts: str = "thesis", controller_name: str = "field",
-           overwrite: bool = False) -> dict:
+           overwrite: bool = False, compiled: bool | None = None) -> dict:
     """Evolve on F1: the field's input and recurrence arrays (HAEA: Gaussian mutations, sigma 0.3,
     plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA).
+
+    ``compiled``: evaluate each generation as one ``torch.compile``-fused stack of rollouts
+    (about 3x faster a generation after some seconds of compiling); ``None`` compiles from
+    :data:`COMPILE_FROM` generations on, where that pays.
 
     ``controller_name``: ``"field"``, ``"rnn"`` (the stability expert) or ``"rnn-positioning"``
     (the positioning expert, evolved from :data:`POSITIONING_STARTS` toward :data:`GOAL` with the
     shipped stability expert fixed; ``starts`` does not apply to it).
     """
+    if compiled is None:
+        compiled = generations >= COMPILE_FROM
     if controller_name == "field":
         controller = evolvable(seed=seed)
-        problem = cartpole_problem(controller, start_states(starts), t_end=t_end)
+        problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled)
     elif controller_name == "rnn":
         controller = FuzzyRNN(seed=0)
-        problem = cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=RNN_WEIGHTS)
+        problem = cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=RNN_WEIGHTS,
+                                   compiled=compiled)
     elif controller_name == "rnn-positioning":
         controller = experts(seed=seed)
         problem = cartpole_problem(controller, torch.tensor(POSITIONING_STARTS), t_end=t_end,
-                                   tuned=[f"positioning.{n}" for n in RNN_WEIGHTS], fitness=f1_to_goal(GOAL))
+                                   tuned=[f"positioning.{n}" for n in RNN_WEIGHTS], fitness=f1_to_goal(GOAL),
+                                   compiled=compiled)
     else:
         raise ValueError(f"`controller_name` must be one of {', '.join(EVOLVED)}, got {controller_name!r}")
     method = "haea" if controller_name == "field" else "ea"

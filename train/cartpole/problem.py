@@ -55,7 +55,7 @@ def start_states(kind: str) -> torch.Tensor:
 
 def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_end: float, dt: float = DT,
                      tuned: Sequence[str] = FIELD_KERNELS, fitness: Fitness = f1,
-                     truncate: int | None = None) -> RolloutProblem:
+                     truncate: int | None = None, compiled: bool = False) -> RolloutProblem:
     """Tune the parameters ``tuned`` of ``controller`` on the thesis's cart-pole for ``fitness``.
 
     Args:
@@ -65,7 +65,9 @@ def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_e
         tuned: parameter names, as in ``controller.named_parameters()``.
         fitness: ``(states, actions, dt) -> (N,)``, higher is better (default F1).
         truncate: truncated-BPTT window in steps (``None``: the whole rollout).
+        compiled: evaluate populations as one stack of rollouts fused by ``torch.compile``
+            (see :class:`~train.problem.RolloutProblem`).
     """
     space = ParameterSpace(controller, list(tuned))
     return RolloutProblem(controller, CartPole(), initial_states, t_end=t_end, dt=dt, fitness=fitness,
-                          space=space, truncate=truncate)
+                          space=space, truncate=truncate, compiled=compiled)

@@ -1,0 +1,71 @@
+"""A population's rollouts run as one compiled stack give the fitness of the vmapped and per-individual paths."""
+
+import json
+import math
+
+import pytest
+import torch
+from conftest import LinearFeedback
+from test_train import cartpole_problem
+from test_training_path import WALK_STARTS, walker_problem
+
+from plants import CartPole
+from train.cartpole.__main__ import main as cartpole_main
+from train.fitness import stability_f1
+from train.problem import RolloutProblem
+from train.rollout import ClosedLoop, PopulationSampled
+
+
+def test_compiled_stack_equals_the_vmapped_and_the_per_individual_fitness(float64):
+    eager = cartpole_problem(t_end=1.0)
+    compiled = cartpole_problem(t_end=1.0)
+    compiled.compiled = True
+    g = torch.Generator().manual_seed(5)
+    population = eager.space.get() + 0.3 * torch.randn(3, eager.dim, generator=g, dtype=torch.float64)
+    population[1, 0] = math.nan  # a diverged individual stays diverged in the stack
+    first = compiled.evaluate(population)  # compiles
+    again = compiled.evaluate(population)  # reuses it, guards skipped
+    for result in (first, again):
+        torch.testing.assert_close(result.fitness, eager.evaluate(population).fitness, rtol=0, atol=1e-10)
+        torch.testing.assert_close(result.fitness, eager.evaluate_loop(population).fitness, rtol=0, atol=1e-10)
+    assert first.diverged.tolist() == [False, True, False]
+    assert first.fitness[[0, 2]].unique().numel() == 2
+
+
+def test_the_stack_is_individual_major_and_starts_every_individual_at_the_same_states(float64):
+    ctl = LinearFeedback()
+    x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0], [0.0, -0.1, 0.0, 0.0]])
+    loop = ClosedLoop(ctl, CartPole(), dt=0.025, steps=20)
+    system = PopulationSampled(ctl, CartPole())
+    gains = dict(ctl.named_parameters())
+    system.params = {k: torch.stack([v.detach(), 2 * v.detach()]) for k, v in gains.items()}
+    with torch.no_grad():
+        states, actions = loop.population(system, x0)
+        ref_states, ref_actions = loop(x0)
+    assert states.shape == (21, 4, 4) and actions.shape == (20, 4)
+    torch.testing.assert_close(states[:, :2], ref_states, rtol=0, atol=1e-12)  # individual 0: the module's own gains
+    torch.testing.assert_close(actions[:, :2], ref_actions, rtol=0, atol=1e-12)
+    torch.testing.assert_close(states[0], x0.repeat(2, 1))
+    assert not torch.allclose(actions[:, 2:], actions[:, :2])  # doubled gains push harder
+
+
+def test_compiled_takes_a_bool_and_only_sampled_controllers():
+    x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0]])
+    with pytest.raises(TypeError, match="`compiled` must be True or False"):
+        RolloutProblem(LinearFeedback(), CartPole(), x0, t_end=1.0, dt=0.025,
+                       fitness=lambda s, a, dt: stability_f1(s, dt), compiled="yes")
+    law, problem = walker_problem()
+    with pytest.raises(ValueError, match="sampled controllers"):
+        RolloutProblem(law, problem.plant, WALK_STARTS, t_end=1.0, dt=0.02, fitness=problem.fitness_fn,
+                       compiled=True)
+
+
+def test_evolve_command_takes_a_compile_choice(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        cartpole_main(["evolve", "--compile", "maybe", "--out", str(tmp_path / "a")])
+    assert stop.value.code == 2
+    assert "--compile" in capsys.readouterr().err
+    cartpole_main(["evolve", "--generations", "1", "--population", "4", "--t-end", "0.1", "--compile", "off",
+                   "--out", str(tmp_path / "b"), "--no-progress"])
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["generations"] == 1 and math.isfinite(summary["best_f1"])
