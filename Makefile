@@ -19,8 +19,9 @@ demo: $(STAMP)
 	$(PY) -m train.cartpole compare --out out/cartpole
 	$(PY) -m train.walker compare --out out/walker
 
+# one worker per core, each test file on one worker (its module fixtures are built once)
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadfile
 
 bench: $(STAMP)
 	$(PY) -m bench --json bench/results/bench.json

@@ -67,6 +67,8 @@ def compare(case: str, args: list[str], target: float, keys: list[str], *, repea
     variants = {"base": (BASE, []), "eager": (ROOT, [])}
     if args[0] in ("smnf", "basin"):
         variants["compiled"] = (ROOT, ["--compiled"])
+    if args[0] == "evolve":  # this tree compiles long evolutions by default: time both choices
+        variants = {"base": (BASE, []), "eager": (ROOT, ["--compile", "off"]), "compiled": (ROOT, ["--compile", "on"])}
     results: dict[str, list[dict]] = {name: [] for name in variants}
     for r in range(repeats):
         order = list(variants) if r % 2 == 0 else list(reversed(variants))
@@ -83,6 +85,8 @@ def compare(case: str, args: list[str], target: float, keys: list[str], *, repea
         row = {"case": f"{case} ({name})", f"before_{key}": best["base"][key], f"now_{key}": best[name][key],
                "speedup": ratio, "agree": _agree(best["base"], best[name], keys), "target": f">= {target:g}x",
                "met": ratio >= target and _agree(best["base"], best[name], keys)}
+        for k in keys:  # the figures themselves, so a disagreement shows its size
+            row[f"before_{k}"], row[f"now_{k}"] = best["base"][k], best[name][k]
         if "grad_l1" in best[name]:  # the older tree's event-time gradient was O(dt) off: compare within this one
             row["grad_agrees_with_eager"] = math.isclose(best[name]["grad_l1"], best["eager"]["grad_l1"], rel_tol=1e-9)
         if "backward_ms_per_step" in best[name]:

@@ -100,13 +100,16 @@ def tune(generations: int, population: int, t_end: float, t_check: float) -> dic
     return {"seconds": seconds, "hand_effort": float(result["hand_set"]["effort"]), "best_cost": float(tuned["cost"])}
 
 
-def evolve(generations: int, population: int) -> dict:
-    """Seconds of the cart-pole evolution (HAEA on F1 from the 21 grid starts, 10 s runs)."""
+def evolve(generations: int, population: int, compiled: str | None = None) -> dict:
+    """Seconds of the cart-pole evolution (HAEA on F1 from the 21 grid starts, 10 s runs);
+    ``compiled`` ``"on"``/``"off"`` where the tree has the choice (``None``: its default)."""
     from train.cartpole.experiments import evolve as run_evolution
 
+    choice = {} if compiled is None else {"compiled": compiled == "on"}
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        result = run_evolution(generations, population, 0, Path(out), False, 10.0, progress=False, starts="grid")
+        result = run_evolution(generations, population, 0, Path(out), False, 10.0, progress=False, starts="grid",
+                               **choice)
         return {"seconds": time.perf_counter() - start, "best_f1": result["best_f1"]}
 
 
@@ -123,6 +126,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: as torch sets them)")
     parser.add_argument("--compiled", action="store_true", help="walkers built with compiled=True")
+    parser.add_argument("--compile", choices=("on", "off"), help="evolve: the population stack compiled or not")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -133,7 +137,7 @@ def main(argv: list[str] | None = None) -> dict:
     elif args.workload == "tune":
         result = tune(args.generations, args.population, args.t_end, args.t_check)
     else:
-        result = evolve(args.generations, args.population)
+        result = evolve(args.generations, args.population, args.compile)
     print(json.dumps(result))
     return result
 

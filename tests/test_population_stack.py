@@ -69,3 +69,25 @@ def test_evolve_command_takes_a_compile_choice(tmp_path, capsys):
                    "--out", str(tmp_path / "b"), "--no-progress"])
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["generations"] == 1 and math.isfinite(summary["best_f1"])
+
+
+def test_a_resumed_evolution_keeps_the_path_it_started_on(tmp_path, monkeypatch):
+    from train.cartpole import experiments
+    from train.checkpoint import load_checkpoint
+
+    monkeypatch.setattr(experiments, "COMPILE_FROM", 3)
+    out = tmp_path / "run"
+    experiments.evolve(2, 4, 0, out, False, 0.2, progress=False)  # below the threshold: eager
+    assert load_checkpoint(out / "checkpoint.pt")["config"]["compiled"] is False
+    # four generations would compile a fresh run; the resumed one stays eager
+    built, original = [], experiments.cartpole_problem
+
+    def spy(*args, **kwargs):
+        built.append(kwargs["compiled"])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(experiments, "cartpole_problem", spy)
+    result = experiments.evolve(4, 4, 0, out, True, 0.2, progress=False)
+    assert built == [False] and result["generations"] == 4
+    with pytest.raises(ValueError, match="differs in: compiled"):
+        experiments.evolve(5, 4, 0, out, True, 0.2, progress=False, compiled=True)

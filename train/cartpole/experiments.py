@@ -16,7 +16,7 @@ from plants.hybrid import grid_steps
 from torchfield import no_validation
 from torchfield.validation import check_finite
 
-from ..checkpoint import save_weights
+from ..checkpoint import load_checkpoint, save_weights
 from ..report import write_json
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
@@ -105,8 +105,9 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     (the positioning expert, evolved from :data:`POSITIONING_STARTS` toward :data:`GOAL` with the
     shipped stability expert fixed; ``starts`` does not apply to it).
     """
-    if compiled is None:
-        compiled = generations >= COMPILE_FROM
+    recorded = _recorded_choice(out, "compiled") if resume else _UNSET
+    if compiled is None:  # a resumed run keeps the path it started on, so it ends where it would have
+        compiled = recorded if isinstance(recorded, bool) else (recorded is _UNSET and generations >= COMPILE_FROM)
     if controller_name == "field":
         controller = evolvable(seed=seed)
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled)
@@ -125,12 +126,26 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
               "starts": starts, "controller": controller_name}
+    if compiled or recorded is not None:  # runs from before the choice existed ran eagerly and recorded nothing
+        config["compiled"] = compiled
     saved = {"field": (controller, "evolved.pt"), "rnn": (controller, "rnn.pt")}
     module, name = saved.get(controller_name) or (controller.positioning, "rnn_positioning.pt")
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
                  progress=progress, finish=_keep_best(problem, module, out / name))
     return {"generations": result["generation"], "best_f1": result["best"], "params": str(out / name),
             "interrupted": result["interrupted"]}
+
+
+_UNSET = object()
+
+
+def _recorded_choice(out: Path, key: str):
+    """``key`` of the configuration a run in ``out`` recorded: its value, ``None`` where the run
+    recorded none, :data:`_UNSET` where there is no checkpoint to read."""
+    path = Path(out) / "checkpoint.pt"
+    if not path.is_file():
+        return _UNSET
+    return load_checkpoint(path).get("config", {}).get(key)
 
 
 def goal(name: str, x_goal: float, t_end: float = 10.0, tol: float = 0.1) -> dict:
