@@ -1,4 +1,8 @@
 """Training for torchfield controllers: batched problems (``problem``), search algorithms (``haea``,
 ``simple_ea``, ``cmaes``), backprop through the rollout (``bptt``) and one run manager for all of
-them (``runner``). The thesis's experiments are ``train.cartpole`` (chapter 3) and ``train.walker``
-(chapter 4)."""
+them (``runner``); :func:`fit` is all of it in one call. The thesis's experiments are
+``train.cartpole`` (chapter 3) and ``train.walker`` (chapter 4)."""
+
+from .fit import FitResult, fit
+
+__all__ = ["FitResult", "fit"]

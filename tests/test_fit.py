@@ -1,0 +1,82 @@
+"""One call tunes a controller on either plant, by gradient or by evolution."""
+
+import math
+
+import pytest
+import torch
+from conftest import LinearFeedback
+from test_training_path import WALK_STARTS, AffinePolicy, walk_fitness
+
+from plants import CartPole, SimplestWalker, SwingLegPD
+from train import FitResult, fit
+from train.fitness import stability_f1
+from train.problem import RolloutProblem
+
+START_ROWS = [[0.0, 0.3, 0.0, 0.0], [0.0, -0.2, 0.0, 0.5]]
+
+
+def f1(states, actions, dt):
+    return stability_f1(states, dt)
+
+
+def weak_feedback():
+    ctl = LinearFeedback()
+    with torch.no_grad():
+        ctl.gains.mul_(0.3)  # too weak to hold the pole well: room to improve
+    return ctl
+
+
+def mean_f1(ctl):
+    problem = RolloutProblem(ctl, CartPole(), torch.tensor(START_ROWS), t_end=2.0, dt=0.025, fitness=f1)
+    return -problem.loss().item()
+
+
+@pytest.mark.parametrize("method", ["cmaes", "haea", "bptt"])
+def test_fit_improves_a_cartpole_controller_and_leaves_it_holding_the_best(float64, method):
+    ctl = weak_feedback()
+    before = mean_f1(ctl)
+    result = fit(ctl, CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=2.0, dt=0.025, method=method, generations=6,
+                 population=8, sigma=0.5, lr=0.05)
+    assert isinstance(result, FitResult) and result.generations == 6 and not result.interrupted
+    assert len(result.log) == 6
+    after = mean_f1(ctl)
+    assert after > before + 0.5  # a real improvement of the mean F1
+    torch.testing.assert_close(ctl.gains.detach(), result.vector.to(ctl.gains.dtype))
+    if method != "bptt":  # evolution reports the fitness of the vector it returns
+        assert result.fitness == pytest.approx(after, rel=1e-9)
+
+
+def test_fit_tunes_a_gain_law_in_the_walkers_hip(float64):
+    law = AffinePolicy(k0=60.0, slope=-100.0)
+    walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(law))
+    start = RolloutProblem(law, walker, WALK_STARTS, t_end=4.0, dt=0.02, fitness=walk_fitness)
+    before = start.evaluate(start.space.get()[None]).fitness.item()
+    result = fit(law, walker, WALK_STARTS, fitness=walk_fitness, t_end=4.0, dt=0.02, method="cmaes",
+                 generations=3, population=6, sigma=5.0, tuned=["k0"])
+    assert result.fitness >= before and result.vector.shape == (1,)
+    assert law.k0.item() == pytest.approx(result.vector.item()) and law.slope.item() == -100.0  # only k0 tuned
+
+
+def test_fit_resumes_a_run_folder_to_the_same_result(float64, tmp_path):
+    whole = weak_feedback()
+    fit(whole, CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=4, population=6,
+        out=tmp_path / "whole")
+    part = weak_feedback()
+    fit(part, CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=2, population=6,
+        out=tmp_path / "part")
+    resumed = weak_feedback()
+    result = fit(resumed, CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=4,
+                 population=6, out=tmp_path / "part", resume=True)
+    assert result.generations == 4
+    assert torch.equal(resumed.gains, whole.gains)
+    assert (tmp_path / "part" / "log.jsonl").read_text().count("\n") == 4
+
+
+def test_fit_names_a_bad_method_or_parameter():
+    with pytest.raises(ValueError, match="`method` must be one of"):
+        fit(LinearFeedback(), CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, method="sgd")
+    with pytest.raises(ValueError, match="unknown parameter name"):
+        fit(LinearFeedback(), CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, tuned=["gain"])
+    with pytest.raises(ValueError, match="`generations`"):
+        fit(LinearFeedback(), CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, generations=-1)
+    assert math.isfinite(mean_f1(LinearFeedback()))

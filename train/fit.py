@@ -1,0 +1,91 @@
+"""One call to tune a controller on a plant, by gradient or by evolution.
+
+:func:`fit` is the whole training path in one function: it builds the
+:class:`~train.problem.RolloutProblem` of ``controller`` on ``plant`` from the starts, makes
+the trainer for ``method`` (:func:`~train.runner.make_trainer`) and runs it
+(:func:`~train.runner.run`, with its checkpoints, resume and logs where ``out`` is given).
+The best parameters found are written into ``controller``. The same call tunes a sampled
+controller on the cart-pole and a gain law in the walker's hip (``plant=SimplestWalker(hip=...)``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from plants.plant import Plant
+
+from .params import ParameterSpace
+from .problem import RolloutProblem
+from .runner import METHODS, make_trainer, run
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit` found.
+
+    ``fitness``: the best fitness (higher is better), that of ``vector``, the tuned parameters
+    as one flat vector (already written into the controller; ``None`` if nothing was
+    evaluated); ``generations``: generations (or gradient steps) run; ``interrupted``: cut short
+    by Ctrl-C; ``log``: one record per generation (``best``, ``mean``, ``seconds``, ...).
+    """
+
+    fitness: float
+    vector: torch.Tensor | None
+    generations: int
+    interrupted: bool
+    log: list[dict] = field(default_factory=list)
+
+
+def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: Callable[..., torch.Tensor],
+        t_end: float, dt: float, method: str = "cmaes", generations: int = 50,
+        tuned: Sequence[str] | None = None, population: int = 16, sigma: float = 0.3, lr: float = 1e-2,
+        seed: int = 0, out: str | Path | None = None, resume: bool = False, compiled: bool = False,
+        progress: bool = False) -> FitResult:
+    """Tune ``controller``'s parameters ``tuned`` so that its rollouts on ``plant`` from ``starts``
+    maximise the mean of ``fitness``.
+
+    Args:
+        controller: the module to tune: a sampled controller (``initial_state``/``act``, such
+            as :class:`torchfield.LayeredController`), or the gain law in ``plant``'s hip.
+        plant: the plant (:class:`plants.CartPole`, :class:`plants.SimplestWalker`, ...).
+        starts: ``(K, S)`` initial states (the walker: ``(K, 2)`` Poincare points).
+        fitness: per rollout, higher is better: ``fitness(states (T+1, K, S), actions (T, K), dt)``
+            for a sampled controller, ``fitness(record, dt)`` on the walker. For ``"bptt"`` it
+            must be differentiable.
+        t_end, dt: rollout length and step (s).
+        method: ``"bptt"`` (Adam on the gradient through the rollouts), ``"cmaes"``, ``"haea"``
+            or ``"ea"``.
+        generations: generations, or gradient steps for ``"bptt"``.
+        tuned: parameter names as in ``controller.named_parameters()`` (default: all that
+            require grad).
+        population, sigma: evolution's population and initial spread.
+        lr: the gradient step's learning rate.
+        seed: seeds the trainer.
+        out, resume: a run folder for the log, checkpoints and learning curve, and whether to
+            continue the run in it (see :func:`train.runner.run`).
+        compiled: evaluate populations as one ``torch.compile``-fused stack (sampled controllers).
+        progress: show a progress bar.
+
+    Returns:
+        A :class:`FitResult`; ``controller`` holds the best parameters found.
+    """
+    if method not in METHODS:
+        raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}; got {method!r}")
+    space = ParameterSpace(controller, list(tuned) if tuned is not None else None)
+    problem = RolloutProblem(controller, plant, starts, t_end=t_end, dt=dt, fitness=fitness, space=space,
+                             compiled=compiled)
+    trainer = make_trainer(problem, method, seed=seed, population=population, sigma=sigma, lr=lr)
+    config = {"method": method, "population": population, "sigma": sigma, "lr": lr, "seed": seed,
+              "t_end": t_end, "dt": dt, "tuned": list(space.names)}
+    result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
+    vector = result["best_vector"]
+    if vector is not None:
+        space.set(vector)
+    best = result["best"]
+    return FitResult(fitness=float("nan") if best is None else float(best), vector=vector,
+                     generations=result["generation"], interrupted=result["interrupted"], log=result["log"])
