@@ -12,7 +12,10 @@ from train import FitResult, fit
 from train.fitness import stability_f1
 from train.problem import RolloutProblem
 
-START_ROWS = [[0.0, 0.3, 0.0, 0.0], [0.0, -0.2, 0.0, 0.5]]
+
+def starts():
+    """Two cart-pole starts, built in the default dtype of the test."""
+    return torch.tensor([[0.0, 0.3, 0.0, 0.0], [0.0, -0.2, 0.0, 0.5]])
 
 
 def f1(states, actions, dt):
@@ -27,7 +30,7 @@ def weak_feedback():
 
 
 def mean_f1(ctl):
-    problem = RolloutProblem(ctl, CartPole(), torch.tensor(START_ROWS), t_end=2.0, dt=0.025, fitness=f1)
+    problem = RolloutProblem(ctl, CartPole(), starts(), t_end=2.0, dt=0.025, fitness=f1)
     return -problem.loss().item()
 
 
@@ -35,7 +38,7 @@ def mean_f1(ctl):
 def test_fit_improves_a_cartpole_controller_and_leaves_it_holding_the_best(float64, method):
     ctl = weak_feedback()
     before = mean_f1(ctl)
-    result = fit(ctl, CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=2.0, dt=0.025, method=method, generations=6,
+    result = fit(ctl, CartPole(), starts(), fitness=f1, t_end=2.0, dt=0.025, method=method, generations=6,
                  population=8, sigma=0.5, lr=0.05)
     assert isinstance(result, FitResult) and result.generations == 6 and not result.interrupted
     assert len(result.log) == 6
@@ -59,13 +62,13 @@ def test_fit_tunes_a_gain_law_in_the_walkers_hip(float64):
 
 def test_fit_resumes_a_run_folder_to_the_same_result(float64, tmp_path):
     whole = weak_feedback()
-    fit(whole, CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=4, population=6,
+    fit(whole, CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=4, population=6,
         out=tmp_path / "whole")
     part = weak_feedback()
-    fit(part, CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=2, population=6,
+    fit(part, CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=2, population=6,
         out=tmp_path / "part")
     resumed = weak_feedback()
-    result = fit(resumed, CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=4,
+    result = fit(resumed, CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=4,
                  population=6, out=tmp_path / "part", resume=True)
     assert result.generations == 4
     assert torch.equal(resumed.gains, whole.gains)
@@ -74,9 +77,9 @@ def test_fit_resumes_a_run_folder_to_the_same_result(float64, tmp_path):
 
 def test_fit_names_a_bad_method_or_parameter():
     with pytest.raises(ValueError, match="`method` must be one of"):
-        fit(LinearFeedback(), CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, method="sgd")
+        fit(LinearFeedback(), CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, method="sgd")
     with pytest.raises(ValueError, match="unknown parameter name"):
-        fit(LinearFeedback(), CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, tuned=["gain"])
+        fit(LinearFeedback(), CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, tuned=["gain"])
     with pytest.raises(ValueError, match="`generations`"):
-        fit(LinearFeedback(), CartPole(), torch.tensor(START_ROWS), fitness=f1, t_end=1.0, dt=0.025, generations=-1)
+        fit(LinearFeedback(), CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, generations=-1)
     assert math.isfinite(mean_f1(LinearFeedback()))

@@ -1,4 +1,4 @@
-"""Chapter-3 cart-pole experiments: evaluate, compare, robustness, goal, evolve, bptt and gradients.
+"""Chapter-3 cart-pole experiments: evaluate, compare, robustness, goal, evolve, bptt, gradients and race.
 
     python -m train.cartpole evaluate --controller handtuned --theta0 0.5236 --t-end 10 --json out/run.json
     python -m train.cartpole compare --out out/cartpole
@@ -135,6 +135,43 @@ def _gradients(args: argparse.Namespace) -> dict:
 
     _json_target(args)
     return _report(horizon_norms(args.t_end, truncate=args.truncate or None, seed=args.seed), args.json)
+
+
+@cli.command("race", "HAEA against BPTT at equal wall time on the same starts: best F1 against seconds",
+             option("--seconds", type=positive, default=136.0, help="wall-time budget of each method (s)"),
+             T_END,
+             option("--starts", choices=("thesis", "grid"), default="grid",
+                    help="thesis: its 5 starts; grid: those and 16 more (21)"),
+             option("--population", type=at_least(2), default=32, help="HAEA's population"),
+             option("--horizons", type=positive, nargs="+", default=[1.0, 2.0, 4.0, 10.0],
+                    help="BPTT's curriculum: rollout lengths (s), the budget split evenly over them"),
+             option("--truncate", type=at_least(1), default=40, help="BPTT's truncation window (steps)"),
+             option("--lr", type=positive, default=0.02, help="BPTT's Adam learning rate"),
+             option("--width", type=positive, default=None, help="the soft coder's bump width (default: one cell)"),
+             option("--compile", choices=("on", "off"), default="on", help="HAEA's generations compiled"),
+             option("--threads", type=at_least(1), default=1, help="torch threads for both"),
+             SEED,
+             option("--out", type=Path, default=Path("out/cartpole-race"), help="race.json and race.png"),
+             OVERWRITE)
+def _race(args: argparse.Namespace) -> dict:
+    import torch
+
+    from .race import race
+
+    check_run_folder(args.out, overwrite=args.overwrite)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    try:
+        result = race(args.seconds, args.out, t_end=args.t_end, starts=args.starts, population=args.population,
+                      horizons=args.horizons, truncate=args.truncate, lr=args.lr, width=args.width, seed=args.seed,
+                      compiled=args.compile == "on", overwrite=args.overwrite)
+    finally:
+        torch.set_num_threads(threads)
+    summary = {"seconds": args.seconds, "haea_best_f1": result["haea"]["best"],
+               "haea_generations": result["haea"]["generations"], "bptt_best_f1": result["bptt"]["best"],
+               "out": str(args.out)}
+    print(json.dumps(summary))
+    return summary
 
 
 if __name__ == "__main__":
