@@ -57,9 +57,10 @@ def evolution(seconds: float, *, t_end: float, starts: torch.Tensor, population:
 
 def backprop(seconds: float, *, t_end: float, starts: torch.Tensor, horizons: Sequence[float], truncate: int,
              lr: float, width: float | None, seed: int) -> list[dict]:
-    """BPTT with a horizon curriculum for ``seconds``: ``[{"seconds", "horizon", "f1", "best"}]``,
-    one entry per stage, ``f1`` over ``t_end`` at the stage's end and ``best`` the best so far
-    (the starting setting included)."""
+    """BPTT with a horizon curriculum for ``seconds``: ``[{"seconds", "horizon", "f1", "best", ...}]``,
+    one entry per stage, ``f1`` over ``t_end`` at the stage's end, ``best`` the best so far (the
+    starting setting included), ``steps`` and ``objective`` the stage's gradient steps and the
+    best mean F1 it saw on its own horizon."""
     ctl = smooth_controller("soft", seed=seed)
     if width is not None:
         ctl.coder = soft_coder(width)
@@ -76,7 +77,8 @@ def backprop(seconds: float, *, t_end: float, starts: torch.Tensor, horizons: Se
             spent += time.perf_counter() - begin
         f1 = _f1(judge)
         best = max(best, f1)
-        log.append({"seconds": spent, "horizon": horizon, "f1": f1, "best": best})
+        log.append({"seconds": spent, "horizon": horizon, "f1": f1, "best": best, "steps": trainer.generation,
+                    "objective": trainer.best_fitness})
     return log
 
 
