@@ -124,3 +124,27 @@ def test_smnf_bptt_tuning_lowers_the_effort_and_keeps_the_check_points(tmp_path,
     assert [e["generation"] for e in log] == [1, 2] and all(math.isfinite(e["grad_norm"]) for e in log)
     saved = json.loads((tmp_path / "smnf_tuned.json").read_text())
     assert saved["config"]["method"] == "bptt" and saved["config"]["lr"] == 0.1
+
+
+def test_a_tuning_run_can_start_from_another_runs_result(tmp_path, float64):
+    from train.walker.__main__ import main as walker_main
+    from train.walker.controllers import load_tuned
+    from train.walker.gainmap import load_map
+    from train.walker.tuning import V0, tune, walks_from
+
+    small = dict(t_end=2.0, t_check=1.0, dt=0.05, every=8, progress=False)
+    first = tune(load_map(), method="bptt", generations=1, lr=0.1, out=tmp_path / "grad", **small)
+    start = load_tuned(tmp_path / "grad" / "smnf_tuned.json")
+    assert first["tuned"]["effort"] < first["hand_set"]["effort"]  # the start is not the hand-set setting
+    second = tune(load_map(), method="bptt", generations=1, lr=0.1, out=tmp_path / "more", start=start, **small)
+    log = [json.loads(line) for line in (tmp_path / "more" / "log.jsonl").read_text().splitlines()]
+    _, effort = walks_from(start, load_map(), torch.tensor([V0]), t_end=2.0, dt=0.05)
+    assert -log[0]["mean"] == pytest.approx(float(effort[0]), rel=1e-9)  # the second run began at the first's result
+    assert second["hand_set"] == first["hand_set"]  # judged against the hand-set setting all the same
+    assert second["config"]["start"]["tau"] == start.tau
+    assert second["tuned"]["effort"] <= first["tuned"]["effort"]
+    with pytest.raises(TypeError, match="`start` must be SMNFSettings"):
+        tune(load_map(), generations=0, out=tmp_path / "bad", start={"tau": 1.0}, **small)
+    with pytest.raises(SystemExit) as stop:
+        walker_main(["tune", "--start", str(tmp_path / "missing.json"), "--out", str(tmp_path / "cli")])
+    assert stop.value.code == 2

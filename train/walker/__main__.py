@@ -188,6 +188,8 @@ def _stability(args: argparse.Namespace) -> dict:
              option("--out", type=Path, default=Path("out/walker/tune"), help="log, checkpoint, smnf_tuned.json"),
              option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
              option("--overwrite", action="store_true", help="replace the run already in --out"),
+             option("--start", type=Path, default=None,
+                    help="start from these settings (an smnf_tuned.json) instead of the hand-set ones"),
              _dt(0.02), KMAP)
 def _tune(args: argparse.Namespace) -> dict:
     from ..rundir import check_run_folder
@@ -196,10 +198,14 @@ def _tune(args: argparse.Namespace) -> dict:
     _walk_length(args)
     # before the check walks: the folder is checked here, and again (under its lock) by the runner
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
+    start = None
+    if args.start is not None:
+        from .controllers import load_tuned
+
+        start = load_tuned(args.start)
     result = tune(_gain_map(args), generations=args.generations, population=args.population, sigma=args.sigma,
                   seed=args.seed, t_end=args.t_end, t_check=args.t_check, dt=args.dt, method=args.method,
-                  lr=args.lr, out=args.out,
-                  resume=args.resume, overwrite=args.overwrite)
+                  lr=args.lr, out=args.out, resume=args.resume, overwrite=args.overwrite, start=start)
     print(json.dumps({k: v for k, v in result.items() if k != "settings"}))
     return result
 

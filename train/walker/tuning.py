@@ -102,8 +102,9 @@ def _cost(prob: ProblemSum, x: torch.Tensor, required: torch.Tensor) -> dict:
 def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigma: float = 0.4, seed: int = 0,
          t_end: float = 100.0, t_check: float = 30.0, dt: float = 0.02, every: int = 2, method: str = "cmaes",
          lr: float = 0.1, out: Path = Path("out/walker/tune"), resume: bool = False, overwrite: bool = False,
-         progress: bool = True) -> dict:
-    """Tune from the hand-set settings with ``method`` (default CMA-ES); writes the runner's
+         progress: bool = True, start: SMNFSettings | None = None) -> dict:
+    """Tune from the hand-set settings (or from ``start``, say another run's result) with ``method``
+    (default CMA-ES); writes the runner's
     ``out/log.jsonl``, ``out/checkpoint.pt`` and learning curve, and ``out/smnf_tuned.json`` at the
     end (the best setting found, or the hand-set one if nothing beat it; with ``generations=0`` the
     hand-set one, evaluated and labelled ``evaluate_only``, ``tuned`` null). Returns that file's content.
@@ -111,14 +112,22 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     ``method="bptt"`` descends the effort's gradient through every heel strike (Adam in the
     same log coordinates, step ``lr``), and the check walks guard each step: one that loses a
     check point is undone and the step halved (:class:`~train.bptt.BPTT`). The evolution
-    methods rank candidates on the whole cost."""
+    methods rank candidates on the whole cost.
+
+    The check points a setting must keep are always those the hand-set SMNF walks from, and
+    the result is compared with the hand-set cost, whatever ``start`` is: a run from another
+    run's result can be chained to it (gradient steps, then CMA-ES around their result)."""
     config = {"method": method, "t_end": t_end, "t_check": t_check, "dt": dt, "every": every,
               "kmap": hashlib.sha256(kmap.double().numpy().tobytes()).hexdigest()[:16]}
     config.update({"lr": lr} if method == "bptt" else {"population": population, "sigma": sigma, "seed": seed})
     base = SMNFSettings()
+    if start is not None:
+        if not isinstance(start, SMNFSettings):
+            raise TypeError(f"`start` must be SMNFSettings (see load_tuned), got {type(start).__name__}")
+        config["start"] = asdict(start)
     points = check_points(every)
     required, _ = walks_from(base, kmap, points, t_end=t_check, dt=dt)
-    prob = problem(kmap, required, points, t_end=t_end, t_check=t_check, dt=dt, base=base)
+    prob = problem(kmap, required, points, t_end=t_end, t_check=t_check, dt=dt, base=start or base)
     hand = _cost(prob, encode(base), required)
     if method == "bptt":
         effort_part, check_part = prob.parts
@@ -131,7 +140,7 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
         raise KeyboardInterrupt
     best_x = result["best_vector"]
     tuned = hand if best_x is None else _cost(prob, best_x, required)
-    settings = base if best_x is None or tuned["cost"] >= hand["cost"] else decode(best_x, base)
+    settings = base if best_x is None or tuned["cost"] >= hand["cost"] else decode(best_x, start or base)
     report = {"settings": asdict(settings), "evaluate_only": generations == 0,
               "tuned": None if generations == 0 else (tuned if settings is not base else hand), "hand_set": hand,
               "config": {**config, "generations": generations}, "check_points": int(points.shape[0]),
