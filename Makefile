@@ -19,9 +19,9 @@ demo: $(STAMP)
 	$(PY) -m train.cartpole compare --out out/cartpole
 	$(PY) -m train.walker compare --out out/walker
 
-# one worker per core, each test file on one worker (its module fixtures are built once)
+# one worker per core; the tests that share a costly module fixture are grouped on one worker
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadfile
+	$(PY) -m pytest -n auto --dist loadgroup
 
 bench: $(STAMP)
 	$(PY) -m bench --json bench/results/bench.json

@@ -16,6 +16,9 @@ import pytest
 
 from train import recorded
 
+# one worker runs every test here, so the figures (a module fixture) are computed once
+pytestmark = pytest.mark.xdist_group("recorded")
+
 DATA = recorded.load()
 
 
