@@ -91,3 +91,25 @@ def test_a_resumed_evolution_keeps_the_path_it_started_on(tmp_path, monkeypatch)
     assert built == [False] and result["generations"] == 4
     with pytest.raises(ValueError, match="differs in: compiled"):
         experiments.evolve(5, 4, 0, out, True, 0.2, progress=False, compiled=True)
+
+
+def test_each_individual_starts_from_its_own_initial_state(float64):
+    from test_train import field_controller
+
+    from train.params import ParameterSpace
+
+    ctl = field_controller()
+    space = ParameterSpace(ctl, ["representation.rest"])  # the resting level is also the field's initial state
+    x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0], [0.0, -0.1, 0.0, 0.3]])
+    loop = ClosedLoop(ctl, CartPole(), dt=0.025, steps=8)
+    system = PopulationSampled(ctl, CartPole())
+    rests = torch.tensor([[-0.5], [0.4]])  # above zero the whole field fires at once
+    system.params = space.stacked(rests)
+    with torch.no_grad():
+        states, actions = loop.population(system, x0)
+        for i, rest in enumerate(rests):
+            space.set(rest)
+            ref_states, ref_actions = loop(x0)
+            torch.testing.assert_close(states[:, 2 * i:2 * i + 2], ref_states, rtol=0, atol=1e-12)
+            torch.testing.assert_close(actions[:, 2 * i:2 * i + 2], ref_actions, rtol=0, atol=1e-12)
+    assert not torch.allclose(actions[:, :2], actions[:, 2:])

@@ -63,6 +63,17 @@ class _Act(nn.Module):
         return out.state, out.action.reshape(observation.shape[0])
 
 
+class _Initial(nn.Module):
+    """``controller.initial_state`` as a module's forward (it may read tuned parameters, a resting level)."""
+
+    def __init__(self, controller: nn.Module) -> None:
+        super().__init__()
+        self.controller = controller
+
+    def forward(self, batch: int) -> Any:
+        return self.controller.initial_state(batch)
+
+
 class PopulationSampled(Sampled):
     r"""P sampled controllers, one per parameter set, each driving its own K copies of ``plant``.
 
@@ -94,17 +105,22 @@ class PopulationSampled(Sampled):
 
     def initial(self, x0: torch.Tensor) -> tuple[torch.Tensor, Any]:
         """The stacked start ``(P K, S)`` (every individual from the K starts ``x0``) and the
-        controllers' states ``(P, K, ...)``."""
+        controllers' initial states ``(P, K, ...)``, each from its own parameters."""
         population = next(iter(self.params.values())).shape[0]
-        c = self.controller.initial_state(x0.shape[0])
-        if c is not None:
-            c = c.detach()[None].expand(population, *c.shape).clone()
+        k = x0.shape[0]
+        c = None
+        if self.controller.initial_state(k) is not None:  # each individual's own, from its parameters
+            initial = _Initial(self.controller)
+            c = torch.func.vmap(lambda p: torch.func.functional_call(initial, p, (k,)), randomness="same")(
+                self._prefixed())
         return x0.repeat(population, 1), c
+
+    def _prefixed(self) -> dict[str, torch.Tensor]:
+        return {f"controller.{name}": value for name, value in self.params.items()}
 
     def sample(self, y: torch.Tensor, q: tuple[Any, Any]) -> tuple[Any, torch.Tensor]:
         population = next(iter(self.params.values())).shape[0]
-        prefixed = {f"controller.{k}": v for k, v in self.params.items()}
-        state, action = self._mapped(prefixed, q[0], y.reshape(population, -1, y.shape[1]))
+        state, action = self._mapped(self._prefixed(), q[0], y.reshape(population, -1, y.shape[1]))
         return state, action.reshape(y.shape[0])
 
 
