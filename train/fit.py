@@ -21,7 +21,7 @@ from plants.plant import Plant
 
 from .params import ParameterSpace
 from .problem import RolloutProblem
-from .runner import METHODS, make_trainer, run
+from .runner import make_trainer, run
 
 
 @dataclass
@@ -74,8 +74,6 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
     Returns:
         A :class:`FitResult`; ``controller`` holds the best parameters found.
     """
-    if method not in METHODS:
-        raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}; got {method!r}")
     space = ParameterSpace(controller, list(tuned) if tuned is not None else None)
     problem = RolloutProblem(controller, plant, starts, t_end=t_end, dt=dt, fitness=fitness, space=space,
                              compiled=compiled)

@@ -103,24 +103,27 @@ class PopulationSampled(Sampled):
 
         self._mapped = torch.compile(mapped) if compiled else mapped
 
+    @property
+    def size(self) -> int:
+        """P, the number of parameter sets in :attr:`params`."""
+        return next(iter(self.params.values())).shape[0]
+
     def initial(self, x0: torch.Tensor) -> tuple[torch.Tensor, Any]:
         """The stacked start ``(P K, S)`` (every individual from the K starts ``x0``) and the
         controllers' initial states ``(P, K, ...)``, each from its own parameters."""
-        population = next(iter(self.params.values())).shape[0]
         k = x0.shape[0]
         c = None
         if self.controller.initial_state(k) is not None:  # each individual's own, from its parameters
             initial = _Initial(self.controller)
             c = torch.func.vmap(lambda p: torch.func.functional_call(initial, p, (k,)), randomness="same")(
                 self._prefixed())
-        return x0.repeat(population, 1), c
+        return x0.repeat(self.size, 1), c
 
     def _prefixed(self) -> dict[str, torch.Tensor]:
         return {f"controller.{name}": value for name, value in self.params.items()}
 
     def sample(self, y: torch.Tensor, q: tuple[Any, Any]) -> tuple[Any, torch.Tensor]:
-        population = next(iter(self.params.values())).shape[0]
-        state, action = self._mapped(self._prefixed(), q[0], y.reshape(population, -1, y.shape[1]))
+        state, action = self._mapped(self._prefixed(), q[0], y.reshape(self.size, -1, y.shape[1]))
         return state, action.reshape(y.shape[0])
 
 

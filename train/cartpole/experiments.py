@@ -105,9 +105,11 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     (the positioning expert, evolved from :data:`POSITIONING_STARTS` toward :data:`GOAL` with the
     shipped stability expert fixed; ``starts`` does not apply to it).
     """
-    recorded = _recorded_choice(out, "compiled") if resume else _UNSET
-    if compiled is None:  # a resumed run keeps the path it started on, so it ends where it would have
-        compiled = recorded if isinstance(recorded, bool) else (recorded is _UNSET and generations >= COMPILE_FROM)
+    # a resumed run keeps the path it started on, so that it ends where it would have; a run from
+    # before the choice existed recorded none, and ran eagerly
+    recorded = _recorded_choice(out, "compiled") if resume else None
+    if compiled is None:
+        compiled = bool(recorded) if resume else generations >= COMPILE_FROM
     if controller_name == "field":
         controller = evolvable(seed=seed)
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled)
@@ -126,7 +128,7 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
               "starts": starts, "controller": controller_name}
-    if compiled or recorded is not None:  # runs from before the choice existed ran eagerly and recorded nothing
+    if not resume or compiled or recorded is not None:  # a resumed old run's config must still match
         config["compiled"] = compiled
     saved = {"field": (controller, "evolved.pt"), "rnn": (controller, "rnn.pt")}
     module, name = saved.get(controller_name) or (controller.positioning, "rnn_positioning.pt")
@@ -136,16 +138,11 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
             "interrupted": result["interrupted"]}
 
 
-_UNSET = object()
-
-
 def _recorded_choice(out: Path, key: str):
-    """``key`` of the configuration a run in ``out`` recorded: its value, ``None`` where the run
-    recorded none, :data:`_UNSET` where there is no checkpoint to read."""
+    """``key`` of the configuration the run in ``out`` recorded, ``None`` where it recorded none
+    (or there is no checkpoint, which the runner then refuses to resume)."""
     path = Path(out) / "checkpoint.pt"
-    if not path.is_file():
-        return _UNSET
-    return load_checkpoint(path).get("config", {}).get(key)
+    return load_checkpoint(path).get("config", {}).get(key) if path.is_file() else None
 
 
 def goal(name: str, x_goal: float, t_end: float = 10.0, tol: float = 0.1) -> dict:

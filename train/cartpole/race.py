@@ -9,7 +9,7 @@ mean F1 over the starts (10 s runs by default) against the time spent:
   with its surrogate gradient, a centroid readout), with a curriculum over the horizon: the
   budget is split over rollouts of growing length (``horizons``), each with truncated
   backprop (``truncate`` steps). At the end of each stage the F1 over the full ``t_end`` is
-  measured (off the clock) and the best setting kept.
+  measured (off the clock), and the best so far is what the race reports.
 
 The clock runs only while a method trains, so both get the same budget however long the
 measurement of BPTT's stages takes.
@@ -41,17 +41,25 @@ def _f1(problem) -> float:
     return float(problem.evaluate(problem.space.get().to(torch.float64)[None]).fitness[0])
 
 
+def _train_until(trainer, spent: float, until: float, log: list[dict] | None = None) -> float:
+    """Step ``trainer`` until ``until`` seconds of training have been spent (``spent`` so far);
+    with ``log``, one ``{"seconds", "best"}`` entry per step. Returns the seconds spent."""
+    while spent < until:
+        begin = time.perf_counter()
+        info = trainer.step()
+        spent += time.perf_counter() - begin
+        if log is not None:
+            log.append({"seconds": spent, "best": info["best"]})
+    return spent
+
+
 def evolution(seconds: float, *, t_end: float, starts: torch.Tensor, population: int, seed: int,
               compiled: bool) -> list[dict]:
     """HAEA for ``seconds`` of wall time: ``[{"seconds", "best"}]``, one entry per generation."""
     problem = cartpole_problem(evolvable(seed=seed), starts, t_end=t_end, compiled=compiled)
     trainer = make_trainer(problem, "haea", seed=seed, population=population, sigma=0.3)
-    log, spent = [], 0.0
-    while spent < seconds:
-        begin = time.perf_counter()
-        info = trainer.step()
-        spent += time.perf_counter() - begin
-        log.append({"seconds": spent, "best": info["best"]})
+    log: list[dict] = []
+    _train_until(trainer, 0.0, seconds, log)
     return log
 
 
@@ -70,11 +78,7 @@ def backprop(seconds: float, *, t_end: float, starts: torch.Tensor, horizons: Se
     for i, horizon in enumerate(horizons):
         problem = cartpole_problem(ctl, starts, t_end=min(horizon, t_end), truncate=truncate)
         trainer = BPTT(problem, lr=lr, clip=1.0)
-        until = seconds * (i + 1) / len(horizons)
-        while spent < until:
-            begin = time.perf_counter()
-            trainer.step()
-            spent += time.perf_counter() - begin
+        spent = _train_until(trainer, spent, seconds * (i + 1) / len(horizons))
         f1 = _f1(judge)
         best = max(best, f1)
         log.append({"seconds": spent, "horizon": horizon, "f1": f1, "best": best, "steps": trainer.generation,
