@@ -42,3 +42,12 @@ def test_bptt_command_takes_a_coder_and_the_grid(tmp_path):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["iterations"] == 1 and 0 < summary["best_f1"] <= 100
+
+
+def test_a_sigmoid_field_s_gradient_predicts_f1_and_a_heaviside_field_s_f1_is_a_staircase(float64):
+    (smooth,) = horizon_norms([0.5], coders=("soft",), firing=10.0, steps=(1e-4,))["rows"]
+    (step,) = smooth["along_gradient"]
+    assert step["predicted"] > 1e-6 and abs(step["measured"] - step["predicted"]) < 0.02 * step["predicted"]
+    (stairs,) = horizon_norms([0.5], coders=("soft",), steps=(1e-4,))["rows"]
+    (step,) = stairs["along_gradient"]
+    assert step["predicted"] > 1e-6 and step["measured"] == 0.0  # no cell crosses threshold: F1 does not move

@@ -211,6 +211,26 @@ def positive(text: str) -> float:
     return value
 
 
+def non_negative(text: str) -> float:
+    """argparse type: a finite number of at least zero (a weight)."""
+    value = _number(text)
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def firing_rate(text: str) -> float | None:
+    """argparse type: ``heaviside`` (``None``: the Heaviside field with its surrogate gradient) or a
+    sigmoid firing's steepness, a positive number."""
+    if text == "heaviside":
+        return None
+    try:
+        return positive(text)
+    except argparse.ArgumentTypeError:
+        message = f"expected 'heaviside' or a positive sigmoid steepness, got {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
+
+
 def at_least(low: int) -> Callable[[str], int]:
     """argparse type: a whole number of at least ``low``."""
 

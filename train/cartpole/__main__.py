@@ -12,7 +12,17 @@ import json
 import math
 from pathlib import Path
 
-from ..cli import CommandLine, at_least, finite, option, positive, writable_file, writable_folder
+from ..cli import (
+    CommandLine,
+    at_least,
+    finite,
+    firing_rate,
+    non_negative,
+    option,
+    positive,
+    writable_file,
+    writable_folder,
+)
 from ..report import write_json
 from ..rundir import check_run_folder
 from .experiments import EVOLVED, PARAMS, available, compare, evaluate, evolve, goal, robustness, train_bptt
@@ -125,16 +135,22 @@ def _bptt(args: argparse.Namespace) -> dict:
     return summary
 
 
-@cli.command("gradients", "gradient norm of -F1 against rollout length, per kernel, and where the loop passes none",
+@cli.command("gradients", "gradient norm of -F1 against rollout length, per kernel, where the loop passes none, "
+             "and F1 along the gradient against its prediction",
              option("--t-end", type=positive, nargs="+", default=[0.5, 1.0, 2.0, 5.0, 10.0],
                     help="rollout lengths (s)"),
              option("--truncate", type=at_least(0), default=0, help="truncated BPTT window in steps (0: none)"),
+             option("--firing", type=firing_rate, default=None,
+                    help="the field's firing: 'heaviside' (surrogate gradient, the default) or a sigmoid's steepness"),
+             option("--steps", type=positive, nargs="*", default=[1e-4, 1e-2, 1e-1],
+                    help="steps along the unit gradient at which F1 is measured against the gradient's prediction"),
              SEED, JSON)
 def _gradients(args: argparse.Namespace) -> dict:
     from .gradients import horizon_norms
 
     _json_target(args)
-    return _report(horizon_norms(args.t_end, truncate=args.truncate or None, seed=args.seed), args.json)
+    return _report(horizon_norms(args.t_end, truncate=args.truncate or None, seed=args.seed, steps=args.steps,
+                                 firing=args.firing), args.json)
 
 
 @cli.command("race", "HAEA against BPTT at equal wall time on the same starts: best F1 against seconds",
@@ -148,6 +164,12 @@ def _gradients(args: argparse.Namespace) -> dict:
              option("--truncate", type=at_least(1), default=40, help="BPTT's truncation window (steps)"),
              option("--lr", type=positive, default=0.02, help="BPTT's Adam learning rate"),
              option("--width", type=positive, default=None, help="the soft coder's bump width (default: one cell)"),
+             option("--firing", type=firing_rate, default=None,
+                    help="BPTT's field firing: 'heaviside' (surrogate gradient, the default) or a sigmoid's steepness"),
+             option("--energy", type=non_negative, default=0.0,
+                    help="BPTT's loss: F1 less this weight times the pole's mean squared energy error (0: F1)"),
+             option("--same-architecture", action="store_true",
+                    help="HAEA evolves BPTT's architecture (soft coder, centroid readout, same firing)"),
              option("--compile", choices=("on", "off"), default="on", help="HAEA's generations compiled"),
              option("--threads", type=at_least(1), default=1, help="torch threads for both"),
              SEED,
@@ -164,7 +186,8 @@ def _race(args: argparse.Namespace) -> dict:
     try:
         result = race(args.seconds, args.out, t_end=args.t_end, starts=args.starts, population=args.population,
                       horizons=args.horizons, truncate=args.truncate, lr=args.lr, width=args.width, seed=args.seed,
-                      compiled=args.compile == "on", overwrite=args.overwrite)
+                      compiled=args.compile == "on", firing=args.firing, energy=args.energy,
+                      same_architecture=args.same_architecture, overwrite=args.overwrite)
     finally:
         torch.set_num_threads(threads)
     summary = {"seconds": args.seconds, "haea_best_f1": result["haea"]["best"],

@@ -14,7 +14,9 @@ grows like the loop's largest Lyapunov exponent: that is the explosion truncatio
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Sequence
 
 import torch
 
@@ -50,13 +52,45 @@ def loop_sensitivity(ctl: tf.LayeredController, states: torch.Tensor) -> torch.T
     return torch.zeros(s.shape[0]) if grad is None else grad.norm(dim=1).detach()
 
 
+def along_gradient(problem, ascent: torch.Tensor, fitness: float, steps: Sequence[float]) -> list[dict]:
+    """F1 one step ``s`` along the unit ascent direction, against what the gradient predicts.
+
+    With ``g = dF1/dx`` and ``d = g / |g|``, the first-order change is ``s |g|``; the measured one
+    is ``F1(x + s d) - F1(x)``. They agree for small ``s`` where F1 is smooth on that scale; where
+    the rollout is chaotic the gradient is exact but describes only a tiny neighbourhood, and the
+    prediction overshoots the measurement by orders of magnitude.
+
+    Returns ``[{"step", "predicted", "measured"}]`` (the ``x`` of ``problem.space``; ``ascent`` in it).
+    """
+    if not steps:
+        return []
+    x = problem.space.get().to(torch.float64)
+    norm = float(ascent.norm())
+    if not (norm > 0 and math.isfinite(norm)):
+        return [{"step": s, "predicted": norm * s, "measured": math.nan} for s in steps]
+    direction = ascent.to(torch.float64) / norm
+    grid = torch.tensor(list(steps), dtype=torch.float64)
+    with torch.no_grad():
+        moved = problem.evaluate(x[None] + grid[:, None] * direction[None]).fitness
+    problem.space.set(x)
+    return [{"step": s, "predicted": norm * s, "measured": float(f) - fitness} for s, f in zip(steps, moved)]
+
+
 def horizon_norms(t_ends: list[float], coders: tuple[str, ...] = ("hard", "soft"), truncate: int | None = None,
-                  seed: int = 0) -> dict:
-    """Gradient norm of ``-F1`` per tuned kernel for each coder and rollout length (no truncation by default)."""
+                  seed: int = 0, steps: Sequence[float] = (1e-4, 1e-2, 1e-1), firing: float | None = None) -> dict:
+    """Gradient norm of ``-F1`` per tuned kernel for each coder and rollout length (no truncation by
+    default), and the change of F1 along the gradient against its prediction (:func:`along_gradient`).
+
+    ``firing``: ``None`` keeps the Heaviside field, whose F1 is a staircase in the kernels (a small
+    step moves no cell across threshold, so the measured change is zero where the surrogate
+    predicts one); a number swaps in a sigmoid of that steepness, whose gradient is exact.
+    """
     rows = []
     starts = start_states("grid")
     for coder in coders:
         ctl = controller(coder, seed)
+        if firing is not None:
+            ctl.representation.activation = tf.Sigmoid(firing)
         sensitivity = loop_sensitivity(ctl, starts)
         upright = torch.zeros(21, 4)
         upright[:, 1] = torch.linspace(-0.2, 0.2, 21)
@@ -70,8 +104,12 @@ def horizon_norms(t_ends: list[float], coders: tuple[str, ...] = ("hard", "soft"
             loss.backward()
             params = dict(ctl.named_parameters())
             norms = {name: float(params[name].grad.norm()) for name in problem.space.names}
+            seconds = time.perf_counter() - begin
+            ascent = -torch.cat([params[name].grad.reshape(-1) for name in problem.space.names])
             rows.append({"coder": coder, "t_end": t_end, "f1": -float(loss.detach()), "norms": norms,
-                         "seconds": time.perf_counter() - begin,
+                         "along_gradient": along_gradient(problem, ascent, -float(loss.detach()), steps),
+                         "seconds": seconds,
                          "starts_passing_no_gradient": int((sensitivity == 0).sum()),
                          "upright_states_passing_no_gradient": int((near == 0).sum())})
-    return {"starts": int(starts.shape[0]), "truncate": truncate, "rows": rows}
+    return {"starts": int(starts.shape[0]), "truncate": truncate, "firing": "heaviside" if firing is None else firing,
+            "rows": rows}

@@ -42,6 +42,36 @@ def f1_to_goal(x_goal: float) -> Fitness:
     return fitness
 
 
+def f1_with_swing_energy(weight: float, plant: CartPole | None = None) -> Fitness:
+    r"""F1 less ``weight`` times the pole's mean squared energy error: a loss whose short windows
+    point uphill while the pole swings.
+
+    .. math::
+        F = F_1 - 100 \, w \, \frac{1}{T} \int_0^T e(t)^2 dt, \qquad
+        e = \frac{\tfrac12 (I/m) \dot\theta^2 - g l (1 - \cos\theta)}{2 g l},
+
+    with ``I/m = l^2`` for a point pole and ``(4/3) l^2`` for a rod, so ``e = 0`` upright at rest
+    and ``-1`` hanging at rest. Over a truncated window F1 barely moves while the pole swings,
+    but ``e`` rises with every useful push; once the pole is up both terms agree.
+
+    Args:
+        weight: ``w >= 0`` (``0`` is F1).
+        plant: the cart-pole whose ``l``, ``g`` and pole model set ``e`` (default :class:`CartPole`).
+    """
+    if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) or weight < 0:
+        raise ValueError(f"`weight` must be a finite number >= 0, got {weight!r}")
+    plant = CartPole() if plant is None else plant
+    l, g = float(plant.l), float(plant.g)
+    inertia = l * l * (4.0 / 3.0 if plant.pole == "rod" else 1.0)
+
+    def fitness(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
+        theta, omega = states[1:, :, 1], states[1:, :, 3]
+        e = (0.5 * inertia * omega**2 - g * l * (1 - torch.cos(theta))) / (2 * g * l)
+        return stability_f1(states, dt) - 100 * weight * (e**2).mean(dim=0)
+
+    return fitness
+
+
 def start_states(kind: str) -> torch.Tensor:
     """``thesis``: pi/6, pi/3, pi and two more; ``grid``: those plus 8 angles x omega0 = +-1."""
     if kind not in ("thesis", "grid"):

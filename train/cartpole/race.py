@@ -6,10 +6,16 @@ mean F1 over the starts (10 s runs by default) against the time spent:
 * **HAEA** on the ``evolved`` architecture (one-hot coder, Heaviside field, argmax readout),
   each generation evaluated as one compiled stack (the compile time counts);
 * **BPTT** on the smooth architecture it can train (a Gaussian-bump coder, the Heaviside field
-  with its surrogate gradient, a centroid readout), with a curriculum over the horizon: the
-  budget is split over rollouts of growing length (``horizons``), each with truncated
-  backprop (``truncate`` steps). At the end of each stage the F1 over the full ``t_end`` is
-  measured (off the clock), and the best so far is what the race reports.
+  with its surrogate gradient or a sigmoid firing of steepness ``firing``, a centroid readout),
+  with a curriculum over the horizon: the budget is split over rollouts of growing length
+  (``horizons``), each with truncated backprop (``truncate`` steps), on F1 or, with ``energy``,
+  on F1 less the pole's energy error (:func:`~train.cartpole.problem.f1_with_swing_energy`).
+  Each stage ends at its best point on its own objective, where the next one starts; there the
+  F1 over the full ``t_end`` is measured (off the clock), and the best so far is what the race
+  reports.
+
+With ``same_architecture`` HAEA evolves BPTT's architecture instead, which tells a gap between
+the methods from a gap between the architectures.
 
 The clock runs only while a method trains, so both get the same budget however long the
 measurement of BPTT's stages takes.
@@ -23,6 +29,8 @@ from pathlib import Path
 
 import torch
 
+import torchfield as tf
+
 from ..bptt import BPTT
 from ..report import pyplot, save_figure, write_json
 from ..rundir import RunFolder
@@ -30,7 +38,8 @@ from ..runner import make_trainer
 from .controllers import evolvable
 from .gradients import controller as smooth_controller
 from .gradients import soft_coder
-from .problem import cartpole_problem, start_states
+from .problem import cartpole_problem, f1_with_swing_energy, start_states
+from .problem import f1 as plain_f1
 
 HORIZONS = (1.0, 2.0, 4.0, 10.0)
 RACE_FILES = ("race.json", "race.png")
@@ -53,10 +62,23 @@ def _train_until(trainer, spent: float, until: float, log: list[dict] | None = N
     return spent
 
 
+def gradient_architecture(seed: int, firing: float | None = None, width: float | None = None) -> tf.LayeredController:
+    """BPTT's controller: the soft coder (bump ``width``, default one cell), the centroid readout and
+    a Heaviside field (surrogate gradient) or, with ``firing``, a sigmoid of that steepness."""
+    ctl = smooth_controller("soft", seed=seed)
+    if width is not None:
+        ctl.coder = soft_coder(width)
+    if firing is not None:
+        ctl.representation.activation = tf.Sigmoid(firing)
+    return ctl
+
+
 def evolution(seconds: float, *, t_end: float, starts: torch.Tensor, population: int, seed: int,
-              compiled: bool) -> list[dict]:
-    """HAEA for ``seconds`` of wall time: ``[{"seconds", "best"}]``, one entry per generation."""
-    problem = cartpole_problem(evolvable(seed=seed), starts, t_end=t_end, compiled=compiled)
+              compiled: bool, controller: tf.LayeredController | None = None) -> list[dict]:
+    """HAEA for ``seconds`` of wall time on ``controller`` (default: the ``evolved`` architecture):
+    ``[{"seconds", "best"}]``, one entry per generation."""
+    controller = evolvable(seed=seed) if controller is None else controller
+    problem = cartpole_problem(controller, starts, t_end=t_end, compiled=compiled)
     trainer = make_trainer(problem, "haea", seed=seed, population=population, sigma=0.3)
     log: list[dict] = []
     _train_until(trainer, 0.0, seconds, log)
@@ -64,21 +86,23 @@ def evolution(seconds: float, *, t_end: float, starts: torch.Tensor, population:
 
 
 def backprop(seconds: float, *, t_end: float, starts: torch.Tensor, horizons: Sequence[float], truncate: int,
-             lr: float, width: float | None, seed: int) -> list[dict]:
+             lr: float, width: float | None, seed: int, firing: float | None = None,
+             energy: float = 0.0) -> list[dict]:
     """BPTT with a horizon curriculum for ``seconds``: ``[{"seconds", "horizon", "f1", "best", ...}]``,
     one entry per stage, ``f1`` over ``t_end`` at the stage's end, ``best`` the best so far (the
     starting setting included), ``steps`` and ``objective`` the stage's gradient steps and the
     best mean F1 it saw on its own horizon."""
-    ctl = smooth_controller("soft", seed=seed)
-    if width is not None:
-        ctl.coder = soft_coder(width)
+    ctl = gradient_architecture(seed, firing, width)
+    loss = f1_with_swing_energy(energy) if energy else plain_f1
     judge = cartpole_problem(ctl, starts, t_end=t_end)
     best = _f1(judge)
     log, spent = [{"seconds": 0.0, "horizon": 0.0, "f1": best, "best": best}], 0.0
     for i, horizon in enumerate(horizons):
-        problem = cartpole_problem(ctl, starts, t_end=min(horizon, t_end), truncate=truncate)
+        problem = cartpole_problem(ctl, starts, t_end=min(horizon, t_end), truncate=truncate, fitness=loss)
         trainer = BPTT(problem, lr=lr, clip=1.0)
         spent = _train_until(trainer, spent, seconds * (i + 1) / len(horizons))
+        if trainer.best is not None:  # the stage keeps its best point on its own objective
+            trainer.space.set(trainer.best)
         f1 = _f1(judge)
         best = max(best, f1)
         log.append({"seconds": spent, "horizon": horizon, "f1": f1, "best": best, "steps": trainer.generation,
@@ -88,7 +112,8 @@ def backprop(seconds: float, *, t_end: float, starts: torch.Tensor, horizons: Se
 
 def race(seconds: float, out: Path, *, t_end: float = 10.0, starts: str = "grid", population: int = 32,
          horizons: Sequence[float] = HORIZONS, truncate: int = 40, lr: float = 0.02, width: float | None = None,
-         seed: int = 0, compiled: bool = True, overwrite: bool = False) -> dict:
+         seed: int = 0, compiled: bool = True, firing: float | None = None, energy: float = 0.0,
+         same_architecture: bool = False, overwrite: bool = False) -> dict:
     """Both methods for ``seconds`` each; writes ``race.json`` and ``race.png`` to ``out``.
 
     Returns ``{"seconds", "haea": {"best", "generations", "log"}, "bptt": {"best", "log"}, ...}``.
@@ -101,14 +126,18 @@ def race(seconds: float, out: Path, *, t_end: float = 10.0, starts: str = "grid"
                              "or pick another --out")
         for name in RACE_FILES:
             (Path(out) / name).unlink(missing_ok=True)
-        haea = evolution(seconds, t_end=t_end, starts=x0, population=population, seed=seed, compiled=compiled)
+        evolved = gradient_architecture(seed, firing, width) if same_architecture else None
+        haea = evolution(seconds, t_end=t_end, starts=x0, population=population, seed=seed, compiled=compiled,
+                         controller=evolved)
         grad = backprop(seconds, t_end=t_end, starts=x0, horizons=horizons, truncate=truncate, lr=lr, width=width,
-                        seed=seed)
+                        seed=seed, firing=firing, energy=energy)
         result = {"seconds": seconds, "t_end": t_end, "starts": starts, "threads": torch.get_num_threads(),
                   "haea": {"best": haea[-1]["best"], "generations": len(haea), "population": population,
-                           "compiled": compiled, "log": haea},
+                           "compiled": compiled, "architecture": "bptt's" if same_architecture else "evolved",
+                           "log": haea},
                   "bptt": {"best": grad[-1]["best"], "horizons": list(horizons), "truncate": truncate, "lr": lr,
-                           "width": width, "log": grad}}
+                           "width": width, "firing": "heaviside" if firing is None else firing, "energy": energy,
+                           "log": grad}}
         write_json(out / "race.json", result, indent=1)
         race_figure(result, out / "race.png")
     return result
@@ -120,9 +149,13 @@ def race_figure(result: dict, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6.4, 4))
     haea, grad = result["haea"]["log"], result["bptt"]["log"]
     ax.step([e["seconds"] for e in haea], [e["best"] for e in haea], where="post",
-            label=f"HAEA {result['haea']['population']} per generation")
+            label=f"HAEA {result['haea']['population']} per generation"
+            + (", BPTT's architecture" if result["haea"].get("architecture") == "bptt's" else ""))
     ax.step([e["seconds"] for e in grad], [e["best"] for e in grad], where="post",
-            label="BPTT, horizons " + ", ".join(f"{h:g}" for h in result["bptt"]["horizons"]) + " s")
+            label="BPTT, horizons " + ", ".join(f"{h:g}" for h in result["bptt"]["horizons"]) + " s"
+            + (f", energy weight {result['bptt']['energy']:g}" if result["bptt"].get("energy") else "")
+            + (f", sigmoid {result['bptt']['firing']:g}" if result["bptt"].get("firing", "heaviside") != "heaviside"
+               else ""))
     ax.plot([e["seconds"] for e in grad[1:]], [e["f1"] for e in grad[1:]], "o", ms=4, color="C1", alpha=0.6,
             label="BPTT at each stage's end")
     ax.set(xlabel="wall time (s)", ylabel=f"best mean F1 over the starts ({result['t_end']:g} s runs)",

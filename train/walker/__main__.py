@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from ..cli import CommandLine, Option, at_least, finite, option, positive, writable_file, writable_folder
+from ..cli import CommandLine, Option, at_least, finite, firing_rate, option, positive, writable_file, writable_folder
 from ..report import write_json
 from .controllers import NAMES
 
@@ -245,19 +245,9 @@ def _curves(args: argparse.Namespace) -> dict:
     return summary
 
 
-def _firing(text: str) -> float | None:
-    if text == "heaviside":
-        return None
-    try:
-        return positive(text)
-    except argparse.ArgumentTypeError:
-        message = f"expected 'heaviside' or a positive sigmoid steepness, got {text!r}"
-        raise argparse.ArgumentTypeError(message) from None
-
-
 @cli.command("gradients", "the SMNF's effort gradient by backprop through heel strikes, against central differences",
              option("--t-end", type=positive, nargs="+", default=[5.0, 30.0], help="walk lengths from v0 (s)"),
-             option("--firing", type=_firing, nargs="+", default=[10.0, None],
+             option("--firing", type=firing_rate, nargs="+", default=[10.0, None],
                     help="'heaviside' (surrogate gradient) or a sigmoid steepness (exact gradient), one or more"),
              option("--rel-step", type=positive, default=1e-5,
                     help="central-difference step, relative to each setting"),
