@@ -233,3 +233,24 @@ def test_fixed_point_from_a_start_that_falls_reports_it(float64):
 
     fp = fixed_point(SimplestWalker(gamma=GAMMA), torch.tensor([[0.4, 0.0]]), dt=0.02)  # falls backward
     assert not fp.converged.any() and torch.isnan(fp.residual).all()
+
+
+def test_basin_walks_the_smnf_with_the_settings_it_is_given(tmp_path, capsys):
+    from train.walker.__main__ import main as walker_main
+
+    slow = tmp_path / "slow.json"  # no input, and a resting level far below threshold
+    slow.write_text(json.dumps({"settings": {"rest": -5.0, "in_exc": 0.0}}))
+    argv = ["basin", "--controller", "smnf-tuned", "--grid", "3", "--t-end", "3", "--out"]
+    shipped = walker_main(argv + [str(tmp_path / "a")])
+    given = walker_main(argv + [str(tmp_path / "b"), "--settings", str(slow)])
+    assert given["settings"] == str(slow) and "settings" not in shipped
+    assert given["walked"] != shipped["walked"]  # the given settings are the ones that walked
+    saved = json.loads((tmp_path / "b" / "basin_smnf-tuned.json").read_text())
+    assert saved["settings"] == str(slow) and saved["walked"] == given["walked"]
+    capsys.readouterr()
+    for controller, settings, says in (("sf", slow, "has none"), ("smnf-tuned", tmp_path / "none.json", "none.json")):
+        with pytest.raises(SystemExit) as stop:
+            walker_main(["basin", "--controller", controller, "--settings", str(settings), "--out", str(tmp_path / "c")])
+        assert stop.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error:") and says in err[0], err

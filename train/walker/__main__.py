@@ -144,14 +144,24 @@ def _compare(args: argparse.Namespace) -> dict:
              CONTROLLER,
              option("--grid", type=at_least(2), default=20,
                     help="points per axis over theta0 in [0, 0.6], theta_dot0 in [-0.6, 0]"),
+             option("--settings", type=Path, default=None,
+                    help="smnf, smnf-tuned: the SMNF's settings from this smnf_tuned.json (a tune run's result)"),
              _t_end(100.0), OUT, _dt(0.02), KMAP)
 def _basin(args: argparse.Namespace) -> dict:
+    from .controllers import load_tuned
     from .experiments import basin
     from .figures import basin_picture
 
+    if args.settings is not None and args.controller not in ("smnf", "smnf-tuned"):
+        raise ValueError(f"--settings sets an SMNF's settings; the {args.controller} controller has none "
+                         "(pick --controller smnf-tuned, or leave --settings out)")
+    settings = None if args.settings is None else load_tuned(args.settings)
     _outputs(args)
     _walk_length(args)
-    result = basin(args.controller, n=args.grid, t_end=args.t_end, dt=args.dt, kmap=_gain_map(args))
+    result = basin(args.controller, n=args.grid, t_end=args.t_end, dt=args.dt, kmap=_gain_map(args),
+                   settings=settings)
+    if args.settings is not None:
+        result["settings"] = str(args.settings)
     write_json(args.out / f"basin_{args.controller}.json", result, indent=None)
     basin_picture(result, args.out / f"basin_{args.controller}.png")
     print(json.dumps({k: v for k, v in result.items() if k not in ("points", "walked")}))
