@@ -152,3 +152,37 @@ def test_every_help_prints(command, capsys):
     with pytest.raises(SystemExit) as exit_info:
         main([*command, "--help"])
     assert exit_info.value.code == 0 and "usage" in capsys.readouterr().out
+
+
+def test_upright_on_track_scores_the_pole_up_until_the_cart_leaves():
+    from train.cartpole.problem import upright_on_track
+
+    fitness = upright_on_track(limit=2.4, sharpness=8.0)
+    states = torch.zeros(11, 3, 4, dtype=torch.float64)
+    states[:, 1, 1] = math.pi / 2  # lying flat: (1/2)^8 of full marks
+    states[6:, 2, 0] = torch.tensor([2.5, 0.0, 0.0, 0.0, 0.0], dtype=torch.float64)  # off once, at step 6 of 10
+    score = fitness(states, None, 0.1)
+    assert torch.allclose(score, torch.tensor([100.0, 100 / 256, 50.0], dtype=torch.float64))
+    for bad in ({"limit": 0.0}, {"limit": math.nan}, {"sharpness": -1.0}):
+        with pytest.raises(ValueError):
+            upright_on_track(**bad)
+
+
+def test_tracking_starts_as_the_evolved_code_and_learns_the_cart_weights():
+    from train.cartpole.controllers import evolvable, tracking
+
+    ctl, plain = tracking(), evolvable()
+    assert "coder.weights" in dict(ctl.named_parameters())
+    assert "coder.weights" not in dict(plain.named_parameters())
+    x = torch.tensor([[0.3, 0.1, -0.2, 0.05], [1.0, -0.2, 0.4, 0.3]])
+    assert torch.equal(ctl.coder(x), plain.coder(x))  # zero weights on the cart at the start
+
+
+def test_robustness_on_track_counts_only_runs_that_keep_the_cart_on_it():
+    from train.cartpole.experiments import robustness
+
+    report = robustness(["evolved"], t_end=10.0, thetas=2, omegas=1)
+    up, held = report["success"]["evolved"], report["success_on_track"]["evolved"]
+    assert report["track"] == 2.4 and set(held) == set(up)
+    assert all(held[k] <= up[k] for k in up)
+    assert held["overall"] < up["overall"]  # the evolved field swings up from pi, but far off the track

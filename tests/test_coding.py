@@ -131,6 +131,26 @@ def test_weights_need_the_right_input_width():
         coder(torch.zeros(4))
 
 
+def test_learned_weights_are_a_parameter_with_the_gradient_of_the_code():
+    x = torch.tensor([[0.2, 0.1], [-0.3, 0.4]], dtype=torch.float64)
+    coder = tf.VectorCoder(21, -1.0, 1.0, weights=[1.0, 0.5], learn_weights=True, mode="soft", dtype=torch.float64)
+    assert [n for n, _ in coder.named_parameters()] == ["weights"] and "weights" in coder.state_dict()
+    fixed = tf.VectorCoder(21, -1.0, 1.0, weights=[1.0, 0.5], mode="soft", dtype=torch.float64)
+    assert list(fixed.parameters()) == [] and torch.equal(coder(x), fixed(x))  # the same code either way
+
+    def code(w: torch.Tensor) -> torch.Tensor:
+        return torch.func.functional_call(coder, {"weights": w}, (x,))
+
+    assert torch.autograd.gradcheck(code, (coder.weights.detach().clone().requires_grad_(True),))
+
+
+def test_learned_weights_need_weights_and_a_bool():
+    with pytest.raises(ValueError, match="needs `weights`"):
+        tf.VectorCoder(21, -1.0, 1.0, learn_weights=True)
+    with pytest.raises(TypeError, match="`learn_weights`"):
+        tf.VectorCoder(21, -1.0, 1.0, weights=[1.0], learn_weights=1)
+
+
 # -- clipping ------------------------------------------------------------------------------
 
 

@@ -114,6 +114,8 @@ class VectorCoder(_Grid):
         low, high: value range, a float each for 1D, a pair each for 2D.
         weights: optional ``(S,)`` (1D) or ``(2, S)`` (2D) matrix; the coded value is then
             ``x @ weights.T`` of an input ``x`` of ``S`` state variables.
+        learn_weights: hold ``weights`` as a parameter (trained and tuned with the rest of the
+            module) rather than a buffer; needs ``weights``.
         mode: ``"hard"`` (one-hot) or ``"soft"`` (Gaussian bump).
         width: bump width for ``"soft"``, in value units; defaults to one cell pitch.
         amplitude: activity of the coded cell or bump peak.
@@ -132,6 +134,7 @@ class VectorCoder(_Grid):
         high,
         *,
         weights=None,
+        learn_weights: bool = False,
         mode: str = "hard",
         width: float | None = None,
         amplitude: float = 1.0,
@@ -146,7 +149,11 @@ class VectorCoder(_Grid):
         self.clip = bool(clip)
         self.width = float(check_positive(width, "width")) if width is not None else min(self.pitch)
         check_positive_in(self.width, "width", self.axis0.dtype)
+        if not isinstance(learn_weights, bool):
+            raise TypeError(f"`learn_weights` must be True or False, got {learn_weights!r}")
         if weights is None:
+            if learn_weights:
+                raise ValueError("`learn_weights=True` needs `weights`, the (S,) or (2, S) matrix to learn")
             self.weights = None
         else:
             w = given_numbers(weights, "weights")[0]
@@ -155,7 +162,7 @@ class VectorCoder(_Grid):
                 raise ValueError(f"`weights` must have shape (S,) for 1D or ({self.ndim}, S), got {tuple(w.shape)}")
             check_finite(w, "weights", always=True, fix="pass finite weights")
             # the grid's dtype and device: codes and values must agree
-            self.hold("weights", w, device=self.axis0.device, dtype=self.axis0.dtype)
+            self.hold("weights", w, parameter=learn_weights, device=self.axis0.device, dtype=self.axis0.dtype)
             check_finite(self.weights, "weights", always=True,
                          fix=f"they overflow {self.weights.dtype}; pass smaller weights")
 

@@ -100,8 +100,10 @@ def _goal(args: argparse.Namespace) -> dict:
              RESUME, OVERWRITE,
              option("--starts", choices=("thesis", "grid"), default="thesis", help="initial states evolved on"),
              option("--controller", choices=EVOLVED, default="field",
-                    help="the field's kernels (HAEA), the RNN stability expert, or its positioning expert "
-                         "(evolved second, with the shipped stability expert fixed; the thesis's simple EA)"),
+                    help="the field's kernels (HAEA); tracking: the field whose code carries the cart too, "
+                         "evolved to keep the pole up with the cart on a 2.4 m track (HAEA); the RNN stability "
+                         "expert, or its positioning expert (evolved second, with the shipped stability expert "
+                         "fixed; the thesis's simple EA)"),
              option("--compile", choices=("auto", "on", "off"), default="auto",
                     help="fuse each generation's rollouts with torch.compile (auto: from 20 generations on)"),
              NO_PROGRESS)

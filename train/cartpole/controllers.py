@@ -24,6 +24,7 @@ CODE_RANGE = 0.25
 REST = -0.7
 TAU = 0.1
 DT = 0.025
+TRACK = 2.4  # half-length of Gymnasium's track (m)
 
 
 def _coder(cells: int = CELLS) -> tf.VectorCoder:
@@ -77,6 +78,19 @@ def trainable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
     """
     ctl = evolvable(force_limit, seed)
     ctl.decoder = tf.CentroidDecoder(CELLS, -force_limit, force_limit)
+    return ctl
+
+
+def tracking(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
+    """The ``evolvable`` architecture whose code also carries the cart: ``theta + k_omega omega
+    + w_x x + w_v x_dot``, with all four weights learned (starting from ``0, 1, 0, k_omega``).
+
+    Near upright the decoded force is then a saturating law of the whole state, which can hold
+    the cart as well as the pole; away from upright the cart's terms shift where the pole's
+    code saturates, so the swing-up can be steered back toward the track's centre.
+    """
+    ctl = evolvable(force_limit, seed)
+    ctl.coder = tf.VectorCoder(CELLS, -CODE_RANGE, CODE_RANGE, weights=[0.0, 1.0, 0.0, K_OMEGA], learn_weights=True)
     return ctl
 
 

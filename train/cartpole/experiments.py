@@ -20,16 +20,16 @@ from ..checkpoint import load_checkpoint, save_weights
 from ..report import write_json
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
-from .controllers import CONTROLLERS, DT, evolvable, trainable
+from .controllers import CONTROLLERS, DT, TRACK, evolvable, tracking, trainable
 from .metrics import run_metrics, settle_time, upright
-from .problem import cartpole_problem, f1_to_goal, start_states
+from .problem import FIELD_KERNELS, cartpole_problem, f1_to_goal, start_states, upright_on_track
 from .rnn import FuzzyRNN, TwoExperts
 
 PARAMS = Path(__file__).parent / "params"
 POSITIONING_STARTS = [(0.0, 0.0, 0.0, 0.0), (-2.0, 0.2, 0.0, 0.0), (1.0, -0.2, 0.0, 0.0), (4.0, 0.0, 0.0, 0.0)]
 GOAL = 2.0
 RNN_WEIGHTS = ("mask", "w_rec", "w_in")
-EVOLVED = ("field", "rnn", "rnn-positioning")
+EVOLVED = ("field", "tracking", "rnn", "rnn-positioning")
 COMPILE_FROM = 20  # generations; below, compiling (10-30 s) costs more than it saves
 
 
@@ -101,7 +101,10 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     (about 3x faster a generation after some seconds of compiling); ``None`` compiles from
     :data:`COMPILE_FROM` generations on, where that pays.
 
-    ``controller_name``: ``"field"``, ``"rnn"`` (the stability expert) or ``"rnn-positioning"``
+    ``controller_name``: ``"field"``, ``"tracking"`` (the field whose code carries the cart too,
+    evolved from the shipped ``evolved`` kernels to keep the pole up while the cart stays within
+    :data:`~train.cartpole.controllers.TRACK`, :func:`~train.cartpole.problem.upright_on_track`),
+    ``"rnn"`` (the stability expert) or ``"rnn-positioning"``
     (the positioning expert, evolved from :data:`POSITIONING_STARTS` toward :data:`GOAL` with the
     shipped stability expert fixed; ``starts`` does not apply to it).
     """
@@ -113,6 +116,12 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     if controller_name == "field":
         controller = evolvable(seed=seed)
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled)
+    elif controller_name == "tracking":
+        controller = tracking(seed=seed)  # from the evolved kernels, the cart's weights at zero
+        controller.load_state_dict(torch.load(PARAMS / "evolved.pt", weights_only=True))
+        problem = cartpole_problem(controller, start_states(starts), t_end=t_end,
+                                   tuned=[*FIELD_KERNELS, "coder.weights"], fitness=upright_on_track(),
+                                   compiled=compiled)
     elif controller_name == "rnn":
         controller = FuzzyRNN(seed=0)
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=RNN_WEIGHTS,
@@ -124,13 +133,14 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
                                    compiled=compiled)
     else:
         raise ValueError(f"`controller_name` must be one of {', '.join(EVOLVED)}, got {controller_name!r}")
-    method = "haea" if controller_name == "field" else "ea"
+    method = "haea" if controller_name in ("field", "tracking") else "ea"
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
               "starts": starts, "controller": controller_name}
     if not resume or compiled or recorded is not None:  # a resumed old run's config must still match
         config["compiled"] = compiled
-    saved = {"field": (controller, "evolved.pt"), "rnn": (controller, "rnn.pt")}
+    saved = {"field": (controller, "evolved.pt"), "tracking": (controller, "tracking.pt"),
+             "rnn": (controller, "rnn.pt")}
     module, name = saved.get(controller_name) or (controller.positioning, "rnn_positioning.pt")
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
                  progress=progress, finish=_keep_best(problem, module, out / name))
@@ -168,7 +178,7 @@ def goal(name: str, x_goal: float, t_end: float = 10.0, tol: float = 0.1) -> dic
 
 def available() -> list[str]:
     """Controllers that can run now: the built ones, and those whose tuned parameters are shipped."""
-    shipped = [n for n in ("evolved", "bptt", "rnn") if (PARAMS / f"{n}.pt").exists()]
+    shipped = [n for n in ("evolved", "bptt", "rnn", "tracking") if (PARAMS / f"{n}.pt").exists()]
     return sorted(CONTROLLERS) + ["rnn-random"] + shipped
 
 
@@ -180,8 +190,8 @@ def load_controller(name: str) -> nn.Module:
         controller = FuzzyRNN(seed=0)
         controller.load_state_dict(torch.load(PARAMS / "rnn.pt", weights_only=True))
         return controller
-    if name in ("evolved", "bptt"):
-        controller = evolvable() if name == "evolved" else trainable()
+    if name in ("evolved", "bptt", "tracking"):
+        controller = {"evolved": evolvable, "bptt": trainable, "tracking": tracking}[name]()
         controller.load_state_dict(torch.load(PARAMS / f"{name}.pt", weights_only=True))
         return controller
     return CONTROLLERS[name]()
@@ -255,7 +265,8 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
     nominal plant and with pole mass and length each at +-20%.
 
     Success: the pole is up, ``|theta| < 0.1`` rad (wrapped), throughout the final 2 s. All
-    starts of one plant variant run as one batch.
+    starts of one plant variant run as one batch. ``success_on_track`` counts a success only if
+    the cart also stays within ``|x| <= TRACK`` (2.4 m) throughout the run.
     """
     theta0 = torch.linspace(-math.pi, math.pi, thetas + 1)[1:]
     omega0 = torch.linspace(-2.0, 2.0, omegas)
@@ -264,13 +275,16 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
     x0[:, 1], x0[:, 3] = grid[:, 0], grid[:, 1]
     variants = {"nominal": {}, "m-20%": {"m": 0.08}, "m+20%": {"m": 0.12}, "l-20%": {"l": 0.4}, "l+20%": {"l": 0.6}}
     tail = round(2.0 / DT)
-    out = {}
+    out, on_track = {}, {}
     for name in names:
-        rates = {}
+        rates, held = {}, {}
         for label, change in variants.items():
             states, _ = rollout(load_controller(name), CartPole(**change), x0, t_end)
             up = upright(states[-tail:, :, 1], 0.1).all(dim=0)
             rates[label] = float(up.float().mean())
+            held[label] = float((up & (states[:, :, 0].abs().amax(dim=0) <= TRACK)).float().mean())
         rates["overall"] = sum(rates.values()) / len(variants)
-        out[name] = rates
-    return {"starts": grid.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s", "success": out}
+        held["overall"] = sum(held.values()) / len(variants)
+        out[name], on_track[name] = rates, held
+    return {"starts": grid.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s", "success": out,
+            "track": TRACK, "success_on_track": on_track}

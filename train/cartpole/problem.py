@@ -13,11 +13,12 @@ import torch
 from torch import nn
 
 from plants import CartPole
+from torchfield.validation import check_positive
 
 from ..fitness import stability_f1
 from ..params import ParameterSpace
 from ..problem import RolloutProblem
-from .controllers import DT
+from .controllers import DT, TRACK
 
 Fitness = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
 FIELD_KERNELS = ("input_connection.kernel.values", "representation.kernel.values")  # input and recurrence arrays
@@ -38,6 +39,32 @@ def f1_to_goal(x_goal: float) -> Fitness:
         shifted = states.clone()
         shifted[..., 0] = states[..., 0] - x_goal
         return stability_f1(shifted, dt)
+
+    return fitness
+
+
+def upright_on_track(limit: float = TRACK, sharpness: float = 8.0) -> Fitness:
+    r"""How long the pole is up while the cart is still on the track, as a share of the run (0-100).
+
+    .. math::
+        F = \frac{100}{T} \int_0^T a(t) \left(\frac{1 + \cos\theta(t)}{2}\right)^{s} dt,
+        \qquad a(t) = [\,|x(t')| \le L \text{ for all } t' \le t\,]
+
+    The run ends, as on Gymnasium's track, once the cart first passes ``|x| = L``: nothing after
+    counts. The power ``s`` makes the pole's score near 1 only close to upright (0.5 at 0.58 rad
+    for ``s = 8``), so a pole spinning round, which F1 scores at about 80, earns about 20 here.
+
+    Args:
+        limit: the track's half-length ``L`` (m), positive (default Gymnasium's 2.4 m).
+        sharpness: ``s``, positive.
+    """
+    limit = float(check_positive(limit, "limit"))
+    sharpness = float(check_positive(sharpness, "sharpness"))
+
+    def fitness(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
+        x, theta = states[1:, :, 0], states[1:, :, 1]
+        alive = torch.cumprod((x.abs() <= limit).to(states.dtype), dim=0)
+        return 100 * (alive * ((1 + torch.cos(theta)) / 2) ** sharpness).mean(dim=0)
 
     return fitness
 
