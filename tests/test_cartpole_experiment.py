@@ -83,7 +83,8 @@ def test_compare_writes_a_table_and_figures(tmp_path):
     data = json.loads((tmp_path / "compare.json").read_text())
     assert data == json.loads(json.dumps(table)) and {"direct", "handtuned"} <= set(data)
     assert [r["theta0"] for r in data["handtuned"]] == pytest.approx([math.pi / 6, math.pi / 3, math.pi])
-    for name in ("fig3-5_traces", "fig3-7_input_layer", "fig3-8_processing_layer", "fig3-9_states", "pole_strip"):
+    for name in ("fig3-5_traces", "fig3-7_input_layer", "fig3-8_processing_layer", "fig3-9_states", "pole_strip",
+                 "track"):
         assert (tmp_path / f"{name}.png").stat().st_size > 5000
 
 
@@ -186,3 +187,15 @@ def test_robustness_on_track_counts_only_runs_that_keep_the_cart_on_it():
     assert report["track"] == 2.4 and set(held) == set(up)
     assert all(held[k] <= up[k] for k in up)
     assert held["overall"] < up["overall"]  # the evolved field swings up from pi, but far off the track
+
+
+def test_evolve_tracking_saves_kernels_and_cart_weights_that_load_safely(tmp_path):
+    from train.cartpole.controllers import tracking
+
+    summary = main(["evolve", "--controller", "tracking", "--generations", "2", "--population", "4", "--t-end", "0.5",
+                    "--starts", "grid", "--compile", "off", "--no-progress", "--out", str(tmp_path)])
+    saved = torch.load(tmp_path / "tracking.pt", weights_only=True)
+    ctl = tracking()
+    ctl.load_state_dict(saved)
+    assert summary["params"] == str(tmp_path / "tracking.pt") and 0 <= summary["best_upright_on_track"] <= 100
+    assert saved["coder.weights"].shape == (1, 4)

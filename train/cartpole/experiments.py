@@ -144,7 +144,8 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     module, name = saved.get(controller_name) or (controller.positioning, "rnn_positioning.pt")
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
                  progress=progress, finish=_keep_best(problem, module, out / name))
-    return {"generations": result["generation"], "best_f1": result["best"], "params": str(out / name),
+    score = "best_upright_on_track" if controller_name == "tracking" else "best_f1"
+    return {"generations": result["generation"], score: result["best"], "params": str(out / name),
             "interrupted": result["interrupted"]}
 
 
@@ -254,6 +255,8 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
                        "Untrained (random) RNN from theta0 = pi/6")
     if "rnn" in runs:
         figures.traces({"rnn": runs["rnn"][0]}, out / "fig3-3_rnn_trained.png", "Evolved RNN from theta0 = pi/6")
+    if "tracking" in runs:
+        figures.on_track({n: runs[n] for n in ("evolved", "tracking") if n in runs}, out / "track.png", TRACK)
     figures.states_grid(runs, out / "fig3-9_states.png")
     best = max(runs, key=lambda n: runs[n][-1]["metrics"]["f1"])
     figures.strip(runs[best][-1], out / "pole_strip.png")

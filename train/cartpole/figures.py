@@ -82,3 +82,29 @@ def strip(run: dict, path: Path, frames: int = 12, length: float = 0.5) -> None:
         ax.set_title(f"{t[k]:.1f} s", fontsize=8)
     fig.suptitle(f"{run['name']} from theta0 = {run['theta0']:.3f} (cart re-centred in each frame)", fontsize=9)
     save_figure(fig, path, dpi=110)
+
+
+def on_track(runs: dict, path: Path, track: float) -> None:
+    """Pole angle and cart position from each start, one column per start, the track's ends marked:
+    ``runs`` maps a controller's name to its :func:`~train.cartpole.experiments.simulate` runs."""
+    plt = pyplot()
+    starts = len(next(iter(runs.values())))
+    fig, axes = plt.subplots(2, starts, figsize=(3.4 * starts, 5), sharex=True, sharey="row", squeeze=False)
+    for i, (name, rs) in enumerate(runs.items()):
+        for j, run in enumerate(rs):
+            t, s = run["t"], run["states"]
+            axes[0, j].plot(t, wrap_angle(s[:, 1]), color=f"C{i}", lw=1.2, label=name)
+            axes[1, j].plot(t, np.clip(s[:, 0], -3 * track, 3 * track), color=f"C{i}", lw=1.2, label=name)
+            axes[0, j].set_title(f"theta0 = {run['theta0']:.2f} rad", fontsize=10)
+    for j in range(starts):
+        axes[1, j].axhspan(-track, track, color="0.9", zorder=0)
+        for sign in (-1, 1):
+            axes[1, j].axhline(sign * track, color="k", ls="--", lw=0.8)
+        axes[1, j].set_xlabel("time (s)")
+        for ax in axes[:, j]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("theta (rad)")
+    axes[1, 0].set_ylabel(f"cart x (m), clipped to +-{3 * track:g}")
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    fig.suptitle(f"Holding the cart on a +-{track:g} m track (dashed) while the pole comes up")
+    save_figure(fig, path, dpi=120)
