@@ -1,6 +1,7 @@
 """Shared fixtures and test modules."""
 
 import os
+import signal
 
 import pytest
 import torch
@@ -11,6 +12,12 @@ import torchfield as tf
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _WORKERS > 1:
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // _WORKERS))
+
+# a suite started in the background of a non-interactive shell (`cmd &`, nohup) inherits SIGINT
+# ignored, and Python then installs no KeyboardInterrupt handler, in itself or in the commands the
+# Ctrl-C tests start; restore the usual handler so those tests test the commands, not the launcher
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture

@@ -91,7 +91,8 @@ def backprop(seconds: float, *, t_end: float, starts: torch.Tensor, horizons: Se
     """BPTT with a horizon curriculum for ``seconds``: ``[{"seconds", "horizon", "f1", "best", ...}]``,
     one entry per stage, ``f1`` over ``t_end`` at the stage's end, ``best`` the best so far (the
     starting setting included), ``steps`` and ``objective`` the stage's gradient steps and the
-    best mean F1 it saw on its own horizon."""
+    best value of its own objective (mean F1, or with ``energy`` F1 less the energy error) on its
+    own horizon."""
     ctl = gradient_architecture(seed, firing, width)
     loss = f1_with_swing_energy(energy) if energy else plain_f1
     judge = cartpole_problem(ctl, starts, t_end=t_end)
