@@ -199,3 +199,16 @@ def test_evolve_tracking_saves_kernels_and_cart_weights_that_load_safely(tmp_pat
     ctl.load_state_dict(saved)
     assert summary["params"] == str(tmp_path / "tracking.pt") and 0 <= summary["best_upright_on_track"] <= 100
     assert saved["coder.weights"].shape == (1, 4)
+
+
+def test_wide_starts_hold_out_every_robustness_start():
+    from train.cartpole.problem import start_states
+
+    wide = start_states("wide")
+    assert wide.shape == (48, 4) and torch.all(wide[:, [0, 2]] == 0)
+    assert len({(round(float(t), 6), float(w)) for t, w in wide[:, [1, 3]]}) == 48
+    test = torch.cartesian_prod(torch.linspace(-math.pi, math.pi, 13)[1:], torch.linspace(-2.0, 2.0, 5))
+    gaps = torch.cdist(wide[:, [1, 3]], test)  # (theta0, omega0) of each training start to each test start
+    assert gaps.min() > 0.05  # every robustness start is held out
+    with pytest.raises(ValueError, match="`kind`"):
+        start_states("everywhere")

@@ -26,6 +26,7 @@ from ..cli import (
 from ..report import write_json
 from ..rundir import check_run_folder
 from .experiments import EVOLVED, PARAMS, available, compare, evaluate, evolve, goal, robustness, train_bptt
+from .problem import START_KINDS
 
 cli = CommandLine("python -m train.cartpole", __doc__.splitlines()[0])
 main = cli.main
@@ -98,7 +99,8 @@ def _goal(args: argparse.Namespace) -> dict:
              T_END,
              option("--out", type=Path, default=Path("out/cartpole-evolve"), help="log, checkpoints, result"),
              RESUME, OVERWRITE,
-             option("--starts", choices=("thesis", "grid"), default="thesis", help="initial states evolved on"),
+             option("--starts", choices=START_KINDS, default="thesis",
+                    help="initial states evolved on: thesis (5), grid (21), wide (48, none a robustness start)"),
              option("--controller", choices=EVOLVED, default="field",
                     help="the field's kernels (HAEA); tracking: the field whose code carries the cart too, "
                          "evolved to keep the pole up with the cart on a 2.4 m track (HAEA); the RNN stability "
@@ -125,8 +127,8 @@ def _evolve(args: argparse.Namespace) -> dict:
              option("--truncate", type=at_least(0), default=40, help="truncated BPTT window in steps (0: none)"),
              option("--coder", choices=("hard", "soft"), default="hard",
                     help="hard: the one-hot code (no gradient from state to force); soft: a Gaussian bump"),
-             option("--starts", choices=("thesis", "grid"), default="thesis",
-                    help="thesis: its 5 starts; grid: those and 16 more (21)"),
+             option("--starts", choices=START_KINDS, default="thesis",
+                    help="thesis: its 5 starts; grid: those and 16 more (21); wide: 48, none a robustness start"),
              RESUME, OVERWRITE, NO_PROGRESS)
 def _bptt(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
@@ -158,8 +160,8 @@ def _gradients(args: argparse.Namespace) -> dict:
 @cli.command("race", "HAEA against BPTT at equal wall time on the same starts: best F1 against seconds",
              option("--seconds", type=positive, default=136.0, help="wall-time budget of each method (s)"),
              T_END,
-             option("--starts", choices=("thesis", "grid"), default="grid",
-                    help="thesis: its 5 starts; grid: those and 16 more (21)"),
+             option("--starts", choices=START_KINDS, default="grid",
+                    help="thesis: its 5 starts; grid: those and 16 more (21); wide: 48, none a robustness start"),
              option("--population", type=at_least(2), default=32, help="HAEA's population"),
              option("--horizons", type=positive, nargs="+", default=[1.0, 2.0, 4.0, 10.0],
                     help="BPTT's curriculum: rollout lengths (s), the budget split evenly over them"),

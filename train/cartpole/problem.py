@@ -99,10 +99,21 @@ def f1_with_swing_energy(weight: float, plant: CartPole | None = None) -> Fitnes
     return fitness
 
 
+START_KINDS = ("thesis", "grid", "wide")
+
+
 def start_states(kind: str) -> torch.Tensor:
-    """``thesis``: pi/6, pi/3, pi and two more; ``grid``: those plus 8 angles x omega0 = +-1."""
-    if kind not in ("thesis", "grid"):
-        raise ValueError(f"`kind` must be 'thesis' or 'grid', got {kind!r}")
+    """``thesis``: pi/6, pi/3, pi and two more; ``grid``: those plus 8 angles x omega0 = +-1;
+    ``wide``: 16 angles half a step off ``k pi / 8`` times omega0 in ``{-1.5, 0, 1.5}`` (48), none of
+    them a start of the robustness test (angles ``k pi / 6``, omega0 in ``{-2, -1, 0, 1, 2}``)."""
+    if kind not in START_KINDS:
+        raise ValueError(f"`kind` must be one of {', '.join(map(repr, START_KINDS))}, got {kind!r}")
+    if kind == "wide":
+        theta = -math.pi + (torch.arange(16) + 0.5) * (2 * math.pi / 16)
+        grid = torch.cartesian_prod(theta, torch.tensor([-1.5, 0.0, 1.5]))
+        states = torch.zeros(grid.shape[0], 4)
+        states[:, 1], states[:, 3] = grid[:, 0], grid[:, 1]
+        return states
     states = list(EVOLVE_STATES)
     if kind == "grid":
         for theta in torch.linspace(-math.pi, math.pi, 9)[1:].tolist():
