@@ -22,7 +22,7 @@ from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
 from .controllers import CONTROLLERS, DT, TRACK, evolvable, tracking, trainable
 from .metrics import run_metrics, settle_time, upright
-from .problem import FIELD_KERNELS, cartpole_problem, f1_to_goal, start_states, upright_on_track
+from .problem import FIELD_KERNELS, cartpole_problem, f1_to_goal, pole_starts, start_states, upright_on_track
 from .rnn import FuzzyRNN, TwoExperts
 
 PARAMS = Path(__file__).parent / "params"
@@ -271,23 +271,20 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
     starts of one plant variant run as one batch. ``success_on_track`` counts a success only if
     the cart also stays within ``|x| <= TRACK`` (2.4 m) throughout the run.
     """
-    theta0 = torch.linspace(-math.pi, math.pi, thetas + 1)[1:]
-    omega0 = torch.linspace(-2.0, 2.0, omegas)
-    grid = torch.cartesian_prod(theta0, omega0)
-    x0 = torch.zeros(grid.shape[0], 4)
-    x0[:, 1], x0[:, 3] = grid[:, 0], grid[:, 1]
+    x0 = pole_starts(torch.linspace(-math.pi, math.pi, thetas + 1)[1:], torch.linspace(-2.0, 2.0, omegas))
     variants = {"nominal": {}, "m-20%": {"m": 0.08}, "m+20%": {"m": 0.12}, "l-20%": {"l": 0.4}, "l+20%": {"l": 0.6}}
     tail = round(2.0 / DT)
     out, on_track = {}, {}
     for name in names:
         rates, held = {}, {}
+        controller = load_controller(name)
         for label, change in variants.items():
-            states, _ = rollout(load_controller(name), CartPole(**change), x0, t_end)
+            states, _ = rollout(controller, CartPole(**change), x0, t_end)
             up = upright(states[-tail:, :, 1], 0.1).all(dim=0)
             rates[label] = float(up.float().mean())
             held[label] = float((up & (states[:, :, 0].abs().amax(dim=0) <= TRACK)).float().mean())
         rates["overall"] = sum(rates.values()) / len(variants)
         held["overall"] = sum(held.values()) / len(variants)
         out[name], on_track[name] = rates, held
-    return {"starts": grid.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s", "success": out,
+    return {"starts": x0.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s", "success": out,
             "track": TRACK, "success_on_track": on_track}

@@ -33,13 +33,16 @@ def soft_coder(width: float | None = None) -> tf.VectorCoder:
                           width=width)
 
 
-def controller(coder: str = "hard", seed: int = 0) -> tf.LayeredController:
-    """The ``bptt`` architecture (centroid readout) with a ``"hard"`` (one-hot) or ``"soft"`` coder."""
+def controller(coder: str = "hard", seed: int = 0, firing: float | None = None) -> tf.LayeredController:
+    """The ``bptt`` architecture (centroid readout) with a ``"hard"`` (one-hot) or ``"soft"`` coder,
+    and the Heaviside field (``firing=None``, surrogate gradient) or a sigmoid of steepness ``firing``."""
     ctl = trainable(seed=seed)
     if coder == "soft":
         ctl.coder = soft_coder()
     elif coder != "hard":
         raise ValueError(f"`coder` must be 'hard' or 'soft', got {coder!r}")
+    if firing is not None:
+        ctl.representation.activation = tf.Sigmoid(firing)
     return ctl
 
 
@@ -72,7 +75,6 @@ def along_gradient(problem, ascent: torch.Tensor, fitness: float, steps: Sequenc
     grid = torch.tensor(list(steps), dtype=torch.float64)
     with torch.no_grad():
         moved = problem.evaluate(x[None] + grid[:, None] * direction[None]).fitness
-    problem.space.set(x)
     return [{"step": s, "predicted": norm * s, "measured": float(f) - fitness} for s, f in zip(steps, moved)]
 
 
@@ -88,9 +90,7 @@ def horizon_norms(t_ends: list[float], coders: tuple[str, ...] = ("hard", "soft"
     rows = []
     starts = start_states("grid")
     for coder in coders:
-        ctl = controller(coder, seed)
-        if firing is not None:
-            ctl.representation.activation = tf.Sigmoid(firing)
+        ctl = controller(coder, seed, firing)
         sensitivity = loop_sensitivity(ctl, starts)
         upright = torch.zeros(21, 4)
         upright[:, 1] = torch.linspace(-0.2, 0.2, 21)
@@ -105,9 +105,10 @@ def horizon_norms(t_ends: list[float], coders: tuple[str, ...] = ("hard", "soft"
             params = dict(ctl.named_parameters())
             norms = {name: float(params[name].grad.norm()) for name in problem.space.names}
             seconds = time.perf_counter() - begin
+            f1 = -float(loss.detach())
             ascent = -torch.cat([params[name].grad.reshape(-1) for name in problem.space.names])
-            rows.append({"coder": coder, "t_end": t_end, "f1": -float(loss.detach()), "norms": norms,
-                         "along_gradient": along_gradient(problem, ascent, -float(loss.detach()), steps),
+            rows.append({"coder": coder, "t_end": t_end, "f1": f1, "norms": norms,
+                         "along_gradient": along_gradient(problem, ascent, f1, steps),
                          "seconds": seconds,
                          "starts_passing_no_gradient": int((sensitivity == 0).sum()),
                          "upright_states_passing_no_gradient": int((near == 0).sum())})

@@ -102,6 +102,15 @@ def f1_with_swing_energy(weight: float, plant: CartPole | None = None) -> Fitnes
 START_KINDS = ("thesis", "grid", "wide")
 
 
+def pole_starts(theta0: torch.Tensor, omega0: torch.Tensor) -> torch.Tensor:
+    """Every pair of ``theta0 (A,)`` and ``omega0 (W,)``, as ``(A W, 4)`` states with the cart at
+    rest at 0, row-major over ``theta0``."""
+    grid = torch.cartesian_prod(theta0, omega0)
+    states = torch.zeros(grid.shape[0], 4, dtype=grid.dtype)
+    states[:, 1], states[:, 3] = grid[:, 0], grid[:, 1]
+    return states
+
+
 def start_states(kind: str) -> torch.Tensor:
     """``thesis``: pi/6, pi/3, pi and two more; ``grid``: those plus 8 angles x omega0 = +-1;
     ``wide``: 16 angles half a step off ``k pi / 8`` times omega0 in ``{-1.5, 0, 1.5}`` (48), none of
@@ -110,10 +119,7 @@ def start_states(kind: str) -> torch.Tensor:
         raise ValueError(f"`kind` must be one of {', '.join(map(repr, START_KINDS))}, got {kind!r}")
     if kind == "wide":
         theta = -math.pi + (torch.arange(16) + 0.5) * (2 * math.pi / 16)
-        grid = torch.cartesian_prod(theta, torch.tensor([-1.5, 0.0, 1.5]))
-        states = torch.zeros(grid.shape[0], 4)
-        states[:, 1], states[:, 3] = grid[:, 0], grid[:, 1]
-        return states
+        return pole_starts(theta, torch.tensor([-1.5, 0.0, 1.5]))
     states = list(EVOLVE_STATES)
     if kind == "grid":
         for theta in torch.linspace(-math.pi, math.pi, 9)[1:].tolist():

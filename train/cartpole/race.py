@@ -65,11 +65,9 @@ def _train_until(trainer, spent: float, until: float, log: list[dict] | None = N
 def gradient_architecture(seed: int, firing: float | None = None, width: float | None = None) -> tf.LayeredController:
     """BPTT's controller: the soft coder (bump ``width``, default one cell), the centroid readout and
     a Heaviside field (surrogate gradient) or, with ``firing``, a sigmoid of that steepness."""
-    ctl = smooth_controller("soft", seed=seed)
+    ctl = smooth_controller("soft", seed=seed, firing=firing)
     if width is not None:
         ctl.coder = soft_coder(width)
-    if firing is not None:
-        ctl.representation.activation = tf.Sigmoid(firing)
     return ctl
 
 
