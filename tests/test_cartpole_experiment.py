@@ -212,3 +212,69 @@ def test_wide_starts_hold_out_every_robustness_start():
     assert gaps.min() > 0.05  # every robustness start is held out
     with pytest.raises(ValueError, match="`kind`"):
         start_states("everywhere")
+
+
+def test_training_plants_are_seeded_draws_off_every_test_variant():
+    from plants import CartPole
+    from train.cartpole.problem import SPREAD, training_plants
+
+    assert len(training_plants("nominal")) == 1
+    plants = training_plants("randomised", seed=3)
+    again = training_plants("randomised", seed=3)
+    assert len(plants) == 5 and torch.equal(plants[0].m, CartPole().m) and torch.equal(plants[0].l, CartPole().l)
+    drawn = torch.tensor([[float(p.m) / 0.1, float(p.l) / 0.5] for p in plants[1:]])
+    assert torch.equal(drawn, torch.tensor([[float(p.m) / 0.1, float(p.l) / 0.5] for p in again[1:]]))
+    assert (drawn - 1).abs().max() <= SPREAD and ((drawn - 1).abs() > 1e-3).all()  # both move: no test variant
+    other = training_plants("randomised", seed=4)
+    assert float(other[1].m) != float(plants[1].m)
+    with pytest.raises(ValueError, match="`kind`"):
+        training_plants("heavy")
+
+
+def test_a_problem_on_several_plants_scores_the_mean_over_them():
+    from plants import CartPole
+    from train.cartpole.controllers import robust
+    from train.cartpole.problem import cartpole_problem, start_states
+
+    starts = start_states("thesis")
+    plants = [CartPole(), CartPole(m=0.12, l=0.45)]
+    both = cartpole_problem(robust(), starts, t_end=1.0, plants=plants)
+    x = both.space.get()[None].repeat(3, 1) + 0.05 * torch.randn(3, both.dim, generator=torch.Generator().manual_seed(0))
+    each = [cartpole_problem(robust(), starts, t_end=1.0, plants=[p]).evaluate(x).fitness for p in plants]
+    assert torch.allclose(both.evaluate(x).fitness, (each[0] + each[1]) / 2, atol=1e-4)
+    with pytest.raises(ValueError, match="`plants`"):
+        cartpole_problem(robust(), starts, t_end=1.0, plants=[])
+
+
+def test_angle_wrapped_reads_a_turned_pole_as_the_robust_coder_does():
+    from train.cartpole.controllers import AngleWrapped, evolvable, robust
+
+    wrapped, native = AngleWrapped(evolvable()), robust()
+    native.load_state_dict(wrapped.controller.state_dict())
+    x = torch.tensor([[0.3, 0.1 + 2 * math.pi, -0.2, 0.05], [1.0, -0.2 - 4 * math.pi, 0.4, 0.3]])
+    a, b = wrapped.act(wrapped.initial_state(2), x), native.act(native.initial_state(2), x)
+    assert torch.equal(a.action, b.action) and torch.equal(a.state, b.state)
+    plain = evolvable().act(evolvable().initial_state(2), x)
+    assert not torch.equal(plain.input, a.input)  # unwrapped, a turned pole saturates the code
+
+
+def test_robustness_with_a_wrapped_angle_rescues_runs_that_turn_round():
+    from train.cartpole.experiments import robustness
+
+    plain = robustness(["direct"], t_end=10.0, thetas=4, omegas=2)
+    wrapped = robustness(["direct"], t_end=10.0, thetas=4, omegas=2, wrap_angle=True)
+    assert wrapped["angle"] == "wrapped" and plain["angle"] != "wrapped"
+    assert wrapped["success"]["direct"]["overall"] > plain["success"]["direct"]["overall"]
+
+
+def test_evolve_robust_on_randomised_plants_saves_a_periodic_field(tmp_path):
+    from train.checkpoint import load_checkpoint
+    from train.cartpole.controllers import robust
+
+    summary = main(["evolve", "--controller", "robust", "--plants", "randomised", "--generations", "2",
+                    "--population", "4", "--t-end", "0.5", "--compile", "off", "--no-progress", "--out", str(tmp_path)])
+    ctl = robust()
+    ctl.load_state_dict(torch.load(tmp_path / "robust.pt", weights_only=True))
+    assert summary["params"] == str(tmp_path / "robust.pt") and 0 <= summary["best_f1"] <= 100
+    assert ctl.coder.periods == (None, 2 * math.pi, None, None)
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["config"]["plants"] == "randomised"

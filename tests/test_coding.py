@@ -151,6 +151,51 @@ def test_learned_weights_need_weights_and_a_bool():
         tf.VectorCoder(21, -1.0, 1.0, weights=[1.0], learn_weights=1)
 
 
+def test_periodic_input_codes_a_turn_round_as_the_same_value():
+    periods = [None, 2 * math.pi, None, None]
+    coder = tf.VectorCoder(21, -0.25, 0.25, weights=[0.0, 1.0, 0.0, 0.5], periods=periods, dtype=F64)
+    plain = tf.VectorCoder(21, -0.25, 0.25, weights=[0.0, 1.0, 0.0, 0.5], dtype=F64)
+    x = torch.tensor([[0.3, 0.1, -0.2, 0.05], [1.0, -0.2, 0.4, 0.3]], dtype=F64)
+    for turns in (-3, -1, 1, 2):
+        turned = x.clone()
+        turned[:, 1] += 2 * math.pi * turns
+        assert torch.allclose(coder.value(turned), plain.value(x), atol=1e-12)
+        assert torch.equal(coder(turned), plain(x))
+    assert torch.equal(coder(x), plain(x))  # within half a period nothing changes
+    # exactly half a period off keeps its sign: a pole hanging at pi is coded at pi
+    hanging = torch.tensor([[0.0, math.pi, 0.0, 0.0], [0.0, -math.pi, 0.0, 0.0]], dtype=F64)
+    assert torch.equal(coder.value(hanging), plain.value(hanging))
+    assert "periods=(None, 6.28" in repr(coder)
+
+
+def test_periodic_input_without_weights_and_in_2d():
+    ring = tf.VectorCoder(11, -0.5, 0.5, periods=[1.0], dtype=F64)
+    assert torch.allclose(ring.value(torch.tensor([0.9, -0.7, 0.2], dtype=F64)).ravel(),
+                          torch.tensor([-0.1, 0.3, 0.2], dtype=F64), atol=1e-12)
+    torus = tf.VectorCoder((9, 9), (-1.0, -1.0), (1.0, 1.0), periods=[2.0, None], dtype=F64)
+    p = torch.tensor([[1.5, 1.5], [-0.25, 0.5]], dtype=F64)
+    assert torch.allclose(torus.value(p), torch.tensor([[-0.5, 1.5], [-0.25, 0.5]], dtype=F64), atol=1e-12)
+
+
+def test_periodic_learned_weights_have_the_gradient_of_the_code():
+    x = torch.tensor([[0.2, 7.0], [-0.3, -4.0]], dtype=F64)  # the angle more than half a turn off
+    coder = tf.VectorCoder(21, -1.0, 1.0, weights=[0.5, 0.2], learn_weights=True, periods=[None, 2 * math.pi],
+                           mode="soft", dtype=F64)
+
+    def code(w: torch.Tensor) -> torch.Tensor:
+        return torch.func.functional_call(coder, {"weights": w}, (x,))
+
+    assert torch.autograd.gradcheck(code, (coder.weights.detach().clone().requires_grad_(True),))
+
+
+@pytest.mark.parametrize("periods, match", [([1.0], "sequence of 2"), ("ab", "sequence of 2"),
+                                            ([None, -1.0], r"periods\[1\]"), ([None, math.nan], r"periods\[1\]"),
+                                            (3.0, "sequence of 2")])
+def test_periods_are_checked(periods, match):
+    with pytest.raises(ValueError, match=match):
+        tf.VectorCoder(21, -1.0, 1.0, weights=[1.0, 0.5], periods=periods)
+
+
 # -- clipping ------------------------------------------------------------------------------
 
 

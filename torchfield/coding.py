@@ -6,7 +6,9 @@ A coder places a value ``v`` on a grid of cell positions spanning ``[low, high]`
 * ``mode="soft"``: a Gaussian bump ``amplitude * exp(-|p - v|^2 / (2 width^2))``, differentiable in ``v``.
 
 ``v`` is the input itself, or a linear combination ``v = x @ weights.T`` of state variables
-(the cart-pole controller codes ``theta + 0.5 omega`` with ``weights=[1.0, 0.5]``). A 2D
+(the cart-pole controller codes ``theta + 0.5 omega`` with ``weights=[1.0, 0.5]``). An input
+that is an angle can be declared periodic (``periods=``): it is wrapped into ``[-p/2, p/2)``
+before it is weighted, so a pole that has turned once round codes as it did before. A 2D
 field codes a point ``(v1, v2)`` (the walker's Poincare point). Cell positions are the
 grid's ``"nodes"`` (``linspace(low, high, n)``: both ends are cells, 0 maps to the centre of
 a symmetric range) or ``"cells"`` (cell centres, ``low + (i + 1/2) (high - low) / n``).
@@ -116,6 +118,9 @@ class VectorCoder(_Grid):
             ``x @ weights.T`` of an input ``x`` of ``S`` state variables.
         learn_weights: hold ``weights`` as a parameter (trained and tuned with the rest of the
             module) rather than a buffer; needs ``weights``.
+        periods: optional period of each input variable (``S`` of them with ``weights``,
+            ``ndim`` without), ``None`` for one that is not periodic; each periodic input ``x_i``
+            is coded as ``x_i - p_i round(x_i / p_i)``, in ``[-p_i/2, p_i/2]``.
         mode: ``"hard"`` (one-hot) or ``"soft"`` (Gaussian bump).
         width: bump width for ``"soft"``, in value units; defaults to one cell pitch.
         amplitude: activity of the coded cell or bump peak.
@@ -135,6 +140,7 @@ class VectorCoder(_Grid):
         *,
         weights=None,
         learn_weights: bool = False,
+        periods=None,
         mode: str = "hard",
         width: float | None = None,
         amplitude: float = 1.0,
@@ -165,6 +171,30 @@ class VectorCoder(_Grid):
             self.hold("weights", w, parameter=learn_weights, device=self.axis0.device, dtype=self.axis0.dtype)
             check_finite(self.weights, "weights", always=True,
                          fix=f"they overflow {self.weights.dtype}; pass smaller weights")
+        self.periods = self._check_periods(periods)
+
+    def _check_periods(self, periods) -> tuple[float | None, ...] | None:
+        if periods is None:
+            return None
+        inputs = self.ndim if self.weights is None else self.weights.shape[1]
+        if isinstance(periods, (str, bytes)) or not hasattr(periods, "__len__") or len(periods) != inputs:
+            raise ValueError(f"`periods` must be a sequence of {inputs} entries, one per input variable "
+                             f"(None where it is not periodic), got {periods!r}")
+        out = []
+        for i, p in enumerate(periods):
+            if p is not None:
+                p = float(check_positive(p, f"periods[{i}]"))
+                check_positive_in(p, f"periods[{i}]", self.axis0.dtype)
+            out.append(p)
+        return tuple(out) if any(p is not None for p in out) else None
+
+    def _wrap(self, x: torch.Tensor) -> torch.Tensor:
+        if self.periods is None:
+            return x
+        columns = x[:, None] if x.ndim == 1 else x
+        wrapped = [c if p is None else c - p * torch.round(c / p) for c, p in zip(columns.unbind(1), self.periods)]
+        out = torch.stack(wrapped, dim=1)
+        return out[:, 0] if x.ndim == 1 else out
 
     def value(self, x: torch.Tensor) -> torch.Tensor:
         """The coded value(s) ``(B, ndim)`` from an input ``x``."""
@@ -173,12 +203,12 @@ class VectorCoder(_Grid):
         if self.weights is not None:
             if x.ndim != 2 or x.shape[1] != self.weights.shape[1]:
                 raise ValueError(f"`x` must have shape (B, {self.weights.shape[1]}), got {tuple(x.shape)}")
-            return x @ self.weights.T
+            return self._wrap(x) @ self.weights.T
         if self.ndim == 1 and x.ndim == 1:
-            return x[:, None]
+            return self._wrap(x)[:, None]
         if x.ndim != 2 or x.shape[1] != self.ndim:
             raise ValueError(f"`x` must have shape (B,) for a 1D field or (B, {self.ndim}), got {tuple(x.shape)}")
-        return x
+        return self._wrap(x)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         v = self.value(x)
@@ -214,7 +244,9 @@ class VectorCoder(_Grid):
         return torch.where(torch.isnan(v), torch.full_like(hot, torch.nan), hot)
 
     def extra_repr(self) -> str:
-        return f"shape={self.shape}, low={self.low}, high={self.high}, mode={self.mode!r}, centres={self.centres!r}"
+        periods = "" if self.periods is None else f", periods={self.periods}"
+        return (f"shape={self.shape}, low={self.low}, high={self.high}, mode={self.mode!r}, "
+                f"centres={self.centres!r}{periods}")
 
 
 class _Decoder(_Grid):

@@ -26,7 +26,7 @@ from ..cli import (
 from ..report import write_json
 from ..rundir import check_run_folder
 from .experiments import EVOLVED, PARAMS, available, compare, evaluate, evolve, goal, robustness, train_bptt
-from .problem import START_KINDS
+from .problem import PLANT_KINDS, START_KINDS
 
 cli = CommandLine("python -m train.cartpole", __doc__.splitlines()[0])
 main = cli.main
@@ -72,10 +72,14 @@ def _compare(args: argparse.Namespace) -> dict:
     return _report(compare(args.out, args.t_end), None)
 
 
-@cli.command("robustness", "success rates over a grid of starts and +-20%% pole mass and length", T_END, JSON)
+@cli.command("robustness", "success rates over a grid of starts and +-20%% pole mass and length",
+             option("--wrap-angle", action="store_true",
+                    help="give every controller the pole angle wrapped into [-pi, pi], as an angle sensor reads it"),
+             T_END, JSON)
 def _robustness(args: argparse.Namespace) -> dict:
     _json_target(args)
-    return _report(robustness([n for n in available() if n != "evolvable"], t_end=args.t_end), args.json)
+    names = [n for n in available() if n != "evolvable"]
+    return _report(robustness(names, t_end=args.t_end, wrap_angle=args.wrap_angle), args.json)
 
 
 def _goal_controllers() -> list[str]:
@@ -102,10 +106,14 @@ def _goal(args: argparse.Namespace) -> dict:
              option("--starts", choices=START_KINDS, default="thesis",
                     help="initial states evolved on: thesis (5), grid (21), wide (48, none a robustness start)"),
              option("--controller", choices=EVOLVED, default="field",
-                    help="the field's kernels (HAEA); tracking: the field whose code carries the cart too, "
+                    help="the field's kernels (HAEA); robust: the same field reading the pole angle wrapped "
+                         "(HAEA); tracking: the field whose code carries the cart too, "
                          "evolved to keep the pole up with the cart on a 2.4 m track (HAEA); the RNN stability "
                          "expert, or its positioning expert (evolved second, with the shipped stability expert "
                          "fixed; the thesis's simple EA)"),
+             option("--plants", choices=PLANT_KINDS, default="nominal",
+                    help="nominal: the thesis's cart-pole; randomised: it and 4 with pole mass and length "
+                         "drawn within +-25%% (the fitness is the mean over them)"),
              option("--compile", choices=("auto", "on", "off"), default="auto",
                     help="fuse each generation's rollouts with torch.compile (auto: from 20 generations on)"),
              NO_PROGRESS)
@@ -113,7 +121,8 @@ def _evolve(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,
                      progress=not args.no_progress, starts=args.starts, controller_name=args.controller,
-                     overwrite=args.overwrite, compiled={"auto": None, "on": True, "off": False}[args.compile])
+                     overwrite=args.overwrite, compiled={"auto": None, "on": True, "off": False}[args.compile],
+                     plants=args.plants)
     print(json.dumps(summary))
     return summary
 

@@ -10,13 +10,22 @@ Values the thesis leaves unstated, chosen by a sweep so its hand-tuned behaviour
 * ``CODE_RANGE = 0.25`` rad: the coded value saturates at the field's ends beyond it, so the
   decoded force is a saturating proportional-derivative law of gain 40 N/rad;
 * ``REST = -0.7``: the uniform resting potential of the processing field.
+
+The thesis's controllers read the pole angle as it is, so after a turn round the pole codes
+``2 pi`` off upright and saturates the field; ``periodic=True`` codes it wrapped into
+``[-pi, pi]`` (:data:`PERIODS`), as an angle sensor reads it, and :class:`AngleWrapped` gives any
+controller that sensor.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
+from torch import nn
 
 import torchfield as tf
+from torchfield.controller import ControllerStep
 
 CELLS = 21
 K_OMEGA = 0.5
@@ -25,11 +34,32 @@ REST = -0.7
 TAU = 0.1
 DT = 0.025
 TRACK = 2.4  # half-length of Gymnasium's track (m)
+PERIODS = (None, 2 * math.pi, None, None)  # of (x, theta, x_dot, theta_dot): the angle turns round
 
 
-def _coder(cells: int = CELLS) -> tf.VectorCoder:
+def _coder(cells: int = CELLS, periodic: bool = False, learn_weights: bool = False) -> tf.VectorCoder:
     # observation (x, theta, x_dot, theta_dot): the code is theta + k_omega * theta_dot
-    return tf.VectorCoder(cells, -CODE_RANGE, CODE_RANGE, weights=[0.0, 1.0, 0.0, K_OMEGA])
+    return tf.VectorCoder(cells, -CODE_RANGE, CODE_RANGE, weights=[0.0, 1.0, 0.0, K_OMEGA],
+                          learn_weights=learn_weights, periods=PERIODS if periodic else None)
+
+
+class AngleWrapped(nn.Module):
+    """``controller`` reading the pole angle wrapped into ``[-pi, pi]``: the others as they are.
+
+    Shape: observation ``(B, 4)`` ``(x, theta, x_dot, theta_dot)``.
+    """
+
+    def __init__(self, controller: nn.Module) -> None:
+        super().__init__()
+        self.controller = controller
+
+    def initial_state(self, batch_size: int) -> torch.Tensor | None:
+        return self.controller.initial_state(batch_size)
+
+    def act(self, state: torch.Tensor | None, observation: torch.Tensor) -> ControllerStep:
+        theta = observation[:, 1:2]
+        theta = theta - 2 * math.pi * torch.round(theta / (2 * math.pi))
+        return self.controller.act(state, torch.cat([observation[:, :1], theta, observation[:, 2:]], dim=1))
 
 
 def _actuator(cells: int = CELLS) -> tf.Connection:
@@ -54,9 +84,10 @@ def handtuned(force_limit: float = 10.0, rest: float = REST) -> tf.LayeredContro
                                 input_connection=inp, action_connection=_actuator(), dt=DT)
 
 
-def evolvable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
+def evolvable(force_limit: float = 10.0, seed: int = 0, periodic: bool = False) -> tf.LayeredController:
     """The ``evolved`` architecture before evolution: free ArrayKernel input and recurrence
-    kernels (eq. 3-6), initialised from the hand-tuned wizard hats plus small noise."""
+    kernels (eq. 3-6), initialised from the hand-tuned wizard hats plus small noise.
+    ``periodic``: code the pole angle wrapped (the ``robust`` controller)."""
     g = torch.Generator().manual_seed(seed)
     d = torch.arange(CELLS, dtype=torch.get_default_dtype())
 
@@ -65,9 +96,15 @@ def evolvable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
         return tf.ArrayKernel(values + 0.01 * torch.randn(CELLS, generator=g))
 
     field = tf.NeuralField(CELLS, free(0.3), tau=TAU, rest=REST)
-    return tf.LayeredController(_coder(), field, tf.ArgmaxDecoder(CELLS, -force_limit, force_limit),
+    return tf.LayeredController(_coder(periodic=periodic), field, tf.ArgmaxDecoder(CELLS, -force_limit, force_limit),
                                 input_connection=tf.Connection(CELLS, free(2.0)), action_connection=_actuator(),
                                 dt=DT)
+
+
+def robust(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
+    """The ``evolvable`` architecture reading the pole angle wrapped into ``[-pi, pi]``: the
+    ``robust`` controller, evolved over a wide set of starts on randomised plants."""
+    return evolvable(force_limit, seed, periodic=True)
 
 
 def trainable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
@@ -83,14 +120,15 @@ def trainable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
 
 def tracking(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
     """The ``evolvable`` architecture whose code also carries the cart: ``theta + k_omega omega
-    + w_x x + w_v x_dot``, with all four weights learned (starting from ``0, 1, 0, k_omega``).
+    + w_x x + w_v x_dot``, with all four weights learned (starting from ``0, 1, 0, k_omega``)
+    and the pole angle wrapped.
 
     Near upright the decoded force is then a saturating law of the whole state, which can hold
     the cart as well as the pole; away from upright the cart's terms shift where the pole's
     code saturates, so the swing-up can be steered back toward the track's centre.
     """
     ctl = evolvable(force_limit, seed)
-    ctl.coder = tf.VectorCoder(CELLS, -CODE_RANGE, CODE_RANGE, weights=[0.0, 1.0, 0.0, K_OMEGA], learn_weights=True)
+    ctl.coder = _coder(periodic=True, learn_weights=True)
     return ctl
 
 

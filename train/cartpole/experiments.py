@@ -20,16 +20,17 @@ from ..checkpoint import load_checkpoint, save_weights
 from ..report import write_json
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
-from .controllers import CONTROLLERS, DT, TRACK, evolvable, tracking, trainable
+from .controllers import CONTROLLERS, DT, TRACK, AngleWrapped, evolvable, robust, tracking, trainable
 from .metrics import run_metrics, settle_time, upright
-from .problem import FIELD_KERNELS, cartpole_problem, f1_to_goal, pole_starts, start_states, upright_on_track
+from .problem import (FIELD_KERNELS, cartpole_problem, f1_to_goal, pole_starts, start_states, training_plants,
+                      upright_on_track)
 from .rnn import FuzzyRNN, TwoExperts
 
 PARAMS = Path(__file__).parent / "params"
 POSITIONING_STARTS = [(0.0, 0.0, 0.0, 0.0), (-2.0, 0.2, 0.0, 0.0), (1.0, -0.2, 0.0, 0.0), (4.0, 0.0, 0.0, 0.0)]
 GOAL = 2.0
 RNN_WEIGHTS = ("mask", "w_rec", "w_in")
-EVOLVED = ("field", "tracking", "rnn", "rnn-positioning")
+EVOLVED = ("field", "robust", "tracking", "rnn", "rnn-positioning")
 COMPILE_FROM = 20  # generations; below, compiling (10-30 s) costs more than it saves
 
 
@@ -93,7 +94,7 @@ def _keep_best(problem, module: nn.Module, target: Path):
 
 def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
            progress: bool = True, starts: str = "thesis", controller_name: str = "field",
-           overwrite: bool = False, compiled: bool | None = None) -> dict:
+           overwrite: bool = False, compiled: bool | None = None, plants: str = "nominal") -> dict:
     """Evolve on F1: the field's input and recurrence arrays (HAEA: Gaussian mutations, sigma 0.3,
     plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA).
 
@@ -101,7 +102,12 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     (about 3x faster a generation after some seconds of compiling); ``None`` compiles from
     :data:`COMPILE_FROM` generations on, where that pays.
 
-    ``controller_name``: ``"field"``, ``"tracking"`` (the field whose code carries the cart too,
+    ``plants``: ``"nominal"`` (the thesis's) or ``"randomised"`` (it and 4 with pole mass and
+    length drawn within +-25%, :func:`~train.cartpole.problem.training_plants`): every start runs
+    on each, and the fitness is the mean.
+
+    ``controller_name``: ``"field"``, ``"robust"`` (the field reading the pole angle wrapped),
+    ``"tracking"`` (the field whose code carries the cart too,
     evolved from the shipped ``evolved`` kernels to keep the pole up while the cart stays within
     :data:`~train.cartpole.controllers.TRACK`, :func:`~train.cartpole.problem.upright_on_track`),
     ``"rnn"`` (the stability expert) or ``"rnn-positioning"``
@@ -113,33 +119,37 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     recorded = _recorded_choice(out, "compiled") if resume else None
     if compiled is None:
         compiled = bool(recorded) if resume else generations >= COMPILE_FROM
-    if controller_name == "field":
-        controller = evolvable(seed=seed)
-        problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled)
+    on = training_plants(plants, seed=seed)
+    if controller_name in ("field", "robust"):
+        controller = evolvable(seed=seed, periodic=controller_name == "robust")
+        problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled, plants=on)
     elif controller_name == "tracking":
         controller = tracking(seed=seed)  # from the evolved kernels, the cart's weights at zero
         controller.load_state_dict(torch.load(PARAMS / "evolved.pt", weights_only=True))
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end,
                                    tuned=[*FIELD_KERNELS, "coder.weights"], fitness=upright_on_track(),
-                                   compiled=compiled)
+                                   compiled=compiled, plants=on)
     elif controller_name == "rnn":
         controller = FuzzyRNN(seed=0)
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=RNN_WEIGHTS,
-                                   compiled=compiled)
+                                   compiled=compiled, plants=on)
     elif controller_name == "rnn-positioning":
         controller = experts(seed=seed)
         problem = cartpole_problem(controller, torch.tensor(POSITIONING_STARTS), t_end=t_end,
                                    tuned=[f"positioning.{n}" for n in RNN_WEIGHTS], fitness=f1_to_goal(GOAL),
-                                   compiled=compiled)
+                                   compiled=compiled, plants=on)
     else:
         raise ValueError(f"`controller_name` must be one of {', '.join(EVOLVED)}, got {controller_name!r}")
-    method = "haea" if controller_name in ("field", "tracking") else "ea"
+    method = "haea" if controller_name in ("field", "robust", "tracking") else "ea"
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
               "starts": starts, "controller": controller_name}
+    if plants != "nominal":  # a run from before the choice existed ran on the nominal plant
+        config["plants"] = plants
     if not resume or compiled or recorded is not None:  # a resumed old run's config must still match
         config["compiled"] = compiled
-    saved = {"field": (controller, "evolved.pt"), "tracking": (controller, "tracking.pt"),
+    saved = {"field": (controller, "evolved.pt"), "robust": (controller, "robust.pt"),
+             "tracking": (controller, "tracking.pt"),
              "rnn": (controller, "rnn.pt")}
     module, name = saved.get(controller_name) or (controller.positioning, "rnn_positioning.pt")
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
@@ -179,7 +189,7 @@ def goal(name: str, x_goal: float, t_end: float = 10.0, tol: float = 0.1) -> dic
 
 def available() -> list[str]:
     """Controllers that can run now: the built ones, and those whose tuned parameters are shipped."""
-    shipped = [n for n in ("evolved", "bptt", "rnn", "tracking") if (PARAMS / f"{n}.pt").exists()]
+    shipped = [n for n in ("evolved", "bptt", "rnn", "robust", "tracking") if (PARAMS / f"{n}.pt").exists()]
     return sorted(CONTROLLERS) + ["rnn-random"] + shipped
 
 
@@ -191,8 +201,9 @@ def load_controller(name: str) -> nn.Module:
         controller = FuzzyRNN(seed=0)
         controller.load_state_dict(torch.load(PARAMS / "rnn.pt", weights_only=True))
         return controller
-    if name in ("evolved", "bptt", "tracking"):
-        controller = {"evolved": evolvable, "bptt": trainable, "tracking": tracking}[name]()
+    if name in ("evolved", "bptt", "robust", "tracking"):
+        builder = {"evolved": evolvable, "bptt": trainable, "robust": robust, "tracking": tracking}[name]
+        controller = builder()
         controller.load_state_dict(torch.load(PARAMS / f"{name}.pt", weights_only=True))
         return controller
     return CONTROLLERS[name]()
@@ -263,7 +274,8 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
     return table
 
 
-def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omegas: int = 5) -> dict:
+def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omegas: int = 5,
+               wrap_angle: bool = False) -> dict:
     """Success rate over a grid of starts (theta0 over (-pi, pi], omega0 over [-2, 2]) for the
     nominal plant and with pole mass and length each at +-20%.
 
@@ -278,6 +290,8 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
     for name in names:
         rates, held = {}, {}
         controller = load_controller(name)
+        if wrap_angle:
+            controller = AngleWrapped(controller)
         for label, change in variants.items():
             states, _ = rollout(controller, CartPole(**change), x0, t_end)
             up = upright(states[-tail:, :, 1], 0.1).all(dim=0)
@@ -286,5 +300,6 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
         rates["overall"] = sum(rates.values()) / len(variants)
         held["overall"] = sum(held.values()) / len(variants)
         out[name], on_track[name] = rates, held
-    return {"starts": x0.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s", "success": out,
+    return {"starts": x0.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s",
+            "angle": "wrapped" if wrap_angle else "as the controller reads it", "success": out,
             "track": TRACK, "success_on_track": on_track}

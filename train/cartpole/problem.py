@@ -17,7 +17,7 @@ from torchfield.validation import check_positive
 
 from ..fitness import stability_f1
 from ..params import ParameterSpace
-from ..problem import RolloutProblem
+from ..problem import ProblemSum, RolloutProblem
 from .controllers import DT, TRACK
 
 Fitness = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
@@ -127,9 +127,32 @@ def start_states(kind: str) -> torch.Tensor:
     return torch.tensor(states)
 
 
+PLANT_KINDS = ("nominal", "randomised")
+SPREAD = 0.25  # randomised plants: pole mass and length each within +-25% of the thesis's
+
+
+def training_plants(kind: str, count: int = 4, seed: int = 0) -> list[CartPole]:
+    """The plants a controller is trained on: ``nominal`` is the thesis's alone; ``randomised``
+    adds ``count`` plants whose pole mass ``m`` and length ``l`` are drawn, independently and
+    uniformly, within +-:data:`SPREAD` of the thesis's (seeded by ``seed``).
+
+    Both parameters move at once, so a drawn plant is almost surely none of the robustness
+    test's variants, each of which changes one parameter by exactly 20%.
+    """
+    if kind not in PLANT_KINDS:
+        raise ValueError(f"`kind` must be one of {', '.join(map(repr, PLANT_KINDS))}, got {kind!r}")
+    plants = [CartPole()]
+    if kind == "randomised":
+        g = torch.Generator().manual_seed(seed)
+        scale = 1 + SPREAD * (2 * torch.rand(count, 2, generator=g, dtype=torch.float64) - 1)
+        plants += [CartPole(m=0.1 * float(a), l=0.5 * float(b)) for a, b in scale]
+    return plants
+
+
 def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_end: float, dt: float = DT,
                      tuned: Sequence[str] = FIELD_KERNELS, fitness: Fitness = f1,
-                     truncate: int | None = None, compiled: bool = False) -> RolloutProblem:
+                     truncate: int | None = None, compiled: bool = False,
+                     plants: Sequence[CartPole] | None = None) -> RolloutProblem | ProblemSum:
     """Tune the parameters ``tuned`` of ``controller`` on the thesis's cart-pole for ``fitness``.
 
     Args:
@@ -141,7 +164,20 @@ def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_e
         truncate: truncated-BPTT window in steps (``None``: the whole rollout).
         compiled: evaluate populations as one stack of rollouts fused by ``torch.compile``
             (see :class:`~train.problem.RolloutProblem`).
+        plants: the plants every start runs on (default the thesis's alone); with several, the
+            fitness is the mean over them (:func:`training_plants`).
     """
     space = ParameterSpace(controller, list(tuned))
-    return RolloutProblem(controller, CartPole(), initial_states, t_end=t_end, dt=dt, fitness=fitness,
-                          space=space, truncate=truncate, compiled=compiled)
+    plants = [CartPole()] if plants is None else list(plants)
+    if not plants:
+        raise ValueError("`plants` must hold at least one CartPole (or be None for the thesis's)")
+    if len(plants) == 1:
+        return RolloutProblem(controller, plants[0], initial_states, t_end=t_end, dt=dt, fitness=fitness,
+                              space=space, truncate=truncate, compiled=compiled)
+    n = len(plants)
+
+    def share(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
+        return fitness(states, actions, dt) / n
+
+    return ProblemSum(*(RolloutProblem(controller, p, initial_states, t_end=t_end, dt=dt, fitness=share,
+                                       space=space, truncate=truncate, compiled=compiled) for p in plants))
