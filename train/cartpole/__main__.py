@@ -37,6 +37,8 @@ RESUME = option("--resume", action="store_true", help="continue from the checkpo
 OVERWRITE = option("--overwrite", action="store_true", help="replace the run already in --out")
 NO_PROGRESS = option("--no-progress", action="store_true", help="no progress bar")
 SEED = option("--seed", type=int, default=0, help="seeds the initial kernels and the trainer")
+WRAP = option("--wrap-angle", action="store_true",
+              help="give every controller the pole angle wrapped into [-pi, pi], as an angle sensor reads it")
 
 
 def _json_target(args: argparse.Namespace) -> None:
@@ -58,24 +60,22 @@ def _report(result: dict, path: Path | None) -> dict:
              option("--theta0", type=finite, default=math.pi / 6, help="initial pole angle (rad, from upright)"),
              option("--omega0", type=finite, default=0.0, help="initial pole angular velocity (rad/s)"),
              option("--x0", type=finite, default=0.0, help="initial cart position (m)"),
-             T_END, JSON)
+             WRAP, T_END, JSON)
 def _evaluate(args: argparse.Namespace) -> dict:
     _json_target(args)
-    return _report(evaluate(args.controller, args.theta0, args.omega0, args.x0, args.t_end), args.json)
+    return _report(evaluate(args.controller, args.theta0, args.omega0, args.x0, args.t_end, args.wrap_angle),
+                   args.json)
 
 
 @cli.command("compare", "every controller from pi/6, pi/3, pi: JSON table and figures",
              option("--out", type=Path, default=Path("out/cartpole"), help="folder for compare.json and figures"),
-             T_END)
+             WRAP, T_END)
 def _compare(args: argparse.Namespace) -> dict:
     writable_folder(args.out)
-    return _report(compare(args.out, args.t_end), None)
+    return _report(compare(args.out, args.t_end, wrap_angle=args.wrap_angle), None)
 
 
-@cli.command("robustness", "success rates over a grid of starts and +-20%% pole mass and length",
-             option("--wrap-angle", action="store_true",
-                    help="give every controller the pole angle wrapped into [-pi, pi], as an angle sensor reads it"),
-             T_END, JSON)
+@cli.command("robustness", "success rates over a grid of starts and +-20%% pole mass and length", WRAP, T_END, JSON)
 def _robustness(args: argparse.Namespace) -> dict:
     _json_target(args)
     names = [n for n in available() if n != "evolvable"]

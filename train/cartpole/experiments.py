@@ -193,8 +193,17 @@ def available() -> list[str]:
     return sorted(CONTROLLERS) + ["rnn-random"] + shipped
 
 
-def load_controller(name: str) -> nn.Module:
-    """A controller by name; ``evolved`` is the evolvable architecture with the shipped kernels."""
+def load_controller(name: str, wrap_angle: bool = False) -> nn.Module:
+    """A controller by name; ``evolved`` is the evolvable architecture with the shipped kernels.
+
+    ``wrap_angle``: the controller reads the pole angle wrapped into ``[-pi, pi]``
+    (:class:`~train.cartpole.controllers.AngleWrapped`; ``robust`` and ``tracking`` always do).
+    """
+    controller = _load(name)
+    return AngleWrapped(controller) if wrap_angle else controller
+
+
+def _load(name: str) -> nn.Module:
     if name == "rnn-random":
         return FuzzyRNN(seed=0)
     if name == "rnn":
@@ -209,18 +218,20 @@ def load_controller(name: str) -> nn.Module:
     return CONTROLLERS[name]()
 
 
-def evaluate(name: str, theta0: float, omega0: float = 0.0, x0: float = 0.0, t_end: float = 10.0) -> dict:
+def evaluate(name: str, theta0: float, omega0: float = 0.0, x0: float = 0.0, t_end: float = 10.0,
+             wrap_angle: bool = False) -> dict:
     """The metrics (:func:`~train.cartpole.metrics.run_metrics`) of controller ``name`` from one start."""
     plant = CartPole()
-    states, actions = rollout(load_controller(name), plant, torch.tensor([[x0, theta0, 0.0, omega0]]), t_end)
+    controller = load_controller(name, wrap_angle)
+    states, actions = rollout(controller, plant, torch.tensor([[x0, theta0, 0.0, omega0]]), t_end)
     forces = actions[:, 0].clamp(-plant.force_limit, plant.force_limit)  # what the plant applied
     return {"controller": name, "theta0": theta0, "omega0": omega0, "x0": x0, "t_end": t_end,
-            **run_metrics(states[:, 0], forces, DT)}
+            "wrap_angle": wrap_angle, **run_metrics(states[:, 0], forces, DT)}
 
 
-def simulate(name: str, theta0: float, t_end: float) -> dict:
+def simulate(name: str, theta0: float, t_end: float, wrap_angle: bool = False) -> dict:
     """One recorded run: states, forces, and the input and processing layers at each step."""
-    controller = load_controller(name)
+    controller = load_controller(name, wrap_angle)
     plant = CartPole()
     steps = grid_steps(t_end, DT)
     x = torch.tensor([[0.0, theta0, 0.0, 0.0]])
@@ -241,14 +252,17 @@ def simulate(name: str, theta0: float, t_end: float) -> dict:
             "metrics": run_metrics(states_t, forces_t, DT)}
 
 
-def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None) -> dict:
-    """Every controller from theta0 = pi/6, pi/3 and pi: a JSON table and the figures."""
+def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None, wrap_angle: bool = False) -> dict:
+    """Every controller from theta0 = pi/6, pi/3 and pi: a JSON table and the figures.
+
+    ``wrap_angle``: every controller reads the pole angle wrapped (:func:`load_controller`).
+    """
     from . import figures
 
     names = controllers or [n for n in available() if n != "evolvable"]
     starts = (math.pi / 6, math.pi / 3, math.pi)
     out.mkdir(parents=True, exist_ok=True)
-    runs = {name: [simulate(name, theta0, t_end) for theta0 in starts] for name in names}
+    runs = {name: [simulate(name, theta0, t_end, wrap_angle) for theta0 in starts] for name in names}
     table = {name: [{"theta0": r["theta0"], **r["metrics"]} for r in rs] for name, rs in runs.items()}
     write_json(out / "compare.json", table, indent=2)
     three = {n: runs[n][0] for n in ("direct", "handtuned", "evolved") if n in runs}
@@ -289,9 +303,7 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
     out, on_track = {}, {}
     for name in names:
         rates, held = {}, {}
-        controller = load_controller(name)
-        if wrap_angle:
-            controller = AngleWrapped(controller)
+        controller = load_controller(name, wrap_angle)
         for label, change in variants.items():
             states, _ = rollout(controller, CartPole(**change), x0, t_end)
             up = upright(states[-tail:, :, 1], 0.1).all(dim=0)

@@ -32,12 +32,22 @@ def f1(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
     return stability_f1(states, dt)
 
 
-def f1_to_goal(x_goal: float) -> Fitness:
-    """F1 with the cart's distance to ``x_goal`` in place of ``|x|`` (the positioning task)."""
+def f1_to_goal(x_goal: float, weight: float = 1.0) -> Fitness:
+    r"""F1 with ``weight`` times the cart's distance to ``x_goal`` in place of ``|x|`` (the
+    positioning task): the cost under the integral is ``theta^4 + w |x - x_goal| / 10``.
+
+    With ``w = 1`` (the thesis's F1) 2 m of error held for the whole run costs 0.2 points,
+    against about 97 for a pole that falls; a larger ``w`` makes the distance worth learning.
+
+    Args:
+        x_goal: the goal position (m).
+        weight: ``w``, positive.
+    """
+    weight = float(check_positive(weight, "weight"))
 
     def fitness(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
         shifted = states.clone()
-        shifted[..., 0] = states[..., 0] - x_goal
+        shifted[..., 0] = weight * (states[..., 0] - x_goal)
         return stability_f1(shifted, dt)
 
     return fitness
