@@ -143,9 +143,28 @@ def test_goal_task_reaches_the_goal_with_the_pole_up(tmp_path):
 def test_two_expert_rnn_goal_run_keeps_the_pole_up():
     from train.cartpole.experiments import goal
 
-    report = goal("rnn-experts", 2.0, t_end=5.0)
+    report = goal("rnn-experts", 2.0, t_end=10.0)
     assert report["max_abs_theta"] < 0.2  # the stability expert holds the pole while the positioning one acts
     assert set(report) >= {"arrival_time", "final_x_error", "integral_force2"}
+    assert report["final_x_error"] < 0.5  # the positioning expert, which sees the cart's velocity, gets there
+
+
+def test_positioning_expert_sees_the_cart_velocity_as_three_fuzzy_sets():
+    from train.cartpole.rnn import FuzzyRNN, fuzzy3
+
+    rnn = FuzzyRNN(error_width=2.0, velocity_width=1.0)
+    assert rnn.w_in.shape == (4, 10)  # v, position error and velocity, 3 sets each, and the bias
+    rnn.x_goal = 2.0
+    obs = torch.tensor([[0.5, 0.1, -0.4, 0.2]])
+    u = rnn.act(rnn.initial_state(1), obs).input
+    v = obs[:, 1] + 0.5 * obs[:, 3]
+    expected = torch.cat([fuzzy3(v, 0.5), fuzzy3(2.0 - obs[:, 0], 2.0), fuzzy3(-obs[:, 2], 1.0), torch.ones(1, 1)], 1)
+    torch.testing.assert_close(u, expected)
+    assert FuzzyRNN(error_width=2.0).w_in.shape == (4, 7)
+    with pytest.raises(ValueError, match="`velocity_width` needs `error_width`"):
+        FuzzyRNN(velocity_width=1.0)
+    with pytest.raises(ValueError, match="`velocity_width`"):
+        FuzzyRNN(error_width=2.0, velocity_width=0.0)
 
 
 @pytest.mark.parametrize("command", [[], ["evaluate"], ["compare"], ["robustness"], ["evolve"], ["bptt"], ["goal"]])
@@ -169,14 +188,21 @@ def test_upright_on_track_scores_the_pole_up_until_the_cart_leaves():
             upright_on_track(**bad)
 
 
-def test_tracking_starts_as_the_evolved_code_and_learns_the_cart_weights():
-    from train.cartpole.controllers import evolvable, tracking
+def test_tracking_is_the_robust_field_under_a_planner_with_learned_gains():
+    from train.cartpole.controllers import robust, tracking
 
-    ctl, plain = tracking(), evolvable()
-    assert "coder.weights" in dict(ctl.named_parameters())
-    assert "coder.weights" not in dict(plain.named_parameters())
-    x = torch.tensor([[0.3, 0.1, -0.2, 0.05], [1.0, -0.2, 0.4, 0.3]])
-    assert torch.equal(ctl.coder(x), plain.coder(x))  # zero weights on the cart at the start
+    ctl, plain = tracking(), robust()
+    ctl.stabiliser.load_state_dict(plain.state_dict())
+    assert {"kp", "kd", "lean"} <= set(dict(ctl.named_parameters()))
+    centred = torch.tensor([[0.0, 0.1, 0.0, 0.05], [0.0, -0.2, 0.0, 0.3]])  # the cart at rest at 0: no shift
+    assert torch.equal(ctl.act(ctl.initial_state(2), centred).action, plain.act(plain.initial_state(2), centred).action)
+    far = torch.tensor([[50.0, 0.0, 0.0, 0.0], [-3.0, 0.0, -40.0, 0.0], [0.2, 0.0, 0.1, 0.0]])
+    ref = ctl.reference(far)
+    assert torch.allclose(ref[:2], torch.tensor([-0.1, 0.1]))  # however far or fast: at most `lean`
+    assert torch.allclose(ref[2], torch.tensor(-0.1 * 0.2 - 0.2 * 0.1))
+    with torch.no_grad():
+        ctl.lean.fill_(-0.3)  # a search may flip a sign; the magnitude is used
+    assert torch.allclose(ctl.reference(far)[:2], torch.tensor([-0.3, 0.3]))
 
 
 def test_robustness_on_track_counts_only_runs_that_keep_the_cart_on_it():
@@ -189,7 +215,7 @@ def test_robustness_on_track_counts_only_runs_that_keep_the_cart_on_it():
     assert held["overall"] < up["overall"]  # the evolved field swings up from pi, but far off the track
 
 
-def test_evolve_tracking_saves_kernels_and_cart_weights_that_load_safely(tmp_path):
+def test_evolve_tracking_saves_kernels_and_planner_gains_that_load_safely(tmp_path):
     from train.cartpole.controllers import tracking
 
     summary = main(["evolve", "--controller", "tracking", "--generations", "2", "--population", "4", "--t-end", "0.5",
@@ -198,7 +224,7 @@ def test_evolve_tracking_saves_kernels_and_cart_weights_that_load_safely(tmp_pat
     ctl = tracking()
     ctl.load_state_dict(saved)
     assert summary["params"] == str(tmp_path / "tracking.pt") and 0 <= summary["best_upright_on_track"] <= 100
-    assert saved["coder.weights"].shape == (1, 4)
+    assert {"kp", "kd", "lean"} <= set(saved) and all(saved[n].shape == () for n in ("kp", "kd", "lean"))
 
 
 def test_wide_starts_hold_out_every_robustness_start():

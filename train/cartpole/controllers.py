@@ -27,6 +27,8 @@ from torch import nn
 import torchfield as tf
 from torchfield.controller import ControllerStep
 
+from .goal import GoalSeeking
+
 CELLS = 21
 K_OMEGA = 0.5
 CODE_RANGE = 0.25
@@ -118,18 +120,18 @@ def trainable(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
     return ctl
 
 
-def tracking(force_limit: float = 10.0, seed: int = 0) -> tf.LayeredController:
-    """The ``evolvable`` architecture whose code also carries the cart: ``theta + k_omega omega
-    + w_x x + w_v x_dot``, with all four weights learned (starting from ``0, 1, 0, k_omega``)
-    and the pole angle wrapped.
+TRACKING_GAINS = ("kp", "kd", "lean")
 
-    Near upright the decoded force is then a saturating law of the whole state, which can hold
-    the cart as well as the pole; away from upright the cart's terms shift where the pole's
-    code saturates, so the swing-up can be steered back toward the track's centre.
+
+def tracking(force_limit: float = 10.0, seed: int = 0) -> GoalSeeking:
+    """The ``robust`` field under a planning layer that steers the cart back to ``x = 0``: the
+    pole angle it codes is shifted by ``clip(-kp x - kd x_dot, +-lean)``, with the three gains
+    learned (starting from ``0.1, 0.2, 0.1``) as well as the kernels.
+
+    The clip keeps the cart from ever outweighing the pole: the shift is at most ``lean``, so
+    a far or fast cart tilts the pole back toward the centre instead of saturating the code.
     """
-    ctl = evolvable(force_limit, seed)
-    ctl.coder = _coder(periodic=True, learn_weights=True)
-    return ctl
+    return GoalSeeking(robust(force_limit, seed), 0.0, learn_gains=True)
 
 
 CONTROLLERS = {"direct": direct, "handtuned": handtuned, "evolvable": evolvable}

@@ -20,7 +20,8 @@ from ..checkpoint import load_checkpoint, save_weights
 from ..report import write_json
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
-from .controllers import CONTROLLERS, DT, TRACK, AngleWrapped, evolvable, robust, tracking, trainable
+from .controllers import (CONTROLLERS, DT, TRACK, TRACKING_GAINS, AngleWrapped, evolvable, robust, tracking,
+                          trainable)
 from .metrics import run_metrics, settle_time, upright
 from .problem import (FIELD_KERNELS, cartpole_problem, f1_to_goal, pole_starts, start_states, training_plants,
                       upright_on_track)
@@ -35,11 +36,12 @@ COMPILE_FROM = 20  # generations; below, compiling (10-30 s) costs more than it 
 
 
 def experts(x_goal: float = GOAL, seed: int = 0) -> TwoExperts:
-    """The shipped stability expert (frozen) and a positioning expert (shipped if available)."""
+    """The shipped stability expert (frozen) and a positioning expert (shipped if available),
+    which sees the position error and the cart's velocity (fuzzy widths 2 m and 1 m/s)."""
     stability = FuzzyRNN(seed=0)
     stability.load_state_dict(torch.load(PARAMS / "rnn.pt", weights_only=True))
     stability.requires_grad_(False)
-    positioning = FuzzyRNN(seed=seed + 1, error_width=2.0)
+    positioning = FuzzyRNN(seed=seed + 1, error_width=2.0, velocity_width=1.0)
     if (PARAMS / "rnn_positioning.pt").exists():
         positioning.load_state_dict(torch.load(PARAMS / "rnn_positioning.pt", weights_only=True))
     return TwoExperts(stability, positioning, x_goal)
@@ -107,8 +109,8 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     on each, and the fitness is the mean.
 
     ``controller_name``: ``"field"``, ``"robust"`` (the field reading the pole angle wrapped),
-    ``"tracking"`` (the field whose code carries the cart too,
-    evolved from the shipped ``evolved`` kernels to keep the pole up while the cart stays within
+    ``"tracking"`` (the ``robust`` field under a planning layer with learned gains, evolved from
+    the shipped ``robust`` kernels to keep the pole up while the cart stays within
     :data:`~train.cartpole.controllers.TRACK`, :func:`~train.cartpole.problem.upright_on_track`),
     ``"rnn"`` (the stability expert) or ``"rnn-positioning"``
     (the positioning expert, evolved from :data:`POSITIONING_STARTS` toward :data:`GOAL` with the
@@ -124,11 +126,11 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
         controller = evolvable(seed=seed, periodic=controller_name == "robust")
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled, plants=on)
     elif controller_name == "tracking":
-        controller = tracking(seed=seed)  # from the evolved kernels, the cart's weights at zero
-        controller.load_state_dict(torch.load(PARAMS / "evolved.pt", weights_only=True))
+        controller = tracking(seed=seed)  # from the robust kernels, the planner's gains at their defaults
+        controller.stabiliser.load_state_dict(torch.load(PARAMS / "robust.pt", weights_only=True))
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end,
-                                   tuned=[*FIELD_KERNELS, "coder.weights"], fitness=upright_on_track(),
-                                   compiled=compiled, plants=on)
+                                   tuned=[*TRACKING_GAINS, *(f"stabiliser.{n}" for n in FIELD_KERNELS)],
+                                   fitness=upright_on_track(), compiled=compiled, plants=on, log=TRACKING_GAINS)
     elif controller_name == "rnn":
         controller = FuzzyRNN(seed=0)
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=RNN_WEIGHTS,
@@ -178,7 +180,13 @@ def goal(name: str, x_goal: float, t_end: float = 10.0, tol: float = 0.1) -> dic
         raise ValueError(f"`x_goal` must be a finite position (m), got {x_goal}")
     plant = CartPole()
     # the two-expert RNN seeks the goal by itself; every other stabiliser gets the planning layer
-    controller = experts(x_goal) if name == "rnn-experts" else GoalSeeking(load_controller(name), x_goal)
+    if name == "rnn-experts":
+        controller = experts(x_goal)
+    elif name == "tracking":  # its own planning layer, pointed at the goal
+        controller = load_controller(name)
+        controller.x_goal = float(x_goal)
+    else:
+        controller = GoalSeeking(load_controller(name), x_goal)
     states, actions = rollout(controller, plant, torch.zeros(1, 4), t_end)
     s = states[:, 0]
     arrived = ((s[:, 0] - x_goal).abs() < tol) & upright(s[:, 1], tol)

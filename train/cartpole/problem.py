@@ -53,28 +53,35 @@ def f1_to_goal(x_goal: float, weight: float = 1.0) -> Fitness:
     return fitness
 
 
-def upright_on_track(limit: float = TRACK, sharpness: float = 8.0) -> Fitness:
+def upright_on_track(limit: float = TRACK, sharpness: float = 8.0, bonus: float = 0.0) -> Fitness:
     r"""How long the pole is up while the cart is still on the track, as a share of the run (0-100).
 
     .. math::
-        F = \frac{100}{T} \int_0^T a(t) \left(\frac{1 + \cos\theta(t)}{2}\right)^{s} dt,
-        \qquad a(t) = [\,|x(t')| \le L \text{ for all } t' \le t\,]
+        F = \frac{100}{T} \int_0^T a(t) \left[(1 - b) \left(\frac{1 + \cos\theta(t)}{2}\right)^{s}
+            + b\right] dt, \qquad a(t) = [\,|x(t')| \le L \text{ for all } t' \le t\,]
 
     The run ends, as on Gymnasium's track, once the cart first passes ``|x| = L``: nothing after
     counts. The power ``s`` makes the pole's score near 1 only close to upright (0.5 at 0.58 rad
     for ``s = 8``), so a pole spinning round, which F1 scores at about 80, earns about 20 here.
 
+    The bonus ``b`` pays for time on the track whatever the pole does, so that a swing-up which
+    stays on the track scores above one that leaves it before the pole is up.
+
     Args:
         limit: the track's half-length ``L`` (m), positive (default Gymnasium's 2.4 m).
         sharpness: ``s``, positive.
+        bonus: ``b`` in ``[0, 1)`` (default 0).
     """
     limit = float(check_positive(limit, "limit"))
     sharpness = float(check_positive(sharpness, "sharpness"))
+    if isinstance(bonus, bool) or not isinstance(bonus, (int, float)) or not 0 <= bonus < 1:
+        raise ValueError(f"`bonus` must be a number in [0, 1), got {bonus!r}")
 
     def fitness(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
         x, theta = states[1:, :, 0], states[1:, :, 1]
         alive = torch.cumprod((x.abs() <= limit).to(states.dtype), dim=0)
-        return 100 * (alive * ((1 + torch.cos(theta)) / 2) ** sharpness).mean(dim=0)
+        pole = ((1 + torch.cos(theta)) / 2) ** sharpness
+        return 100 * (alive * ((1 - bonus) * pole + bonus)).mean(dim=0)
 
     return fitness
 
@@ -162,7 +169,7 @@ def training_plants(kind: str, count: int = 4, seed: int = 0) -> list[CartPole]:
 def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_end: float, dt: float = DT,
                      tuned: Sequence[str] = FIELD_KERNELS, fitness: Fitness = f1,
                      truncate: int | None = None, compiled: bool = False,
-                     plants: Sequence[CartPole] | None = None) -> RolloutProblem | ProblemSum:
+                     plants: Sequence[CartPole] | None = None, log: Sequence[str] = ()) -> RolloutProblem | ProblemSum:
     """Tune the parameters ``tuned`` of ``controller`` on the thesis's cart-pole for ``fitness``.
 
     Args:
@@ -176,8 +183,9 @@ def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_e
             (see :class:`~train.problem.RolloutProblem`).
         plants: the plants every start runs on (default the thesis's alone); with several, the
             fitness is the mean over them (:func:`training_plants`).
+        log: the tuned parameters searched as ``log |value|`` (positive gains).
     """
-    space = ParameterSpace(controller, list(tuned))
+    space = ParameterSpace(controller, list(tuned), log=log)
     plants = [CartPole()] if plants is None else list(plants)
     if not plants:
         raise ValueError("`plants` must hold at least one CartPole (or be None for the thesis's)")
