@@ -8,6 +8,9 @@
     python -m train.walker tune --generations 12
     python -m train.walker gradients --t-end 5 30 --firing 10 heaviside
     python -m train.walker curves out/walker/tune out/walker/tune-bptt --out out/walker
+    python -m train.walker nodes --controller osm smnf smnf-wide
+    python -m train.walker tune-front --w-basin 10 --out out/walker/front/b10
+    python -m train.walker pareto --runs out/walker/front/b10 --out out/walker
 
 Every command runs in float64 (the walker's events and maps need it); the caller's default
 dtype is restored after.
@@ -23,7 +26,8 @@ from pathlib import Path
 
 import torch
 
-from ..cli import CommandLine, Option, at_least, finite, firing_rate, option, positive, writable_file, writable_folder
+from ..cli import (CommandLine, Option, at_least, finite, firing_rate, non_negative, option, positive, writable_file,
+                   writable_folder)
 from ..report import write_json
 from .controllers import NAMES
 
@@ -44,7 +48,9 @@ main = cli.main
 
 OUT = option("--out", type=Path, default=Path("out/walker"), help="folder for the JSON and figures")
 CONTROLLER = option("--controller", choices=NAMES, required=True, help="the swing-leg controller")
-KMAP = option("--kmap", type=Path, default=None, help="a kmap.json to use instead of the shipped map")
+KMAP = option("--kmap", type=Path, default=None,
+              help="a kmap.json to use instead of the shipped map (for osm-wide and smnf-wide a wide map, "
+                   "kmap --nodes 25, instead of the shipped wide one)")
 
 
 def _t_end(default: float, help: str = "length of the walk (s)") -> Option:
@@ -71,12 +77,14 @@ def _outputs(args: argparse.Namespace) -> None:
 def _gain_map(args: argparse.Namespace) -> torch.Tensor | None:
     """The map ``--kmap`` names, or the shipped one; ``None`` for the SF controller, which reads no map
     (a ``--kmap`` given with it is still checked, so a mistyped path is not silently ignored)."""
+    from .controllers import WIDE_NAMES
     from .gainmap import load_map
 
-    if getattr(args, "controller", None) == "sf" and args.kmap is None:
+    controller = getattr(args, "controller", None)
+    if controller == "sf" and args.kmap is None:
         return None
-    kmap = load_map(args.kmap)
-    return None if getattr(args, "controller", None) == "sf" else kmap
+    kmap = load_map(args.kmap, nodes=None if controller in WIDE_NAMES else 17)
+    return None if controller == "sf" else kmap
 
 
 @cli.command("kmap", "the 17 x 17 optimal-gain map by batched bisection (and HAEA)",
@@ -87,6 +95,9 @@ def _gain_map(args: argparse.Namespace) -> torch.Tensor | None:
              option("--haea-generations", type=at_least(0), default=0,
                     help="also search the map with HAEA (population 8 per node, all in one batch) and report "
                          "where it differs from bisection by more than 5%%; 0 skips it"),
+             option("--nodes", type=at_least(2), default=17,
+                    help="nodes per axis at spacing 0.025: 17 spans the map's region [0, 0.4] x [-0.4, 0], "
+                         "25 the basin grid's [0, 0.6] x [-0.6, 0] (the wide map)"),
              OUT)
 def _kmap(args: argparse.Namespace) -> dict:
     from .experiments import gain_map
@@ -95,7 +106,7 @@ def _kmap(args: argparse.Namespace) -> dict:
     _outputs(args)
 
     report, kmap = gain_map(args.out, t_walk=args.t_walk, dt=args.dt, k_max=args.k_max, iterations=args.iterations,
-                            haea_generations=args.haea_generations)
+                            haea_generations=args.haea_generations, nodes=args.nodes)
     kmap_heat_map(kmap, args.out / "fig4-1_kmap.png", args.t_walk)
     summary = {k: v for k, v in report.items() if k not in ("kmap", "haea")}
     if "haea" in report:
@@ -127,7 +138,8 @@ def _evaluate(args: argparse.Namespace) -> dict:
     return summary
 
 
-@cli.command("compare", "every controller from v0 = (0.02, -0.39): table and figures 4-3 to 4-6",
+@cli.command("compare", "every controller from v0 = (0.02, -0.39): table and figures 4-3 to 4-6 "
+                        "(--kmap applies to the 17 x 17 map controllers; the wide ones read the wide map)",
              _t_end(100.0), OUT, _dt(0.01), KMAP)
 def _compare(args: argparse.Namespace) -> dict:
     from .experiments import WALKED_IN_COMPARE, compare
@@ -145,14 +157,15 @@ def _compare(args: argparse.Namespace) -> dict:
              option("--grid", type=at_least(2), default=20,
                     help="points per axis over theta0 in [0, 0.6], theta_dot0 in [-0.6, 0]"),
              option("--settings", type=Path, default=None,
-                    help="smnf, smnf-tuned: the SMNF's settings from this smnf_tuned.json (a tune run's result)"),
+                    help="smnf, smnf-tuned, smnf-wide: the SMNF's settings from this smnf_tuned.json or "
+                         "smnf_wide.json (a tune or tune-front run's result)"),
              _t_end(100.0), OUT, _dt(0.02), KMAP)
 def _basin(args: argparse.Namespace) -> dict:
-    from .controllers import load_tuned
+    from .controllers import SMNF_NAMES, load_tuned
     from .experiments import basin
     from .figures import basin_picture
 
-    if args.settings is not None and args.controller not in ("smnf", "smnf-tuned"):
+    if args.settings is not None and args.controller not in SMNF_NAMES:
         raise ValueError(f"--settings sets an SMNF's settings; the {args.controller} controller has none "
                          "(pick --controller smnf-tuned, or leave --settings out)")
     settings = None if args.settings is None else load_tuned(args.settings)
@@ -278,6 +291,102 @@ def _gradients(args: argparse.Namespace) -> dict:
                for r in result["runs"]]
     print(json.dumps(summary))
     return result
+
+
+@cli.command("nodes", "does each controller walk from every map node from which a constant gain walks?",
+             option("--controller", choices=NAMES, nargs="+", default=["osm", "smnf", "smnf-tuned", "osm-wide",
+                                                                        "smnf-wide"], help="controllers to check"),
+             option("--every", type=at_least(1), default=1, help="check every n-th map node along each axis"),
+             option("--t-walk", type=positive, default=100.0, help="seconds a walk must last"),
+             option("--k-max", type=positive, default=400.0, help="the largest constant gain tried"),
+             option("--json", type=Path, default=None, help="write the result here"),
+             _dt(0.02), KMAP)
+def _nodes(args: argparse.Namespace) -> dict:
+    from .gainmap import load_map
+    from .nodes import node_check
+
+    _outputs(args)
+    if args.t_walk < args.dt:
+        raise ValueError(f"--t-walk ({args.t_walk}) must be at least one step --dt ({args.dt})")
+    result = node_check(args.controller, kmap=load_map(args.kmap), every=args.every, t_walk=args.t_walk,
+                        dt=args.dt, k_max=args.k_max)
+    if args.json:
+        write_json(args.json, result, indent=1)
+    print(json.dumps({"constant_walks": result["constant_walks"], "by_gain": result["by_gain"]}
+                     | {n: f"{c['walks']}/{c['of']}" for n, c in result["controllers"].items()}))
+    return result
+
+
+@cli.command("tune-front", "tune smnf-wide by CMA-ES for one weighting of effort from v0, a basin proxy and "
+                           "the gain's smoothness (one point of the Pareto front)",
+             option("--w-basin", type=non_negative, required=True, help="cost of each proxy start that falls"),
+             option("--w-smooth", type=non_negative, default=100.0,
+                    help="cost per unit of the largest gain change per 0.01 s above --free-change"),
+             option("--free-change", type=non_negative, default=2.5,
+                    help="largest gain change per 0.01 s that costs nothing"),
+             option("--tau-min", type=positive, default=0.1, help="floor on the field's time constant (s)"),
+             option("--proxy-grid", type=at_least(2), default=6,
+                    help="proxy starts per axis over theta0 in [0, 0.6], theta_dot0 in [-0.6, 0]"),
+             option("--t-proxy", type=positive, default=30.0, help="length of the proxy walks (s)"),
+             option("--generations", type=at_least(1), default=8, help="CMA-ES generations"),
+             option("--population", type=at_least(2), default=8, help="CMA-ES candidates per generation"),
+             option("--sigma", type=positive, default=0.3, help="initial CMA-ES step in log-parameter space"),
+             option("--seed", type=int, default=0, help="seeds CMA-ES"),
+             _t_end(100.0, "length of the walk from v0 whose effort is costed (s)"),
+             option("--dt-v0", type=positive, default=0.02, help="integration step of the walk from v0 (s)"),
+             option("--start", type=Path, default=None,
+                    help="start from these settings (an smnf_tuned.json or smnf_wide.json) instead of the "
+                         "shipped tuned SMNF's"),
+             option("--out", type=Path, default=Path("out/walker/front"), help="log, checkpoint, smnf_wide.json"),
+             option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
+             option("--overwrite", action="store_true", help="replace the run already in --out"),
+             _dt(0.02), option("--kmap", type=Path, default=None, help="a wide kmap.json (kmap --nodes 25) to use "
+                                                                      "instead of the shipped wide map"))
+def _tune_front(args: argparse.Namespace) -> dict:
+    from ..rundir import check_run_folder
+    from .controllers import load_tuned
+    from .gainmap import load_map
+    from .objectives import tune_front_point
+
+    if args.t_end < args.dt_v0:
+        raise ValueError(f"--t-end ({args.t_end}) must be at least one step --dt-v0 ({args.dt_v0})")
+    if args.t_proxy < args.dt:
+        raise ValueError(f"--t-proxy ({args.t_proxy}) must be at least one step --dt ({args.dt})")
+    check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
+    kmap = None if args.kmap is None else load_map(args.kmap, nodes=None)
+    start = None if args.start is None else load_tuned(args.start)
+    result = tune_front_point(w_basin=args.w_basin, w_smooth=args.w_smooth, free_change=args.free_change,
+                              tau_min=args.tau_min, generations=args.generations, population=args.population,
+                              sigma=args.sigma, seed=args.seed, proxy_grid=args.proxy_grid, t_end=args.t_end,
+                              dt_v0=args.dt_v0, t_proxy=args.t_proxy, dt=args.dt, kmap=kmap, start=start,
+                              out=args.out, resume=args.resume, overwrite=args.overwrite)
+    print(json.dumps({k: v for k, v in result.items() if k not in ("settings", "config")}))
+    return result
+
+
+@cli.command("pareto", "effort from v0 against the basin for each controller and tune-front run, and the front",
+             option("--runs", type=Path, nargs="*", default=[], help="tune-front output folders (smnf_wide.json)"),
+             option("--controller", choices=NAMES, nargs="*",
+                    default=["sf", "osm", "smnf", "smnf-tuned", "osm-wide", "smnf-wide"], help="named controllers"),
+             option("--grid", type=at_least(2), default=20,
+                    help="basin starts per axis over theta0 in [0, 0.6], theta_dot0 in [-0.6, 0]"),
+             _t_end(100.0, "length of the walk from v0 and of each basin walk (s)"),
+             _dt(0.01), option("--dt-basin", type=positive, default=0.02, help="integration step of the basin walks"),
+             OUT)
+def _pareto(args: argparse.Namespace) -> dict:
+    from .pareto import front
+
+    _outputs(args)
+    if args.t_end < max(args.dt, args.dt_basin):
+        raise ValueError(f"--t-end ({args.t_end}) must be at least one step --dt ({args.dt}) and --dt-basin "
+                         f"({args.dt_basin})")
+    if not args.controller and not args.runs:
+        raise ValueError("nothing to measure: pass --controller NAME ... or --runs FOLDER ...")
+    report = front(args.out, runs=args.runs, controllers=args.controller, grid=args.grid, t_end=args.t_end,
+                   dt=args.dt, dt_basin=args.dt_basin)
+    print(json.dumps([{k: p[k] for k in ("label", "effort", "basin", "largest_jump_per_dt", "on_front")}
+                      for p in report["points"]]))
+    return report
 
 
 if __name__ == "__main__":

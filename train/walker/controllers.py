@@ -6,6 +6,11 @@
 * ``smnf``: the sliding-mode neural field with the hand-set :class:`SMNFSettings`.
 * ``smnf-tuned``: the SMNF with the settings tuned by ``python -m train.walker tune``
   (shipped in ``train/walker/params/smnf_tuned.json``).
+* ``osm-wide``: ``osm`` on the wide map (``params/kmap_wide.json``: 25 x 25 nodes over the basin
+  grid's region ``[0, 0.6] x [-0.6, 0]``, the same spacing), so that starts beyond the 17 x 17
+  map read a gain measured there instead of the map's edge.
+* ``smnf-wide``: the SMNF on the wide map, with the settings (its ``lift`` of ``W`` towards the
+  neighbourhood maxima among them) in ``params/smnf_wide.json``.
 """
 
 from __future__ import annotations
@@ -19,14 +24,17 @@ import torch
 
 from plants import SimplestWalker, SwingLegPD
 
-from .gainmap import GainMap, load_map
+from .gainmap import WIDE, GainMap, load_map
 from .kmap import GAMMA
 from .smnf import SMNF, SMNFSettings
 
-NAMES = ("sf", "osm", "osm-shift", "smnf", "smnf-tuned")
+NAMES = ("sf", "osm", "osm-shift", "smnf", "smnf-tuned", "osm-wide", "smnf-wide")
 COMPARED = ("sf", "osm", "smnf", "smnf-tuned")  # the thesis's comparison; osm-shift is reported beside it
+WIDE_NAMES = ("osm-wide", "smnf-wide")  # the controllers that read the wide map
+SMNF_NAMES = ("smnf", "smnf-tuned", "smnf-wide")  # the controllers whose settings are SMNFSettings
 SF_GAIN = 100.0
 TUNED = Path(__file__).with_name("params") / "smnf_tuned.json"
+TUNED_WIDE = Path(__file__).with_name("params") / "smnf_wide.json"
 
 
 POSITIVE = ("tau", "in_exc_width", "in_inh_width", "lat_exc_width", "lat_inh_width", "readout_beta", "firing_beta")
@@ -85,6 +93,8 @@ def load_tuned(path: str | Path | None = None) -> SMNFSettings:
             raise bad(f"`settings.{name}` must be a finite number, got {shown}")
         if name in POSITIVE and not number > 0:
             raise bad(f"`settings.{name}` must be positive, got {shown}")
+        if name == "lift" and not 0 <= number <= 1:
+            raise bad(f"`settings.lift` must lie in [0, 1], got {shown}")
         values[name] = number
     return SMNFSettings(**values)
 
@@ -94,18 +104,31 @@ def _kind(value: object) -> str:
     return names.get(type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__)
 
 
-def hip(name: str, kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> SwingLegPD:
-    """The swing-leg law of controller ``name`` (one of :data:`NAMES`); ``kmap`` defaults to the
-    shipped map, ``settings`` overrides an SMNF's."""
+def default_map(name: str) -> torch.Tensor | None:
+    """The map controller ``name`` reads by default: the wide map for :data:`WIDE_NAMES`, the
+    shipped 17 x 17 map for the others that read one, ``None`` for ``sf``."""
     if name not in NAMES:
         raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(NAMES)}")
     if name == "sf":
+        return None
+    return load_map(WIDE, nodes=None) if name in WIDE_NAMES else load_map()
+
+
+def hip(name: str, kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> SwingLegPD:
+    """The swing-leg law of controller ``name`` (one of :data:`NAMES`); ``kmap`` defaults to
+    :func:`default_map`, ``settings`` overrides an SMNF's."""
+    if name not in NAMES:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(NAMES)}")
+    if settings is not None and name not in SMNF_NAMES:
+        raise ValueError(f"`settings` are an SMNF's; controller {name!r} has none (one of {', '.join(SMNF_NAMES)})")
+    if name == "sf":
         return SwingLegPD(SF_GAIN)
-    kmap = load_map() if kmap is None else kmap
-    if name in ("osm", "osm-shift"):
-        return SwingLegPD(GainMap(kmap, reading="safe" if name == "osm" else "shift"))
+    kmap = default_map(name) if kmap is None else kmap
+    if name in ("osm", "osm-shift", "osm-wide"):
+        return SwingLegPD(GainMap(kmap, reading="shift" if name == "osm-shift" else "safe"))
     if settings is None:
-        settings = SMNFSettings() if name == "smnf" else load_tuned()
+        settings = {"smnf": SMNFSettings, "smnf-tuned": load_tuned,
+                    "smnf-wide": lambda: load_tuned(TUNED_WIDE)}[name]()
     return SwingLegPD(SMNF(kmap, settings))
 
 

@@ -18,14 +18,15 @@ from torchfield import no_validation
 from torchfield.validation import check_finite
 
 from ..report import write_json
-from .controllers import COMPARED, hip
+from .controllers import COMPARED, WIDE_NAMES, hip
 from .controllers import walker as make_walker
 from .kmap import GAMMA, NODES, bisect_gains, disagreement, grid, haea_gains, monotonicity
 from .smnf import SMNFSettings
 
 V0 = (0.02, -0.39)  # the thesis's start, near the most demanding corner of the map
 CONVERGED = 1e-3  # |v_n - v_final| below this counts as at the fixed point
-WALKED_IN_COMPARE = (*COMPARED, "osm-shift")  # the thesis's table and the literal map reading beside it
+# the thesis's table, the literal map reading beside it, and the controllers on the wide map
+WALKED_IN_COMPARE = (*COMPARED, "osm-shift", *WIDE_NAMES)
 
 
 def step_gains(record: WalkRecord, b: int = 0) -> list[float]:
@@ -117,33 +118,36 @@ def _rounded(kmap: torch.Tensor) -> list[list[float | None]]:
 
 
 def gain_map(out: Path, *, t_walk: float = 30.0, dt: float = 0.02, k_max: float = 400.0, iterations: int = 12,
-             haea_generations: int = 0) -> tuple[dict, torch.Tensor]:
-    """The 17 x 17 optimal-gain map by batched bisection, and with ``haea_generations > 0`` by HAEA too.
+             haea_generations: int = 0, nodes: int = NODES) -> tuple[dict, torch.Tensor]:
+    """The ``nodes x nodes`` optimal-gain map (default 17 x 17) by batched bisection, and with
+    ``haea_generations > 0`` by HAEA too.
 
     Writes ``out/kmap.json`` (the format :func:`~train.walker.gainmap.load_map` reads) and
     returns ``(report, kmap)``; ``report["haea"]`` says where HAEA's map differs from
     bisection's by more than 5%.
     """
     start = time.perf_counter()
-    gains, walkable = bisect_gains(grid(), k_max=k_max, iterations=iterations, t_walk=t_walk, dt=dt)
+    points = grid(nodes=nodes)
+    gains, walkable = bisect_gains(points, k_max=k_max, iterations=iterations, t_walk=t_walk, dt=dt)
     seconds = time.perf_counter() - start
-    kmap = gains.reshape(NODES, NODES)
-    report = {"t_walk": t_walk, "dt": dt, "k_max": k_max, "iterations": iterations,
+    kmap = gains.reshape(nodes, nodes)
+    report = {"t_walk": t_walk, "dt": dt, "k_max": k_max, "iterations": iterations, "nodes": nodes,
               "bisection_seconds": round(seconds, 1), "walkable_nodes": int(walkable.sum()),
               "monotonicity": monotonicity(kmap), "kmap": _rounded(kmap)}
     if haea_generations > 0:
         start = time.perf_counter()
-        haea, _ = haea_gains(grid(), generations=haea_generations, k_max=k_max, t_walk=t_walk, dt=dt)
-        differ = disagreement(haea, gains).reshape(NODES, NODES)
+        haea, _ = haea_gains(points, generations=haea_generations, k_max=k_max, t_walk=t_walk, dt=dt)
+        differ = disagreement(haea, gains).reshape(nodes, nodes)
         report["haea"] = {"generations": haea_generations, "seconds": round(time.perf_counter() - start, 1),
                           "nodes_differing_over_5pct": int(differ.sum()), "where": differ.nonzero().tolist(),
-                          "kmap": _rounded(haea.reshape(NODES, NODES))}
+                          "kmap": _rounded(haea.reshape(nodes, nodes))}
     write_json(out / "kmap.json", report, indent=1)
     return report, kmap
 
 
 def compare(out: Path, kmap: torch.Tensor, *, t_end: float = 100.0, dt: float = 0.01) -> dict:
-    """Every controller of :data:`WALKED_IN_COMPARE` from ``V0``.
+    """Every controller of :data:`WALKED_IN_COMPARE` from ``V0`` (``kmap`` for those that read the 17 x 17
+    map; the wide ones read the shipped wide map).
 
     Writes ``out/compare.json`` (each controller's summary, the effort ratios SF / controller,
     seconds per walk) and figures 4-3 to 4-6 and the SMNF's gait strip; returns the JSON's content.
@@ -153,14 +157,15 @@ def compare(out: Path, kmap: torch.Tensor, *, t_end: float = 100.0, dt: float = 
     table, records, seconds = {}, {}, {}
     for name in WALKED_IN_COMPARE:
         start = time.perf_counter()
-        table[name], records[name] = evaluate(name, V0, t_end=t_end, dt=dt, kmap=kmap, record_hip=name == "smnf",
-                                              fixed_point=True, multipliers=False)
+        table[name], records[name] = evaluate(name, V0, t_end=t_end, dt=dt, kmap=None if name in WIDE_NAMES else kmap,
+                                              record_hip=name == "smnf", fixed_point=True, multipliers=False)
         seconds[name] = round(time.perf_counter() - start, 2)
     sf = table["sf"]["integral_tau2"]
-    ratios = {name: round(sf / table[name]["integral_tau2"], 2) for name in COMPARED if table[name]["walked"]}
+    ratios = {name: round(sf / table[name]["integral_tau2"], 2) for name in (*COMPARED, *WIDE_NAMES)
+              if table[name]["walked"]}
     report = {"v0": list(V0), "t_end": t_end, "dt": dt, **table, "effort_ratio_sf_over": ratios, "seconds": seconds}
     write_json(out / "compare.json", report, indent=1)
-    shown = {n: records[n] for n in COMPARED}
+    shown = {n: records[n] for n in (*COMPARED, *WIDE_NAMES)}
     figures.field_snapshots(records["smnf"], hip("smnf", kmap).law, out / "fig4-3_field.png")
     figures.gains_and_effort(records, out / "fig4-4_gain_effort.png")
     figures.poincare_sections(shown, kmap, out / "fig4-5_poincare.png")

@@ -14,7 +14,7 @@ from .kmap import NODES, STEP
 from .smnf import SMNF
 
 COLOURS = {"sf": "tab:red", "osm": "tab:blue", "osm-shift": "tab:gray", "smnf": "tab:green",
-           "smnf-tuned": "tab:purple"}
+           "smnf-tuned": "tab:purple", "osm-wide": "tab:cyan", "smnf-wide": "tab:orange"}
 SNAPSHOTS = (0, 1, 2, 5, 10, 15, 20, 50, 100)
 
 
@@ -28,7 +28,7 @@ def kmap_heat_map(kmap: torch.Tensor, path: Path, t_walk: float) -> None:
     """Fig. 4-1: the smallest walking gain over the map's nodes, blank where no gain walks."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.6, 4.6))
-    edge = (NODES - 0.5) * STEP
+    edge = (kmap.shape[0] - 0.5) * STEP
     image = ax.imshow(kmap.numpy(), origin="lower", cmap="viridis", extent=(0.0125, -edge, -0.0125, edge),
                       aspect="auto")
     fig.colorbar(image, ax=ax, label="smallest walking k_phi")
@@ -47,8 +47,9 @@ def field_snapshots(record: WalkRecord, smnf: SMNF, path: Path) -> None:
     low = float(smnf.field.rest.detach().min())
     fig, axes = plt.subplots(3, 3, figsize=(9, 8.6), sharex=True, sharey=True)
     for ax, t, z in zip(axes.flat, times, states):
-        image = ax.imshow(z.reshape(NODES, NODES).numpy(), origin="lower", cmap="magma", vmin=low, vmax=top,
-                          extent=(0, 1, 0, 1))
+        a, b = smnf.extent  # the square the field covers, in units of 0.4
+        image = ax.imshow(z.reshape(smnf.cells, smnf.cells).numpy(), origin="lower", cmap="magma", vmin=low,
+                          vmax=top, extent=(a, b, a, b))
         c = smnf.centroid(z[None])[0]
         ax.plot(-float(c[1]) / 0.4, float(c[0]) / 0.4, "*", color="cyan", ms=12, mec="k")
         ax.set_title(f"t = {t:g} s")
@@ -222,3 +223,24 @@ def tuning_curves(runs: dict[str, list[dict]], path: Path, *, hand_set: float | 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     save_figure(fig, path, dpi=120)
+
+
+def pareto_figure(report: dict, path: Path) -> None:
+    """Effort from v0 (log scale) against the share of the basin grid that walks, the front joined."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    points = [p for p in report["points"] if p["walked_from_v0"]]
+    for p in points:
+        colour = COLOURS.get(p["controller"], "tab:olive") if p["label"] == p["controller"] else "tab:olive"
+        ax.plot(p["effort"], 100 * p["basin"], "o" if p["on_front"] else "x", color=colour, ms=7)
+        ax.annotate(p["label"], (p["effort"], 100 * p["basin"]), fontsize=7, xytext=(4, 3),
+                    textcoords="offset points")
+    best = sorted((p for p in points if p["on_front"]), key=lambda p: p["effort"])
+    if best:
+        ax.plot([p["effort"] for p in best], [100 * p["basin"] for p in best], "k--", lw=0.8, label="front")
+    ax.set_xscale("log")
+    ax.set(xlabel="integral of T^2 from v0 over %g s" % report["t_end"],
+           ylabel=f"walks {report['t_end']:g} s from (% of {report['basin_grid']}^2 starts)",
+           title="Effort against basin (o: on the front, x: dominated)")
+    ax.legend(fontsize=8, loc="lower right")
+    save_figure(fig, path, dpi=110)

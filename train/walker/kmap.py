@@ -22,9 +22,12 @@ GAMMA = 0.004
 NODES, STEP = 17, 0.025  # theta0 in [0, 0.4], theta_dot0 in [-0.4, 0]
 
 
-def grid(dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """The 17 x 17 Poincare points ``(theta0, theta_dot0)``, row-major over theta0, ``(289, 2)``."""
-    steps = torch.arange(NODES, dtype=dtype) * STEP
+def grid(dtype: torch.dtype = torch.float64, nodes: int = NODES) -> torch.Tensor:
+    """The ``nodes x nodes`` Poincare points ``theta0 = i h``, ``theta_dot0 = -j h`` (default 17 x 17,
+    ``(289, 2)``), row-major over theta0; 25 nodes span ``[0, 0.6] x [-0.6, 0]``."""
+    if isinstance(nodes, bool) or not isinstance(nodes, int) or nodes < 2:
+        raise ValueError(f"`nodes` must be an integer >= 2, got {nodes!r}")
+    steps = torch.arange(nodes, dtype=dtype) * STEP
     return torch.cartesian_prod(steps, -steps)
 
 

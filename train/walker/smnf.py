@@ -25,6 +25,16 @@ to its edge.
 ``W`` is the map assigned cell for cell, ``W[i, j] = M[i, j]``: the thesis's choice, which puts
 each value up to half a cell away from the node it was found at. Unwalkable nodes take their
 nearest walkable value. The field starts at ``h + f_21(v_0)``, already holding the first input.
+
+A map of ``n x n`` nodes at the same spacing (the wide map, ``n = 25``, over
+``[0, 0.6] x [-0.6, 0]``) gives an ``n x n`` field over ``[0, (n - 1) / 16]^2`` in the same
+units, so that cells, kernels and the coded input keep their sizes.
+
+``lift`` raises ``W`` towards the largest walkable value within one node of each cell's node,
+``W = (1 - lift) M + lift M_1`` (:func:`~train.walker.gainmap.neighbourhood_max`): with
+``lift = 1`` the average over a bump does not fall below what the nodes under it need; at the
+hand-set ``lift = 0``, ``W`` is the map. The action node is linear in ``W``, so the gain is the
+same blend of the two readouts.
 """
 
 from __future__ import annotations
@@ -38,10 +48,10 @@ from plants import GainSchedule
 from torchfield import CentroidDecoder, Connection, NeuralField, Sigmoid, ValueMapDecoder, VectorCoder
 from torchfield.kernels import MexicanHat
 
-from .gainmap import fill_unwalkable, load_map
+from .gainmap import fill_unwalkable, load_map, neighbourhood_max
 from .kmap import NODES, STEP
 
-SPAN = (NODES - 1) * STEP  # 0.4: the map's extent along each axis
+SPAN = (NODES - 1) * STEP  # 0.4: the shipped map's extent along each axis, the unit of the field's square
 
 
 @dataclass(frozen=True)
@@ -58,6 +68,9 @@ class SMNFSettings:
     ``firing_beta``: ``None`` fires by the Heaviside step (the thesis's field; its gradient is
     the sigmoid surrogate of steepness 10); a number fires by the smooth rate
     ``1 / (1 + exp(-firing_beta u))``, whose gradient is exact.
+
+    ``lift`` in ``[0, 1]``: how far ``W`` is raised from the map towards its neighbourhood maxima
+    (see the module docstring).
     """
 
     tau: float = 0.5
@@ -72,6 +85,7 @@ class SMNFSettings:
     lat_inh_width: float = 0.3
     readout_beta: float = 10.0
     firing_beta: float | None = None
+    lift: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -81,19 +95,27 @@ class SMNF(GainSchedule):
     """The SMNF as a :class:`plants.GainSchedule`: state ``z`` is the representation layer, ``(B, 289)``.
 
     Args:
-        kmap: the ``(17, 17)`` gain map (default: the shipped one).
+        kmap: the ``(n, n)`` gain map (default: the shipped one, ``n = 17``); the state is ``(B, n^2)``.
         settings: time constant, resting level and kernel parameters (:class:`SMNFSettings`).
     """
 
     def __init__(self, kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> None:
         super().__init__()
         s = SMNFSettings() if settings is None else settings
+        if not 0.0 <= s.lift <= 1.0:
+            raise ValueError(f"`settings.lift` must lie in [0, 1], got {s.lift!r}")
         self.settings = s
         kmap = load_map() if kmap is None else torch.as_tensor(kmap)
-        shape, pitch = (NODES, NODES), 1.0 / NODES
+        if kmap.ndim != 2 or kmap.shape[0] != kmap.shape[1] or kmap.shape[0] < 2:
+            raise ValueError(f"`kmap` must be a square (n, n) map with n >= 2, got {tuple(kmap.shape)}")
+        n = kmap.shape[0]
+        self.nodes = self.cells = n
+        extent = (n - 1) / (NODES - 1)  # the map's side in units of the shipped map's span
+        pitch = extent / n
+        shape, low = (n, n), 0.0
         width = 0.5 * pitch
         # a Gaussian of unit mass: the input layer's "constant at one point", seen through a kernel
-        self.coder = VectorCoder(shape, (0.0, 0.0), (1.0, 1.0), mode="soft", width=width, centres="cells",
+        self.coder = VectorCoder(shape, (low, low), (extent, extent), mode="soft", width=width, centres="cells",
                                  amplitude=1.0 / (2 * math.pi * width**2))
         self.input = Connection(shape, MexicanHat(s.in_exc, s.in_exc_width, s.in_inh, s.in_inh_width),
                                 spacing=pitch)
@@ -101,10 +123,14 @@ class SMNF(GainSchedule):
         self.field = NeuralField(shape, MexicanHat(s.lat_exc, s.lat_exc_width, s.lat_inh, s.lat_inh_width),
                                  tau=s.tau, rest=s.rest, spacing=pitch, activation=firing,
                                  conv="sparse" if firing is None else "matrix")
-        self.locate = CentroidDecoder(shape, (0.0, 0.0), (1.0, 1.0), centres="cells")
-        self.readout = ValueMapDecoder(fill_unwalkable(kmap.to(torch.get_default_dtype())),
-                                       fallback=float(kmap.nan_to_num(nan=0.0).max()))
-        self.state_size = NODES * NODES
+        self.locate = CentroidDecoder(shape, (low, low), (extent, extent), centres="cells")
+        self.extent = (low, extent)
+        kmap = kmap.to(torch.get_default_dtype())
+        top = float(kmap.nan_to_num(nan=0.0).max())
+        self.readout = ValueMapDecoder(fill_unwalkable(kmap), fallback=top)
+        self.lifted = ValueMapDecoder(fill_unwalkable(neighbourhood_max(kmap, 1)), fallback=top)
+        self.lift = torch.nn.Parameter(torch.tensor(float(s.lift)), requires_grad=False)  # tuned by search only
+        self.state_size = n * n
 
     @staticmethod
     def rescale(v: torch.Tensor) -> torch.Tensor:
@@ -119,11 +145,14 @@ class SMNF(GainSchedule):
         return self.field.rest.flatten() + context
 
     def rate(self, z: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        shape = (-1, NODES, NODES)
+        shape = (-1, self.cells, self.cells)
         return self.field.derivative(z.reshape(shape), context.reshape(shape)).flatten(1)
 
     def gain(self, z: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        return self.readout(self.weights(z).reshape(-1, NODES, NODES))
+        w = self.weights(z).reshape(-1, self.cells, self.cells)
+        if not self.lift.requires_grad and float(self.lift) == 0.0:  # the map itself: one readout
+            return self.readout(w)
+        return self.readout(w) + self.lift * (self.lifted(w) - self.readout(w))
 
     def weights(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weights: the soft positive part of the potentials, same shape as ``z``."""
@@ -132,5 +161,5 @@ class SMNF(GainSchedule):
 
     def centroid(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weighted centre of the field in Poincare coordinates, ``(B, 2)``."""
-        x = self.locate(self.weights(z).reshape(-1, NODES, NODES))  # on the unit square
+        x = self.locate(self.weights(z).reshape(-1, self.cells, self.cells))  # in units of SPAN
         return torch.stack([x[:, 0] * SPAN, -x[:, 1] * SPAN], dim=1)
