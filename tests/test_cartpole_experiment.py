@@ -304,3 +304,20 @@ def test_evolve_robust_on_randomised_plants_saves_a_periodic_field(tmp_path):
     assert summary["params"] == str(tmp_path / "robust.pt") and 0 <= summary["best_f1"] <= 100
     assert ctl.coder.periods == (None, 2 * math.pi, None, None)
     assert load_checkpoint(tmp_path / "checkpoint.pt")["config"]["plants"] == "randomised"
+
+
+def test_robustness_figure_counts_the_plants_each_start_succeeds_on(tmp_path, monkeypatch):
+    from train.cartpole import figures
+    from train.cartpole.experiments import robustness
+
+    seen = {}
+    monkeypatch.setattr(figures, "robustness_map", lambda counts, *rest: seen.update(counts=counts, rest=rest))
+    report = robustness(["direct", "robust"], t_end=10.0, thetas=3, omegas=2, figure=tmp_path / "r.png")
+    for name in ("direct", "robust"):
+        counts = seen["counts"][name]
+        assert counts.shape == (2, 3, 2) and bool((counts[1] <= counts[0]).all()) and int(counts.max()) <= 5
+        assert float(counts[0].sum()) / (5 * 6) == pytest.approx(report["success"][name]["overall"])
+        assert float(counts[1].sum()) / (5 * 6) == pytest.approx(report["success_on_track"][name]["overall"])
+    monkeypatch.undo()
+    main(["robustness", "--t-end", "0.5", "--figure", str(tmp_path / "r.png")])  # the real drawing, through the CLI
+    assert (tmp_path / "r.png").stat().st_size > 5000

@@ -75,11 +75,14 @@ def _compare(args: argparse.Namespace) -> dict:
     return _report(compare(args.out, args.t_end, wrap_angle=args.wrap_angle), None)
 
 
-@cli.command("robustness", "success rates over a grid of starts and +-20%% pole mass and length", WRAP, T_END, JSON)
+@cli.command("robustness", "success rates over a grid of starts and +-20%% pole mass and length", WRAP, T_END, JSON,
+             option("--figure", type=Path, default=None, help="also draw the success of each start (PNG)"))
 def _robustness(args: argparse.Namespace) -> dict:
     _json_target(args)
+    if args.figure is not None:
+        writable_file(args.figure)
     names = [n for n in available() if n != "evolvable"]
-    return _report(robustness(names, t_end=args.t_end, wrap_angle=args.wrap_angle), args.json)
+    return _report(robustness(names, t_end=args.t_end, wrap_angle=args.wrap_angle, figure=args.figure), args.json)
 
 
 def _goal_controllers() -> list[str]:

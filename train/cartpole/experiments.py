@@ -297,7 +297,7 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
 
 
 def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omegas: int = 5,
-               wrap_angle: bool = False) -> dict:
+               wrap_angle: bool = False, figure: Path | None = None) -> dict:
     """Success rate over a grid of starts (theta0 over (-pi, pi], omega0 over [-2, 2]) for the
     nominal plant and with pole mass and length each at +-20%.
 
@@ -308,18 +308,26 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
     x0 = pole_starts(torch.linspace(-math.pi, math.pi, thetas + 1)[1:], torch.linspace(-2.0, 2.0, omegas))
     variants = {"nominal": {}, "m-20%": {"m": 0.08}, "m+20%": {"m": 0.12}, "l-20%": {"l": 0.4}, "l+20%": {"l": 0.6}}
     tail = round(2.0 / DT)
-    out, on_track = {}, {}
+    out, on_track, counts = {}, {}, {}
     for name in names:
         rates, held = {}, {}
+        count = torch.zeros(2, x0.shape[0], dtype=torch.int64)
         controller = load_controller(name, wrap_angle)
         for label, change in variants.items():
             states, _ = rollout(controller, CartPole(**change), x0, t_end)
             up = upright(states[-tail:, :, 1], 0.1).all(dim=0)
             rates[label] = float(up.float().mean())
-            held[label] = float((up & (states[:, :, 0].abs().amax(dim=0) <= TRACK)).float().mean())
+            kept = up & (states[:, :, 0].abs().amax(dim=0) <= TRACK)
+            held[label] = float(kept.float().mean())
+            count += torch.stack([up, kept]).long()
         rates["overall"] = sum(rates.values()) / len(variants)
         held["overall"] = sum(held.values()) / len(variants)
-        out[name], on_track[name] = rates, held
+        out[name], on_track[name], counts[name] = rates, held, count.reshape(2, thetas, omegas)
+    if figure is not None:
+        from . import figures
+
+        figures.robustness_map(counts, x0[:, 1].reshape(thetas, omegas)[:, 0], x0[:, 3].reshape(thetas, omegas)[0],
+                               len(variants), figure, TRACK)
     return {"starts": x0.shape[0], "criterion": "|theta| < 0.1 rad over the final 2 s",
             "angle": "wrapped" if wrap_angle else "as the controller reads it", "success": out,
             "track": TRACK, "success_on_track": on_track}

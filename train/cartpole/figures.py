@@ -108,3 +108,37 @@ def on_track(runs: dict, path: Path, track: float) -> None:
     axes[0, 0].legend(fontsize=8, loc="upper right")
     fig.suptitle(f"Holding the cart on a +-{track:g} m track (dashed) while the pole comes up")
     save_figure(fig, path, dpi=120)
+
+
+def robustness_map(counts: dict, theta0: torch.Tensor, omega0: torch.Tensor, plants: int, path: Path,
+                   track: float) -> None:
+    """For each controller (a column), on how many plants each start succeeds (top row) and
+    succeeds with the cart on the track (bottom row): ``counts`` maps a name to ``(2, A, W)``."""
+    plt = pyplot()
+    names = list(counts)
+    fig, axes = plt.subplots(2, len(names), figsize=(max(2.1 * len(names) + 1.2, 7.0), 5.6), sharex=True, sharey=True,
+                             squeeze=False)
+    edges_t = _edges(theta0.numpy())
+    edges_w = _edges(omega0.numpy())
+    for j, name in enumerate(names):
+        for i, label in enumerate(("pole up", f"and |x| <= {track:g} m")):
+            ax = axes[i, j]
+            grid = counts[name][i].numpy()
+            mesh = ax.pcolormesh(edges_w, edges_t, grid, cmap="viridis", vmin=0, vmax=plants, shading="flat")
+            share = 100 * grid.sum() / (plants * grid.size)
+            ax.set_title(f"{name}: {share:.0f}%" if i == 0 else f"{label}: {share:.0f}%", fontsize=9)
+            if j == 0:
+                ax.set_ylabel("theta0 (rad)")
+            if i == 1:
+                ax.set_xlabel("omega0 (rad/s)")
+    fig.suptitle("Success from each start, over the nominal and four +-20% plants", fontsize=11)
+    fig.tight_layout(rect=(0, 0, 0.9, 1))
+    cax = fig.add_axes((0.915, 0.15, 0.015, 0.7))
+    fig.colorbar(mesh, cax=cax, label=f"plants (of {plants}) on which the start succeeds")
+    save_figure(fig, path, dpi=110, tight=False)
+
+
+def _edges(centres: np.ndarray) -> np.ndarray:
+    """Cell edges around evenly spaced ``centres`` (for pcolormesh)."""
+    step = centres[1] - centres[0] if len(centres) > 1 else 1.0
+    return np.concatenate([centres - step / 2, centres[-1:] + step / 2])
