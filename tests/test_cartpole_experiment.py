@@ -321,3 +321,17 @@ def test_robustness_figure_counts_the_plants_each_start_succeeds_on(tmp_path, mo
     monkeypatch.undo()
     main(["robustness", "--t-end", "0.5", "--figure", str(tmp_path / "r.png")])  # the real drawing, through the CLI
     assert (tmp_path / "r.png").stat().st_size > 5000
+
+
+def test_shipped_robust_field_balances_from_nine_in_ten_held_out_starts():
+    from plants import CartPole
+    from train.cartpole.experiments import load_controller, rollout
+    from train.cartpole.metrics import upright
+    from train.cartpole.problem import pole_starts
+
+    x0 = pole_starts(torch.linspace(-math.pi, math.pi, 13)[1:], torch.linspace(-2.0, 2.0, 5))  # the robustness grid
+    rates = {}
+    for name in ("robust", "evolved"):
+        states, _ = rollout(load_controller(name), CartPole(l=0.4), x0, 10.0)  # the hardest test variant
+        rates[name] = float(upright(states[-80:, :, 1], 0.1).all(dim=0).float().mean())
+    assert rates["robust"] >= 0.9 > 0.5 > rates["evolved"]  # 55 of 60 against 23 of 60 when recorded
