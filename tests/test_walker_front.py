@@ -106,10 +106,14 @@ def test_every_controller_has_a_name_and_the_wide_ones_walk_from_v0(float64):
 
 
 def test_osm_wide_walks_from_a_fast_start_where_osm_falls(float64):
+    from train.walker.__main__ import main
+
     v = torch.tensor([[0.2, -0.55]])  # beyond the map's region: osm reads the edge there
     fell = walker("osm").rollout(v, t_end=15.0, dt=0.02).fallen
     kept = walker("osm-wide").rollout(v, t_end=15.0, dt=0.02).fallen
     assert bool(fell[0]) and not bool(kept[0])
+    argv = ["evaluate", "--theta0", "0.2", "--theta-dot0", "-0.55", "--t-end", "15", "--dt", "0.02", "--controller"]
+    assert main(argv + ["osm-wide"])["walked"] and not main(argv + ["osm"])["walked"]  # the CLI reads the wide map
 
 
 def test_tau_floor_bounds_the_search(tmp_path, float64):

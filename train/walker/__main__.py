@@ -75,13 +75,15 @@ def _outputs(args: argparse.Namespace) -> None:
 
 
 def _gain_map(args: argparse.Namespace) -> torch.Tensor | None:
-    """The map ``--kmap`` names, or the shipped one; ``None`` for the SF controller, which reads no map
-    (a ``--kmap`` given with it is still checked, so a mistyped path is not silently ignored)."""
+    """The map ``--kmap`` names (a wide one for osm-wide and smnf-wide), else the shipped 17 x 17 map;
+    ``None`` where the controller's own default is meant: the wide map for osm-wide and smnf-wide,
+    no map for SF (a ``--kmap`` given with SF is still checked, so a mistyped path is not silently
+    ignored)."""
     from .controllers import WIDE_NAMES
     from .gainmap import load_map
 
     controller = getattr(args, "controller", None)
-    if controller == "sf" and args.kmap is None:
+    if args.kmap is None and controller in ("sf", *WIDE_NAMES):  # their own default map, or none
         return None
     kmap = load_map(args.kmap, nodes=None if controller in WIDE_NAMES else 17)
     return None if controller == "sf" else kmap

@@ -15,9 +15,10 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
-from dataclasses import fields
+from dataclasses import asdict, fields
 from pathlib import Path
 
 import torch
@@ -127,9 +128,23 @@ def hip(name: str, kmap: torch.Tensor | None = None, settings: SMNFSettings | No
     if name in ("osm", "osm-shift", "osm-wide"):
         return SwingLegPD(GainMap(kmap, reading="shift" if name == "osm-shift" else "safe"))
     if settings is None:
-        settings = {"smnf": SMNFSettings, "smnf-tuned": load_tuned,
-                    "smnf-wide": lambda: load_tuned(TUNED_WIDE)}[name]()
+        settings = shipped_settings(name)
     return SwingLegPD(SMNF(kmap, settings))
+
+
+def shipped_settings(name: str) -> SMNFSettings | None:
+    """The settings controller ``name`` walks with by default (``None`` for a controller without any)."""
+    if name not in NAMES:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(NAMES)}")
+    return {"smnf": SMNFSettings, "smnf-tuned": load_tuned,
+            "smnf-wide": lambda: load_tuned(TUNED_WIDE)}.get(name, lambda: None)()
+
+
+def settings_hash(settings: SMNFSettings | None) -> str | None:
+    """A short digest of ``settings`` (``None`` for none), to tell results of different settings apart."""
+    if settings is None:
+        return None
+    return hashlib.sha256(json.dumps(asdict(settings), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def walker(name: str, kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> SimplestWalker:

@@ -18,7 +18,7 @@ from torchfield import no_validation
 from torchfield.validation import check_finite
 
 from ..report import write_json
-from .controllers import COMPARED, WIDE_NAMES, hip
+from .controllers import COMPARED, SMNF_NAMES, WIDE_NAMES, hip, settings_hash
 from .controllers import walker as make_walker
 from .kmap import GAMMA, NODES, bisect_gains, disagreement, grid, haea_gains, monotonicity
 from .smnf import SMNFSettings
@@ -193,7 +193,9 @@ def basin(name: str, *, n: int = 20, t_end: float = 100.0, dt: float = 0.02, chu
             walked.append(~walker.rollout(part, t_end=t_end, dt=dt).fallen)
     ok = torch.cat(walked)
     in_map = (points[:, 0] <= 0.4 + 1e-9) & (points[:, 1] >= -0.4 - 1e-9)
-    return {"controller": name, "grid": n, "t_end": t_end, "dt": dt, "fraction": float(ok.double().mean()),
+    used = walker.hip.law.settings if name in SMNF_NAMES else None
+    return {"controller": name, "grid": n, "t_end": t_end, "dt": dt, "settings_hash": settings_hash(used),
+            "fraction": float(ok.double().mean()),
             "fraction_in_map_region": float(ok[in_map].double().mean()),
             "seconds": round(time.perf_counter() - start, 1), "points": points.tolist(), "walked": ok.tolist()}
 

@@ -8,19 +8,19 @@ their shipped settings; each tuning run of ``tune-front`` adds its ``smnf_wide.j
 point of ``smnf-wide``.
 
 Basins are the costly part (minutes each), so a basin already written to the output folder for
-the same controller, settings, grid, length and step is read instead of walked again.
+the same controller, settings, grid, length and step is read instead of walked again (a named
+controller's files from ``basin`` are read too: both record a digest of the settings).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
 from ..report import write_json
-from .controllers import NAMES, load_tuned
+from .controllers import NAMES, load_tuned, settings_hash, shipped_settings
 from .experiments import basin, evaluate
 from .smnf import SMNFSettings
 
@@ -35,26 +35,22 @@ def dominated(points: Sequence[tuple[float, float]]) -> list[bool]:
     return out
 
 
-def _settings_hash(settings: SMNFSettings | None) -> str | None:
-    if settings is None:
-        return None
-    return hashlib.sha256(json.dumps(asdict(settings), sort_keys=True).encode()).hexdigest()[:16]
-
-
 def cached_basin(name: str, path: Path, *, settings: SMNFSettings | None, grid: int, t_end: float,
                  dt: float) -> dict:
-    """:func:`~train.walker.experiments.basin` of ``name``, read from ``path`` when that file holds the
-    same controller, settings, grid, length and step, else walked and written there."""
-    key = {"controller": name, "grid": grid, "t_end": t_end, "dt": dt, "settings_hash": _settings_hash(settings)}
-    if path.is_file():
+    """:func:`~train.walker.experiments.basin` of ``name``: read from any ``basin_*.json`` beside
+    ``path`` that holds the same controller, settings, grid, length and step, else walked and
+    written to ``path``."""
+    key = {"controller": name, "grid": grid, "t_end": t_end, "dt": dt}
+    digest = settings_hash(settings)
+    for old_path in sorted(path.parent.glob("basin_*.json")):
         try:
-            old = json.loads(path.read_text())
-        except ValueError:
-            old = {}
-        if isinstance(old, dict) and all(old.get(k) == v for k, v in key.items() if k != "settings_hash") \
-                and old.get("settings_hash") == key["settings_hash"]:
+            old = json.loads(old_path.read_text())
+        except (ValueError, OSError):
+            continue
+        if isinstance(old, dict) and all(old.get(k) == v for k, v in key.items()) \
+                and old.get("settings_hash") == digest and "walked" in old:
             return old
-    result = basin(name, n=grid, t_end=t_end, dt=dt, settings=settings) | {"settings_hash": key["settings_hash"]}
+    result = basin(name, n=grid, t_end=t_end, dt=dt, settings=settings)
     write_json(path, result, indent=None)
     return result
 
@@ -82,6 +78,7 @@ def front(out: Path, *, runs: Sequence[Path] = (), controllers: Sequence[str] = 
         raise ValueError("nothing to measure: pass `controllers` or `runs`")
     points = []
     for label, name, settings in entries:
+        settings = shipped_settings(name) if settings is None else settings
         summary, _ = evaluate(name, t_end=t_end, dt=dt, settings=settings)
         safe = label.replace(" ", "_").replace("(", "").replace(")", "")
         b = cached_basin(name, out / f"basin_{safe}.json", settings=settings, grid=grid, t_end=t_end, dt=dt_basin)
