@@ -321,7 +321,7 @@ def _nodes(args: argparse.Namespace) -> dict:
 
 @cli.command("tune-front", "tune smnf-wide by CMA-ES for one weighting of effort from v0, a basin proxy and "
                            "the gain's smoothness (one point of the Pareto front)",
-             option("--w-basin", type=non_negative, required=True, help="cost of each proxy start that falls"),
+             option("--w-basin", type=non_negative, default=10.0, help="cost of each proxy start that falls"),
              option("--w-smooth", type=non_negative, default=100.0,
                     help="cost per unit of the largest gain change per 0.01 s above --free-change"),
              option("--free-change", type=non_negative, default=2.5,
