@@ -188,21 +188,24 @@ def test_upright_on_track_scores_the_pole_up_until_the_cart_leaves():
             upright_on_track(**bad)
 
 
-def test_tracking_is_the_robust_field_under_a_planner_with_learned_gains():
+def test_tracking_is_the_robust_field_coding_the_cart_under_a_planner_with_learned_gains():
     from train.cartpole.controllers import robust, tracking
 
     ctl, plain = tracking(), robust()
     ctl.stabiliser.load_state_dict(plain.state_dict())
-    assert {"kp", "kd", "lean"} <= set(dict(ctl.named_parameters()))
+    assert {"kp", "kd", "lean", "stabiliser.coder.weights"} <= set(dict(ctl.named_parameters()))
     centred = torch.tensor([[0.0, 0.1, 0.0, 0.05], [0.0, -0.2, 0.0, 0.3]])  # the cart at rest at 0: no shift
     assert torch.equal(ctl.act(ctl.initial_state(2), centred).action, plain.act(plain.initial_state(2), centred).action)
     far = torch.tensor([[50.0, 0.0, 0.0, 0.0], [-3.0, 0.0, -40.0, 0.0], [0.2, 0.0, 0.1, 0.0]])
     ref = ctl.reference(far)
-    assert torch.allclose(ref[:2], torch.tensor([-0.1, 0.1]))  # however far or fast: at most `lean`
-    assert torch.allclose(ref[2], torch.tensor(-0.1 * 0.2 - 0.2 * 0.1))
+    assert torch.allclose(ref[:2], torch.tensor([-0.05, 0.05]))  # however far or fast: at most `lean`
+    assert torch.allclose(ref[2], torch.tensor(-0.02 * 0.2 - 0.02 * 0.1))
     with torch.no_grad():
         ctl.lean.fill_(-0.3)  # a search may flip a sign; the magnitude is used
+        ctl.stabiliser.coder.weights[0, 0] = 0.5  # and the code may carry the cart
     assert torch.allclose(ctl.reference(far)[:2], torch.tensor([-0.3, 0.3]))
+    assert not torch.equal(ctl.act(ctl.initial_state(2), centred + torch.tensor([0.2, 0, 0, 0])).input,
+                           plain.act(plain.initial_state(2), centred + torch.tensor([0.2, 0, 0, 0])).input)
 
 
 def test_robustness_on_track_counts_only_runs_that_keep_the_cart_on_it():

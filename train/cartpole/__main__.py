@@ -110,7 +110,7 @@ def _goal(args: argparse.Namespace) -> dict:
                     help="initial states evolved on: thesis (5), grid (21), wide (48, none a robustness start)"),
              option("--controller", choices=EVOLVED, default="field",
                     help="the field's kernels (HAEA); robust: the same field reading the pole angle wrapped "
-                         "(HAEA); tracking: the robust field under a planning layer with learned gains, "
+                         "(HAEA); tracking: the robust field coding the cart too, under a planning layer with learned gains, "
                          "evolved to keep the pole up with the cart on a 2.4 m track (HAEA); the RNN stability "
                          "expert, or its positioning expert (evolved second, with the shipped stability expert "
                          "fixed; the thesis's simple EA)"),

@@ -124,14 +124,20 @@ TRACKING_GAINS = ("kp", "kd", "lean")
 
 
 def tracking(force_limit: float = 10.0, seed: int = 0) -> GoalSeeking:
-    """The ``robust`` field under a planning layer that steers the cart back to ``x = 0``: the
-    pole angle it codes is shifted by ``clip(-kp x - kd x_dot, +-lean)``, with the three gains
-    learned (starting from ``0.1, 0.2, 0.1``) as well as the kernels.
+    """The ``robust`` field steered back to ``x = 0`` two ways, both learned with its kernels:
 
-    The clip keeps the cart from ever outweighing the pole: the shift is at most ``lean``, so
-    a far or fast cart tilts the pole back toward the centre instead of saturating the code.
+    * its code carries the cart too, ``w_theta theta + w_omega omega + w_x x + w_v x_dot``
+      (the four weights start at ``0, 1, 0, k_omega``);
+    * a planning layer shifts the pole angle it codes by ``clip(-kp x - kd x_dot, +-lean)``
+      (the gains start at ``0.02, 0.02, 0.05``).
+
+    The code's cart terms act at once but, unbounded, can saturate the code when the cart is
+    far or fast, and then the force drives it further out; the planner's shift is at most
+    ``lean``, so the pole's own error decides the force whenever it exceeds ``lean``.
     """
-    return GoalSeeking(robust(force_limit, seed), 0.0, learn_gains=True)
+    field = robust(force_limit, seed)
+    field.coder = _coder(periodic=True, learn_weights=True)
+    return GoalSeeking(field, 0.0, kp=0.02, kd=0.02, lean=0.05, learn_gains=True)
 
 
 CONTROLLERS = {"direct": direct, "handtuned": handtuned, "evolvable": evolvable}

@@ -109,7 +109,8 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     on each, and the fitness is the mean.
 
     ``controller_name``: ``"field"``, ``"robust"`` (the field reading the pole angle wrapped),
-    ``"tracking"`` (the ``robust`` field under a planning layer with learned gains, evolved from
+    ``"tracking"`` (the ``robust`` field whose code carries the cart too, under a planning
+    layer with learned gains, evolved from
     the shipped ``robust`` kernels to keep the pole up while the cart stays within
     :data:`~train.cartpole.controllers.TRACK`, :func:`~train.cartpole.problem.upright_on_track`),
     ``"rnn"`` (the stability expert) or ``"rnn-positioning"``
@@ -126,10 +127,10 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
         controller = evolvable(seed=seed, periodic=controller_name == "robust")
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled, plants=on)
     elif controller_name == "tracking":
-        controller = tracking(seed=seed)  # from the robust kernels, the planner's gains at their defaults
+        controller = tracking(seed=seed)  # from the robust kernels; the cart's weights and gains start small
         controller.stabiliser.load_state_dict(torch.load(PARAMS / "robust.pt", weights_only=True))
         problem = cartpole_problem(controller, start_states(starts), t_end=t_end,
-                                   tuned=[*TRACKING_GAINS, *(f"stabiliser.{n}" for n in FIELD_KERNELS)],
+                                   tuned=[*TRACKING_GAINS, *(f"stabiliser.{n}" for n in [*FIELD_KERNELS, "coder.weights"])],
                                    fitness=upright_on_track(), compiled=compiled, plants=on, log=TRACKING_GAINS)
     elif controller_name == "rnn":
         controller = FuzzyRNN(seed=0)
