@@ -10,6 +10,17 @@ from torchfield.validation import check_finite
 from .algorithm import SearchAlgorithm, check_count, check_scale
 
 
+class StandardNormal:
+    """``randn(*shape)``: standard normal draws from its own seeded numpy generator. A class, not a
+    closure, so that the strategy holding it pickles (and deep-copies) with its generator's state."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, *shape: int) -> np.ndarray:
+        return self.rng.standard_normal(shape)
+
+
 class CMAES(SearchAlgorithm):
     """Covariance-matrix adaptation (Hansen), maximising fitness (``cma`` minimises ``-fitness``).
 
@@ -36,8 +47,7 @@ class CMAES(SearchAlgorithm):
         seed = int(seed) if seed > 0 else 1
         # cma samples from numpy's global RNG by default; its own generator keeps a run (and its
         # replayed resume) independent of anything else that draws random numbers
-        rng = np.random.default_rng(seed)
-        opts = {"seed": seed, "verbose": -9, "randn": lambda *shape: rng.standard_normal(shape)}
+        opts = {"seed": seed, "verbose": -9, "randn": StandardNormal(seed)}
         if popsize is not None:
             opts["popsize"] = popsize
         if bounds is not None:
