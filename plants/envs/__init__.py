@@ -1,0 +1,49 @@
+"""Gymnasium environments over the plants: importing this package registers their ids.
+
+========================== ======================================================================
+``torchfield/CartPole-v0`` the thesis's cart-pole, force in [-10, 10] N, 400 steps of 0.025 s
+``torchfield/Walker-v0``   the simplest walker, hip torque per 0.01 s step, 2000 steps
+``torchfield/WalkerGain-v0`` the simplest walker, swing-leg gain per stride, 100 strides
+========================== ======================================================================
+
+``gymnasium.make("torchfield/CartPole-v0", termination="track")`` passes options to the env.
+``gymnasium.make("plants.envs:torchfield/CartPole-v0")`` imports this package first, for code
+that has not. :class:`CartPoleVectorEnv` steps many cart-poles as one tensor operation, and
+:class:`ControllerPolicy` lets a torchfield controller act in any env with a Box observation.
+
+Gymnasium is an optional dependency (``pip install "torchfield[gym]"``); ``import plants`` does
+not need it.
+"""
+
+from __future__ import annotations
+
+try:
+    import gymnasium
+except ImportError as error:  # pragma: no cover - depends on the installation
+    raise ImportError('plants.envs needs gymnasium: pip install "torchfield[gym]" '
+                      '(or pip install "gymnasium>=1.0")') from error
+
+from .cartpole import CartPoleEnv, CartPoleTask
+from .policy import ControllerPolicy
+from .vector import CartPoleVectorEnv
+from .walker import WalkerEnv
+
+IDS = {
+    "torchfield/CartPole-v0": ("plants.envs.cartpole:CartPoleEnv", 400, {}),
+    "torchfield/Walker-v0": ("plants.envs.walker:WalkerEnv", 2000, {"action": "torque"}),
+    "torchfield/WalkerGain-v0": ("plants.envs.walker:WalkerEnv", 100, {"action": "gain"}),
+}
+
+
+def register() -> None:
+    """Register the ids above (again, if they are not yet registered)."""
+    for env_id, (entry_point, steps, kwargs) in IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(env_id, entry_point=entry_point, max_episode_steps=steps, kwargs=kwargs,
+                               vector_entry_point="plants.envs.vector:CartPoleVectorEnv"
+                               if env_id == "torchfield/CartPole-v0" else None)
+
+
+register()
+
+__all__ = ["CartPoleEnv", "CartPoleTask", "CartPoleVectorEnv", "ControllerPolicy", "WalkerEnv", "IDS", "register"]

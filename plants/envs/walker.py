@@ -1,0 +1,131 @@
+r"""The simplest walker as a Gymnasium environment, acting per control step or per stride.
+
+``action="torque"``: each step holds the hip torque ``T`` for ``dt`` (0.01 by default) on
+:class:`~plants.SimplestWalker`, heel strikes located inside the step. The observation is the
+state ``(theta, phi, theta_dot, phi_dot)`` and the reward is survival time minus effort,
+
+.. math:: r_t = (1 - w\,T_t^2)\,\Delta t,
+
+so a return is the time walked less ``w`` times ``\int T^2 dt`` (the thesis's effort).
+
+``action="gain"``: each step is one stride, heel strike to heel strike, under Wisse's swing-leg
+PD with the chosen gain ``k_phi`` held (:class:`~plants.SwingLegPD`, ``phi_ref = -0.3``). The
+observation is the Poincare point ``(theta+, theta_dot+)`` after the strike; the reward is 1
+per stride completed (0 for the stride that falls), so a return counts the strides walked.
+
+Either way the episode terminates at a fall: ``|theta| > fall_angle`` (pi/2), a state that is
+not finite, or no heel strike within ``max_step_time`` (10 s) of the last.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from ..hip import SwingLegPD
+from ..hybrid import step as hybrid_step
+from ..plant import Held
+from ..walker import SimplestWalker
+from .checks import check_action, check_choice, check_number, check_options, check_start
+
+V0 = (0.02, -0.39)  # the thesis's start Poincare point (theta+, theta_dot+)
+
+
+class WalkerEnv(gym.Env):
+    """The simplest walker on slope ``gamma`` (see the module docstring for both modes).
+
+    Args:
+        action: ``"torque"`` (the hip torque per control step) or ``"gain"`` (``k_phi`` per stride).
+        gamma: the slope (rad), in (-0.1, 0.1); the thesis's 0.009 by default.
+        dt: control period in torque mode, and the integration step in both (s).
+        max_torque: the torque Box is ``[-max_torque, max_torque]`` (torque mode); Wisse's
+            state feedback (``k_phi = 100``) peaks near 60 just after a heel strike.
+        max_gain: the gain Box is ``[0, max_gain]`` (gain mode); from the thesis's start a
+            stride needs ``k_phi`` of about 100.
+        phi_ref: the swing-leg PD's reference angle (gain mode).
+        effort_weight: ``w`` of the torque-mode reward (1e-3: 10 s of the state-feedback
+            walker, effort about 2000, returns about 8).
+        spread: a reset without options draws the start Poincare point from
+            ``v0 + U(-spread, spread)``, ``v0 = (0.02, -0.39)`` (the thesis's start).
+
+    ``reset(options={"v": (theta+, theta_dot+)})`` starts from that Poincare point (just after a
+    heel strike, on the strike surface); ``options={"state": (theta, phi, theta_dot, phi_dot)}``
+    (torque mode) from any state.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, *, action: str = "torque", gamma: float = 0.009, dt: float = 0.01, max_torque: float = 100.0,
+                 max_gain: float = 300.0, phi_ref: float = -0.3, effort_weight: float = 1e-3, spread: float = 0.01,
+                 render_mode: str | None = None) -> None:
+        self.mode = check_choice(action, "action", ("torque", "gain"))
+        check_choice(render_mode, "render_mode", (None,))
+        self.dt = check_number(dt, "dt", positive=True, maximum=0.1)
+        self.max_torque = check_number(max_torque, "max_torque", positive=True)
+        self.max_gain = check_number(max_gain, "max_gain", positive=True)
+        self.effort_weight = check_number(effort_weight, "effort_weight", minimum=0.0)
+        self.spread = check_number(spread, "spread", minimum=0.0, maximum=0.1)
+        self.phi_ref = check_number(phi_ref, "phi_ref")
+        self.walker = SimplestWalker(check_number(gamma, "gamma", minimum=-0.0999, maximum=0.0999)).double()
+        if self.mode == "torque":
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)
+            self.action_space = gym.spaces.Box(-self.max_torque, self.max_torque, shape=(1,), dtype=np.float32)
+        else:
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+            self.action_space = gym.spaces.Box(0.0, self.max_gain, shape=(1,), dtype=np.float32)
+        self.render_mode = render_mode
+        self._state: torch.Tensor | None = None  # (1, 4) the state, or (1, 2) the Poincare point
+        self._since_strike = 0.0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = check_options(options, ("v", "state") if self.mode == "torque" else ("v",))
+        if "v" in options and "state" in options:
+            raise ValueError("`options` may give `v` or `state`, not both")
+        if "state" in options:
+            self._state = torch.as_tensor(check_start(options["state"], "state", 4), dtype=torch.float64)[None]
+        else:
+            v = check_start(options["v"], "v", 2) if "v" in options else (
+                np.asarray(V0) + self.np_random.uniform(-self.spread, self.spread, size=2))
+            v = torch.as_tensor(v, dtype=torch.float64)[None]
+            self._state = SimplestWalker.from_poincare(v) if self.mode == "torque" else v
+        self._since_strike = 0.0
+        return self._observation(), {}
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call `reset()` before `step()`")
+        a = check_action(action, self.action_space.low, self.action_space.high)
+        if self.mode == "torque":
+            return self._torque_step(float(a[0]))
+        return self._gain_step(float(a[0]))
+
+    def _torque_step(self, torque: float):
+        t = torch.tensor([torque], dtype=torch.float64)
+        with torch.no_grad():
+            out = hybrid_step(Held(self.walker, 1), self._state, t, self.dt, self.walker.integrator)
+        self._state = out.y
+        struck = bool(out.hit[0]) if out.hit is not None else False
+        self._since_strike = 0.0 if struck else self._since_strike + self.dt
+        fallen = bool(self.walker.fallen(self._state)[0]) or self._since_strike > self.walker.max_step_time
+        reward = (1.0 - self.effort_weight * torque * torque) * self.dt
+        return self._observation(), reward, fallen, False, {"heel_strike": struck}
+
+    def _gain_step(self, gain: float):
+        self.walker.hip = SwingLegPD(gain, phi_ref=self.phi_ref)
+        with torch.no_grad():
+            v_next, step_time, fallen = self.walker.stride(self._state, dt=self.dt)
+        fell = bool(fallen[0]) or not bool(torch.isfinite(v_next).all())
+        if not fell:
+            self._state = v_next
+        info = {} if fell else {"step_time": float(step_time[0])}  # the stride's duration (s), if it ended
+        return self._observation(), 0.0 if fell else 1.0, fell, False, info
+
+    @property
+    def state(self) -> np.ndarray:
+        """The simulated state (torque mode) or Poincare point (gain mode), float64."""
+        return self._state[0].numpy().copy()
+
+    def _observation(self) -> np.ndarray:
+        return self._state[0].numpy().astype(np.float32)

@@ -1,0 +1,278 @@
+"""The Gymnasium environments: checker, physics against the plants, vector semantics, bad input."""
+
+import math
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+gym = pytest.importorskip("gymnasium")
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+import plants.envs as envs  # noqa: E402
+from plants import CartPole, SimplestWalker, SwingLegPD  # noqa: E402
+from plants.envs import CartPoleEnv, CartPoleVectorEnv, ControllerPolicy, WalkerEnv  # noqa: E402
+
+ENVS = {
+    "cartpole": lambda: CartPoleEnv(),
+    "cartpole-balance": lambda: CartPoleEnv(termination="balance"),
+    "walker-torque": lambda: WalkerEnv(action="torque"),
+    "walker-gain": lambda: WalkerEnv(action="gain"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ENVS))
+def test_every_env_passes_gymnasiums_checker(name):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # advice on unbounded and unnormalised boxes
+        check_env(ENVS[name]())
+
+
+@pytest.mark.parametrize("env_id", sorted(envs.IDS))
+def test_registered_ids_make_time_limited_envs(env_id):
+    env = gym.make(env_id)
+    assert env.spec.max_episode_steps == envs.IDS[env_id][1]
+    obs, _ = env.reset(seed=3)
+    assert env.observation_space.contains(obs)
+    again, _ = gym.make(env_id).reset(seed=3)
+    np.testing.assert_array_equal(obs, again)
+
+
+def test_the_module_prefix_imports_the_package_first():
+    code = ("import gymnasium as gym; e = gym.make('plants.envs:torchfield/CartPole-v0', termination='track');"
+            "print(e.unwrapped.task.termination)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "track"
+
+
+def test_import_plants_does_not_import_gymnasium():
+    code = "import sys, plants, torchfield; print('gymnasium' in sys.modules, 'train' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
+
+
+def test_cartpole_env_steps_the_thesis_plant_at_its_control_period():
+    env = CartPoleEnv()
+    env.reset(options={"theta": math.pi / 6})
+    plant = CartPole().double()
+    state = plant.initial_state(1, theta=math.pi / 6)
+    for force in (3.0, -10.0, 0.5, 7.0):
+        obs, reward, terminated, truncated, _ = env.step(np.array([force], dtype=np.float32))
+        state = plant.step(state, torch.tensor([force], dtype=torch.float64), dt=0.025)
+        np.testing.assert_allclose(env.state, state[0].numpy(), rtol=0, atol=1e-12)
+        assert reward == 0.0 and not terminated and not truncated  # 30 degrees is outside the 12-degree band
+    env.reset(options={"state": [0.0, 0.05, 0.0, 0.0]})
+    assert env.step(np.zeros(1, dtype=np.float32))[1] == 1.0
+
+
+def test_cartpole_terminations_follow_the_track_and_the_balance_band():
+    for termination, start, ends in ((None, [2.5, 0.0, 0.0, 0.0], False), ("track", [2.5, 0.0, 0.0, 0.0], True),
+                                     ("track", [0.0, 0.5, 0.0, 0.0], False), ("balance", [0.0, 0.5, 0.0, 0.0], True)):
+        env = CartPoleEnv(termination=termination)
+        env.reset(options={"state": start})
+        assert env.step(np.zeros(1, dtype=np.float32))[2] is ends, (termination, start)
+
+
+def test_cartpole_episode_truncates_at_400_steps():
+    env = gym.make("torchfield/CartPole-v0")
+    env.reset(seed=0, options={"theta": math.pi})
+    steps, truncated = 0, False
+    while not truncated:
+        _, _, terminated, truncated, _ = env.step(np.zeros(1, dtype=np.float32))
+        assert not terminated
+        steps += 1
+    assert steps == 400
+
+
+def _pd_torque(state: np.ndarray, k: float = 100.0, phi_ref: float = -0.3) -> float:
+    return k * (phi_ref - state[1]) - math.sqrt(k) * state[3]
+
+
+def test_walker_torque_mode_walks_under_wisses_feedback_and_falls_without_it():
+    env = WalkerEnv(action="torque")
+    obs, _ = env.reset(options={"v": (0.02, -0.39)})
+    strikes, total, effort = 0, 0.0, 0.0
+    for _ in range(500):  # 5 s
+        torque = np.float32(np.clip(_pd_torque(env.state), -100, 100))
+        obs, reward, terminated, _, info = env.step(np.array([torque]))
+        strikes += info["heel_strike"]
+        total += reward
+        effort += float(torque) ** 2 * 0.01
+        assert not terminated
+    continuous = SimplestWalker(0.009, SwingLegPD(100.0)).double().rollout(
+        torch.tensor([[0.02, -0.39]], dtype=torch.float64), 5.0)
+    assert abs(strikes - int(continuous.strikes[0])) <= 1  # the held torque walks the continuous law's gait
+    assert effort == pytest.approx(float(continuous.effort[0]), rel=0.35)  # held over 0.01 s, it costs more
+    assert total == pytest.approx(5.0 - 1e-3 * effort, abs=1e-6)  # time walked less w times the effort
+    env.reset(options={"v": (0.02, -0.39)})
+    steps = next((i for i in range(2000) if env.step(np.zeros(1, dtype=np.float32))[2]), None)
+    assert steps is not None and steps < 1000  # the passive walker falls from the thesis's start
+
+
+def test_walker_gain_mode_takes_one_stride_per_step_as_the_stride_map():
+    env = WalkerEnv(action="gain")
+    obs, _ = env.reset(options={"v": (0.2003, -0.1998)})
+    walker = SimplestWalker(0.009, SwingLegPD(20.0)).double()
+    v = torch.tensor([[0.2003, -0.1998]], dtype=torch.float64)
+    for _ in range(3):
+        obs, reward, terminated, _, info = env.step(np.array([20.0], dtype=np.float32))
+        v, step_time, _ = walker.stride(v)
+        np.testing.assert_allclose(env.state, v[0].numpy(), rtol=0, atol=1e-12)
+        assert reward == 1.0 and not terminated and info["step_time"] == pytest.approx(float(step_time[0]))
+    env.reset(options={"v": (0.02, -0.39)})
+    _, reward, terminated, _, info = env.step(np.array([5.0], dtype=np.float32))
+    assert terminated and reward == 0.0 and "step_time" not in info  # a low gain falls from there
+
+
+@pytest.mark.parametrize("name", sorted(ENVS))
+def test_bad_actions_name_the_shape_and_bounds(name):
+    env = ENVS[name]()
+    env.reset(seed=0)
+    low, high = env.action_space.low[0], env.action_space.high[0]
+    with pytest.raises(ValueError, match=r"`action` must have shape \(1,\)"):
+        env.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(ValueError, match=r"`action` must have shape \(1,\)"):
+        env.step(0.0)
+    with pytest.raises(ValueError, match=rf"`action` must lie in \[{low:g}, {high:g}\]"):
+        env.step(np.array([high + 1.0], dtype=np.float32))
+    with pytest.raises(ValueError, match="`action` must be finite"):
+        env.step(np.array([np.nan]))
+    with pytest.raises(ValueError, match="`action` must be an array"):
+        env.step("left")
+
+
+def test_bad_options_name_the_argument():
+    with pytest.raises(ValueError, match="`termination`"):
+        CartPoleEnv(termination="wall")
+    with pytest.raises(ValueError, match="`force_limit`"):
+        CartPoleEnv(force_limit=-1.0)
+    with pytest.raises(TypeError, match="`init_range`"):
+        CartPoleEnv(init_range="wide")
+    with pytest.raises(ValueError, match="`action` must be one of"):
+        WalkerEnv(action="speed")
+    with pytest.raises(ValueError, match="`gamma`"):
+        WalkerEnv(gamma=0.5)
+    with pytest.raises(ValueError, match="`render_mode`"):
+        CartPoleEnv(render_mode="human")
+    with pytest.raises(ValueError, match="unknown key"):
+        CartPoleEnv().reset(options={"angle": 1.0})
+    with pytest.raises(ValueError, match="`state` must be 4 finite numbers"):
+        CartPoleEnv().reset(options={"state": [0.0, np.inf, 0.0, 0.0]})
+    with pytest.raises(RuntimeError, match="reset"):
+        WalkerEnv().step(np.zeros(1, dtype=np.float32))
+    with pytest.raises(ValueError, match="`num_envs`"):
+        CartPoleVectorEnv(0)
+
+
+def test_one_batched_step_equals_n_single_env_steps():
+    n = 16
+    vec = CartPoleVectorEnv(n)
+    obs, _ = vec.reset(seed=5)
+    singles = [CartPoleEnv() for _ in range(n)]
+    for env, row in zip(singles, vec.state.numpy()):
+        env.reset(options={"state": row})
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        actions = rng.uniform(-10, 10, size=(n, 1)).astype(np.float32)
+        obs, rewards, terminated, _, _ = vec.step(actions)
+        for i, env in enumerate(singles):
+            o, r, t, _, _ = env.step(actions[i])
+            np.testing.assert_allclose(vec.state[i].numpy(), env.state, rtol=0, atol=1e-12)
+            assert r == rewards[i] and t == terminated[i]
+            np.testing.assert_array_equal(obs[i], o)
+
+
+def test_4096_cartpoles_step_as_one_tensor_and_hold_their_spaces():
+    vec = CartPoleVectorEnv(4096, termination="balance")
+    obs, _ = vec.reset(seed=0)
+    assert vec.observation_space.shape == (4096, 4) and vec.action_space.shape == (4096, 1)
+    assert vec.single_observation_space.shape == (4,) and vec.single_action_space.shape == (1,)
+    assert vec.observation_space.contains(obs)
+    ended = np.zeros(4096, dtype=bool)
+    for _ in range(60):
+        obs, rewards, terminated, truncated, _ = vec.step(vec.action_space.sample())
+        assert obs.shape == (4096, 4) and obs.dtype == np.float32 and rewards.shape == (4096,)
+        ended |= terminated
+    assert 0 < ended.sum() < 4096  # random forces topple some poles within 1.5 s, not all
+
+
+def test_vector_env_autoresets_on_the_next_step_and_truncates():
+    vec = CartPoleVectorEnv(3, termination="track", max_episode_steps=5)
+    start = np.array([[2.39, 0.0, 5.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.1, 0.0, 0.0]])
+    vec.reset(seed=1, options={"state": start})
+    zero = np.zeros((3, 1), dtype=np.float32)
+    obs, rewards, terminated, truncated, _ = vec.step(zero)
+    assert terminated.tolist() == [True, False, False] and not truncated.any()
+    obs, rewards, terminated, truncated, _ = vec.step(zero)  # env 0 restarts, its action ignored
+    assert rewards[0] == 0.0 and not terminated[0] and np.abs(obs[0]).max() <= 0.05
+    for _ in range(3):
+        obs, rewards, terminated, truncated, _ = vec.step(zero)
+    assert truncated.tolist() == [False, True, True]  # env 0 is 3 steps into its second episode
+    obs, rewards, _, truncated, _ = vec.step(zero)  # envs 1 and 2 restart
+    assert not truncated.any() and rewards[1:].tolist() == [0.0, 0.0] and np.abs(obs[1:]).max() <= 0.05
+    obs, _, _, truncated, _ = vec.step(zero)
+    assert truncated.tolist() == [True, False, False]
+
+
+def test_vector_env_resets_only_the_masked_envs():
+    vec = CartPoleVectorEnv(4)
+    vec.reset(seed=0)
+    before = vec.state
+    vec.reset(options={"reset_mask": np.array([True, False, True, False])})
+    after = vec.state
+    assert torch.equal(after[[1, 3]], before[[1, 3]]) and not torch.equal(after[[0, 2]], before[[0, 2]])
+    with pytest.raises(ValueError, match="reset_mask"):
+        vec.reset(options={"reset_mask": [True] * 4})
+    with pytest.raises(ValueError, match=r"`action` must have shape \(4, 1\)"):
+        vec.step(np.zeros(4, dtype=np.float32))
+
+
+def test_vector_entry_point_builds_the_batched_env():
+    vec = gym.make_vec("torchfield/CartPole-v0", num_envs=8, vectorization_mode="vector_entry_point")
+    assert isinstance(vec.unwrapped, CartPoleVectorEnv) and vec.num_envs == 8
+
+
+class _Gain(torch.nn.Module):
+    def __init__(self, gains):
+        super().__init__()
+        self.gains = torch.nn.Parameter(torch.tensor(gains, dtype=torch.float64))
+
+    def forward(self, obs):
+        return obs @ self.gains
+
+
+def test_policy_adapter_drives_a_standard_env_and_clips_to_its_box():
+    env = gym.make("Pendulum-v1")
+    policy = ControllerPolicy(_Gain([0.0, 0.0, 100.0]), env.observation_space, env.action_space)
+    obs, _ = env.reset(seed=0)
+    action = policy(obs)
+    assert action.shape == (1,) and action.dtype == np.float32
+    assert action[0] == np.float32(np.clip(100.0 * float(obs[2]), -2.0, 2.0))
+    assert env.action_space.contains(action)
+    env.step(action)
+    with pytest.raises(TypeError, match="`action_space` must be a gymnasium Box"):
+        ControllerPolicy(_Gain([0.0]), env.observation_space, gym.spaces.Discrete(2))
+
+
+def test_policy_adapter_runs_a_field_controller_with_its_state():
+    import torchfield as tf
+
+    coder = tf.VectorCoder(21, -0.5, 0.5, weights=[0.0, 1.0, 0.0, 0.0], mode="soft", width=0.1)
+    field = tf.NeuralField(21, tf.Gaussian(1.0, 2.0, radius=5), tau=0.1, rest=-0.1)
+    ctl = tf.LayeredController(coder, field, tf.ValueMapDecoder(torch.linspace(-10, 10, 21)),
+                               input_connection=tf.Connection(21, tf.Gaussian(1.0, 1.0, radius=3)))
+    env = CartPoleEnv()
+    policy = ControllerPolicy(ctl, env.observation_space, env.action_space)
+    obs, _ = env.reset(options={"theta": 0.2})
+    policy.reset()
+    first = policy(obs)
+    state = policy._state.clone()
+    assert policy(obs)[0] != first[0] or not torch.equal(policy._state, state)  # the field moved on
+    policy.reset()
+    np.testing.assert_array_equal(policy(obs), first)  # and starts again from rest
+    policy.reset(4)
+    with pytest.raises(ValueError, match="reset for 4"):
+        policy(obs[None])
