@@ -276,3 +276,39 @@ def test_policy_adapter_runs_a_field_controller_with_its_state():
     policy.reset(4)
     with pytest.raises(ValueError, match="reset for 4"):
         policy(obs[None])
+
+
+def test_batched_walkers_step_as_single_torque_mode_walkers_through_heel_strikes():
+    from plants.envs import WalkerVectorEnv
+
+    n = 6
+    vec = WalkerVectorEnv(n)
+    vec.reset(seed=2)
+    singles = [WalkerEnv(action="torque") for _ in range(n)]
+    for env, row in zip(singles, vec.state[:, :4].numpy()):
+        env.reset(options={"state": row})
+    strikes = 0
+    for _ in range(150):  # 1.5 s: every walker strikes at least once
+        torques = np.array([[np.clip(_pd_torque(env.state), -100, 100)] for env in singles], dtype=np.float32)
+        obs, rewards, terminated, _, _ = vec.step(torques)
+        for i, env in enumerate(singles):
+            o, r, t, _, info = env.step(torques[i])
+            strikes += info["heel_strike"]
+            np.testing.assert_allclose(vec.state[i, :4].numpy(), env.state, rtol=0, atol=1e-12)
+            assert r == pytest.approx(rewards[i], abs=1e-15) and t == terminated[i]
+    assert strikes >= n
+
+
+def test_walker_vector_env_restarts_a_fallen_walker_and_refuses_the_gain_mode():
+    from plants.envs import WalkerVectorEnv
+
+    vec = WalkerVectorEnv(2, max_episode_steps=10_000)
+    fallen = [1.6, 3.2, 0.0, 0.0]  # the stance leg already past pi/2
+    vec.reset(seed=0, options={"state": np.array([fallen, [0.2, 0.4, -0.2, 0.05]])})
+    zero = np.zeros((2, 1), dtype=np.float32)
+    _, _, terminated, _, _ = vec.step(zero)
+    assert terminated.tolist() == [True, False]
+    obs, rewards, terminated, _, _ = vec.step(zero)
+    assert rewards[0] == 0.0 and not terminated.any() and abs(obs[0, 0] - 0.02) <= 0.01 + 1e-6
+    with pytest.raises(ValueError, match="`action` must be 'torque'"):
+        WalkerVectorEnv(2, action="gain")

@@ -8,7 +8,8 @@
 
 ``gymnasium.make("torchfield/CartPole-v0", termination="track")`` passes options to the env.
 ``gymnasium.make("plants.envs:torchfield/CartPole-v0")`` imports this package first, for code
-that has not. :class:`CartPoleVectorEnv` steps many cart-poles as one tensor operation, and
+that has not. :class:`CartPoleVectorEnv` and :class:`WalkerVectorEnv` step many plants as one tensor operation
+(``gymnasium.make_vec(id, num_envs, vectorization_mode="vector_entry_point")``), and
 :class:`ControllerPolicy` lets a torchfield controller act in any env with a Box observation.
 
 Gymnasium is an optional dependency (``pip install "torchfield[gym]"``); ``import plants`` does
@@ -25,14 +26,17 @@ except ImportError as error:  # pragma: no cover - depends on the installation
 
 from .cartpole import CartPoleEnv, CartPoleTask
 from .policy import ControllerPolicy
-from .vector import CartPoleVectorEnv
+from .vector import CartPoleVectorEnv, TaskVectorEnv, WalkerVectorEnv
 from .walker import WalkerEnv
 
 IDS = {
     "torchfield/CartPole-v0": ("plants.envs.cartpole:CartPoleEnv", 400, {}),
-    "torchfield/Walker-v0": ("plants.envs.walker:WalkerEnv", 2000, {"action": "torque"}),
+    "torchfield/Walker-v0": ("plants.envs.walker:WalkerEnv", 2000, {"action": "torque"}),  # 20 s
     "torchfield/WalkerGain-v0": ("plants.envs.walker:WalkerEnv", 100, {"action": "gain"}),
 }
+
+VECTOR = {"torchfield/CartPole-v0": "plants.envs.vector:CartPoleVectorEnv",
+          "torchfield/Walker-v0": "plants.envs.vector:WalkerVectorEnv"}
 
 
 def register() -> None:
@@ -40,10 +44,10 @@ def register() -> None:
     for env_id, (entry_point, steps, kwargs) in IDS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(env_id, entry_point=entry_point, max_episode_steps=steps, kwargs=kwargs,
-                               vector_entry_point="plants.envs.vector:CartPoleVectorEnv"
-                               if env_id == "torchfield/CartPole-v0" else None)
+                               vector_entry_point=VECTOR.get(env_id))
 
 
 register()
 
-__all__ = ["CartPoleEnv", "CartPoleTask", "CartPoleVectorEnv", "ControllerPolicy", "WalkerEnv", "IDS", "register"]
+__all__ = ["CartPoleEnv", "CartPoleTask", "CartPoleVectorEnv", "ControllerPolicy", "TaskVectorEnv", "WalkerEnv",
+           "WalkerVectorEnv", "IDS", "VECTOR", "register"]

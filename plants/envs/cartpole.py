@@ -57,6 +57,14 @@ class CartPoleTask:
         draw = rng.uniform(-self.init_range, self.init_range, size=(batch, 4))
         return torch.as_tensor(draw, dtype=self.dtype, device=self.device)
 
+    def given(self, states: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """Task states from cart-pole states ``(B, 4)`` (the same)."""
+        return torch.as_tensor(states, dtype=self.dtype, device=self.device)
+
+    def observe(self, state: torch.Tensor) -> torch.Tensor:
+        """What an agent sees of the state: all of it."""
+        return state
+
     def step(self, state: torch.Tensor, force: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(next_state (B, 4), reward (B,), terminated (B,) bool)`` under forces ``(B,)``."""
         with torch.no_grad():

@@ -1,8 +1,8 @@
-"""Many cart-poles as one Gymnasium vector environment: every step is one batched torch step.
+"""Many plants as one Gymnasium vector environment: every step is one batched torch step.
 
-The sub-environments are the rows of one ``(N, 4)`` state tensor, stepped together by
-:class:`~plants.envs.cartpole.CartPoleTask` (the same task the single env runs), so 4096
-cart-poles cost one RK4 step on a ``(4096, 4)`` tensor rather than 4096 Python steps.
+The sub-environments are the rows of one state tensor, stepped together by the task the single
+env runs (:class:`~plants.envs.cartpole.CartPoleTask`, :class:`~plants.envs.walker_task.WalkerTorqueTask`),
+so 4096 cart-poles cost one RK4 step on a ``(4096, 4)`` tensor rather than 4096 Python steps.
 
 Autoreset is Gymnasium's next-step mode: the step after a sub-environment terminates or is
 truncated ignores its action and resets it, returning its first observation with reward 0
@@ -18,33 +18,26 @@ from gymnasium.vector.utils import batch_space
 
 from .cartpole import CartPoleTask
 from .checks import check_action, check_options, check_start, check_steps
+from .walker_task import WalkerTorqueTask
 
 
-class CartPoleVectorEnv(VectorEnv):
-    """``num_envs`` thesis cart-poles (reward, termination and start as in :class:`~plants.envs.CartPoleEnv`).
+class TaskVectorEnv(VectorEnv):
+    """``num_envs`` copies of a batched task (one with ``spaces``, ``start``, ``given``, ``observe``, ``step``).
 
-    Args:
-        num_envs: how many cart-poles.
-        max_episode_steps: each sub-environment is truncated after this many steps (400 = 10 s).
-        device: where the state lives (``"cpu"``, ``"cuda"``); observations come back as numpy.
-        force_limit, termination, init_range: as for :class:`~plants.envs.cartpole.CartPoleTask`.
-
-    Shapes: observations ``(N, 4)`` float32; actions ``(N, 1)`` in ``[-force_limit, force_limit]``;
+    Shapes: observations ``(N, *obs)`` float32; actions ``(N, 1)`` inside the single action Box;
     rewards ``(N,)`` float64; terminations and truncations ``(N,)`` bool.
 
-    ``reset(options={"state": (N, 4) array})`` starts from given states; ``options={"reset_mask":
+    ``reset(options={"state": (N, obs) array})`` starts from given plant states; ``options={"reset_mask":
     (N,) bool}`` resets only those sub-environments (the others keep their state).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int, *, max_episode_steps: int = 400, force_limit: float = 10.0,
-                 termination: str | None = None, init_range: float = 0.05, device: str | torch.device = "cpu") -> None:
+    def __init__(self, task, num_envs: int, max_episode_steps: int) -> None:
+        self.task = task
         self.num_envs = check_steps(num_envs, "num_envs")
         self.max_episode_steps = check_steps(max_episode_steps, "max_episode_steps")
-        self.task = CartPoleTask(force_limit=force_limit, termination=termination, init_range=init_range,
-                                 device=device)
-        self.single_observation_space, self.single_action_space = self.task.spaces()
+        self.single_observation_space, self.single_action_space = task.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
@@ -56,15 +49,12 @@ class CartPoleVectorEnv(VectorEnv):
         super().reset(seed=seed)
         options = check_options(options, ("state", "reset_mask"))
         mask = self._reset_mask(options.get("reset_mask"))
-        if "state" in options:
-            start = self._given_states(options["state"])
-        else:
-            start = self.task.start(self.np_random, self.num_envs)
+        start = self._given_states(options["state"]) if "state" in options else self.task.start(
+            self.np_random, self.num_envs)
         if self._state is None or mask.all():
             self._state = start
         else:
-            keep = torch.as_tensor(mask, device=self.task.device)[:, None]
-            self._state = torch.where(keep, start, self._state)
+            self._state = torch.where(torch.as_tensor(mask, device=self.task.device)[:, None], start, self._state)
         self._steps[mask] = 0
         self._autoreset[mask] = False
         return self._observations(), {}
@@ -72,18 +62,20 @@ class CartPoleVectorEnv(VectorEnv):
     def step(self, actions):
         if self._state is None:
             raise RuntimeError("call `reset()` before `step()`")
-        low, high = self.action_space.low, self.action_space.high
-        a = check_action(actions, low, high)
-        force = torch.as_tensor(a[:, 0], dtype=self.task.dtype, device=self.task.device)
-        state, reward, terminated = self.task.step(self._state, force)
-        # next-step autoreset: the sub-environments that ended last step start again instead
+        a = check_action(actions, self.action_space.low, self.action_space.high)
+        action = torch.as_tensor(a[:, 0], dtype=self.task.dtype, device=self.task.device)
         again = self._autoreset
-        if again.any():
+        state = self._state
+        if again.any():  # next-step autoreset: the ones that ended last step start again instead
             fresh = torch.as_tensor(again, device=self.task.device)
-            state = torch.where(fresh[:, None], self.task.start(self.np_random, self.num_envs), state)
+            start = torch.where(fresh[:, None], self.task.start(self.np_random, self.num_envs), state)
+            state = start  # a fallen state is never stepped again
+        stepped, reward, terminated = self.task.step(state, action)
+        if again.any():
+            stepped = torch.where(fresh[:, None], start, stepped)
             reward = torch.where(fresh, torch.zeros_like(reward), reward)
             terminated = terminated & ~fresh
-        self._state = state
+        self._state = stepped
         self._steps = np.where(again, 0, self._steps + 1)
         terminated = terminated.cpu().numpy()
         truncated = (self._steps >= self.max_episode_steps) & ~again
@@ -92,7 +84,7 @@ class CartPoleVectorEnv(VectorEnv):
 
     @property
     def state(self) -> torch.Tensor:
-        """The simulated states ``(N, 4)`` (float64, on ``device``); a copy."""
+        """The simulated task states ``(N, S)`` (float64, on the task's device); a copy."""
         return self._state.clone()
 
     def _reset_mask(self, mask: object) -> np.ndarray:
@@ -104,11 +96,48 @@ class CartPoleVectorEnv(VectorEnv):
         return mask
 
     def _given_states(self, states: object) -> torch.Tensor:
+        size = self.single_observation_space.shape[0]
         s = np.asarray(states, dtype=np.float64)
-        if s.shape != (self.num_envs, 4):
-            raise ValueError(f"`options['state']` must have shape ({self.num_envs}, 4), got {s.shape}")
-        rows = [check_start(row, "state", 4) for row in s]
-        return torch.as_tensor(np.stack(rows), dtype=self.task.dtype, device=self.task.device)
+        if s.shape != (self.num_envs, size):
+            raise ValueError(f"`options['state']` must have shape ({self.num_envs}, {size}), got {s.shape}")
+        return self.task.given(np.stack([check_start(row, "state", size) for row in s]))
 
     def _observations(self) -> np.ndarray:
-        return self._state.cpu().numpy().astype(np.float32)
+        return self.task.observe(self._state).cpu().numpy().astype(np.float32)
+
+
+class CartPoleVectorEnv(TaskVectorEnv):
+    """``num_envs`` thesis cart-poles (reward, termination and start as in :class:`~plants.envs.CartPoleEnv`).
+
+    Args:
+        num_envs: how many cart-poles.
+        max_episode_steps: each sub-environment is truncated after this many steps (400 = 10 s).
+        device: where the state lives (``"cpu"``, ``"cuda"``); observations come back as numpy.
+        force_limit, termination, init_range: as for :class:`~plants.envs.cartpole.CartPoleTask`.
+    """
+
+    def __init__(self, num_envs: int, *, max_episode_steps: int = 400, force_limit: float = 10.0,
+                 termination: str | None = None, init_range: float = 0.05, device: str | torch.device = "cpu") -> None:
+        task = CartPoleTask(force_limit=force_limit, termination=termination, init_range=init_range, device=device)
+        super().__init__(task, num_envs, max_episode_steps)
+
+
+class WalkerVectorEnv(TaskVectorEnv):
+    """``num_envs`` simplest walkers under a hip torque per step (as :class:`~plants.envs.WalkerEnv`'s
+    torque mode); a fall terminates. ``max_episode_steps`` defaults to 2000 (20 s at ``dt = 0.01``).
+    ``action`` must be ``"torque"`` (it is there so that the registered id's options apply).
+
+    Args: ``gamma, dt, max_torque, effort_weight, spread, device`` as for
+    :class:`~plants.envs.walker_task.WalkerTorqueTask`.
+    """
+
+    def __init__(self, num_envs: int, *, action: str = "torque", max_episode_steps: int = 2000, gamma: float = 0.009,
+                 dt: float = 0.01, max_torque: float = 100.0, effort_weight: float = 1e-3, spread: float = 0.01,
+                 device: str | torch.device = "cpu") -> None:
+        if action != "torque":
+            raise ValueError(f"`action` must be 'torque' for the batched walker, got {action!r}; a gain per stride "
+                             "ends each walker's step at its own heel strike, so vectorise WalkerEnv(action='gain') "
+                             "with gymnasium.vector.SyncVectorEnv")
+        task = WalkerTorqueTask(gamma=gamma, dt=dt, max_torque=max_torque, effort_weight=effort_weight,
+                                spread=spread, device=device)
+        super().__init__(task, num_envs, max_episode_steps)

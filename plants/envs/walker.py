@@ -24,12 +24,8 @@ import numpy as np
 import torch
 
 from ..hip import SwingLegPD
-from ..hybrid import step as hybrid_step
-from ..plant import Held
-from ..walker import SimplestWalker
 from .checks import check_action, check_choice, check_number, check_options, check_start
-
-V0 = (0.02, -0.39)  # the thesis's start Poincare point (theta+, theta_dot+)
+from .walker_task import V0, WalkerTorqueTask
 
 
 class WalkerEnv(gym.Env):
@@ -61,22 +57,19 @@ class WalkerEnv(gym.Env):
                  render_mode: str | None = None) -> None:
         self.mode = check_choice(action, "action", ("torque", "gain"))
         check_choice(render_mode, "render_mode", (None,))
-        self.dt = check_number(dt, "dt", positive=True, maximum=0.1)
-        self.max_torque = check_number(max_torque, "max_torque", positive=True)
+        self.task = WalkerTorqueTask(gamma=gamma, dt=dt, max_torque=max_torque, effort_weight=effort_weight,
+                                     spread=spread)
+        self.dt, self.spread, self.walker = self.task.dt, self.task.spread, self.task.walker
         self.max_gain = check_number(max_gain, "max_gain", positive=True)
-        self.effort_weight = check_number(effort_weight, "effort_weight", minimum=0.0)
-        self.spread = check_number(spread, "spread", minimum=0.0, maximum=0.1)
         self.phi_ref = check_number(phi_ref, "phi_ref")
-        self.walker = SimplestWalker(check_number(gamma, "gamma", minimum=-0.0999, maximum=0.0999)).double()
         if self.mode == "torque":
-            self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)
-            self.action_space = gym.spaces.Box(-self.max_torque, self.max_torque, shape=(1,), dtype=np.float32)
+            self.observation_space, self.action_space = self.task.spaces()
         else:
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
             self.action_space = gym.spaces.Box(0.0, self.max_gain, shape=(1,), dtype=np.float32)
         self.render_mode = render_mode
-        self._state: torch.Tensor | None = None  # (1, 4) the state, or (1, 2) the Poincare point
-        self._since_strike = 0.0
+        # torque mode: the task state (1, 5), the walker's and the strike clock; gain mode: the Poincare point (1, 2)
+        self._state: torch.Tensor | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -84,13 +77,12 @@ class WalkerEnv(gym.Env):
         if "v" in options and "state" in options:
             raise ValueError("`options` may give `v` or `state`, not both")
         if "state" in options:
-            self._state = torch.as_tensor(check_start(options["state"], "state", 4), dtype=torch.float64)[None]
+            self._state = self.task.given(check_start(options["state"], "state", 4)[None])
         else:
             v = check_start(options["v"], "v", 2) if "v" in options else (
                 np.asarray(V0) + self.np_random.uniform(-self.spread, self.spread, size=2))
             v = torch.as_tensor(v, dtype=torch.float64)[None]
-            self._state = SimplestWalker.from_poincare(v) if self.mode == "torque" else v
-        self._since_strike = 0.0
+            self._state = self.task.from_poincare(v) if self.mode == "torque" else v
         return self._observation(), {}
 
     def step(self, action):
@@ -102,15 +94,8 @@ class WalkerEnv(gym.Env):
         return self._gain_step(float(a[0]))
 
     def _torque_step(self, torque: float):
-        t = torch.tensor([torque], dtype=torch.float64)
-        with torch.no_grad():
-            out = hybrid_step(Held(self.walker, 1), self._state, t, self.dt, self.walker.integrator)
-        self._state = out.y
-        struck = bool(out.hit[0]) if out.hit is not None else False
-        self._since_strike = 0.0 if struck else self._since_strike + self.dt
-        fallen = bool(self.walker.fallen(self._state)[0]) or self._since_strike > self.walker.max_step_time
-        reward = (1.0 - self.effort_weight * torque * torque) * self.dt
-        return self._observation(), reward, fallen, False, {"heel_strike": struck}
+        self._state, reward, fallen = self.task.step(self._state, torch.tensor([torque], dtype=torch.float64))
+        return self._observation(), float(reward[0]), bool(fallen[0]), False, {"heel_strike": bool(self.task.struck[0])}
 
     def _gain_step(self, gain: float):
         self.walker.hip = SwingLegPD(gain, phi_ref=self.phi_ref)
@@ -124,8 +109,8 @@ class WalkerEnv(gym.Env):
 
     @property
     def state(self) -> np.ndarray:
-        """The simulated state (torque mode) or Poincare point (gain mode), float64."""
-        return self._state[0].numpy().copy()
+        """The walker's state (torque mode) or Poincare point (gain mode), float64."""
+        return self._state[0, :4].numpy().copy()
 
     def _observation(self) -> np.ndarray:
-        return self._state[0].numpy().astype(np.float32)
+        return self._state[0, :4].numpy().astype(np.float32)
