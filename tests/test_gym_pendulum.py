@@ -66,3 +66,26 @@ def test_episode_returns_stop_at_termination():
     envs = [CartPoleEnv(termination="balance") for _ in range(3)]
     got = episode_returns(lambda obs: np.full((3, 1), 10.0, dtype=np.float32), envs, [0, 1, 2], 500)
     assert (got < 60).all()  # a full push topples the pole within 1.5 s; each step while up scores 1
+
+
+def test_the_command_has_help(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert exit_info.value.code == 0 and out.startswith("usage: python -m train.gym_pendulum") and "--episodes" in out
+
+
+@pytest.mark.parametrize("argv", [
+    ["--generations", "-1"], ["--population", "3"], ["--episodes", "0"], ["--grid", "2"], ["--sigma", "nan"],
+    ["--sigma", "0"], ["--max-steps", "2.5"], ["--method", "bptt"], ["--seed", "abc"], ["--device", "gpu"],
+    ["--out", "FILE"], ["--out", "/proc/torchfield-x"], ["--resume", "--out", "EMPTY"], ["--no-such-option"],
+])
+def test_the_command_refuses_bad_input_in_one_line(argv, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "FILE").write_text("not a folder")
+    (tmp_path / "EMPTY").mkdir()
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv + ["--no-progress"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1, err
+    assert not (tmp_path / "EMPTY" / "log.jsonl").exists()

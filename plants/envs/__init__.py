@@ -1,10 +1,8 @@
 """Gymnasium environments over the plants: importing this package registers their ids.
 
-========================== ======================================================================
-``torchfield/CartPole-v0`` the thesis's cart-pole, force in [-10, 10] N, 400 steps of 0.025 s
-``torchfield/Walker-v0``   the simplest walker, hip torque per 0.01 s step, 2000 steps
-``torchfield/WalkerGain-v0`` the simplest walker, swing-leg gain per stride, 100 strides
-========================== ======================================================================
+* ``torchfield/CartPole-v0``: the thesis's cart-pole, a force in [-10, 10] N, 400 steps of 0.025 s;
+* ``torchfield/Walker-v0``: the simplest walker, a hip torque per 0.01 s step, 2000 steps;
+* ``torchfield/WalkerGain-v0``: the simplest walker, a swing-leg gain per stride, 100 strides.
 
 ``gymnasium.make("torchfield/CartPole-v0", termination="track")`` passes options to the env.
 ``gymnasium.make("plants.envs:torchfield/CartPole-v0")`` imports this package first, for code
