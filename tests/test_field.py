@@ -377,3 +377,32 @@ def test_lateral_rejects_bad_stencils(weight, shape, boundary, match):
         Lateral(weight, shape, boundary, "auto")
     with pytest.raises(ValueError, match="`method`"):
         Lateral(torch.ones(3), (8,), "zero", "winograd")
+
+
+def test_a_default_dt_batch_first_and_the_final_state_as_a_recurrent_layer_offers():
+    kernel = tf.WizardHat(1.0, 2.0, 0.1, radius=5)
+    field = tf.NeuralField(12, kernel, tau=0.5, rest=-0.3, dt=0.05)
+    plain = tf.NeuralField(12, kernel, tau=0.5, rest=-0.3)
+    stimuli = torch.rand(7, 3, 12, generator=torch.Generator().manual_seed(0))
+    ref = plain(stimuli, dt=0.05)
+    assert torch.equal(field(stimuli), ref)
+    assert torch.equal(field.step(field.initial_state(3), stimuli[0]), ref[0])
+    assert torch.equal(field(stimuli, dt=0.1), plain(stimuli, dt=0.1))  # a call's dt wins
+    states, last = field(stimuli, return_state=True)
+    assert torch.equal(states, ref) and torch.equal(last, ref[-1])
+    first = tf.NeuralField(12, kernel, tau=0.5, rest=-0.3, dt=0.05, batch_first=True)
+    out, last_bf = first(stimuli.transpose(0, 1), return_state=True)
+    assert out.shape == (3, 7, 12) and torch.equal(out, ref.transpose(0, 1)) and torch.equal(last_bf, ref[-1])
+    empty, kept = field(stimuli[:0], return_state=True)
+    assert empty.shape == (0, 3, 12) and torch.equal(kept, field.initial_state(3))
+    assert "dt=0.05" in repr(field) and "batch_first=True" in repr(first)
+    with pytest.raises(ValueError, match="pass `dt=` or build the field"):
+        plain(stimuli)
+    with pytest.raises(ValueError, match="pass `dt=` or build the field"):
+        plain.step(plain.initial_state(1))
+    with pytest.raises(ValueError, match=r"\(B, T, 12\)"):
+        first(stimuli[0])
+    with pytest.raises(TypeError, match="`batch_first`"):
+        tf.NeuralField(12, kernel, batch_first=1)
+    with pytest.raises((ValueError, TypeError), match="`dt`"):
+        tf.NeuralField(12, kernel, dt=-0.1)

@@ -57,19 +57,24 @@ class NeuralField(Lattice):
         spacing: cell length.
         conv: the lateral-sum algorithm: ``"auto"`` (by a cost model, evaluated here once),
             ``"direct"``, ``"fft"``, ``"matrix"`` or ``"sparse"`` (see :mod:`torchfield.convolution`).
+        dt: the default step of :meth:`step` and :meth:`forward` (``None``: each call passes ``dt=``).
+        batch_first: :meth:`forward` takes stimuli and returns states as ``(B, T, *shape)``, as
+            recurrent layers do with ``batch_first=True``, instead of ``(T, B, *shape)``.
         device, dtype: where ``tau``, ``rest`` and the default activation are made; a kernel or
             activation passed in is moved there (``.to``). Values given as Python numbers
             follow later dtype casts exactly (see :mod:`torchfield.exact`).
 
     Shape:
         state ``u``: ``(B, n)`` or ``(B, h, w)``; stimulus: broadcastable to ``u``
-        (``(B, *shape)``, ``shape`` or scalar); ``forward`` stimuli: ``(T, B, *shape)``.
+        (``(B, *shape)``, ``shape`` or scalar); ``forward`` stimuli: ``(T, B, *shape)``, or
+        ``(B, T, *shape)`` with ``batch_first``.
 
     Example::
 
-        >>> field = NeuralField(64, WizardHat(k=2.0, delta=3.0, h0=0.2, radius=20), rest=-0.5)
+        >>> field = NeuralField(64, WizardHat(k=2.0, delta=3.0, h0=0.2, radius=20), rest=-0.5, dt=0.025)
         >>> u = field.initial_state(8)
-        >>> u = field.step(u, stimulus, dt=0.025)
+        >>> u = field.step(u, stimulus)
+        >>> states, last = field(stimuli, return_state=True)  # (T, 8, 64), (8, 64)
     """
 
     def __init__(
@@ -83,11 +88,17 @@ class NeuralField(Lattice):
         boundary: str = "zero",
         spacing: float = 1.0,
         conv: str = "auto",
+        dt: float | None = None,
+        batch_first: bool = False,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv, device=device, dtype=dtype)
         factory = {"device": device, "dtype": dtype}
+        self.dt = None if dt is None else float(check_dt(dt))
+        if not isinstance(batch_first, bool):
+            raise TypeError(f"`batch_first` must be True or False, got {batch_first!r}")
+        self.batch_first = batch_first
         self.activation = given_activation(activation, device, dtype, default=lambda: Heaviside(**factory))
         self.exact_parameter("tau", constant, float(check_positive(tau, "tau")), **factory)
         # in the field's dtype: tau=1e-300 is 0 in float32 (a NaN field), 1e39 is inf
@@ -167,16 +178,27 @@ class NeuralField(Lattice):
         lateral, inv_tau = self.prepare()
         return self._rhs(lateral, inv_tau, self._drive(stimulus, inv_tau), u)
 
+    def _dt(self, dt: float | None) -> float:
+        """The step of a call: ``dt`` if given, else the field's own."""
+        if dt is None:
+            if self.dt is None:
+                raise ValueError("`dt` is None and the field has no default step: pass `dt=` or build the field with "
+                                 "`NeuralField(..., dt=...)`")
+            return self.dt
+        return dt
+
     def step(
         self,
         u: torch.Tensor,
         stimulus: torch.Tensor | None = None,
         *,
-        dt: float,
+        dt: float | None = None,
         method: str | Integrator = "rk4",
     ) -> torch.Tensor:
-        """One fixed step of length ``dt`` with the stimulus held constant; returns the new ``u``."""
+        """One fixed step of length ``dt`` (default the field's) with the stimulus held constant;
+        returns the new ``u``."""
         integrator = get_integrator(method)
+        dt = self._dt(dt)
         self._check_state(u)
         check_dt(dt, dtype=u.dtype)
         self._check_stimulus(stimulus, tuple(u.shape[:1]))
@@ -189,21 +211,30 @@ class NeuralField(Lattice):
         stimuli: torch.Tensor,
         u0: torch.Tensor | None = None,
         *,
-        dt: float,
+        dt: float | None = None,
         method: str | Integrator = "rk4",
-    ) -> torch.Tensor:
-        """Run a stimulus sequence ``(T, B, *shape)``; returns the states after each step, ``(T, B, *shape)``.
+        return_state: bool = False,
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Run a stimulus sequence ``(T, B, *shape)`` (``(B, T, *shape)`` with ``batch_first``);
+        returns the states after each step in the same layout, and with ``return_state`` the
+        pair ``(states, final_state)``, ``final_state`` of shape ``(B, *shape)`` (the last step's,
+        or ``u0`` for an empty sequence).
 
-        ``u0`` defaults to :meth:`initial_state`. Gradients flow through the whole trajectory.
+        ``u0`` defaults to :meth:`initial_state`; ``dt`` to the field's own. Gradients flow
+        through the whole trajectory.
         """
         integrator = get_integrator(method)
+        dt = self._dt(dt)
         check_tensor(stimuli, "stimuli", self.tau)
         check_dt(dt, dtype=stimuli.dtype)
         if stimuli.ndim != self.ndim + 2 or tuple(stimuli.shape[2:]) != self.shape:
+            layout = "B, T" if self.batch_first else "T, B"
             raise ValueError(
-                f"`stimuli` must have shape (T, B, {', '.join(map(str, self.shape))}), got {tuple(stimuli.shape)}"
+                f"`stimuli` must have shape ({layout}, {', '.join(map(str, self.shape))}), got {tuple(stimuli.shape)}"
             )
         check_finite(stimuli, "stimuli")
+        if self.batch_first:
+            stimuli = stimuli.transpose(0, 1)
         u = self.initial_state(stimuli.shape[1]) if u0 is None else u0
         self._check_state(u, "u0")
         if u.shape[0] != stimuli.shape[1]:
@@ -214,7 +245,12 @@ class NeuralField(Lattice):
             drive = self._drive(s, inv_tau)
             u = integrator.step(lambda t, y, drive=drive: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
             states.append(u)
-        return torch.stack(states)
+        trajectory = torch.stack(states) if states else u.new_empty((0,) + tuple(u.shape))
+        if self.batch_first:
+            trajectory = trajectory.transpose(0, 1)
+        return (trajectory, u) if return_state else trajectory
 
     def extra_repr(self) -> str:
-        return f"{super().extra_repr()}, tau={shown(self.tau)}"
+        extra = "" if self.dt is None else f", dt={self.dt:g}"
+        extra += ", batch_first=True" if self.batch_first else ""
+        return f"{super().extra_repr()}, tau={shown(self.tau)}{extra}"
