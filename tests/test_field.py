@@ -406,3 +406,61 @@ def test_a_default_dt_batch_first_and_the_final_state_as_a_recurrent_layer_offer
         tf.NeuralField(12, kernel, batch_first=1)
     with pytest.raises((ValueError, TypeError), match="`dt`"):
         tf.NeuralField(12, kernel, dt=-0.1)
+
+
+def _rk4_by_hand(rhs, u, dt):
+    k1 = rhs(u)
+    k2 = rhs(u + dt / 2 * k1)
+    k3 = rhs(u + dt / 2 * k2)
+    k4 = rhs(u + dt * k3)
+    return u + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+@pytest.mark.parametrize("shape", [(9,), (4, 5)])
+@pytest.mark.parametrize("spacing", [1.0, 0.5])
+def test_global_inhibition_is_in_every_stage_of_every_integrator(shape, spacing):
+    kernel = tf.MexicanHat(1.5, 1.0, 0.6, 2.0, radius=2)
+    field = tf.NeuralField(shape, kernel, tau=0.7, rest=-0.3, activation=tf.Sigmoid(beta=2.0), spacing=spacing,
+                           global_inhibition=0.4).double()
+    plain = tf.NeuralField(shape, kernel, tau=0.7, rest=-0.3, activation=tf.Sigmoid(beta=2.0), spacing=spacing).double()
+    g = torch.Generator().manual_seed(1)
+    u = torch.randn((3, *shape), generator=g, dtype=torch.float64)
+    s = torch.randn((3, *shape), generator=g, dtype=torch.float64)
+    dims = tuple(range(1, len(shape) + 1))
+    cell = spacing ** len(shape)
+
+    def rhs(v):  # eq. with the global term, from the field without it
+        total = field.activation(v).sum(dim=dims, keepdim=True)
+        return plain.derivative(v, s) - 0.4 * cell * total / 0.7
+
+    torch.testing.assert_close(field.derivative(u, s), rhs(u), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(field.step(u, s, dt=0.1, method="rk4"), _rk4_by_hand(rhs, u, 0.1), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(field.step(u, s, dt=0.1, method="euler"), u + 0.1 * rhs(u), rtol=1e-12, atol=1e-12)
+    # adding the term to the stimulus once per step is Euler's answer, not RK4's
+    frozen = -0.4 * cell * field.activation(u).sum(dim=dims, keepdim=True)
+    assert (plain.step(u, s + frozen, dt=0.1) - field.step(u, s, dt=0.1)).abs().max() > 1e-6
+
+
+def test_global_inhibition_equals_a_constant_kernel_that_reaches_every_cell():
+    n = 10  # a finite field: radius n - 1 reaches every cell from every cell
+    field = tf.NeuralField(n, tf.ArrayKernel([0.0]), rest=-0.2, activation=tf.Sigmoid(beta=3.0),
+                           global_inhibition=0.25).double()
+    constant = tf.NeuralField(n, tf.ArrayKernel([-0.25] * n), rest=-0.2, activation=tf.Sigmoid(beta=3.0)).double()
+    u = torch.randn(4, n, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    torch.testing.assert_close(field.step(u, dt=0.05), constant.step(u, dt=0.05), rtol=1e-12, atol=1e-12)
+
+
+def test_global_inhibition_is_a_learnable_parameter_with_a_checked_value():
+    field = tf.NeuralField(7, tf.Gaussian(1.0, 1.0, radius=2), activation=tf.Sigmoid(beta=2.0),
+                           global_inhibition=0.3).double()
+    assert "global_inhibition" in dict(field.named_parameters()) and "global_inhibition=0.3" in repr(field)
+    assert "global_inhibition" not in dict(tf.NeuralField(7, tf.Gaussian(1.0, 1.0, radius=2)).named_parameters())
+    u = torch.randn(2, 7, dtype=torch.float64)
+
+    def step(c: torch.Tensor) -> torch.Tensor:
+        return torch.func.functional_call(field, {"global_inhibition": c}, (u[None],), {"dt": 0.1})
+
+    assert gradcheck(step, (torch.tensor(0.3, dtype=torch.float64, requires_grad=True),))
+    for bad in (-0.1, math.nan):
+        with pytest.raises(ValueError, match="`global_inhibition`"):
+            tf.NeuralField(7, tf.Gaussian(1.0, 1.0, radius=2), global_inhibition=bad)

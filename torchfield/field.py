@@ -13,7 +13,8 @@ from .exact import constant
 from .integrators import Integrator, get_integrator
 from .kernels import Kernel, given_numbers
 from .lattice import Lattice, given_activation
-from .validation import check_dt, check_finite, check_positive, check_positive_in, check_tensor, readable, shown
+from .validation import (check_dt, check_finite, check_number, check_positive, check_positive_in, check_tensor,
+                         readable, shown)
 
 
 def check_spacing(spacing: float, ndim: int, dtype: torch.dtype) -> None:
@@ -38,10 +39,13 @@ class NeuralField(Lattice):
     r"""Discrete Amari field on a 1D or 2D grid.
 
     .. math::
-        \tau \dot u_i = -u_i + \sum_j w(x_i - x_j) f(u_j)\, \Delta + h + s_i(t)
+        \tau \dot u_i = -u_i + \sum_j w(x_i - x_j) f(u_j)\, \Delta - c \sum_j f(u_j)\, \Delta + h + s_i(t)
 
-    with ``Delta = spacing**ndim`` the cell measure, ``h`` the resting level ``rest`` and
-    ``s`` the stimulus, held constant over each integration step. With ``spacing=1`` the
+    with ``Delta = spacing**ndim`` the cell measure, ``c`` the global inhibition, ``h`` the
+    resting level ``rest`` and ``s`` the stimulus, held constant over each integration step.
+    The global term is part of the right-hand side, so every stage of every integrator sees
+    it (dynamic field theory's global inhibition; a constant kernel on a finite field is the
+    same sum only where the kernel reaches every cell). With ``spacing=1`` the
     sum is the thesis's plain sum over the kernel's ball; with a finer grid it converges to
     the integral of eq. 2-2.
 
@@ -50,6 +54,8 @@ class NeuralField(Lattice):
         kernel: the lateral (recurrent) kernel, a :class:`torchfield.kernels.Kernel`.
             ``radius=None`` spans the whole field.
         tau: time constant, > 0 (a learnable parameter; freeze it with ``requires_grad_(False)``).
+        global_inhibition: ``c >= 0``; ``0`` (the default) leaves the term out, any other value
+            is a learnable parameter like ``tau``.
         rest: resting level ``h``, a scalar or a tensor of ``shape`` (learnable).
         activation: firing function ``f``, an ``nn.Module`` (or a callable ``u -> f(u)``);
             defaults to :class:`Heaviside`.
@@ -84,6 +90,7 @@ class NeuralField(Lattice):
         *,
         tau: float = 1.0,
         rest: float | torch.Tensor = 0.0,
+        global_inhibition: float = 0.0,
         activation: nn.Module | None = None,
         boundary: str = "zero",
         spacing: float = 1.0,
@@ -96,6 +103,13 @@ class NeuralField(Lattice):
         super().__init__(shape, kernel, boundary=boundary, spacing=spacing, conv=conv, device=device, dtype=dtype)
         factory = {"device": device, "dtype": dtype}
         self.dt = None if dt is None else float(check_dt(dt))
+        c = float(check_number(global_inhibition, "global_inhibition"))
+        if c < 0:
+            raise ValueError(f"`global_inhibition` must be >= 0 (an inhibition; use a kernel for excitation), got {c}")
+        if c > 0:
+            self.exact_parameter("global_inhibition", constant, c, **factory)
+        else:
+            self.global_inhibition = None
         if not isinstance(batch_first, bool):
             raise TypeError(f"`batch_first` must be True or False, got {batch_first!r}")
         self.batch_first = batch_first
@@ -164,8 +178,13 @@ class NeuralField(Lattice):
         return self.memoized("prepare", build)
 
     def _rhs(self, lateral: Lateral, inv_tau: torch.Tensor, drive: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        # (w * f(u) Delta + h + s - u) / tau, with 1/tau folded into the weight and the drive
-        return torch.addcmul(lateral(self.activation(u), add=drive), u, inv_tau, value=-1.0)
+        # (w * f(u) Delta - c sum f(u) Delta + h + s - u) / tau, with 1/tau folded into the weight and the drive
+        rates = self.activation(u)
+        if self.global_inhibition is not None:
+            dims = tuple(range(-self.ndim, 0))
+            total = rates.sum(dim=dims, keepdim=True)
+            drive = drive - (self.global_inhibition * self.cell) * inv_tau * total
+        return torch.addcmul(lateral(rates, add=drive), u, inv_tau, value=-1.0)
 
     def _drive(self, stimulus: torch.Tensor | None, inv_tau: torch.Tensor) -> torch.Tensor:
         drive = self.rest if stimulus is None else self.rest + stimulus
@@ -251,6 +270,7 @@ class NeuralField(Lattice):
         return (trajectory, u) if return_state else trajectory
 
     def extra_repr(self) -> str:
-        extra = "" if self.dt is None else f", dt={self.dt:g}"
+        extra = "" if self.global_inhibition is None else f", global_inhibition={shown(self.global_inhibition)}"
+        extra += "" if self.dt is None else f", dt={self.dt:g}"
         extra += ", batch_first=True" if self.batch_first else ""
         return f"{super().extra_repr()}, tau={shown(self.tau)}{extra}"
