@@ -122,3 +122,30 @@ def test_kernel_follows_module_dtype():
 def test_bad_kernel_arguments(make, err):
     with pytest.raises(err):
         make()
+
+
+@pytest.mark.parametrize("ndim", [1, 2])
+@pytest.mark.parametrize("spacing", [1.0, 0.3])
+def test_normalized_gaussians_sum_to_their_amplitudes_over_the_cut_off(ndim, spacing):
+    g = Gaussian(2.5, 1.7, radius=4, normalized=True).double()
+    w = g.weight(ndim, spacing)
+    torch.testing.assert_close(w.sum(), torch.tensor(2.5, dtype=torch.float64), rtol=1e-12, atol=1e-12)
+    plain = Gaussian(2.5, 1.7, radius=4).double().weight(ndim, spacing)
+    torch.testing.assert_close(w, 2.5 * plain / plain.sum(), rtol=1e-12, atol=1e-12)  # the same shape, rescaled
+    hat = MexicanHat(3.0, 1.0, 1.2, 3.0, radius=5, normalized=True).double()
+    exc = Gaussian(1.0, 1.0, radius=5).double().weight(ndim, spacing)
+    inh = Gaussian(1.0, 3.0, radius=5).double().weight(ndim, spacing)
+    torch.testing.assert_close(hat.weight(ndim, spacing), 3.0 * exc / exc.sum() - 1.2 * inh / inh.sum(),
+                               rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(hat.weight(ndim, spacing).sum(), torch.tensor(1.8, dtype=torch.float64))
+
+
+def test_normalized_kernels_have_gradients_and_checked_flags():
+    g = Gaussian(1.0, 2.0, radius=3, normalized=True).double()
+    w = g.weight(1)
+    w[0].backward()
+    assert g.sigma.grad is not None and g.sigma.grad.abs() > 0  # the shape moves with sigma, the sum does not
+    assert "normalized=True" in repr(g)
+    for cls, args in ((Gaussian, (1.0, 2.0)), (MexicanHat, (1.0, 1.0, 0.5, 2.0))):
+        with pytest.raises(TypeError, match="`normalized`"):
+            cls(*args, radius=3, normalized="yes")

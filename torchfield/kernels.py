@@ -143,13 +143,20 @@ class Kernel(ExactValues):
         Returns:
             ``w`` of shape ``(2r + 1,)`` or ``(2r + 1, 2r + 1)``, centred on offset 0.
         """
+        d, inside = self.stencil(ndim, spacing, radius)
+        return torch.where(inside, self.profile(d, spacing), d.new_zeros(()))
+
+    def stencil(self, ndim: int = 1, spacing: float = 1.0,
+                radius: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The distances (cells) of the stencil's offsets and which lie within the cut-off,
+        both ``(2r + 1,)`` or ``(2r + 1, 2r + 1)`` (see :meth:`weight`)."""
         r = self.radius if radius is None else _check_radius(radius)
         if r is None:
             raise ValueError(f"{type(self).__name__} has radius=None; pass `radius` (in cells)")
         check_positive(spacing, "spacing")  # a zero or NaN cell length scales every distance to 0 or NaN
         ref = self._reference()
         d = offsets(r, ndim, dtype=ref.dtype, device=ref.device)
-        return torch.where(self.support(d, r), self.profile(d, spacing), d.new_zeros(()))
+        return d, self.support(d, r)
 
     # kernel algebra -----------------------------------------------------------------
     def __add__(self, other: Kernel) -> Kernel:
@@ -195,11 +202,19 @@ class WizardHat(Kernel):
 
 
 class Gaussian(Kernel):
-    """``w(d) = amplitude * exp(-d^2 / (2 sigma^2))``."""
+    """``w(d) = amplitude * exp(-d^2 / (2 sigma^2))``.
 
-    def __init__(self, amplitude: float, sigma: float, radius: int | None = None, *, device=None, dtype=None) -> None:
+    With ``normalized=True`` the Gaussian is divided by its sum over the stencil (the cells
+    within the cut-off), so the weights sum to ``amplitude`` on every grid, 1D or 2D, as
+    dynamic field theory's tools scale their kernels. The lateral sum then multiplies them by
+    the cell measure, which is 1 at ``spacing=1``.
+    """
+
+    def __init__(self, amplitude: float, sigma: float, radius: int | None = None, *, normalized: bool = False,
+                 device=None, dtype=None) -> None:
         super().__init__(radius)
         check_positive(sigma, "sigma")
+        self.normalized = _check_flag(normalized, "normalized")
         self.scalar_parameter("amplitude", amplitude, device=device, dtype=dtype)
         _check_stored(self.scalar_parameter("sigma", sigma, device=device, dtype=dtype), "sigma", sigma, positive=True)
 
@@ -207,20 +222,33 @@ class Gaussian(Kernel):
         x = d * spacing
         return self.amplitude * torch.exp(-0.5 * (x / self.sigma) ** 2)
 
+    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
+        if not self.normalized:
+            return super().weight(ndim, spacing, radius)
+        d, inside = self.stencil(ndim, spacing, radius)
+        return self.amplitude * _unit_sum(d, inside, spacing, self.sigma)
+
     def extra_repr(self) -> str:
-        return f"amplitude={shown(self.amplitude)}, sigma={shown(self.sigma)}, radius={self.radius}"
+        norm = ", normalized=True" if self.normalized else ""
+        return f"amplitude={shown(self.amplitude)}, sigma={shown(self.sigma)}, radius={self.radius}{norm}"
 
 
 class MexicanHat(Kernel):
-    """Difference of Gaussians ``a_exc exp(-d^2/(2 s_exc^2)) - a_inh exp(-d^2/(2 s_inh^2))``."""
+    """Difference of Gaussians ``a_exc exp(-d^2/(2 s_exc^2)) - a_inh exp(-d^2/(2 s_inh^2))``.
+
+    With ``normalized=True`` each Gaussian is divided by its sum over the stencil first (see
+    :class:`Gaussian`), so the excitatory weights sum to ``a_exc`` and the inhibitory ones to
+    ``a_inh``.
+    """
 
     def __init__(
         self, a_exc: float, s_exc: float, a_inh: float, s_inh: float, radius: int | None = None, *,
-        device=None, dtype=None,
+        normalized: bool = False, device=None, dtype=None,
     ) -> None:
         super().__init__(radius)
         check_positive(s_exc, "s_exc")
         check_positive(s_inh, "s_inh")
+        self.normalized = _check_flag(normalized, "normalized")
         for name, value in (("a_exc", a_exc), ("s_exc", s_exc), ("a_inh", a_inh), ("s_inh", s_inh)):
             held = self.scalar_parameter(name, value, device=device, dtype=dtype)
             _check_stored(held, name, value, positive=name.startswith("s_"))
@@ -230,11 +258,31 @@ class MexicanHat(Kernel):
         exc = self.a_exc * torch.exp(-0.5 * (x / self.s_exc) ** 2)
         return exc - self.a_inh * torch.exp(-0.5 * (x / self.s_inh) ** 2)
 
+    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
+        if not self.normalized:
+            return super().weight(ndim, spacing, radius)
+        d, inside = self.stencil(ndim, spacing, radius)
+        exc = self.a_exc * _unit_sum(d, inside, spacing, self.s_exc)
+        return exc - self.a_inh * _unit_sum(d, inside, spacing, self.s_inh)
+
     def extra_repr(self) -> str:
+        norm = ", normalized=True" if self.normalized else ""
         return (
             f"a_exc={shown(self.a_exc)}, s_exc={shown(self.s_exc)}, "
-            f"a_inh={shown(self.a_inh)}, s_inh={shown(self.s_inh)}, radius={self.radius}"
+            f"a_inh={shown(self.a_inh)}, s_inh={shown(self.s_inh)}, radius={self.radius}{norm}"
         )
+
+
+def _unit_sum(d: torch.Tensor, inside: torch.Tensor, spacing: float, sigma: torch.Tensor) -> torch.Tensor:
+    """``exp(-x^2 / (2 sigma^2))`` on the stencil, zero outside the cut-off, divided by its sum."""
+    g = torch.where(inside, torch.exp(-0.5 * (d * spacing / sigma) ** 2), d.new_zeros(()))
+    return g / g.sum()
+
+
+def _check_flag(value: object, name: str) -> bool:
+    if not isinstance(value, bool):
+        raise TypeError(f"`{name}` must be True or False, got {value!r}")
+    return value
 
 
 class ArrayKernel(Kernel):
