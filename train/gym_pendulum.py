@@ -1,7 +1,7 @@
 """Evolve a neural-field controller for Gymnasium's Pendulum-v1 swing-up through the policy adapter.
 
-    python -m train.gym_pendulum --generations 60 --out out/gym-pendulum
-    python -m train.gym_pendulum --generations 100 --out out/gym-pendulum --resume   # carry on
+    python -m train.gym_pendulum --generations 150 --out out/gym-pendulum
+    python -m train.gym_pendulum --generations 200 --out out/gym-pendulum --resume   # carry on
 
 The controller is the thesis's input-field architecture (:meth:`~torchfield.LayeredController.direct`):
 the pendulum's angle ``atan2(sin, cos)`` (periodic) and angular velocity are coded as a soft
@@ -71,10 +71,10 @@ def _summary(returns: np.ndarray) -> dict:
 
 @cli.command(None, "evolve the controller on Pendulum-v1",
              option("--method", choices=("cmaes", "haea", "ea"), default="cmaes", help="trainer"),
-             option("--generations", type=at_least(0), default=60,
+             option("--generations", type=at_least(0), default=150,
                     help="generations; 0 evaluates the starting controller only"),
              option("--population", type=at_least(4), default=16, help="population size"),
-             option("--sigma", type=positive, default=0.5, help="mutation / CMA-ES step size (N m)"),
+             option("--sigma", type=positive, default=1.0, help="mutation / CMA-ES step size (N m)"),
              option("--grid", type=at_least(3), default=9, help="input field cells per axis"),
              option("--episodes", type=at_least(1), default=4, help="training episodes per candidate"),
              option("--eval-episodes", type=at_least(1), default=20, help="held-out episodes for result.json"),

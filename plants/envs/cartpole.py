@@ -66,7 +66,8 @@ class CartPoleTask:
         return state
 
     def step(self, state: torch.Tensor, force: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(next_state (B, 4), reward (B,), terminated (B,) bool)`` under forces ``(B,)``."""
+        """``(next_state (B, 4), reward (B,), terminated (B,) bool)`` under forces ``(B,)``. No graph is
+        kept: an env hands out numbers (differentiate through :class:`~plants.CartPole` itself)."""
         with torch.no_grad():
             nxt = self.plant.step(state, force, dt=DT)
         return nxt, self.reward(nxt), self.terminated(nxt)
