@@ -47,9 +47,9 @@ def field_snapshots(record: WalkRecord, smnf: SMNF, path: Path) -> None:
     low = float(smnf.field.rest.detach().min())
     fig, axes = plt.subplots(3, 3, figsize=(9, 8.6), sharex=True, sharey=True)
     for ax, t, z in zip(axes.flat, times, states):
-        a, b = smnf.extent  # the square the field covers, in units of 0.4
-        image = ax.imshow(z.reshape(smnf.cells, smnf.cells).numpy(), origin="lower", cmap="magma", vmin=low,
-                          vmax=top, extent=(a, b, a, b))
+        side = smnf.extent  # the square the field covers, in units of 0.4
+        image = ax.imshow(z.reshape(smnf.nodes, smnf.nodes).numpy(), origin="lower", cmap="magma", vmin=low,
+                          vmax=top, extent=(0, side, 0, side))
         c = smnf.centroid(z[None])[0]
         ax.plot(-float(c[1]) / 0.4, float(c[0]) / 0.4, "*", color="cyan", ms=12, mec="k")
         ax.set_title(f"t = {t:g} s")

@@ -92,7 +92,7 @@ class SMNFSettings:
 
 
 class SMNF(GainSchedule):
-    """The SMNF as a :class:`plants.GainSchedule`: state ``z`` is the representation layer, ``(B, 289)``.
+    """The SMNF as a :class:`plants.GainSchedule`: state ``z`` is the representation layer, ``(B, n^2)``.
 
     Args:
         kmap: the ``(n, n)`` gain map (default: the shipped one, ``n = 17``); the state is ``(B, n^2)``.
@@ -109,13 +109,13 @@ class SMNF(GainSchedule):
         if kmap.ndim != 2 or kmap.shape[0] != kmap.shape[1] or kmap.shape[0] < 2:
             raise ValueError(f"`kmap` must be a square (n, n) map with n >= 2, got {tuple(kmap.shape)}")
         n = kmap.shape[0]
-        self.nodes = self.cells = n
+        self.nodes = n
         extent = (n - 1) / (NODES - 1)  # the map's side in units of the shipped map's span
         pitch = extent / n
-        shape, low = (n, n), 0.0
+        shape = (n, n)
         width = 0.5 * pitch
         # a Gaussian of unit mass: the input layer's "constant at one point", seen through a kernel
-        self.coder = VectorCoder(shape, (low, low), (extent, extent), mode="soft", width=width, centres="cells",
+        self.coder = VectorCoder(shape, (0.0, 0.0), (extent, extent), mode="soft", width=width, centres="cells",
                                  amplitude=1.0 / (2 * math.pi * width**2))
         self.input = Connection(shape, MexicanHat(s.in_exc, s.in_exc_width, s.in_inh, s.in_inh_width),
                                 spacing=pitch)
@@ -123,8 +123,8 @@ class SMNF(GainSchedule):
         self.field = NeuralField(shape, MexicanHat(s.lat_exc, s.lat_exc_width, s.lat_inh, s.lat_inh_width),
                                  tau=s.tau, rest=s.rest, spacing=pitch, activation=firing,
                                  conv="sparse" if firing is None else "matrix")
-        self.locate = CentroidDecoder(shape, (low, low), (extent, extent), centres="cells")
-        self.extent = (low, extent)
+        self.locate = CentroidDecoder(shape, (0.0, 0.0), (extent, extent), centres="cells")
+        self.extent = extent
         kmap = kmap.to(torch.get_default_dtype())
         top = float(kmap.nan_to_num(nan=0.0).max())
         self.readout = ValueMapDecoder(fill_unwalkable(kmap), fallback=top)
@@ -145,11 +145,11 @@ class SMNF(GainSchedule):
         return self.field.rest.flatten() + context
 
     def rate(self, z: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        shape = (-1, self.cells, self.cells)
+        shape = (-1, self.nodes, self.nodes)
         return self.field.derivative(z.reshape(shape), context.reshape(shape)).flatten(1)
 
     def gain(self, z: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        w = self.weights(z).reshape(-1, self.cells, self.cells)
+        w = self.weights(z).reshape(-1, self.nodes, self.nodes)
         if not self.lift.requires_grad and float(self.lift) == 0.0:  # the map itself: one readout
             return self.readout(w)
         return self.readout(w) + self.lift * (self.lifted(w) - self.readout(w))
@@ -161,5 +161,5 @@ class SMNF(GainSchedule):
 
     def centroid(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weighted centre of the field in Poincare coordinates, ``(B, 2)``."""
-        x = self.locate(self.weights(z).reshape(-1, self.cells, self.cells))  # in units of SPAN
+        x = self.locate(self.weights(z).reshape(-1, self.nodes, self.nodes))  # in units of SPAN
         return torch.stack([x[:, 0] * SPAN, -x[:, 1] * SPAN], dim=1)
