@@ -312,3 +312,19 @@ def test_walker_vector_env_restarts_a_fallen_walker_and_refuses_the_gain_mode():
     assert rewards[0] == 0.0 and not terminated.any() and abs(obs[0, 0] - 0.02) <= 0.01 + 1e-6
     with pytest.raises(ValueError, match="`action` must be 'torque'"):
         WalkerVectorEnv(2, action="gain")
+
+
+def test_a_direct_field_controller_balances_the_registered_cartpole_on_its_track():
+    import torchfield as tf
+
+    env = gym.make("torchfield/CartPole-v0", termination="track")
+    coder = tf.VectorCoder(21, -0.5, 0.5, weights=[0.05, 1.0, 0.1, 0.2])
+    policy = ControllerPolicy(tf.LayeredController.direct(coder, tf.ArgmaxDecoder(21, -10.0, 10.0)),
+                              env.observation_space, env.action_space)
+    obs, _ = env.reset(seed=0, options={"theta": 0.1})
+    policy.reset()
+    total, steps, terminated, truncated = 0.0, 0, False, False
+    while not (terminated or truncated):
+        obs, reward, terminated, truncated, _ = env.step(policy(obs))
+        total, steps = total + reward, steps + 1
+    assert truncated and not terminated and steps == 400 and total == 400.0
