@@ -464,3 +464,62 @@ def test_global_inhibition_is_a_learnable_parameter_with_a_checked_value():
     for bad in (-0.1, math.nan):
         with pytest.raises(ValueError, match="`global_inhibition`"):
             tf.NeuralField(7, tf.Gaussian(1.0, 1.0, radius=2), global_inhibition=bad)
+
+
+def _linear_field(n, sigma, boundary="zero", noise_kernel=None, tau=0.5):
+    # w = 0: every cell is an Ornstein-Uhlenbeck process du = -u/tau dt + sigma dW
+    return tf.NeuralField(n, tf.ArrayKernel([0.0]), tau=tau, rest=0.0, boundary=boundary, noise=sigma,
+                          noise_kernel=noise_kernel).double()
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.01])
+def test_noise_gives_the_stationary_variance_of_a_linear_field(dt):
+    tau, sigma = 0.5, 0.8
+    field = _linear_field(16, sigma, tau=tau)
+    g = torch.Generator().manual_seed(3)
+    u = field.initial_state(2000)
+    with torch.no_grad():
+        for _ in range(round(8 * tau / dt)):  # 8 time constants: the start is forgotten to e^-8
+            u = field.step(u, dt=dt, generator=g)
+    a = 1 - dt / tau
+    exact = sigma**2 * dt / (1 - a**2)  # Euler-Maruyama's own stationary variance of the OU process
+    assert float(u.var()) == pytest.approx(exact, rel=0.04)
+    assert abs(float(u.mean())) < 0.05
+    # and the continuous one, sigma^2 tau / 2, within the scheme's O(dt) bias
+    assert exact / (sigma**2 * tau / 2) == pytest.approx(1 / (1 - dt / (2 * tau)))
+
+
+def test_correlated_noise_scales_the_variance_by_the_kernel_and_correlates_neighbours():
+    kernel = tf.Gaussian(1.0, 1.5, radius=4, normalized=True)
+    field = _linear_field(24, 1.0, boundary="periodic", noise_kernel=kernel)
+    g = torch.Generator().manual_seed(4)
+    u = field.initial_state(3000)
+    with torch.no_grad():
+        for _ in range(200):
+            u = field.step(u, dt=0.02, generator=g)
+    w = kernel.double().weight(1).detach()
+    a = 1 - 0.02 / 0.5
+    var = 0.02 / (1 - a**2) * float((w**2).sum())
+    assert float(u.var()) == pytest.approx(var, rel=0.05)
+    lag1 = float((w[:-1] * w[1:]).sum() / (w**2).sum())
+    measured = float((u * torch.roll(u, 1, dims=1)).mean() / (u * u).mean())
+    assert measured == pytest.approx(lag1, abs=0.03)
+
+
+def test_noise_is_reproducible_from_a_generator_and_checked():
+    field = _linear_field(8, 0.3)
+    stimuli = torch.zeros(5, 4, 8, dtype=torch.float64)
+    a = field(stimuli, dt=0.1, generator=torch.Generator().manual_seed(7))
+    b = field(stimuli, dt=0.1, generator=torch.Generator().manual_seed(7))
+    c = field(stimuli, dt=0.1, generator=torch.Generator().manual_seed(8))
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    assert not torch.equal(a[:, 0], a[:, 1])  # every sample draws its own noise
+    quiet = _linear_field(8, 0.0)
+    assert torch.equal(quiet(stimuli, dt=0.1), torch.zeros_like(stimuli))  # no noise: nothing moves at rest
+    with pytest.raises(ValueError, match="Euler-Maruyama"):
+        field.step(field.initial_state(1), dt=0.1, method="rk4")
+    assert "noise=0.3" in repr(field)
+    with pytest.raises(ValueError, match="`noise`"):
+        _linear_field(8, -0.1)
+    with pytest.raises(TypeError, match="`noise_kernel`"):
+        tf.NeuralField(8, tf.ArrayKernel([0.0]), noise=0.1, noise_kernel="gaussian")

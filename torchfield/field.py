@@ -12,7 +12,7 @@ from .convolution import Lateral
 from .exact import constant
 from .integrators import Integrator, get_integrator
 from .kernels import Kernel, given_numbers
-from .lattice import Lattice, given_activation
+from .lattice import Lattice, given_activation, moved
 from .validation import (check_dt, check_finite, check_number, check_positive, check_positive_in, check_tensor,
                          readable, shown)
 
@@ -56,6 +56,14 @@ class NeuralField(Lattice):
         tau: time constant, > 0 (a learnable parameter; freeze it with ``requires_grad_(False)``).
         global_inhibition: ``c >= 0``; ``0`` (the default) leaves the term out, any other value
             is a learnable parameter like ``tau``.
+        noise: ``sigma >= 0``, the strength of additive noise ``sigma dW`` on ``du``; with
+            ``sigma > 0`` the field steps by Euler-Maruyama,
+            ``u + dt du/dt + sigma sqrt(dt) (K * xi)``, ``xi`` a standard normal per cell, so the
+            noise's variance grows as ``dt`` (not ``dt^2``) and a run's statistics do not
+            depend on the step.
+        noise_kernel: ``K``, a kernel that correlates the noise across cells (its stencil
+            weights, without the cell measure: a normalized Gaussian averages neighbouring
+            draws); ``None`` for white noise.
         rest: resting level ``h``, a scalar or a tensor of ``shape`` (learnable).
         activation: firing function ``f``, an ``nn.Module`` (or a callable ``u -> f(u)``);
             defaults to :class:`Heaviside`.
@@ -91,6 +99,8 @@ class NeuralField(Lattice):
         tau: float = 1.0,
         rest: float | torch.Tensor = 0.0,
         global_inhibition: float = 0.0,
+        noise: float = 0.0,
+        noise_kernel: Kernel | None = None,
         activation: nn.Module | None = None,
         boundary: str = "zero",
         spacing: float = 1.0,
@@ -110,6 +120,13 @@ class NeuralField(Lattice):
             self.exact_parameter("global_inhibition", constant, c, **factory)
         else:
             self.global_inhibition = None
+        self.noise = float(check_number(noise, "noise"))
+        if self.noise < 0:
+            raise ValueError(f"`noise` must be >= 0 (the noise's standard deviation per sqrt(s)), got {self.noise}")
+        if noise_kernel is not None and not isinstance(noise_kernel, Kernel):
+            raise TypeError(f"`noise_kernel` must be a torchfield.kernels.Kernel or None, got {type(noise_kernel).__name__}")
+        self.noise_kernel = None if noise_kernel is None else moved(noise_kernel, device, dtype)
+        self._noise_radius = None if noise_kernel is None else self._resolve_radius(noise_kernel.radius)
         if not isinstance(batch_first, bool):
             raise TypeError(f"`batch_first` must be True or False, got {batch_first!r}")
         self.batch_first = batch_first
@@ -212,18 +229,37 @@ class NeuralField(Lattice):
         stimulus: torch.Tensor | None = None,
         *,
         dt: float | None = None,
-        method: str | Integrator = "rk4",
+        method: str | Integrator | None = None,
+        generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """One fixed step of length ``dt`` (default the field's) with the stimulus held constant;
-        returns the new ``u``."""
-        integrator = get_integrator(method)
+        returns the new ``u``. ``method`` defaults to ``"rk4"``, or to Euler-Maruyama for a
+        noisy field, whose draws come from ``generator`` (default torch's global one)."""
+        integrator = self._integrator(method)
         dt = self._dt(dt)
         self._check_state(u)
         check_dt(dt, dtype=u.dtype)
         self._check_stimulus(stimulus, tuple(u.shape[:1]))
         lateral, inv_tau = self.prepare()
         drive = self._drive(stimulus, inv_tau)
-        return integrator.step(lambda t, y: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
+        new = integrator.step(lambda t, y: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
+        return new if self.noise == 0 else new + self.noise_increment(u, dt, generator)
+
+    def _integrator(self, method: str | Integrator | None) -> Integrator:
+        if self.noise == 0:
+            return get_integrator("rk4" if method is None else method)
+        if method is not None and get_integrator(method) is not get_integrator("euler"):
+            raise ValueError(f"a field with `noise` > 0 steps by Euler-Maruyama: pass method='euler' or leave "
+                             f"`method` out, got {method!r}")
+        return get_integrator("euler")
+
+    def noise_increment(self, u: torch.Tensor, dt: float, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The noise of one Euler-Maruyama step, ``sigma sqrt(dt) (K * xi)``, shaped like ``u``."""
+        xi = torch.randn(u.shape, generator=generator, dtype=u.dtype, device=u.device)
+        if self.noise_kernel is not None:
+            weight = self.noise_kernel.weight(self.ndim, self.spacing, self._noise_radius).to(u.dtype)
+            xi = Lateral(weight, self.shape, self.boundary, "auto")(xi)
+        return (self.noise * math.sqrt(float(dt))) * xi
 
     def forward(
         self,
@@ -231,18 +267,19 @@ class NeuralField(Lattice):
         u0: torch.Tensor | None = None,
         *,
         dt: float | None = None,
-        method: str | Integrator = "rk4",
+        method: str | Integrator | None = None,
         return_state: bool = False,
+        generator: torch.Generator | None = None,
     ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Run a stimulus sequence ``(T, B, *shape)`` (``(B, T, *shape)`` with ``batch_first``);
         returns the states after each step in the same layout, and with ``return_state`` the
         pair ``(states, final_state)``, ``final_state`` of shape ``(B, *shape)`` (the last step's,
         or ``u0`` for an empty sequence).
 
-        ``u0`` defaults to :meth:`initial_state`; ``dt`` to the field's own. Gradients flow
-        through the whole trajectory.
+        ``u0`` defaults to :meth:`initial_state`; ``dt`` to the field's own; ``method`` and
+        ``generator`` are as for :meth:`step`. Gradients flow through the whole trajectory.
         """
-        integrator = get_integrator(method)
+        integrator = self._integrator(method)
         dt = self._dt(dt)
         check_tensor(stimuli, "stimuli", self.tau)
         check_dt(dt, dtype=stimuli.dtype)
@@ -262,7 +299,8 @@ class NeuralField(Lattice):
         states = []
         for s in stimuli:
             drive = self._drive(s, inv_tau)
-            u = integrator.step(lambda t, y, drive=drive: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
+            new = integrator.step(lambda t, y, drive=drive: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
+            u = new if self.noise == 0 else new + self.noise_increment(u, dt, generator)
             states.append(u)
         trajectory = torch.stack(states) if states else u.new_empty((0,) + tuple(u.shape))
         if self.batch_first:
@@ -271,6 +309,7 @@ class NeuralField(Lattice):
 
     def extra_repr(self) -> str:
         extra = "" if self.global_inhibition is None else f", global_inhibition={shown(self.global_inhibition)}"
+        extra += "" if self.noise == 0 else f", noise={self.noise:g}"
         extra += "" if self.dt is None else f", dt={self.dt:g}"
         extra += ", batch_first=True" if self.batch_first else ""
         return f"{super().extra_repr()}, tau={shown(self.tau)}{extra}"
