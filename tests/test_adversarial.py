@@ -1331,6 +1331,10 @@ BASES: dict[tuple[str, str | None], list[str]] = {
     ("walker", "stability"): ["stability", "--controller", "sf"],
     ("walker", "tune"): ["tune", "--generations", "1", "--population", "2", "--t-end", "0.1", "--t-check", "0.1",
                          "--out", "tn"],
+    ("walker", "nodes"): ["nodes", "--controller", "osm", "--every", "8", "--t-walk", "0.1"],
+    ("walker", "tune-front"): ["tune-front", "--generations", "1", "--population", "2", "--t-end", "0.1",
+                               "--t-proxy", "0.1", "--proxy-grid", "2", "--out", "tf"],
+    ("walker", "pareto"): ["pareto", "--controller", "sf", "--grid", "2", "--t-end", "0.1", "--out", "pp"],
 }
 # the costly call of each command whose options argparse checks in full: reaching it means a bad value got through
 COSTLY: dict[tuple[str, str | None], str] = {
@@ -1350,6 +1354,9 @@ COSTLY: dict[tuple[str, str | None], str] = {
     ("walker", "basin"): "train.walker.experiments:basin",
     ("walker", "stability"): "train.walker.experiments:stability",
     ("walker", "tune"): "train.walker.tuning:tune",
+    ("walker", "nodes"): "train.walker.nodes:node_check",
+    ("walker", "tune-front"): "train.walker.objectives:tune_front_point",
+    ("walker", "pareto"): "train.walker.pareto:front",
 }
 
 
