@@ -20,11 +20,11 @@ import torch
 import torchfield as tf
 
 from .cartpole.problem import cartpole_problem
-from .cli import CommandLine, at_least, option, positive
+from .cli import CommandLine, at_least, option, positive, run_folder
 from .problem import RolloutProblem
 from .report import write_json
 from .rundir import check_run_folder
-from .runner import METHODS, make_trainer, run
+from .runner import METHODS, make_trainer, run_in_folder
 
 cli = CommandLine("python -m train", __doc__.splitlines()[0])
 main = cli.main
@@ -60,10 +60,7 @@ def build_problem(t_end: float, dt: float, smooth: bool) -> RolloutProblem:
              option("--t-end", type=positive, default=5.0, help="rollout length (s)"),
              option("--dt", type=positive, default=0.025, help="control and integration step (s)"),
              option("--seed", type=int, default=0, help="seeds the initial population and the trainer"),
-             option("--out", type=Path, default=Path("out/train"), help="run folder"),
-             option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
-             option("--overwrite", action="store_true", help="replace the run already in --out"),
-             option("--no-progress", action="store_true", help="no progress bar"))
+             *run_folder(Path("out/train")))
 def _train(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     smooth = args.method == "bptt"  # BPTT trains the smooth variant
@@ -81,8 +78,7 @@ def _train(args: argparse.Namespace) -> dict:
         write_json(args.out / "result.json", summary, indent=2)
 
     summary: dict = {}
-    run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
-        overwrite=args.overwrite, progress=not args.no_progress, finish=summarise)
+    run_in_folder(trainer, args, config=config, finish=summarise)
     print(json.dumps(summary))
     return summary
 

@@ -75,6 +75,15 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"error: {message} (see `{self.prog} --help`)\n")
 
 
+def run_folder(default: Path) -> tuple[Option, ...]:
+    """The options of a command that trains into a run folder: ``--out`` (default ``default``),
+    ``--resume``, ``--overwrite`` and ``--no-progress``."""
+    return (option("--out", type=Path, default=default, help="run folder"),
+            option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
+            option("--overwrite", action="store_true", help="replace the run already in --out"),
+            option("--no-progress", action="store_true", help="no progress bar"))
+
+
 def _one_line(error: BaseException) -> str:
     if isinstance(error, OSError) and error.strerror and error.filename is not None:
         text = f"{error.filename}: {error.strerror}"  # not "[Errno 13] Permission denied: '/proc/x'"

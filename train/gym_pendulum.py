@@ -24,12 +24,12 @@ import torch
 
 import torchfield as tf
 
-from .cli import CommandLine, at_least, option, positive
+from .cli import CommandLine, at_least, option, positive, run_folder
 from .gym_problem import GymProblem, random_returns
 from .params import ParameterSpace
 from .report import write_json
 from .rundir import check_run_folder
-from .runner import make_trainer, run
+from .runner import make_trainer, run_in_folder
 
 ENV_ID = "Pendulum-v1"
 MAX_SPEED = 8.0  # rad/s, Pendulum's observation bound
@@ -80,10 +80,7 @@ def _summary(returns: np.ndarray) -> dict:
              option("--eval-episodes", type=at_least(1), default=20, help="held-out episodes for result.json"),
              option("--max-steps", type=at_least(1), default=200, help="steps per episode (Pendulum's limit: 200)"),
              option("--seed", type=int, default=0, help="seeds the training episodes and the trainer"),
-             option("--out", type=Path, default=Path("out/gym-pendulum"), help="run folder"),
-             option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
-             option("--overwrite", action="store_true", help="replace the run already in --out"),
-             option("--no-progress", action="store_true", help="no progress bar"))
+             *run_folder(Path("out/gym-pendulum")))
 def _evolve(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     problem = pendulum_problem(args.grid, args.episodes, args.max_steps, args.seed)
@@ -105,8 +102,7 @@ def _evolve(args: argparse.Namespace) -> dict:
         write_json(args.out / "result.json", summary, indent=2)
         torch.save(problem.controller.state_dict(), args.out / "controller.pt")
 
-    run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
-        overwrite=args.overwrite, progress=not args.no_progress, finish=summarise)
+    run_in_folder(trainer, args, config=config, finish=summarise)
     print(json.dumps(summary))
     return summary
 

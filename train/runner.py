@@ -241,3 +241,10 @@ def learning_curve(history: list[dict], path: Path, title: str = "") -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     save_figure(fig, path, dpi=120)
+
+
+def run_in_folder(trainer, args, *, config: dict, finish: Callable[[dict], None] | None = None) -> dict:
+    """:func:`run` for a command whose options include ``--generations`` and those of
+    :func:`train.cli.run_folder` (``--out``, ``--resume``, ``--overwrite``, ``--no-progress``)."""
+    return run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
+               overwrite=args.overwrite, progress=not args.no_progress, finish=finish)
