@@ -10,6 +10,7 @@ from .convolution import Lateral, lateral
 from .field import NeuralField
 from .integrators import RK4, Euler, Integrator, Midpoint, get_integrator, integrate
 from .kernels import ArrayKernel, Gaussian, Kernel, MexicanHat, WizardHat
+from .trace import MemoryTrace
 from .validation import no_validation
 
 __version__ = "0.1.0"
@@ -20,5 +21,5 @@ __all__ = [
     "ArgmaxDecoder", "CentroidDecoder", "ValueMapDecoder", "VectorCoder",
     "Connection", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",
     "RK4", "Euler", "Integrator", "Midpoint", "get_integrator", "integrate",
-    "ArrayKernel", "Gaussian", "Kernel", "MexicanHat", "WizardHat", "no_validation",
+    "ArrayKernel", "Gaussian", "Kernel", "MexicanHat", "WizardHat", "MemoryTrace", "no_validation",
 ]
