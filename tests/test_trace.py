@@ -52,7 +52,7 @@ def test_the_trace_feeds_back_through_its_kernel():
                             dtype=F64)
     w = tf.Gaussian(1.0, 1.0, radius=2, normalized=True).double().weight(1).detach()
     torch.testing.assert_close(spread.input(p)[0, 2:7], 2.0 * w)
-    assert float(spread.input(p).sum()) == pytest.approx(2.0)
+    assert float(spread.input(p).detach().sum()) == pytest.approx(2.0)
 
 
 def test_a_field_with_a_trace_is_preactivated_where_it_was_active():
