@@ -10,6 +10,7 @@ from .convolution import Lateral, lateral
 from .field import NeuralField
 from .integrators import RK4, Euler, Integrator, Midpoint, get_integrator, integrate
 from .kernels import ArrayKernel, Gaussian, Kernel, MexicanHat, WizardHat
+from .schedule import History, Schedule, Stimulus, run
 from .trace import MemoryTrace
 from .validation import no_validation
 
@@ -21,5 +22,6 @@ __all__ = [
     "ArgmaxDecoder", "CentroidDecoder", "ValueMapDecoder", "VectorCoder",
     "Connection", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",
     "RK4", "Euler", "Integrator", "Midpoint", "get_integrator", "integrate",
-    "ArrayKernel", "Gaussian", "Kernel", "MexicanHat", "WizardHat", "MemoryTrace", "no_validation",
+    "ArrayKernel", "Gaussian", "Kernel", "MexicanHat", "WizardHat", "MemoryTrace", "History", "Schedule", "Stimulus", "run",
+    "no_validation",
 ]
