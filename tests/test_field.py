@@ -281,8 +281,11 @@ class TestBadInput:
         with pytest.raises(ValueError, match="wider than"):
             tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=8))
         with pytest.raises(ValueError, match="wider than"):
-            tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=4), boundary="periodic")
+            tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0, radius=5), boundary="periodic")
         assert tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0)).radius == 7  # None spans the field
+        # on an even ring the widest kernel reaches the opposite cell (counted once)
+        assert tf.NeuralField(8, tf.WizardHat(1.0, 1.0, 0.0), boundary="periodic").radius == 4
+        assert tf.NeuralField(9, tf.WizardHat(1.0, 1.0, 0.0), boundary="periodic").radius == 4
 
     @pytest.mark.parametrize("shape", [0, (3, 0), (2, 2, 2), 2.5, "8"])
     def test_bad_shape(self, shape):
@@ -523,3 +526,33 @@ def test_noise_is_reproducible_from_a_generator_and_checked():
         _linear_field(8, -0.1)
     with pytest.raises(TypeError, match="`noise_kernel`"):
         tf.NeuralField(8, tf.ArrayKernel([0.0]), noise=0.1, noise_kernel="gaussian")
+
+
+@pytest.mark.parametrize("shape", [(8,), (6, 6), (6, 10)])
+@pytest.mark.parametrize("conv", ["direct", "fft", "matrix"])
+def test_a_periodic_kernel_reaches_the_opposite_cell_once(shape, conv):
+    r = min(shape) // 2  # on an even ring, offset n/2 is the cell opposite
+    weight = tf.ArrayKernel(torch.arange(1.0, r + 2.0, dtype=torch.float64)).weight(len(shape))
+    a = torch.randn((3, *shape), dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    out = Lateral(weight, shape, "periodic", conv)(a)
+    # by hand: every cell j once, with the weight of its ring offset from i (the stencil's -r side)
+    index = [torch.arange(n) for n in shape]
+    expected = torch.zeros_like(a)
+    for i in itertools.product(*index):
+        for j in itertools.product(*index):
+            offset = [((jj - ii + n // 2) % n) - n // 2 for ii, jj, n in zip(i, j, shape)]  # in [-n/2, n/2)
+            if all(abs(o) <= r for o in offset):
+                w = weight[tuple(r + o for o in offset)]
+                expected[(slice(None), *i)] += w * a[(slice(None), *j)]
+    torch.testing.assert_close(out, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_global_inhibition_equals_a_whole_ring_constant_kernel():
+    n = 10
+    field = tf.NeuralField(n, tf.ArrayKernel([0.0]), rest=-0.2, activation=tf.Sigmoid(beta=3.0), boundary="periodic",
+                           global_inhibition=0.25).double()
+    ring = tf.NeuralField(n, tf.ArrayKernel([-0.25] * (n // 2 + 1)), rest=-0.2, activation=tf.Sigmoid(beta=3.0),
+                          boundary="periodic").double()
+    assert ring.radius == n // 2
+    u = torch.randn(4, n, dtype=torch.float64, generator=torch.Generator().manual_seed(6))
+    torch.testing.assert_close(field.step(u, dt=0.05), ring.step(u, dt=0.05), rtol=1e-12, atol=1e-12)

@@ -73,9 +73,11 @@ class Lateral:
                 f"got shape {tuple(weight.shape)}"
             )
         r = (weight.shape[0] - 1) // 2
-        if boundary == "periodic" and 2 * r + 1 > min(shape):
+        if boundary == "periodic" and 2 * r > min(shape):
             raise ValueError(f"a stencil of radius {r} wraps onto itself on a ring of {min(shape)} cells: "
-                             f"use radius <= {(min(shape) - 1) // 2}")
+                             f"use radius <= {min(shape) // 2}")
+        if boundary == "periodic":
+            weight = _opposite_once(weight, shape)
         if boundary == "zero" and r > max(shape) - 1:
             raise ValueError(f"a stencil of radius {r} is wider than the field {tuple(shape)}: "
                              f"use radius <= {max(shape) - 1}")
@@ -192,6 +194,19 @@ class Lateral:
         if size == self.shape:
             return out
         return out[(Ellipsis,) + tuple(slice(0, n) for n in self.shape)]
+
+
+def _opposite_once(weight: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+    """On an axis of even length ``n`` a stencil of radius ``n / 2`` reaches the opposite cell at
+    offsets ``+n/2`` and ``-n/2``, which are one cell: the ``+n/2`` entry is zeroed so that the
+    cell counts once (an isotropic kernel has the same weight at both)."""
+    r = (weight.shape[0] - 1) // 2
+    for axis, n in enumerate(shape):
+        if 2 * r == n:
+            keep = torch.ones(weight.shape[axis], dtype=weight.dtype, device=weight.device)
+            keep[-1] = 0
+            weight = weight * keep.reshape([-1 if a == axis else 1 for a in range(weight.ndim)])
+    return weight
 
 
 def dense_operator(weight: torch.Tensor, shape: tuple[int, ...], boundary: str) -> torch.Tensor:

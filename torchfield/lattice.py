@@ -75,7 +75,7 @@ class Lattice(ExactValues):
         if self.boundary == "zero":
             widest, why = max(self.shape) - 1, "a kernel wider than the field reaches no cell"
         else:
-            widest, why = (min(self.shape) - 1) // 2, "a wider kernel would wrap onto itself"
+            widest, why = min(self.shape) // 2, "a wider kernel would wrap onto itself"
         if radius is None:
             return widest
         if radius > widest:
