@@ -25,8 +25,8 @@ class Stimulus:
     Args:
         pattern: a tensor broadcastable to the field's state (its shape, or ``(B, *shape)``), or
             a number (a homogeneous boost).
-        intervals: ``[(on, off), ...]`` in seconds, each ``on < off``, in increasing order and
-            not overlapping.
+        intervals: ``[(on, off), ...]`` in seconds, each ``on < off`` (``off = inf``: on to
+            the end), in increasing order and not overlapping.
     """
 
     def __init__(self, pattern: torch.Tensor | float, intervals: Sequence[tuple[float, float]]) -> None:
@@ -150,8 +150,9 @@ def _check_intervals(intervals: Sequence[tuple[float, float]]) -> tuple[tuple[fl
     except (TypeError, ValueError):
         raise ValueError(f"`intervals` must be a sequence of (on, off) pairs of times, got {intervals!r}") from None
     for on, off in pairs:
-        if not (math.isfinite(on) and math.isfinite(off)) or not on < off:
-            raise ValueError(f"each interval of `intervals` must have finite on < off, got ({on}, {off})")
+        if not math.isfinite(on) or math.isnan(off) or not on < off:
+            raise ValueError(f"each interval of `intervals` must have a finite on < off (off may be inf), got "
+                             f"({on}, {off})")
         if out and on < out[-1][1]:
             raise ValueError(f"`intervals` must be in increasing order and not overlap: ({on}, {off}) starts before "
                              f"{out[-1]} ends")
