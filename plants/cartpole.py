@@ -79,9 +79,9 @@ class CartPole(Plant):
             raise ValueError(f"`tau` (pole torque) must be a finite number, got {tau!r}")
         for name, value in (("M", M), ("m", m), ("l", l), ("g", g), ("force_limit", force_limit), ("tau", tau)):
             self.register_buffer(name, torch.tensor(float(value)))
-        # as stored: M=1e39 is inf and l=1e-300 is 0 in float32
+        # as stored: M=1e39 is inf and l=1e-300 is 0 in float32; the rates divide by l, so 1/l must be finite too
         for name in ("M", "m", "l", "g", "force_limit"):
-            check_positive_in(float(locals()[name]), name, self.M.dtype, inverse=False)
+            check_positive_in(float(locals()[name]), name, self.M.dtype, inverse=name == "l")
         check_finite(self.tau, "tau", always=True, fix=f"it overflows {self.tau.dtype}; pass a smaller pole torque")
 
     def force(self, action: torch.Tensor | None, batch: int) -> torch.Tensor:
