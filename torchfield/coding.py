@@ -108,6 +108,12 @@ class _Grid(ExactValues):
                             device=self.axis0.device)
 
 
+def wrap(x: torch.Tensor, period: float) -> torch.Tensor:
+    """``x - period * round(x / period)``: a periodic value brought into ``[-period/2, period/2]``
+    (a value exactly half a period off keeps its sign: ``pi`` stays ``pi``)."""
+    return x - period * torch.round(x / period)
+
+
 class VectorCoder(_Grid):
     """Encode a value (1D field) or a point (2D field) as activity on a grid.
 
@@ -120,7 +126,7 @@ class VectorCoder(_Grid):
             module) rather than a buffer; needs ``weights``.
         periods: optional period of each input variable (``S`` of them with ``weights``,
             ``ndim`` without), ``None`` for one that is not periodic; each periodic input ``x_i``
-            is coded as ``x_i - p_i round(x_i / p_i)``, in ``[-p_i/2, p_i/2]``.
+            is coded as :func:`wrap` ``(x_i, p_i)``, in ``[-p_i/2, p_i/2]``.
         mode: ``"hard"`` (one-hot) or ``"soft"`` (Gaussian bump).
         width: bump width for ``"soft"``, in value units; defaults to one cell pitch.
         amplitude: activity of the coded cell or bump peak.
@@ -192,7 +198,7 @@ class VectorCoder(_Grid):
         if self.periods is None:
             return x
         columns = x[:, None] if x.ndim == 1 else x
-        wrapped = [c if p is None else c - p * torch.round(c / p) for c, p in zip(columns.unbind(1), self.periods)]
+        wrapped = [c if p is None else wrap(c, p) for c, p in zip(columns.unbind(1), self.periods)]
         out = torch.stack(wrapped, dim=1)
         return out[:, 0] if x.ndim == 1 else out
 

@@ -10,7 +10,7 @@ from torch import nn
 from .activations import Heaviside
 from .convolution import Lateral
 from .exact import constant
-from .integrators import Integrator, get_integrator
+from .integrators import Euler, Integrator, get_integrator
 from .kernels import Kernel, given_numbers
 from .lattice import Lattice, given_activation, moved
 from .validation import (check_dt, check_finite, check_number, check_positive, check_positive_in, check_tensor,
@@ -242,13 +242,18 @@ class NeuralField(Lattice):
         self._check_stimulus(stimulus, tuple(u.shape[:1]))
         lateral, inv_tau = self.prepare()
         drive = self._drive(stimulus, inv_tau)
+        return self._advance(integrator, lateral, inv_tau, drive, u, dt, generator)
+
+    def _advance(self, integrator: Integrator, lateral: Lateral, inv_tau: torch.Tensor, drive: torch.Tensor,
+                 u: torch.Tensor, dt: float, generator: torch.Generator | None) -> torch.Tensor:
+        """One step of the prepared right-hand side, with the noise's increment for a noisy field."""
         new = integrator.step(lambda t, y: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
         return new if self.noise == 0 else new + self.noise_increment(u, dt, generator)
 
     def _integrator(self, method: str | Integrator | None) -> Integrator:
         if self.noise == 0:
             return get_integrator("rk4" if method is None else method)
-        if method is not None and get_integrator(method) is not get_integrator("euler"):
+        if method is not None and not isinstance(get_integrator(method), Euler):
             raise ValueError(f"a field with `noise` > 0 steps by Euler-Maruyama: pass method='euler' or leave "
                              f"`method` out, got {method!r}")
         return get_integrator("euler")
@@ -257,9 +262,13 @@ class NeuralField(Lattice):
         """The noise of one Euler-Maruyama step, ``sigma sqrt(dt) (K * xi)``, shaped like ``u``."""
         xi = torch.randn(u.shape, generator=generator, dtype=u.dtype, device=u.device)
         if self.noise_kernel is not None:
-            weight = self.noise_kernel.weight(self.ndim, self.spacing, self._noise_radius).to(u.dtype)
-            xi = Lateral(weight, self.shape, self.boundary, "auto")(xi)
+            xi = self.memoized("noise", self._noise_operator)(xi.to(self.tau.dtype)).to(u.dtype)
         return (self.noise * math.sqrt(float(dt))) * xi
+
+    def _noise_operator(self) -> Lateral:
+        """The noise kernel's sum over the grid (its weights without the cell measure)."""
+        weight = self.noise_kernel.weight(self.ndim, self.spacing, self._noise_radius)
+        return Lateral(weight, self.shape, self.boundary, "auto")
 
     def forward(
         self,
@@ -299,8 +308,7 @@ class NeuralField(Lattice):
         states = []
         for s in stimuli:
             drive = self._drive(s, inv_tau)
-            new = integrator.step(lambda t, y, drive=drive: self._rhs(lateral, inv_tau, drive, y), 0.0, u, dt)
-            u = new if self.noise == 0 else new + self.noise_increment(u, dt, generator)
+            u = self._advance(integrator, lateral, inv_tau, drive, u, dt, generator)
             states.append(u)
         trajectory = torch.stack(states) if states else u.new_empty((0,) + tuple(u.shape))
         if self.batch_first:

@@ -116,10 +116,9 @@ def run(field: NeuralField, u0: torch.Tensor, schedule: Schedule | Stimulus | No
             wanted.pop(0)
     for k in range(steps):
         t = k * dt
-        s = None if schedule is None else schedule(t)
-        stimulus = s if isinstance(s, torch.Tensor) or s != 0.0 else None
-        if isinstance(stimulus, (int, float)):
-            stimulus = torch.full((), float(stimulus), dtype=u.dtype, device=u.device)
+        stimulus = None if schedule is None else schedule(t)
+        if stimulus is not None and not isinstance(stimulus, torch.Tensor):  # a number: none on (0), or boosts
+            stimulus = None if stimulus == 0 else torch.tensor(float(stimulus), dtype=u.dtype, device=u.device)
         if tol is not None:
             rate = field.derivative(u, stimulus).detach().abs().flatten(1).amax(dim=1)
             newly = (rate < tol).cpu() & torch.isinf(steady_at)

@@ -25,9 +25,10 @@ import torch
 from torch import nn
 
 import torchfield as tf
+from torchfield.coding import wrap
 from torchfield.controller import ControllerStep
 
-from .goal import GoalSeeking
+from .goal import GoalSeeking, with_angle
 
 CELLS = 21
 K_OMEGA = 0.5
@@ -59,9 +60,7 @@ class AngleWrapped(nn.Module):
         return self.controller.initial_state(batch_size)
 
     def act(self, state: torch.Tensor | None, observation: torch.Tensor) -> ControllerStep:
-        theta = observation[:, 1:2]
-        theta = theta - 2 * math.pi * torch.round(theta / (2 * math.pi))
-        return self.controller.act(state, torch.cat([observation[:, :1], theta, observation[:, 2:]], dim=1))
+        return self.controller.act(state, with_angle(observation, wrap(observation[:, 1], 2 * math.pi)))
 
 
 def _actuator(cells: int = CELLS) -> tf.Connection:

@@ -55,15 +55,19 @@ class GoalSeeking(nn.Module):
     def reference(self, observation: torch.Tensor) -> torch.Tensor:
         """``theta_ref`` ``(B,)`` of observations ``(B, 4)``."""
         x, x_dot = observation[:, 0], observation[:, 2]
-        if not self.learn_gains:
-            return (self.kp * (self.x_goal - x) - self.kd * x_dot).clamp(-self.lean, self.lean)
-        lean = self.lean.abs()
-        ref = self.kp.abs() * (self.x_goal - x) - self.kd.abs() * x_dot
-        return torch.maximum(torch.minimum(ref, lean), -lean)
+        lean = abs(self.lean)  # learned gains may take either sign; their magnitudes are used
+        ref = abs(self.kp) * (self.x_goal - x) - abs(self.kd) * x_dot
+        return torch.where(ref > lean, lean, torch.where(ref < -lean, -lean, ref))
 
     def act(self, state: Any, observation: torch.Tensor) -> ControllerStep:
-        theta = observation[:, 1:2] - self.reference(observation)[:, None]
-        return self.stabiliser.act(state, torch.cat([observation[:, :1], theta, observation[:, 2:]], dim=1))
+        theta = observation[:, 1] - self.reference(observation)
+        return self.stabiliser.act(state, with_angle(observation, theta))
 
     def extra_repr(self) -> str:
         return f"x_goal={self.x_goal}, learn_gains={self.learn_gains}"
+
+
+def with_angle(observation: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+    """``observation`` ``(B, 4)`` with its pole angle replaced by ``theta`` ``(B,)``, out of place
+    (so that it traces under ``torch.func`` and ``torch.compile``)."""
+    return torch.cat([observation[:, :1], theta[:, None], observation[:, 2:]], dim=1)
