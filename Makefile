@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 EXTRAS := dev,bench,distributed,evotorch,tensorboard,docs
 
-.PHONY: demo test bench results lint clean
+.PHONY: demo test docs bench results lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -n auto --dist loadgroup
 
+# the documentation site, into site/; any warning (a broken link, a page left out of the nav,
+# a docstring that names a parameter the signature lacks) fails the build
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict --site-dir site
+
 bench: $(STAMP)
 	$(PY) -m bench --json bench/results/bench.json
 
@@ -34,4 +39,4 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out site

@@ -41,8 +41,11 @@ class CartPole(Plant):
     ``m l^2 / 3`` about its centre): Gymnasium's CartPole physics, its 4/3 factor included.
 
     Args:
-        M, m, l, g: cart mass, pole mass, pole length (or half-length for a rod), gravity.
-            Defaults are Gymnasium's masses and length with ``g = 9.81`` (the thesis gives none).
+        M: cart mass (kg). The defaults of ``M``, ``m`` and ``l`` are Gymnasium's, with
+            ``g = 9.81`` (the thesis gives none).
+        m: pole mass (kg).
+        l: pole length, or half-length for a rod (m).
+        g: gravity (m/s^2).
         force_limit: ``|F|`` is clipped to this (N).
         pole: ``"point"`` or ``"rod"``.
         wrap: if set, ``x`` is wrapped into ``[-wrap, wrap)`` after each step (thesis fig. 3-9

@@ -22,6 +22,7 @@ __all__ = [
     "ArgmaxDecoder", "CentroidDecoder", "ValueMapDecoder", "VectorCoder",
     "Connection", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",
     "RK4", "Euler", "Integrator", "Midpoint", "get_integrator", "integrate",
-    "ArrayKernel", "Gaussian", "Kernel", "MexicanHat", "WizardHat", "MemoryTrace", "History", "Schedule", "Stimulus", "run",
+    "ArrayKernel", "Gaussian", "Kernel", "MexicanHat", "WizardHat",
+    "MemoryTrace", "History", "Schedule", "Stimulus", "run",
     "no_validation",
 ]

@@ -21,6 +21,7 @@ recomputed in the new dtype, not rounded from the old one.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 
@@ -35,6 +36,10 @@ from .validation import (
     check_tensor,
     readable,
 )
+
+Shape = int | tuple[int, int]
+Bound = float | Sequence[float]  # one number per axis (a pair in 2D)
+Device = torch.device | str | None
 
 
 def positions(centres: str, n: int, low: float, high: float, *, dtype=None, device=None) -> torch.Tensor:
@@ -68,7 +73,8 @@ def _axes(shape, low, high) -> tuple[tuple[int, ...], tuple[float, ...], tuple[f
 class _Grid(ExactValues):
     """Cell positions along each axis of a 1D or 2D field, held as buffers."""
 
-    def __init__(self, shape, low, high, centres: str = "nodes", *, device=None, dtype=None) -> None:
+    def __init__(self, shape: Shape, low: Bound, high: Bound, centres: str = "nodes", *,
+                 device: Device = None, dtype: torch.dtype | None = None) -> None:
         super().__init__()
         self.shape, self.low, self.high = _axes(shape, low, high)
         self.centres = check_choice(centres, "centres", ("nodes", "cells"))
@@ -119,7 +125,8 @@ class VectorCoder(_Grid):
 
     Args:
         shape: ``n`` or ``(h, w)``.
-        low, high: value range, a float each for 1D, a pair each for 2D.
+        low: lower end of the value range, a float for 1D, a pair for 2D.
+        high: upper end of the value range, of the same form.
         weights: optional ``(S,)`` (1D) or ``(2, S)`` (2D) matrix; the coded value is then
             ``x @ weights.T`` of an input ``x`` of ``S`` state variables.
         learn_weights: hold ``weights`` as a parameter (trained and tuned with the rest of the
@@ -133,27 +140,28 @@ class VectorCoder(_Grid):
         centres: ``"nodes"`` or ``"cells"`` (see module docs).
         clip: values beyond the range are clipped to its ends. With ``clip=False`` a hard
             code of an out-of-range value is all zeros and a soft bump is simply off-centre.
-        device, dtype: of the cell positions and ``weights`` (default: the default ones).
+        device: of the cell positions and ``weights`` (default: the default device).
+        dtype: of the cell positions and ``weights`` (default: the default dtype).
 
     Shape: input ``(B,)`` or ``(B, S)`` (1D), ``(B, 2)`` or ``(B, S)`` (2D) -> ``(B, *shape)``.
     """
 
     def __init__(
         self,
-        shape,
-        low,
-        high,
+        shape: Shape,
+        low: Bound,
+        high: Bound,
         *,
-        weights=None,
+        weights: torch.Tensor | Sequence | None = None,
         learn_weights: bool = False,
-        periods=None,
+        periods: Sequence[float | None] | None = None,
         mode: str = "hard",
         width: float | None = None,
         amplitude: float = 1.0,
         centres: str = "nodes",
         clip: bool = True,
-        device=None,
-        dtype=None,
+        device: Device = None,
+        dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(shape, low, high, centres, device=device, dtype=dtype)
         self.mode = check_choice(mode, "mode", ("hard", "soft"))
@@ -344,14 +352,16 @@ class ValueMapDecoder(ExactValues):
     Args:
         values: the map ``W``, of the field's shape (a fixed buffer; ``learnable=True`` makes it a parameter).
         fallback: output when the activity sums to zero (default 0.0).
-        device, dtype: of the map (default: those of a ``values`` tensor, else the default ones)
-            and of ``fallback`` (default: the default ones).
+        device: of the map and of ``fallback`` (default: that of a ``values`` tensor, else the
+            default device).
+        dtype: of the map and of ``fallback`` (default: that of a ``values`` tensor, else the
+            default dtype).
 
     Shape: ``(B, *shape)`` -> ``(B,)``.
     """
 
-    def __init__(self, values, *, fallback: float = 0.0, learnable: bool = False, eps: float = 1e-9,
-                 device=None, dtype=None) -> None:
+    def __init__(self, values: torch.Tensor | Sequence, *, fallback: float = 0.0, learnable: bool = False,
+                 eps: float = 1e-9, device: Device = None, dtype: torch.dtype | None = None) -> None:
         super().__init__()
         w, natural, own_device = given_numbers(values, "values")
         if w.ndim not in (1, 2) or w.numel() == 0:

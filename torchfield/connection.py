@@ -7,6 +7,7 @@ from torch import nn
 
 from .activations import Identity
 from .field import check_spacing
+from .kernels import Kernel
 from .lattice import Lattice, given_activation
 from .validation import check_finite, check_tensor
 
@@ -25,9 +26,12 @@ class Connection(Lattice):
             callable ``u -> f(u)``). The default
             :class:`~torchfield.activations.Identity` passes a static input layer (a buffer of
             coded values) through; pass the source field's activation for a dynamic one.
-        boundary, spacing, conv: as for :class:`~torchfield.NeuralField`.
-        device, dtype: the kernel and the activation are moved there (``.to``), exactly for
-            values given as Python numbers (see :mod:`torchfield.exact`).
+        boundary: as for :class:`~torchfield.NeuralField`.
+        spacing: as for :class:`~torchfield.NeuralField`.
+        conv: as for :class:`~torchfield.NeuralField`.
+        device: the kernel and the activation are moved there (``.to``), exactly for values
+            given as Python numbers (see :mod:`torchfield.exact`).
+        dtype: likewise.
 
     Shape: source ``(B, *shape)`` -> stimulus ``(B, *shape)``.
     """
@@ -35,7 +39,7 @@ class Connection(Lattice):
     def __init__(
         self,
         shape: int | tuple[int, int],
-        kernel,
+        kernel: Kernel,
         *,
         activation: nn.Module | None = None,
         boundary: str = "zero",

@@ -13,8 +13,16 @@ from .exact import constant
 from .integrators import Euler, Integrator, get_integrator
 from .kernels import Kernel, given_numbers
 from .lattice import Lattice, given_activation, moved
-from .validation import (check_dt, check_finite, check_number, check_positive, check_positive_in, check_tensor,
-                         readable, shown)
+from .validation import (
+    check_dt,
+    check_finite,
+    check_number,
+    check_positive,
+    check_positive_in,
+    check_tensor,
+    readable,
+    shown,
+)
 
 
 def check_spacing(spacing: float, ndim: int, dtype: torch.dtype) -> None:
@@ -74,9 +82,10 @@ class NeuralField(Lattice):
         dt: the default step of :meth:`step` and :meth:`forward` (``None``: each call passes ``dt=``).
         batch_first: :meth:`forward` takes stimuli and returns states as ``(B, T, *shape)``, as
             recurrent layers do with ``batch_first=True``, instead of ``(T, B, *shape)``.
-        device, dtype: where ``tau``, ``rest`` and the default activation are made; a kernel or
-            activation passed in is moved there (``.to``). Values given as Python numbers
-            follow later dtype casts exactly (see :mod:`torchfield.exact`).
+        device: where ``tau``, ``rest`` and the default activation are made; a kernel or
+            activation passed in is moved there (``.to``).
+        dtype: likewise. Values given as Python numbers follow later dtype casts exactly (see
+            :mod:`torchfield.exact`).
 
     Shape:
         state ``u``: ``(B, n)`` or ``(B, h, w)``; stimulus: broadcastable to ``u``
@@ -124,7 +133,8 @@ class NeuralField(Lattice):
         if self.noise < 0:
             raise ValueError(f"`noise` must be >= 0 (the noise's standard deviation per sqrt(s)), got {self.noise}")
         if noise_kernel is not None and not isinstance(noise_kernel, Kernel):
-            raise TypeError(f"`noise_kernel` must be a torchfield.kernels.Kernel or None, got {type(noise_kernel).__name__}")
+            raise TypeError("`noise_kernel` must be a torchfield.kernels.Kernel or None, "
+                            f"got {type(noise_kernel).__name__}")
         self.noise_kernel = None if noise_kernel is None else moved(noise_kernel, device, dtype)
         self._noise_radius = None if noise_kernel is None else self._resolve_radius(noise_kernel.radius)
         if not isinstance(batch_first, bool):

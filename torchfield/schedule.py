@@ -80,7 +80,8 @@ def run(field: NeuralField, u0: torch.Tensor, schedule: Schedule | Stimulus | No
     schedule's value at the step's start.
 
     Args:
-        field, u0: the field and its starting state ``(B, *shape)``.
+        field: the field.
+        u0: its starting state ``(B, *shape)``.
         schedule: a :class:`Schedule`, one :class:`Stimulus`, or ``None`` (no input).
         t_end: the run's length (s); ``dt``: its step (default the field's own).
         times: record the state at the first step ending at or after each of these times;
@@ -89,7 +90,8 @@ def run(field: NeuralField, u0: torch.Tensor, schedule: Schedule | Stimulus | No
         tol: stop a sample once ``max |du/dt| < tol`` over its cells at a step's start (the
             stimulus then held): its state is frozen from then on, and once every sample has
             stopped the run ends.
-        method, generator: as for :meth:`NeuralField.step`.
+        method: as for :meth:`NeuralField.step`.
+        generator: as for :meth:`NeuralField.step`.
     """
     dt = field._dt(dt)
     check_dt(dt, dtype=u0.dtype)

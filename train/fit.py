@@ -57,17 +57,20 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
         fitness: per rollout, higher is better: ``fitness(states (T+1, K, S), actions (T, K), dt)``
             for a sampled controller, ``fitness(record, dt)`` on the walker. For ``"bptt"`` it
             must be differentiable.
-        t_end, dt: rollout length and step (s).
+        t_end: rollout length (s).
+        dt: control and integration step (s).
         method: ``"bptt"`` (Adam on the gradient through the rollouts), ``"cmaes"``, ``"haea"``
             or ``"ea"``.
         generations: generations, or gradient steps for ``"bptt"``.
         tuned: parameter names as in ``controller.named_parameters()`` (default: all that
             require grad).
-        population, sigma: evolution's population and initial spread.
+        population: evolution's population size.
+        sigma: evolution's initial spread.
         lr: the gradient step's learning rate.
         seed: seeds the trainer.
-        out, resume: a run folder for the log, checkpoints and learning curve, and whether to
-            continue the run in it (see :func:`train.runner.run`).
+        out: a run folder for the log, checkpoints and learning curve (see
+            :func:`train.runner.run`).
+        resume: continue the run in ``out``.
         compiled: evaluate populations as one ``torch.compile``-fused stack (sampled controllers).
         progress: show a progress bar.
 

@@ -95,12 +95,14 @@ class RolloutProblem(Problem):
         controller: the module to tune.
         plant: the plant.
         initial_states: ``(K, S)`` (the walker: Poincare points ``(K, 2)``).
-        t_end, dt: rollout length and step.
+        t_end: rollout length.
+        dt: control and integration step.
         fitness: higher is better, ``(N,)`` from the loop's outputs and ``dt``:
             ``fitness(states (T+1, N, S), actions (T, N), dt)`` for a sampled controller,
             ``fitness(record, dt)`` for the walker (a :class:`plants.WalkRecord`).
         space: which parameters are tuned (default: all that require grad).
-        truncate, checkpoint_every: see :class:`~train.rollout.ClosedLoop`.
+        truncate: see :class:`~train.rollout.ClosedLoop`.
+        checkpoint_every: see :class:`~train.rollout.ClosedLoop`.
         reduce: ``"mean"`` (default) or ``"sum"`` over an individual's K rollouts.
         compiled: for a sampled controller, run the population's P x K rollouts as one stack
             and fuse each step (the controller mapped over the P parameter sets, and the

@@ -21,7 +21,8 @@ class SimpleEA(PopulationSearch):
     Args:
         population: initial ``(P, D)``.
         operators: unary operators (``GaussianMutation``) or binary ones (``BlendCrossover``).
-        elite, cull: fractions (thesis: 0.05 each); at least one individual each.
+        elite: the fraction kept unchanged (thesis: 0.05); at least one individual.
+        cull: the fraction replaced (thesis: 0.05); at least one individual.
         seed: seeds the generator.
     """
 

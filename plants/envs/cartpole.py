@@ -37,7 +37,8 @@ class CartPoleTask:
             ``|theta| > 12`` degrees, Gymnasium's balance task).
         init_range: a reset without options draws each state component from ``U(-r, r)``
             (Gymnasium's 0.05 by default).
-        dtype, device: of the simulated state (float64 on CPU by default).
+        dtype: of the simulated state (float64 by default).
+        device: of the simulated state (the CPU by default).
     """
 
     def __init__(self, *, force_limit: float = 10.0, termination: str | None = None, init_range: float = 0.05,

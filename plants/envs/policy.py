@@ -25,7 +25,8 @@ class ControllerPolicy:
 
     Args:
         controller: the controller or module.
-        observation_space, action_space: the env's (single or batched) ``Box`` spaces.
+        observation_space: the env's (single or batched) ``Box`` observation space.
+        action_space: the env's (single or batched) ``Box`` action space.
         features: optional ``(B, n) -> (B, m)`` map from the observation to the controller's
             input (for example an angle from its cosine and sine).
 

@@ -113,7 +113,9 @@ class CartPoleVectorEnv(TaskVectorEnv):
         num_envs: how many cart-poles.
         max_episode_steps: each sub-environment is truncated after this many steps (400 = 10 s).
         device: where the state lives (``"cpu"``, ``"cuda"``); observations come back as numpy.
-        force_limit, termination, init_range: as for :class:`~plants.envs.cartpole.CartPoleTask`.
+        force_limit: as for :class:`~plants.envs.cartpole.CartPoleTask`.
+        termination: as for :class:`~plants.envs.cartpole.CartPoleTask`.
+        init_range: as for :class:`~plants.envs.cartpole.CartPoleTask`.
     """
 
     def __init__(self, num_envs: int, *, max_episode_steps: int = 400, force_limit: float = 10.0,

@@ -1,0 +1,52 @@
+"""The README's and the documentation pages' examples run as written, so they cannot rot."""
+
+import re
+from pathlib import Path
+
+import pytest
+import torch
+
+import torchfield.demo
+
+ROOT = Path(__file__).parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+
+
+def python_blocks(page: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", page.read_text(), re.S)
+
+
+@pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p)], ids=lambda p: str(p.relative_to(ROOT)))
+def test_page_examples_run(page, tmp_path, monkeypatch):
+    """Each page's blocks run top to bottom in one namespace, as a reader would paste them."""
+    monkeypatch.chdir(tmp_path)  # the examples write to out/
+    previous = torch.get_default_dtype()
+    namespace: dict = {}
+    try:
+        for block in python_blocks(page):
+            exec(compile(block, str(page.relative_to(ROOT)), "exec"), namespace)
+    finally:
+        torch.set_default_dtype(previous)
+
+
+def test_readme_and_tutorial_have_examples():
+    assert python_blocks(ROOT / "README.md")
+    assert len(python_blocks(ROOT / "docs" / "tutorial.md")) >= 4
+
+
+def test_every_page_is_in_the_site_navigation():
+    """A page left out of mkdocs.yml's nav is unreachable on the built site."""
+    nav = (ROOT / "mkdocs.yml").read_text()
+    for page in (ROOT / "docs").rglob("*.md"):
+        name = page.relative_to(ROOT / "docs").as_posix()
+        assert f": {name}" in nav, f"docs/{name} is missing from the nav of mkdocs.yml"
+
+
+def test_demo_writes_figures_and_matches_amari(tmp_path):
+    metrics = torchfield.demo.main(["--out", str(tmp_path)])
+    assert (tmp_path / "field_1d.png").stat().st_size > 10_000
+    assert (tmp_path / "field_2d.png").stat().st_size > 10_000
+    one = metrics["1d"]
+    assert abs(one["width"] - one["amari_width"]) <= one["spacing"]
+    assert abs(one["centre"] + 3.0) < 0.2  # held where the stimulus was
+    assert metrics["2d"]["stationary_change"] < 1e-3
