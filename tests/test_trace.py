@@ -55,6 +55,37 @@ def test_the_trace_feeds_back_through_its_kernel():
     assert float(spread.input(p).detach().sum()) == pytest.approx(2.0)
 
 
+def test_the_spreading_operator_is_built_once_and_rebuilt_when_the_kernel_changes():
+    trace = tf.MemoryTrace(9, 0.2, 1.0, kernel=tf.Gaussian(1.0, 1.0, radius=2), dtype=F64)
+    p = torch.rand(2, 9, dtype=F64)
+    with torch.no_grad():
+        first = trace.input(p)
+        operator = trace.spread._memo["spread"][2]
+        torch.testing.assert_close(trace.input(p), first)
+        assert trace.spread._memo["spread"][2] is operator  # reused over a long run
+        trace.kernel.amplitude.fill_(3.0)
+        torch.testing.assert_close(trace.input(p), 3.0 * first)  # a changed kernel is seen
+
+
+def test_gradients_reach_the_traces_kernel():
+    trace = tf.MemoryTrace(9, 0.2, 1.0, kernel=tf.Gaussian(1.0, 1.0, radius=2), dtype=F64)
+    p = torch.rand(1, 9, dtype=F64)
+    trace.input(p).sum().backward()
+    assert trace.kernel.amplitude.grad is not None and float(trace.kernel.amplitude.grad) > 0
+
+
+def test_a_trace_kernel_wider_than_the_grid_is_refused():
+    with pytest.raises(ValueError, match="`radius`=9 cells is wider"):
+        tf.MemoryTrace(9, 0.2, 1.0, kernel=tf.Gaussian(1.0, 1.0, radius=9))
+    ring = tf.MemoryTrace(10, 0.2, 1.0, kernel=tf.Gaussian(1.0, 1.0), boundary="periodic", dtype=F64)
+    assert ring.spread.radius == 5  # radius=None spans the ring, the opposite cell once
+    one = torch.zeros(1, 10, dtype=F64)
+    one[0, 0] = 1.0
+    w = tf.Gaussian(1.0, 1.0).double().weight(1, 1.0, 5).detach()
+    expected = torch.cat([w[5:], w[1:5]])  # offsets 0..5 then -4..-1 around the ring
+    torch.testing.assert_close(ring.input(one)[0].detach(), expected)
+
+
 def test_a_field_with_a_trace_is_preactivated_where_it_was_active():
     field = tf.NeuralField(21, tf.MexicanHat(1.0, 1.0, 0.5, 4.0, radius=10), tau=0.1, rest=-1.0,
                            activation=tf.Sigmoid(beta=4.0)).double()

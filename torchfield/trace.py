@@ -18,10 +18,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .convolution import BOUNDARIES, Lateral
+from .convolution import BOUNDARIES
 from .integrators import Integrator, get_integrator
 from .kernels import Kernel
-from .lattice import moved, normalise_shape
+from .lattice import Lattice, normalise_shape
 from .validation import check_choice, check_dt, check_number, check_positive, check_tensor
 
 
@@ -35,15 +35,17 @@ class MemoryTrace(nn.Module):
         threshold: the output above which a cell counts as active (default 0.5, for firing in [0, 1]).
         amplitude: the strength of the trace's input to the field.
         kernel: optional kernel ``K`` spreading that input (``None``: cell for cell); its
-            weights are used without the cell measure.
+            weights are used without the cell measure, and its ``radius=None`` spans the grid.
         boundary: the field's boundary, for ``kernel``: ``"zero"`` or ``"periodic"``.
+        device: where the trace's states are made (and the kernel is moved).
+        dtype: likewise.
 
     Shape: trace ``P`` and activity ``a``: ``(B, *shape)``.
     """
 
     def __init__(self, shape: int | tuple[int, int], tau_build: float, tau_decay: float, *, threshold: float = 0.5,
                  amplitude: float = 1.0, kernel: Kernel | None = None, boundary: str = "zero",
-                 device=None, dtype=None) -> None:
+                 device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> None:
         super().__init__()
         self.shape = normalise_shape(shape)
         self.tau_build = float(_time_constant(tau_build, "tau_build"))
@@ -53,7 +55,10 @@ class MemoryTrace(nn.Module):
         if kernel is not None and not isinstance(kernel, Kernel):
             raise TypeError(f"`kernel` must be a torchfield.kernels.Kernel or None, got {type(kernel).__name__}")
         self.boundary = check_choice(boundary, "boundary", BOUNDARIES)
-        self.kernel = None if kernel is None else moved(kernel, device, dtype)
+        # the spreading sum is a lattice of unit cells, so its operator is built once and
+        # reused while the kernel is unchanged (Lattice.memoized), and its radius is checked
+        self.spread = None if kernel is None else Lattice(self.shape, kernel, boundary=self.boundary, spacing=1.0,
+                                                          device=device, dtype=dtype)
         self.register_buffer("_ref", torch.zeros((), device=device, dtype=dtype), persistent=False)
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
@@ -84,15 +89,20 @@ class MemoryTrace(nn.Module):
     def input(self, p: torch.Tensor) -> torch.Tensor:
         """The trace's input to the field, ``amplitude * (K * P)``, shaped like ``p``."""
         self._check(p, "p")
-        if self.kernel is None:
+        if self.spread is None:
             return self.amplitude * p
-        weight = self.kernel.weight(len(self.shape), 1.0).to(p.dtype)
-        return self.amplitude * Lateral(weight, self.shape, self.boundary, "auto")(p)
+        operator = self.spread.memoized("spread", self.spread.lateral_operator)
+        return self.amplitude * operator(p.to(self._ref.dtype)).to(p.dtype)
 
     def _check(self, x: torch.Tensor, name: str) -> None:
         check_tensor(x, name, self._ref)
         if x.ndim != len(self.shape) + 1 or tuple(x.shape[1:]) != self.shape:
             raise ValueError(f"`{name}` must have shape (B, {', '.join(map(str, self.shape))}), got {tuple(x.shape)}")
+
+    @property
+    def kernel(self) -> Kernel | None:
+        """The kernel ``K`` that spreads the trace's input, or ``None``."""
+        return None if self.spread is None else self.spread.kernel
 
     def extra_repr(self) -> str:
         return (f"shape={self.shape}, tau_build={self.tau_build:g}, tau_decay={self.tau_decay:g}, "
