@@ -20,7 +20,8 @@ import torch
 import torchfield as tf
 
 from .cartpole.problem import cartpole_problem
-from .cli import CommandLine, at_least, option, positive, run_folder
+from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder
+from .distributed import distributed
 from .problem import RolloutProblem
 from .report import write_json
 from .rundir import check_run_folder
@@ -60,14 +61,13 @@ def build_problem(t_end: float, dt: float, smooth: bool) -> RolloutProblem:
              option("--t-end", type=positive, default=5.0, help="rollout length (s)"),
              option("--dt", type=positive, default=0.025, help="control and integration step (s)"),
              option("--seed", type=int, default=0, help="seeds the initial population and the trainer"),
-             *run_folder(Path("out/train")))
+             *run_folder(Path("out/train")), *ray_workers())
 def _train(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     smooth = args.method == "bptt"  # BPTT trains the smooth variant
     problem = build_problem(args.t_end, args.dt, smooth)
     config = {k: getattr(args, k) for k in ("method", "population", "sigma", "lr", "t_end", "dt", "seed")}
-    trainer = make_trainer(problem, args.method, seed=args.seed, population=args.population, sigma=args.sigma,
-                           lr=args.lr)
+
     def summarise(result: dict) -> None:  # written inside the run's lock, with the last checkpoint
         if result["evaluate_only"]:  # nothing trained: report the starting controller's own fitness
             fitness = float(problem.evaluate(problem.space.get().to(torch.float64)[None]).fitness[0])
@@ -78,7 +78,10 @@ def _train(args: argparse.Namespace) -> dict:
         write_json(args.out / "result.json", summary, indent=2)
 
     summary: dict = {}
-    run_in_folder(trainer, args, config=config, finish=summarise)
+    with distributed(problem, workers=args.workers, address=args.ray_address) as on_workers:
+        trainer = make_trainer(on_workers, args.method, seed=args.seed, population=args.population,
+                               sigma=args.sigma, lr=args.lr)
+        run_in_folder(trainer, args, config=config, finish=summarise)
     print(json.dumps(summary))
     return summary
 

@@ -84,6 +84,18 @@ def run_folder(default: Path) -> tuple[Option, ...]:
             option("--no-progress", action="store_true", help="no progress bar"))
 
 
+def ray_workers() -> tuple[Option, ...]:
+    """The options of a command whose populations Ray workers may evaluate: ``--workers N`` (a local
+    Ray session of N workers) and ``--ray-address ADDR`` (join a running cluster); pass them on as
+    ``workers=args.workers, address=args.ray_address`` (:func:`train.distributed.distributed`)."""
+    return (option("--workers", type=at_least(1), default=None,
+                   help="evaluate each population on N local Ray workers, one slice each (same results as "
+                        "without; needs the distributed extra)"),
+            option("--ray-address", default=None, metavar="ADDR",
+                   help="evaluate on the Ray cluster at ADDR (host:port of `ray start --head`), one worker per "
+                        "CPU unless --workers says how many"))
+
+
 def _one_line(error: BaseException) -> str:
     if isinstance(error, OSError) and error.strerror and error.filename is not None:
         text = f"{error.filename}: {error.strerror}"  # not "[Errno 13] Permission denied: '/proc/x'"

@@ -18,6 +18,7 @@ from .algorithm import check_count, check_scale
 from .bptt import BPTT
 from .checkpoint import load_checkpoint, save_checkpoint
 from .cmaes import CMAES
+from .distributed import in_process
 from .haea import HAEA
 from .interrupts import held_interrupt
 from .operators import BlendCrossover, GaussianMutation
@@ -84,8 +85,8 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
     unused = [name for name, value in (("start", start), ("operators", operators)) if value is not None]
     if method in ("bptt", "cmaes") and unused:
         raise ValueError(f"{' and '.join(map(repr, unused))} apply to 'haea' and 'ea', not {method!r}; leave them out")
-    if method == "bptt":
-        return BPTT(problem, lr=lr, clip=clip, guard=guard)
+    if method == "bptt":  # gradient steps run in this process, on the problem Ray workers would evaluate
+        return BPTT(in_process(problem), lr=lr, clip=clip, guard=None if guard is None else in_process(guard))
     if guard is not None:
         raise ValueError(f"`guard` applies to 'bptt', not {method!r}: evolution ranks on the whole problem")
     population = check_count(population, "population", MIN_POPULATION[method])
