@@ -328,3 +328,168 @@ def test_a_direct_field_controller_balances_the_registered_cartpole_on_its_track
         obs, reward, terminated, truncated, _ = env.step(policy(obs))
         total, steps = total + reward, steps + 1
     assert truncated and not terminated and steps == 400 and total == 400.0
+
+
+VECTOR_ENVS = {
+    "cartpole-vector": lambda **kw: CartPoleVectorEnv(3, **kw),
+    "walker-vector": lambda **kw: envs.WalkerVectorEnv(3, **kw),
+}
+
+
+@pytest.mark.parametrize("name", sorted(VECTOR_ENVS))
+def test_vector_envs_refuse_bad_actions_naming_the_batched_shape_and_bounds(name):
+    vec = VECTOR_ENVS[name]()
+    vec.reset(seed=0)
+    before = vec.state
+    high = float(vec.single_action_space.high[0])
+    with pytest.raises(ValueError, match=r"`action` must have shape \(3, 1\)"):
+        vec.step(np.zeros(3, dtype=np.float32))
+    with pytest.raises(ValueError, match=r"`action` must have shape \(3, 1\)"):
+        vec.step(np.zeros((2, 1), dtype=np.float32))
+    too_big = np.zeros((3, 1), dtype=np.float32)
+    too_big[1, 0] = high * 1.5
+    with pytest.raises(ValueError, match=rf"`action` must lie in \[{-high:g}, {high:g}\]"):
+        vec.step(too_big)
+    with pytest.raises(ValueError, match="`action` must be finite"):
+        vec.step(np.full((3, 1), np.nan))
+    assert torch.equal(vec.state, before)  # a refused action steps nothing
+
+
+@pytest.mark.parametrize("env_id", sorted(envs.IDS))
+def test_registered_envs_refuse_bad_actions_through_gymnasiums_wrappers(env_id):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"`action` must have shape \(1,\)"):
+        env.step(np.zeros(3, dtype=np.float32))
+    with pytest.raises(ValueError, match=r"`action` must lie in"):
+        env.step(env.action_space.high + 1.0)
+
+
+def _dark(image: np.ndarray, color) -> np.ndarray:
+    """``(K, 2)`` row and column of the pixels of exactly ``color``."""
+    return np.argwhere((image == np.asarray(color, dtype=np.uint8)).all(axis=2))
+
+
+@pytest.mark.parametrize("name", sorted(ENVS))
+def test_every_env_renders_rgb_arrays_and_declares_the_mode(name):
+    from plants.envs import rendering
+
+    assert "rgb_array" in type(ENVS[name]()).metadata["render_modes"]
+    assert type(ENVS[name]()).metadata["render_fps"] > 0
+    env = {"cartpole": lambda: CartPoleEnv(render_mode="rgb_array"),
+           "cartpole-balance": lambda: CartPoleEnv(termination="balance", render_mode="rgb_array"),
+           "walker-torque": lambda: WalkerEnv(action="torque", render_mode="rgb_array"),
+           "walker-gain": lambda: WalkerEnv(action="gain", render_mode="rgb_array")}[name]()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.render()
+    env.reset(seed=0)
+    first = env.render()
+    assert first.shape == (rendering.HEIGHT, rendering.WIDTH, 3) and first.dtype == np.uint8
+    assert (first != 255).any(axis=2).mean() > 0.002  # something is drawn on the white background
+    action = env.action_space.high if name.startswith("cartpole") else np.array([100.0], dtype=np.float32)
+    for _ in range(5):
+        env.step(action)
+    assert not np.array_equal(env.render(), first)  # the picture follows the state
+
+
+def test_the_cartpole_frame_puts_the_cart_and_pole_where_the_state_says():
+    from plants.envs import rendering
+
+    env = CartPoleEnv(render_mode="rgb_array")
+    env.reset(options={"state": [1.0, 0.5, 0.0, 0.0]})
+    image = env.render()
+    scale = rendering.WIDTH / (2 * (2.4 + 0.6))  # pixels per metre of the 6 m view
+    cart = _dark(image, rendering.CART)
+    assert abs(cart[:, 1].mean() - (1.0 + 3.0) * scale) < 2  # the cart's centre at x = 1 m
+    assert np.ptp(cart[:, 1]) == pytest.approx(0.5 * scale, abs=2)  # 0.5 m wide
+    pole = _dark(image, rendering.POLE)
+    top = pole[pole[:, 0].argmin()]
+    tip_x = (1.0 + 3.0 + 0.5 * math.sin(0.5)) * scale
+    assert abs(top[1] - tip_x) < 4  # the tip at x + l sin(theta), leaning right for theta > 0
+    # the tip l cos(theta) above the axle, its rounded end 0.04 m higher; the cart's top is 0.15 m above the axle
+    assert cart[:, 0].min() - top[0] == pytest.approx((0.5 * math.cos(0.5) + 0.04 - 0.15) * scale, abs=1.5)
+    env.reset(options={"state": [0.0, -0.5, 0.0, 0.0]})
+    left = _dark(env.render(), rendering.POLE)
+    assert left[left[:, 0].argmin(), 1] < rendering.WIDTH / 2  # and left for theta < 0
+
+
+def test_the_walker_frame_puts_the_hip_and_the_swing_foot_where_the_angles_say():
+    from plants.envs import rendering
+
+    env = WalkerEnv(action="torque", gamma=0.0, render_mode="rgb_array")
+    theta, phi = 0.3, 0.9
+    env.reset(options={"state": [theta, phi, 0.0, 0.0]})
+    image = env.render()
+    scale = rendering.WIDTH / 3.0  # the 3 m view
+    hip = _dark(image, rendering.CART).mean(axis=0)
+    foot_row = rendering.HEIGHT - 0.6 * scale  # y = 0 is 0.6 m above the bottom
+    assert hip[1] == pytest.approx(rendering.WIDTH / 2 - math.sin(theta) * scale, abs=1.5)
+    assert hip[0] == pytest.approx(foot_row - math.cos(theta) * scale, abs=1.5)
+    swing = _dark(image, rendering.SWING)
+    low = swing[swing[:, 0].argmax()]  # the swing leg's lowest pixel: its foot
+    assert low[1] == pytest.approx(rendering.WIDTH / 2 + (-math.sin(theta) + math.sin(theta - phi)) * scale, abs=4)
+    assert low[0] == pytest.approx(foot_row - (math.cos(theta) - math.cos(theta - phi)) * scale, abs=4)
+    gain = WalkerEnv(action="gain", render_mode="rgb_array")
+    gain.reset(options={"v": (0.2, -0.2)})  # drawn at the heel strike: both feet on the ground
+    feet = _dark(gain.render(), rendering.SWING)
+    assert abs(feet[:, 0].max() - _dark(gain.render(), rendering.STANCE)[:, 0].max()) <= 3
+
+
+@pytest.mark.parametrize("name", sorted(VECTOR_ENVS))
+def test_vector_envs_render_one_frame_per_sub_environment(name):
+    vec = VECTOR_ENVS[name](render_mode="rgb_array")
+    assert "rgb_array" in type(vec).metadata["render_modes"] and type(vec).metadata["render_fps"] > 0
+    vec.reset(seed=4)
+    frames = vec.render()
+    assert isinstance(frames, tuple) and len(frames) == 3
+    for row, frame in zip(vec.state.numpy(), frames):
+        np.testing.assert_array_equal(frame, vec.task.draw(row))
+    assert not np.array_equal(frames[0], frames[1])  # each from its own state
+
+
+def test_gym_make_and_make_vec_pass_the_render_mode_on():
+    env = gym.make("torchfield/CartPole-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    assert env.render().shape == (400, 600, 3)
+    vec = gym.make_vec("torchfield/Walker-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                       render_mode="rgb_array")
+    vec.reset(seed=0)
+    assert len(vec.render()) == 2
+
+
+def test_render_without_a_mode_warns_and_returns_none():
+    env = CartPoleEnv()
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode='rgb_array'"):
+        assert env.render() is None
+    vec = CartPoleVectorEnv(2)
+    vec.reset(seed=0)
+    with pytest.warns(UserWarning, match="without a render mode"):
+        assert vec.render() is None
+
+
+@pytest.mark.parametrize("build", [lambda m: CartPoleEnv(render_mode=m), lambda m: WalkerEnv(render_mode=m),
+                                   lambda m: WalkerEnv(action="gain", render_mode=m),
+                                   lambda m: CartPoleVectorEnv(2, render_mode=m),
+                                   lambda m: envs.WalkerVectorEnv(2, render_mode=m)])
+@pytest.mark.parametrize("mode", ["human", "ansi", "rgb", 3])
+def test_an_unknown_render_mode_is_refused_by_name(build, mode):
+    with pytest.raises(ValueError, match=r"`render_mode` must be None or 'rgb_array', got"):
+        build(mode)
+
+
+def test_a_diverged_state_renders_the_empty_scene():
+    from plants.envs import rendering
+
+    env = CartPoleEnv(render_mode="rgb_array")
+    env.reset(options={"state": [0.0, 0.0, 0.0, 0.0]})
+    env._state = torch.full((1, 4), float("nan"), dtype=torch.float64)
+    image = env.render()
+    assert _dark(image, rendering.CART).size == 0 and _dark(image, rendering.GROUND).size > 0
+
+
+@pytest.mark.parametrize("env_id", sorted(envs.IDS))
+def test_the_checker_passes_with_rgb_array_rendering(env_id):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # advice on unbounded and unnormalised boxes
+        check_env(gym.make(env_id, render_mode="rgb_array").unwrapped)  # renders every declared mode too

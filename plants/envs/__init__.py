@@ -10,6 +10,12 @@ that has not. :class:`CartPoleVectorEnv` and :class:`WalkerVectorEnv` step many 
 (``gymnasium.make_vec(id, num_envs, vectorization_mode="vector_entry_point")``), and
 :class:`ControllerPolicy` lets a torchfield controller act in any env with a Box observation.
 
+Every env takes ``render_mode="rgb_array"`` (``render()`` then returns a ``(400, 600, 3)`` uint8
+picture drawn by :mod:`plants.envs.rendering`; a vector env returns one per sub-environment), and
+``gymnasium.make(id, render_mode="human")`` shows those frames in a window (with pygame installed).
+An action of the wrong shape, not finite or outside the action space raises ``ValueError``
+naming ``action``.
+
 Gymnasium is an optional dependency (``pip install "torchfield[gym]"``); ``import plants`` does
 not need it.
 """

@@ -19,7 +19,8 @@ import numpy as np
 import torch
 
 from ..cartpole import CartPole, wrap_angle
-from .checks import check_action, check_choice, check_number, check_options, check_start
+from .checks import check_action, check_number, check_options, check_start
+from .rendering import RENDER_MODES, check_render_mode, draw_cartpole, no_render_mode
 
 TERMINATIONS = (None, "track", "balance")
 TRACK_LIMIT = 2.4  # m, Gymnasium's CartPole track
@@ -86,6 +87,12 @@ class CartPoleTask:
             done = done | (wrap_angle(state[:, 1]).abs() > ANGLE_LIMIT)
         return done
 
+    def draw(self, state: np.ndarray) -> np.ndarray:
+        """A ``(400, 600, 3)`` uint8 picture of one state ``(4,)`` (:func:`~plants.envs.rendering.draw_cartpole`)."""
+        plant = self.plant
+        length = float(plant.l) * (2.0 if plant.pole == "rod" else 1.0)
+        return draw_cartpole(float(state[0]), float(state[1]), pole_length=length, track_limit=TRACK_LIMIT)
+
     def spaces(self) -> tuple[gym.spaces.Box, gym.spaces.Box]:
         """``(observation_space, action_space)`` of one cart-pole."""
         obs = gym.spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)
@@ -105,17 +112,19 @@ class CartPoleEnv(gym.Env):
     there, ``options={"theta": a}`` starts at rest at angle ``a`` (the thesis's pi/6, pi/3, pi);
     otherwise the start is drawn with the env's generator (see :class:`CartPoleTask`).
 
-    Args: those of :class:`CartPoleTask`.
+    ``render_mode="rgb_array"``: :meth:`render` draws the cart-pole as a ``(400, 600, 3)`` uint8
+    image; ``gymnasium.make(id, render_mode="human")`` shows those frames in a window (with pygame).
+
+    Args: those of :class:`CartPoleTask`, and ``render_mode``: None or ``"rgb_array"``.
     """
 
-    metadata = {"render_modes": [], "render_fps": int(1 / DT)}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": int(1 / DT)}
 
     def __init__(self, *, force_limit: float = 10.0, termination: str | None = None, init_range: float = 0.05,
                  render_mode: str | None = None) -> None:
-        check_choice(render_mode, "render_mode", (None,))
+        self.render_mode = check_render_mode(render_mode)
         self.task = CartPoleTask(force_limit=force_limit, termination=termination, init_range=init_range)
         self.observation_space, self.action_space = self.task.spaces()
-        self.render_mode = render_mode
         self._state: torch.Tensor | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -139,6 +148,15 @@ class CartPoleEnv(gym.Env):
         force = torch.as_tensor(a, dtype=self.task.dtype)
         self._state, reward, terminated = self.task.step(self._state, force)
         return self._observation(), float(reward[0]), bool(terminated[0]), False, {}
+
+    def render(self) -> np.ndarray | None:
+        """The current state as a ``(400, 600, 3)`` uint8 image (``render_mode="rgb_array"``), else None."""
+        if self.render_mode is None:
+            no_render_mode()
+            return None
+        if self._state is None:
+            raise RuntimeError("call `reset()` before `render()`")
+        return self.task.draw(self.state)
 
     @property
     def state(self) -> np.ndarray:

@@ -18,6 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from .cartpole import CartPoleTask
 from .checks import check_action, check_options, check_start, check_steps
+from .rendering import RENDER_MODES, check_render_mode, no_render_mode
 from .walker_task import WalkerTorqueTask
 
 
@@ -29,18 +30,21 @@ class TaskVectorEnv(VectorEnv):
 
     ``reset(options={"state": (N, obs) array})`` starts from given plant states; ``options={"reset_mask":
     (N,) bool}`` resets only those sub-environments (the others keep their state).
+
+    ``render_mode="rgb_array"``: :meth:`render` returns one ``(400, 600, 3)`` uint8 frame per
+    sub-environment, a tuple of ``N`` (as Gymnasium's ``SyncVectorEnv`` does), drawn by the task.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": list(RENDER_MODES)}
 
-    def __init__(self, task, num_envs: int, max_episode_steps: int) -> None:
+    def __init__(self, task, num_envs: int, max_episode_steps: int, render_mode: str | None = None) -> None:
+        self.render_mode = check_render_mode(render_mode)
         self.task = task
         self.num_envs = check_steps(num_envs, "num_envs")
         self.max_episode_steps = check_steps(max_episode_steps, "max_episode_steps")
         self.single_observation_space, self.single_action_space = task.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.render_mode = None
         self._state: torch.Tensor | None = None
         self._steps = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
@@ -82,6 +86,15 @@ class TaskVectorEnv(VectorEnv):
         self._autoreset = terminated | truncated
         return self._observations(), reward.cpu().numpy(), terminated, truncated, {}
 
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One frame per sub-environment (``render_mode="rgb_array"``), else None."""
+        if self.render_mode is None:
+            no_render_mode()
+            return None
+        if self._state is None:
+            raise RuntimeError("call `reset()` before `render()`")
+        return tuple(self.task.draw(row) for row in self._state.cpu().numpy())
+
     @property
     def state(self) -> torch.Tensor:
         """The simulated task states ``(N, S)`` (float64, on the task's device); a copy."""
@@ -116,12 +129,16 @@ class CartPoleVectorEnv(TaskVectorEnv):
         force_limit: as for :class:`~plants.envs.cartpole.CartPoleTask`.
         termination: as for :class:`~plants.envs.cartpole.CartPoleTask`.
         init_range: as for :class:`~plants.envs.cartpole.CartPoleTask`.
+        render_mode: None or ``"rgb_array"`` (see :class:`TaskVectorEnv`).
     """
 
+    metadata = {**TaskVectorEnv.metadata, "render_fps": 40}
+
     def __init__(self, num_envs: int, *, max_episode_steps: int = 400, force_limit: float = 10.0,
-                 termination: str | None = None, init_range: float = 0.05, device: str | torch.device = "cpu") -> None:
+                 termination: str | None = None, init_range: float = 0.05, device: str | torch.device = "cpu",
+                 render_mode: str | None = None) -> None:
         task = CartPoleTask(force_limit=force_limit, termination=termination, init_range=init_range, device=device)
-        super().__init__(task, num_envs, max_episode_steps)
+        super().__init__(task, num_envs, max_episode_steps, render_mode)
 
 
 class WalkerVectorEnv(TaskVectorEnv):
@@ -130,16 +147,18 @@ class WalkerVectorEnv(TaskVectorEnv):
     ``action`` must be ``"torque"`` (it is there so that the registered id's options apply).
 
     Args: ``gamma, dt, max_torque, effort_weight, spread, device`` as for
-    :class:`~plants.envs.walker_task.WalkerTorqueTask`.
+    :class:`~plants.envs.walker_task.WalkerTorqueTask`; ``render_mode``: None or ``"rgb_array"``.
     """
+
+    metadata = {**TaskVectorEnv.metadata, "render_fps": 100}
 
     def __init__(self, num_envs: int, *, action: str = "torque", max_episode_steps: int = 2000, gamma: float = 0.009,
                  dt: float = 0.01, max_torque: float = 100.0, effort_weight: float = 1e-3, spread: float = 0.01,
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", render_mode: str | None = None) -> None:
         if action != "torque":
             raise ValueError(f"`action` must be 'torque' for the batched walker, got {action!r}; a gain per stride "
                              "ends each walker's step at its own heel strike, so vectorise WalkerEnv(action='gain') "
                              "with gymnasium.vector.SyncVectorEnv")
         task = WalkerTorqueTask(gamma=gamma, dt=dt, max_torque=max_torque, effort_weight=effort_weight,
                                 spread=spread, device=device)
-        super().__init__(task, num_envs, max_episode_steps)
+        super().__init__(task, num_envs, max_episode_steps, render_mode)

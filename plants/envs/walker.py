@@ -25,6 +25,7 @@ import torch
 
 from ..hip import SwingLegPD
 from .checks import check_action, check_choice, check_number, check_options, check_start
+from .rendering import RENDER_MODES, check_render_mode, no_render_mode
 from .walker_task import V0, WalkerTorqueTask
 
 
@@ -44,19 +45,23 @@ class WalkerEnv(gym.Env):
             walker, effort about 2000, returns about 8).
         spread: a reset without options draws the start Poincare point from
             ``v0 + U(-spread, spread)``, ``v0 = (0.02, -0.39)`` (the thesis's start).
+        render_mode: None or ``"rgb_array"``.
+
+    ``render_mode="rgb_array"``: :meth:`render` draws the walker, its stance foot fixed in the
+    picture (:func:`~plants.envs.rendering.draw_walker`), as a ``(400, 600, 3)`` uint8 image.
 
     ``reset(options={"v": (theta+, theta_dot+)})`` starts from that Poincare point (just after a
     heel strike, on the strike surface); ``options={"state": (theta, phi, theta_dot, phi_dot)}``
     (torque mode) from any state.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}
 
     def __init__(self, *, action: str = "torque", gamma: float = 0.009, dt: float = 0.01, max_torque: float = 100.0,
                  max_gain: float = 300.0, phi_ref: float = -0.3, effort_weight: float = 1e-3, spread: float = 0.01,
                  render_mode: str | None = None) -> None:
         self.mode = check_choice(action, "action", ("torque", "gain"))
-        check_choice(render_mode, "render_mode", (None,))
+        self.render_mode = check_render_mode(render_mode)
         self.task = WalkerTorqueTask(gamma=gamma, dt=dt, max_torque=max_torque, effort_weight=effort_weight,
                                      spread=spread)
         self.dt, self.spread, self.walker = self.task.dt, self.task.spread, self.task.walker
@@ -67,7 +72,6 @@ class WalkerEnv(gym.Env):
         else:
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
             self.action_space = gym.spaces.Box(0.0, self.max_gain, shape=(1,), dtype=np.float32)
-        self.render_mode = render_mode
         # torque mode: the task state (1, 5), the walker's and the strike clock; gain mode: the Poincare point (1, 2)
         self._state: torch.Tensor | None = None
 
@@ -106,6 +110,19 @@ class WalkerEnv(gym.Env):
             self._state = v_next
         info = {} if fell else {"step_time": float(step_time[0])}  # the stride's duration (s), if it ended
         return self._observation(), 0.0 if fell else 1.0, fell, False, info
+
+    def render(self) -> np.ndarray | None:
+        """The walker as a ``(400, 600, 3)`` uint8 image (``render_mode="rgb_array"``), else None. In
+        gain mode it is drawn at the heel strike that starts the stride (``phi = 2 theta``)."""
+        if self.render_mode is None:
+            no_render_mode()
+            return None
+        if self._state is None:
+            raise RuntimeError("call `reset()` before `render()`")
+        state = self.state
+        if self.mode == "gain":
+            state = np.array([state[0], 2 * state[0]])
+        return self.task.draw(state)
 
     @property
     def state(self) -> np.ndarray:

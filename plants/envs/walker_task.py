@@ -17,6 +17,7 @@ from ..hybrid import step as hybrid_step
 from ..plant import Held
 from ..walker import SimplestWalker
 from .checks import check_number
+from .rendering import draw_walker
 
 V0 = (0.02, -0.39)  # the thesis's start Poincare point (theta+, theta_dot+)
 
@@ -43,6 +44,11 @@ class WalkerTorqueTask:
     def spaces(self) -> tuple[gym.spaces.Box, gym.spaces.Box]:
         obs = gym.spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)
         return obs, gym.spaces.Box(-self.max_torque, self.max_torque, shape=(1,), dtype=np.float32)
+
+    def draw(self, state: np.ndarray) -> np.ndarray:
+        """A ``(400, 600, 3)`` uint8 picture of one walker state ``(4,)`` or task state ``(5,)``
+        (:func:`~plants.envs.rendering.draw_walker`)."""
+        return draw_walker(float(state[0]), float(state[1]), gamma=float(self.walker.gamma))
 
     def from_poincare(self, v: np.ndarray | torch.Tensor) -> torch.Tensor:
         """Task states ``(B, 5)`` just after a heel strike at Poincare points ``v`` ``(B, 2)``."""
