@@ -277,7 +277,7 @@ class NeuralField(Lattice):
 
     def _noise_operator(self) -> Lateral:
         """The noise kernel's sum over the grid (its weights without the cell measure)."""
-        weight = self.noise_kernel.weight(self.ndim, self.spacing, self._noise_radius)
+        weight = self.noise_kernel.weight(self.ndim, self.spacing, self._noise_radius, ring=self.ring)
         return Lateral(weight, self.shape, self.boundary, "auto")
 
     def forward(

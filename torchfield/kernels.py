@@ -83,6 +83,20 @@ def offsets(radius: int, ndim: int, *, dtype: torch.dtype, device: torch.device)
     raise ValueError(f"`ndim` must be 1 or 2, got {ndim!r}")
 
 
+def _reached_once(radius: int, ndim: int, ring: tuple[int, ...] | None, device: torch.device) -> torch.Tensor:
+    """Which stencil entries stand for a cell of their own: all, except on a periodic axis of
+    even length ``n = 2 radius``, whose ``+n/2`` entry is the ``-n/2`` cell again."""
+    keep = torch.ones((2 * radius + 1,) * ndim, dtype=torch.bool, device=device)
+    if ring is None:
+        return keep
+    if len(ring) != ndim:
+        raise ValueError(f"`ring` must give {ndim} axis length(s), got {tuple(ring)}")
+    for axis, n in enumerate(ring):
+        if 2 * radius == n:
+            keep.select(axis, 2 * radius).fill_(False)
+    return keep
+
+
 class Kernel(ExactValues):
     """Base class of isotropic kernels.
 
@@ -132,22 +146,27 @@ class Kernel(ExactValues):
             return tensor
         return torch.empty(0)
 
-    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
+    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None, *,
+               ring: tuple[int, ...] | None = None) -> torch.Tensor:
         """Sample the kernel on its stencil.
 
         Args:
             ndim: 1 or 2, the dimension of the field.
             spacing: cell length, converting cell offsets to physical distance.
             radius: cut-off in cells; defaults to the kernel's own ``radius``.
+            ring: the grid's shape when it is periodic. On an axis of even length ``n`` a
+                stencil of radius ``n / 2`` reaches the opposite cell at offsets ``-n/2`` and
+                ``+n/2``, one cell; the ``+n/2`` entry is then left out, so the cell counts once
+                (in a normalized kernel's sum too, as dynamic field theory's tools count it).
 
         Returns:
             ``w`` of shape ``(2r + 1,)`` or ``(2r + 1, 2r + 1)``, centred on offset 0.
         """
-        d, inside = self.stencil(ndim, spacing, radius)
+        d, inside = self.stencil(ndim, spacing, radius, ring=ring)
         return torch.where(inside, self.profile(d, spacing), d.new_zeros(()))
 
-    def stencil(self, ndim: int = 1, spacing: float = 1.0,
-                radius: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def stencil(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None, *,
+                ring: tuple[int, ...] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """The distances (cells) of the stencil's offsets and which lie within the cut-off,
         both ``(2r + 1,)`` or ``(2r + 1, 2r + 1)`` (see :meth:`weight`)."""
         r = self.radius if radius is None else _check_radius(radius)
@@ -156,7 +175,7 @@ class Kernel(ExactValues):
         check_positive(spacing, "spacing")  # a zero or NaN cell length scales every distance to 0 or NaN
         ref = self._reference()
         d = offsets(r, ndim, dtype=ref.dtype, device=ref.device)
-        return d, self.support(d, r)
+        return d, self.support(d, r) & _reached_once(r, ndim, ring, d.device)
 
     # kernel algebra -----------------------------------------------------------------
     def __add__(self, other: Kernel) -> Kernel:
@@ -222,10 +241,11 @@ class Gaussian(Kernel):
         x = d * spacing
         return self.amplitude * torch.exp(-0.5 * (x / self.sigma) ** 2)
 
-    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
+    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None, *,
+               ring: tuple[int, ...] | None = None) -> torch.Tensor:
         if not self.normalized:
-            return super().weight(ndim, spacing, radius)
-        d, inside = self.stencil(ndim, spacing, radius)
+            return super().weight(ndim, spacing, radius, ring=ring)
+        d, inside = self.stencil(ndim, spacing, radius, ring=ring)
         return self.amplitude * _unit_sum(d, inside, spacing, self.sigma)
 
     def extra_repr(self) -> str:
@@ -258,10 +278,11 @@ class MexicanHat(Kernel):
         exc = self.a_exc * torch.exp(-0.5 * (x / self.s_exc) ** 2)
         return exc - self.a_inh * torch.exp(-0.5 * (x / self.s_inh) ** 2)
 
-    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
+    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None, *,
+               ring: tuple[int, ...] | None = None) -> torch.Tensor:
         if not self.normalized:
-            return super().weight(ndim, spacing, radius)
-        d, inside = self.stencil(ndim, spacing, radius)
+            return super().weight(ndim, spacing, radius, ring=ring)
+        d, inside = self.stencil(ndim, spacing, radius, ring=ring)
         exc = self.a_exc * _unit_sum(d, inside, spacing, self.s_exc)
         return exc - self.a_inh * _unit_sum(d, inside, spacing, self.s_inh)
 
@@ -327,14 +348,15 @@ class SumKernel(Kernel):
         self.first = first
         self.second = second
 
-    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
+    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None, *,
+               ring: tuple[int, ...] | None = None) -> torch.Tensor:
         r = self.radius if radius is None else _check_radius(radius)
         if r is None:
             raise ValueError("a sum of kernels with radius=None needs `radius` (in cells)")
         parts = []
         for part in (self.first, self.second):
             own = r if part.radius is None else min(part.radius, r)
-            w = part.weight(ndim, spacing, own)
+            w = part.weight(ndim, spacing, own, ring=ring)
             pad = r - own
             parts.append(nn.functional.pad(w, (pad, pad) * ndim) if pad else w)
         return parts[0] + parts[1]
@@ -354,8 +376,9 @@ class ScaledKernel(Kernel):
         self.hold("scale", given, device=ref.device, dtype=ref.dtype)
         _check_stored(self.scale, "scale", scale)
 
-    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None) -> torch.Tensor:
-        return self.scale * self.kernel.weight(ndim, spacing, radius)
+    def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None, *,
+               ring: tuple[int, ...] | None = None) -> torch.Tensor:
+        return self.scale * self.kernel.weight(ndim, spacing, radius, ring=ring)
 
     def extra_repr(self) -> str:
         return f"scale={shown(self.scale)}"

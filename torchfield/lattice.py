@@ -68,6 +68,11 @@ class Lattice(ExactValues):
         return len(self.shape)
 
     @property
+    def ring(self) -> tuple[int, ...] | None:
+        """The grid's shape if it is periodic (see :meth:`Kernel.weight`), else ``None``."""
+        return self.shape if self.boundary == "periodic" else None
+
+    @property
     def cell(self) -> float:
         return self.spacing**self.ndim
 
@@ -98,7 +103,7 @@ class Lattice(ExactValues):
 
     def lateral_operator(self, scale: float | None = None) -> Lateral:
         """The prepared sum ``cell * sum_j w(x_i - x_j) a_j``, optionally times ``scale``."""
-        weight = self.kernel.weight(self.ndim, self.spacing, self.radius) * self.cell
+        weight = self.kernel.weight(self.ndim, self.spacing, self.radius, ring=self.ring) * self.cell
         if scale is not None:
             weight = weight * scale
         return Lateral(weight, self.shape, self.boundary, self.conv, plan=self.conv_plan())
