@@ -386,7 +386,7 @@ def compare(steps: int, seeds: Sequence[int], out: Path, *, population: int = 16
               "machine": _machine(), "notes": _notes(budget, generations, population, start_set.shape[0],
                                                      len(training_plants(plants)))}
     write_json(out / "ppo.json", result, indent=1)
-    (out / "ppo.md").write_text(table(result) + "\n")
+    (out / "ppo.md").write_text(page(result) + "\n")
     figure(result, out / "ppo.png")
     return result
 
@@ -437,6 +437,26 @@ def table(result: dict) -> str:
     lines = ["| " + " | ".join(COLUMNS.values()) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(_cell(row[k], k) for k in COLUMNS) + " |" for row in result["rows"]]
     return "\n".join(lines + [""] + [f"- {n}" for n in result["notes"]])
+
+
+def command(result: dict) -> str:
+    """The command line that reproduces ``result``."""
+    b = result["budget"]
+    return (f"python -m bench.ppo_cartpole --steps {b['env_steps']} --seed {' '.join(map(str, result['seeds']))} "
+            f"--population {b['population']} --starts {b['starts']} --plants {b['plants']} "
+            f"--num-envs {result['ppo']['num_envs']} --batch-size {result['ppo']['batch_size']} "
+            f"--epochs {result['ppo']['n_epochs']}")
+
+
+def page(result: dict) -> str:
+    """``ppo.md``: the command, the table with its notes, PPO's settings and the figure."""
+    ppo = ", ".join(f"{k} {v}" for k, v in result["ppo"].items())
+    m = result["machine"]
+    return "\n".join([
+        f"# {NAME}", "", "Written by", "", f"    {command(result)}", "",
+        f"on {m['cpu']} ({m['cpu_count']} cores, torch threads {m['torch_threads']}, torch {m['torch']}).", "",
+        table(result), f"- PPO: {ppo}; reward F1's integrand, observation (x, cos θ, sin θ, ẋ, θ̇) scaled by "
+        f"{SCALE}, action the force over {FORCE:g} N", "", "![F1 and held-out success against env steps](ppo.png)"])
 
 
 def figure(result: dict, path: Path) -> None:
