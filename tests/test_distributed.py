@@ -225,16 +225,41 @@ def test_bptt_steps_in_this_process_on_the_wrapped_problem():
         assert evaluated is problem  # nothing to distribute
 
 
-def test_the_cli_takes_workers_and_refuses_a_bad_count(tmp_path, capsys):
-    from train.__main__ import main
+def test_cartpole_evolve_on_workers_equals_one_process(tmp_path, capsys):
+    from train.cartpole.__main__ import main
 
-    common = ["--generations", "2", "--population", "6", "--t-end", "0.25", "--no-progress"]
+    common = ["evolve", "--generations", "2", "--population", "6", "--t-end", "0.5", "--compile", "off",
+              "--no-progress"]
     alone = main([*common, "--out", str(tmp_path / "one")])
     spread = main([*common, "--workers", "2", "--out", str(tmp_path / "two")])
-    assert spread["best_fitness"] == alone["best_fitness"]
+    assert spread["best_f1"] == alone["best_f1"]
     logs = [[json.loads(x) for x in (tmp_path / d / "log.jsonl").read_text().splitlines()] for d in ("one", "two")]
-    assert stripped(logs[0]) == stripped(logs[1])
+    assert stripped(logs[0]) == stripped(logs[1]) and len(logs[0]) == 2
+    assert (tmp_path / "one" / "evolved.pt").read_bytes() != b"" and torch.equal(
+        torch.load(tmp_path / "one" / "evolved.pt")["representation.kernel.values"],
+        torch.load(tmp_path / "two" / "evolved.pt")["representation.kernel.values"])
     capsys.readouterr()
+    for bad in (["--workers", "0"], ["--workers", "-1"]):
+        with pytest.raises(SystemExit) as stop:
+            main([*common, *bad, "--out", str(tmp_path / "bad")])
+        assert stop.value.code == 2 and "--workers: must be at least 1" in capsys.readouterr().err
     with pytest.raises(SystemExit) as stop:
-        main([*common, "--workers", "0", "--out", str(tmp_path / "zero")])
-    assert stop.value.code == 2 and "--workers: must be at least 1" in capsys.readouterr().err
+        main([*common, "--ray-address", "127.0.0.1:1", "--out", str(tmp_path / "bad")])
+    assert stop.value.code == 2 and "error: --ray-address 127.0.0.1:1: nothing answers" in capsys.readouterr().err
+
+
+def test_walker_basin_and_gain_map_split_their_starts_over_workers(tmp_path):
+    from train.walker.__main__ import main
+
+    basin = ["basin", "--controller", "osm", "--grid", "3", "--t-end", "3"]
+    kmap = ["kmap", "--nodes", "3", "--t-walk", "10", "--iterations", "2"]
+    results = {}
+    for command in (basin, kmap):
+        alone = main([*command, "--out", str(tmp_path / "one")])
+        spread = main([*command, "--workers", "2", "--out", str(tmp_path / "two")])
+        key = "walked" if command is basin else "kmap"
+        assert spread[key] == alone[key]
+        results[key] = alone[key]
+    assert 0 < sum(results["walked"]) < 9  # some starts walk and some fall
+    gains = [g for row in results["kmap"] for g in row]
+    assert None in gains and any(g is not None and g > 0 for g in gains)  # unwalkable nodes and positive gains

@@ -21,7 +21,6 @@ import torchfield as tf
 
 from .cartpole.problem import cartpole_problem
 from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder
-from .distributed import distributed
 from .problem import RolloutProblem
 from .report import write_json
 from .rundir import check_run_folder
@@ -78,10 +77,9 @@ def _train(args: argparse.Namespace) -> dict:
         write_json(args.out / "result.json", summary, indent=2)
 
     summary: dict = {}
-    with distributed(problem, workers=args.workers, address=args.ray_address) as on_workers:
-        trainer = make_trainer(on_workers, args.method, seed=args.seed, population=args.population,
-                               sigma=args.sigma, lr=args.lr)
-        run_in_folder(trainer, args, config=config, finish=summarise)
+    trainer = make_trainer(problem, args.method, seed=args.seed, population=args.population, sigma=args.sigma,
+                           lr=args.lr)
+    run_in_folder(trainer, args, config=config, finish=summarise)
     print(json.dumps(summary))
     return summary
 

@@ -86,14 +86,25 @@ def run_folder(default: Path) -> tuple[Option, ...]:
 
 def ray_workers() -> tuple[Option, ...]:
     """The options of a command whose populations Ray workers may evaluate: ``--workers N`` (a local
-    Ray session of N workers) and ``--ray-address ADDR`` (join a running cluster); pass them on as
-    ``workers=args.workers, address=args.ray_address`` (:func:`train.distributed.distributed`)."""
+    Ray session of N workers) and ``--ray-address ADDR`` (join a running cluster). The command's
+    handler runs inside :func:`train.distributed.evaluate_on`, so the populations of every trainer
+    it makes are evaluated there."""
     return (option("--workers", type=at_least(1), default=None,
                    help="evaluate each population on N local Ray workers, one slice each (same results as "
                         "without; needs the distributed extra)"),
             option("--ray-address", default=None, metavar="ADDR",
                    help="evaluate on the Ray cluster at ADDR (host:port of `ray start --head`), one worker per "
                         "CPU unless --workers says how many"))
+
+
+def _ray_workers(args: argparse.Namespace) -> contextlib.AbstractContextManager:
+    """The Ray workers :func:`ray_workers`' options ask for, around the handler; nothing otherwise."""
+    workers, address = getattr(args, "workers", None), getattr(args, "ray_address", None)
+    if workers is None and address is None:
+        return contextlib.nullcontext()
+    from .distributed import evaluate_on
+
+    return evaluate_on(workers, address)
 
 
 def _one_line(error: BaseException) -> str:
@@ -200,7 +211,7 @@ class CommandLine:
         debug = args.debug or os.environ.get(DEBUG, "") not in ("", "0")
         prog = self.prog if args.command is None else f"{self.prog} {args.command}"
         try:
-            with self.context(), on_device(args.device):
+            with self.context(), on_device(args.device), _ray_workers(args):
                 result = args.handler(args)
         except KeyboardInterrupt:
             if debug:

@@ -24,19 +24,29 @@ generation never completes, so the run's last checkpoint stands. An ordinary exc
 Only ``evaluate`` is distributed: ``loss()`` (BPTT's gradient through one rollout) runs on the
 wrapped problem in the calling process.
 
-Example::
+Example, one problem::
 
     with distributed(problem, workers=2) as evaluated:
         run(make_trainer(evaluated, "haea", population=32), generations=50, out="out/run")
+
+or every problem an experiment hands to :func:`~train.runner.make_trainer` (what ``--workers``
+and ``--ray-address`` do on the command line)::
+
+    with evaluate_on(workers=2):
+        evolve(100, 32, 0, Path("out/evolve"), False, 10.0)
 """
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import math
 import os
 import socket
+import time
 import weakref
+from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -146,15 +156,16 @@ class _Worker:
         return os.getpid()
 
     def evaluate(self, population: torch.Tensor, rng: torch.Tensor,
-                 dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                 dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
         previous = torch.get_default_dtype()
         torch.set_default_dtype(dtype)
         torch.set_rng_state(rng)
+        start = time.perf_counter()
         try:
             result = self.problem.evaluate(population)
         finally:
             torch.set_default_dtype(previous)
-        return result.fitness, result.diverged, torch.get_rng_state()
+        return result.fitness, result.diverged, torch.get_rng_state(), time.perf_counter() - start
 
 
 def _lost() -> tuple[type[BaseException], ...]:
@@ -208,6 +219,7 @@ class RayEvaluation(Problem):
         self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         self.start_timeout = float(start_timeout)
         self.replaced = 0  # actors started again after their worker died
+        self.compute_seconds: list[float] = []  # the last generation: each slice's time inside evaluate
         self._actor_class = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
         self._actors: list = []
         self._shipped: Any = None
@@ -239,6 +251,7 @@ class RayEvaluation(Problem):
                                      f"({type(error).__name__}); the generation is lost but a run's last "
                                      "checkpoint is kept: --resume continues from it") from None
         torch.set_rng_state(results[0][2])
+        self.compute_seconds = [r[3] for r in results]
         return Evaluation(torch.cat([r[0] for r in results]), torch.cat([r[1] for r in results]))
 
     def loss(self) -> torch.Tensor:
@@ -330,3 +343,63 @@ def distributed(problem: Problem, *, workers: int | None = None,
 def in_process(problem: Problem) -> Problem:
     """The problem a :class:`RayEvaluation` wraps (evaluated here, in this process), else ``problem``."""
     return problem.problem if isinstance(problem, RayEvaluation) else problem
+
+
+@dataclass
+class _Workers:
+    workers: int | None
+    address: str | None
+    made: list[RayEvaluation]
+
+
+_ACTIVE: contextvars.ContextVar[_Workers | None] = contextvars.ContextVar("ray_workers", default=None)
+
+
+@contextlib.contextmanager
+def evaluate_on(workers: int | None = None, address: str | None = None) -> Iterator[None]:
+    """Within the block, :func:`on_workers` (and so :func:`~train.runner.make_trainer`, for the
+    evolution methods) evaluates every problem on Ray workers; nothing changes where both
+    arguments are ``None``. The Ray session is opened on entry (a bad ``address`` is refused
+    before any work) and, with every evaluation made inside, closed on exit.
+
+    Args:
+        workers: Ray actors per problem (``--workers``).
+        address: a running Ray cluster to join (``--ray-address``).
+    """
+    workers, address = check_workers(workers), _check_address(address)
+    if workers is None and address is None:
+        yield
+        return
+    owns = connect(workers, address)
+    token = _ACTIVE.set(_Workers(workers, address, []))
+    try:
+        yield
+    finally:
+        for evaluation in _ACTIVE.get().made:
+            evaluation.close()
+        _ACTIVE.reset(token)
+        if owns:
+            _ray().shutdown()
+
+
+def on_workers(problem: Problem) -> Problem:
+    """``problem`` evaluated on the Ray workers of the enclosing :func:`evaluate_on` block, or
+    ``problem`` itself outside one (or where it is already a :class:`RayEvaluation`)."""
+    active = _ACTIVE.get()
+    if active is None or isinstance(problem, RayEvaluation):
+        return problem
+    evaluation = RayEvaluation(problem, workers=active.workers, address=active.address)
+    active.made.append(evaluation)
+    return evaluation
+
+
+@contextlib.contextmanager
+def workers_for(problem: Problem) -> Iterator[Problem]:
+    """:func:`on_workers` for one block: the workers stop when it ends, freeing their CPUs for the
+    next problem (a command that evaluates several in turn)."""
+    evaluation = on_workers(problem)
+    try:
+        yield evaluation
+    finally:
+        if evaluation is not problem:
+            evaluation.close()

@@ -18,7 +18,7 @@ from .algorithm import check_count, check_scale
 from .bptt import BPTT
 from .checkpoint import load_checkpoint, save_checkpoint
 from .cmaes import CMAES
-from .distributed import in_process
+from .distributed import in_process, on_workers
 from .haea import HAEA
 from .interrupts import held_interrupt
 from .operators import BlendCrossover, GaussianMutation
@@ -75,6 +75,10 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
     ``guard`` (BPTT only) is a problem checked after every gradient step, which undoes a step
     that lowers its fitness (see :class:`~train.bptt.BPTT`).
 
+    Inside :func:`train.distributed.evaluate_on` the evolution methods evaluate their populations
+    on Ray workers; BPTT always steps in this process (a :class:`~train.distributed.RayEvaluation`
+    it is given is unwrapped).
+
     ``population`` must be a whole number (at least 2 for HAEA and CMA-ES, 4 for the EA),
     ``sigma`` a positive finite number and ``start`` finite; BPTT's ``lr`` and ``clip`` are
     positive finite numbers (``clip=None`` turns clipping off). A bad value raises
@@ -91,6 +95,7 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
         raise ValueError(f"`guard` applies to 'bptt', not {method!r}: evolution ranks on the whole problem")
     population = check_count(population, "population", MIN_POPULATION[method])
     sigma = check_scale(sigma, "sigma")
+    problem = on_workers(problem)  # Ray workers evaluate it inside train.distributed.evaluate_on
     space = problem.space
     x0 = space.get().to(torch.float64)
     if method == "cmaes":

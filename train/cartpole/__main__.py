@@ -20,6 +20,7 @@ from ..cli import (
     non_negative,
     option,
     positive,
+    ray_workers,
     writable_file,
     writable_folder,
 )
@@ -119,7 +120,7 @@ def _goal(args: argparse.Namespace) -> dict:
                          "drawn within +-25%% (the fitness is the mean over them)"),
              option("--compile", choices=("auto", "on", "off"), default="auto",
                     help="fuse each generation's rollouts with torch.compile (auto: from 20 generations on)"),
-             NO_PROGRESS)
+             NO_PROGRESS, *ray_workers())
 def _evolve(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import torch
 
-from ..cli import (CommandLine, Option, at_least, finite, firing_rate, non_negative, option, positive, writable_file,
-                   writable_folder)
+from ..cli import (CommandLine, Option, at_least, finite, firing_rate, non_negative, option, positive, ray_workers,
+                   writable_file, writable_folder)
 from ..report import write_json
 from .controllers import NAMES
 
@@ -100,7 +100,7 @@ def _gain_map(args: argparse.Namespace) -> torch.Tensor | None:
              option("--nodes", type=at_least(2), default=17,
                     help="nodes per axis at spacing 0.025: 17 spans the map's region [0, 0.4] x [-0.4, 0], "
                          "25 the basin grid's [0, 0.6] x [-0.6, 0] (the wide map)"),
-             OUT)
+             OUT, *ray_workers())
 def _kmap(args: argparse.Namespace) -> dict:
     from .experiments import gain_map
     from .figures import kmap_heat_map
@@ -161,7 +161,7 @@ def _compare(args: argparse.Namespace) -> dict:
              option("--settings", type=Path, default=None,
                     help="smnf, smnf-tuned, smnf-wide: the SMNF's settings from this smnf_tuned.json or "
                          "smnf_wide.json (a tune or tune-front run's result)"),
-             _t_end(100.0), OUT, _dt(0.02), KMAP)
+             _t_end(100.0), OUT, _dt(0.02), KMAP, *ray_workers())
 def _basin(args: argparse.Namespace) -> dict:
     from .controllers import SMNF_NAMES, load_tuned
     from .experiments import basin
@@ -215,7 +215,7 @@ def _stability(args: argparse.Namespace) -> dict:
              option("--overwrite", action="store_true", help="replace the run already in --out"),
              option("--start", type=Path, default=None,
                     help="start from these settings (an smnf_tuned.json) instead of the hand-set ones"),
-             _dt(0.02), KMAP)
+             _dt(0.02), KMAP, *ray_workers())
 def _tune(args: argparse.Namespace) -> dict:
     from ..rundir import check_run_folder
     from .tuning import tune
@@ -343,7 +343,8 @@ def _nodes(args: argparse.Namespace) -> dict:
              option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
              option("--overwrite", action="store_true", help="replace the run already in --out"),
              _dt(0.02), option("--kmap", type=Path, default=None, help="a wide kmap.json (kmap --nodes 25) to use "
-                                                                      "instead of the shipped wide map"))
+                                                                      "instead of the shipped wide map"),
+             *ray_workers())
 def _tune_front(args: argparse.Namespace) -> dict:
     from ..rundir import check_run_folder
     from .controllers import load_tuned
@@ -374,7 +375,7 @@ def _tune_front(args: argparse.Namespace) -> dict:
                     help="basin starts per axis over theta0 in [0, 0.6], theta_dot0 in [-0.6, 0]"),
              _t_end(100.0, "length of the walk from v0 and of each basin walk (s)"),
              _dt(0.01), option("--dt-basin", type=positive, default=0.02, help="integration step of the basin walks"),
-             OUT)
+             OUT, *ray_workers())
 def _pareto(args: argparse.Namespace) -> dict:
     from .pareto import front
 

@@ -17,6 +17,8 @@ from plants import SimplestWalker, WalkRecord, fixed_point, full_fixed_point
 from torchfield import no_validation
 from torchfield.validation import check_finite
 
+from ..distributed import workers_for
+from ..problem import Evaluation, Problem
 from ..report import write_json
 from .controllers import COMPARED, SMNF_NAMES, WIDE_NAMES, hip, settings_hash
 from .controllers import walker as make_walker
@@ -181,17 +183,31 @@ def basin_grid(n: int, theta_max: float = 0.6, theta_dot_min: float = -0.6) -> t
                                 torch.linspace(0.0, theta_dot_min, n, dtype=torch.float64))
 
 
+class Walks(Problem):
+    """Whether ``walker`` walks ``t_end`` seconds from each of a batch of Poincare points ``(P, 2)``:
+    fitness 1 where it does, 0 where it falls. Each point walks on its own, so the batch can be
+    split (Ray workers evaluate a basin's starts as they evaluate a population)."""
+
+    dim = 2
+
+    def __init__(self, walker: SimplestWalker, *, t_end: float, dt: float) -> None:
+        self.walker, self.t_end, self.dt = walker, t_end, dt
+
+    def evaluate(self, population: torch.Tensor) -> Evaluation:
+        with torch.no_grad(), no_validation():
+            fallen = self.walker.rollout(population, t_end=self.t_end, dt=self.dt).fallen
+        return Evaluation((~fallen).to(population.dtype), torch.zeros_like(fallen))
+
+
 def basin(name: str, *, n: int = 20, t_end: float = 100.0, dt: float = 0.02, chunk: int = 400,
           kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> dict:
-    """Whether controller ``name`` walks ``t_end`` from each point of :func:`basin_grid` ``(n)``."""
+    """Whether controller ``name`` walks ``t_end`` from each point of :func:`basin_grid` ``(n)``,
+    ``chunk`` points at a time (split over the Ray workers of :func:`train.distributed.evaluate_on`)."""
     start = time.perf_counter()
     points = basin_grid(n)
     walker = make_walker(name, kmap, settings)
-    walked = []
-    with torch.no_grad(), no_validation():
-        for part in points.split(chunk):
-            walked.append(~walker.rollout(part, t_end=t_end, dt=dt).fallen)
-    ok = torch.cat(walked)
+    with workers_for(Walks(walker, t_end=t_end, dt=dt)) as walks:
+        ok = torch.cat([walks.evaluate(part).fitness > 0 for part in points.split(chunk)])
     in_map = (points[:, 0] <= 0.4 + 1e-9) & (points[:, 1] >= -0.4 - 1e-9)
     used = walker.hip.law.settings if name in SMNF_NAMES else None
     return {"controller": name, "grid": n, "t_end": t_end, "dt": dt, "settings_hash": settings_hash(used),

@@ -39,22 +39,48 @@ def walks(v: torch.Tensor, gains: torch.Tensor, *, t_walk: float, dt: float, gam
     return ~record.fallen
 
 
+class GainWalks(Problem):
+    """:func:`walks` as a problem over rows ``(theta0, theta_dot0, k)``: fitness 1 where the walker
+    with gain ``k`` walks ``t_walk`` seconds from that point, else 0 (rows walk independently, so
+    Ray workers can split a round of bisection)."""
+
+    dim = 3
+
+    def __init__(self, *, t_walk: float, dt: float, gamma: float = GAMMA) -> None:
+        self.t_walk, self.dt, self.gamma = t_walk, dt, gamma
+
+    def evaluate(self, population: torch.Tensor) -> Evaluation:
+        ok = walks(population[:, :2], population[:, 2], t_walk=self.t_walk, dt=self.dt, gamma=self.gamma)
+        return Evaluation(ok.to(population.dtype), torch.zeros_like(ok))
+
+
 def bisect_gains(v: torch.Tensor, *, k_max: float = 400.0, iterations: int = 12, t_walk: float = 30.0,
                  dt: float = 0.02, gamma: float = GAMMA) -> tuple[torch.Tensor, torch.Tensor]:
-    """Smallest walking gain per node by bisection on ``[0, k_max]``, every node in one batch.
+    """Smallest walking gain per node by bisection on ``[0, k_max]``, every node in one batch
+    (split over the Ray workers of :func:`train.distributed.evaluate_on`).
 
     Assumes that walking is monotone in the gain at each node (a larger gain widens the basin).
     Returns ``(gains, walkable)``: NaN gains where even ``k_max`` falls.
     """
+    from ..distributed import workers_for
+
+    with workers_for(GainWalks(t_walk=t_walk, dt=dt, gamma=gamma)) as problem:
+        return _bisect(v, problem, k_max=k_max, iterations=iterations)
+
+
+def _bisect(v: torch.Tensor, problem: Problem, *, k_max: float, iterations: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def walks_with(gains: torch.Tensor) -> torch.Tensor:
+        return problem.evaluate(torch.cat([v, gains[:, None]], dim=1)).fitness > 0
+
     n = v.shape[0]
     lo = torch.zeros(n, dtype=v.dtype)
     hi = torch.full((n,), k_max, dtype=v.dtype)
-    walkable = walks(v, hi, t_walk=t_walk, dt=dt, gamma=gamma)
-    passive = walks(v, lo, t_walk=t_walk, dt=dt, gamma=gamma)
+    walkable = walks_with(hi)
+    passive = walks_with(lo)
     hi = torch.where(passive, lo, hi)
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        ok = walks(v, mid, t_walk=t_walk, dt=dt, gamma=gamma)
+        ok = walks_with(mid)
         active = walkable & ~passive
         hi = torch.where(active & ok, mid, hi)
         lo = torch.where(active & ~ok, mid, lo)
