@@ -77,11 +77,14 @@ class _Parser(argparse.ArgumentParser):
 
 def run_folder(default: Path) -> tuple[Option, ...]:
     """The options of a command that trains into a run folder: ``--out`` (default ``default``),
-    ``--resume``, ``--overwrite`` and ``--no-progress``."""
+    ``--resume``, ``--overwrite``, ``--no-progress`` and ``--tensorboard [DIR]``."""
     return (option("--out", type=Path, default=default, help="run folder"),
             option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
             option("--overwrite", action="store_true", help="replace the run already in --out"),
-            option("--no-progress", action="store_true", help="no progress bar"))
+            option("--no-progress", action="store_true", help="no progress bar"),
+            option("--tensorboard", nargs="?", const=True, default=None, type=Path, metavar="DIR",
+                   help="also log each generation's numbers as TensorBoard scalars, in DIR (default: "
+                        "--out/tensorboard); needs the tensorboard extra"))
 
 
 def ray_workers() -> tuple[Option, ...]:

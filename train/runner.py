@@ -26,6 +26,7 @@ from .problem import Problem
 from .report import write_atomically
 from .rundir import RunFolder
 from .simple_ea import SimpleEA
+from .tensorboard_log import TensorBoardLog, summary_writer, tensorboard_folder
 
 METHODS = ("haea", "ea", "cmaes", "bptt")
 MIN_POPULATION = {"haea": 2, "ea": 4, "cmaes": 2}  # HAEA needs a mate, the EA an elite, a culled one and parents
@@ -124,7 +125,7 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
 
 def run(trainer, *, generations: int, out: str | Path | None = None, config: dict | None = None,
         resume: bool = False, overwrite: bool = False, checkpoint_every: int = 1, progress: bool = True,
-        finish: Callable[[dict], None] | None = None) -> dict:
+        finish: Callable[[dict], None] | None = None, tensorboard: bool | str | Path | None = None) -> dict:
     """Train for ``generations`` (or BPTT iterations), resuming from ``out/checkpoint.pt`` if asked.
 
     Writes ``out/log.jsonl`` (one JSON object per generation: ``generation``, ``best``,
@@ -141,6 +142,10 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
     ``out`` is still locked. It runs after training ends or is cut short by Ctrl-C, together
     with the last checkpoint and curve; a second Ctrl-C waits until all of them are written.
 
+    ``tensorboard``: also write each generation's numbers as TensorBoard scalars
+    (:class:`train.tensorboard_log.TensorBoardLog`), in ``out/tensorboard`` for ``True`` or in the
+    folder given; a resumed run appends to them.
+
     Returns: ``{"generation", "best", "best_vector", "interrupted", "evaluate_only", "log"}``.
     """
     if isinstance(generations, bool) or not isinstance(generations, numbers.Integral) or generations < 0:
@@ -149,15 +154,19 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
         raise ValueError(f"`checkpoint_every` must be a positive int, got {checkpoint_every!r}")
     if resume and out is None:
         raise ValueError("`resume` needs `out`, the folder of the run to resume")
+    board = tensorboard_folder(tensorboard, out)
+    if board is not None:
+        summary_writer()  # a missing tensorboard is refused before any work
     if out is None:
-        return _train(trainer, int(generations), None, dict(config or {}), False, checkpoint_every, progress, finish)
+        return _train(trainer, int(generations), None, dict(config or {}), False, checkpoint_every, progress, finish,
+                      board)
     with RunFolder(out, resume=resume, overwrite=overwrite):
         return _train(trainer, int(generations), Path(out), dict(config or {}), resume, checkpoint_every, progress,
-                      finish)
+                      finish, board)
 
 
 def _train(trainer, generations: int, out: Path | None, config: dict, resume: bool, checkpoint_every: int,
-           progress: bool, finish: Callable[[dict], None] | None) -> dict:
+           progress: bool, finish: Callable[[dict], None] | None, board_folder: Path | None = None) -> dict:
     from tqdm.auto import tqdm
 
     module = trainer.problem.controller
@@ -200,6 +209,7 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
 
     interrupted = False
     generation = start
+    board = None if board_folder is None else TensorBoardLog(board_folder, start=start)
     bar = tqdm(total=generations, initial=start, disable=not progress, desc="train", unit="gen")
     try:
         while generation < generations:
@@ -211,6 +221,8 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
             if log_path:
                 with open(log_path, "a") as fh:
                     fh.write(json.dumps(record) + "\n")
+            if board is not None:
+                board.write(record)
             bar.update(1)
             bar.set_postfix(best=f"{info['best']:.4g}", mean=f"{info['mean']:.4g}")
             if ckpt is not None:
@@ -221,6 +233,8 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
         interrupted = True
     finally:
         bar.close()
+        if board is not None:
+            board.close()
     with held_interrupt():  # a second Ctrl-C waits for the last checkpoint and the caller's results
         if interrupted and last_complete is not None:
             checkpoint(last_complete)
@@ -251,6 +265,8 @@ def learning_curve(history: list[dict], path: Path, title: str = "") -> None:
 
 def run_in_folder(trainer, args, *, config: dict, finish: Callable[[dict], None] | None = None) -> dict:
     """:func:`run` for a command whose options include ``--generations`` and those of
-    :func:`train.cli.run_folder` (``--out``, ``--resume``, ``--overwrite``, ``--no-progress``)."""
+    :func:`train.cli.run_folder` (``--out``, ``--resume``, ``--overwrite``, ``--no-progress``,
+    ``--tensorboard``)."""
     return run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
-               overwrite=args.overwrite, progress=not args.no_progress, finish=finish)
+               overwrite=args.overwrite, progress=not args.no_progress, finish=finish,
+               tensorboard=getattr(args, "tensorboard", None))

@@ -1,0 +1,110 @@
+"""TensorBoard scalars: equal to the JSONL log, appended on resume, refused clearly when missing."""
+
+import json
+import sys
+
+import pytest
+import torch
+
+from train.runner import make_trainer, run
+
+pytest.importorskip("tensorboard")
+
+# the accumulator TensorBoard's server reads with (it applies a restart's purge to every summary)
+from tensorboard.backend.event_processing.plugin_event_accumulator import EventAccumulator  # noqa: E402
+from tensorboard.util.tensor_util import make_ndarray  # noqa: E402
+
+from train.problem import FunctionProblem  # noqa: E402
+from train.tensorboard_log import scalars  # noqa: E402
+
+
+def read_board(folder):
+    """``{tag: {step: value}}`` of every scalar TensorBoard would draw from ``folder``."""
+    events = EventAccumulator(str(folder), size_guidance={"tensors": 0})
+    events.Reload()
+    board = {}
+    for tag in events.Tags()["tensors"]:
+        steps = [e.step for e in events.Tensors(tag)]
+        assert len(steps) == len(set(steps)), f"{tag}: a step logged twice: {steps}"
+        board[tag] = {e.step: float(make_ndarray(e.tensor_proto)) for e in events.Tensors(tag)}
+    return board
+
+
+def log_lines(folder):
+    return [json.loads(line) for line in (folder / "log.jsonl").read_text().splitlines()]
+
+
+def as_board(log):
+    board = {}
+    for record in log:
+        for key, value in scalars(record).items():
+            board.setdefault(key, {})[record["generation"]] = value
+    return board
+
+
+def sphere_trainer():
+    class Sphere(FunctionProblem):
+        def __init__(self):
+            super().__init__(lambda x: (x ** 2).sum(dim=1), dim=3)
+            self.controller = torch.nn.Linear(1, 3)
+            from train.params import ParameterSpace
+
+            self.space = ParameterSpace(self.controller, ["bias"])
+
+    torch.manual_seed(0)
+    return make_trainer(Sphere(), "haea", seed=0, population=6, start=torch.ones(6, 3, dtype=torch.float64))
+
+
+def test_the_train_command_logs_the_jsonl_numbers_as_scalars(tmp_path):
+    from train.__main__ import main
+
+    out = tmp_path / "run"
+    main(["--generations", "3", "--population", "4", "--t-end", "0.25", "--no-progress", "--tensorboard",
+          "--out", str(out)])
+    log = log_lines(out)
+    board = read_board(out / "tensorboard")
+    assert set(board) == {"best", "mean", "diverged", "seconds"}
+    assert board == as_board(log)  # float64: the very numbers of the log, at step = generation
+    assert sorted(board["best"]) == [1, 2, 3] and all(board["seconds"][g] > 0 for g in (1, 2, 3))
+
+
+def test_a_resumed_run_appends_and_replaces_what_followed_its_checkpoint(tmp_path):
+    out, config = tmp_path / "run", {"method": "haea", "seed": 0}
+    trainer = sphere_trainer()
+    step, calls = trainer.step, []
+
+    def fails_at_the_fourth():
+        calls.append(1)
+        if len(calls) == 4:
+            raise RuntimeError("lost")
+        return step()
+
+    trainer.step = fails_at_the_fourth
+    with pytest.raises(RuntimeError, match="lost"):  # generations 1-3 logged, the checkpoint at 2
+        run(trainer, generations=6, out=out, config=config, checkpoint_every=2, progress=False, tensorboard=True)
+    assert sorted(read_board(out / "tensorboard")["best"]) == [1, 2, 3]
+    stale = read_board(out / "tensorboard")["seconds"][3]
+    run(sphere_trainer(), generations=6, out=out, config=config, resume=True, progress=False, tensorboard=True)
+    log = log_lines(out)
+    board = read_board(out / "tensorboard")
+    assert [r["generation"] for r in log] == list(range(1, 7))
+    assert board == as_board(log)  # steps 1-6 once each: step 3 is the resumed run's
+    assert board["seconds"][3] == log[2]["seconds"] != stale
+    assert len(list((out / "tensorboard").glob("events.out.tfevents.*"))) == 2
+
+
+def test_a_folder_of_its_own_and_bad_settings(tmp_path):
+    board = tmp_path / "elsewhere"
+    run(sphere_trainer(), generations=2, progress=False, tensorboard=board)  # no run folder needed
+    assert sorted(read_board(board)["mean"]) == [1, 2]
+    with pytest.raises(ValueError, match="pass `out`"):
+        run(sphere_trainer(), generations=1, progress=False, tensorboard=True)
+    with pytest.raises(TypeError, match="`tensorboard` must be"):
+        run(sphere_trainer(), generations=1, progress=False, tensorboard=3)
+
+
+def test_missing_tensorboard_names_the_extra_before_any_work(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # the import now fails
+    with pytest.raises(ImportError, match=r"pip install 'torchfield\[tensorboard\]'"):
+        run(sphere_trainer(), generations=2, out=tmp_path / "run", progress=False, tensorboard=True)
+    assert not (tmp_path / "run" / "log.jsonl").exists()
