@@ -209,10 +209,18 @@ def test_an_address_that_does_not_answer_is_refused_quickly():
     assert time.perf_counter() - start < 5
 
 
-def test_missing_ray_names_the_extra(monkeypatch):
+def test_missing_ray_names_the_extra(monkeypatch, tmp_path, capsys):
+    from train.__main__ import main
+
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now raises ImportError
     with pytest.raises(ImportError, match=r"pip install 'torchfield\[distributed\]'"):
         RayEvaluation(FunctionProblem(sphere, dim=3), workers=2)
+    with pytest.raises(SystemExit) as stop:  # at the shell: one line, before any work
+        main(["--generations", "1", "--workers", "2", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2
+    assert "error: evaluating on Ray workers needs ray: pip install 'torchfield[distributed]'" in err
+    assert not (tmp_path / "run" / "log.jsonl").exists()
 
 
 def test_bptt_steps_in_this_process_on_the_wrapped_problem():

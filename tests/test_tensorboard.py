@@ -108,3 +108,13 @@ def test_missing_tensorboard_names_the_extra_before_any_work(tmp_path, monkeypat
     with pytest.raises(ImportError, match=r"pip install 'torchfield\[tensorboard\]'"):
         run(sphere_trainer(), generations=2, out=tmp_path / "run", progress=False, tensorboard=True)
     assert not (tmp_path / "run" / "log.jsonl").exists()
+
+
+def test_the_command_line_refuses_a_missing_tensorboard_in_one_line(tmp_path, monkeypatch, capsys):
+    from train.__main__ import main
+
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
+    with pytest.raises(SystemExit) as stop:
+        main(["--generations", "1", "--tensorboard", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "pip install 'torchfield[tensorboard]'" in err and "Traceback" not in err

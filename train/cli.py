@@ -5,7 +5,8 @@ registered with its argparse options; :meth:`CommandLine.main` builds the parser
 ``argv``, runs the chosen handler and returns what it returns. Bad input gives one line
 ``error: ...`` on stderr and exit status 2, without a traceback, whether argparse finds it or
 the library raises ``ValueError`` (``CheckpointError`` included), ``TypeError`` or
-``FileNotFoundError``, or an ``OSError`` on a path (an unwritable ``--out``). Ctrl-C prints
+``FileNotFoundError``, or an ``OSError`` on a path (an unwritable ``--out``), or an optional
+extra is missing (an ``ImportError`` that says what to ``pip install``). Ctrl-C prints
 one line saying where the run stopped and how to resume it, exit status 130. ``--debug`` (or
 ``TORCHFIELD_DEBUG=1``) shows the traceback instead.
 
@@ -223,6 +224,11 @@ class CommandLine:
             raise SystemExit(INTERRUPTED) from None
         except (*REFUSED, OSError) as error:
             if debug:
+                raise
+            print(f"error: {_one_line(error)} (in `{prog}`)", file=sys.stderr)
+            raise SystemExit(2) from None
+        except ImportError as error:  # an optional extra an option needs (ray, tensorboard) says what to install
+            if debug or "pip install" not in str(error):
                 raise
             print(f"error: {_one_line(error)} (in `{prog}`)", file=sys.stderr)
             raise SystemExit(2) from None
