@@ -209,6 +209,16 @@ def test_an_address_that_does_not_answer_is_refused_quickly():
     assert time.perf_counter() - start < 5
 
 
+def test_a_problem_that_cannot_be_pickled_is_refused_with_the_reason():
+    import threading
+
+    problem = FunctionProblem(sphere, dim=3)
+    problem.lock = threading.Lock()
+    with RayEvaluation(problem, workers=1) as evaluated:
+        with pytest.raises(TypeError, match=r"cannot be sent to Ray workers \(cannot pickle '_thread.lock'"):
+            evaluated.evaluate(torch.zeros(2, 3))
+
+
 def test_missing_ray_names_the_extra(monkeypatch, tmp_path, capsys):
     from train.__main__ import main
 

@@ -42,6 +42,8 @@ import contextlib
 import contextvars
 import math
 import os
+import pickle
+import re
 import socket
 import time
 import weakref
@@ -283,9 +285,13 @@ class RayEvaluation(Problem):
             return
         try:
             self._shipped = ray.put(self.problem)
-        except (TypeError, AttributeError, ValueError) as error:  # pickling errors
-            raise TypeError(f"the problem cannot be sent to Ray workers ({error}); build it from picklable "
-                            "parts (cloudpickle handles lambdas, not open files or compiled graphs)") from None
+        except (pickle.PicklingError, TypeError, AttributeError, ValueError) as error:
+            text = re.sub(r"\x1b\[[0-9;]*m", "", str(error))  # Ray colours its report
+            lines = [re.sub(r"^[\W_]*(FAIL serialization:)?\s*", "", line) for line in text.splitlines()]
+            lines = [line for line in lines if line]
+            reason = next((line for line in lines if "pickle" in line), lines[0] if lines else type(error).__name__)
+            raise TypeError(f"the problem cannot be sent to Ray workers ({reason}); build it from picklable "
+                            "parts (cloudpickle handles lambdas, not locks, open files or compiled graphs)") from None
         self._shipped_state = {k: v.clone() for k, v in state.items()}
         if self._actors:
             self._wait([actor.load.remote(self._shipped) for actor in self._actors])
