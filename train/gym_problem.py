@@ -1,9 +1,13 @@
 """A Gymnasium environment as a problem the evolution trainers solve: fitness is the mean episode return.
 
-Each candidate parameter vector is written into the controller, which then plays ``episodes``
-episodes in lockstep (one batched controller call per step, one env per episode) through
-:class:`~plants.envs.ControllerPolicy`; the same env seeds serve every candidate and every
-generation, so candidates are ranked on equal terms.
+A population of P candidate parameter vectors plays its P x E episodes (``episodes`` = E per
+candidate) in lockstep, one env per episode: each step is one controller call for all of them,
+the P parameter sets stacked (:meth:`~train.params.ParameterSpace.stacked`) and the controller
+mapped over them with ``torch.func.vmap`` of ``functional_call``
+(:class:`PopulationController`), seen through :class:`~plants.envs.ControllerPolicy`. The same
+env seeds serve every candidate and every generation, so candidates are ranked on equal terms.
+:meth:`GymProblem.evaluate_loop` plays the candidates one after another through the module
+itself, the reference the batched path equals.
 """
 
 from __future__ import annotations
@@ -15,8 +19,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from torchfield.controller import ControllerStep
+
 from .params import ParameterSpace
-from .problem import Evaluation, Problem
+from .problem import Evaluation, Problem, _check_population
 
 
 def episode_returns(act: Callable[[np.ndarray], np.ndarray], envs: Sequence, seeds: Sequence[int],
@@ -44,6 +50,74 @@ def episode_returns(act: Callable[[np.ndarray], np.ndarray], envs: Sequence, see
     return total
 
 
+class _Calls(nn.Module):
+    """``controller``'s ``initial_state`` / ``act`` (or ``forward``) as this module's ``forward``,
+    so that ``functional_call`` can swap its parameters for any of them."""
+
+    def __init__(self, controller: nn.Module) -> None:
+        super().__init__()
+        self.controller = controller
+
+    def forward(self, state, observation: torch.Tensor | None, batch: int = 0):
+        ctl = self.controller
+        if observation is None:
+            return ctl.initial_state(batch)
+        if not (hasattr(ctl, "act") and hasattr(ctl, "initial_state")):
+            return None, ctl(observation)
+        step = ctl.act(state, observation)
+        return step.state, step.action
+
+
+class PopulationController(nn.Module):
+    """P parameter sets of one controller acting side by side on ``(P E, n)`` observations:
+    row ``b`` belongs to individual ``b // E``, and each individual's E rows are one batch of its
+    own controller. ``initial_state(P E)`` and ``act(state, obs)`` map the controller over the
+    parameter sets with ``torch.func.vmap`` (noise, if any, drawn once for all of them).
+
+    Args:
+        controller: the module (with ``initial_state``/``act``, or a stateless ``forward``).
+        params: ``{name: (P, *shape)}``, names as in ``controller.named_parameters()``; the
+            parameters it does not name keep the module's values.
+    """
+
+    def __init__(self, controller: nn.Module, params: dict[str, torch.Tensor]) -> None:
+        super().__init__()
+        self.calls = _Calls(controller)
+        self.params = {f"controller.{k}": v for k, v in params.items()}
+        self.size = next(iter(params.values())).shape[0]
+
+    def _rows(self, batch: int) -> int:
+        if batch % self.size:
+            raise ValueError(f"`batch` must be a multiple of the population size {self.size}, got {batch}")
+        return batch // self.size
+
+    def initial_state(self, batch_size: int):
+        rows = self._rows(batch_size)
+
+        def one(p):
+            return torch.func.functional_call(self.calls, p, (None, None, rows))
+
+        first = one({k: v[0] for k, v in self.params.items()})
+        if first is None:  # a stateless controller (the direct variant) stays stateless
+            return None
+        return torch.func.vmap(one, randomness="same")(self.params)
+
+    def act(self, state, observation: torch.Tensor) -> ControllerStep:
+        obs = observation.reshape(self.size, self._rows(observation.shape[0]), *observation.shape[1:])
+        if state is None:
+            def one(p, o):
+                return torch.func.functional_call(self.calls, p, (None, o))[1]
+
+            action = torch.func.vmap(one, randomness="same")(self.params, obs)
+        else:
+            def one(p, s, o):
+                return torch.func.functional_call(self.calls, p, (s, o))
+
+            state, action = torch.func.vmap(one, randomness="same")(self.params, state, obs)
+        action = action.reshape(observation.shape[0], *action.shape[2:])
+        return ControllerStep(action, state, observation, observation)
+
+
 class GymProblem(Problem):
     """Tune ``space``'s parameters of ``controller`` for the mean return on ``make_env()`` episodes.
 
@@ -59,7 +133,7 @@ class GymProblem(Problem):
     def __init__(self, controller: nn.Module, make_env: Callable[[], object], *, space: ParameterSpace | None = None,
                  episodes: int = 4, max_steps: int = 200, seed: int = 0,
                  features: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
-        from plants.envs import ControllerPolicy
+        from plants.envs import ControllerPolicy  # needs gymnasium, as the envs do
 
         for name, value in (("episodes", episodes), ("max_steps", max_steps)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -69,7 +143,7 @@ class GymProblem(Problem):
         self.dim = self.space.dim
         self.envs = [make_env() for _ in range(episodes)]
         self.seeds = [seed + i for i in range(episodes)]
-        self.max_steps = max_steps
+        self.max_steps, self.features = max_steps, features
         env = self.envs[0]
         self.policy = ControllerPolicy(controller, env.observation_space, env.action_space, features=features)
 
@@ -77,19 +151,50 @@ class GymProblem(Problem):
         """The episode returns ``(E,)`` of parameter vector ``x`` ``(D,)``, one per seed (the
         problem's seeds by default); the controller keeps ``x`` afterwards."""
         seeds = self.seeds if seeds is None else [int(s) for s in seeds]
-        while len(self.envs) < len(seeds):
-            self.envs.append(self.make_env())
+        self._grow(len(seeds))
         self.space.set(x)
         return episode_returns(self.policy, self.envs[: len(seeds)], seeds, self.max_steps, reset=self.policy.reset)
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
+        """Mean return of each of the ``(P, D)`` candidates, all ``P x episodes`` episodes played in
+        lockstep with one controller call per step (see the module docstring). A candidate with
+        a NaN or inf parameter, or a non-finite return, is diverged and scores ``-inf``."""
+        from plants.envs import ControllerPolicy
+
+        _check_population(population, self.dim)
+        finite = torch.isfinite(population).all(dim=1)
+        # a diverged candidate's parameters are never played: its episodes use the module's own
+        safe = torch.where(finite[:, None], population, self.space.get().to(population)[None])
+        count, episodes = population.shape[0], len(self.seeds)
+        self._grow(count * episodes)
+        crowd = PopulationController(self.controller, self.space.stacked(safe))
+        env = self.envs[0]
+        policy = ControllerPolicy(crowd, env.observation_space, env.action_space, features=self.features)
+        returns = episode_returns(policy, self.envs[: count * episodes], self.seeds * count, self.max_steps,
+                                  reset=policy.reset)
+        fitness = torch.as_tensor(returns, dtype=torch.float64).reshape(count, episodes).mean(dim=1)
+        return _worst_where_diverged(fitness, finite)
+
+    def evaluate_loop(self, population: torch.Tensor) -> Evaluation:
+        """The same, one candidate at a time through the module itself (the reference for :meth:`evaluate`)."""
+        _check_population(population, self.dim)
+        finite = torch.isfinite(population).all(dim=1)
         before = self.space.get()
         try:
-            fitness = torch.tensor([float(self.returns(x).mean()) for x in population], dtype=torch.float64)
+            fitness = torch.tensor([float(self.returns(x).mean()) if ok else math.nan
+                                    for x, ok in zip(population, finite.tolist())], dtype=torch.float64)
         finally:
             self.space.set(before)
-        bad = ~torch.isfinite(fitness)
-        return Evaluation(torch.where(bad, torch.full_like(fitness, -math.inf), fitness), bad)
+        return _worst_where_diverged(fitness, finite)
+
+    def _grow(self, count: int) -> None:
+        while len(self.envs) < count:
+            self.envs.append(self.make_env())
+
+
+def _worst_where_diverged(fitness: torch.Tensor, finite: torch.Tensor) -> Evaluation:
+    bad = ~torch.isfinite(fitness) | ~finite
+    return Evaluation(torch.where(bad, torch.full_like(fitness, -math.inf), fitness), bad)
 
 
 def random_returns(make_env: Callable[[], object], seeds: Sequence[int], max_steps: int) -> np.ndarray:
