@@ -93,9 +93,9 @@ def ray_workers() -> tuple[Option, ...]:
     Ray session of N workers) and ``--ray-address ADDR`` (join a running cluster). The command's
     handler runs inside :func:`train.distributed.evaluate_on`, so the populations of every trainer
     it makes are evaluated there."""
-    return (option("--workers", type=at_least(1), default=None,
-                   help="evaluate each population on N local Ray workers, one slice each (same results as "
-                        "without; needs the distributed extra)"),
+    return (option("--workers", type=at_least(1), default=None, metavar="N",
+                   help="evaluate each population on N local Ray workers, one slice each (the run one process "
+                        "would make; needs the distributed extra)"),
             option("--ray-address", default=None, metavar="ADDR",
                    help="evaluate on the Ray cluster at ADDR (host:port of `ray start --head`), one worker per "
                         "CPU unless --workers says how many"))
