@@ -53,6 +53,9 @@ def run(quick: bool = False) -> dict:
     ray.init(num_cpus=3, include_dashboard=False, log_to_driver=False, configure_logging=False)
     ray_start = time.perf_counter() - start  # 3 logical CPUs: the 1- and 2-worker evaluations side by side
     try:
+        start = time.perf_counter()
+        ray.get(ray.put(problem))  # into the object store and back: what shipping costs this process
+        put_s = time.perf_counter() - start
         evaluations = {}
         first = {}
         for n in (1, 2):
@@ -109,8 +112,9 @@ def run(quick: bool = False) -> dict:
     return {"name": "Ray workers against one process (cart-pole evolve generation)", "rows": rows,
             "check": {"fitness equal at 1 and 2 workers": True, "fitness equal at 2 threads": two_threads_equal},
             "notes": [f"Ray start-up (ray.init, local session): {ray_start:.2f} s; shutdown {ray_stop:.2f} s",
-                      f"problem shipped once: {shipped_bytes / 1024:.0f} KiB pickled; first_generation_extra_s is "
-                      "starting the actors (each imports torch) and unpickling it",
+                      f"problem shipped once: {shipped_bytes / 1024:.0f} KiB pickled, {put_s * 1000:.0f} ms to put "
+                      "and get it; first_generation_extra_s is starting the actors (each imports torch) and "
+                      "unpickling it",
                       "transfer_and_latency_s: a generation's wall time less its slowest slice's compute "
                       "(pickling slices, scheduling, results)",
                       f"1 -> 2 workers: {w1 / w2:.2f}x per generation"]}
