@@ -119,8 +119,3 @@ def run(quick: bool = False) -> dict:
                       "(pickling slices, scheduling, results)",
                       f"1 -> 2 workers: {w1 / w2:.2f}x per generation"]}
 
-
-if __name__ == "__main__":
-    import json
-
-    print(json.dumps(run(quick=False), indent=1, default=str))
