@@ -49,6 +49,8 @@ nav:
       - The field library: library.md
       - Plants and environments: plants.md
       - Training: training.md
+      - Distributed evaluation on Ray: distributed.md
+      - TensorBoard: tensorboard.md
       - EvoTorch: evotorch.md
       - Dynamic field theory: dft.md
   - Thesis chapters:
