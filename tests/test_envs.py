@@ -375,7 +375,8 @@ def test_every_env_renders_rgb_arrays_and_declares_the_mode(name):
     from plants.envs import rendering
 
     assert "rgb_array" in type(ENVS[name]()).metadata["render_modes"]
-    assert type(ENVS[name]()).metadata["render_fps"] > 0
+    fps = {"walker-gain": 1, "walker-torque": 100}.get(name, 40)  # a stride, 0.01 s, 0.025 s per step
+    assert ENVS[name]().metadata["render_fps"] == fps
     env = {"cartpole": lambda: CartPoleEnv(render_mode="rgb_array"),
            "cartpole-balance": lambda: CartPoleEnv(termination="balance", render_mode="rgb_array"),
            "walker-torque": lambda: WalkerEnv(action="torque", render_mode="rgb_array"),

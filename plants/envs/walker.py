@@ -65,6 +65,8 @@ class WalkerEnv(gym.Env):
         self.task = WalkerTorqueTask(gamma=gamma, dt=dt, max_torque=max_torque, effort_weight=effort_weight,
                                      spread=spread)
         self.dt, self.spread, self.walker = self.task.dt, self.task.spread, self.task.walker
+        # a frame per control step, or per stride (about one a second) in gain mode
+        self.metadata = {**type(self).metadata, "render_fps": 1 if self.mode == "gain" else max(1, round(1 / self.dt))}
         self.max_gain = check_number(max_gain, "max_gain", positive=True)
         self.phi_ref = check_number(phi_ref, "phi_ref")
         if self.mode == "torque":
