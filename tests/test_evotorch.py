@@ -184,3 +184,16 @@ def test_the_documented_example_runs_and_improves_the_controller(capsys):
     exec(compile(block, "docs/evotorch.md", "exec"), {})
     printed = capsys.readouterr().out.strip().splitlines()[-1]
     assert printed in page  # the page quotes what the example prints
+
+
+def test_a_gymnasium_problem_goes_through_the_adapter_in_float64():
+    pytest.importorskip("gymnasium")
+    from train.gym_pendulum import pendulum_problem
+
+    problem = pendulum_problem(grid=5, episodes=2, max_steps=20, seed=0)
+    adapter = EvoTorchProblem(problem, radius=0.5, seed=0)
+    assert adapter.dtype == torch.float64 and adapter.solution_length == 25
+    batch = adapter.generate_batch(6)
+    adapter.evaluate(batch)
+    torch.testing.assert_close(batch.evals[:, 0], problem.evaluate(batch.values).fitness, rtol=0, atol=0)
+    assert (batch.values - adapter.center).abs().max() <= 0.5  # drawn within center +- radius
