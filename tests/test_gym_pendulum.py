@@ -174,3 +174,14 @@ def test_the_fitted_map_barely_jumps_across_the_coders_seam_at_hanging():
         with torch.no_grad():
             torque = ctl.act(None, scaled_angle_and_speed(obs)).action
         assert abs(float(torque[0] - torque[1])) < 0.5, (omega, torque)  # the two end columns fit one law
+
+
+def test_bad_settings_name_the_argument():
+    with pytest.raises(ValueError, match="`grid` must be a whole number >= 2"):
+        pendulum_controller(1)
+    with pytest.raises(ValueError, match="`samples`"):
+        energy_shaped(pendulum_controller(5), samples=0)
+    with pytest.raises(ValueError, match="`ridge`"):
+        energy_shaped(pendulum_controller(5), ridge=-1.0)
+    with pytest.raises(ValueError, match="`start` must be one of"):
+        pendulum_problem(grid=5, episodes=1, max_steps=5, seed=0, start="swing")

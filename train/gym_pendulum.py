@@ -84,7 +84,13 @@ def swing_up_torque(theta: torch.Tensor, omega: torch.Tensor, *, catch: float = 
 
 
 def pendulum_controller(grid: int = 13, dtype: torch.dtype = torch.float64) -> tf.LayeredController:
-    """The direct field controller over ``(theta / pi, omega / 8)``, its value map ``W`` zero (no torque)."""
+    """The direct field controller over ``(theta / pi, omega / 8)``, its value map ``W`` zero (no torque).
+
+    The bump does not wrap round the grid's ends: the cells at ``theta = pi`` and ``-pi`` are
+    apart, so a map is continuous across hanging down only where those two columns agree.
+    """
+    if isinstance(grid, bool) or not isinstance(grid, int) or grid < 2:
+        raise ValueError(f"`grid` must be a whole number >= 2 (cells per axis), got {grid!r}")
     coder = tf.VectorCoder((grid, grid), (-1.0, -1.0), (1.0, 1.0), periods=(2.0, None), mode="soft",
                            width=WIDTH * 2 / (grid - 1), dtype=dtype)
     decoder = tf.ValueMapDecoder(torch.zeros(grid, grid, dtype=dtype), learnable=True)
@@ -108,6 +114,10 @@ def energy_shaped(controller: tf.LayeredController, *, samples: int = 20_000, ri
     Returns:
         The fit's root-mean-square torque error (N m) over the samples.
     """
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"`samples` must be a whole number >= 1, got {samples!r}")
+    if isinstance(ridge, bool) or not isinstance(ridge, (int, float)) or not ridge >= 0 or not math.isfinite(ridge):
+        raise ValueError(f"`ridge` must be a finite number >= 0, got {ridge!r}")
     g = torch.Generator().manual_seed(seed)
     dtype = controller.decoder.values.dtype
     theta = (2 * torch.rand(samples, generator=g, dtype=dtype) - 1) * math.pi
