@@ -11,7 +11,7 @@ import torch
 
 evotorch = pytest.importorskip("evotorch")
 from evotorch import SolutionBatch  # noqa: E402
-from evotorch.algorithms import PGPE, SNES  # noqa: E402
+from evotorch.algorithms import CMAES, PGPE, SNES, XNES  # noqa: E402
 
 from train.cartpole.controllers import evolvable  # noqa: E402
 from train.cartpole.problem import cartpole_problem, start_states  # noqa: E402
@@ -197,3 +197,13 @@ def test_a_gymnasium_problem_goes_through_the_adapter_in_float64():
     adapter.evaluate(batch)
     torch.testing.assert_close(batch.evals[:, 0], problem.evaluate(batch.values).fitness, rtol=0, atol=0)
     assert (batch.values - adapter.center).abs().max() <= 0.5  # drawn within center +- radius
+
+
+@pytest.mark.parametrize("algorithm", [XNES, CMAES], ids=["xnes", "cmaes"])
+def test_other_gaussian_searchers_start_at_the_center_and_solve_the_sphere(algorithm):
+    adapter = EvoTorchProblem(_sphere(4), radius=2.0, seed=0, center=torch.full((4,), -1.0, dtype=torch.float64))
+    searcher = algorithm(adapter, stdev_init=1.0, center_init=adapter.center)
+    searcher.step()
+    assert float((searcher.population.values.mean(dim=0) + 1.0).abs().max()) < 1.5  # drawn around x = -1
+    searcher.run(40)
+    assert float(searcher.status["best_eval"]) > -1e-2  # the optimum is 0 at x = 1, 2 per axis away
