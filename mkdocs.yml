@@ -48,6 +48,7 @@ nav:
   - Guide:
       - The field library: library.md
       - Plants and environments: plants.md
+      - "Pendulum-v1: a field controller": pendulum.md
       - Training: training.md
       - Distributed evaluation on Ray: distributed.md
       - TensorBoard: tensorboard.md
@@ -55,6 +56,7 @@ nav:
       - Dynamic field theory: dft.md
   - Thesis chapters:
       - "Chapter 3: the cart-pole": cartpole.md
+      - "PPO beside the field controllers": cartpole/ppo.md
       - "Chapter 4: the walker": walker.md
   - Results:
       - What the tests establish: tests.md
