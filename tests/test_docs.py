@@ -16,7 +16,16 @@ def python_blocks(page: Path) -> list[str]:
     return re.findall(r"```python\n(.*?)```", page.read_text(), re.S)
 
 
-@pytest.mark.parametrize("page", [p for p in PAGES if python_blocks(p)], ids=lambda p: str(p.relative_to(ROOT)))
+OPTIONAL = {"evotorch", "gymnasium", "ray", "stable_baselines3", "tensorboard"}  # the extras' packages
+
+
+def page_case(page: Path):
+    # a page that starts Ray shares the worker of the other Ray tests (one session at a time)
+    marks = [pytest.mark.xdist_group("ray")] if "distributed" in python_blocks(page)[0] else []
+    return pytest.param(page, marks=marks, id=str(page.relative_to(ROOT)))
+
+
+@pytest.mark.parametrize("page", [page_case(p) for p in PAGES if python_blocks(p)])
 def test_page_examples_run(page, tmp_path, monkeypatch):
     """Each page's blocks run top to bottom in one namespace, as a reader would paste them."""
     monkeypatch.chdir(tmp_path)  # the examples write to out/
@@ -25,6 +34,10 @@ def test_page_examples_run(page, tmp_path, monkeypatch):
     try:
         for block in python_blocks(page):
             exec(compile(block, str(page.relative_to(ROOT)), "exec"), namespace)
+    except ModuleNotFoundError as error:
+        if error.name not in OPTIONAL:
+            raise
+        pytest.skip(f"{page.name} needs the optional package {error.name}")
     finally:
         torch.set_default_dtype(previous)
 
