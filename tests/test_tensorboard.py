@@ -2,6 +2,7 @@
 
 import json
 import sys
+import time
 
 import pytest
 import torch
@@ -77,6 +78,8 @@ def test_a_resumed_run_appends_and_replaces_what_followed_its_checkpoint(tmp_pat
         calls.append(1)
         if len(calls) == 4:
             raise RuntimeError("lost")
+        if len(calls) == 3:
+            time.sleep(0.05)  # the stale generation 3 takes far longer than the resumed run's
         return step()
 
     trainer.step = fails_at_the_fourth
@@ -118,3 +121,31 @@ def test_the_command_line_refuses_a_missing_tensorboard_in_one_line(tmp_path, mo
         main(["--generations", "1", "--tensorboard", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err
     assert stop.value.code == 2 and "pip install 'torchfield[tensorboard]'" in err and "Traceback" not in err
+
+
+def test_experiment_commands_log_their_run_to_tensorboard(tmp_path):
+    """A command that trains deep inside an experiment (cartpole evolve) logs its run too."""
+    from train.cartpole.__main__ import main
+
+    out = tmp_path / "evolve"
+    main(["evolve", "--generations", "2", "--population", "4", "--t-end", "0.5", "--out", str(out),
+          "--no-progress", "--compile", "off", "--tensorboard"])
+    assert read_board(out / "tensorboard") == as_board(log_lines(out))
+    elsewhere = tmp_path / "boards" / "evolve-4"
+    main(["evolve", "--generations", "2", "--population", "4", "--t-end", "0.5", "--out", str(tmp_path / "again"),
+          "--no-progress", "--compile", "off", "--tensorboard", str(elsewhere)])
+    assert read_board(elsewhere) == as_board(log_lines(tmp_path / "again"))
+
+
+def test_logging_runs_sets_the_default_of_every_run_inside(tmp_path):
+    from train.tensorboard_log import logging_runs, runs_default
+
+    assert runs_default() is None
+    with logging_runs(True):
+        run(sphere_trainer(), generations=2, out=tmp_path / "a", progress=False)
+        run(sphere_trainer(), generations=2, out=tmp_path / "b", progress=False, tensorboard=False)  # told otherwise
+    assert runs_default() is None
+    assert read_board(tmp_path / "a" / "tensorboard") == as_board(log_lines(tmp_path / "a"))
+    assert not (tmp_path / "b" / "tensorboard").exists()
+    with pytest.raises(TypeError, match="`tensorboard`"), logging_runs(3):
+        pass

@@ -83,9 +83,26 @@ def run_folder(default: Path) -> tuple[Option, ...]:
             option("--resume", action="store_true", help="continue the run in --out from its checkpoint"),
             option("--overwrite", action="store_true", help="replace the run already in --out"),
             option("--no-progress", action="store_true", help="no progress bar"),
-            option("--tensorboard", nargs="?", const=True, default=None, type=Path, metavar="DIR",
-                   help="also log each generation's numbers as TensorBoard scalars, in DIR (default: "
-                        "--out/tensorboard); needs the tensorboard extra"))
+            tensorboard())
+
+
+def tensorboard() -> Option:
+    """``--tensorboard [DIR]``: the command's training run also logs TensorBoard scalars (the
+    handler runs inside :func:`train.tensorboard_log.logging_runs`)."""
+    return option("--tensorboard", nargs="?", const=True, default=None, type=Path, metavar="DIR",
+                  help="also log each generation's numbers as TensorBoard scalars, in DIR (default: "
+                       "--out/tensorboard); needs the tensorboard extra")
+
+
+def _tensorboard(args: argparse.Namespace) -> contextlib.AbstractContextManager:
+    """The TensorBoard logging ``--tensorboard`` asks for, around the handler; nothing otherwise."""
+    value = getattr(args, "tensorboard", None)
+    if value is None:
+        return contextlib.nullcontext()
+    from .tensorboard_log import logging_runs, summary_writer
+
+    summary_writer()  # a missing tensorboard is refused before any work
+    return logging_runs(value)
 
 
 def ray_workers() -> tuple[Option, ...]:
@@ -215,7 +232,7 @@ class CommandLine:
         debug = args.debug or os.environ.get(DEBUG, "") not in ("", "0")
         prog = self.prog if args.command is None else f"{self.prog} {args.command}"
         try:
-            with self.context(), on_device(args.device), _ray_workers(args):
+            with self.context(), on_device(args.device), _ray_workers(args), _tensorboard(args):
                 result = args.handler(args)
         except KeyboardInterrupt:
             if debug:

@@ -26,7 +26,7 @@ from .problem import Problem
 from .report import write_atomically
 from .rundir import RunFolder
 from .simple_ea import SimpleEA
-from .tensorboard_log import TensorBoardLog, summary_writer, tensorboard_folder
+from .tensorboard_log import TensorBoardLog, runs_default, summary_writer, tensorboard_folder
 
 METHODS = ("haea", "ea", "cmaes", "bptt")
 MIN_POPULATION = {"haea": 2, "ea": 4, "cmaes": 2}  # HAEA needs a mate, the EA an elite, a culled one and parents
@@ -144,7 +144,8 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
 
     ``tensorboard``: also write each generation's numbers as TensorBoard scalars
     (:class:`train.tensorboard_log.TensorBoardLog`), in ``out/tensorboard`` for ``True`` or in the
-    folder given; a resumed run appends to them.
+    folder given; a resumed run appends to them. ``None`` takes the value of an enclosing
+    :func:`train.tensorboard_log.logging_runs` block (none: no TensorBoard).
 
     Returns: ``{"generation", "best", "best_vector", "interrupted", "evaluate_only", "log"}``.
     """
@@ -154,7 +155,7 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
         raise ValueError(f"`checkpoint_every` must be a positive int, got {checkpoint_every!r}")
     if resume and out is None:
         raise ValueError("`resume` needs `out`, the folder of the run to resume")
-    board = tensorboard_folder(tensorboard, out)
+    board = tensorboard_folder(runs_default() if tensorboard is None else tensorboard, out)
     if board is not None:
         summary_writer()  # a missing tensorboard is refused before any work
     if out is None:

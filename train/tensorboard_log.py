@@ -16,7 +16,10 @@ TensorBoard is an optional dependency: ``pip install 'torchfield[tensorboard]'``
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import numbers
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +41,27 @@ def scalars(record: dict) -> dict[str, float]:
     """The entries of one log record that TensorBoard can draw: numbers, not booleans, not ``generation``."""
     return {key: float(value) for key, value in record.items()
             if key != "generation" and isinstance(value, numbers.Real) and not isinstance(value, bool)}
+
+
+_FOR_RUNS: contextvars.ContextVar[bool | str | Path | None] = contextvars.ContextVar("tensorboard", default=None)
+
+
+@contextlib.contextmanager
+def logging_runs(tensorboard: bool | str | Path | None) -> Iterator[None]:
+    """Within the block, every :func:`train.runner.run` that is not told otherwise logs to TensorBoard
+    as ``run(..., tensorboard=tensorboard)`` would (what ``--tensorboard`` does for a command that
+    trains deep inside an experiment)."""
+    tensorboard_folder(tensorboard, Path("."))  # a bad value is refused on entry
+    token = _FOR_RUNS.set(tensorboard)
+    try:
+        yield
+    finally:
+        _FOR_RUNS.reset(token)
+
+
+def runs_default() -> bool | str | Path | None:
+    """The ``tensorboard`` value a run takes when it is given none (see :func:`logging_runs`)."""
+    return _FOR_RUNS.get()
 
 
 def tensorboard_folder(tensorboard: object, out: Path | None) -> Path | None:

@@ -21,6 +21,7 @@ from ..cli import (
     option,
     positive,
     ray_workers,
+    tensorboard,
     writable_file,
     writable_folder,
 )
@@ -120,7 +121,7 @@ def _goal(args: argparse.Namespace) -> dict:
                          "drawn within +-25%% (the fitness is the mean over them)"),
              option("--compile", choices=("auto", "on", "off"), default="auto",
                     help="fuse each generation's rollouts with torch.compile (auto: from 20 generations on)"),
-             NO_PROGRESS, *ray_workers())
+             NO_PROGRESS, tensorboard(), *ray_workers())
 def _evolve(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     summary = evolve(args.generations, args.population, args.seed, args.out, args.resume, args.t_end,
@@ -142,7 +143,7 @@ def _evolve(args: argparse.Namespace) -> dict:
                     help="hard: the one-hot code (no gradient from state to force); soft: a Gaussian bump"),
              option("--starts", choices=START_KINDS, default="thesis",
                     help="thesis: its 5 starts; grid: those and 16 more (21); wide: 48, none a robustness start"),
-             RESUME, OVERWRITE, NO_PROGRESS)
+             RESUME, OVERWRITE, NO_PROGRESS, tensorboard())
 def _bptt(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     summary = train_bptt(args.iterations, args.lr, args.seed, args.out, args.resume, args.t_end,

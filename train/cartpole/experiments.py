@@ -20,11 +20,17 @@ from ..checkpoint import load_checkpoint, save_weights
 from ..report import write_json
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
-from .controllers import (CONTROLLERS, DT, TRACK, TRACKING_GAINS, AngleWrapped, evolvable, robust, tracking,
-                          trainable)
+from .controllers import CONTROLLERS, DT, TRACK, TRACKING_GAINS, AngleWrapped, evolvable, robust, tracking, trainable
 from .metrics import run_metrics, settle_time, upright
-from .problem import (FIELD_KERNELS, cartpole_problem, f1_to_goal, pole_starts, start_states, training_plants,
-                      upright_on_track)
+from .problem import (
+    FIELD_KERNELS,
+    cartpole_problem,
+    f1_to_goal,
+    pole_starts,
+    start_states,
+    training_plants,
+    upright_on_track,
+)
 from .rnn import FuzzyRNN, TwoExperts
 
 PARAMS = Path(__file__).parent / "params"

@@ -26,8 +26,20 @@ from pathlib import Path
 
 import torch
 
-from ..cli import (CommandLine, Option, at_least, finite, firing_rate, non_negative, option, positive, ray_workers,
-                   writable_file, writable_folder)
+from ..cli import (
+    CommandLine,
+    Option,
+    at_least,
+    finite,
+    firing_rate,
+    non_negative,
+    option,
+    positive,
+    ray_workers,
+    tensorboard,
+    writable_file,
+    writable_folder,
+)
 from ..report import write_json
 from .controllers import NAMES
 
@@ -100,7 +112,7 @@ def _gain_map(args: argparse.Namespace) -> torch.Tensor | None:
              option("--nodes", type=at_least(2), default=17,
                     help="nodes per axis at spacing 0.025: 17 spans the map's region [0, 0.4] x [-0.4, 0], "
                          "25 the basin grid's [0, 0.6] x [-0.6, 0] (the wide map)"),
-             OUT, *ray_workers())
+             OUT, tensorboard(), *ray_workers())
 def _kmap(args: argparse.Namespace) -> dict:
     from .experiments import gain_map
     from .figures import kmap_heat_map
@@ -215,7 +227,7 @@ def _stability(args: argparse.Namespace) -> dict:
              option("--overwrite", action="store_true", help="replace the run already in --out"),
              option("--start", type=Path, default=None,
                     help="start from these settings (an smnf_tuned.json) instead of the hand-set ones"),
-             _dt(0.02), KMAP, *ray_workers())
+             _dt(0.02), KMAP, tensorboard(), *ray_workers())
 def _tune(args: argparse.Namespace) -> dict:
     from ..rundir import check_run_folder
     from .tuning import tune
@@ -344,7 +356,7 @@ def _nodes(args: argparse.Namespace) -> dict:
              option("--overwrite", action="store_true", help="replace the run already in --out"),
              _dt(0.02), option("--kmap", type=Path, default=None, help="a wide kmap.json (kmap --nodes 25) to use "
                                                                       "instead of the shipped wide map"),
-             *ray_workers())
+             tensorboard(), *ray_workers())
 def _tune_front(args: argparse.Namespace) -> dict:
     from ..rundir import check_run_folder
     from .controllers import load_tuned
