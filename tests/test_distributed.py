@@ -266,6 +266,18 @@ def test_cartpole_evolve_on_workers_equals_one_process(tmp_path, capsys):
     assert stop.value.code == 2 and "error: --ray-address 127.0.0.1:1: nothing answers" in capsys.readouterr().err
 
 
+def test_gym_pendulum_on_workers_equals_one_process(tmp_path, capsys):
+    pytest.importorskip("gymnasium")
+    from train.gym_pendulum import main
+
+    common = ["--generations", "1", "--population", "4", "--no-progress"]
+    main([*common, "--out", str(tmp_path / "one")])
+    main([*common, "--workers", "2", "--out", str(tmp_path / "two")])
+    capsys.readouterr()
+    logs = [[json.loads(x) for x in (tmp_path / d / "log.jsonl").read_text().splitlines()] for d in ("one", "two")]
+    assert stripped(logs[0]) == stripped(logs[1]) and len(logs[0]) == 1
+
+
 def test_walker_basin_and_gain_map_split_their_starts_over_workers(tmp_path):
     from train.walker.__main__ import main
 

@@ -30,7 +30,7 @@ import torch
 
 import torchfield as tf
 
-from .cli import CommandLine, at_least, option, positive, run_folder
+from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder
 from .gym_problem import GymProblem, random_returns
 from .params import ParameterSpace
 from .report import write_json
@@ -205,7 +205,7 @@ def plot_episodes(angles: np.ndarray, path: Path, dt: float = 0.05) -> None:
              option("--eval-episodes", type=at_least(1), default=50, help="held-out episodes for result.json"),
              option("--max-steps", type=at_least(1), default=200, help="steps per episode (Pendulum's limit: 200)"),
              option("--seed", type=int, default=0, help="seeds the training episodes and the trainer"),
-             *run_folder(Path("out/gym-pendulum")))
+             *run_folder(Path("out/gym-pendulum")), *ray_workers())
 def _evolve(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work
     problem = pendulum_problem(args.grid, args.episodes, args.max_steps, args.seed, args.start)
