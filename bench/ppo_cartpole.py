@@ -16,7 +16,7 @@ return is its F1 times ``400 / 100``:
 Both are then scored by the chapter's own evaluation: :func:`train.cartpole.experiments.evaluate`
 for F1 from theta0 = pi/6 (its default) and from pi, :func:`~train.cartpole.experiments.robustness`
 for the held-out 60 x 5 test with the angle wrapped: PPO's deterministic actor becomes a batched controller
-(:class:`PPOController`), and each trained controller is registered by name while it is scored.
+(:class:`PPOController`), handed to both by name (their ``given``).
 
     python -m bench.ppo_cartpole --steps 1920000 --seed 0 1 --out out/ppo
 """
@@ -28,8 +28,7 @@ import copy
 import math
 import os
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +43,7 @@ from plants import CartPole, wrap_angle
 from plants.envs import CartPoleTask, TaskVectorEnv
 from torchfield.controller import ControllerStep
 from train import runner
-from train.cartpole.controllers import CONTROLLERS, DT, robust
+from train.cartpole.controllers import DT, robust
 from train.cartpole.experiments import COMPILE_FROM, available, evaluate, robustness
 from train.cartpole.problem import PLANT_KINDS, START_KINDS, cartpole_problem, start_states, training_plants
 from train.cli import CommandLine, at_least, option, writable_folder
@@ -208,32 +207,22 @@ def policy_copy(model: PPO) -> nn.Module:
     return policy.eval()
 
 
-@contextmanager
-def registered(builders: dict[str, Callable[[], nn.Module]]) -> Iterator[None]:
-    """Make ``builders`` loadable by name (``load_controller``, so ``evaluate`` and ``robustness``) inside the block."""
-    taken = [n for n in builders if n in CONTROLLERS or n in available()]
-    if taken:
-        raise ValueError(f"controller names {taken} are taken; pick others")
-    CONTROLLERS.update(builders)
-    try:
-        yield
-    finally:
-        for name in builders:
-            CONTROLLERS.pop(name, None)
-
-
 def score(controllers: dict[str, Callable[[], nn.Module]] | Sequence[str]) -> dict[str, dict]:
     """F1 from pi/6 and from pi (``evaluate``), and the held-out robustness with the angle wrapped
-    (``robustness``), of each controller (registered builders, or names already available)."""
+    (``robustness``), of each controller: builders of the caller's own (handed to both as
+    ``given``, under names the library does not use), or names already available."""
     builders = controllers if isinstance(controllers, dict) else {}
+    taken = [n for n in builders if n in available()]
+    if taken:
+        raise ValueError(f"controller names {taken} are the library's; pick others")
+    given = {name: build() for name, build in builders.items()}
     names = list(controllers)
-    with registered(builders):
-        rob = robustness(names, wrap_angle=True)
-        out = {}
-        for name in names:
-            f1 = {k: evaluate(name, theta0, wrap_angle=True)["f1"] for k, theta0 in F1_STARTS.items()}
-            out[name] = {**f1, "robustness": rob["success"][name]["overall"],
-                         "robustness_on_track": rob["success_on_track"][name]["overall"]}
+    rob = robustness(names, wrap_angle=True, given=given)
+    out = {}
+    for name in names:
+        f1 = {k: evaluate(name, theta0, wrap_angle=True, given=given)["f1"] for k, theta0 in F1_STARTS.items()}
+        out[name] = {**f1, "robustness": rob["success"][name]["overall"],
+                     "robustness_on_track": rob["success_on_track"][name]["overall"]}
     return out
 
 

@@ -73,7 +73,7 @@ def test_saved_ppo_policy_scores_as_the_json_says(tiny):
     row = result["rows"][0]
     for key in ("f1_pi6", "f1_pi", "robustness", "robustness_on_track"):
         assert scores[key] == pytest.approx(row[key], abs=1e-6), key
-    assert "ppo-saved" not in CONTROLLERS  # registered only while scored
+    assert "ppo-saved" not in CONTROLLERS  # the library's controllers are left as they were
 
 
 def test_saved_field_scores_as_the_json_says(tiny):
@@ -127,11 +127,11 @@ def test_vec_env_resets_in_the_step_that_ends_an_episode():
     assert all(np.abs(starting - o).max(axis=1).min() < 1e-6 for o in obs)
 
 
-def test_registered_refuses_a_taken_name():
-    with pytest.raises(ValueError, match="taken"):
-        with bp.registered({"robust": lambda: None}):
-            pass
-    assert "robust" not in CONTROLLERS
+def test_score_refuses_a_name_the_library_uses():
+    built = []
+    with pytest.raises(ValueError, match="the library's; pick others"):
+        bp.score({"robust": lambda: built.append(1)})
+    assert not built  # refused before anything is built or scored
 
 
 @pytest.mark.parametrize("argv, message", [

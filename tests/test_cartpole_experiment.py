@@ -110,6 +110,24 @@ def test_robustness_reports_rates_per_variant():
     assert rates["nominal"] in {k / 8 for k in range(9)}
 
 
+def test_robustness_and_evaluate_take_the_callers_own_controllers():
+    from train.cartpole.controllers import direct
+    from train.cartpole.experiments import HeldUp, evaluate, robustness
+
+    settings = dict(t_end=2.0, thetas=4, omegas=2)
+    mine = robustness(["mine"], given={"mine": direct()}, **settings)
+    library = robustness(["direct"], **settings)
+    assert mine["success"]["mine"] == library["success"]["direct"]
+    assert evaluate("mine", 0.3, t_end=1.0, given={"mine": direct()})["f1"] == evaluate("direct", 0.3, t_end=1.0)["f1"]
+    assert "mine" not in CONTROLLERS
+    # the rows of one controller and plant, split in two, score as they do together
+    problem = HeldUp([direct()], [__import__("plants").CartPole()], 4.0)
+    rows = torch.tensor([[0.0, 0.0, 0.0, t, 0.0, w] for t in (-2.5, -0.05, 0.02, 0.3, 1.5) for w in (-0.2, 0.0)])
+    whole = problem.evaluate(rows).fitness
+    assert torch.equal(torch.cat([problem.evaluate(rows[:3]).fitness, problem.evaluate(rows[3:]).fitness]), whole)
+    assert set(whole.tolist()) <= {0.0, 1.0, 2.0} and whole.max() >= 1
+
+
 def test_bptt_command_trains_with_finite_gradients(tmp_path):
     summary = main(["bptt", "--iterations", "2", "--t-end", "0.5", "--out", str(tmp_path), "--no-progress"])
     log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]

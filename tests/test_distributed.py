@@ -278,6 +278,18 @@ def test_gym_pendulum_on_workers_equals_one_process(tmp_path, capsys):
     assert stripped(logs[0]) == stripped(logs[1]) and len(logs[0]) == 1
 
 
+def test_cartpole_robustness_on_workers_equals_one_process():
+    from train.cartpole.experiments import robustness
+    from train.distributed import evaluate_on
+
+    settings = dict(t_end=2.0, thetas=4, omegas=2, wrap_angle=True)
+    alone = robustness(["direct", "handtuned"], **settings)
+    with evaluate_on(workers=2):
+        spread = robustness(["direct", "handtuned"], **settings)
+    assert spread == alone
+    assert 0 < alone["success"]["direct"]["overall"] < 1  # some starts held, some not: the rows matter
+
+
 def test_walker_basin_and_gain_map_split_their_starts_over_workers(tmp_path):
     from train.walker.__main__ import main
 

@@ -78,7 +78,8 @@ def _compare(args: argparse.Namespace) -> dict:
 
 
 @cli.command("robustness", "success rates over a grid of starts and +-20%% pole mass and length", WRAP, T_END, JSON,
-             option("--figure", type=Path, default=None, help="also draw the success of each start (PNG)"))
+             option("--figure", type=Path, default=None, help="also draw the success of each start (PNG)"),
+             *ray_workers())
 def _robustness(args: argparse.Namespace) -> dict:
     _json_target(args)
     if args.figure is not None:

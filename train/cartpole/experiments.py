@@ -6,6 +6,7 @@ The command line is ``python -m train.cartpole`` (``__main__.py``).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import torch
@@ -17,6 +18,8 @@ from torchfield import no_validation
 from torchfield.validation import check_finite
 
 from ..checkpoint import load_checkpoint, save_weights
+from ..distributed import workers_for
+from ..problem import Evaluation, Problem
 from ..report import write_json
 from ..rollout import ClosedLoop
 from ..runner import make_trainer, run
@@ -208,13 +211,14 @@ def available() -> list[str]:
     return sorted(CONTROLLERS) + ["rnn-random"] + shipped
 
 
-def load_controller(name: str, wrap_angle: bool = False) -> nn.Module:
+def load_controller(name: str, wrap_angle: bool = False, given: Mapping[str, nn.Module] | None = None) -> nn.Module:
     """A controller by name; ``evolved`` is the evolvable architecture with the shipped kernels.
 
     ``wrap_angle``: the controller reads the pole angle wrapped into ``[-pi, pi]``
     (:class:`~train.cartpole.controllers.AngleWrapped`; ``robust`` and ``tracking`` always do).
+    ``given``: controllers of the caller's own (a baseline, say), found by name before the library's.
     """
-    controller = _load(name)
+    controller = given[name] if given and name in given else _load(name)
     return AngleWrapped(controller) if wrap_angle else controller
 
 
@@ -234,10 +238,11 @@ def _load(name: str) -> nn.Module:
 
 
 def evaluate(name: str, theta0: float, omega0: float = 0.0, x0: float = 0.0, t_end: float = 10.0,
-             wrap_angle: bool = False) -> dict:
-    """The metrics (:func:`~train.cartpole.metrics.run_metrics`) of controller ``name`` from one start."""
+             wrap_angle: bool = False, given: Mapping[str, nn.Module] | None = None) -> dict:
+    """The metrics (:func:`~train.cartpole.metrics.run_metrics`) of controller ``name`` (one of the
+    library's, or of ``given``) from one start."""
     plant = CartPole()
-    controller = load_controller(name, wrap_angle)
+    controller = load_controller(name, wrap_angle, given)
     states, actions = rollout(controller, plant, torch.tensor([[x0, theta0, 0.0, omega0]]), t_end)
     forces = actions[:, 0].clamp(-plant.force_limit, plant.force_limit)  # what the plant applied
     return {"controller": name, "theta0": theta0, "omega0": omega0, "x0": x0, "t_end": t_end,
@@ -303,28 +308,60 @@ def compare(out: Path, t_end: float = 10.0, controllers: list[str] | None = None
     return table
 
 
+class HeldUp(Problem):
+    """Whether each controller holds each plant's pole up, for a batch of rows
+    ``(controller, plant, x, theta, x_dot, theta_dot)`` ``(P, 6)`` (the first two are indices into
+    ``controllers`` and ``plants``): fitness 0 where it does not, 1 where ``|theta| < 0.1`` rad
+    (wrapped) throughout the final 2 s, 2 where the cart also stays within ``|x| <= TRACK``
+    throughout the run. The rows of one controller and plant run as one batch; each row runs on
+    its own, so the batch can be split (Ray workers evaluate the rows as they evaluate a population).
+    """
+
+    dim = 6
+
+    def __init__(self, controllers: Sequence[nn.Module], plants: Sequence[CartPole], t_end: float) -> None:
+        self.controllers, self.plants, self.t_end = list(controllers), list(plants), t_end
+
+    def evaluate(self, population: torch.Tensor) -> Evaluation:
+        keys = population[:, :2].long()
+        score = population.new_zeros(population.shape[0])
+        for c, p in torch.unique(keys, dim=0).tolist():
+            rows = (keys[:, 0] == c) & (keys[:, 1] == p)
+            states, _ = rollout(self.controllers[c], self.plants[p], population[rows, 2:], self.t_end)
+            up = upright(states[-round(2.0 / DT):, :, 1], 0.1).all(dim=0)
+            kept = up & (states[:, :, 0].abs().amax(dim=0) <= TRACK)
+            score[rows] = up.to(score.dtype) + kept.to(score.dtype)
+        return Evaluation(score, torch.zeros_like(score, dtype=torch.bool))
+
+
 def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omegas: int = 5,
-               wrap_angle: bool = False, figure: Path | None = None) -> dict:
+               wrap_angle: bool = False, figure: Path | None = None,
+               given: Mapping[str, nn.Module] | None = None) -> dict:
     """Success rate over a grid of starts (theta0 over (-pi, pi], omega0 over [-2, 2]) for the
     nominal plant and with pole mass and length each at +-20%.
 
     Success: the pole is up, ``|theta| < 0.1`` rad (wrapped), throughout the final 2 s. All
-    starts of one plant variant run as one batch. ``success_on_track`` counts a success only if
-    the cart also stays within ``|x| <= TRACK`` (2.4 m) throughout the run.
+    starts of one plant variant run as one batch (:class:`HeldUp`, split over the Ray workers of
+    :func:`train.distributed.evaluate_on`). ``success_on_track`` counts a success only if the
+    cart also stays within ``|x| <= TRACK`` (2.4 m) throughout the run. ``given``: controllers of
+    the caller's own, found by name before the library's.
     """
     x0 = pole_starts(torch.linspace(-math.pi, math.pi, thetas + 1)[1:], torch.linspace(-2.0, 2.0, omegas))
     variants = {"nominal": {}, "m-20%": {"m": 0.08}, "m+20%": {"m": 0.12}, "l-20%": {"l": 0.4}, "l+20%": {"l": 0.6}}
-    tail = round(2.0 / DT)
+    problem = HeldUp([load_controller(name, wrap_angle, given) for name in names],
+                     [CartPole(**change) for change in variants.values()], t_end)
+    n, v, s = len(names), len(variants), x0.shape[0]
+    index = torch.cartesian_prod(torch.arange(n), torch.arange(v), torch.arange(s))
+    rows = torch.cat([index[:, :2].to(x0.dtype), x0[index[:, 2]]], dim=1)
+    with workers_for(problem) as held_up:
+        score = held_up.evaluate(rows).fitness.reshape(n, v, s)
     out, on_track, counts = {}, {}, {}
-    for name in names:
+    for i, name in enumerate(names):
         rates, held = {}, {}
-        count = torch.zeros(2, x0.shape[0], dtype=torch.int64)
-        controller = load_controller(name, wrap_angle)
-        for label, change in variants.items():
-            states, _ = rollout(controller, CartPole(**change), x0, t_end)
-            up = upright(states[-tail:, :, 1], 0.1).all(dim=0)
+        count = torch.zeros(2, s, dtype=torch.int64)
+        for j, label in enumerate(variants):
+            up, kept = score[i, j] >= 1, score[i, j] >= 2
             rates[label] = float(up.float().mean())
-            kept = up & (states[:, :, 0].abs().amax(dim=0) <= TRACK)
             held[label] = float(kept.float().mean())
             count += torch.stack([up, kept]).long()
         rates["overall"] = sum(rates.values()) / len(variants)
