@@ -149,3 +149,21 @@ def test_normalized_kernels_have_gradients_and_checked_flags():
     for cls, args in ((Gaussian, (1.0, 2.0)), (MexicanHat, (1.0, 1.0, 0.5, 2.0))):
         with pytest.raises(TypeError, match="`normalized`"):
             cls(*args, radius=3, normalized="yes")
+
+
+@pytest.mark.parametrize("ring", [4, ("a",), (0,), (-4,), (4.0,), (True,), (math.nan,), (4, 4)])
+def test_weight_refuses_a_ring_that_is_not_a_grid_shape(ring):
+    """``ring=4`` (not a tuple), a text, zero, negative, float or NaN length was ignored or
+    raised a bare ``len()`` error; a stencil then counted the opposite cell twice."""
+    kernel = Gaussian(sigma=1.0, amplitude=1.0, radius=2)
+    with pytest.raises(ValueError, match="`ring` must be the periodic grid's shape"):
+        kernel.weight(1, ring=ring)
+
+
+@pytest.mark.parametrize("ring", [(3,), (2,)])
+def test_weight_refuses_a_ring_shorter_than_the_stencil(ring):
+    """Radius 2 on a ring of 3 reaches offsets -2 and +1, one cell, twice (as Lateral refuses)."""
+    kernel = Gaussian(sigma=1.0, amplitude=1.0, radius=2, normalized=True)
+    with pytest.raises(ValueError, match=r"wraps onto itself .*use radius <= 1"):
+        kernel.weight(1, ring=ring)
+    assert kernel.weight(2, ring=torch.Size([4, 6]))[-1].abs().sum() == 0  # a torch.Size is a shape

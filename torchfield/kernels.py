@@ -89,8 +89,14 @@ def _reached_once(radius: int, ndim: int, ring: tuple[int, ...] | None, device: 
     keep = torch.ones((2 * radius + 1,) * ndim, dtype=torch.bool, device=device)
     if ring is None:
         return keep
-    if len(ring) != ndim:
-        raise ValueError(f"`ring` must give {ndim} axis length(s), got {tuple(ring)}")
+    if (not isinstance(ring, (tuple, list)) or len(ring) != ndim
+            or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in ring)):
+        raise ValueError(f"`ring` must be the periodic grid's shape, {ndim} whole number(s) >= 1 "
+                         f"such as {(2 * radius,) * ndim}, got {ring!r}")
+    if 2 * radius > min(ring):
+        # each cell beyond n/2 would be the cell at the opposite offset again, counted twice
+        raise ValueError(f"a stencil of radius {radius} wraps onto itself on a ring of {min(ring)} cells "
+                         f"(`ring`={tuple(ring)}): use radius <= {min(ring) // 2}")
     for axis, n in enumerate(ring):
         if 2 * radius == n:
             keep.select(axis, 2 * radius).fill_(False)
