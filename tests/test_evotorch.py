@@ -142,6 +142,19 @@ def test_write_refuses_a_diverged_or_misshapen_solution_and_a_spaceless_problem(
     assert problem.space.get().equal(before)  # nothing was written
 
 
+def test_a_start_box_beyond_the_parameters_dtype_and_a_bad_seed_are_refused():
+    """float64 1e39 passed the finiteness check and became an inf center in float32 (an inf
+    initial box likewise from radius=1e39); seed='x' or 1.5 raised torch's RuntimeError."""
+    _, problem = _cartpole()  # float32 parameters
+    with pytest.raises(ValueError, match=r"`center` \+- `radius`.*overflows torch.float32"):
+        EvoTorchProblem(problem, center=torch.full((42,), 1e39, dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"`center` \+- `radius`.*overflows torch.float32"):
+        EvoTorchProblem(problem, radius=1e39)
+    for seed in ("x", 1.5, True):
+        with pytest.raises(TypeError, match="`seed` must be a whole number"):
+            EvoTorchProblem(problem, seed=seed)
+    assert bool(torch.isfinite(EvoTorchProblem(problem, radius=1e30, seed=3).initial_lower_bounds).all())
+
 def test_dtype_and_dimension_mismatches_name_the_argument():
     _, problem = _cartpole()  # float32 parameters
     with pytest.raises(ValueError, match=r"`dtype` must be the tuned parameters' dtype torch.float32.*pass dtype="):

@@ -99,12 +99,19 @@ class EvoTorchProblem(evotorch.Problem):
         if not center.is_floating_point() or not bool(torch.isfinite(center).all()):
             raise ValueError("`center` must hold finite floating-point numbers; start from the module's "
                              "parameters (leave `center` out) or pass a finite vector")
+        if isinstance(seed, bool) or not (seed is None or isinstance(seed, numbers.Integral)):
+            raise TypeError(f"`seed` must be a whole number or None, got {seed!r}")
         self.center = center.detach().to(dtype=dtype, device=device).clone()
+        # checked in the solutions' dtype: 1e39 is finite in float64 but inf in float32
+        lower, upper = self.center - radius, self.center + radius
+        if not bool((torch.isfinite(lower) & torch.isfinite(upper)).all()):
+            raise ValueError(f"`center` +- `radius` ({radius:g}) overflows {dtype} (largest |center| entry "
+                             f"{float(center.abs().max()):.6g}); pass a smaller radius or center")
         self.radius = radius
         self.torchfield_problem = problem
         self.last_evaluation: Evaluation | None = None
         super().__init__("max", solution_length=dim, dtype=dtype, eval_dtype=dtype, device=device,
-                         initial_bounds=((self.center - radius).tolist(), (self.center + radius).tolist()), seed=seed)
+                         initial_bounds=(lower.tolist(), upper.tolist()), seed=seed)
 
     def _evaluate_batch(self, solutions: evotorch.SolutionBatch) -> None:
         """One call of ``problem.evaluate`` on the whole batch; a diverged or non-finite fitness
