@@ -106,6 +106,21 @@ def test_a_folder_of_its_own_and_bad_settings(tmp_path):
         run(sphere_trainer(), generations=1, progress=False, tensorboard=3)
 
 
+def test_a_new_run_refuses_a_folder_that_holds_another_runs_scalars(tmp_path):
+    """A second fresh run into the same folder purged the first run's scalars from step 1 on
+    (its curves gone from TensorBoard); it is now refused before any work, while a resumed or
+    overwritten run's own folder is still written."""
+    board = tmp_path / "board"
+    run(sphere_trainer(), generations=3, out=tmp_path / "a", progress=False, tensorboard=board)
+    first = read_board(board)
+    with pytest.raises(ValueError, match="`tensorboard` folder .* already holds another run's scalars"):
+        run(sphere_trainer(), generations=2, out=tmp_path / "b", progress=False, tensorboard=board)
+    assert not (tmp_path / "b" / "log.jsonl").exists()
+    assert read_board(board) == first and sorted(first["mean"]) == [1, 2, 3]
+    run(sphere_trainer(), generations=3, out=tmp_path / "c", progress=False, tensorboard=True)
+    run(sphere_trainer(), generations=2, out=tmp_path / "c", progress=False, tensorboard=True, overwrite=True)
+    assert read_board(tmp_path / "c" / "tensorboard") == as_board(log_lines(tmp_path / "c"))
+
 def test_missing_tensorboard_names_the_extra_before_any_work(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # the import now fails
     with pytest.raises(ImportError, match=r"pip install 'torchfield\[tensorboard\]'"):

@@ -26,7 +26,7 @@ from .problem import Problem
 from .report import write_atomically
 from .rundir import RunFolder
 from .simple_ea import SimpleEA
-from .tensorboard_log import TensorBoardLog, runs_default, summary_writer, tensorboard_folder
+from .tensorboard_log import FOLDER, TensorBoardLog, check_unused, runs_default, summary_writer, tensorboard_folder
 
 METHODS = ("haea", "ea", "cmaes", "bptt")
 MIN_POPULATION = {"haea": 2, "ea": 4, "cmaes": 2}  # HAEA needs a mate, the EA an elite, a culled one and parents
@@ -158,6 +158,9 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
     board = tensorboard_folder(runs_default() if tensorboard is None else tensorboard, out)
     if board is not None:
         summary_writer()  # a missing tensorboard is refused before any work
+        if generations > 0:
+            replaces = bool(overwrite) and out is not None and board == Path(out) / FOLDER
+            check_unused(board, resume=resume, replaces=replaces)
     if out is None:
         return _train(trainer, int(generations), None, dict(config or {}), False, checkpoint_every, progress, finish,
                       board)

@@ -78,6 +78,19 @@ def tensorboard_folder(tensorboard: object, out: Path | None) -> Path | None:
     raise TypeError(f"`tensorboard` must be True, False, None or a folder, got {tensorboard!r}")
 
 
+def check_unused(folder: Path, *, resume: bool, replaces: bool) -> None:
+    """Refuse a new run's ``folder`` where it already holds event files, unless the run resumes the
+    one that wrote them or ``replaces`` it (``overwrite`` with the folder inside the run folder):
+    a fresh run's first event purges every older scalar from step 1 on, so another run's curves
+    would vanish from TensorBoard, or, read file by file, mix with the new run's."""
+    if resume or replaces or not folder.is_dir():
+        return
+    events = sorted(folder.glob("events.out.tfevents.*"))
+    if events:
+        raise ValueError(f"`tensorboard` folder {folder} already holds another run's scalars ({len(events)} event "
+                         "file(s)); pick a folder of its own (e.g. --tensorboard runs/<name>), remove those files, "
+                         "or resume that run")
+
 class TensorBoardLog:
     """Scalars of each generation's log record, in ``folder``, from generation ``start + 1`` on.
 
