@@ -128,6 +128,30 @@ def test_robustness_and_evaluate_take_the_callers_own_controllers():
     assert set(whole.tolist()) <= {0.0, 1.0, 2.0} and whole.max() >= 1
 
 
+def test_given_controllers_and_held_up_rows_are_checked():
+    """``given`` as a list, a value that is no controller and an unknown name raised bare
+    TypeError/AttributeError/KeyError; HeldUp picked controller -1 (the last) or 0.7 (the first)
+    silently."""
+    from plants import CartPole
+    from train.cartpole.controllers import direct
+    from train.cartpole.experiments import HeldUp, evaluate, load_controller, robustness
+
+    for given in (["mine"], {"mine": "direct"}, {"mine": torch.nn.Linear(4, 1)}):
+        with pytest.raises(TypeError, match="`given` must map names to controllers"):
+            evaluate("mine", 0.1, t_end=0.5, given=given)
+    with pytest.raises(ValueError, match=r"unknown controller 'nope'.*direct.*or a name in `given` \('mine'\)"):
+        load_controller("nope", given={"mine": direct()})
+    with pytest.raises(ValueError, match="unknown controller 'nope'"):
+        evaluate("nope", 0.1, t_end=0.5)
+    problem = HeldUp([direct()], [CartPole()], 3.0)
+    for key in ([-1.0, 0.0], [0.7, 0.0], [0.0, 1.0], [math.nan, 0.0]):
+        with pytest.raises(ValueError, match="`population`'s first two columns must be whole indices"):
+            problem.evaluate(torch.tensor([[*key, 0.0, 0.05, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match=r"`population` must be \(P, 6\)"):
+        problem.evaluate(torch.zeros(1, 5))
+    with pytest.raises(TypeError, match="`given` must map names"):
+        robustness(["mine"], t_end=0.5, thetas=2, omegas=1, given={"mine": torch.nn.Linear(4, 1)})
+
 def test_bptt_command_trains_with_finite_gradients(tmp_path):
     summary = main(["bptt", "--iterations", "2", "--t-end", "0.5", "--out", str(tmp_path), "--no-progress"])
     log = [json.loads(x) for x in (tmp_path / "log.jsonl").read_text().splitlines()]

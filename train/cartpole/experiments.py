@@ -41,6 +41,7 @@ POSITIONING_STARTS = [(0.0, 0.0, 0.0, 0.0), (-2.0, 0.2, 0.0, 0.0), (1.0, -0.2, 0
 GOAL = 2.0
 RNN_WEIGHTS = ("mask", "w_rec", "w_in")
 EVOLVED = ("field", "robust", "tracking", "rnn", "rnn-positioning")
+FROM_PARAMS = ("evolved", "bptt", "rnn", "robust", "tracking")  # controllers built from a shipped params/<name>.pt
 COMPILE_FROM = 20  # generations; below, compiling (10-30 s) costs more than it saves
 
 
@@ -207,7 +208,7 @@ def goal(name: str, x_goal: float, t_end: float = 10.0, tol: float = 0.1) -> dic
 
 def available() -> list[str]:
     """Controllers that can run now: the built ones, and those whose tuned parameters are shipped."""
-    shipped = [n for n in ("evolved", "bptt", "rnn", "robust", "tracking") if (PARAMS / f"{n}.pt").exists()]
+    shipped = [n for n in FROM_PARAMS if (PARAMS / f"{n}.pt").exists()]
     return sorted(CONTROLLERS) + ["rnn-random"] + shipped
 
 
@@ -218,6 +219,14 @@ def load_controller(name: str, wrap_angle: bool = False, given: Mapping[str, nn.
     (:class:`~train.cartpole.controllers.AngleWrapped`; ``robust`` and ``tracking`` always do).
     ``given``: controllers of the caller's own (a baseline, say), found by name before the library's.
     """
+    if given is not None and (not isinstance(given, Mapping) or not all(
+            isinstance(v, nn.Module) and callable(getattr(v, "act", None))
+            and callable(getattr(v, "initial_state", None)) for v in given.values())):
+        raise TypeError(f"`given` must map names to controllers (nn.Modules with initial_state(n) and "
+                        f"act(state, observation)), such as {{'mine': direct()}}, got {given!r}")
+    if name not in (given or {}) and name not in (*CONTROLLERS, "rnn-random", *FROM_PARAMS):
+        raise ValueError(f"unknown controller {name!r}: pass one of {', '.join(available())}, "
+                         f"or a name in `given`{' (' + ', '.join(map(repr, given)) + ')' if given else ''}")
     controller = given[name] if given and name in given else _load(name)
     return AngleWrapped(controller) if wrap_angle else controller
 
@@ -323,7 +332,18 @@ class HeldUp(Problem):
         self.controllers, self.plants, self.t_end = list(controllers), list(plants), t_end
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
-        keys = population[:, :2].long()
+        if not isinstance(population, torch.Tensor) or population.ndim != 2 or population.shape[1] != self.dim:
+            raise ValueError(f"`population` must be (P, 6) rows (controller, plant, x, theta, x_dot, theta_dot), "
+                             f"got {tuple(population.shape) if isinstance(population, torch.Tensor) else population!r}")
+        keys = population[:, :2]
+        # a row's first two entries index the lists: -1 or 0.7 would pick a controller silently
+        sizes = keys.new_tensor([len(self.controllers), len(self.plants)])
+        bad = ~((keys == keys.round()) & (keys >= 0) & (keys < sizes)).all(dim=1)
+        if bool(bad.any()):
+            raise ValueError(f"`population`'s first two columns must be whole indices into the "
+                             f"{len(self.controllers)} controllers and {len(self.plants)} plants, "
+                             f"got rows starting {keys[bad][:3].tolist()}")
+        keys = keys.long()
         score = population.new_zeros(population.shape[0])
         for c, p in torch.unique(keys, dim=0).tolist():
             rows = (keys[:, 0] == c) & (keys[:, 1] == p)
