@@ -346,6 +346,15 @@ def compare(steps: int, seeds: Sequence[int], out: Path, *, population: int = 16
                          f"({population} individuals x {start_set.shape[0]} starts x {len(training_plants(plants))} "
                          f"plants x {EPISODE} steps); got {steps}")
     plant_count = len(training_plants(plants))
+    seeds = list(seeds)
+    if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < 2**32 for s in seeds):
+        raise ValueError(f"`seeds` (--seed) must be whole numbers in [0, 2**32), which PPO's numpy seeding takes, "
+                         f"got {seeds}")
+    if len(set(seeds)) < len(seeds):  # a seed's second run would replace its first's files and curves
+        raise ValueError(f"`seeds` (--seed) must each be given once, got {seeds}")
+    if batch_size < 2:
+        raise ValueError(f"`batch_size` (--batch-size) must be at least 2 (PPO normalises each minibatch's "
+                         f"advantages), got {batch_size}")
     if num_envs % plant_count:
         raise ValueError(f"`num_envs` must be a multiple of the {plant_count} training plants, got {num_envs}")
     out.mkdir(parents=True, exist_ok=True)

@@ -139,6 +139,11 @@ def test_score_refuses_a_name_the_library_uses():
     (["--steps", "x"], "must be a whole number"),
     (["--num-envs", "7"], "multiple of the 5 training plants"),
     (["--starts", "everywhere"], "invalid choice"),
+    # refused before any training: a repeated seed replaced its first run's files and curves; a
+    # negative seed and a minibatch of 1 failed in PPO's setup after the field's training, a traceback
+    (["--seed", "0", "0"], "must each be given once"),
+    (["--seed", "-1"], r"whole numbers in \[0, 2\*\*32\)"),
+    (["--batch-size", "1"], "--batch-size.* must be at least 2"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
