@@ -30,6 +30,8 @@ plugins:
         python:
           paths: [.]
           options:
+            extensions:
+              - docs/_hooks/sphinx_markup.py:SphinxMarkup
             docstring_style: google
             show_source: false
             show_root_heading: true

@@ -63,3 +63,15 @@ def test_demo_writes_figures_and_matches_amari(tmp_path):
     assert abs(one["width"] - one["amari_width"]) <= one["spacing"]
     assert abs(one["centre"] + 3.0) < 0.2  # held where the stimulus was
     assert metrics["2d"]["stationary_change"] < 1e-3
+
+
+def test_docstring_markup_reads_as_markdown_on_the_site():
+    """Sphinx roles become inline code and math blocks arithmatex displays (docs/_hooks)."""
+    import importlib.util
+
+    pytest.importorskip("griffe")
+    spec = importlib.util.spec_from_file_location("sphinx_markup", ROOT / "docs" / "_hooks" / "sphinx_markup.py")
+    markup = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(markup)
+    text = "A :class:`~torchfield.field.NeuralField` and :func:`torchfield.schedule.run`.\n\n.. math::\n    a = b\n\nafter"
+    assert markup.as_markdown(text) == ("A `NeuralField` and `torchfield.schedule.run`.\n\n$$\na = b\n$$\n\nafter")
