@@ -73,5 +73,6 @@ def test_docstring_markup_reads_as_markdown_on_the_site():
     spec = importlib.util.spec_from_file_location("sphinx_markup", ROOT / "docs" / "_hooks" / "sphinx_markup.py")
     markup = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(markup)
-    text = "A :class:`~torchfield.field.NeuralField` and :func:`torchfield.schedule.run`.\n\n.. math::\n    a = b\n\nafter"
+    text = ("A :class:`~torchfield.field.NeuralField` and :func:`torchfield.schedule.run`."
+            "\n\n.. math::\n    a = b\n\nafter")
     assert markup.as_markdown(text) == ("A `NeuralField` and `torchfield.schedule.run`.\n\n$$\na = b\n$$\n\nafter")
