@@ -200,6 +200,17 @@ def test_a_bad_worker_count_is_refused(workers):
         RayEvaluation(field_problem(), workers=workers)
 
 
+def test_a_closed_evaluation_and_a_boolean_start_timeout_are_refused():
+    """After close() (the end of its `with`), evaluate shipped the problem again: in a session the
+    object had shut down, `ray.put` opened a default one of all CPUs, with actors nobody stopped."""
+    with pytest.raises(ValueError, match="`start_timeout` must be a positive number"):
+        RayEvaluation(FunctionProblem(sphere, dim=3), workers=1, start_timeout=True)
+    with RayEvaluation(FunctionProblem(sphere, dim=3), workers=1) as evaluated:
+        assert evaluated.evaluate(torch.ones(2, 3, dtype=torch.float64)).fitness.tolist() == [-3.0, -3.0]
+    with pytest.raises(ValueError, match="this RayEvaluation is closed"):
+        evaluated.evaluate(torch.ones(2, 3, dtype=torch.float64))
+    assert not evaluated._actors  # nothing was started again
+
 def test_an_address_that_does_not_answer_is_refused_quickly():
     start = time.perf_counter()
     with pytest.raises(ValueError, match="--ray-address 127.0.0.1:1: nothing answers"):

@@ -209,7 +209,8 @@ class RayEvaluation(Problem):
         workers, address = check_workers(workers), _check_address(address)
         if workers is None and address is None:
             raise ValueError("pass workers=N (a local Ray session of N workers) or address='host:port'")
-        if not (isinstance(start_timeout, (int, float)) and start_timeout > 0 and math.isfinite(start_timeout)):
+        if isinstance(start_timeout, bool) or not (isinstance(start_timeout, (int, float)) and start_timeout > 0
+                                                   and math.isfinite(start_timeout)):
             raise ValueError(f"`start_timeout` must be a positive number of seconds, got {start_timeout!r}")
         if torch.get_default_device().type != "cpu":
             raise ValueError("Ray workers evaluate on their CPUs: leave --device out (or cpu) with --workers")
@@ -227,11 +228,17 @@ class RayEvaluation(Problem):
         self._shipped: Any = None
         self._shipped_state: dict[str, torch.Tensor] | None = None
         self._finalizer = weakref.finalize(self, _kill, self._actors)
+        self._closed = False
 
     # -- the Problem contract ---------------------------------------------------------------
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
         """Fitness of ``(P, D)`` parameter vectors, each of ``min(workers, P)`` slices on its own actor."""
+        if self._closed:
+            # shipping again would start actors nobody stops, in a default Ray session (all CPUs)
+            # that `ray.put` opens of itself once this object has shut its own session down
+            raise ValueError("this RayEvaluation is closed (its workers are stopped): evaluate inside its "
+                             "`with` block, or make a new one")
         if not isinstance(population, torch.Tensor) or population.ndim != 2 or population.shape[0] == 0:
             raise ValueError(f"`population` must be a (P, {self.dim}) tensor with P >= 1, got "
                              f"{tuple(population.shape) if isinstance(population, torch.Tensor) else population!r}")
@@ -320,6 +327,7 @@ class RayEvaluation(Problem):
         """Stop the actors, and the Ray session if this object started it."""
         self._finalizer()
         self._shipped = None
+        self._closed = True
         if self._owns_session:
             _ray().shutdown()
             self._owns_session = False
