@@ -436,6 +436,18 @@ def test_the_walker_frame_puts_the_hip_and_the_swing_foot_where_the_angles_say()
     assert abs(feet[:, 0].max() - _dark(gain.render(), rendering.STANCE)[:, 0].max()) <= 3
 
 
+@pytest.mark.parametrize("size", [{"width": 0}, {"height": -3}, {"width": 600.5}, {"height": True}])
+def test_a_frame_of_no_pixels_is_refused_naming_the_size(size):
+    """width=0 raised a bare ZeroDivisionError; a negative or fractional size failed inside numpy."""
+    from plants.envs import rendering
+
+    name = next(iter(size))
+    for draw in (lambda: rendering.draw_cartpole(0.0, 0.1, pole_length=1.0, **size),
+                 lambda: rendering.draw_walker(0.1, 0.2, gamma=0.01, **size)):
+        with pytest.raises(ValueError, match=f"`{name}` must be a whole number of pixels"):
+            draw()
+    assert rendering.draw_cartpole(0.0, 0.1, pole_length=1.0, width=60, height=40).shape == (40, 60, 3)
+
 @pytest.mark.parametrize("name", sorted(VECTOR_ENVS))
 def test_vector_envs_render_one_frame_per_sub_environment(name):
     vec = VECTOR_ENVS[name](render_mode="rgb_array")

@@ -28,6 +28,12 @@ STANCE = (60, 90, 170)
 SWING = (200, 80, 60)
 
 
+def _check_size(width: object, height: object) -> None:
+    for name, pixels, usual in (("width", width, WIDTH), ("height", height, HEIGHT)):
+        if isinstance(pixels, bool) or not isinstance(pixels, (int, np.integer)) or pixels < 1:
+            raise ValueError(f"`{name}` must be a whole number of pixels >= 1, such as {usual}, got {pixels!r}")
+
+
 class Canvas:
     """An RGB image over the world rectangle ``x_range x y_range`` (``y`` up, equal scales).
 
@@ -39,6 +45,7 @@ class Canvas:
     """
 
     def __init__(self, x_range: tuple[float, float], y_min: float, width: int = WIDTH, height: int = HEIGHT) -> None:
+        _check_size(width, height)
         self.x_min, x_max = x_range
         self.scale = width / (x_max - self.x_min)  # pixels per metre
         self.y_min = y_min
@@ -104,6 +111,7 @@ def draw_cartpole(x: float, theta: float, *, pole_length: float, track_limit: fl
     Returns:
         ``(height, width, 3)`` uint8.
     """
+    _check_size(width, height)  # before the aspect ratio divides by the width
     half = track_limit + 0.6
     canvas = Canvas((-half, half), -0.4 * (2 * half) * height / width, width, height)
     canvas.segment((-half, 0.0), (half, 0.0), 0.01, GROUND)
