@@ -11,6 +11,8 @@ import torch
 
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("gymnasium")
+# the tests share one tiny comparison (a module fixture): keep them on one worker, so it runs once
+pytestmark = pytest.mark.xdist_group("ppo")
 
 from stable_baselines3 import PPO  # noqa: E402
 
