@@ -22,7 +22,7 @@ from torch import nn
 from torchfield.controller import ControllerStep
 
 from .params import ParameterSpace
-from .problem import Evaluation, Problem, _check_population
+from .problem import Evaluation, Problem, _check_population, _combine
 
 
 def episode_returns(act: Callable[[np.ndarray], np.ndarray], envs: Sequence, seeds: Sequence[int],
@@ -172,29 +172,24 @@ class GymProblem(Problem):
         policy = ControllerPolicy(crowd, env.observation_space, env.action_space, features=self.features)
         returns = episode_returns(policy, self.envs[: count * episodes], self.seeds * count, self.max_steps,
                                   reset=policy.reset)
-        fitness = torch.as_tensor(returns, dtype=torch.float64).reshape(count, episodes).mean(dim=1)
-        return _worst_where_diverged(fitness, finite)
+        return _combine(torch.as_tensor(returns, dtype=torch.float64).reshape(count, episodes), "mean", population)
 
     def evaluate_loop(self, population: torch.Tensor) -> Evaluation:
         """The same, one candidate at a time through the module itself (the reference for :meth:`evaluate`)."""
         _check_population(population, self.dim)
         finite = torch.isfinite(population).all(dim=1)
         before = self.space.get()
+        unplayed = torch.full((len(self.seeds),), math.nan, dtype=torch.float64)
         try:
-            fitness = torch.tensor([float(self.returns(x).mean()) if ok else math.nan
-                                    for x, ok in zip(population, finite.tolist())], dtype=torch.float64)
+            returns = torch.stack([torch.as_tensor(self.returns(x), dtype=torch.float64) if ok else unplayed
+                                   for x, ok in zip(population, finite.tolist())])
         finally:
             self.space.set(before)
-        return _worst_where_diverged(fitness, finite)
+        return _combine(returns, "mean", population)
 
     def _grow(self, count: int) -> None:
         while len(self.envs) < count:
             self.envs.append(self.make_env())
-
-
-def _worst_where_diverged(fitness: torch.Tensor, finite: torch.Tensor) -> Evaluation:
-    bad = ~torch.isfinite(fitness) | ~finite
-    return Evaluation(torch.where(bad, torch.full_like(fitness, -math.inf), fitness), bad)
 
 
 def random_returns(make_env: Callable[[], object], seeds: Sequence[int], max_steps: int) -> np.ndarray:
