@@ -39,6 +39,7 @@ except ImportError as error:  # pragma: no cover - depends on the installation
     raise ImportError("train.evotorch_problem needs EvoTorch: pip install 'torchfield[evotorch]' "
                       "(or pip install 'evotorch>=0.5')") from error
 
+from .algorithm import check_count
 from .problem import Evaluation, Problem
 
 
@@ -75,9 +76,7 @@ class EvoTorchProblem(evotorch.Problem):
         if not isinstance(problem, Problem):
             raise TypeError(f"`problem` must be a torchfield train.problem.Problem (with evaluate and dim), "
                             f"got {type(problem).__name__}")
-        dim = problem.dim
-        if isinstance(dim, bool) or not isinstance(dim, numbers.Integral) or dim < 1:
-            raise ValueError(f"`problem.dim` must be a whole number >= 1, got {dim!r}")
+        dim = check_count(problem.dim, "problem.dim", 1)
         space = problem.space
         reference = _reference_parameter(problem)
         own = reference.dtype if reference is not None else torch.float64

@@ -30,6 +30,7 @@ import torch
 
 import torchfield as tf
 
+from .algorithm import check_count
 from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder
 from .gym_problem import GymProblem, random_returns
 from .params import ParameterSpace
@@ -114,8 +115,7 @@ def energy_shaped(controller: tf.LayeredController, *, samples: int = 20_000, ri
     Returns:
         The fit's root-mean-square torque error (N m) over the samples.
     """
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise ValueError(f"`samples` must be a whole number >= 1, got {samples!r}")
+    samples = check_count(samples, "samples", 1)
     if isinstance(ridge, bool) or not isinstance(ridge, (int, float)) or not ridge >= 0 or not math.isfinite(ridge):
         raise ValueError(f"`ridge` must be a finite number >= 0, got {ridge!r}")
     g = torch.Generator().manual_seed(seed)

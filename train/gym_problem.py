@@ -21,6 +21,7 @@ from torch import nn
 
 from torchfield.controller import ControllerStep
 
+from .algorithm import check_count
 from .params import ParameterSpace
 from .problem import Evaluation, Problem, _check_population, _combine
 
@@ -135,9 +136,7 @@ class GymProblem(Problem):
                  features: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
         from plants.envs import ControllerPolicy  # needs gymnasium, as the envs do
 
-        for name, value in (("episodes", episodes), ("max_steps", max_steps)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"`{name}` must be a whole number >= 1, got {value!r}")
+        episodes, max_steps = check_count(episodes, "episodes", 1), check_count(max_steps, "max_steps", 1)
         self.controller, self.make_env = controller, make_env
         self.space = space if space is not None else ParameterSpace(controller)
         self.dim = self.space.dim
