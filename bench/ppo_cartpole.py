@@ -39,7 +39,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from plants import CartPole, wrap_angle
+from plants import CartPole
 from plants.envs import CartPoleTask, TaskVectorEnv
 from torchfield.controller import ControllerStep
 from train import runner
@@ -47,6 +47,7 @@ from train.cartpole.controllers import DT, robust
 from train.cartpole.experiments import COMPILE_FROM, available, evaluate, robustness
 from train.cartpole.problem import PLANT_KINDS, START_KINDS, cartpole_problem, start_states, training_plants
 from train.cli import CommandLine, at_least, option, writable_folder
+from train.fitness import F1_WORST, f1_cost
 from train.report import pyplot, save_figure, write_json
 from train.runner import make_trainer
 
@@ -97,8 +98,7 @@ class F1Task(CartPoleTask):
         return super().step(state, action * self.force_limit)
 
     def reward(self, state: torch.Tensor) -> torch.Tensor:
-        cost = wrap_angle(state[:, 1]) ** 4 + state[:, 0].abs() / 10
-        return 1 - cost / (math.pi**4 + 2)
+        return 1 - f1_cost(state) / F1_WORST
 
     def spaces(self) -> tuple[spaces.Box, spaces.Box]:
         obs = spaces.Box(-np.inf, np.inf, shape=(len(SCALE),), dtype=np.float32)

@@ -8,6 +8,15 @@ import torch
 
 from plants.cartpole import wrap_angle
 
+F1_WORST = math.pi**4 + 2  # the largest cost per unit time: the pole hanging down at |x| = 20
+
+
+def f1_cost(states: torch.Tensor) -> torch.Tensor:
+    """F1's integrand ``theta^4 + |x| / 10`` of cart-pole states ``(..., 4)``, ``theta`` wrapped
+    into ``(-pi, pi]``; ``(...)``. A step's reward ``1 - f1_cost / F1_WORST`` sums to F1 / 100
+    per step of an episode."""
+    return wrap_angle(states[..., 1]) ** 4 + states[..., 0].abs() / 10
+
 
 def stability_f1(states: torch.Tensor, dt: float) -> torch.Tensor:
     r"""Cart-pole stability fitness F1 (thesis eq. 3-7), per sample.
@@ -27,7 +36,6 @@ def stability_f1(states: torch.Tensor, dt: float) -> torch.Tensor:
 
     Returns: ``(N,)``.
     """
-    x, theta = states[1:, :, 0], wrap_angle(states[1:, :, 1])
     total = (states.shape[0] - 1) * dt
-    cost = (theta**4 + x.abs() / 10).sum(dim=0) * dt
-    return 100 - 100 / ((math.pi**4 + 2) * total) * cost
+    cost = f1_cost(states[1:]).sum(dim=0) * dt
+    return 100 - 100 / (F1_WORST * total) * cost
