@@ -196,17 +196,25 @@ class Lateral:
         return out[(Ellipsis,) + tuple(slice(0, n) for n in self.shape)]
 
 
-def _opposite_once(weight: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
-    """On an axis of even length ``n`` a stencil of radius ``n / 2`` reaches the opposite cell at
-    offsets ``+n/2`` and ``-n/2``, which are one cell: the ``+n/2`` entry is zeroed so that the
-    cell counts once (an isotropic kernel has the same weight at both)."""
-    r = (weight.shape[0] - 1) // 2
+def reached_once(radius: int, shape: tuple[int, ...], device: torch.device | None = None) -> torch.Tensor:
+    """Which entries of a ``(2r + 1,) * ndim`` stencil stand for a cell of their own on a ring of
+    ``shape``: all, except on an axis of even length ``n = 2r``, where offsets ``+n/2`` and
+    ``-n/2`` are one cell, the opposite one; its ``+n/2`` entry (the last) is then left out, so
+    the cell counts once. Boolean, ``(2r + 1,) * ndim``."""
+    keep = torch.ones((2 * radius + 1,) * len(shape), dtype=torch.bool, device=device)
     for axis, n in enumerate(shape):
-        if 2 * r == n:
-            keep = torch.ones(weight.shape[axis], dtype=weight.dtype, device=weight.device)
-            keep[-1] = 0
-            weight = weight * keep.reshape([-1 if a == axis else 1 for a in range(weight.ndim)])
-    return weight
+        if 2 * radius == n:
+            keep.select(axis, 2 * radius).fill_(False)
+    return keep
+
+
+def _opposite_once(weight: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
+    """``weight`` with the entries :func:`reached_once` leaves out zeroed (an isotropic kernel
+    has the same weight at ``+n/2`` and ``-n/2``, so the sum is the same whichever is kept)."""
+    r = (weight.shape[0] - 1) // 2
+    if 2 * r not in shape:
+        return weight
+    return weight * reached_once(r, shape, weight.device).to(weight.dtype)
 
 
 def dense_operator(weight: torch.Tensor, shape: tuple[int, ...], boundary: str) -> torch.Tensor:

@@ -31,6 +31,7 @@ import math
 import torch
 from torch import nn
 
+from .convolution import reached_once
 from .exact import ExactValues, constant, given_values
 from .validation import check_finite, check_positive, readable, shown
 
@@ -86,9 +87,8 @@ def offsets(radius: int, ndim: int, *, dtype: torch.dtype, device: torch.device)
 def _reached_once(radius: int, ndim: int, ring: tuple[int, ...] | None, device: torch.device) -> torch.Tensor:
     """Which stencil entries stand for a cell of their own: all, except on a periodic axis of
     even length ``n = 2 radius``, whose ``+n/2`` entry is the ``-n/2`` cell again."""
-    keep = torch.ones((2 * radius + 1,) * ndim, dtype=torch.bool, device=device)
     if ring is None:
-        return keep
+        return torch.ones((2 * radius + 1,) * ndim, dtype=torch.bool, device=device)
     if (not isinstance(ring, (tuple, list)) or len(ring) != ndim
             or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in ring)):
         raise ValueError(f"`ring` must be the periodic grid's shape, {ndim} whole number(s) >= 1 "
@@ -97,10 +97,7 @@ def _reached_once(radius: int, ndim: int, ring: tuple[int, ...] | None, device: 
         # each cell beyond n/2 would be the cell at the opposite offset again, counted twice
         raise ValueError(f"a stencil of radius {radius} wraps onto itself on a ring of {min(ring)} cells "
                          f"(`ring`={tuple(ring)}): use radius <= {min(ring) // 2}")
-    for axis, n in enumerate(ring):
-        if 2 * radius == n:
-            keep.select(axis, 2 * radius).fill_(False)
-    return keep
+    return reached_once(radius, tuple(ring), device)
 
 
 class Kernel(ExactValues):
