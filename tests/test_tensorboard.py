@@ -164,3 +164,13 @@ def test_logging_runs_sets_the_default_of_every_run_inside(tmp_path):
     assert not (tmp_path / "b" / "tensorboard").exists()
     with pytest.raises(TypeError, match="`tensorboard`"), logging_runs(3):
         pass
+
+
+def test_an_empty_tensorboard_folder_is_refused_in_one_line(tmp_path, capsys):
+    from train.__main__ import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--generations", "1", "--population", "4", "--out", str(tmp_path / "run"), "--tensorboard", ""])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "error: argument --tensorboard: must name a folder" in err
+    assert not (tmp_path / "run").exists()

@@ -89,7 +89,7 @@ def run_folder(default: Path) -> tuple[Option, ...]:
 def tensorboard() -> Option:
     """``--tensorboard [DIR]``: the command's training run also logs TensorBoard scalars (the
     handler runs inside :func:`train.tensorboard_log.logging_runs`)."""
-    return option("--tensorboard", nargs="?", const=True, default=None, type=Path, metavar="DIR",
+    return option("--tensorboard", nargs="?", const=True, default=None, type=folder, metavar="DIR",
                   help="also log each generation's numbers as TensorBoard scalars, in DIR (default: "
                        "--out/tensorboard); needs the tensorboard extra")
 
@@ -259,6 +259,13 @@ def _add_options(parser: argparse.ArgumentParser, command: Command) -> None:
     for opt in command.options:
         parser.add_argument(*opt.flags, **opt.settings)
     parser.set_defaults(handler=command.handler, command=command.name)
+
+
+def folder(text: str) -> Path:
+    """argparse type: a folder's path, not empty text (which would name the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a folder, got an empty path")
+    return Path(text)
 
 
 def positive(text: str) -> float:
