@@ -20,6 +20,8 @@ from torchfield.lattice import holding
 from torchfield.validation import check_dt, check_positive
 
 from .hip import safe_sqrt
+from . import compiled
+from .chunked import first_event_chunked, simulate_chunked
 from .hybrid import HybridSystem, first_event, grid_steps, simulate
 
 if TYPE_CHECKING:
@@ -94,9 +96,9 @@ class Walking(HybridSystem):
 
     def jump(self, y: torch.Tensor, c: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
         y_plus = self.walker.transition(y)
-        if c is None or not self.hip.law.rereads:
+        if c is None or self.hip is None or not self.hip.law.rereads:
             return y_plus, c
-        return y_plus, self.hip.context(y_plus[:, [0, 2]])
+        return y_plus, self.hip.context(poincare_point(y_plus))
 
     def terminal(self, y: torch.Tensor) -> torch.Tensor:
         return self.walker.fallen(y)
@@ -132,6 +134,11 @@ class Walking(HybridSystem):
         return torch.zeros_like(y[:, 0]) if self.hip is None else self.hip.torque(y[:, :4], k)
 
 
+def poincare_point(y: torch.Tensor) -> torch.Tensor:
+    """``(theta, theta_dot)`` ``(B, 2)`` of states ``(B, D)`` (no index tensor, so that traced code holds no constant)."""
+    return torch.stack([y[:, 0], y[:, 2]], dim=1)
+
+
 def y_empty(c: torch.Tensor) -> torch.Tensor:
     """The empty state ``(B, 0)`` of a stateless gain law."""
     return c.new_zeros(c.shape[0], 0)
@@ -153,17 +160,52 @@ def system_of(walker: SimplestWalker) -> Walking:
     return system
 
 
+def _recorded(walker: SimplestWalker, *tensors: torch.Tensor) -> bool:
+    """Whether autograd records a walk: then it runs on the reference simulator, one step per call."""
+    if not torch.is_grad_enabled():
+        return False
+    return any(t.requires_grad for t in tensors) or any(p.requires_grad for p in walker.parameters()) or any(
+        b.requires_grad for b in walker.buffers())
+
+
+def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
+    """The compiled chunk runner for this walker (see :mod:`plants.compiled`), or ``None`` to run eagerly."""
+    if not compiled.enabled():
+        return None
+
+    def prepare(y, c, *rest):  # the hip law's kernels, built inside the program
+        system.flow(c)(0.0, y)
+        system.jump(y, c)
+
+    describe = f"{what}|{compiled.structure(walker)}|dt={dt!r}|{walker.integrator!r}"
+    return compiled.chunk_runner(walker, describe, prepare)
+
+
+def _context(c: torch.Tensor | None, y: torch.Tensor) -> torch.Tensor:
+    """The discrete state as a tensor: a passive walker's is empty, ``(B, 0)``."""
+    return y.new_zeros(y.shape[0], 0) if c is None else c
+
+
 def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 0.01,
          record_hip: bool = False) -> WalkRecord:
-    """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt``."""
+    """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt``.
+
+    Without autograd, the walk runs in branch-free chunks (:func:`plants.chunked.simulate_chunked`),
+    compiled where :func:`plants.compiled.enabled`; with it, on the reference simulator.
+    """
     check_dt(dt)
     check_positive(t_end, "t_end")
     steps = grid_steps(t_end, dt)
     system = system_of(walker)
     y, c = system.start(v0)
+    observe = system.recorder(record_hip)
     with _held(walker):
-        traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator,
-                        observe=system.recorder(record_hip))
+        if _recorded(walker, v0, y) or (c is not None and c.requires_grad):
+            traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator, observe=observe)
+        else:
+            traj = simulate_chunked(system, y, _context(c, y), dt=dt, steps=steps, integrator=walker.integrator,
+                                    observe=observe, project=poincare_point,
+                                    runner=_runner(walker, system, f"walk|record_hip={record_hip}", dt))
     grid = torch.arange(traj.observed.shape[0], device=v0.device)[:, None]
     down = grid >= traj.stop_step[None, :]  # fallen from the step that saw the fall on: no torque, no gain
     torque = traj.observed[:, :, 4].masked_fill(down, 0.0)
@@ -172,7 +214,8 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
     return WalkRecord(
         t=traj.t, states=traj.observed[:, :, :4], torque=torque, gain=gain,
         effort=traj.y[:, 4] if traj.y.shape[1] > 4 else torch.zeros_like(traj.y[:, 0]),
-        strike_times=traj.event_times, poincare=traj.event_states[:, :, [0, 2]], strikes=traj.events,
+        strike_times=traj.event_times, poincare=traj.event_states if traj.event_states.shape[2] == 2
+        else traj.event_states[:, :, [0, 2]], strikes=traj.events,
         fallen=traj.stopped, fall_time=torch.where(traj.stopped, stop_time, torch.full_like(stop_time, float("nan"))),
         hip_states=traj.observed[:, :, 6:] if record_hip else None,
     )
@@ -185,6 +228,11 @@ def return_map(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor 
     system = system_of(walker)
     y, c = system.start(v, hip_state)
     with _held(walker):
-        y_next, step_time, fallen = first_event(system, y, c, dt=dt, max_time=walker.max_step_time,
-                                                integrator=walker.integrator)
+        if _recorded(walker, v, y) or (c is not None and c.requires_grad):
+            y_next, step_time, fallen = first_event(system, y, c, dt=dt, max_time=walker.max_step_time,
+                                                    integrator=walker.integrator)
+        else:
+            y_next, step_time, fallen = first_event_chunked(
+                system, y, _context(c, y), dt=dt, max_time=walker.max_step_time, integrator=walker.integrator,
+                runner=_runner(walker, system, "first_event", dt))
     return y_next[:, [0, 2]], y_next[:, 5:], step_time, fallen

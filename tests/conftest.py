@@ -8,6 +8,10 @@ import torch
 
 import torchfield as tf
 
+# the suite's many small shapes run the branch-free simulator eagerly: compiling each would cost
+# a minute (tests/test_chunked.py compiles one on purpose); commands the tests start inherit it
+os.environ.setdefault("TORCHFIELD_COMPILE", "0")
+
 # under pytest-xdist each worker takes a share of the cores, so that workers do not oversubscribe them
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _WORKERS > 1:

@@ -47,6 +47,7 @@ import torch
 from plants import GainSchedule
 from torchfield import CentroidDecoder, Connection, NeuralField, Sigmoid, ValueMapDecoder, VectorCoder
 from torchfield.kernels import MexicanHat
+from torchfield.validation import readable
 
 from .gainmap import fill_unwalkable, load_map, neighbourhood_max
 from .kmap import NODES, STEP
@@ -150,8 +151,8 @@ class SMNF(GainSchedule):
 
     def gain(self, z: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         w = self.weights(z).reshape(-1, self.nodes, self.nodes)
-        if not self.lift.requires_grad and float(self.lift) == 0.0:  # the map itself: one readout
-            return self.readout(w)
+        if not self.lift.requires_grad and readable(self.lift) and float(self.lift) == 0.0:
+            return self.readout(w)  # the map itself: one readout (a trace takes the blend, equal at lift 0)
         return self.readout(w) + self.lift * (self.lifted(w) - self.readout(w))
 
     def weights(self, z: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,369 @@
+r"""The hybrid simulator without per-step Python: branch-free steps, run ``K`` at a time.
+
+:func:`plants.hybrid.simulate` is the reference: one Python call per grid step, with the
+event located on the samples that hit it (``nonzero``, ``any``). This module computes the
+same discrete solution with masked arithmetic only, so that a chunk of ``K`` steps is one
+traced function (``torch.compile`` fuses it) and the Python loop runs once per chunk:
+
+* **events**: where a sample's condition crosses zero over a step, its event offset ``s`` is
+  the root of ``g(Phi_s(y0))`` on the integrator's own step map: a cubic Hermite guess, then
+  a fixed number of Newton steps safeguarded by bisection of the bracket, all samples at
+  once; the jump is applied with ``where``. A step in which no sample hits skips the work
+  (``torch.cond`` when traced).
+* **gradients**: the located offset carries the implicit-function gradient
+  ``ds/dp = -(dg/dp at fixed s) / (dg/ds)``, ``dg/ds`` the map's own rate (a forward-mode
+  derivative of the step in ``s``); the state at the event is ``Phi_s(y0) + dPhi/ds (s - s*)``,
+  whose value is ``Phi_{s*}(y0)`` and whose gradient is the total derivative.
+* **stops**: ``terminal`` and ``max_gap`` are masks; a stopped sample is frozen, and is
+  stepped from a zeroed copy of its state, so that its non-finite values never meet the
+  shared parameters' gradients.
+
+Rows never mix: a sample's values depend on its own state only, whatever the others do.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from torchfield.integrators import Integrator
+
+from .hybrid import MAX_STEPS, HybridSystem, Trajectory, _pack
+
+NEWTON_STEPS = 3  # from the Hermite guess, Newton's error squares each step: 1e-4 -> 1e-8 -> 1e-16 of the step
+LOW_ORDER_NEWTON_STEPS = 12  # below order 4 the flow's rate is a looser stand-in for the map's: linear convergence
+DEFAULT_CHUNK = 32
+
+
+def _rows(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``mask`` ``(B,)`` shaped to broadcast against ``like`` ``(B, ...)``."""
+    return mask.reshape(mask.shape + (1,) * (like.ndim - 1))
+
+
+def _where(mask: torch.Tensor, a: Any, b: Any) -> Any:
+    """Row-wise ``where`` over tensors (``None`` stays ``None``)."""
+    if a is None:
+        return None
+    return torch.where(_rows(mask, a), a, b)
+
+
+def _safe(mask: torch.Tensor, x: Any) -> Any:
+    """``x`` where ``mask``, elsewhere a detached copy with non-finite entries zeroed: what a row
+    that is not computed for real is computed from, so it cannot send NaN into gradients."""
+    if x is None:
+        return None
+    return torch.where(_rows(mask, x), x, torch.nan_to_num(x.detach(), nan=0.0, posinf=0.0, neginf=0.0))
+
+
+def _dense(x: torch.Tensor) -> torch.Tensor:
+    """A copy of ``x`` with row-major strides (an expanded context has stride 0)."""
+    return torch.empty(x.shape, dtype=x.dtype, device=x.device).copy_(x)
+
+
+def _map_rate(system: HybridSystem, integrator: Integrator, q: Any, y0: torch.Tensor,
+              s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(dPhi_s(y0)/ds, d g(Phi_s(y0))/ds)`` at offsets ``s`` ``(B,)``, by forward-mode
+    differentiation of the step in its length (no graph: they scale the implicit gradient)."""
+    f = system.flow(None if q is None else q.detach())
+    event = system.event
+
+    def phi(length: torch.Tensor) -> torch.Tensor:
+        return integrator.step(f, 0.0, y0.detach(), length[:, None])
+
+    y_s, velocity = torch.func.jvp(phi, (s.detach(),), (torch.ones_like(s),))
+    velocity = velocity.detach()
+    return velocity, event.rate(y_s.detach(), velocity)
+
+
+def newton_steps(integrator: Integrator) -> int:
+    """Newton steps per event for ``integrator``: the rate Newton divides by is the flow's, which
+    matches the step map's to the method's order, so low orders need more steps."""
+    return NEWTON_STEPS if integrator.order >= 4 else LOW_ORDER_NEWTON_STEPS
+
+
+def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Tensor, y1: torch.Tensor, q: Any,
+            g0: torch.Tensor, g1: torch.Tensor, hit: torch.Tensor, finish: bool, newton: int | None):
+    """The event part of a step for the rows that ``hit``; the others' values are junk, masked by the caller.
+    Returns ``(y_end, q_plus, s, y_plus)``."""
+    event = system.event
+    y0 = _safe(hit, y)
+    q0 = _safe(hit, q)
+    one = torch.ones_like(g0)
+    g_lo = torch.where(hit, g0, -one).detach()
+    g_hi = torch.where(hit, g1, one).detach()
+    f0 = system.flow(None if q0 is None else q0.detach())
+    with torch.no_grad():
+        y0_d = y0.detach()
+        y1_d = _safe(hit, y1).detach()
+        d0 = event.rate(y0_d, f0(0.0, y0_d)) * dt
+        d1 = event.rate(y1_d, f0(0.0, y1_d)) * dt
+        # cubic Hermite guess on [0, 1], three safeguarded Newton steps on the cubic
+        lo, hi = torch.zeros_like(g_lo), torch.ones_like(g_lo)
+        x = (g_lo / (g_lo - g_hi)).clamp(0, 1)
+        for _ in range(3):
+            x2, x3 = x * x, x * x * x
+            p = (2 * x3 - 3 * x2 + 1) * g_lo + (x3 - 2 * x2 + x) * d0 + (-2 * x3 + 3 * x2) * g_hi + (x3 - x2) * d1
+            dp = (6 * x2 - 6 * x) * (g_lo - g_hi) + (3 * x2 - 4 * x + 1) * d0 + (3 * x2 - 2 * x) * d1
+            before = torch.sign(p) == torch.sign(g_lo)
+            lo, hi = torch.where(before, x, lo), torch.where(before, hi, x)
+            step = x - p / dp
+            x = torch.where((step > lo) & (step < hi), step, 0.5 * (lo + hi))
+        # Newton on the step map itself, bracketed in [0, dt]
+        s = x * dt
+        lo, hi = torch.zeros_like(s), torch.full_like(s, dt)
+        for _ in range(newton_steps(integrator) if newton is None else newton):
+            y_s = integrator.step(f0, 0.0, y0_d, s[:, None])
+            g = event.condition(y_s)
+            rate = event.rate(y_s, f0(0.0, y_s))
+            before = torch.sign(g) == torch.sign(g_lo)
+            lo, hi = torch.where(before, s, lo), torch.where(before, hi, s)
+            step = s - g / rate
+            ok = (step >= lo) & (step <= hi) & torch.isfinite(step)
+            s = torch.where(g == 0, s, torch.where(ok, step, 0.5 * (lo + hi)))
+    y_at = integrator.step(f0 if q0 is None or not q0.requires_grad else system.flow(q0), 0.0, y0, s[:, None])
+    if y_at.requires_grad:
+        velocity, rate = _map_rate(system, integrator, q0, y0_d, s)
+        rate = torch.where(hit, rate, one)
+        g_at = event.condition(y_at)
+        s_attached = s.detach() - (g_at - g_at.detach()) / rate
+        y_minus = y_at + velocity * (s_attached - s.detach())[:, None]
+        s = s_attached
+    else:
+        y_minus = y_at
+    y_plus, q_plus = system.jump(y_minus, q0)
+    if finish:
+        y_end = integrator.step(system.flow(q_plus), 0.0, y_plus, (dt - s)[:, None])
+    else:
+        y_end = y1.clone()  # a traced branch may not return its input
+    return y_end, q_plus, s, y_plus
+
+
+def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: Integrator,
+                live: torch.Tensor, *, finish: bool = True, newton: int | None = None):
+    """One step of ``dt`` from ``(y, q)`` with the event located and applied per sample, branch-free.
+
+    Args:
+        live: ``(B,)`` bool; only these samples may fire the event.
+        finish: integrate the samples that fired over the rest of the step (``False`` leaves
+            their ``y`` at the step's end without the event).
+        newton: Newton steps on the step map after the Hermite guess (default :func:`newton_steps`).
+
+    Returns:
+        ``(y_next (B, D), q_next, hit (B,) bool, s (B,), y_plus (B, D))``; ``s`` and ``y_plus``
+        are NaN except where ``hit``. ``hit`` is ``None`` for a system without an event.
+    """
+    y1 = integrator.step(system.flow(q), 0.0, y, dt)
+    event = system.event
+    if event is None:
+        return y1, q, None, None, None
+    g0, g1 = event.condition(y), event.condition(y1)
+    hit = event.crossed(g0, g1, y1) & live
+    nan_s = torch.full_like(g0, math.nan)
+    nan_y = torch.full_like(y, math.nan)
+
+    def with_events(y, y1, q, g0, g1, hit):
+        y_end, q_plus, s, y_plus = _events(system, integrator, dt, y, y1, q, g0, g1, hit, finish, newton)
+        return (_where(hit, y_end, y1), _where(hit, q_plus, q) if q is not None else None,
+                torch.where(hit, s, nan_s), _where(hit, y_plus, nan_y))
+
+    def without(y, y1, q, g0, g1, hit):
+        return y1.clone(), None if q is None else q.clone(), nan_s.clone(), nan_y.clone()
+
+    operands = (y, y1, q, g0, g1, hit)
+    if torch.compiler.is_compiling() and not torch.is_grad_enabled():
+        y_next, q_next, s, y_plus = torch.cond(hit.any(), with_events, without, operands)
+    elif torch.compiler.is_compiling() or bool(hit.any()):
+        y_next, q_next, s, y_plus = with_events(*operands)
+    else:
+        y_next, q_next, s, y_plus = y1, q, nan_s, nan_y
+    return y_next, q_next, hit, s, y_plus
+
+
+def _scan(step: Callable, carry: tuple, steps: int, like: torch.Tensor) -> tuple[tuple, list[torch.Tensor]]:
+    """``steps`` applications of ``step(carry) -> (carry, outputs)``, the outputs stacked ``(steps, ...)``.
+
+    Traced (``torch.compile``, ``torch.export``), it is one ``scan``, so the step is traced once
+    whatever ``steps`` is; eagerly, a loop.
+    """
+    if torch.compiler.is_compiling():
+        from torch._higher_order_ops import scan
+
+        def body(carry, x):
+            carry, outs = step(carry)  # a traced body may not return its inputs: copies
+            return tuple(c.clone() for c in carry), tuple(o.clone() for o in outs)
+
+        carry, outs = scan(body, carry, like.new_zeros(steps, 0))
+        return carry, list(outs)
+    per_step = []
+    for _ in range(steps):
+        carry, outs = step(carry)
+        per_step.append(outs)
+    return carry, [torch.stack(column) for column in zip(*per_step)]
+
+
+def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: Callable, project: Callable,
+             stops: bool, newton: int | None) -> Callable:
+    """The chunk of :func:`simulate_chunked`: ``(y, q, stopped, stop_step, last_event, n0, total, K) ->
+    (y, q, stopped, stop_step, last_event, observed (K, B, ...), hit (K, B), t_hit (K, B), points (K, B, P))``,
+    ``K`` grid steps from step index ``n0``; steps at or past ``total`` change nothing."""
+    events = system.event is not None
+
+    def one(carry, total):
+        y, q, stopped, stop_step, last_event, n = carry
+        q = system.sample(y, q)
+        live = ~stopped
+        y_in, q_in = (_safe(live, y), _safe(live, q)) if stops else (y, q)
+        y1, q1, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live, newton=newton)
+        valid = n < total  # the last chunk's tail
+        if events:
+            hit = hit & valid
+            t_hit = n.to(y.dtype) * dt + s
+            last_event = torch.where(hit, t_hit, last_event)
+        y1 = system.post_step(y1)
+        if stops:
+            end = system.terminal(y1)
+            if system.max_gap is not None:
+                t_next = (n + 1).to(y.dtype) * dt
+                gap = t_next - last_event > system.max_gap + 1e-6 * dt  # 7 * 0.1 - 0 is not past 0.7
+                end = gap if end is None else end | gap
+            fell = ~stopped & end & valid
+            frozen = stopped | fell
+            y1 = _where(frozen, y, y1)
+            q1 = _where(stopped, q, q1)  # a sample that falls keeps its last step's jump, as the reference does
+            stop_step = torch.where(fell, n + 1, stop_step)
+            stopped = frozen
+        y1 = _where(valid.expand(stopped.shape), y1, y)
+        q1 = _where(valid.expand(stopped.shape), q1, q)
+        seen = observe(y1, q1)
+        outs = (seen, hit, t_hit, project(y_plus)) if events else (seen,)
+        return (y1, q1, stopped, stop_step, last_event, n + 1), outs
+
+    def chunk(y, q, stopped, stop_step, last_event, n0, total, steps: int):
+        carry, outs = _scan(lambda c: one(c, total), (y, q, stopped, stop_step, last_event, n0), steps, y)
+        if not events:
+            outs = outs + [None, None, None]
+        return (*carry[:5], *outs)
+
+    return chunk
+
+
+def _checked_steps(steps: object, chunk: object) -> None:
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= MAX_STEPS:
+        raise ValueError(f"`steps` must be a whole number in [0, {MAX_STEPS:.0e}], got {steps!r}")
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"`chunk` must be a whole number of steps >= 1, got {chunk!r}")
+
+
+def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps: int,
+                     integrator: Integrator, observe: Callable[[torch.Tensor, Any], torch.Tensor] | None = None,
+                     project: Callable[[torch.Tensor], torch.Tensor] | None = None, chunk: int = DEFAULT_CHUNK,
+                     newton: int | None = None, runner: Callable[[Callable], Callable] | None = None) -> Trajectory:
+    """:func:`plants.hybrid.simulate` with branch-free steps, ``chunk`` grid steps per call.
+
+    Agrees with the reference to rounding. Every chunk has ``chunk`` steps (the last one's
+    tail is masked off), so a compiled chunk serves the whole run.
+
+    Args:
+        project: what is kept of each post-jump state, ``(B, D) -> (B, P)`` (default all of it).
+        chunk: grid steps per call; stops are checked once per chunk, and the run ends early
+            once every sample has stopped.
+        newton: Newton steps on the step map per event (default :func:`newton_steps`).
+        runner: wraps the chunk function, e.g. :func:`plants.compiled.chunk_runner`'s compiled copy.
+
+    Returns:
+        a :class:`~plants.hybrid.Trajectory`; its ``event_states`` are the projected states.
+    """
+    _checked_steps(steps, chunk)
+    observe = observe or (lambda y_, q_: y_)
+    project = project or (lambda y_: y_)
+    batch = y.shape[0]
+    stops = system.max_gap is not None or system.terminal(y) is not None
+    stopped = torch.zeros(batch, dtype=torch.bool, device=y.device)
+    stop_step = torch.full((batch,), steps + 1, dtype=torch.long, device=y.device)
+    last_event = y.new_zeros(batch)
+    first = observe(y, q)
+    y = _dense(y)
+    q = _dense(q) if isinstance(q, torch.Tensor) else q  # a scan's carry keeps its layout
+    fn = _walk_fn(system, integrator, dt, observe, project, stops, newton)
+    run = fn if runner is None else runner(fn)
+    observed = first.new_empty((steps + 1,) + tuple(first.shape))
+    observed[0] = first
+    times: list[torch.Tensor] = []
+    points: list[torch.Tensor] = []
+    total = torch.tensor(steps, device=y.device)
+    n = 0
+    while n < steps:
+        k = min(chunk, steps - n)
+        y, q, stopped, stop_step, last_event, seen, hits, t_hit, point = run(
+            y, q, stopped, stop_step, last_event, torch.tensor(n, device=y.device), total, chunk)
+        observed[n + 1:n + 1 + k] = seen[:k]
+        if hits is not None:
+            keep = hits[:k].any(dim=1).nonzero().flatten()
+            times.extend(t_hit[keep].unbind(0))
+            points.extend(point[keep].unbind(0))
+        n += k
+        if stops and n < steps and bool(stopped.all()):
+            observed[n + 1:] = seen[k - 1]
+            break
+    event_times, event_states, counts = _pack(times, points, project(y))
+    return Trajectory(t=torch.arange(steps + 1, dtype=y.dtype, device=y.device) * dt, observed=observed,
+                      y=y, q=q, event_times=event_times, event_states=event_states, events=counts,
+                      stopped=stopped, stop_step=stop_step)
+
+
+def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, newton: int | None) -> Callable:
+    """The chunk of :func:`first_event_chunked`: ``(y, q, done, stopped, y_next, event_time, n0, total, K)
+    -> (y, q, done, stopped, y_next, event_time, finished (K,))``."""
+
+    def one(carry, total):
+        y, q, done, stopped, y_next, event_time, n = carry
+        valid = n < total
+        live = ~(done | stopped) & valid
+        q = system.sample(y, q)
+        y_in, q_in = _safe(live, y), _safe(live, q)
+        y1, _, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live, finish=False, newton=newton)
+        y_next = _where(hit, y_plus, y_next)
+        event_time = torch.where(hit, n.to(y.dtype) * dt + s, event_time)
+        end = system.terminal(y1)
+        fell = live & ~hit & (end if end is not None else torch.zeros_like(hit))
+        y = _where(live & ~hit & ~fell, y1, y)
+        done, stopped = done | hit, stopped | fell
+        return (y, q, done, stopped, y_next, event_time, n + 1), ((done | stopped).all(),)
+
+    def chunk(y, q, done, stopped, y_next, event_time, n0, total, steps: int):
+        carry, (finished,) = _scan(lambda c: one(c, total), (y, q, done, stopped, y_next, event_time, n0), steps, y)
+        return (*carry[:6], finished)
+
+    return chunk
+
+
+def first_event_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, max_time: float,
+                        integrator: Integrator, chunk: int = DEFAULT_CHUNK, newton: int | None = None,
+                        runner: Callable[[Callable], Callable] | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`plants.hybrid.first_event` with branch-free steps, ``chunk`` grid steps per call.
+
+    Returns ``(y_plus, event_time, stopped)`` as the reference does: NaN where a sample
+    stopped (``terminal``) or met no event within ``max_time``.
+    """
+    steps = math.ceil(max_time / dt - 1e-9)  # 1.1 / 0.1 is 11.000000000000002
+    _checked_steps(steps, chunk)
+    batch = y.shape[0]
+    done = torch.zeros(batch, dtype=torch.bool, device=y.device)
+    y = _dense(y)
+    q = _dense(q) if isinstance(q, torch.Tensor) else q
+    fn = _first_event_fn(system, integrator, dt, newton)
+    run = fn if runner is None else runner(fn)
+    stopped, y_next, event_time = done.clone(), torch.full_like(y, math.nan), y.new_full((batch,), math.nan)
+    total = torch.tensor(steps, device=y.device)
+    n = 0
+    while n < steps:
+        y, q, done, stopped, y_next, event_time, finished = run(
+            y, q, done, stopped, y_next, event_time, torch.tensor(n, device=y.device), total, chunk)
+        n += chunk
+        if bool(finished[-1]):
+            break
+    return y_next, event_time, stopped | ~done

@@ -1,0 +1,198 @@
+"""Chunks of the branch-free simulator compiled ahead of time, kept in a persistent cache.
+
+A chunk (:func:`plants.chunked.simulate_chunked`) is exported with ``torch.export`` and
+compiled by AOTInductor into a shared library, once per system, shape, dtype and setting,
+and stored under :func:`cache_dir`. A later call, in this process or another, loads it in
+milliseconds. The module's parameters and buffers are the program's constants: they are
+loaded into it before every call, so one compiled chunk serves every value of them
+(evolution changes parameters between calls).
+
+Only runs without gradients use it: AOTInductor compiles inference code. A chunk that
+cannot be exported (an unsupported construct in a user's system) runs eagerly instead, with
+a warning naming the cause.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import re
+import sys
+import threading
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch import nn
+
+import torchfield
+
+ENV = "TORCHFIELD_CACHE"
+_LOADED: dict[str, object] = {}
+_LOCK = threading.Lock()
+
+
+def cache_dir() -> Path:
+    """Where compiled chunks are kept: ``$TORCHFIELD_CACHE``, else ``~/.cache/torchfield/chunks``."""
+    given = os.environ.get(ENV)
+    return Path(given) if given else Path.home() / ".cache" / "torchfield" / "chunks"
+
+
+def enabled() -> bool:
+    """Whether chunks are compiled: yes, unless ``$TORCHFIELD_COMPILE`` is ``0`` (the test suite
+    sets it, so that its many small shapes run eagerly on the same branch-free code)."""
+    return os.environ.get("TORCHFIELD_COMPILE", "1") != "0"
+
+
+def _stable(text: str) -> str:
+    """``text`` without memory addresses (a function's repr names one), which change from process to process."""
+    return re.sub(r" at 0x[0-9a-fA-F]+", "", text)
+
+
+def structure(module: nn.Module) -> str:
+    """What of ``module`` a traced chunk bakes in, as text: each submodule's class, its plain
+    settings (numbers, strings, settings dataclasses) and its tensors' shapes and dtypes (their
+    values are handed in at each call)."""
+    parts = []
+    for name, m in module.named_modules():
+        plain = sorted((k, _stable(repr(v))) for k, v in vars(m).items() if not k.startswith("_") and (
+            isinstance(v, (bool, int, float, str, tuple, type(None))) or dataclasses.is_dataclass(v)))
+        tensors = [(k, t.dtype, tuple(t.shape)) for k, t in (*m._parameters.items(), *m._buffers.items())
+                   if t is not None]
+        code = [(k, getattr(v, "__qualname__", type(v).__qualname__)) for k, v in vars(m).items()
+                if callable(v) and not isinstance(v, (nn.Module, type)) and not k.startswith("_")]
+        parts.append(f"{name}:{type(m).__module__}.{type(m).__qualname__}:{plain}:{tensors}:{code}")
+    return ";".join(parts)
+
+
+_DIGESTS: dict[str, str] = {}
+
+
+def _file_digest(path: str) -> str:
+    if path not in _DIGESTS:
+        _DIGESTS[path] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return _DIGESTS[path]
+
+
+def source_digest(owner: nn.Module) -> str:
+    """A digest of the code a chunk is made of (torchfield, plants, and the modules that define
+    ``owner``'s submodules), so that edited code never loads a stale chunk."""
+    files = {str(f) for package in (torchfield, sys.modules[__package__])
+             for f in Path(package.__file__).parent.rglob("*.py")}
+    for m in owner.modules():
+        source = getattr(sys.modules.get(type(m).__module__), "__file__", None)
+        if source:
+            files.add(source)
+    h = hashlib.sha256(torch.__version__.encode())
+    for f in sorted(files):
+        h.update(f.encode() + _file_digest(f).encode())
+    return h.hexdigest()
+
+
+class _Chunk(nn.Module):
+    """The chunk as a module that owns the system's parameters, so export sees them as constants."""
+
+    def __init__(self, owner: nn.Module, fn: Callable, steps: int, prepare: Callable[[], object]) -> None:
+        super().__init__()
+        self.owner = owner
+        self.fn = fn
+        self.steps = steps
+        self.prepare = prepare
+
+    def forward(self, *args):
+        from torchfield.lattice import holding
+
+        with holding(self.owner):  # kernels built inside the program, from its constants
+            self.prepare(*args)
+            return self.fn(*args, self.steps)
+
+
+def _signature(args: tuple) -> str:
+    parts = []
+    for a in args:
+        if isinstance(a, torch.Tensor):
+            parts.append(f"{a.dtype}{tuple(a.shape)}{a.device.type}")
+        else:
+            parts.append(repr(a))
+    return ";".join(parts)
+
+
+def _flat(args: tuple) -> list[torch.Tensor]:
+    return [a for a in args if isinstance(a, torch.Tensor)]
+
+
+def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable[[Callable], Callable]:
+    """A ``runner`` for :mod:`plants.chunked` that runs the chunk compiled.
+
+    Args:
+        owner: the module whose parameters and buffers the system reads (the walker).
+        describe: what else decides the code (the hip law's structure, the recording), as text.
+        prepare: ``prepare(*chunk_args)``, called inside the program before the chunk, to build
+            whatever the system caches per run (the field's kernels) from the program's constants.
+    """
+
+    def wrap(fn: Callable) -> Callable:
+        def run(*args):
+            steps, inputs = args[-1], args[:-1]
+            if not all(isinstance(a, torch.Tensor) for a in inputs):
+                return fn(*args)
+            key = hashlib.sha256("|".join([source_digest(owner), describe, str(steps), _signature(inputs),
+                                           torchfield.__version__]).encode()).hexdigest()[:32]
+            program = _program(key, owner, fn, steps, prepare, inputs)
+            if program is None:
+                return fn(*args)
+            return program(owner, inputs)
+
+        return run
+
+    return wrap
+
+
+class _Program:
+    """A loaded chunk: its constants are the owner's parameters and buffers, handed in at each call."""
+
+    def __init__(self, path: Path) -> None:
+        self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
+        self.fqns = set(self.loader.get_constant_fqns())
+
+    def __call__(self, owner: nn.Module, inputs: tuple) -> tuple:
+        named = dict(owner.named_parameters(remove_duplicate=False))
+        named.update(owner.named_buffers(remove_duplicate=False))
+        constants = {f"owner.{name}": t.detach().contiguous() for name, t in named.items()
+                     if f"owner.{name}" in self.fqns}
+        self.loader.load_constants(constants, False, False, True)
+        return tuple(self.loader.run([a.contiguous() for a in inputs]))
+
+
+def _program(key: str, owner: nn.Module, fn: Callable, steps: int, prepare: Callable, inputs: tuple):
+    with _LOCK:
+        if key in _LOADED:
+            return _LOADED[key]
+        path = cache_dir() / f"{key}.pt2"
+        try:
+            if not path.is_file():
+                _build(path, owner, fn, steps, prepare, inputs)
+            program = _Program(path)
+        except Exception as err:  # an unsupported construct: run eagerly rather than fail
+            warnings.warn(f"a simulation chunk could not be compiled ({type(err).__name__}: "
+                          f"{str(err).splitlines()[0] if str(err) else ''}); it runs eagerly",
+                          RuntimeWarning, stacklevel=4)
+            program = None
+        _LOADED[key] = program
+        return program
+
+
+def _build(path: Path, owner: nn.Module, fn: Callable, steps: int, prepare: Callable, inputs: tuple) -> None:
+    """Export and compile the chunk into ``path``, atomically: a second process never loads half a file."""
+    import torch._inductor
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    exported = torch.export.export(_Chunk(owner, fn, steps, prepare), tuple(inputs), strict=False)
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+    try:
+        torch._inductor.aoti_compile_and_package(exported, package_path=str(tmp))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
