@@ -19,9 +19,9 @@ from torchfield.integrators import Derivative
 from torchfield.lattice import holding
 from torchfield.validation import check_dt, check_positive
 
-from .hip import safe_sqrt
 from . import compiled
 from .chunked import first_event_chunked, simulate_chunked
+from .hip import safe_sqrt
 from .hybrid import HybridSystem, first_event, grid_steps, simulate
 
 if TYPE_CHECKING:
@@ -135,7 +135,7 @@ class Walking(HybridSystem):
 
 
 def poincare_point(y: torch.Tensor) -> torch.Tensor:
-    """``(theta, theta_dot)`` ``(B, 2)`` of states ``(B, D)`` (no index tensor, so that traced code holds no constant)."""
+    """``(theta, theta_dot)`` ``(B, 2)`` of states ``(B, D)`` (no index tensor: traced code holds no constant)."""
     return torch.stack([y[:, 0], y[:, 2]], dim=1)
 
 
