@@ -14,9 +14,11 @@ traced function (``torch.compile`` fuses it) and the Python loop runs once per c
   ``ds/dp = -(dg/dp at fixed s) / (dg/ds)``, ``dg/ds`` the map's own rate (a forward-mode
   derivative of the step in ``s``); the state at the event is ``Phi_s(y0) + dPhi/ds (s - s*)``,
   whose value is ``Phi_{s*}(y0)`` and whose gradient is the total derivative.
-* **stops**: ``terminal`` and ``max_gap`` are masks; a stopped sample is frozen, and is
-  stepped from a zeroed copy of its state, so that its non-finite values never meet the
-  shared parameters' gradients.
+* **stops**: ``terminal`` and ``max_gap`` are masks; a stopped sample is frozen, and it (or
+  any sample whose state is not finite) is stepped from a zeroed copy of its state, so that
+  its non-finite values never meet the shared parameters' gradients. A state that turns
+  non-finite *inside* a step would still send NaN into them (the reference steps again
+  without it): walks that record gradients run on the reference.
 
 Rows never mix: a sample's values depend on its own state only, whatever the others do.
 """
@@ -215,8 +217,15 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
         y, q, stopped, stop_step, last_event, n = carry
         q = system.sample(y, q)
         live = ~stopped
-        y_in, q_in = (_safe(live, y), _safe(live, q)) if stops else (y, q)
+        if stops:  # a stopped or non-finite row steps from zeros and keeps its own values
+            bad = ~torch.isfinite(y).all(dim=1)
+            live = live & ~bad
+            y_in, q_in = _safe(live, y), _safe(live, q)
+        else:
+            y_in, q_in = y, q
         y1, q1, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live, newton=newton)
+        if stops:
+            y1 = _where(bad, y, y1)
         valid = n < total  # the last chunk's tail
         if events:
             hit = hit & valid
@@ -323,8 +332,11 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
         valid = n < total
         live = ~(done | stopped) & valid
         q = system.sample(y, q)
-        y_in, q_in = _safe(live, y), _safe(live, q)
-        y1, _, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live, finish=False, newton=newton)
+        bad = ~torch.isfinite(y).all(dim=1)
+        y_in, q_in = _safe(live & ~bad, y), _safe(live & ~bad, q)
+        y1, _, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live & ~bad, finish=False,
+                                            newton=newton)
+        y1 = _where(bad, y, y1)
         y_next = _where(hit, y_plus, y_next)
         event_time = torch.where(hit, n.to(y.dtype) * dt + s, event_time)
         end = system.terminal(y1)

@@ -1,0 +1,228 @@
+"""The branch-free, chunked simulator against the reference simulator and analytic answers: the
+bouncing ball, Garcia's strides, mixed batches with falls and events across chunk boundaries, a
+NaN sample, event-time gradients against central differences, and the compiled chunk's cache."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from test_hybrid import V0, V_STAR, Ball, E, G, bounce_times, dropped
+
+from plants import SimplestWalker, SwingLegPD
+from plants import compiled as compiled_chunks
+from plants.chunked import first_event_chunked, simulate_chunked
+from plants.hybrid import first_event, simulate
+from plants.walking import _context, _held, poincare_point, system_of
+from torchfield.integrators import get_integrator
+from train.walker.controllers import walker as chapter_walker
+
+FIELDS = ("observed", "y", "event_times", "event_states", "events", "stopped", "stop_step")
+
+
+def assert_same(a, b, atol=1e-10):
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        if x.dtype in (torch.bool, torch.long):
+            assert torch.equal(x, y), name
+        else:
+            torch.testing.assert_close(x, y, rtol=0, atol=atol, equal_nan=True, msg=name)
+
+
+def test_bounces_in_chunks_follow_the_geometric_series_and_the_reference(float64):
+    h0 = [0.5, 1.0, 2.0]
+    dt, steps = 0.01, 250
+    rk4 = get_integrator("rk4")
+    traj = simulate_chunked(Ball(), dropped(torch.tensor(h0)), None, dt=dt, steps=steps, integrator=rk4, chunk=7)
+    for i, h in enumerate(h0):
+        times, speeds = bounce_times(h, dt * steps)
+        n = len(times)
+        assert int(traj.events[i]) == n
+        torch.testing.assert_close(traj.event_times[i, :n], torch.tensor(times), rtol=0, atol=1e-10)
+        torch.testing.assert_close(traj.event_states[i, :n, 1], torch.tensor(speeds), rtol=0, atol=1e-10)
+    assert traj.events.tolist() == [9, 4, 3]
+    reference = simulate(Ball(), dropped(torch.tensor(h0)), None, dt=dt, steps=steps, integrator=rk4)
+    assert_same(traj, reference)
+
+
+def test_first_impact_in_chunks_is_the_free_fall_time_with_its_gradient(float64):
+    h0 = torch.tensor([0.05, 0.3, 1.0, 2.5], requires_grad=True)
+    y_plus, t_hit, missed = first_event_chunked(Ball(), dropped(h0), None, dt=0.01, max_time=2.0,
+                                                integrator=get_integrator("rk4"), chunk=5)
+    h = h0.detach()
+    assert not missed.any()
+    torch.testing.assert_close(t_hit.detach(), torch.sqrt(2 * h / G), rtol=0, atol=1e-12)
+    torch.testing.assert_close(y_plus[:, 1].detach(), E * torch.sqrt(2 * G * h), rtol=0, atol=1e-12)
+    dt_dh, = torch.autograd.grad(t_hit.sum(), h0, retain_graph=True)
+    torch.testing.assert_close(dt_dh, 1 / torch.sqrt(2 * G * h), rtol=1e-9, atol=0)
+    dv_dh, = torch.autograd.grad(y_plus[:, 1].sum(), h0)
+    torch.testing.assert_close(dv_dh, E * G / torch.sqrt(2 * G * h), rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize("method", ["rk4", "euler", "dopri5"])
+def test_strides_from_garcias_points_equal_the_reference(method, float64):
+    walker = SimplestWalker(gamma=0.009, method=method)
+    v = torch.tensor([V_STAR, (0.19, -0.2), (0.21, -0.19), (0.25, -0.1)])
+    system = system_of(walker)
+    y, c = system.start(v)
+    ref = first_event(system, y, c, dt=0.01, max_time=walker.max_step_time, integrator=walker.integrator)
+    new = first_event_chunked(system, y, _context(c, y), dt=0.01, max_time=walker.max_step_time,
+                              integrator=walker.integrator, chunk=16)
+    for a, b in zip(ref, new):
+        torch.testing.assert_close(b, a, rtol=0, atol=1e-10, equal_nan=True)
+    if method == "rk4":  # Garcia's point is the passive gait's fixed point
+        v_next, _, fallen = walker.stride(v[:1])
+        assert not fallen.any()
+        torch.testing.assert_close(v_next, v[:1], rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ["sf", "osm", "smnf"])
+def test_a_mixed_batch_in_chunks_equals_the_reference(name, float64):
+    # strides of different lengths, a start that falls, a start that never strikes before the end;
+    # chunks of 5 steps put strikes and the fall at every offset of a chunk, some on its boundary
+    walker = chapter_walker(name)
+    v = torch.tensor([V0, (0.1, -0.2), (0.3, -0.05), (0.5, -0.5), (0.15, -0.3)])
+    system = system_of(walker)
+    with torch.no_grad(), _held(walker):
+        y, c = system.start(v)
+        observe = system.recorder(False)
+        ref = simulate(system, y, c, dt=0.01, steps=333, integrator=walker.integrator, observe=observe)
+        new = simulate_chunked(system, y, _context(c, y), dt=0.01, steps=333, integrator=walker.integrator,
+                               observe=observe, chunk=5)
+    assert ref.stopped.any() and not ref.stopped.all()
+    assert len(set(ref.events.tolist())) > 2
+    assert_same(new, ref)
+
+
+def test_the_default_walk_equals_the_reference_walk(float64):
+    walker = chapter_walker("smnf")
+    v = torch.tensor([V0, (0.3, -0.05)])
+    with torch.no_grad():
+        record = walker.rollout(v, 3.0)  # the default path: branch-free chunks
+    system = system_of(walker)
+    with torch.no_grad(), _held(walker):
+        y, c = system.start(v)
+        ref = simulate(system, y, c, dt=0.01, steps=300, integrator=walker.integrator,
+                       observe=system.recorder(False))
+    torch.testing.assert_close(record.states, ref.observed[:, :, :4], rtol=0, atol=1e-10)
+    torch.testing.assert_close(record.effort, ref.y[:, 4], rtol=0, atol=1e-10)
+    torch.testing.assert_close(record.poincare, ref.event_states[:, :, [0, 2]], rtol=0, atol=1e-10, equal_nan=True)
+    assert record.fallen.tolist() == ref.stopped.tolist()
+
+
+def test_a_nan_sample_leaks_into_neither_the_others_values_nor_their_gradients(float64):
+    k = torch.tensor([60.0, 100.0, 150.0], requires_grad=True)
+    walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(k))
+    system = system_of(walker)
+    v = torch.tensor([V0, (0.1, -0.2), (0.15, -0.3)])
+    y, c = system.start(v)
+    y = y.clone()
+    y[2, 2] = math.nan  # the third walker's state is NaN from the start
+    traj = simulate_chunked(system, y, c, dt=0.01, steps=200, integrator=walker.integrator, chunk=8)
+    assert traj.stopped.tolist() == [False, False, True]
+    grad, = torch.autograd.grad(traj.y[:2, 4].sum(), k)
+    clean = simulate_chunked(system, y[:2], c[:2], dt=0.01, steps=200, integrator=walker.integrator, chunk=8)
+    torch.testing.assert_close(traj.y[:2], clean.y, rtol=0, atol=0)
+    alone, = torch.autograd.grad(clean.y[:, 4].sum(), k)
+    assert torch.isfinite(grad).all() and grad[2] == 0
+    torch.testing.assert_close(grad, alone, rtol=1e-12, atol=0)
+
+
+def test_event_time_gradients_in_chunks_match_central_differences(float64):
+    eps = 1e-6
+    rk4 = get_integrator("rk4")
+
+    def stride(v, gamma=0.009):
+        walker = SimplestWalker(gamma=gamma)
+        system = system_of(walker)
+        y, c = system.start(v)
+        y_plus, t, _ = first_event_chunked(system, y, _context(c, y), dt=0.01, max_time=10.0, integrator=rk4,
+                                           chunk=16)
+        return poincare_point(y_plus), t
+
+    v0 = torch.tensor([V_STAR], requires_grad=True)
+    _, step_time = stride(v0)
+    dtime_dv, = torch.autograd.grad(step_time.sum(), v0)
+    gamma = torch.tensor(0.009, requires_grad=True)
+    walker = SimplestWalker(gamma=0.009)
+    walker.gamma.requires_grad_()
+    system = system_of(walker)
+    y, c = system.start(v0.detach())
+    y_plus, _, _ = first_event_chunked(system, y, _context(c, y), dt=0.01, max_time=10.0, integrator=rk4, chunk=16)
+    dv_dgamma, = torch.autograd.grad(y_plus[:, 2].sum(), walker.gamma)
+    with torch.no_grad():
+        fd_v = torch.stack([(stride(v0 + e)[1] - stride(v0 - e)[1]) / (2 * eps)
+                            for e in eps * torch.eye(2)[:, None, :]], dim=1)
+        fd_gamma = (stride(v0, 0.009 + eps)[0][:, 1] - stride(v0, 0.009 - eps)[0][:, 1]) / (2 * eps)
+    del gamma
+    torch.testing.assert_close(dtime_dv, fd_v, rtol=1e-6, atol=0)
+    assert dv_dgamma.item() == pytest.approx(fd_gamma.item(), rel=1e-6)
+
+
+def test_effort_gradient_wrt_gains_in_chunks_matches_central_differences(float64):
+    v = torch.tensor([V0]).repeat(3, 1)
+    k = torch.tensor([60.0, 100.0, 150.0], requires_grad=True)
+
+    def effort(gains):
+        walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(gains))
+        system = system_of(walker)
+        y, c = system.start(v)
+        return simulate_chunked(system, y, c, dt=0.01, steps=500, integrator=walker.integrator, chunk=9)
+
+    traj = effort(k)
+    assert (traj.events >= 5).all() and not traj.stopped.any()
+    grad, = torch.autograd.grad(traj.y[:, 4].sum(), k)
+    eps = 1e-4
+    with torch.no_grad():
+        up, down = effort(k.detach() + eps), effort(k.detach() - eps)
+    torch.testing.assert_close(grad, (up.y[:, 4] - down.y[:, 4]) / (2 * eps), rtol=1e-6, atol=0)
+
+
+def test_refused_steps_and_chunks():
+    walker = SimplestWalker()
+    system = system_of(walker)
+    y, c = system.start(torch.tensor([V_STAR], dtype=torch.float32))
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="`chunk`"):
+            simulate_chunked(system, y, _context(c, y), dt=0.01, steps=10, integrator=walker.integrator, chunk=bad)
+    with pytest.raises(ValueError, match="`steps`"):
+        simulate_chunked(system, y, _context(c, y), dt=0.01, steps=-1, integrator=walker.integrator)
+
+
+COMPILED_WALK = """
+import sys, torch
+torch.set_default_dtype(torch.float64)
+from plants import SimplestWalker, SwingLegPD, compiled
+built = []
+original = compiled._build
+compiled._build = lambda *a: (built.append(1), original(*a))[1]
+walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(100.0))
+with torch.no_grad():
+    record = walker.rollout(torch.tensor([[0.02, -0.39], [0.1, -0.2]]), 2.0)
+import json
+print(json.dumps({"built": len(built), "effort": record.effort.tolist(), "strikes": int(record.strikes.sum())}))
+"""
+
+
+@pytest.mark.xdist_group("compiled_chunk")
+def test_a_compiled_walk_equals_the_eager_one_and_a_second_process_loads_it(tmp_path, float64):
+    env = {**os.environ, "TORCHFIELD_COMPILE": "1", "TORCHFIELD_CACHE": str(tmp_path), "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": os.getcwd()}
+    runs = [subprocess.run([sys.executable, "-c", COMPILED_WALK], env=env, capture_output=True, text=True,
+                           timeout=600, cwd=str(tmp_path), check=False) for _ in range(2)]
+    for run in runs:
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert "could not be compiled" not in run.stderr
+    first, second = (json.loads(r.stdout.strip().splitlines()[-1]) for r in runs)
+    assert first["built"] == 1 and second["built"] == 0  # the second process loads the first one's chunk
+    assert len(list(tmp_path.glob("*.pt2"))) == 1
+    walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(100.0))
+    with torch.no_grad():
+        eager = walker.rollout(torch.tensor([[0.02, -0.39], [0.1, -0.2]]), 2.0)
+    torch.testing.assert_close(torch.tensor(first["effort"]), eager.effort, rtol=1e-12, atol=0)
+    assert first["effort"] == second["effort"] and first["strikes"] == second["strikes"] == int(eager.strikes.sum())
+    assert compiled_chunks.enabled() is False  # the suite itself runs eagerly
