@@ -280,7 +280,8 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
         chunk: grid steps per call; stops are checked once per chunk, and the run ends early
             once every sample has stopped.
         newton: Newton steps on the step map per event (default :func:`newton_steps`).
-        runner: wraps the chunk function, e.g. :func:`plants.compiled.chunk_runner`'s compiled copy.
+        runner: ``runner(chunk_fn, calls)`` wraps the chunk function for a run of ``calls`` chunks,
+            e.g. :func:`plants.compiled.chunk_runner`'s compiled copy.
 
     Returns:
         a :class:`~plants.hybrid.Trajectory`; its ``event_states`` are the projected states.
@@ -297,7 +298,7 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     y = _dense(y)
     q = _dense(q) if isinstance(q, torch.Tensor) else q  # a scan's carry keeps its layout
     fn = _walk_fn(system, integrator, dt, observe, project, stops, newton)
-    run = fn if runner is None else runner(fn)
+    run = fn if runner is None else runner(fn, math.ceil(steps / chunk))
     observed = first.new_empty((steps + 1,) + tuple(first.shape))
     observed[0] = first
     times: list[torch.Tensor] = []
@@ -368,7 +369,7 @@ def first_event_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: fl
     y = _dense(y)
     q = _dense(q) if isinstance(q, torch.Tensor) else q
     fn = _first_event_fn(system, integrator, dt, newton)
-    run = fn if runner is None else runner(fn)
+    run = fn if runner is None else runner(fn, math.ceil(steps / chunk))
     stopped, y_next, event_time = done.clone(), torch.full_like(y, math.nan), y.new_full((batch,), math.nan)
     total = torch.tensor(steps, device=y.device)
     n = 0

@@ -20,6 +20,7 @@ import os
 import re
 import sys
 import threading
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -42,8 +43,13 @@ def cache_dir() -> Path:
 
 def enabled() -> bool:
     """Whether chunks are compiled: yes, unless ``$TORCHFIELD_COMPILE`` is ``0`` (the test suite
-    sets it, so that its many small shapes run eagerly on the same branch-free code)."""
+    sets it, so that its many small shapes run eagerly on the same branch-free code). With
+    ``always``, a chunk missing from the cache is compiled whatever the run's length."""
     return os.environ.get("TORCHFIELD_COMPILE", "1") != "0"
+
+
+def _always() -> bool:
+    return os.environ.get("TORCHFIELD_COMPILE", "1") == "always"
 
 
 def _stable(text: str) -> str:
@@ -63,6 +69,10 @@ def structure(module: nn.Module) -> str:
                    if t is not None]
         code = [(k, getattr(v, "__qualname__", type(v).__qualname__)) for k, v in vars(m).items()
                 if callable(v) and not isinstance(v, (nn.Module, type)) and not k.startswith("_")]
+        # a tensor held as a plain attribute is baked into the program: its values are part of the key
+        held = [(k, hashlib.sha256(v.detach().cpu().contiguous().numpy().tobytes()).hexdigest()[:16], v.dtype,
+                 tuple(v.shape)) for k, v in vars(m).items() if isinstance(v, torch.Tensor)]
+        code += held
         parts.append(f"{name}:{type(m).__module__}.{type(m).__qualname__}:{plain}:{tensors}:{code}")
     return ";".join(parts)
 
@@ -123,8 +133,15 @@ def _flat(args: tuple) -> list[torch.Tensor]:
     return [a for a in args if isinstance(a, torch.Tensor)]
 
 
-def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable[[Callable], Callable]:
+PAYOFF_SECONDS = 20.0  # a run predicted to take longer eagerly compiles its chunk (about 40 to 90 s, once)
+
+
+def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable[[Callable, int], Callable]:
     """A ``runner`` for :mod:`plants.chunked` that runs the chunk compiled.
+
+    A chunk already in the cache is loaded and used. One that is not is compiled only where the
+    run would take longer than :data:`PAYOFF_SECONDS` eagerly, judged from its first chunk run
+    eagerly; shorter runs (a tuner's many short walks of changing settings) stay eager.
 
     Args:
         owner: the module whose parameters and buffers the system reads (the walker).
@@ -133,13 +150,25 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
             whatever the system caches per run (the field's kernels) from the program's constants.
     """
 
-    def wrap(fn: Callable) -> Callable:
+    def wrap(fn: Callable, calls: int) -> Callable:
+        state = {"key": None, "eager": False}
+
         def run(*args):
             steps, inputs = args[-1], args[:-1]
-            if not all(isinstance(a, torch.Tensor) for a in inputs):
+            if state["eager"] or not all(isinstance(a, torch.Tensor) for a in inputs):
                 return fn(*args)
-            key = hashlib.sha256("|".join([source_digest(owner), describe, str(steps), _signature(inputs),
-                                           torchfield.__version__]).encode()).hexdigest()[:32]
+            if state["key"] is None:
+                state["key"] = hashlib.sha256("|".join([source_digest(owner), describe, str(steps), _signature(inputs),
+                                                        torchfield.__version__]).encode()).hexdigest()[:32]
+            key = state["key"]
+            if key not in _LOADED and not (cache_dir() / f"{key}.pt2").is_file() and not _always():
+                start = time.perf_counter()
+                out = fn(*args)
+                if (time.perf_counter() - start) * calls < PAYOFF_SECONDS:
+                    state["eager"] = True
+                    return out
+                _program(key, owner, fn, steps, prepare, inputs)  # the rest of the run uses it
+                return out
             program = _program(key, owner, fn, steps, prepare, inputs)
             if program is None:
                 return fn(*args)

@@ -63,7 +63,7 @@ class ConstantGain(GainLaw):
             raise ValueError(f"`k_phi` must be a float or a (B,) float tensor, got {k!r}")
         if bool((k.detach() < 0).any()) or not bool(torch.isfinite(k.detach()).all()):
             raise ValueError(f"`k_phi` must be finite and >= 0, got {k.detach().tolist()}")
-        self.k = k
+        self.register_buffer("k", k, persistent=False)  # a buffer, so that a compiled chunk takes its values
 
     def context(self, v: torch.Tensor) -> torch.Tensor:
         k = self.k.to(v.dtype)

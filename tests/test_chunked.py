@@ -210,7 +210,7 @@ print(json.dumps({"built": len(built), "effort": record.effort.tolist(), "strike
 
 @pytest.mark.xdist_group("compiled_chunk")
 def test_a_compiled_walk_equals_the_eager_one_and_a_second_process_loads_it(tmp_path, float64):
-    env = {**os.environ, "TORCHFIELD_COMPILE": "1", "TORCHFIELD_CACHE": str(tmp_path), "OMP_NUM_THREADS": "1",
+    env = {**os.environ, "TORCHFIELD_COMPILE": "always", "TORCHFIELD_CACHE": str(tmp_path), "OMP_NUM_THREADS": "1",
            "PYTHONPATH": os.getcwd()}
     runs = [subprocess.run([sys.executable, "-c", COMPILED_WALK], env=env, capture_output=True, text=True,
                            timeout=600, cwd=str(tmp_path), check=False) for _ in range(2)]
