@@ -133,7 +133,7 @@ def _flat(args: tuple) -> list[torch.Tensor]:
     return [a for a in args if isinstance(a, torch.Tensor)]
 
 
-PAYOFF_SECONDS = 20.0  # a run predicted to take longer eagerly compiles its chunk (about 40 to 90 s, once)
+PAYOFF_SECONDS = 60.0  # a run predicted to take longer eagerly compiles its chunk (40 to 90 s, once a shape)
 
 
 def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable[[Callable, int], Callable]:
