@@ -144,7 +144,8 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
 
 
 def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: Integrator,
-                live: torch.Tensor, *, finish: bool = True, newton: int | None = None):
+                live: torch.Tensor, *, finish: bool = True, newton: int | None = None
+                ) -> tuple[torch.Tensor, Any, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
     """One step of ``dt`` from ``(y, q)`` with the event located and applied per sample, branch-free.
 
     Args:
