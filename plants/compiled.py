@@ -24,6 +24,7 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -101,22 +102,62 @@ def source_digest(owner: nn.Module) -> str:
     return h.hexdigest()
 
 
-class _Chunk(nn.Module):
-    """The chunk as a module that owns the system's parameters, so export sees them as constants."""
+def _held_parts(owner: nn.Module) -> list[tuple[nn.Module, str, Any]]:
+    """What the owner's fields and connections hold for the run (their prepared kernels), in order."""
+    from torchfield.lattice import Lattice
 
-    def __init__(self, owner: nn.Module, fn: Callable, steps: int, prepare: Callable[[], object]) -> None:
+    return [(m, name, value) for m in owner.modules() if isinstance(m, Lattice) and m._held
+            for name, value in sorted(m._held.items())]
+
+
+def _tensors_of(value: Any) -> list[torch.Tensor]:
+    """The tensors in a held value: a tensor, a tuple of held values, or a prepared lateral sum."""
+    from torchfield.convolution import Lateral
+
+    if isinstance(value, torch.Tensor):
+        return [value]
+    if isinstance(value, (tuple, list)):
+        return [t for v in value for t in _tensors_of(v)]
+    if isinstance(value, Lateral):
+        return [value.weight, *(value._cache[k] for k in sorted(value._cache, key=str))]
+    raise TypeError(f"cannot hand a held {type(value).__name__} to a compiled chunk")
+
+
+def _rebuilt(value: Any, tensors: list[torch.Tensor]) -> Any:
+    """``value`` with its tensors taken, in order, from ``tensors`` (consumed)."""
+    from torchfield.convolution import Lateral
+
+    if isinstance(value, torch.Tensor):
+        return tensors.pop(0)
+    if isinstance(value, (tuple, list)):
+        return type(value)(_rebuilt(v, tensors) for v in value)
+    copy = Lateral.__new__(Lateral)
+    copy.__dict__.update(value.__dict__)
+    copy.weight = tensors.pop(0)
+    copy._cache = {k: tensors.pop(0) for k in sorted(value._cache, key=str)}
+    return copy
+
+
+class _Chunk(nn.Module):
+    """The chunk as a module that owns the system's parameters, so export sees them as constants.
+    The kernels the run holds come in as inputs, so the program never rebuilds them."""
+
+    def __init__(self, owner: nn.Module, fn: Callable, steps: int, held: list) -> None:
         super().__init__()
         self.owner = owner
         self.fn = fn
         self.steps = steps
-        self.prepare = prepare
+        self.held = held
 
     def forward(self, *args):
         from torchfield.lattice import holding
 
-        with holding(self.owner):  # kernels built inside the program, from its constants
-            self.prepare(*args)
-            return self.fn(*args, self.steps)
+        count = sum(len(_tensors_of(value)) for _, _, value in self.held)
+        tensors, inputs = list(args[:count]), args[count:]
+        with holding(self.owner):
+            for module, name, value in self.held:
+                module._held[name] = _rebuilt(value, tensors)
+            return self.fn(*inputs, self.steps)
 
 
 def _signature(args: tuple) -> str:
@@ -146,8 +187,9 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
     Args:
         owner: the module whose parameters and buffers the system reads (the walker).
         describe: what else decides the code (the hip law's structure, the recording), as text.
-        prepare: ``prepare(*chunk_args)``, called inside the program before the chunk, to build
-            whatever the system caches per run (the field's kernels) from the program's constants.
+        prepare: ``prepare(*chunk_args)``, which builds what the system holds for the run (the
+            fields' kernels, inside the caller's :func:`torchfield.lattice.holding`); they are
+            handed to the program as inputs, so it never rebuilds them.
     """
 
     def wrap(fn: Callable, calls: int) -> Callable:
@@ -158,8 +200,15 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
             if state["eager"] or not all(isinstance(a, torch.Tensor) for a in inputs):
                 return fn(*args)
             if state["key"] is None:
-                state["key"] = hashlib.sha256("|".join([source_digest(owner), describe, str(steps), _signature(inputs),
-                                                        torchfield.__version__]).encode()).hexdigest()[:32]
+                prepare(*inputs)  # the run's kernels, built once (outside the program) and handed in
+                state["held"] = held = _held_parts(owner)
+                state["kernels"] = [t.detach().contiguous() for _, _, value in held for t in _tensors_of(value)]
+            held, kernels = state["held"], state["kernels"]
+            if state["key"] is None:
+                state["key"] = hashlib.sha256("|".join([
+                    source_digest(owner), describe, str(steps), _signature((*kernels, *inputs)),
+                    str([(type(m).__qualname__, name) for m, name, _ in held]), torchfield.__version__,
+                ]).encode()).hexdigest()[:32]
             key = state["key"]
             if key not in _LOADED and not (cache_dir() / f"{key}.pt2").is_file() and not _always():
                 start = time.perf_counter()
@@ -167,12 +216,12 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
                 if (time.perf_counter() - start) * calls < PAYOFF_SECONDS:
                     state["eager"] = True
                     return out
-                _program(key, owner, fn, steps, prepare, inputs)  # the rest of the run uses it
+                _program(key, owner, fn, steps, held, (*kernels, *inputs))  # the rest of the run uses it
                 return out
-            program = _program(key, owner, fn, steps, prepare, inputs)
+            program = _program(key, owner, fn, steps, held, (*kernels, *inputs))
             if program is None:
                 return fn(*args)
-            return program(owner, inputs)
+            return program(owner, (*kernels, *inputs))
 
         return run
 
@@ -195,14 +244,14 @@ class _Program:
         return tuple(self.loader.run([a.contiguous() for a in inputs]))
 
 
-def _program(key: str, owner: nn.Module, fn: Callable, steps: int, prepare: Callable, inputs: tuple):
+def _program(key: str, owner: nn.Module, fn: Callable, steps: int, held: list, inputs: tuple):
     with _LOCK:
         if key in _LOADED:
             return _LOADED[key]
         path = cache_dir() / f"{key}.pt2"
         try:
             if not path.is_file():
-                _build(path, owner, fn, steps, prepare, inputs)
+                _build(path, owner, fn, steps, held, inputs)
             program = _Program(path)
         except Exception as err:  # an unsupported construct: run eagerly rather than fail
             warnings.warn(f"a simulation chunk could not be compiled ({type(err).__name__}: "
@@ -213,12 +262,12 @@ def _program(key: str, owner: nn.Module, fn: Callable, steps: int, prepare: Call
         return program
 
 
-def _build(path: Path, owner: nn.Module, fn: Callable, steps: int, prepare: Callable, inputs: tuple) -> None:
+def _build(path: Path, owner: nn.Module, fn: Callable, steps: int, held: list, inputs: tuple) -> None:
     """Export and compile the chunk into ``path``, atomically: a second process never loads half a file."""
     import torch._inductor
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    exported = torch.export.export(_Chunk(owner, fn, steps, prepare), tuple(inputs), strict=False)
+    exported = torch.export.export(_Chunk(owner, fn, steps, held), tuple(inputs), strict=False)
     tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
     try:
         torch._inductor.aoti_compile_and_package(exported, package_path=str(tmp))

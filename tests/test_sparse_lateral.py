@@ -79,3 +79,19 @@ def test_sparse_is_offered_but_never_chosen_by_auto():
         tf.NeuralField(21, tf.Gaussian(1.0, 2.0, radius=5), conv="sparser")
     op = Lateral(tf.Gaussian(1.0, 2.0, radius=5).weight(1), (21,), "zero", "auto")
     assert all(op.choose(b) != "sparse" for b in (1, 64, 4096, 10**6))
+
+
+def test_the_traced_active_cell_sum_equals_the_dense_product_within_and_past_its_capacity(float64):
+    from torchfield.convolution import ACTIVE_CAPACITY, Lateral
+
+    torch.manual_seed(0)
+    weight = torch.randn(9, 9)
+    op = Lateral(weight, (17, 17), "zero", "sparse")
+    dense = Lateral(weight, (17, 17), "zero", "matrix")
+    compiled = torch.compile(lambda a: op(a), fullgraph=True, dynamic=False)
+    few = torch.zeros(5, 17, 17)
+    few.view(5, -1)[:, torch.randperm(289)[:12]] = torch.rand(5, 12) + 0.5  # under the capacity
+    many = (torch.rand(5, 17, 17) < 0.5).double()  # about 145 active cells: past it
+    assert int((few.view(5, -1) != 0).sum(1).max()) <= ACTIVE_CAPACITY < int((many.view(5, -1) != 0).sum(1).max())
+    for a in (few, many, torch.zeros(5, 17, 17)):
+        torch.testing.assert_close(compiled(a), dense(a), rtol=0, atol=1e-12)

@@ -15,8 +15,10 @@ Three equivalent algorithms, all built from the same convolution weight:
   product), cost ~ B k n for k active cells a sample. A Heaviside field with a small bump
   (10 of the walker's 289 cells) is the case it is for. The result equals ``"matrix"`` up to
   the order of the additions. It needs no gradient: where autograd records the call, where a
-  ``torch.func`` transform or ``torch.compile`` traces it, and below ``SPARSE_MIN_ROWS`` samples
-  (where building the compressed rows costs more than the GEMM saves), it runs as ``"matrix"``.
+  ``torch.func`` transform traces it, and below ``SPARSE_MIN_ROWS`` samples (where building the
+  compressed rows costs more than the GEMM saves), it runs as ``"matrix"``. Traced by
+  ``torch.compile`` or ``torch.export``, it gathers up to ``ACTIVE_CAPACITY`` active cells a
+  sample with fixed shapes, and takes the dense product for a batch in which some sample has more.
 
 :class:`Lateral` prepares the operator once (so an RK4 step or a whole trajectory builds the
 kernel once) and, with ``method="auto"``, picks the cheapest algorithm for the batch size it
@@ -36,12 +38,13 @@ import torch.nn.functional as F
 from .conv_choice import COST, MATRIX_MAX_CELLS, Plan, auto_plan, cost, fast_length, fft_size, planned
 from .validation import check_choice, in_transform
 
-__all__ = ["BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "SPARSE_MIN_ROWS", "Lateral", "dense_operator",
-           "fast_length", "lateral"]
+__all__ = ["ACTIVE_CAPACITY", "BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "SPARSE_MIN_ROWS", "Lateral",
+           "dense_operator", "fast_length", "lateral"]
 
 BOUNDARIES = ("zero", "periodic")
 METHODS = ("auto", "direct", "fft", "matrix", "sparse")
 SPARSE_MIN_ROWS = 32  # measured on the walker's 17 x 17 field: sparse loses at batch 16, wins from 64
+ACTIVE_CAPACITY = 32  # active cells a sample may have for the traced sparse sum (a bump of the SMNF's: 6 to 13)
 
 
 class Lateral:
@@ -142,6 +145,8 @@ class Lateral:
         matrix = self._matrix()
         recorded = torch.is_grad_enabled() and (a.requires_grad or matrix.requires_grad)
         rows = a.numel() // self.cells if self.cells else 0
+        if torch.compiler.is_compiling() and not recorded and a.layout == torch.strided:
+            return self._active_apply(a, add)
         if rows < SPARSE_MIN_ROWS or recorded or in_transform(a, matrix) or a.layout != torch.strided:
             return self._matrix_apply(a, add)
         flat = a.reshape(rows, self.cells)
@@ -155,6 +160,35 @@ class Lateral:
                                                  (rows, self.cells))
             out = compressed @ matrix
         out = out.reshape(a.shape)
+        return out if add is None else out + add
+
+    def _active_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
+        """The sum over each sample's nonzero cells, in traced code: up to ``ACTIVE_CAPACITY`` of
+        them are gathered (by a running count, with fixed shapes) and their rows of the operator
+        summed; a batch in which some sample has more runs the dense product instead."""
+        matrix = self._matrix()
+        cells, capacity = self.cells, min(ACTIVE_CAPACITY, self.cells)
+        flat = a.reshape(-1, cells)
+        active = flat != 0
+        count = active.sum(dim=1)
+
+        def sparse(flat, active, matrix):
+            slot = torch.cumsum(active.to(torch.int64), dim=1) - 1  # each active cell's place in its row
+            slot = torch.where(active, slot, capacity)  # the others go to a spare slot, dropped
+            index = torch.zeros(flat.shape[0], capacity + 1, dtype=torch.int64, device=flat.device)
+            cell = torch.arange(cells, device=flat.device).expand_as(slot)
+            index = index.scatter(1, slot, cell)[:, :capacity]
+            weight = torch.zeros(flat.shape[0], capacity + 1, dtype=flat.dtype, device=flat.device)
+            weight = weight.scatter(1, slot, flat)[:, :capacity]  # 0 for the unused slots
+            out = weight[:, 0, None] * matrix[index[:, 0]]  # one gathered row at a time: contiguous, vectorized
+            for k in range(1, capacity):
+                out = out + weight[:, k, None] * matrix[index[:, k]]
+            return out
+
+        def dense(flat, active, matrix):
+            return flat @ matrix
+
+        out = torch.cond((count > capacity).any(), dense, sparse, (flat, active, matrix)).reshape(a.shape)
         return out if add is None else out + add
 
     # -- direct convolution ------------------------------------------------------------
