@@ -27,6 +27,9 @@ AGREE_RTOL = 1e-9
 # (case, workload arguments, target ratio, figures that must agree)
 CASES = [
     ("SMNF step, no autograd, batch 1", ["smnf", "--batch", "1", "--t-end", "1"], 10.0, ["effort"]),
+    # the 100 s walk `evaluate` runs; its target is at most 1.0 s, about 27x the older tree here
+    ("SMNF 100 s walk, no autograd, batch 1", ["smnf", "--batch", "1", "--t-end", "100", "--repeats", "1"], 27.0,
+     ["effort"]),
     ("SMNF step, no autograd, batch 400", ["smnf", "--batch", "400", "--t-end", "0.3"], 4.0, ["effort"]),
     ("SMNF step, autograd forward, batch 1", ["smnf", "--mode", "grad", "--batch", "1", "--t-end", "0.5"], 10.0,
      ["effort"]),

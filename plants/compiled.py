@@ -221,7 +221,10 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
             program = _program(key, owner, fn, steps, held, (*kernels, *inputs))
             if program is None:
                 return fn(*args)
-            return program(owner, (*kernels, *inputs))
+            if program.holder is not state:  # once a run (parameters do not change within one), or
+                state["constants"] = program.load(owner)  # again where another run used it since
+                program.holder = state
+            return program((*kernels, *inputs))
 
         return run
 
@@ -234,13 +237,19 @@ class _Program:
     def __init__(self, path: Path) -> None:
         self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
         self.fqns = set(self.loader.get_constant_fqns())
+        self.holder: object = None  # the run whose constants are loaded
 
-    def __call__(self, owner: nn.Module, inputs: tuple) -> tuple:
+    def load(self, owner: nn.Module) -> dict:
+        """Hand the owner's parameters and buffers to the program (its memory, not a copy); returns them,
+        to keep alive while the program uses them."""
         named = dict(owner.named_parameters(remove_duplicate=False))
         named.update(owner.named_buffers(remove_duplicate=False))
         constants = {f"owner.{name}": t.detach().contiguous() for name, t in named.items()
                      if f"owner.{name}" in self.fqns}
         self.loader.load_constants(constants, False, False, True)
+        return constants
+
+    def __call__(self, inputs: tuple) -> tuple:
         return tuple(self.loader.run([a.contiguous() for a in inputs]))
 
 
