@@ -168,6 +168,17 @@ def _recorded(walker: SimplestWalker, *tensors: torch.Tensor) -> bool:
         b.requires_grad for b in walker.buffers())
 
 
+CHUNKED_MAX_BATCH = 32  # larger batches strike on almost every step, and the masked event work then runs
+# over the whole batch: at 400 samples the compiled chunk took 53 ms a step against the reference's 21.5
+
+
+def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: torch.Tensor | None) -> bool:
+    """Whether a walk runs on the reference simulator: where autograd records it, and for batches
+    above :data:`CHUNKED_MAX_BATCH`; otherwise it runs in branch-free chunks."""
+    return (_recorded(walker, v, y) or (c is not None and c.requires_grad)
+            or v.shape[0] > CHUNKED_MAX_BATCH)
+
+
 def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
     """The compiled chunk runner for this walker (see :mod:`plants.compiled`), or ``None`` to run eagerly."""
     if not compiled.enabled():
@@ -190,8 +201,9 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
          record_hip: bool = False) -> WalkRecord:
     """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt``.
 
-    Without autograd, the walk runs in branch-free chunks (:func:`plants.chunked.simulate_chunked`),
-    compiled where :func:`plants.compiled.enabled`; with it, on the reference simulator.
+    Without autograd and at batches up to :data:`CHUNKED_MAX_BATCH`, the walk runs in branch-free
+    chunks (:func:`plants.chunked.simulate_chunked`), compiled where :func:`plants.compiled.enabled`;
+    otherwise on the reference simulator.
     """
     check_dt(dt)
     check_positive(t_end, "t_end")
@@ -200,7 +212,7 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
     y, c = system.start(v0)
     observe = system.recorder(record_hip)
     with _held(walker):
-        if _recorded(walker, v0, y) or (c is not None and c.requires_grad):
+        if _on_reference(walker, v0, y, c):
             traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator, observe=observe)
         else:
             traj = simulate_chunked(system, y, _context(c, y), dt=dt, steps=steps, integrator=walker.integrator,
@@ -228,7 +240,7 @@ def return_map(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor 
     system = system_of(walker)
     y, c = system.start(v, hip_state)
     with _held(walker):
-        if _recorded(walker, v, y) or (c is not None and c.requires_grad):
+        if _on_reference(walker, v, y, c):
             y_next, step_time, fallen = first_event(system, y, c, dt=dt, max_time=walker.max_step_time,
                                                     integrator=walker.integrator)
         else:
