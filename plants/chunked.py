@@ -33,6 +33,7 @@ import torch
 
 from torchfield.integrators import Integrator
 
+from .events import attach_time, hermite_root, newton_root
 from .hybrid import MAX_STEPS, HybridSystem, Trajectory, _pack
 
 NEWTON_STEPS = 3  # from the Hermite guess, Newton's error squares each step: 1e-4 -> 1e-8 -> 1e-16 of the step
@@ -102,35 +103,19 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
         y1_d = _safe(hit, y1).detach()
         d0 = event.rate(y0_d, f0(0.0, y0_d)) * dt
         d1 = event.rate(y1_d, f0(0.0, y1_d)) * dt
-        # cubic Hermite guess on [0, 1], three safeguarded Newton steps on the cubic
-        lo, hi = torch.zeros_like(g_lo), torch.ones_like(g_lo)
-        x = (g_lo / (g_lo - g_hi)).clamp(0, 1)
-        for _ in range(3):
-            x2, x3 = x * x, x * x * x
-            p = (2 * x3 - 3 * x2 + 1) * g_lo + (x3 - 2 * x2 + x) * d0 + (-2 * x3 + 3 * x2) * g_hi + (x3 - x2) * d1
-            dp = (6 * x2 - 6 * x) * (g_lo - g_hi) + (3 * x2 - 4 * x + 1) * d0 + (3 * x2 - 2 * x) * d1
-            before = torch.sign(p) == torch.sign(g_lo)
-            lo, hi = torch.where(before, x, lo), torch.where(before, hi, x)
-            step = x - p / dp
-            x = torch.where((step > lo) & (step < hi), step, 0.5 * (lo + hi))
-        # Newton on the step map itself, bracketed in [0, dt]
-        s = x * dt
-        lo, hi = torch.zeros_like(s), torch.full_like(s, dt)
-        for _ in range(newton_steps(integrator) if newton is None else newton):
-            y_s = integrator.step(f0, 0.0, y0_d, s[:, None])
-            g = event.condition(y_s)
-            rate = event.rate(y_s, f0(0.0, y_s))
-            before = torch.sign(g) == torch.sign(g_lo)
-            lo, hi = torch.where(before, s, lo), torch.where(before, hi, s)
-            step = s - g / rate
-            ok = (step >= lo) & (step <= hi) & torch.isfinite(step)
-            s = torch.where(g == 0, s, torch.where(ok, step, 0.5 * (lo + hi)))
+        guess = hermite_root(g_lo, g_hi, d0, d1) * dt
+
+        def g_and_rate(length: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            y_s = integrator.step(f0, 0.0, y0_d, length[:, None])
+            return event.condition(y_s), event.rate(y_s, f0(0.0, y_s))
+
+        # Newton on the step map itself, bracketed in [0, dt], a fixed number of steps
+        s = newton_root(g_and_rate, guess, g_lo, dt, fixed=newton_steps(integrator) if newton is None else newton)
     y_at = integrator.step(f0 if q0 is None or not q0.requires_grad else system.flow(q0), 0.0, y0, s[:, None])
     if y_at.requires_grad:
         velocity, rate = _map_rate(system, integrator, q0, y0_d, s)
         rate = torch.where(hit, rate, one)
-        g_at = event.condition(y_at)
-        s_attached = s.detach() - (g_at - g_at.detach()) / rate
+        s_attached = attach_time(s, event.condition(y_at), rate)
         y_minus = y_at + velocity * (s_attached - s.detach())[:, None]
         s = s_attached
     else:

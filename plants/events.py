@@ -128,27 +128,28 @@ def newton_root(
     *,
     xtol: float = 1e-12,
     max_iter: int = 30,
+    fixed: int | None = None,
 ) -> torch.Tensor:
     """Per-sample root in ``[0, h]`` by Newton's method, safeguarded by bisection of the bracket.
 
     ``g_and_rate(s)`` returns the condition and its time derivative at step lengths ``s``;
     ``g_lo`` is the condition at ``s = 0`` (its sign marks the side before the root).
     Quadratic convergence from a good ``guess`` (e.g. :func:`hermite_root`): two or three
-    evaluations reach ``xtol``.
+    evaluations reach ``xtol``. With ``fixed``, exactly that many steps, with no test of
+    convergence (branch-free: no value is read back, as traced code needs).
     """
     with torch.no_grad():
         lo, hi = torch.zeros_like(guess), torch.full_like(guess, h)
         s = guess.clamp(0, h)
-        for _ in range(max_iter):
+        for _ in range(max_iter if fixed is None else fixed):
             g, rate = g_and_rate(s)
             before = torch.sign(g) == torch.sign(g_lo)
             lo, hi = torch.where(before, s, lo), torch.where(before, hi, s)
             step = s - g / rate
             ok = (step >= lo) & (step <= hi) & torch.isfinite(step)
             new = torch.where(ok, step, 0.5 * (lo + hi))
-            done = ((new - s).abs() <= xtol) | (g == 0)
-            s = torch.where(g == 0, s, new)
-            if bool(done.all()):
+            s_old, s = s, torch.where(g == 0, s, new)
+            if fixed is None and bool((((new - s_old).abs() <= xtol) | (g == 0)).all()):
                 break
         return s
 
