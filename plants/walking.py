@@ -175,8 +175,7 @@ CHUNKED_MAX_BATCH = 32  # larger batches strike on almost every step, and the ma
 def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: torch.Tensor | None) -> bool:
     """Whether a walk runs on the reference simulator: where autograd records it, and for batches
     above :data:`CHUNKED_MAX_BATCH`; otherwise it runs in branch-free chunks."""
-    return (_recorded(walker, v, y) or (c is not None and c.requires_grad)
-            or v.shape[0] > CHUNKED_MAX_BATCH)
+    return _recorded(walker, *(t for t in (v, y, c) if t is not None)) or v.shape[0] > CHUNKED_MAX_BATCH
 
 
 def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
@@ -184,7 +183,7 @@ def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
     if not compiled.enabled():
         return None
 
-    def prepare(y, c, *rest):  # the hip law's kernels, built inside the program
+    def prepare(y, c, *rest):  # the hip law's kernels, built once a run and handed to the program
         system.flow(c)(0.0, y)
         system.jump(y, c)
 
@@ -214,10 +213,12 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
     with _held(walker):
         if _on_reference(walker, v0, y, c):
             traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator, observe=observe)
-        else:
+            poincare = traj.event_states[:, :, [0, 2]]
+        else:  # keeps only the Poincare points of its post-strike states
             traj = simulate_chunked(system, y, _context(c, y), dt=dt, steps=steps, integrator=walker.integrator,
                                     observe=observe, project=poincare_point,
                                     runner=_runner(walker, system, f"walk|record_hip={record_hip}", dt))
+            poincare = traj.event_states
     grid = torch.arange(traj.observed.shape[0], device=v0.device)[:, None]
     down = grid >= traj.stop_step[None, :]  # fallen from the step that saw the fall on: no torque, no gain
     torque = traj.observed[:, :, 4].masked_fill(down, 0.0)
@@ -226,8 +227,7 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
     return WalkRecord(
         t=traj.t, states=traj.observed[:, :, :4], torque=torque, gain=gain,
         effort=traj.y[:, 4] if traj.y.shape[1] > 4 else torch.zeros_like(traj.y[:, 0]),
-        strike_times=traj.event_times, poincare=traj.event_states if traj.event_states.shape[2] == 2
-        else traj.event_states[:, :, [0, 2]], strikes=traj.events,
+        strike_times=traj.event_times, poincare=poincare, strikes=traj.events,
         fallen=traj.stopped, fall_time=torch.where(traj.stopped, stop_time, torch.full_like(stop_time, float("nan"))),
         hip_states=traj.observed[:, :, 6:] if record_hip else None,
     )
