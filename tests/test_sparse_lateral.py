@@ -4,7 +4,7 @@ import pytest
 import torch
 
 import torchfield as tf
-from torchfield.convolution import SPARSE_MIN_ROWS, Lateral
+from torchfield.convolution import SPARSE_MIN_ROWS, SPARSE_MIN_ROWS_RECORDED, ActiveSum, Lateral
 
 CASES = [((21,), "zero", 10), ((40,), "periodic", 12), ((17, 17), "zero", 16), ((12, 10), "periodic", 4)]
 
@@ -45,11 +45,15 @@ def test_sparse_keeps_nan_where_the_matrix_does():
     assert torch.equal(out.isnan(), ref.isnan()) and out[3].isnan().all()
 
 
-def test_gradients_through_a_sparse_field_equal_the_matrix_field(float64):
-    """With autograd recording, the sparse field runs the matrix path, so gradients reach state and kernel."""
+@pytest.mark.parametrize("rows", [SPARSE_MIN_ROWS + 4, 2 * SPARSE_MIN_ROWS_RECORDED])
+@pytest.mark.parametrize("firing", [None, 4.0])
+def test_gradients_through_a_sparse_field_equal_the_matrix_field(float64, rows, firing):
+    """Below SPARSE_MIN_ROWS_RECORDED the sparse field runs the matrix path under autograd, from
+    it the active-cell sum with its own backward: the same gradients to state and kernel."""
+    activation = tf.Heaviside(beta=3.0) if firing is None else tf.Sigmoid(beta=firing)
     fields = [tf.NeuralField((9, 8), tf.MexicanHat(2.0, 1.0, 1.0, 3.0, radius=7), conv=c, rest=-0.3,
-                             activation=tf.Sigmoid(beta=4.0)).double() for c in ("sparse", "matrix")]
-    u = torch.randn(SPARSE_MIN_ROWS + 4, 9, 8, dtype=torch.float64)
+                             activation=activation).double() for c in ("sparse", "matrix")]
+    u = torch.randn(rows, 9, 8, dtype=torch.float64) - 0.8  # about a fifth of the cells above threshold
     grads = []
     for field in fields:
         x = u.clone().requires_grad_(True)
@@ -60,6 +64,57 @@ def test_gradients_through_a_sparse_field_equal_the_matrix_field(float64):
             assert b is None
         else:
             torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def _active(rows, cells, density, seed):
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.rand(rows, cells, generator=g, dtype=torch.float64) < density
+    return torch.randn(rows, cells, generator=g, dtype=torch.float64) * mask
+
+
+def test_active_sum_passes_gradcheck_in_float64():
+    weight = tf.MexicanHat(3.0, 1.5, 1.0, 4.0, radius=6).double().weight(1)
+    matrix = Lateral(weight, (13,), "zero", "matrix")._matrix().clone().requires_grad_(True)
+    a = _active(5, 13, 0.3, seed=1).requires_grad_(True)
+    a.data[2] = 0.0  # a sample with nothing active
+    assert torch.autograd.gradcheck(ActiveSum.apply, (a, matrix))
+    assert torch.autograd.gradgradcheck(ActiveSum.apply, (a, matrix))  # create_graph: the dense form
+
+
+@pytest.mark.parametrize("density", [0.0, 0.035, 0.5])
+def test_active_sum_value_and_gradients_equal_the_dense_product(density):
+    weight = tf.MexicanHat(10.0, 1.0, 10.0, 5.0, radius=16).double().weight(2)
+    matrix = Lateral(weight, (17, 17), "zero", "matrix")._matrix()
+    a = _active(2 * SPARSE_MIN_ROWS_RECORDED, 289, density, seed=2)
+    upstream = torch.randn(a.shape, dtype=torch.float64)
+    results = []
+    for product in (ActiveSum.apply, torch.matmul):
+        x, m = a.clone().requires_grad_(True), matrix.clone().requires_grad_(True)
+        out = product(x, m)
+        results.append((out, *torch.autograd.grad(out, (x, m), upstream)))
+    assert type(results[0][0].grad_fn).__name__ == "ActiveSumBackward"
+    for s, d in zip(*results):
+        torch.testing.assert_close(s, d, rtol=0, atol=1e-11)
+
+
+def test_active_sum_computes_only_the_gradients_asked_for():
+    matrix = torch.randn(21, 21, dtype=torch.float64, requires_grad=True)
+    a = _active(SPARSE_MIN_ROWS_RECORDED, 21, 0.2, seed=3)  # the firing's output: no gradient of its own
+    (grad,) = torch.autograd.grad(ActiveSum.apply(a, matrix).sum(), matrix)
+    torch.testing.assert_close(grad, a.mT @ torch.ones_like(a), rtol=0, atol=1e-12)
+
+
+def test_a_nan_cell_reaches_the_same_gradients_as_the_dense_product():
+    matrix = torch.randn(21, 21, dtype=torch.float64)
+    a = _active(SPARSE_MIN_ROWS_RECORDED, 21, 0.2, seed=4)
+    a[7, 3] = float("nan")
+    grads = []
+    for product in (ActiveSum.apply, torch.matmul):
+        x, m = a.clone().requires_grad_(True), matrix.clone().requires_grad_(True)
+        grads.append(torch.autograd.grad(product(x, m)[:, :10].sum(), (x, m)))
+    for s, d in zip(*grads):
+        assert torch.equal(s.isnan(), d.isnan())
+        torch.testing.assert_close(s.nan_to_num(), d.nan_to_num(), rtol=0, atol=1e-12)
 
 
 def test_sparse_field_under_vmap_and_small_batches():

@@ -14,11 +14,13 @@ Three equivalent algorithms, all built from the same convolution weight:
 * ``"sparse"``: the same matrix, summed over the input's nonzero cells only (a compressed-row
   product), cost ~ B k n for k active cells a sample. A Heaviside field with a small bump
   (10 of the walker's 289 cells) is the case it is for. The result equals ``"matrix"`` up to
-  the order of the additions. It needs no gradient: where autograd records the call, where a
-  ``torch.func`` transform traces it, and below ``SPARSE_MIN_ROWS`` samples (where building the
-  compressed rows costs more than the GEMM saves), it runs as ``"matrix"``. Traced by
-  ``torch.compile`` or ``torch.export``, it gathers up to ``ACTIVE_CAPACITY`` active cells a
-  sample with fixed shapes, and takes the dense product for a batch in which some sample has more.
+  the order of the additions. Under autograd it has its own backward (:class:`ActiveSum`):
+  ``dL/da = g M^T`` (dense, and only where ``a`` needs it) and ``dL/dM = a^T g``, summed over
+  the active cells only. Where a ``torch.func`` transform traces it, and below
+  ``SPARSE_MIN_ROWS`` samples (``SPARSE_MIN_ROWS_RECORDED`` under autograd), where building the
+  compressed rows costs more than the GEMM saves, it runs as ``"matrix"``. Traced by ``torch.compile`` or ``torch.export``, it gathers
+  up to ``ACTIVE_CAPACITY`` active cells a sample with fixed shapes, and takes the dense
+  product for a batch in which some sample has more.
 
 :class:`Lateral` prepares the operator once (so an RK4 step or a whole trajectory builds the
 kernel once) and, with ``method="auto"``, picks the cheapest algorithm for the batch size it
@@ -38,12 +40,15 @@ import torch.nn.functional as F
 from .conv_choice import COST, MATRIX_MAX_CELLS, Plan, auto_plan, cost, fast_length, fft_size, planned
 from .validation import check_choice, in_transform
 
-__all__ = ["ACTIVE_CAPACITY", "BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "SPARSE_MIN_ROWS", "Lateral",
+__all__ = ["ACTIVE_CAPACITY", "BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "SPARSE_MIN_ROWS",
+           "SPARSE_MIN_ROWS_RECORDED", "ActiveSum", "Lateral",
            "dense_operator", "fast_length", "lateral"]
 
 BOUNDARIES = ("zero", "periodic")
 METHODS = ("auto", "direct", "fft", "matrix", "sparse")
 SPARSE_MIN_ROWS = 32  # measured on the walker's 17 x 17 field: sparse loses at batch 16, wins from 64
+# with a backward too (the dense g M^T stays): even at 64, 1.3x faster at 128, 1.5x at 400 (3.5% active)
+SPARSE_MIN_ROWS_RECORDED = 96
 ACTIVE_CAPACITY = 32  # active cells a sample may have for the traced sparse sum (a bump of the SMNF's: 6 to 13)
 
 
@@ -147,19 +152,11 @@ class Lateral:
         rows = a.numel() // self.cells if self.cells else 0
         if torch.compiler.is_compiling() and not recorded and a.layout == torch.strided:
             return self._active_apply(a, add)
-        if rows < SPARSE_MIN_ROWS or recorded or in_transform(a, matrix) or a.layout != torch.strided:
+        least = SPARSE_MIN_ROWS_RECORDED if recorded else SPARSE_MIN_ROWS
+        if rows < least or in_transform(a, matrix) or a.layout != torch.strided or torch.compiler.is_compiling():
             return self._matrix_apply(a, add)
         flat = a.reshape(rows, self.cells)
-        active = flat != 0
-        crow = torch.zeros(rows + 1, dtype=torch.int64, device=a.device)
-        torch.cumsum(active.sum(1), 0, out=crow[1:])
-        where = active.reshape(-1).nonzero().squeeze(1)
-        with warnings.catch_warnings():  # torch calls its CSR support beta at every construction
-            warnings.simplefilter("ignore", UserWarning)
-            compressed = torch.sparse_csr_tensor(crow, where % self.cells, flat.reshape(-1)[where],
-                                                 (rows, self.cells))
-            out = compressed @ matrix
-        out = out.reshape(a.shape)
+        out = (ActiveSum.apply(flat, matrix) if recorded else compressed(flat) @ matrix).reshape(a.shape)
         return out if add is None else out + add
 
     def _active_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
@@ -228,6 +225,57 @@ class Lateral:
         if size == self.shape:
             return out
         return out[(Ellipsis,) + tuple(slice(0, n) for n in self.shape)]
+
+
+def compressed(flat: torch.Tensor) -> torch.Tensor:
+    """``flat`` ``(rows, cells)`` as compressed sparse rows of its nonzero entries (NaN counts as
+    nonzero, so it reaches the product)."""
+    rows, cells = flat.shape
+    active = flat != 0
+    crow = torch.zeros(rows + 1, dtype=torch.int64, device=flat.device)
+    torch.cumsum(active.sum(1), 0, out=crow[1:])
+    where = active.reshape(-1).nonzero().squeeze(1)
+    with warnings.catch_warnings():  # torch calls its CSR support beta at every construction
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(crow, where % cells, flat.reshape(-1)[where], (rows, cells))
+
+
+class ActiveSum(torch.autograd.Function):
+    r"""``a M`` for ``a`` ``(rows, cells)`` with few nonzero cells a row, with a backward of its own.
+
+    Forward: the compressed-row product, ``B k n`` for ``k`` active cells a row. Backward,
+    for an upstream gradient ``g`` ``(rows, cells)``:
+
+    .. math::
+        \frac{\partial L}{\partial a} = g M^\top, \qquad
+        \frac{\partial L}{\partial M_{j\cdot}} = \sum_{b:\,a_{bj} \ne 0} a_{bj}\, g_{b\cdot},
+
+    the first a dense product (only where ``a`` needs a gradient: a surrogate-gradient firing
+    passes one to every cell), the second over the active cells only. The value and both
+    gradients equal the dense product's, up to the order of the additions. Under a backward
+    that records its own graph (``create_graph=True``) the second is taken densely, so that it
+    stays differentiable in every entry of ``a``.
+    """
+
+    @staticmethod
+    def forward(ctx, flat: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
+        rows = compressed(flat)
+        ctx.save_for_backward(flat, matrix)
+        ctx.rows = rows  # built here, never written: its transpose serves the backward
+        return rows @ matrix
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        flat, matrix = ctx.saved_tensors
+        grad_flat = grad_matrix = None
+        if ctx.needs_input_grad[0]:
+            grad_flat = grad @ matrix.mT
+        if ctx.needs_input_grad[1]:
+            if torch.is_grad_enabled():  # a graph of the backward: dense, differentiable in all of a
+                grad_matrix = flat.mT @ grad
+            else:  # row j of M: a's column j (its few active samples) against their gradients
+                grad_matrix = ctx.rows.t() @ grad
+        return grad_flat, grad_matrix
 
 
 def reached_once(radius: int, shape: tuple[int, ...], device: torch.device | None = None) -> torch.Tensor:
