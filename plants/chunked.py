@@ -128,16 +128,58 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
     return y_end, q_plus, s, y_plus
 
 
+EVENT_SLOTS_LEAST = 6  # the fewest rows of a group that a step's event work is compacted to
+EVENT_SLOTS_SHARE = 16  # ... or one in this many: a walker strikes about once in 50 to 130 steps
+
+
+def event_slots(rows: int) -> int:
+    """Rows of a group of ``rows`` that a step's event work runs on: the hitting ones, gathered.
+    A step in which more hit runs the event work over the whole batch instead."""
+    return min(rows, max(EVENT_SLOTS_LEAST, rows // EVENT_SLOTS_SHARE))
+
+
+def _compaction(hit: torch.Tensor, groups: int, slots: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Where the hitting rows go: ``(index (G S,), used (G S,), dest (G S,))``. Slot ``j`` of group
+    ``g`` holds the ``j``-th hitting row of the group (``index``; a free slot repeats the group's
+    first row), ``used`` marks the filled slots, and ``dest`` is where each slot's result is
+    written back (the spare row ``B`` for a free slot). Fixed shapes; rows keep their order."""
+    batch = hit.shape[0]
+    rows = batch // groups
+    h = hit.reshape(groups, rows)
+    slot = torch.cumsum(h.to(torch.int64), dim=1) - 1
+    first = torch.arange(groups, device=hit.device)[:, None] * rows
+    row = first + torch.arange(rows, device=hit.device)[None, :]
+    index = first.expand(groups, slots + 1).scatter(1, torch.where(h & (slot < slots), slot, slots), row)[:, :slots]
+    used = torch.arange(slots, device=hit.device)[None, :] < h.sum(dim=1, keepdim=True)
+    dest = torch.where(used, index, batch)
+    return index.reshape(-1), used.reshape(-1), dest.reshape(-1)
+
+
+def _put(base: Any, dest: torch.Tensor, values: Any) -> Any:
+    """``base`` with rows ``dest`` replaced by ``values`` (a ``dest`` of ``B`` writes nowhere)."""
+    if base is None:
+        return None
+    spare = torch.cat([base, base[:1]])
+    return spare.index_copy(0, dest, values.to(base.dtype))[:base.shape[0]]
+
+
 def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: Integrator,
-                live: torch.Tensor, *, finish: bool = True, newton: int | None = None
+                live: torch.Tensor, *, finish: bool = True, newton: int | None = None, slots: int | None = None
                 ) -> tuple[torch.Tensor, Any, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
     """One step of ``dt`` from ``(y, q)`` with the event located and applied per sample, branch-free.
+
+    The event work runs on the hitting rows only, gathered into :func:`event_slots` rows per
+    group of ``system.groups`` (fixed shapes; each group keeps its own slots, so a system
+    whose rows come in blocks, such as a population's individuals, sees whole blocks), or over
+    the whole batch in a step where some group has more hitting rows than slots.
 
     Args:
         live: ``(B,)`` bool; only these samples may fire the event.
         finish: integrate the samples that fired over the rest of the step (``False`` leaves
             their ``y`` at the step's end without the event).
         newton: Newton steps on the step map after the Hermite guess (default :func:`newton_steps`).
+        slots: event rows per group (default :func:`event_slots`); pass it from outside a traced
+            loop, whose body sees the batch size as a symbol.
 
     Returns:
         ``(y_next (B, D), q_next, hit (B,) bool, s (B,), y_plus (B, D))``; ``s`` and ``y_plus``
@@ -149,24 +191,38 @@ def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integr
         return y1, q, None, None, None
     g0, g1 = event.condition(y), event.condition(y1)
     hit = event.crossed(g0, g1, y1) & live
-    nan_s = torch.full_like(g0, math.nan)
-    nan_y = torch.full_like(y, math.nan)
+    groups = getattr(system, "groups", 1)
+    slots = event_slots(y.shape[0] // groups) if slots is None else slots
+    # every tensor a branch reads is an operand: export fails on a nested branch's free tensors
 
-    def with_events(y, y1, q, g0, g1, hit):
+    def with_events(y, y1, q, g0, g1, hit, nan_s, nan_y):
         y_end, q_plus, s, y_plus = _events(system, integrator, dt, y, y1, q, g0, g1, hit, finish, newton)
         return (_where(hit, y_end, y1), _where(hit, q_plus, q) if q is not None else None,
                 torch.where(hit, s, nan_s), _where(hit, y_plus, nan_y))
 
-    def without(y, y1, q, g0, g1, hit):
+    def compacted(y, y1, q, g0, g1, hit, nan_s, nan_y):
+        index, used, dest = _compaction(hit, groups, slots)
+        y_end, q_plus, s, y_plus = _events(system, integrator, dt, *(
+            None if x is None else x.index_select(0, index) for x in (y, y1, q, g0, g1)), used, finish, newton)
+        return _put(y1, dest, y_end), _put(q, dest, q_plus), _put(nan_s, dest, s), _put(nan_y, dest, y_plus)
+
+    def without(y, y1, q, g0, g1, hit, nan_s, nan_y):
         return y1.clone(), None if q is None else q.clone(), nan_s.clone(), nan_y.clone()
 
-    operands = (y, y1, q, g0, g1, hit)
+    def gathered(*operands):  # the hitting rows in slots, or all rows where some group has too many
+        crowded = (operands[5].reshape(groups, -1).sum(dim=1) > slots).any()
+        if torch.compiler.is_compiling():
+            return torch.cond(crowded, with_events, compacted, operands)
+        return (with_events if bool(crowded) else compacted)(*operands)
+
+    events = gathered if slots < y.shape[0] // groups else with_events
+    operands = (y, y1, q, g0, g1, hit, torch.full_like(g0, math.nan), torch.full_like(y, math.nan))
     if torch.compiler.is_compiling() and not torch.is_grad_enabled():
-        y_next, q_next, s, y_plus = torch.cond(hit.any(), with_events, without, operands)
+        y_next, q_next, s, y_plus = torch.cond(hit.any(), events, without, operands)
     elif torch.compiler.is_compiling() or bool(hit.any()):
-        y_next, q_next, s, y_plus = with_events(*operands)
+        y_next, q_next, s, y_plus = events(*operands)
     else:
-        y_next, q_next, s, y_plus = y1, q, nan_s, nan_y
+        y_next, q_next, s, y_plus = y1, q, operands[-2], operands[-1]
     return y_next, q_next, hit, s, y_plus
 
 
@@ -199,7 +255,7 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
     ``K`` grid steps from step index ``n0``; steps at or past ``total`` change nothing."""
     events = system.event is not None
 
-    def one(carry, total):
+    def one(carry, total, slots):
         y, q, stopped, stop_step, last_event, n = carry
         q = system.sample(y, q)
         live = ~stopped
@@ -209,7 +265,7 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
             y_in, q_in = _safe(live, y), _safe(live, q)
         else:
             y_in, q_in = y, q
-        y1, q1, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live, newton=newton)
+        y1, q1, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live, newton=newton, slots=slots)
         if stops:
             y1 = _where(bad, y, y1)
         valid = n < total  # the last chunk's tail
@@ -237,7 +293,8 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
         return (y1, q1, stopped, stop_step, last_event, n + 1), outs
 
     def chunk(y, q, stopped, stop_step, last_event, n0, total, steps: int):
-        carry, outs = _scan(lambda c: one(c, total), (y, q, stopped, stop_step, last_event, n0), steps, y)
+        slots = event_slots(y.shape[0] // getattr(system, "groups", 1))  # here the batch is a number, in the loop a symbol
+        carry, outs = _scan(lambda c: one(c, total, slots), (y, q, stopped, stop_step, last_event, n0), steps, y)
         if not events:
             outs = outs + [None, None, None]
         return (*carry[:5], *outs)
@@ -314,7 +371,7 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
     """The chunk of :func:`first_event_chunked`: ``(y, q, done, stopped, y_next, event_time, n0, total, K)
     -> (y, q, done, stopped, y_next, event_time, finished (K,))``."""
 
-    def one(carry, total):
+    def one(carry, total, slots):
         y, q, done, stopped, y_next, event_time, n = carry
         valid = n < total
         live = ~(done | stopped) & valid
@@ -322,7 +379,7 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
         bad = ~torch.isfinite(y).all(dim=1)
         y_in, q_in = _safe(live & ~bad, y), _safe(live & ~bad, q)
         y1, _, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live & ~bad, finish=False,
-                                            newton=newton)
+                                            newton=newton, slots=slots)
         y1 = _where(bad, y, y1)
         y_next = _where(hit, y_plus, y_next)
         event_time = torch.where(hit, n.to(y.dtype) * dt + s, event_time)
@@ -333,7 +390,9 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
         return (y, q, done, stopped, y_next, event_time, n + 1), ((done | stopped).all(),)
 
     def chunk(y, q, done, stopped, y_next, event_time, n0, total, steps: int):
-        carry, (finished,) = _scan(lambda c: one(c, total), (y, q, done, stopped, y_next, event_time, n0), steps, y)
+        slots = event_slots(y.shape[0] // getattr(system, "groups", 1))
+        carry, (finished,) = _scan(lambda c: one(c, total, slots), (y, q, done, stopped, y_next, event_time, n0),
+                                   steps, y)
         return (*carry[:6], finished)
 
     return chunk

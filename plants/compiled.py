@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 import torchfield
+from torchfield.lattice import held_parts, held_tensors, holding_given
 
 ENV = "TORCHFIELD_CACHE"
 _LOADED: dict[str, object] = {}
@@ -102,42 +103,6 @@ def source_digest(owner: nn.Module) -> str:
     return h.hexdigest()
 
 
-def _held_parts(owner: nn.Module) -> list[tuple[nn.Module, str, Any]]:
-    """What the owner's fields and connections hold for the run (their prepared kernels), in order."""
-    from torchfield.lattice import Lattice
-
-    return [(m, name, value) for m in owner.modules() if isinstance(m, Lattice) and m._held
-            for name, value in sorted(m._held.items())]
-
-
-def _tensors_of(value: Any) -> list[torch.Tensor]:
-    """The tensors in a held value: a tensor, a tuple of held values, or a prepared lateral sum."""
-    from torchfield.convolution import Lateral
-
-    if isinstance(value, torch.Tensor):
-        return [value]
-    if isinstance(value, (tuple, list)):
-        return [t for v in value for t in _tensors_of(v)]
-    if isinstance(value, Lateral):
-        return [value.weight, *(value._cache[k] for k in sorted(value._cache, key=str))]
-    raise TypeError(f"cannot hand a held {type(value).__name__} to a compiled chunk")
-
-
-def _rebuilt(value: Any, tensors: list[torch.Tensor]) -> Any:
-    """``value`` with its tensors taken, in order, from ``tensors`` (consumed)."""
-    from torchfield.convolution import Lateral
-
-    if isinstance(value, torch.Tensor):
-        return tensors.pop(0)
-    if isinstance(value, (tuple, list)):
-        return type(value)(_rebuilt(v, tensors) for v in value)
-    copy = Lateral.__new__(Lateral)
-    copy.__dict__.update(value.__dict__)
-    copy.weight = tensors.pop(0)
-    copy._cache = {k: tensors.pop(0) for k in sorted(value._cache, key=str)}
-    return copy
-
-
 class _Chunk(nn.Module):
     """The chunk as a module that owns the system's parameters, so export sees them as constants.
     The kernels the run holds come in as inputs, so the program never rebuilds them."""
@@ -150,14 +115,9 @@ class _Chunk(nn.Module):
         self.held = held
 
     def forward(self, *args):
-        from torchfield.lattice import holding
-
-        count = sum(len(_tensors_of(value)) for _, _, value in self.held)
-        tensors, inputs = list(args[:count]), args[count:]
-        with holding(self.owner):
-            for module, name, value in self.held:
-                module._held[name] = _rebuilt(value, tensors)
-            return self.fn(*inputs, self.steps)
+        count = sum(len(held_tensors(value)) for _, _, value in self.held)
+        with holding_given(self.owner, self.held, args[:count]):
+            return self.fn(*args[count:], self.steps)
 
 
 def _signature(args: tuple) -> str:
@@ -201,8 +161,8 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
                 return fn(*args)
             if state["key"] is None:
                 prepare(*inputs)  # the run's kernels, built once (outside the program) and handed in
-                state["held"] = held = _held_parts(owner)
-                state["kernels"] = [t.detach().contiguous() for _, _, value in held for t in _tensors_of(value)]
+                state["held"] = held = held_parts(owner)
+                state["kernels"] = [t.detach().contiguous() for _, _, value in held for t in held_tensors(value)]
             held, kernels = state["held"], state["kernels"]
             if state["key"] is None:
                 state["key"] = hashlib.sha256("|".join([

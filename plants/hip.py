@@ -36,6 +36,7 @@ class GainLaw(nn.Module):
 
     state_size: int = 0
     rereads: bool = True
+    groups: int = 1  # > 1: the law holds one parameter set per block of rows, and sees whole blocks only
 
     def context(self, v: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError

@@ -68,6 +68,11 @@ class Walking(HybridSystem):
     def compiled(self) -> bool:
         return self.walker.compiled
 
+    @property
+    def groups(self) -> int:
+        """The hip law's blocks of rows (a population law's individuals; 1 otherwise)."""
+        return 1 if self.hip is None else self.hip.law.groups
+
     def flow(self, c: torch.Tensor | None) -> Derivative:
         walker, hip = self.walker, self.hip
         if hip is None:

@@ -14,7 +14,8 @@ from test_hybrid import V0, V_STAR, Ball, E, G, bounce_times, dropped
 
 from plants import SimplestWalker, SwingLegPD
 from plants import compiled as compiled_chunks
-from plants.chunked import first_event_chunked, simulate_chunked
+import plants.chunked as chunked
+from plants.chunked import _compaction, event_slots, first_event_chunked, simulate_chunked
 from plants.hybrid import first_event, simulate
 from plants.walking import _context, _held, poincare_point, system_of
 from torchfield.integrators import get_integrator
@@ -95,6 +96,44 @@ def test_a_mixed_batch_in_chunks_equals_the_reference(name, float64):
                                observe=observe, chunk=5)
     assert ref.stopped.any() and not ref.stopped.all()
     assert len(set(ref.events.tolist())) > 2
+    assert_same(new, ref)
+
+
+def test_compaction_gathers_each_groups_hitting_rows_in_order():
+    hit = torch.tensor([0, 1, 0, 1, 1, 0, 0, 0, 1, 0, 0, 0], dtype=torch.bool)  # 3 groups of 4 rows
+    index, used, dest = _compaction(hit, groups=3, slots=2)
+    assert index.tolist() == [1, 3, 4, 4, 8, 8]  # a free slot repeats its group's first row
+    assert used.tolist() == [True, True, True, False, True, False]
+    assert dest.tolist() == [1, 3, 4, 12, 8, 12]  # free slots write to the spare row
+    assert event_slots(4) == 4 and event_slots(40) == 6 and event_slots(400) == 25
+
+
+@pytest.mark.parametrize("name", ["osm", "smnf"])
+def test_event_work_on_gathered_rows_equals_the_reference(name, float64, monkeypatch):
+    """Forty walkers, some falling: the hitting rows of a step gathered into six slots, and the
+    whole batch where more hit at once (a dozen identical starts strike together)."""
+    g = torch.Generator().manual_seed(5)
+    spread = torch.stack([0.05 + 0.3 * torch.rand(26, generator=g), -0.05 - 0.35 * torch.rand(26, generator=g)], 1)
+    v = torch.cat([torch.tensor([V0] * 12 + [(0.5, -0.5), (0.3, -0.05)]), spread])  # the third falls at once
+    walker = chapter_walker(name)
+    system = system_of(walker)
+    branches = {6: 0, 40: 0}  # event work on six gathered rows, on all forty
+    original = chunked._events
+
+    def counted(system, integrator, dt, y, *rest):
+        branches[y.shape[0]] += 1
+        return original(system, integrator, dt, y, *rest)
+
+    monkeypatch.setattr(chunked, "_events", counted)
+    steps = 333
+    with torch.no_grad(), _held(walker):
+        y, c = system.start(v)
+        observe = system.recorder(False)
+        ref = simulate(system, y, c, dt=0.01, steps=steps, integrator=walker.integrator, observe=observe)
+        new = simulate_chunked(system, y, _context(c, y), dt=0.01, steps=steps, integrator=walker.integrator,
+                               observe=observe, chunk=16)
+    assert branches[6] > 10 and branches[40] >= 1
+    assert ref.stopped.any() and not ref.stopped.all()
     assert_same(new, ref)
 
 

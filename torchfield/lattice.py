@@ -194,3 +194,51 @@ def holding(module: nn.Module) -> Iterator[None]:
     finally:
         for m, held in zip(lattices, previous):
             m._held = held
+
+
+HeldPart = tuple[nn.Module, str, Any]  # a field or connection, the name of what it holds, the value
+
+
+def held_parts(module: nn.Module) -> list[HeldPart]:
+    """What the fields and connections in ``module`` hold inside :func:`holding` (their prepared
+    kernels), in a fixed order."""
+    return [(m, name, value) for m in module.modules() if isinstance(m, Lattice) and m._held
+            for name, value in sorted(m._held.items())]
+
+
+def held_tensors(value: Any) -> list[torch.Tensor]:
+    """The tensors in a held value: a tensor, a tuple of held values, or a prepared lateral sum
+    (its stencil, then its cached operators)."""
+    if isinstance(value, torch.Tensor):
+        return [value]
+    if isinstance(value, (tuple, list)):
+        return [t for v in value for t in held_tensors(v)]
+    if isinstance(value, Lateral):
+        return [value.weight, *(value._cache[k] for k in sorted(value._cache, key=str))]
+    raise TypeError(f"cannot hand over a held {type(value).__name__}: only tensors, tuples and Lateral")
+
+
+def rebuilt(value: Any, tensors: list[torch.Tensor]) -> Any:
+    """``value`` with its tensors taken, in the order of :func:`held_tensors`, from ``tensors``
+    (consumed)."""
+    if isinstance(value, torch.Tensor):
+        return tensors.pop(0)
+    if isinstance(value, (tuple, list)):
+        return type(value)(rebuilt(v, tensors) for v in value)
+    copy = Lateral.__new__(Lateral)
+    copy.__dict__.update(value.__dict__)
+    copy.weight = tensors.pop(0)
+    copy._cache = {k: tensors.pop(0) for k in sorted(value._cache, key=str)}
+    return copy
+
+
+@contextlib.contextmanager
+def holding_given(module: nn.Module, parts: list[HeldPart], tensors: list[torch.Tensor]) -> Iterator[None]:
+    """:func:`holding` with what ``parts`` held, rebuilt from ``tensors`` (:func:`held_tensors` of
+    each part's value, in order): kernels built elsewhere (once per run, or once per parameter
+    set under ``vmap``) and handed in, so that nothing in the block builds them again."""
+    tensors = list(tensors)
+    with holding(module):
+        for m, name, value in parts:
+            m._held[name] = rebuilt(value, tensors)
+        yield
