@@ -44,6 +44,16 @@ class WalkRecord:
     fall_time: torch.Tensor  # (B,) time of the fall, NaN if none
     hip_states: torch.Tensor | None = None  # (T + 1, B, S) a gain schedule's state, if recorded
 
+    def rows(self, start: int, stop: int) -> WalkRecord:
+        """The record of samples ``start`` to ``stop - 1`` alone (its strikes padded to their own most)."""
+        most = int(self.strikes[start:stop].max()) if stop > start else 0
+        return WalkRecord(
+            t=self.t, states=self.states[:, start:stop], torque=self.torque[:, start:stop],
+            gain=self.gain[:, start:stop], effort=self.effort[start:stop],
+            strike_times=self.strike_times[start:stop, :most], poincare=self.poincare[start:stop, :most],
+            strikes=self.strikes[start:stop], fallen=self.fallen[start:stop], fall_time=self.fall_time[start:stop],
+            hip_states=None if self.hip_states is None else self.hip_states[:, start:stop])
+
 
 class Walking(HybridSystem):
     """``walker`` with its hip law as a :class:`~plants.hybrid.HybridSystem` (see the module docstring).
@@ -179,8 +189,15 @@ CHUNKED_MAX_BATCH = 32  # larger batches strike on almost every step, and the ma
 
 def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: torch.Tensor | None) -> bool:
     """Whether a walk runs on the reference simulator: where autograd records it, and for batches
-    above :data:`CHUNKED_MAX_BATCH`; otherwise it runs in branch-free chunks."""
-    return _recorded(walker, *(t for t in (v, y, c) if t is not None)) or v.shape[0] > CHUNKED_MAX_BATCH
+    above :data:`CHUNKED_MAX_BATCH`; otherwise it runs in branch-free chunks. A law with
+    ``groups > 1`` (a population's) always runs in chunks, which call it on whole blocks of rows."""
+    recorded = _recorded(walker, *(t for t in (v, y, c) if t is not None))
+    if system_of(walker).groups > 1:
+        if recorded:
+            raise ValueError("a population's walk runs without autograd: call it under torch.no_grad(), "
+                             "or walk each individual on its own to differentiate")
+        return False
+    return recorded or v.shape[0] > CHUNKED_MAX_BATCH
 
 
 def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):

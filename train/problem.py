@@ -11,6 +11,7 @@ from torch import nn
 
 from plants.hybrid import grid_steps
 from plants.plant import Plant
+from plants.population import population_walker
 from torchfield.validation import check_dt, check_finite, check_positive, no_validation
 
 from .params import ParameterSpace
@@ -85,11 +86,11 @@ class RolloutProblem(Problem):
     individual the worst fitness, ``-inf``, and is reported in :attr:`Evaluation.diverged`,
     without stopping the generation.
 
-    Populations are evaluated in one batched simulation where the rollout has no events: the
-    P parameter sets are stacked (``ParameterSpace.stacked``) and ``torch.func.vmap`` maps
-    ``functional_call`` of the loop over them, each call simulating the K initial states as a
-    batch. A walker's heel strikes are located per sample, which ``vmap`` cannot trace, so
-    there each individual's K walks run as one batch, individual after individual.
+    Populations are evaluated in one batched simulation. Without events, the P parameter sets
+    are stacked (``ParameterSpace.stacked``) and ``torch.func.vmap`` maps ``functional_call``
+    of the loop over them, each call simulating the K initial states as a batch. On the walker,
+    whose heel strikes are located per sample, the P x K walks run as one batch of walkers
+    whose hip law holds the P parameter sets (:class:`plants.PopulationLaw`).
 
     Args:
         controller: the module to tune.
@@ -178,9 +179,18 @@ class RolloutProblem(Problem):
             elif self.batched:
                 per_rollout = torch.func.vmap(one, randomness="same")(params)  # (P, K)
             else:
-                per_rollout = torch.stack([one({k: v[i] for k, v in params.items()})
-                                           for i in range(population.shape[0])])
+                per_rollout = self._evaluate_walkers(population, x0)
         return _combine(per_rollout, self.reduce, population)
+
+    def _evaluate_walkers(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+        """``(P, K)`` fitness of the population's walks, all P x K in one batch
+        (:func:`plants.population_walker`); each individual's fitness from its own K walks."""
+        law = self.plant.hip.law
+        prefix = "" if self.controller is law else "policy."  # a StrikePolicy's policy module is tuned
+        walker = population_walker(self.plant, {prefix + k: v for k, v in self.space.stacked(population).items()})
+        p, k = population.shape[0], x0.shape[0]
+        record = walker.rollout(x0.repeat(p, 1), self.loop.steps * self.loop.dt, dt=self.loop.dt)
+        return torch.stack([self._fitness((record.rows(i * k, (i + 1) * k),)) for i in range(p)])
 
     def _evaluate_stacked(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
         """``(P, K)`` fitness of the population's rollouts run as one compiled stack."""
