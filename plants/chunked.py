@@ -170,8 +170,8 @@ def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integr
 
     The event work runs on the hitting rows only, gathered into :func:`event_slots` rows per
     group of ``system.groups`` (fixed shapes; each group keeps its own slots, so a system
-    whose rows come in blocks, such as a population's individuals, sees whole blocks), or over
-    the whole batch in a step where some group has more hitting rows than slots.
+    whose rows come in blocks, such as a population's individuals, sees equal blocks in
+    order), or over the whole batch in a step where some group has more hitting rows than slots.
 
     Args:
         live: ``(B,)`` bool; only these samples may fire the event.

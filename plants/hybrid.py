@@ -55,7 +55,7 @@ class HybridSystem:
     event: Event | None = None
     max_gap: float | None = None
     groups: int = 1  # the batch is this many equal blocks of rows (a population's individuals): the
-    # chunked simulator calls a system with groups > 1 on whole blocks only, in order
+    # chunked simulator calls such a system on rows taken as equal blocks, one a group, in order
 
     def flow(self, q: Any) -> Derivative:
         """The vector field ``(t, y) -> dy/dt`` with the discrete state ``q`` held."""
