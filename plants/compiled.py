@@ -134,15 +134,17 @@ def _flat(args: tuple) -> list[torch.Tensor]:
     return [a for a in args if isinstance(a, torch.Tensor)]
 
 
-PAYOFF_SECONDS = 60.0  # a run predicted to take longer eagerly compiles its chunk (40 to 90 s, once a shape)
+PAYOFF_SECONDS = 60.0  # runs predicted to take longer eagerly compile their chunk (40 to 300 s, once a shape)
+_SPENT: dict[str, float] = {}  # predicted eager seconds of each chunk's earlier runs in this process
 
 
 def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable[[Callable, int], Callable]:
     """A ``runner`` for :mod:`plants.chunked` that runs the chunk compiled.
 
-    A chunk already in the cache is loaded and used. One that is not is compiled only where the
-    run would take longer than :data:`PAYOFF_SECONDS` eagerly, judged from its first chunk run
-    eagerly; shorter runs (a tuner's many short walks of changing settings) stay eager.
+    A chunk already in the cache is loaded and used. One that is not is compiled only where its
+    runs in this process would take longer than :data:`PAYOFF_SECONDS` eagerly, each judged from
+    its first chunk run eagerly: a long run compiles at once, a tuner's many shorter walks of
+    one shape once they add up to that; a few short runs stay eager.
 
     Args:
         owner: the module whose parameters and buffers the system reads (the walker).
@@ -173,7 +175,9 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
             if key not in _LOADED and not (cache_dir() / f"{key}.pt2").is_file() and not _always():
                 start = time.perf_counter()
                 out = fn(*args)
-                if (time.perf_counter() - start) * calls < PAYOFF_SECONDS:
+                spent = _SPENT.get(key, 0.0) + (time.perf_counter() - start) * calls
+                if spent < PAYOFF_SECONDS:
+                    _SPENT[key] = spent
                     state["eager"] = True
                     return out
                 _program(key, owner, fn, steps, held, (*kernels, *inputs))  # the rest of the run uses it

@@ -2,8 +2,9 @@ r"""A population of gain laws in one batch: P parameter sets of one law, each ov
 
 A walker population (a tuner's generation, say) differs only in its gain law's parameters. Run
 as one batch of ``P K`` walkers, individual-major (rows ``i K`` to ``(i + 1) K - 1`` are
-individual ``i``'s), the simulator's loop, its event work and its compiled chunks serve the
-whole generation at once, instead of one individual after another.
+individual ``i``'s), the simulator's loop and its event work serve the whole generation at
+once, instead of one individual after another. Its chunks run eagerly: inductor cannot compile
+the batching that ``vmap`` leaves in an exported graph.
 
 :class:`PopulationLaw` is the law of such a batch. Each of the law's parts maps the law over
 the P parameter sets with ``torch.func.vmap`` of ``functional_call``, each set on its

@@ -201,8 +201,10 @@ def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: t
 
 
 def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
-    """The compiled chunk runner for this walker (see :mod:`plants.compiled`), or ``None`` to run eagerly."""
-    if not compiled.enabled():
+    """The compiled chunk runner for this walker (see :mod:`plants.compiled`), or ``None`` to run
+    eagerly: a population's law maps over its parameter sets with ``vmap``, which the compiled
+    chunk cannot hold (inductor fails on the batching it leaves in the exported graph)."""
+    if not compiled.enabled() or system.groups > 1:
         return None
 
     def prepare(y, c, *rest):  # the hip law's kernels, built once a run and handed to the program

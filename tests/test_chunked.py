@@ -2,6 +2,7 @@
 bouncing ball, Garcia's strides, mixed batches with falls and events across chunk boundaries, a
 NaN sample, event-time gradients against central differences, and the compiled chunk's cache."""
 
+import contextlib
 import json
 import math
 import os
@@ -21,6 +22,7 @@ from plants.walking import _context, _held, poincare_point, system_of
 from torchfield.integrators import get_integrator
 from train.walker.controllers import walker as chapter_walker
 
+_quiet = contextlib.nullcontext
 FIELDS = ("observed", "y", "event_times", "event_states", "events", "stopped", "stop_step")
 
 
@@ -265,3 +267,37 @@ def test_a_compiled_walk_equals_the_eager_one_and_a_second_process_loads_it(tmp_
     torch.testing.assert_close(torch.tensor(first["effort"]), eager.effort, rtol=1e-12, atol=0)
     assert first["effort"] == second["effort"] and first["strikes"] == second["strikes"] == int(eager.strikes.sum())
     assert compiled_chunks.enabled() is False  # the suite itself runs eagerly
+
+
+def test_short_runs_of_one_chunk_compile_once_their_eager_time_adds_up(float64, monkeypatch, tmp_path):
+    """Each walk's first chunk is timed (a fake clock: one second a chunk) and its run predicted
+    from it; the chunk is compiled in the run where the predictions of this process's runs of
+    that chunk pass PAYOFF_SECONDS."""
+    class Clock:
+        now = 0.0
+
+        def perf_counter(self):
+            self.now += 1.0  # read before and after the first chunk: one second a chunk
+            return self.now
+
+    builds = []
+
+    def build(path, *args):
+        builds.append(path)
+        raise RuntimeError("not compiled in the test")
+
+    monkeypatch.setenv("TORCHFIELD_COMPILE", "1")
+    monkeypatch.setenv("TORCHFIELD_CACHE", str(tmp_path))
+    monkeypatch.setattr(compiled_chunks, "time", Clock())
+    monkeypatch.setattr(compiled_chunks, "_build", build)
+    monkeypatch.setattr(compiled_chunks, "PAYOFF_SECONDS", 10.0)
+    monkeypatch.setattr(compiled_chunks, "_SPENT", {})
+    monkeypatch.setattr(compiled_chunks, "_LOADED", {})
+    walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(100.0))
+    v = torch.tensor([V0])
+    seen = []
+    for _ in range(4):
+        with torch.no_grad(), pytest.warns(RuntimeWarning) if len(seen) == 2 else _quiet():
+            walker.rollout(v, 1.28)  # 128 steps: 4 chunks, predicted 4 s a walk
+        seen.append(len(builds))
+    assert seen == [0, 0, 1, 1]  # 4 s, 8 s: eager; 12 s: compiled (here it fails, and runs eagerly since)

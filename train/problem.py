@@ -11,6 +11,7 @@ from torch import nn
 
 from plants.hybrid import grid_steps
 from plants.plant import Plant
+from plants import compiled as compiled_chunks
 from plants.population import population_walker
 from plants.walking import CHUNKED_MAX_BATCH
 from torchfield.validation import check_dt, check_finite, check_positive, no_validation
@@ -90,9 +91,10 @@ class RolloutProblem(Problem):
     Without events, a population is evaluated in one batched simulation: the P parameter sets
     are stacked (``ParameterSpace.stacked``) and ``torch.func.vmap`` maps ``functional_call``
     of the loop over them, each call simulating the K initial states as a batch. On the walker,
-    whose heel strikes are located per sample, up to ``CHUNKED_MAX_BATCH`` walks in all run as
-    one batch of walkers whose hip law holds the P parameter sets
-    (:class:`plants.PopulationLaw`); more run as one batch of K per individual, one after another.
+    whose heel strikes are located per sample, each individual's K walks run as one batch, one
+    individual after another, on compiled chunks; where chunks run eagerly, up to
+    ``CHUNKED_MAX_BATCH`` walks in all run as one batch of walkers whose hip law holds the P
+    parameter sets (:class:`plants.PopulationLaw`).
 
     Args:
         controller: the module to tune.
@@ -180,7 +182,7 @@ class RolloutProblem(Problem):
                 per_rollout = self._evaluate_stacked(population, x0)
             elif self.batched:
                 per_rollout = torch.func.vmap(one, randomness="same")(params)  # (P, K)
-            elif population.shape[0] * x0.shape[0] <= CHUNKED_MAX_BATCH:
+            elif not compiled_chunks.enabled() and population.shape[0] * x0.shape[0] <= CHUNKED_MAX_BATCH:
                 per_rollout = self._evaluate_walkers(population, x0)
             else:
                 per_rollout = torch.stack([one({k: v[i] for k, v in params.items()})
@@ -190,9 +192,12 @@ class RolloutProblem(Problem):
     def _evaluate_walkers(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
         """``(P, K)`` fitness of the population's walks, all P x K in one batch
         (:func:`plants.population_walker`); each individual's fitness from its own K walks.
-        Used up to ``CHUNKED_MAX_BATCH`` walkers in all: beyond, the reference simulator's
-        active-cell sums and its stepping of live rows only beat the batch (P = 8 individuals:
-        1.25x faster than one by one from K = 1 start, 2x slower from K = 81)."""
+        Used where chunks run eagerly (``TORCHFIELD_COMPILE=0``), up to ``CHUNKED_MAX_BATCH``
+        walkers in all: P = 8 individuals from K = 1 start, 1.25x faster than one by one; from
+        K = 81, 2x slower, where the reference simulator's active-cell sums and live-row stepping
+        win. Where chunks are compiled, one individual after another on the compiled chunk is
+        faster still (about 20x at K = 1), and a population cannot be compiled (see
+        :mod:`plants.population`)."""
         law = self.plant.hip.law
         prefix = "" if self.controller is law else "policy."  # a StrikePolicy's policy module is tuned
         walker = population_walker(self.plant, {prefix + k: v for k, v in self.space.stacked(population).items()})
