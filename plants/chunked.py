@@ -120,6 +120,10 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
         s = s_attached
     else:
         y_minus = y_at
+    # the rows that did not hit go into the jump as a copy of a hitting row's pre-event state, so a
+    # law that checks its input (theta >= 0 after a strike, say) sees real event states; dropped after
+    first = torch.argmax(hit.to(torch.int64)).reshape(1)  # a tensor index: traced code holds no number
+    y_minus = torch.where(_rows(hit, y_minus), y_minus, y_minus.detach().index_select(0, first).expand_as(y_minus))
     y_plus, q_plus = system.jump(y_minus, q0)
     if finish:
         y_end = integrator.step(system.flow(q_plus), 0.0, y_plus, (dt - s)[:, None])

@@ -30,7 +30,12 @@ from torchfield.lattice import held_parts, held_tensors, holding, holding_given,
 from .hip import GainLaw, SwingLegPD
 from .walker import SimplestWalker
 
-__all__ = ["PopulationLaw", "population_walker"]
+__all__ = ["NotMappable", "PopulationLaw", "population_walker"]
+
+
+class NotMappable(ValueError):
+    """A gain law that ``torch.func.vmap`` cannot map over parameter sets (it branches in Python
+    on tensor values, for one): its population must walk one individual at a time."""
 
 
 class _Part(nn.Module):
@@ -60,6 +65,9 @@ class _Touch(nn.Module):
 
 class PopulationLaw(GainLaw):
     """``law`` with ``P`` parameter sets at once (see the module docstring).
+
+    The law must be mappable by ``torch.func.vmap``: no Python branch on tensor values in its
+    parts (:class:`NotMappable` otherwise, raised here, where its parts are first run).
 
     Args:
         law: the gain law; its own values stand in for every parameter or buffer not in ``params``.
@@ -93,10 +101,14 @@ class PopulationLaw(GainLaw):
         self.state_size, self.rereads, self.groups = law.state_size, law.rereads, sizes.pop()
         self._names = sorted(params)
         for i, name in enumerate(self._names):
-            self.register_buffer(f"set_{i}", params[name].detach().to(own[name].dtype), persistent=False)
+            self.register_buffer(f"set_{i}", params[name].detach().to(own[name]), persistent=False)
         self._parts_of = {name: _Part(law, name) for name in ("context", "initial_state", "rate", "gain")}
-        self._held_parts, count = self._hold(own[self._names[0]].dtype)
-        self._held_count = count
+        try:
+            self._held_parts, self._held_count = self._hold(own[self._names[0]].dtype)
+        except RuntimeError as err:  # a Python branch on values, say: vmap cannot map it
+            raise NotMappable(f"the {type(law).__name__} law cannot be mapped over parameter sets with "
+                              f"torch.func.vmap ({str(err).splitlines()[0]}); walk its individuals one "
+                              "at a time") from None
 
     def _sets(self) -> dict[str, torch.Tensor]:
         return {f"law.{name}": getattr(self, f"set_{i}") for i, name in enumerate(self._names)}
@@ -107,10 +119,10 @@ class PopulationLaw(GainLaw):
     def _hold(self, dtype: torch.dtype) -> tuple[list, int]:
         """Build, once per parameter set, what the law's fields hold for a walk: kept as
         ``(P, ...)`` buffers, and the parts' layout (with empty tensors) as the template."""
-        touch, v = _Touch(self.law), torch.zeros(1, 2, dtype=dtype, device=self.set_0.device)
-        layout: list = []
+        touch, layout = _Touch(self.law), []
+        v = torch.zeros(self.groups, 1, 2, dtype=dtype, device=self.set_0.device)  # mapped, as in a walk
 
-        def build(sets: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        def build(sets: dict[str, torch.Tensor], v: torch.Tensor) -> list[torch.Tensor]:
             with holding(self.law):
                 torch.func.functional_call(touch, sets, (v,))
                 parts = held_parts(self.law)
@@ -119,7 +131,7 @@ class PopulationLaw(GainLaw):
                 return [t for _, _, value in parts for t in held_tensors(value)]
 
         with torch.no_grad():
-            stacked = torch.func.vmap(build, randomness="same")(self._sets())
+            stacked = torch.func.vmap(build, randomness="same")(self._sets(), v)
         for j, t in enumerate(stacked):
             self.register_buffer(f"held_{j}", t.contiguous(), persistent=False)
         return layout, len(stacked)

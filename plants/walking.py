@@ -191,9 +191,11 @@ def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: t
     """Whether a walk runs on the reference simulator: where autograd records it, and for batches
     above :data:`CHUNKED_MAX_BATCH`; otherwise it runs in branch-free chunks. A law with
     ``groups > 1`` (a population's) always runs in chunks, which call it on whole blocks of rows."""
+    from .population import PopulationLaw
+
     recorded = _recorded(walker, *(t for t in (v, y, c) if t is not None))
-    if system_of(walker).groups > 1:
-        if recorded:
+    if walker.hip is not None and isinstance(walker.hip.law, PopulationLaw):
+        if recorded:  # its kernels are built once, without a graph
             raise ValueError("a population's walk runs without autograd: call it under torch.no_grad(), "
                              "or walk each individual on its own to differentiate")
         return False

@@ -102,3 +102,34 @@ def test_population_refusals(float64):
         twin.rollout(V[:1].repeat(2, 1).requires_grad_(True), 1.0)
     with pytest.raises(ValueError, match="hip law"):
         population_walker(SimplestWalker(), {"k": torch.tensor([1.0])})
+    one = population_walker(chapter_walker("smnf"), {"field.tau": tau[None]})  # P = 1: no graph either
+    with pytest.raises(ValueError, match="without autograd"):
+        one.rollout(V[:1].requires_grad_(True), 1.0)
+
+
+class _Checking(torch.nn.Module):
+    """A per-strike policy with a parameter and a Python branch on values, which vmap cannot map."""
+
+    def __init__(self):
+        super().__init__()
+        self.k = torch.nn.Parameter(torch.tensor(100.0, dtype=torch.float64))
+
+    def forward(self, v):
+        if bool((v[:, 0] < 0).any()):
+            raise ValueError("theta must be >= 0 at a heel strike")
+        return self.k.expand(v.shape[0])
+
+
+def test_a_law_vmap_cannot_map_is_refused_and_its_generation_runs_one_by_one(float64):
+    from plants import StrikePolicy
+    from plants.population import NotMappable
+
+    policy = _Checking()
+    walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(StrikePolicy(policy)))
+    with pytest.raises(NotMappable, match="cannot be mapped over parameter sets"):
+        population_walker(walker, {"policy.k": torch.tensor([60.0, 100.0])})
+    prob = RolloutProblem(policy, walker, V[:2], t_end=1.0, dt=0.01,
+                          fitness=lambda record, dt: -record.effort)
+    population = torch.tensor([[60.0], [100.0], [150.0]])
+    batched, looped = prob.evaluate(population), prob.evaluate_loop(population)
+    torch.testing.assert_close(batched.fitness, looped.fitness, rtol=0, atol=1e-12)

@@ -97,6 +97,16 @@ def test_active_sum_value_and_gradients_equal_the_dense_product(density):
         torch.testing.assert_close(s, d, rtol=0, atol=1e-11)
 
 
+def test_active_sum_forward_mode_equals_the_dense_products():
+    import torch.autograd.forward_ad as fwAD
+
+    a, matrix = _active(SPARSE_MIN_ROWS_RECORDED, 21, 0.2, seed=5), torch.randn(21, 21, dtype=torch.float64)
+    ta, tm = torch.randn_like(a), torch.randn_like(matrix)
+    with fwAD.dual_level():
+        tangent = fwAD.unpack_dual(ActiveSum.apply(fwAD.make_dual(a, ta), fwAD.make_dual(matrix, tm))).tangent
+    torch.testing.assert_close(tangent, ta @ matrix + a @ tm, rtol=0, atol=1e-12)
+
+
 def test_active_sum_computes_only_the_gradients_asked_for():
     matrix = torch.randn(21, 21, dtype=torch.float64, requires_grad=True)
     a = _active(SPARSE_MIN_ROWS_RECORDED, 21, 0.2, seed=3)  # the firing's output: no gradient of its own

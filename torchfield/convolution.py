@@ -261,8 +261,20 @@ class ActiveSum(torch.autograd.Function):
     def forward(ctx, flat: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
         rows = compressed(flat)
         ctx.save_for_backward(flat, matrix)
+        ctx.save_for_forward(matrix)
         ctx.rows = rows  # built here, never written: its transpose serves the backward
         return rows @ matrix
+
+    @staticmethod
+    def jvp(ctx, tangent_flat: torch.Tensor | None, tangent_matrix: torch.Tensor | None) -> torch.Tensor:
+        """Forward mode: ``da M + a dM``, the second over the active cells."""
+        (matrix,) = ctx.saved_tensors
+        out = 0
+        if tangent_flat is not None:
+            out = out + tangent_flat @ matrix
+        if tangent_matrix is not None:
+            out = out + ctx.rows @ tangent_matrix
+        return out
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):

@@ -12,7 +12,7 @@ from torch import nn
 from plants.hybrid import grid_steps
 from plants.plant import Plant
 from plants import compiled as compiled_chunks
-from plants.population import population_walker
+from plants.population import NotMappable, population_walker
 from plants.walking import CHUNKED_MAX_BATCH
 from torchfield.validation import check_dt, check_finite, check_positive, no_validation
 
@@ -154,6 +154,7 @@ class RolloutProblem(Problem):
                              "(SimplestWalker(..., compiled=True))")
         self.compiled = compiled
         self._population: PopulationSampled | None = None
+        self._mappable = True  # False once the walker's law has refused vmap: generations one by one
         self._warm: set[tuple] = set()
         # where the controller's parameters sit in the loop, for functional_call
         self.prefix = next(name for name, m in self.loop.named_modules() if m is controller)
@@ -167,9 +168,9 @@ class RolloutProblem(Problem):
         return self.fitness_fn(*outputs, self.dt)
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
-        """Fitness of ``(P, D)`` parameter vectors: P x K rollouts in one batched simulation (or
-        one batch of K per individual, on the walker). An individual with a NaN or inf
-        parameter is diverged, whatever its rollouts give."""
+        """Fitness of ``(P, D)`` parameter vectors: P x K rollouts in one batched simulation (on
+        the walker, see the class docstring). An individual with a NaN or inf parameter is
+        diverged, whatever its rollouts give."""
         _check_population(population, self.dim)
         params = {f"{self.prefix}.{k}": v for k, v in self.space.stacked(population).items()}
         x0 = self.initial_states
@@ -182,16 +183,22 @@ class RolloutProblem(Problem):
                 per_rollout = self._evaluate_stacked(population, x0)
             elif self.batched:
                 per_rollout = torch.func.vmap(one, randomness="same")(params)  # (P, K)
-            elif not compiled_chunks.enabled() and population.shape[0] * x0.shape[0] <= CHUNKED_MAX_BATCH:
-                per_rollout = self._evaluate_walkers(population, x0)
             else:
-                per_rollout = torch.stack([one({k: v[i] for k, v in params.items()})
-                                           for i in range(population.shape[0])])
+                per_rollout = self._evaluate_walkers(population, x0) if self._as_population(population) else None
+                if per_rollout is None:
+                    per_rollout = torch.stack([one({k: v[i] for k, v in params.items()})
+                                               for i in range(population.shape[0])])
         return _combine(per_rollout, self.reduce, population)
 
-    def _evaluate_walkers(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+    def _as_population(self, population: torch.Tensor) -> bool:
+        """Whether a walker generation runs as one population batch (see :meth:`_evaluate_walkers`)."""
+        return (self._mappable and not compiled_chunks.enabled()
+                and population.shape[0] * self.initial_states.shape[0] <= CHUNKED_MAX_BATCH)
+
+    def _evaluate_walkers(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor | None:
         """``(P, K)`` fitness of the population's walks, all P x K in one batch
         (:func:`plants.population_walker`); each individual's fitness from its own K walks.
+        ``None`` where the law cannot be mapped (:class:`plants.population.NotMappable`).
         Used where chunks run eagerly (``TORCHFIELD_COMPILE=0``), up to ``CHUNKED_MAX_BATCH``
         walkers in all: P = 8 individuals from K = 1 start, 1.25x faster than one by one; from
         K = 81, 2x slower, where the reference simulator's active-cell sums and live-row stepping
@@ -200,7 +207,11 @@ class RolloutProblem(Problem):
         :mod:`plants.population`)."""
         law = self.plant.hip.law
         prefix = "" if self.controller is law else "policy."  # a StrikePolicy's policy module is tuned
-        walker = population_walker(self.plant, {prefix + k: v for k, v in self.space.stacked(population).items()})
+        try:
+            walker = population_walker(self.plant, {prefix + k: v for k, v in self.space.stacked(population).items()})
+        except NotMappable:
+            self._mappable = False
+            return None
         p, k = population.shape[0], x0.shape[0]
         record = walker.rollout(x0.repeat(p, 1), self.loop.steps * self.loop.dt, dt=self.loop.dt)
         return torch.stack([self._fitness((record.rows(i * k, (i + 1) * k),)) for i in range(p)])
