@@ -158,7 +158,9 @@ class SMNF(GainSchedule):
     def weights(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weights: the soft positive part of the potentials, same shape as ``z``."""
         beta = self.settings.readout_beta
-        return torch.nn.functional.softplus(beta * z) / beta
+        x = beta * z  # softplus (linear above 20, as torch's), written out so that a compiled chunk fuses
+        # it; the exponent is clamped so that the branch not taken has a finite gradient
+        return torch.where(x > 20.0, x, torch.log1p(torch.exp(x.clamp(max=20.0)))) / beta
 
     def centroid(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weighted centre of the field in Poincare coordinates, ``(B, 2)``."""
