@@ -142,6 +142,12 @@ def event_slots(rows: int) -> int:
     return min(rows, max(EVENT_SLOTS_LEAST, rows // EVENT_SLOTS_SHARE))
 
 
+def _slots(system: HybridSystem, y: torch.Tensor) -> int:
+    """:func:`event_slots` for each of the system's groups of rows of ``y`` (read where the batch
+    size is a number: inside a traced loop it is a symbol)."""
+    return event_slots(y.shape[0] // system.groups)
+
+
 def _compaction(hit: torch.Tensor, groups: int, slots: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Where the hitting rows go: ``(index (G S,), used (G S,), dest (G S,))``. Slot ``j`` of group
     ``g`` holds the ``j``-th hitting row of the group (``index``; a free slot repeats the group's
@@ -195,8 +201,8 @@ def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integr
         return y1, q, None, None, None
     g0, g1 = event.condition(y), event.condition(y1)
     hit = event.crossed(g0, g1, y1) & live
-    groups = getattr(system, "groups", 1)
-    slots = event_slots(y.shape[0] // groups) if slots is None else slots
+    groups = system.groups
+    slots = _slots(system, y) if slots is None else slots
     # every tensor a branch reads is an operand: export fails on a nested branch's free tensors
 
     def with_events(y, y1, q, g0, g1, hit, nan_s, nan_y):
@@ -297,7 +303,7 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
         return (y1, q1, stopped, stop_step, last_event, n + 1), outs
 
     def chunk(y, q, stopped, stop_step, last_event, n0, total, steps: int):
-        slots = event_slots(y.shape[0] // getattr(system, "groups", 1))  # here the batch is a number, in the loop a symbol
+        slots = _slots(system, y)
         carry, outs = _scan(lambda c: one(c, total, slots), (y, q, stopped, stop_step, last_event, n0), steps, y)
         if not events:
             outs = outs + [None, None, None]
@@ -394,7 +400,7 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
         return (y, q, done, stopped, y_next, event_time, n + 1), ((done | stopped).all(),)
 
     def chunk(y, q, done, stopped, y_next, event_time, n0, total, steps: int):
-        slots = event_slots(y.shape[0] // getattr(system, "groups", 1))
+        slots = _slots(system, y)
         carry, (finished,) = _scan(lambda c: one(c, total, slots), (y, q, done, stopped, y_next, event_time, n0),
                                    steps, y)
         return (*carry[:6], finished)

@@ -104,7 +104,7 @@ class PopulationLaw(GainLaw):
             self.register_buffer(f"set_{i}", params[name].detach().to(own[name]), persistent=False)
         self._parts_of = {name: _Part(law, name) for name in ("context", "initial_state", "rate", "gain")}
         try:
-            self._held_parts, self._held_count = self._hold(own[self._names[0]].dtype)
+            self._held_parts, self._held_count = self._hold()
         except RuntimeError as err:  # a Python branch on values, say: vmap cannot map it
             raise NotMappable(f"the {type(law).__name__} law cannot be mapped over parameter sets with "
                               f"torch.func.vmap ({str(err).splitlines()[0]}); walk its individuals one "
@@ -116,11 +116,11 @@ class PopulationLaw(GainLaw):
     def _held(self) -> list[torch.Tensor]:
         return [getattr(self, f"held_{j}") for j in range(self._held_count)]
 
-    def _hold(self, dtype: torch.dtype) -> tuple[list, int]:
+    def _hold(self) -> tuple[list, int]:
         """Build, once per parameter set, what the law's fields hold for a walk: kept as
         ``(P, ...)`` buffers, and the parts' layout (with empty tensors) as the template."""
         touch, layout = _Touch(self.law), []
-        v = torch.zeros(self.groups, 1, 2, dtype=dtype, device=self.set_0.device)  # mapped, as in a walk
+        v = self.set_0.new_zeros(self.groups, 1, 2)  # mapped, as in a walk
 
         def build(sets: dict[str, torch.Tensor], v: torch.Tensor) -> list[torch.Tensor]:
             with holding(self.law):

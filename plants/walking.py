@@ -183,18 +183,23 @@ def _recorded(walker: SimplestWalker, *tensors: torch.Tensor) -> bool:
         b.requires_grad for b in walker.buffers())
 
 
-CHUNKED_MAX_BATCH = 32  # larger batches strike on almost every step, and the masked event work then runs
-# over the whole batch: at 400 samples the compiled chunk took 53 ms a step against the reference's 21.5
+CHUNKED_MAX_BATCH = 32  # above it, the SMNF's compiled chunk measured even with the reference at 400 samples
+# (28 to 29.5 ms a step against 28 to 29), and eager chunks slower, so larger batches take the reference
+
+
+def _population(walker: SimplestWalker) -> bool:
+    """Whether the walker's hip law is a population's (:class:`plants.PopulationLaw`)."""
+    from .population import PopulationLaw
+
+    return walker.hip is not None and isinstance(walker.hip.law, PopulationLaw)
 
 
 def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: torch.Tensor | None) -> bool:
     """Whether a walk runs on the reference simulator: where autograd records it, and for batches
-    above :data:`CHUNKED_MAX_BATCH`; otherwise it runs in branch-free chunks. A law with
-    ``groups > 1`` (a population's) always runs in chunks, which call it on whole blocks of rows."""
-    from .population import PopulationLaw
-
+    above :data:`CHUNKED_MAX_BATCH`; otherwise it runs in branch-free chunks. A population's law
+    always runs in chunks, which call it on equal blocks of rows, and never under autograd."""
     recorded = _recorded(walker, *(t for t in (v, y, c) if t is not None))
-    if walker.hip is not None and isinstance(walker.hip.law, PopulationLaw):
+    if _population(walker):
         if recorded:  # its kernels are built once, without a graph
             raise ValueError("a population's walk runs without autograd: call it under torch.no_grad(), "
                              "or walk each individual on its own to differentiate")
@@ -206,7 +211,7 @@ def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
     """The compiled chunk runner for this walker (see :mod:`plants.compiled`), or ``None`` to run
     eagerly: a population's law maps over its parameter sets with ``vmap``, which the compiled
     chunk cannot hold (inductor fails on the batching it leaves in the exported graph)."""
-    if not compiled.enabled() or system.groups > 1:
+    if not compiled.enabled() or _population(walker):
         return None
 
     def prepare(y, c, *rest):  # the hip law's kernels, built once a run and handed to the program
