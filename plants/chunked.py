@@ -34,11 +34,12 @@ import torch
 from torchfield.integrators import Integrator
 
 from .events import attach_time, hermite_root, newton_root
-from .hybrid import MAX_STEPS, HybridSystem, Trajectory, _pack
+from .hybrid import MAX_STEPS, NARROW, HybridSystem, Trajectory, _pack
 
 NEWTON_STEPS = 3  # from the Hermite guess, Newton's error squares each step: 1e-4 -> 1e-8 -> 1e-16 of the step
 LOW_ORDER_NEWTON_STEPS = 12  # below order 4 the flow's rate is a looser stand-in for the map's: linear convergence
 DEFAULT_CHUNK = 32
+FIRST_EVENT_CHUNK = 8  # a run to the first event ends within a few chunks: short ones waste fewer masked steps
 
 
 def _rows(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -64,6 +65,12 @@ def _safe(mask: torch.Tensor, x: Any) -> Any:
 def _dense(x: torch.Tensor) -> torch.Tensor:
     """A copy of ``x`` with row-major strides (an expanded context has stride 0)."""
     return torch.empty(x.shape, dtype=x.dtype, device=x.device).copy_(x)
+
+
+def _by_column(x: torch.Tensor) -> torch.Tensor:
+    """A narrow state ``(B, D)`` stored column by column inside a chunk (see
+    :func:`plants.hybrid.columns`); the chunk hands it back by row. A wide one stays by row."""
+    return x.t().contiguous().t() if x.shape[1] <= NARROW else x
 
 
 def _map_rate(system: HybridSystem, integrator: Integrator, q: Any, y0: torch.Tensor,
@@ -170,7 +177,8 @@ def _put(base: Any, dest: torch.Tensor, values: Any) -> Any:
     if base is None:
         return None
     spare = torch.cat([base, base[:1]])
-    return spare.index_copy(0, dest, values.to(base.dtype))[:base.shape[0]]
+    out = spare.index_copy(0, dest, values.to(base.dtype))[:base.shape[0]]
+    return torch.empty_like(base).copy_(out)  # in base's layout, as the other branch returns it
 
 
 def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: Integrator,
@@ -304,10 +312,11 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
 
     def chunk(y, q, stopped, stop_step, last_event, n0, total, steps: int):
         slots = _slots(system, y)
-        carry, outs = _scan(lambda c: one(c, total, slots), (y, q, stopped, stop_step, last_event, n0), steps, y)
+        carry, outs = _scan(lambda c: one(c, total, slots), (_by_column(y), q, stopped, stop_step, last_event, n0),
+                            steps, y)
         if not events:
             outs = outs + [None, None, None]
-        return (*carry[:5], *outs)
+        return (carry[0].contiguous(), *carry[1:5], *outs)
 
     return chunk
 
@@ -401,15 +410,15 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
 
     def chunk(y, q, done, stopped, y_next, event_time, n0, total, steps: int):
         slots = _slots(system, y)
-        carry, (finished,) = _scan(lambda c: one(c, total, slots), (y, q, done, stopped, y_next, event_time, n0),
-                                   steps, y)
-        return (*carry[:6], finished)
+        carry, (finished,) = _scan(lambda c: one(c, total, slots),
+                                   (_by_column(y), q, done, stopped, _by_column(y_next), event_time, n0), steps, y)
+        return (carry[0].contiguous(), *carry[1:4], carry[4].contiguous(), carry[5], finished)
 
     return chunk
 
 
 def first_event_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, max_time: float,
-                        integrator: Integrator, chunk: int = DEFAULT_CHUNK, newton: int | None = None,
+                        integrator: Integrator, chunk: int = FIRST_EVENT_CHUNK, newton: int | None = None,
                         runner: Callable[[Callable], Callable] | None = None
                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`plants.hybrid.first_event` with branch-free steps, ``chunk`` grid steps per call.

@@ -38,6 +38,16 @@ from .events import Event, attach_time, hermite_root, newton_root
 MAX_STEPS = 10**8  # beyond this a run is a typo in dt or t_end, not an experiment
 
 
+NARROW = 8  # states up to this wide are kept column by column (:func:`columns`); wider ones (a field's) by row
+
+
+def columns(parts: list[torch.Tensor]) -> torch.Tensor:
+    """``(B,)`` tensors as the columns of a ``(B, D)`` tensor stored column by column (strides
+    ``(1, B)``): each component of a batch is then contiguous, which compiled loops vectorize
+    (3x a step of the walker at batch 1024, against rows of ``D`` interleaved components)."""
+    return torch.stack(parts, dim=0).t()
+
+
 def grid_steps(t_end: float, dt: float) -> int:
     """The number of grid steps ``round(t_end / dt)`` of a run, at least 1 and at most :data:`MAX_STEPS`."""
     steps = t_end / dt

@@ -11,6 +11,7 @@ from torchfield.validation import check_finite, check_positive, check_tensor
 
 from .events import Event
 from .hip import SwingLegPD
+from .hybrid import NARROW, columns
 from .plant import Plant
 from .walking import WalkRecord, return_map, walk
 
@@ -89,7 +90,7 @@ class SimplestWalker(Plant):
     def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
         """``d/dt (theta, phi, theta_dot, phi_dot)`` under hip torque ``action`` ``(B,)`` (0 if None)."""
         theta, phi, theta_dot, phi_dot = state[:, :4].unbind(1)
-        return torch.stack(self.rates(theta, phi, theta_dot, phi_dot, action), dim=1)
+        return columns(self.rates(theta, phi, theta_dot, phi_dot, action))
 
     def rates(self, theta: torch.Tensor, phi: torch.Tensor, theta_dot: torch.Tensor, phi_dot: torch.Tensor,
               torque: torch.Tensor | None) -> list[torch.Tensor]:
@@ -110,8 +111,10 @@ class SimplestWalker(Plant):
         """The heel-strike map (eq. 4-2); components past the fourth pass unchanged."""
         theta, theta_dot = state[:, 0], state[:, 2]
         c = torch.cos(2 * theta)
-        new = torch.stack([-theta, -2 * theta, c * theta_dot, c * (1 - c) * theta_dot], dim=1)
-        return torch.cat([new, state[:, 4:]], dim=1)
+        new = [-theta, -2 * theta, c * theta_dot, c * (1 - c) * theta_dot]
+        if state.shape[1] <= NARROW:
+            return columns(new + list(state[:, 4:].unbind(1)))
+        return torch.cat([torch.stack(new, dim=1), state[:, 4:]], dim=1)
 
     jump = transition
 
@@ -120,7 +123,7 @@ class SimplestWalker(Plant):
         """The full post-impact state of a Poincare point ``v = (theta+, theta_dot+)``: it lies
         on the strike surface, ``phi = 2 theta``, ``phi_dot = (1 - cos 2 theta) theta_dot``."""
         theta, theta_dot = v[:, 0], v[:, 1]
-        return torch.stack([theta, 2 * theta, theta_dot, (1 - torch.cos(2 * theta)) * theta_dot], dim=1)
+        return columns([theta, 2 * theta, theta_dot, (1 - torch.cos(2 * theta)) * theta_dot])
 
     def fallen(self, state: torch.Tensor) -> torch.Tensor:
         """``(B,)`` bool: the stance leg is past ``fall_angle`` or the state is not finite."""
@@ -133,30 +136,45 @@ class SimplestWalker(Plant):
         check_finite(v, "v")
         return v
 
-    def stride(self, v: torch.Tensor, *, dt: float = 0.01) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def stride(self, v: torch.Tensor, *, dt: float | None = None, tol: float | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The stride (Poincare) map ``v_n -> v_{n+1}`` per sample; a gain schedule starts from its
         initial state (see :meth:`return_map` to carry it).
+
+        Args:
+            v: Poincare points ``(B, 2)``, ``(theta+, theta_dot+)``.
+            dt: the grid step of the walker's integrator, taken as given.
+            tol: the error bound of ``v_next``, from which the step is chosen (by step halving on
+                a few of the states, once per walker and parameter values: see
+                :func:`plants.accuracy.choose_step`). With neither, ``tol`` is
+                :data:`plants.accuracy.DEFAULT_TOL` (1e-8).
 
         Returns ``(v_next (B, 2), step_time (B,), fallen (B,) bool)``; NaN where a sample fell.
         Differentiable in ``v``, ``gamma`` and the gains.
 
         Step size and error, passive walker on Garcia's gait (gamma 0.009, float64), as the
-        fixed-point error ``|P(v*) - v*|``: the default ``dt=0.01`` with RK4 gives 1.5e-12;
-        ``dt=0.1`` gives 4.4e-9 at about 10x the strides per second, ``dt=0.2`` 4.6e-7 at about
-        15x; ``method="dopri5"`` at ``dt=0.2`` gives 4.0e-8.
+        fixed-point error ``|P(v*) - v*|``: RK4 at ``dt=0.01`` gives 1.5e-12; ``dt=0.1`` (what
+        the default ``tol`` picks) 4.4e-9 at about 10x the strides per second; ``dt=0.2``
+        4.6e-7 at about 15x; ``method="dopri5"`` at ``dt=0.2`` gives 4.0e-8.
         """
-        v_next, _, step_time, fallen = return_map(self, v, dt=dt)
+        v_next, _, step_time, fallen = return_map(self, v, dt=dt, tol=tol)
         return v_next, step_time, fallen
 
-    def return_map(self, v: torch.Tensor, hip_state: torch.Tensor | None = None, *, dt: float = 0.01):
+    def return_map(self, v: torch.Tensor, hip_state: torch.Tensor | None = None, *, dt: float | None = None,
+                   tol: float | None = None):
         """The full return map ``(v, z) -> (v', z')`` from one heel strike to the next, ``z`` the gain
         schedule's state ``(B, S)`` (``None``: its initial state). Returns ``(v_next, z_next, step_time,
-        fallen)``; NaN where a sample fell."""
-        return return_map(self, v, hip_state, dt=dt)
+        fallen)``; NaN where a sample fell. ``dt`` and ``tol`` as in :meth:`stride`."""
+        return return_map(self, v, hip_state, dt=dt, tol=tol)
 
-    def rollout(self, v0: torch.Tensor, t_end: float, *, dt: float = 0.01, record_hip: bool = False) -> WalkRecord:
+    def rollout(self, v0: torch.Tensor, t_end: float, *, dt: float | None = None, tol: float | None = None,
+                record_hip: bool = False) -> WalkRecord:
         """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end``, recording everything (see
         :class:`WalkRecord`); ``record_hip`` also keeps a gain schedule's state on the grid.
+
+        The grid step is ``dt`` (default 0.01), or the step whose stride error is within ``tol``
+        (chosen as in :meth:`stride`; each stride's error, not the walk's, which a stable gait
+        keeps from growing).
 
         The default grid step, RK4 at ``dt=0.01``, against ``dt=0.0025`` over 10 s from
         ``(0.02, -0.39)`` on the chapter's slope: with a constant gain (the SF walker) the effort
@@ -165,7 +183,7 @@ class SimplestWalker(Plant):
         cross threshold inside a step, which RK4 does not locate: effort within 4.7e-6, strike
         times within 1.4e-4 s, falling about as ``dt**2``.
         """
-        return walk(self, v0, t_end, dt=dt, record_hip=record_hip)
+        return walk(self, v0, t_end, dt=dt, tol=tol, record_hip=record_hip)
 
     def extra_repr(self) -> str:
         gamma = "?" if self.gamma.is_meta else f"{self.gamma.item():g}"

@@ -20,12 +20,14 @@ from torchfield.lattice import holding
 from torchfield.validation import check_dt, check_positive
 
 from . import compiled
+from .accuracy import resolve_step
 from .chunked import first_event_chunked, simulate_chunked
 from .hip import safe_sqrt
-from .hybrid import HybridSystem, first_event, grid_steps, simulate
+from .hybrid import HybridSystem, columns, first_event, grid_steps, simulate
 
 if TYPE_CHECKING:
     from .walker import SimplestWalker
+
 
 
 @dataclass
@@ -95,7 +97,7 @@ class Walking(HybridSystem):
             def stateless(t: float, y: torch.Tensor) -> torch.Tensor:
                 theta, phi, theta_dot, phi_dot, _ = y.unbind(1)
                 torque = hip.torque_from(phi, phi_dot, k, sqrt_k)
-                return torch.stack([*walker.rates(theta, phi, theta_dot, phi_dot, torque), torque * torque], dim=1)
+                return columns([*walker.rates(theta, phi, theta_dot, phi_dot, torque), torque * torque])
 
             return stateless
 
@@ -222,19 +224,24 @@ def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
     return compiled.chunk_runner(walker, describe, prepare)
 
 
+WALK_DT = 0.01  # a walk's grid step when neither a step nor a tolerance is given
+
+
 def _context(c: torch.Tensor | None, y: torch.Tensor) -> torch.Tensor:
     """The discrete state as a tensor: a passive walker's is empty, ``(B, 0)``."""
     return y.new_zeros(y.shape[0], 0) if c is None else c
 
 
-def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 0.01,
-         record_hip: bool = False) -> WalkRecord:
-    """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt``.
+def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | None = None,
+         tol: float | None = None, record_hip: bool = False) -> WalkRecord:
+    """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt`` (default 0.01),
+    or of the step :func:`plants.accuracy.choose_step` picks for the stride error ``tol``.
 
     Without autograd and at batches up to :data:`CHUNKED_MAX_BATCH`, the walk runs in branch-free
     chunks (:func:`plants.chunked.simulate_chunked`), compiled where :func:`plants.compiled.enabled`;
     otherwise on the reference simulator.
     """
+    dt = WALK_DT if dt is None and tol is None else resolve_step(walker, v0, None, dt, tol)
     check_dt(dt)
     check_positive(t_end, "t_end")
     steps = grid_steps(t_end, dt)
@@ -265,8 +272,12 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float = 
 
 
 def return_map(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor | None = None, *,
-               dt: float = 0.01) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(v_next, z_next, step_time, fallen)`` from one heel strike to the next (NaN where fallen)."""
+               dt: float | None = None, tol: float | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(v_next, z_next, step_time, fallen)`` from one heel strike to the next (NaN where fallen),
+    on the grid step ``dt``, or on the one chosen for the stride error ``tol`` (default
+    :data:`plants.accuracy.DEFAULT_TOL`; see :func:`plants.accuracy.choose_step`)."""
+    dt = resolve_step(walker, v, hip_state, dt, tol)
     check_dt(dt)
     system = system_of(walker)
     y, c = system.start(v, hip_state)

@@ -69,8 +69,36 @@ def _t_end(default: float, help: str = "length of the walk (s)") -> Option:
     return option("--t-end", type=positive, default=default, help=help)
 
 
+class _Given(argparse.Action):
+    """Stores the value and notes that the option was given (``args.<dest>_given``)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+        setattr(namespace, f"{self.dest}_given", True)
+
+
 def _dt(default: float) -> Option:
-    return option("--dt", type=positive, default=default, help="integration step (s)")
+    return option("--dt", type=positive, default=default, action=_Given, help="integration step (s)")
+
+
+TOL = option("--tol", type=positive, default=None,
+             help="instead of --dt, the largest step whose stride error (by step halving from v0 on the "
+                  "controller's walker) is within TOL, e.g. 1e-8")
+
+
+def _chosen_step(args: argparse.Namespace) -> None:
+    """``--tol``: ``args.dt`` becomes the step :func:`plants.accuracy.choose_step` picks on the
+    controller's walker from v0 (the chapter's start)."""
+    if args.tol is None:
+        return
+    if getattr(args, "dt_given", False):
+        raise ValueError("give --dt or --tol, not both")
+    from plants.accuracy import choose_step
+
+    from .experiments import V0, make_walker
+
+    walker = make_walker(args.controller, _gain_map(args))
+    args.dt = choose_step(walker, torch.tensor([list(V0)], dtype=torch.float64), args.tol)
 
 
 def _walk_length(args: argparse.Namespace) -> None:
@@ -138,14 +166,17 @@ def _kmap(args: argparse.Namespace) -> dict:
              option("--json", type=Path, default=None, help="write the full result here"),
              option("--gait", action="store_true", help="also find the fixed point the walk settles on, "
                                                          "its multipliers and the time to converge to it"),
-             _dt(0.01), KMAP)
+             _dt(0.01), TOL, KMAP)
 def _evaluate(args: argparse.Namespace) -> dict:
     from .experiments import evaluate
 
     _outputs(args)
+    _chosen_step(args)
     _walk_length(args)
     summary, _ = evaluate(args.controller, (args.theta0, args.theta_dot0), t_end=args.t_end, dt=args.dt,
                           kmap=_gain_map(args), fixed_point=args.gait)
+    if args.tol is not None:
+        summary |= {"tol": args.tol, "dt": args.dt}
     if args.json:
         write_json(args.json, summary, indent=1)
     print(json.dumps({k: v for k, v in summary.items() if k != "k_phi"}))
@@ -173,7 +204,7 @@ def _compare(args: argparse.Namespace) -> dict:
              option("--settings", type=Path, default=None,
                     help="smnf, smnf-tuned, smnf-wide: the SMNF's settings from this smnf_tuned.json or "
                          "smnf_wide.json (a tune or tune-front run's result)"),
-             _t_end(100.0), OUT, _dt(0.02), KMAP, *ray_workers())
+             _t_end(100.0), OUT, _dt(0.02), TOL, KMAP, *ray_workers())
 def _basin(args: argparse.Namespace) -> dict:
     from .controllers import SMNF_NAMES, load_tuned
     from .experiments import basin
@@ -184,6 +215,7 @@ def _basin(args: argparse.Namespace) -> dict:
                          "(pick --controller smnf-tuned, or leave --settings out)")
     settings = None if args.settings is None else load_tuned(args.settings)
     _outputs(args)
+    _chosen_step(args)
     _walk_length(args)
     result = basin(args.controller, n=args.grid, t_end=args.t_end, dt=args.dt, kmap=_gain_map(args),
                    settings=settings)
@@ -197,11 +229,12 @@ def _basin(args: argparse.Namespace) -> dict:
 
 @cli.command("stability", "closed-loop fixed point and Floquet multipliers (and the passive gait's)",
              CONTROLLER, option("--json", type=Path, default=None, help="also write the result here"),
-             _dt(0.01), KMAP)
+             _dt(0.01), TOL, KMAP)
 def _stability(args: argparse.Namespace) -> dict:
     from .experiments import stability
 
     _outputs(args)
+    _chosen_step(args)
 
     result = stability(args.controller, dt=args.dt, kmap=_gain_map(args))
     if args.json:

@@ -1,0 +1,128 @@
+r"""Grid steps chosen by accuracy: the largest step whose stride error is within a tolerance.
+
+The walker's stride map ``P_h`` (one heel strike to the next, on the grid step ``h`` of the
+walker's integrator, the event located on that integrator's own step map) converges to the
+exact map ``P`` as ``h -> 0``, as ``h**p`` for a smooth flow. Halving the step gives the
+classical estimate of the error of the coarser map,
+
+.. math::
+    \|P_h(v) - P(v)\|_\infty \approx \|P_h(v) - P_{h/2}(v)\|_\infty \,/\, (1 - 2^{-p}),
+
+which overstates it by at most 7% for ``p >= 4`` and is exact in the limit. :func:`choose_step`
+walks down the ladder ``h = 0.4, 0.2, 0.1, ...`` on a few of the caller's states and takes the
+first ``h`` whose estimate is within ``tol`` and shrinks on the next halving (so that two maps
+agreeing by chance are not taken for converged ones). The choice is kept per walker, tolerance
+and parameter values, so a batch of strides pays for it once.
+
+A hip law whose flow jumps inside a step (a Heaviside field: cells cross threshold between grid
+points) converges only as ``h**2`` or slower; where no step down to :data:`FINEST` meets
+``tol``, :func:`choose_step` says so rather than run for hours.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import weakref
+from typing import TYPE_CHECKING
+
+import torch
+
+from torchfield.validation import no_validation
+
+from . import compiled
+
+if TYPE_CHECKING:
+    from .walker import SimplestWalker
+
+DEFAULT_TOL = 1e-8  # the stride map's error when neither a step nor a tolerance is given
+COARSEST = 0.4  # the ladder's first step (s); a stride of Garcia's gait lasts about 1.2 s
+HALVINGS = 7  # down to FINEST = 0.4 / 2**7 = 0.003125 s
+FINEST = COARSEST / 2**HALVINGS
+PROBES = 4  # states of the caller's batch the estimate is made on
+_CHOSEN: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def check_tol(tol: float, name: str = "tol") -> float:
+    """A tolerance is one positive, finite number."""
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)):
+        raise TypeError(f"`{name}` must be a positive float such as 1e-8, got {type(tol).__name__}")
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"`{name}` must be a positive, finite error bound such as 1e-8, got {tol!r}")
+    return float(tol)
+
+
+def resolve_step(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor | None, dt: float | None,
+                 tol: float | None) -> float:
+    """The grid step of a stride: ``dt`` as given, else the one :func:`choose_step` picks for ``tol``
+    (:data:`DEFAULT_TOL` when neither is given)."""
+    if dt is not None and tol is not None:
+        raise ValueError("give the grid step `dt` or the error bound `tol`, not both")
+    if dt is not None:
+        return dt
+    return choose_step(walker, v, DEFAULT_TOL if tol is None else tol, hip_state)
+
+
+def _fingerprint(walker: SimplestWalker) -> str:
+    """What the error depends on besides the states: the structure and every parameter's value."""
+    digest = hashlib.sha256(compiled.structure(walker).encode())
+    for t in (*walker.parameters(), *walker.buffers()):
+        digest.update(t.detach().cpu().contiguous().numpy().tobytes())
+    digest.update(repr(walker.integrator).encode())
+    return digest.hexdigest()
+
+
+def _probe(v: torch.Tensor, hip_state: torch.Tensor | None):
+    """Up to :data:`PROBES` rows with finite states (all of ``v`` if none is finite)."""
+    finite = torch.isfinite(v).all(dim=1)
+    if hip_state is not None:
+        finite = finite & torch.isfinite(hip_state).all(dim=1)
+    rows = finite.nonzero().flatten()[:PROBES]
+    if rows.numel() == 0:
+        rows = torch.arange(min(PROBES, v.shape[0]), device=v.device)
+    return v[rows].detach(), None if hip_state is None else hip_state[rows].detach()
+
+
+def choose_step(walker: SimplestWalker, v: torch.Tensor, tol: float,
+                hip_state: torch.Tensor | None = None) -> float:
+    """The largest step of the ladder ``0.4 / 2**k`` whose stride error, estimated by halving on
+    a few of the states ``v`` ``(B, 2)``, is within ``tol`` (see the module docstring).
+
+    Samples that fall on every step of the ladder estimate nothing; if no probe state strikes at
+    all, the walk is a fall whatever the step, and the finest step is returned.
+
+    Raises:
+        ValueError: no step down to :data:`FINEST` meets ``tol``; the message gives the best estimate.
+    """
+    tol = check_tol(tol)
+    key = (tol, _fingerprint(walker), walker.max_step_time)
+    chosen = _CHOSEN.setdefault(walker, {})
+    if key in chosen:
+        return chosen[key]
+    v = walker.check_v(v)
+    if hip_state is not None and (hip_state.ndim != 2 or hip_state.shape[0] != v.shape[0]):
+        raise ValueError(f"`hip_state` must have shape ({v.shape[0]}, S), one row per point of `v`, "
+                         f"got {tuple(hip_state.shape)}")
+    probe_v, probe_z = _probe(v, hip_state)
+    with torch.no_grad(), no_validation():
+        maps = [walker.return_map(probe_v, probe_z, dt=COARSEST)[0]]
+        estimates: list[float] = []
+        for k in range(1, HALVINGS + 3):
+            maps.append(walker.return_map(probe_v, probe_z, dt=COARSEST / 2**k)[0])
+            a, b = maps[-2], maps[-1]
+            both = torch.isfinite(a).all(dim=1) & torch.isfinite(b).all(dim=1)
+            estimates.append(float((a[both] - b[both]).abs().max()) if bool(both.any()) else math.nan)
+            if len(estimates) >= 2:
+                coarse, finer = estimates[-2], estimates[-1]
+                if coarse * 1.1 <= tol and finer <= coarse:  # within tol, and converging
+                    step = COARSEST / 2 ** (k - 2)
+                    chosen[key] = step
+                    return step
+    if all(math.isnan(e) for e in estimates):
+        chosen[key] = FINEST
+        return FINEST
+    best = min((e for e in estimates if not math.isnan(e)), default=math.nan)
+    raise ValueError(
+        f"no grid step down to {FINEST:g} s brings the stride error within `tol`={tol:g} (the smallest "
+        f"estimate was {best:.2g}; a hip law whose flow jumps converges slowly): pass a larger `tol`, "
+        f"or a step `dt=` and accept its error")
