@@ -28,6 +28,7 @@ import torch
 from scipy.integrate import solve_ivp
 
 from plants import SimplestWalker
+from plants.accuracy import DEFAULT_TOL, choose_step
 from torchfield import no_validation
 
 from .timing import medians, threads, top_ops
@@ -36,7 +37,8 @@ NAME = "walker strides vs scipy and torchdiffeq"
 GAMMA = 0.009
 GARCIA_V_STAR = (0.20031090, -0.19983247)  # Garcia et al. 1998, 8 digits
 DTS = (0.2, 0.1, 0.05)
-SCIPY = tuple((method, rtol) for method in ("DOP853", "RK45") for rtol in (1e-6, 1e-8, 1e-10))
+SCIPY = tuple((method, rtol) for method in ("DOP853", "RK45") for rtol in (1e-6, 1e-8, 1e-10)) + (("RK45", 1e-9),)
+DEFAULT_PEER, DEFAULT_TARGET = "RK45 rtol=1e-09", 100.0  # the default stride() against this loop
 TDE_RTOLS = (1e-6, 1e-7, 1e-8, 1e-9, 1e-10)  # dopri5; atol = rtol * 1e-2 on every peer
 REF_RTOL = 1e-12  # the tight scipy reference (DOP853)
 ERROR_TARGET, RATIO_TARGET = 1e-6, 100.0
@@ -154,6 +156,14 @@ def _configs(walker: SimplestWalker, batches: tuple[int, ...], dts: tuple[float,
                         "fn": lambda v=v, dt=dt: walker.stride(v, dt=dt), "fallen": int(fallen.sum()),
                         "error": float(np.abs(p_star - v_star).max()),
                         "diff": float(np.abs(v_next[:n_sc].numpy() - ref).max())})
+    v = torch.from_numpy(points[:batches[0]])  # the default: the step chosen for plants.accuracy.DEFAULT_TOL
+    v_next, _, fallen = walker.stride(v)
+    dt = choose_step(walker, v, DEFAULT_TOL)
+    p_star = walker.stride(torch.from_numpy(v_star[None]), dt=dt)[0][0].numpy()
+    out.append({"side": "ours", "config": f"default stride() (rk4, tol {DEFAULT_TOL:g}: dt={dt:g}) B={batches[0]}",
+                "dt": dt, "states": batches[0], "fn": lambda v=v: walker.stride(v), "fallen": int(fallen.sum()),
+                "error": float(np.abs(p_star - v_star).max()), "default": True,
+                "diff": float(np.abs(v_next[:n_sc].numpy() - ref).max())})
     for method, rtol in SCIPY:
         sub = points[:n_sc]
         out.append({"side": "scipy", "config": f"{method} rtol={rtol:g}", "states": n_sc,
@@ -186,6 +196,10 @@ def _row(c: dict, timed: list[dict]) -> dict:
     if c["side"] != "ours":
         return row
     rate = {p["config"]: p["rate"] for p in timed}
+    if c.get("default"):
+        ratio = c["rate"] / rate[DEFAULT_PEER]
+        return {**row, f"x {DEFAULT_PEER}": ratio, "target": f">= {DEFAULT_TARGET:g}x {DEFAULT_PEER}",
+                "met": ratio >= DEFAULT_TARGET and c["error"] <= DEFAULT_TOL}
     matched, as_accurate = _matched(timed, "scipy", c["error"])
     tde_matched, _ = _matched(timed, "torchdiffeq", c["error"])
     return {**row, **{f"x {name}": c["rate"] / rate[name] for name in ("DOP853 rtol=1e-10", "RK45 rtol=1e-10")},
@@ -212,7 +226,7 @@ def run(quick: bool = False, batches: tuple[int, ...] = (1024, 4096), dts: tuple
         agreement = max(np.abs(tde_stride(x, 1e-10) - scipy_stride(x)).max() for x in checked)
         # of torchdiffeq, the rtol matched to the headline dt and the tightest are timed
         ours = [c for c in configs if c["side"] == "ours"]
-        eligible = [c for c in ours if c["error"] < ERROR_TARGET and c["states"] == batches[0]]
+        eligible = [c for c in ours if c["error"] < ERROR_TARGET and c["states"] == batches[0] and not c.get("default")]
         head = max(eligible, key=lambda c: c["dt"]) if eligible else ours[-1]
         tde = [c for c in configs if c["side"] == "torchdiffeq"]
         fit = [c for c in tde if c["error"] <= head["error"]]

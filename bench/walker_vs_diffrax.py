@@ -17,6 +17,7 @@ import os
 import numpy as np
 import torch
 
+from plants.accuracy import DEFAULT_TOL, choose_step
 from torchfield import no_validation
 
 from .timing import medians, threads
@@ -24,7 +25,8 @@ from .walker_strides import GAMMA, GARCIA_V_STAR, continuous_fixed_point, make_w
 
 NAME = "walker strides vs diffrax"
 AGREE, ERROR, TARGET = 1e-9, 1e-7, 2.0
-OURS = (("rk4", 0.2), ("rk4", 0.1), ("rk4", 0.05), ("dopri5", 0.3), ("dopri5", 0.2), ("dopri5", 0.1))
+DEFAULT_PEER = "Tsit5 dt=0.2"
+OURS = (("rk4", None), ("rk4", 0.2), ("rk4", 0.1), ("rk4", 0.05), ("dopri5", 0.3), ("dopri5", 0.2), ("dopri5", 0.1))
 # (label, solver name, fixed step or None, rtol or None)
 PEERS = [("Tsit5 dt=0.2", "Tsit5", 0.2, None), ("Tsit5 dt=0.1", "Tsit5", 0.1, None),
          ("Dopri8 dt=0.4", "Dopri8", 0.4, None), ("Dopri8 dt=0.2", "Dopri8", 0.2, None),
@@ -101,8 +103,13 @@ def run(quick: bool = False) -> dict:
 
     configs = []
     for method, dt in OURS:
+        label = f"{method} dt={dt:g}"
+        if dt is None:  # the default stride(): the step chosen for DEFAULT_TOL on the batch's states
+            dt = choose_step(make_walker(method), torch.from_numpy(states[:min(batches)]), DEFAULT_TOL)
+            label = f"default stride() ({method}, tol {DEFAULT_TOL:g}: dt={dt:g})"
         fp = float(np.abs(ours(method, dt)(torch.from_numpy(v_star[None]))[0][0].numpy() - v_star).max())
-        configs.append({"side": "torchfield", "config": f"{method} dt={dt:g}", "error": fp, "make": ours(method, dt)})
+        configs.append({"side": "torchfield", "config": label, "error": fp, "make": ours(method, dt),
+                        "default": label.startswith("default")})
     for label, solver, dt, rtol in PEERS:
         fn = diffrax_strides(solver, dt, rtol)
         fp = float(np.abs(fn(v_star[None])[0] - v_star).max())
@@ -122,6 +129,14 @@ def run(quick: bool = False) -> dict:
         ok = [(c, r) for c, r in zip(configs, rates) if c["error"] <= ERROR]
         ours_best = max(((c, r) for c, r in ok if c["side"] == "torchfield"), key=lambda x: x[1], default=None)
         peer_best = max(((c, r) for c, r in ok if c["side"] == "diffrax"), key=lambda x: x[1], default=None)
+        default = next(((c, r) for c, r in zip(configs, rates) if c.get("default")), None)
+        peer = next(((c, r) for c, r in zip(configs, rates) if c["config"] == DEFAULT_PEER), None)
+        if default and peer:
+            ratio = default[1] / peer[1]
+            both = default[0]["error"] <= ERROR and peer[0]["error"] <= ERROR
+            rows.append({"case": f"default stride() against {DEFAULT_PEER}, batch {batch}",
+                         "torchfield": default[0]["config"], "diffrax": DEFAULT_PEER, "speedup": ratio,
+                         "target": f">= {TARGET:g}x", "met": both and ratio >= TARGET and check["passed"]})
         if ours_best and peer_best:
             ratio = ours_best[1] / peer_best[1]
             rows.append({"case": f"matched at error <= {ERROR:g}, batch {batch}",

@@ -227,21 +227,44 @@ def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integr
     def without(y, y1, q, g0, g1, hit, nan_s, nan_y):
         return y1.clone(), None if q is None else q.clone(), nan_s.clone(), nan_y.clone()
 
+    operands = (y, y1, q, g0, g1, hit, torch.full_like(g0, math.nan), torch.full_like(y, math.nan))
+    flags = tuple(_narrow(x) for x in operands)
+    out_flags = (flags[0], flags[2], False, flags[7])
+
     def gathered(*operands):  # the hitting rows in slots, or all rows where some group has too many
         crowded = (operands[5].reshape(groups, -1).sum(dim=1) > slots).any()
         if torch.compiler.is_compiling():
-            return torch.cond(crowded, with_events, compacted, operands)
+            return _cond(crowded, with_events, compacted, operands, flags, out_flags)
         return (with_events if bool(crowded) else compacted)(*operands)
 
     events = gathered if slots < y.shape[0] // groups else with_events
-    operands = (y, y1, q, g0, g1, hit, torch.full_like(g0, math.nan), torch.full_like(y, math.nan))
     if torch.compiler.is_compiling() and not torch.is_grad_enabled():
-        y_next, q_next, s, y_plus = torch.cond(hit.any(), events, without, operands)
+        y_next, q_next, s, y_plus = _cond(hit.any(), events, without, operands, flags, out_flags)
     elif torch.compiler.is_compiling() or bool(hit.any()):
         y_next, q_next, s, y_plus = events(*operands)
     else:
         y_next, q_next, s, y_plus = y1, q, operands[-2], operands[-1]
     return y_next, q_next, hit, s, y_plus
+
+
+def _narrow(x: Any) -> bool:
+    """Whether ``x`` is a narrow state ``(B, D)``, ``D <= NARROW``, kept column by column."""
+    return isinstance(x, torch.Tensor) and x.ndim == 2 and 0 < x.shape[1] <= NARROW
+
+
+def _cond(pred: torch.Tensor, on_true: Callable, on_false: Callable, operands: tuple, flags: tuple,
+          out_flags: tuple) -> tuple:
+    """``torch.cond`` whose branches hand the narrow states (``out_flags``) back column by column
+    (:func:`_by_column`), both in the same layout, so that a state stays column by column from
+    step to step (with one branch's copy by row, a Dormand-Prince stride at batch 1024 compiled
+    ran at 33k strides/s against 53k)."""
+
+    def across(branch: Callable) -> Callable:
+        def run(*ops):
+            return tuple(_by_column(o) if f else o for o, f in zip(branch(*ops), out_flags))
+        return run
+
+    return torch.cond(pred, across(on_true), across(on_false), operands)
 
 
 def _scan(step: Callable, carry: tuple, steps: int, like: torch.Tensor) -> tuple[tuple, list[torch.Tensor]]:
@@ -308,7 +331,7 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
         q1 = _where(valid.expand(stopped.shape), q1, q)
         seen = observe(y1, q1)
         outs = (seen, hit, t_hit, project(y_plus)) if events else (seen,)
-        return (y1, q1, stopped, stop_step, last_event, n + 1), outs
+        return (_by_column(y1), q1, stopped, stop_step, last_event, n + 1), outs
 
     def chunk(y, q, stopped, stop_step, last_event, n0, total, steps: int):
         slots = _slots(system, y)
@@ -406,7 +429,7 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
         fell = live & ~hit & (end if end is not None else torch.zeros_like(hit))
         y = _where(live & ~hit & ~fell, y1, y)
         done, stopped = done | hit, stopped | fell
-        return (y, q, done, stopped, y_next, event_time, n + 1), ((done | stopped).all(),)
+        return (_by_column(y), q, done, stopped, _by_column(y_next), event_time, n + 1), ((done | stopped).all(),)
 
     def chunk(y, q, done, stopped, y_next, event_time, n0, total, steps: int):
         slots = _slots(system, y)

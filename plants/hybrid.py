@@ -43,8 +43,9 @@ NARROW = 8  # states up to this wide are kept column by column (:func:`columns`)
 
 def columns(parts: list[torch.Tensor]) -> torch.Tensor:
     """``(B,)`` tensors as the columns of a ``(B, D)`` tensor stored column by column (strides
-    ``(1, B)``): each component of a batch is then contiguous, which compiled loops vectorize
-    (3x a step of the walker at batch 1024, against rows of ``D`` interleaved components)."""
+    ``(1, B)``): each component of a batch is then contiguous, which compiled loops vectorize (a
+    compiled Dormand-Prince step of the passive walker alone, batch 1024: 87 us against 207 us
+    with the ``D`` components of a row interleaved)."""
     return torch.stack(parts, dim=0).t()
 
 

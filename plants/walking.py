@@ -185,8 +185,9 @@ def _recorded(walker: SimplestWalker, *tensors: torch.Tensor) -> bool:
         b.requires_grad for b in walker.buffers())
 
 
-CHUNKED_MAX_BATCH = 32  # above it, the SMNF's compiled chunk measured even with the reference at 400 samples
-# (28 to 29.5 ms a step against 28 to 29), and eager chunks slower, so larger batches take the reference
+# above it, a stateful law's walks take the reference: the SMNF's compiled chunk measured even with
+# it at 400 samples (28 to 29.5 ms a step against 28 to 29), and eager chunks slower
+CHUNKED_MAX_BATCH = 32
 
 
 def _population(walker: SimplestWalker) -> bool:
@@ -198,15 +199,22 @@ def _population(walker: SimplestWalker) -> bool:
 
 def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: torch.Tensor | None) -> bool:
     """Whether a walk runs on the reference simulator: where autograd records it, and for batches
-    above :data:`CHUNKED_MAX_BATCH`; otherwise it runs in branch-free chunks. A population's law
-    always runs in chunks, which call it on equal blocks of rows, and never under autograd."""
+    above :data:`CHUNKED_MAX_BATCH` with a stateful hip law; otherwise it runs in branch-free
+    chunks. A population's law always runs in chunks, which call it on equal blocks of rows, and
+    never under autograd."""
     recorded = _recorded(walker, *(t for t in (v, y, c) if t is not None))
     if _population(walker):
         if recorded:  # its kernels are built once, without a graph
             raise ValueError("a population's walk runs without autograd: call it under torch.no_grad(), "
                              "or walk each individual on its own to differentiate")
         return False
-    return recorded or v.shape[0] > CHUNKED_MAX_BATCH
+    return recorded or (v.shape[0] > CHUNKED_MAX_BATCH and _stateful(walker))
+
+
+def _stateful(walker: SimplestWalker) -> bool:
+    """Whether the hip law has a state of its own (a field): a passive walker's and a constant
+    gain's chunks are faster than the reference at any batch, a field's only at small ones."""
+    return walker.hip is not None and walker.hip.law.state_size > 0
 
 
 def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
