@@ -119,7 +119,7 @@ def test_walker_gain_mode_takes_one_stride_per_step_as_the_stride_map():
     v = torch.tensor([[0.2003, -0.1998]], dtype=torch.float64)
     for _ in range(3):
         obs, reward, terminated, _, info = env.step(np.array([20.0], dtype=np.float32))
-        v, step_time, _ = walker.stride(v)
+        v, step_time, _ = walker.stride(v, dt=env.dt)
         np.testing.assert_allclose(env.state, v[0].numpy(), rtol=0, atol=1e-12)
         assert reward == 1.0 and not terminated and info["step_time"] == pytest.approx(float(step_time[0]))
     env.reset(options={"v": (0.02, -0.39)})
