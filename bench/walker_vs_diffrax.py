@@ -103,8 +103,9 @@ def run(quick: bool = False) -> dict:
 
     configs = []
     for method, dt in OURS:
-        label = f"{method} dt={dt:g}"
-        if dt is None:  # the default stride(): the step chosen for DEFAULT_TOL on the batch's states
+        if dt is not None:
+            label = f"{method} dt={dt:g}"
+        else:  # the default stride(): the step chosen for DEFAULT_TOL on the batch's states
             dt = choose_step(make_walker(method), torch.from_numpy(states[:min(batches)]), DEFAULT_TOL)
             label = f"default stride() ({method}, tol {DEFAULT_TOL:g}: dt={dt:g})"
         fp = float(np.abs(ours(method, dt)(torch.from_numpy(v_star[None]))[0][0].numpy() - v_star).max())
