@@ -76,6 +76,9 @@ def test_a_program_without_subcommands_and_registry_mistakes(capsys):
     (["train.walker", "evaluate", "--controller", "sf", "--kmap", "missing.json"], "no gain map at missing.json"),
     (["train.walker", "basin", "--controller", "sf", "--t-end", "0.01", "--dt", "0.02"],
      "--t-end (0.01) must be at least one step --dt (0.02)"),
+    (["train.walker", "evaluate", "--controller", "sf", "--t-end", "1", "--dt", "0.01", "--tol", "1e-8"],
+     "give --dt or --tol, not both"),
+    (["train.walker", "stability", "--controller", "sf", "--tol", "0"], "argument --tol"),
 ])
 def test_the_shell_sees_one_line_and_no_traceback(argv, words):
     done = subprocess.run([sys.executable, "-m", *argv], cwd=ROOT, capture_output=True, text=True, timeout=120)
@@ -291,3 +294,16 @@ def test_device_option_sets_the_default_device():
     cli.command("where", "the default device")(lambda args: {"device": str(torch.empty(0).device)})
     assert cli.main(["where", "--device", "cpu"]) == {"device": "cpu"}
     assert cli.main(["--device", "cpu", "where"]) == {"device": "cpu"}
+
+
+def test_walker_evaluate_takes_a_tolerance_in_place_of_a_step(capsys, float64):
+    from plants.accuracy import choose_step
+    from train.walker.__main__ import main
+    from train.walker.controllers import walker
+
+    summary = main(["evaluate", "--controller", "sf", "--t-end", "4", "--tol", "1e-7"])
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    with torch.no_grad():
+        chosen = choose_step(walker("sf"), torch.tensor([[0.02, -0.39]], dtype=torch.float64), 1e-7)
+    assert printed["tol"] == 1e-7 and printed["dt"] == summary["dt"] == chosen
+    assert summary["walked"] and summary["steps"] > 0
