@@ -40,6 +40,7 @@ COARSEST = 0.4  # the ladder's first step (s); a stride of Garcia's gait lasts a
 HALVINGS = 7  # down to FINEST = 0.4 / 2**7 = 0.003125 s
 FINEST = COARSEST / 2**HALVINGS
 PROBES = 4  # states of the caller's batch the estimate is made on
+KEPT = 64  # choices kept per walker (one per tolerance and parameter values)
 _CHOSEN: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -99,6 +100,8 @@ def choose_step(walker: SimplestWalker, v: torch.Tensor, tol: float,
     chosen = _CHOSEN.setdefault(walker, {})
     if key in chosen:
         return chosen[key]
+    while len(chosen) >= KEPT:  # an evolution's many parameter sets: the oldest choices go
+        del chosen[next(iter(chosen))]
     v = walker.check_v(v)
     if hip_state is not None and (hip_state.ndim != 2 or hip_state.shape[0] != v.shape[0]):
         raise ValueError(f"`hip_state` must have shape ({v.shape[0]}, S), one row per point of `v`, "

@@ -75,7 +75,7 @@ def test_a_stateless_hip_law_is_held_to_the_tolerance(float64):
         assert np.abs(walker.stride(v, tol=tol)[0].numpy() - ref).max() <= tol
 
 
-def test_the_choice_is_kept_per_parameter_values(float64):
+def test_the_choice_is_kept_per_parameter_values(float64, monkeypatch):
     walker = SimplestWalker(gamma=GAMMA, hip=SwingLegPD(4.0))
     v = torch.tensor(STATES[:2])
     first = choose_step(walker, v, 1e-8)
@@ -85,6 +85,9 @@ def test_the_choice_is_kept_per_parameter_values(float64):
         walker.gamma.fill_(0.004)
     choose_step(walker, v, 1e-8)
     assert len(accuracy._CHOSEN[walker]) == 2  # new values, a new estimate
+    monkeypatch.setattr(accuracy, "KEPT", 2)
+    choose_step(walker, v, 1e-6)
+    assert len(accuracy._CHOSEN[walker]) == 2  # the oldest choice made room
 
 
 def test_walk_takes_a_tolerance(float64):
