@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from torchfield.validation import no_validation
+from torchfield.validation import check_positive, no_validation
 
 from . import compiled
 
@@ -36,21 +36,12 @@ if TYPE_CHECKING:
     from .walker import SimplestWalker
 
 DEFAULT_TOL = 1e-8  # the stride map's error when neither a step nor a tolerance is given
-COARSEST = 0.4  # the ladder's first step (s); a stride of Garcia's gait lasts about 1.2 s
+COARSEST = 0.4  # the ladder's first step (s); a stride of Garcia's gait lasts about 3.9 s
 HALVINGS = 7  # down to FINEST = 0.4 / 2**7 = 0.003125 s
 FINEST = COARSEST / 2**HALVINGS
 PROBES = 4  # states of the caller's batch the estimate is made on
 KEPT = 64  # choices kept per walker (one per tolerance and parameter values)
 _CHOSEN: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def check_tol(tol: float, name: str = "tol") -> float:
-    """A tolerance is one positive, finite number."""
-    if isinstance(tol, bool) or not isinstance(tol, (int, float)):
-        raise TypeError(f"`{name}` must be a positive float such as 1e-8, got {type(tol).__name__}")
-    if not (math.isfinite(tol) and tol > 0):
-        raise ValueError(f"`{name}` must be a positive, finite error bound such as 1e-8, got {tol!r}")
-    return float(tol)
 
 
 def resolve_step(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor | None, dt: float | None,
@@ -95,7 +86,7 @@ def choose_step(walker: SimplestWalker, v: torch.Tensor, tol: float,
     Raises:
         ValueError: no step down to :data:`FINEST` meets ``tol``; the message gives the best estimate.
     """
-    tol = check_tol(tol)
+    tol = float(check_positive(tol, "tol"))
     key = (tol, _fingerprint(walker), walker.max_step_time)
     chosen = _CHOSEN.setdefault(walker, {})
     if key in chosen:

@@ -70,7 +70,7 @@ def _dense(x: torch.Tensor) -> torch.Tensor:
 def _by_column(x: torch.Tensor) -> torch.Tensor:
     """A narrow state ``(B, D)`` stored column by column inside a chunk (see
     :func:`plants.hybrid.columns`); the chunk hands it back by row. A wide one stays by row."""
-    return x.t().contiguous().t() if x.shape[1] <= NARROW else x
+    return x.t().contiguous().t() if _narrow(x) else x
 
 
 def _map_rate(system: HybridSystem, integrator: Integrator, q: Any, y0: torch.Tensor,

@@ -153,9 +153,10 @@ class SimplestWalker(Plant):
         Differentiable in ``v``, ``gamma`` and the gains.
 
         Step size and error, passive walker on Garcia's gait (gamma 0.009, float64), as the
-        fixed-point error ``|P(v*) - v*|``: RK4 at ``dt=0.01`` gives 1.5e-12; ``dt=0.1`` (what
-        the default ``tol`` picks) 4.4e-9 at about 10x the strides per second; ``dt=0.2``
-        4.6e-7 at about 15x; ``method="dopri5"`` at ``dt=0.2`` gives 4.0e-8.
+        fixed-point error ``|P(v*) - v*|``: RK4 at ``dt=0.01`` gives 1.5e-12; ``dt=0.05`` (what
+        the default ``tol`` picks on states near the gait, where ``dt=0.1`` errs by up to 2.9e-8)
+        4.3e-10; ``dt=0.1`` 4.4e-9 at about 10x the strides per second of ``dt=0.01``;
+        ``dt=0.2`` 4.6e-7 at about 15x; ``method="dopri5"`` at ``dt=0.2`` gives 4.0e-8.
         """
         v_next, _, step_time, fallen = return_map(self, v, dt=dt, tol=tol)
         return v_next, step_time, fallen

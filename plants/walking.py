@@ -29,7 +29,6 @@ if TYPE_CHECKING:
     from .walker import SimplestWalker
 
 
-
 @dataclass
 class WalkRecord:
     """What :meth:`SimplestWalker.rollout` returns. ``S`` is the most heel strikes of any sample."""
