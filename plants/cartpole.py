@@ -158,8 +158,8 @@ class CartPole(Plant):
             def rates(state: torch.Tensor) -> torch.Tensor:
                 theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
                 sin, cos = torch.sin(theta), torch.cos(theta)
-                x_dd = (force + m * l * theta_dot**2 * sin - m * g * sin * cos - tau * cos / l) / (M + m * sin**2)
-                theta_dd = (g * sin - x_dd * cos) / l + tau / (m * l**2)
+                x_dd = (force + m * l * (theta_dot * theta_dot) * sin - m * g * sin * cos - tau * cos / l) / (M + m * (sin * sin))
+                theta_dd = (g * sin - x_dd * cos) / l + tau / (m * (l * l))
                 return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
 
             return rates
@@ -168,8 +168,8 @@ class CartPole(Plant):
             theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
             sin, cos = torch.sin(theta), torch.cos(theta)
             total = M + m
-            temp = (force + m * l * theta_dot**2 * sin) / total
-            theta_dd = (g * sin - cos * temp + tau / (m * l)) / (l * (4.0 / 3.0 - m * cos**2 / total))
+            temp = (force + m * l * (theta_dot * theta_dot) * sin) / total
+            theta_dd = (g * sin - cos * temp + tau / (m * l)) / (l * (4.0 / 3.0 - m * (cos * cos) / total))
             x_dd = temp - m * l * theta_dd * cos / total
             return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
 

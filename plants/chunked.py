@@ -30,6 +30,7 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
+from torch.utils import _pytree as pytree
 
 from torchfield.integrators import Integrator
 
@@ -48,9 +49,11 @@ def _rows(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 
 
 def _where(mask: torch.Tensor, a: Any, b: Any) -> Any:
-    """Row-wise ``where`` over tensors (``None`` stays ``None``)."""
+    """Row-wise ``where`` over tensors and tuples of them (``None`` stays ``None``)."""
     if a is None:
         return None
+    if isinstance(a, tuple):
+        return tuple(_where(mask, x, y) for x, y in zip(a, b))
     return torch.where(_rows(mask, a), a, b)
 
 
@@ -59,11 +62,18 @@ def _safe(mask: torch.Tensor, x: Any) -> Any:
     that is not computed for real is computed from, so it cannot send NaN into gradients."""
     if x is None:
         return None
+    if isinstance(x, tuple):
+        return tuple(_safe(mask, v) for v in x)
     return torch.where(_rows(mask, x), x, torch.nan_to_num(x.detach(), nan=0.0, posinf=0.0, neginf=0.0))
 
 
-def _dense(x: torch.Tensor) -> torch.Tensor:
-    """A copy of ``x`` with row-major strides (an expanded context has stride 0)."""
+def _dense(x: Any) -> Any:
+    """A copy of ``x`` (a tensor, or a tuple of them) with row-major strides (an expanded
+    context has stride 0); a scan's carry keeps its layout."""
+    if isinstance(x, tuple):
+        return tuple(_dense(v) for v in x)
+    if not isinstance(x, torch.Tensor):
+        return x
     return torch.empty(x.shape, dtype=x.dtype, device=x.device).copy_(x)
 
 
@@ -71,6 +81,13 @@ def _by_column(x: torch.Tensor) -> torch.Tensor:
     """A narrow state ``(B, D)`` stored column by column inside a chunk (see
     :func:`plants.hybrid.columns`); the chunk hands it back by row. A wide one stays by row."""
     return x.t().contiguous().t() if _narrow(x) else x
+
+
+def _layout(system: HybridSystem) -> Callable[[torch.Tensor], torch.Tensor]:
+    """How a chunk keeps its narrow states from step to step: column by column across the steps
+    of a ``scan`` (:func:`_by_column`); by row in an unrolled chunk, where AOTInductor
+    miscompiled the reshapes of a column-major state (all but the first block of rows wrong)."""
+    return _by_column if system.scannable else (lambda x: x)
 
 
 def _map_rate(system: HybridSystem, integrator: Integrator, q: Any, y0: torch.Tensor,
@@ -267,13 +284,14 @@ def _cond(pred: torch.Tensor, on_true: Callable, on_false: Callable, operands: t
     return torch.cond(pred, across(on_true), across(on_false), operands)
 
 
-def _scan(step: Callable, carry: tuple, steps: int, like: torch.Tensor) -> tuple[tuple, list[torch.Tensor]]:
+def _scan(step: Callable, carry: tuple, steps: int, like: torch.Tensor, *, unrolled: bool = False
+          ) -> tuple[tuple, list[torch.Tensor]]:
     """``steps`` applications of ``step(carry) -> (carry, outputs)``, the outputs stacked ``(steps, ...)``.
 
     Traced (``torch.compile``, ``torch.export``), it is one ``scan``, so the step is traced once
-    whatever ``steps`` is; eagerly, a loop.
+    whatever ``steps`` is; eagerly, or ``unrolled``, a loop (traced, ``steps`` copies of the step).
     """
-    if torch.compiler.is_compiling():
+    if torch.compiler.is_compiling() and not unrolled:
         from torch._higher_order_ops import scan
 
         def body(carry, x):
@@ -286,6 +304,8 @@ def _scan(step: Callable, carry: tuple, steps: int, like: torch.Tensor) -> tuple
     for _ in range(steps):
         carry, outs = step(carry)
         per_step.append(outs)
+    if torch.compiler.is_compiling():  # a compiled program hands back no input as an output: copies
+        carry = pytree.tree_map(torch.clone, carry)
     return carry, [torch.stack(column) for column in zip(*per_step)]
 
 
@@ -295,6 +315,7 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
     (y, q, stopped, stop_step, last_event, observed (K, B, ...), hit (K, B), t_hit (K, B), points (K, B, P))``,
     ``K`` grid steps from step index ``n0``; steps at or past ``total`` change nothing."""
     events = system.event is not None
+    layout = _layout(system)
 
     def one(carry, total, slots):
         y, q, stopped, stop_step, last_event, n = carry
@@ -331,12 +352,12 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
         q1 = _where(valid.expand(stopped.shape), q1, q)
         seen = observe(y1, q1)
         outs = (seen, hit, t_hit, project(y_plus)) if events else (seen,)
-        return (_by_column(y1), q1, stopped, stop_step, last_event, n + 1), outs
+        return (layout(y1), q1, stopped, stop_step, last_event, n + 1), outs
 
     def chunk(y, q, stopped, stop_step, last_event, n0, total, steps: int):
         slots = _slots(system, y)
-        carry, outs = _scan(lambda c: one(c, total, slots), (_by_column(y), q, stopped, stop_step, last_event, n0),
-                            steps, y)
+        carry, outs = _scan(lambda c: one(c, total, slots), (layout(y), q, stopped, stop_step, last_event, n0),
+                            steps, y, unrolled=not system.scannable)
         if not events:
             outs = outs + [None, None, None]
         return (carry[0].contiguous(), *carry[1:5], *outs)
@@ -381,7 +402,7 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     last_event = y.new_zeros(batch)
     first = observe(y, q)
     y = _dense(y)
-    q = _dense(q) if isinstance(q, torch.Tensor) else q  # a scan's carry keeps its layout
+    q = _dense(q)
     fn = _walk_fn(system, integrator, dt, observe, project, stops, newton)
     run = fn if runner is None else runner(fn, math.ceil(steps / chunk))
     observed = first.new_empty((steps + 1,) + tuple(first.shape))
@@ -412,6 +433,7 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
 def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, newton: int | None) -> Callable:
     """The chunk of :func:`first_event_chunked`: ``(y, q, done, stopped, y_next, event_time, n0, total, K)
     -> (y, q, done, stopped, y_next, event_time, finished (K,))``."""
+    layout = _layout(system)
 
     def one(carry, total, slots):
         y, q, done, stopped, y_next, event_time, n = carry
@@ -429,12 +451,13 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
         fell = live & ~hit & (end if end is not None else torch.zeros_like(hit))
         y = _where(live & ~hit & ~fell, y1, y)
         done, stopped = done | hit, stopped | fell
-        return (_by_column(y), q, done, stopped, _by_column(y_next), event_time, n + 1), ((done | stopped).all(),)
+        return (layout(y), q, done, stopped, layout(y_next), event_time, n + 1), ((done | stopped).all(),)
 
     def chunk(y, q, done, stopped, y_next, event_time, n0, total, steps: int):
         slots = _slots(system, y)
         carry, (finished,) = _scan(lambda c: one(c, total, slots),
-                                   (_by_column(y), q, done, stopped, _by_column(y_next), event_time, n0), steps, y)
+                                   (layout(y), q, done, stopped, layout(y_next), event_time, n0), steps, y,
+                                   unrolled=not system.scannable)
         return (carry[0].contiguous(), *carry[1:4], carry[4].contiguous(), carry[5], finished)
 
     return chunk
@@ -454,7 +477,7 @@ def first_event_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: fl
     batch = y.shape[0]
     done = torch.zeros(batch, dtype=torch.bool, device=y.device)
     y = _dense(y)
-    q = _dense(q) if isinstance(q, torch.Tensor) else q
+    q = _dense(q)
     fn = _first_event_fn(system, integrator, dt, newton)
     run = fn if runner is None else runner(fn, math.ceil(steps / chunk))
     stopped, y_next, event_time = done.clone(), torch.full_like(y, math.nan), y.new_full((batch,), math.nan)

@@ -3,9 +3,10 @@
 A chunk (:func:`plants.chunked.simulate_chunked`) is exported with ``torch.export`` and
 compiled by AOTInductor into a shared library, once per system, shape, dtype and setting,
 and stored under :func:`cache_dir`. A later call, in this process or another, loads it in
-milliseconds. The module's parameters and buffers are the program's constants: they are
-loaded into it before every call, so one compiled chunk serves every value of them
-(evolution changes parameters between calls).
+milliseconds. The module's parameters and buffers are the program's inputs, handed in at
+every call, so one compiled chunk serves every value of them (evolution changes parameters
+between calls). As constants they would not: inductor inlines a 0-d constant's value and
+folds arithmetic on constants into the program, and loading new constants redoes neither.
 
 Only runs without gradients use it: AOTInductor compiles inference code. A chunk that
 cannot be exported (an unsupported construct in a user's system) runs eagerly instead, with
@@ -28,6 +29,8 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.nn.utils.stateless import _reparametrize_module
+from torch.utils import _pytree as pytree
 
 import torchfield
 from torchfield.lattice import held_parts, held_tensors, holding_given
@@ -103,21 +106,29 @@ def source_digest(owner: nn.Module) -> str:
     return h.hexdigest()
 
 
-class _Chunk(nn.Module):
-    """The chunk as a module that owns the system's parameters, so export sees them as constants.
-    The kernels the run holds come in as inputs, so the program never rebuilds them."""
+def _tensors(owner: nn.Module) -> dict[str, torch.Tensor]:
+    """The owner's parameters and buffers by name (a shared tensor under each of its names)."""
+    return {**dict(owner.named_parameters(remove_duplicate=False)), **dict(owner.named_buffers(remove_duplicate=False))}
 
-    def __init__(self, owner: nn.Module, fn: Callable, steps: int, held: list) -> None:
+
+class _Chunk(nn.Module):
+    """The chunk as a module over the system's owner. Its inputs are the kernels the run holds
+    (so the program never rebuilds them), then the owner's parameters and buffers (named by
+    ``names``), then the chunk's own."""
+
+    def __init__(self, owner: nn.Module, fn: Callable, steps: int, held: list, names: tuple[str, ...]) -> None:
         super().__init__()
         self.owner = owner
         self.fn = fn
         self.steps = steps
         self.held = held
+        self.names = names
 
     def forward(self, *args):
         count = sum(len(held_tensors(value)) for _, _, value in self.held)
-        with holding_given(self.owner, self.held, args[:count]):
-            return self.fn(*args[count:], self.steps)
+        values = dict(zip(self.names, args[count:count + len(self.names)]))
+        with holding_given(self.owner, self.held, args[:count]), _reparametrize_module(self.owner, values):
+            return self.fn(*args[count + len(self.names):], self.steps)
 
 
 def _signature(args: tuple) -> str:
@@ -138,13 +149,15 @@ PAYOFF_SECONDS = 60.0  # runs predicted to take longer eagerly compile their chu
 _SPENT: dict[str, float] = {}  # predicted eager seconds of each chunk's earlier runs in this process
 
 
-def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable[[Callable, int], Callable]:
+def chunk_runner(owner: nn.Module, describe: str, prepare: Callable, *, payoff: float | None = None
+                 ) -> Callable[[Callable, int], Callable]:
     """A ``runner`` for :mod:`plants.chunked` that runs the chunk compiled.
 
     A chunk already in the cache is loaded and used. One that is not is compiled only where its
-    runs in this process would take longer than :data:`PAYOFF_SECONDS` eagerly, each judged from
+    runs in this process would take longer than ``payoff`` seconds eagerly, each judged from
     its first chunk run eagerly: a long run compiles at once, a tuner's many shorter walks of
-    one shape once they add up to that; a few short runs stay eager.
+    one shape once they add up to that; a few short runs stay eager. The chunk's inputs and
+    outputs are tensors or tuples of them.
 
     Args:
         owner: the module whose parameters and buffers the system reads (the walker).
@@ -152,6 +165,9 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
         prepare: ``prepare(*chunk_args)``, which builds what the system holds for the run (the
             fields' kernels, inside the caller's :func:`torchfield.lattice.holding`); they are
             handed to the program as inputs, so it never rebuilds them.
+
+        payoff: eager seconds (predicted) above which a missing chunk is compiled (default
+            :data:`PAYOFF_SECONDS`); ``0`` compiles it at once.
     """
 
     def wrap(fn: Callable, calls: int) -> Callable:
@@ -159,35 +175,38 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
 
         def run(*args):
             steps, inputs = args[-1], args[:-1]
-            if state["eager"] or not all(isinstance(a, torch.Tensor) for a in inputs):
+            leaves, spec = pytree.tree_flatten(inputs)
+            if state["eager"] or not all(isinstance(a, torch.Tensor) for a in leaves):
                 return fn(*args)
+            # a compiled program assumes its inputs' strides: it is built, and called, on row-major ones
+            inputs = pytree.tree_unflatten([a.contiguous() for a in leaves], spec)
             if state["key"] is None:
                 prepare(*inputs)  # the run's kernels, built once (outside the program) and handed in
                 state["held"] = held = held_parts(owner)
                 state["kernels"] = [t.detach().contiguous() for _, _, value in held for t in held_tensors(value)]
-            held, kernels = state["held"], state["kernels"]
+                named = _tensors(owner)
+                state["names"] = names = tuple(named)
+                state["kernels"] += [t.detach().contiguous() for t in named.values()]
+            held, kernels, names = state["held"], state["kernels"], state["names"]
             if state["key"] is None:
                 state["key"] = hashlib.sha256("|".join([
-                    source_digest(owner), describe, str(steps), _signature((*kernels, *inputs)),
-                    str([(type(m).__qualname__, name) for m, name, _ in held]), torchfield.__version__,
+                    source_digest(owner), describe, str(steps), _signature((*kernels, *leaves)), str(spec),
+                    str([(type(m).__qualname__, name) for m, name, _ in held]), str(names), torchfield.__version__,
                 ]).encode()).hexdigest()[:32]
             key = state["key"]
             if key not in _LOADED and not (cache_dir() / f"{key}.pt2").is_file() and not _always():
                 start = time.perf_counter()
                 out = fn(*args)
                 spent = _SPENT.get(key, 0.0) + (time.perf_counter() - start) * calls
-                if spent < PAYOFF_SECONDS:
+                if spent < (PAYOFF_SECONDS if payoff is None else payoff):
                     _SPENT[key] = spent
                     state["eager"] = True
                     return out
-                _program(key, owner, fn, steps, held, (*kernels, *inputs))  # the rest of the run uses it
+                _program(key, owner, fn, steps, held, names, (*kernels, *inputs))  # the rest of the run uses it
                 return out
-            program = _program(key, owner, fn, steps, held, (*kernels, *inputs))
+            program = _program(key, owner, fn, steps, held, names, (*kernels, *inputs))
             if program is None:
                 return fn(*args)
-            if program.holder is not state:  # once a run (parameters do not change within one), or
-                state["constants"] = program.load(owner)  # again where another run used it since
-                program.holder = state
             return program((*kernels, *inputs))
 
         return run
@@ -196,35 +215,26 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable) -> Callable
 
 
 class _Program:
-    """A loaded chunk: its constants are the owner's parameters and buffers, handed in at each call."""
+    """A loaded chunk, called on flat tensors; it hands back the chunk's outputs in their structure."""
 
     def __init__(self, path: Path) -> None:
         self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
-        self.fqns = set(self.loader.get_constant_fqns())
-        self.holder: object = None  # the run whose constants are loaded
-
-    def load(self, owner: nn.Module) -> dict:
-        """Hand the owner's parameters and buffers to the program (its memory, not a copy); returns them,
-        to keep alive while the program uses them."""
-        named = dict(owner.named_parameters(remove_duplicate=False))
-        named.update(owner.named_buffers(remove_duplicate=False))
-        constants = {f"owner.{name}": t.detach().contiguous() for name, t in named.items()
-                     if f"owner.{name}" in self.fqns}
-        self.loader.load_constants(constants, False, False, True)
-        return constants
+        self.out_spec = pytree.treespec_loads(self.loader.get_call_spec()[1])
 
     def __call__(self, inputs: tuple) -> tuple:
-        return tuple(self.loader.run([a.contiguous() for a in inputs]))
+        flat = self.loader.run(pytree.tree_leaves(inputs))  # row-major, as the program was built on
+        return tuple(pytree.tree_unflatten(flat, self.out_spec))
 
 
-def _program(key: str, owner: nn.Module, fn: Callable, steps: int, held: list, inputs: tuple):
+def _program(key: str, owner: nn.Module, fn: Callable, steps: int, held: list, names: tuple[str, ...],
+             inputs: tuple):
     with _LOCK:
         if key in _LOADED:
             return _LOADED[key]
         path = cache_dir() / f"{key}.pt2"
         try:
             if not path.is_file():
-                _build(path, owner, fn, steps, held, inputs)
+                _build(path, owner, fn, steps, held, names, inputs)
             program = _Program(path)
         except Exception as err:  # an unsupported construct: run eagerly rather than fail
             warnings.warn(f"a simulation chunk could not be compiled ({type(err).__name__}: "
@@ -235,12 +245,13 @@ def _program(key: str, owner: nn.Module, fn: Callable, steps: int, held: list, i
         return program
 
 
-def _build(path: Path, owner: nn.Module, fn: Callable, steps: int, held: list, inputs: tuple) -> None:
+def _build(path: Path, owner: nn.Module, fn: Callable, steps: int, held: list, names: tuple[str, ...],
+           inputs: tuple) -> None:
     """Export and compile the chunk into ``path``, atomically: a second process never loads half a file."""
     import torch._inductor
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    exported = torch.export.export(_Chunk(owner, fn, steps, held), tuple(inputs), strict=False)
+    exported = torch.export.export(_Chunk(owner, fn, steps, held, names), tuple(inputs), strict=False)
     tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
     try:
         torch._inductor.aoti_compile_and_package(exported, package_path=str(tmp))

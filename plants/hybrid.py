@@ -67,6 +67,8 @@ class HybridSystem:
     max_gap: float | None = None
     groups: int = 1  # the batch is this many equal blocks of rows (a population's individuals): the
     # chunked simulator calls such a system on rows taken as equal blocks, one a group, in order
+    scannable: bool = True  # a traced chunk loops over its steps with ``scan``; a system whose step
+    # runs under ``torch.func.vmap`` cannot (functorch's batching does not cross it): its chunk is unrolled
 
     def flow(self, q: Any) -> Derivative:
         """The vector field ``(t, y) -> dy/dt`` with the discrete state ``q`` held."""

@@ -244,8 +244,12 @@ compiled._build = lambda *a: (built.append(1), original(*a))[1]
 walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(100.0))
 with torch.no_grad():
     record = walker.rollout(torch.tensor([[0.02, -0.39], [0.1, -0.2]]), 2.0)
+    walker.gamma.fill_(0.006)  # 0-d values the program was built on: it must read them, not keep them
+    walker.hip.law.k.fill_(60.0)
+    other = walker.rollout(torch.tensor([[0.02, -0.39], [0.1, -0.2]]), 2.0)
 import json
-print(json.dumps({"built": len(built), "effort": record.effort.tolist(), "strikes": int(record.strikes.sum())}))
+print(json.dumps({"built": len(built), "effort": record.effort.tolist(), "strikes": int(record.strikes.sum()),
+                  "other": other.effort.tolist()}))
 """
 
 
@@ -265,6 +269,11 @@ def test_a_compiled_walk_equals_the_eager_one_and_a_second_process_loads_it(tmp_
     with torch.no_grad():
         eager = walker.rollout(torch.tensor([[0.02, -0.39], [0.1, -0.2]]), 2.0)
     torch.testing.assert_close(torch.tensor(first["effort"]), eager.effort, rtol=1e-12, atol=0)
+    walker = SimplestWalker(gamma=0.006, hip=SwingLegPD(60.0))
+    with torch.no_grad():
+        other = walker.rollout(torch.tensor([[0.02, -0.39], [0.1, -0.2]]), 2.0)
+    torch.testing.assert_close(torch.tensor(first["other"]), other.effort, rtol=1e-12, atol=0)
+    assert not torch.allclose(other.effort, eager.effort)
     assert first["effort"] == second["effort"] and first["strikes"] == second["strikes"] == int(eager.strikes.sum())
     assert compiled_chunks.enabled() is False  # the suite itself runs eagerly
 

@@ -2,6 +2,9 @@
 
 import json
 import math
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -23,8 +26,8 @@ def test_compiled_stack_equals_the_vmapped_and_the_per_individual_fitness(float6
     g = torch.Generator().manual_seed(5)
     population = eager.space.get() + 0.3 * torch.randn(3, eager.dim, generator=g, dtype=torch.float64)
     population[1, 0] = math.nan  # a diverged individual stays diverged in the stack
-    first = compiled.evaluate(population)  # compiles
-    again = compiled.evaluate(population)  # reuses it, guards skipped
+    first = compiled.evaluate(population)  # on the branch-free chunks (run eagerly in the suite)
+    again = compiled.evaluate(population)
     for result in (first, again):
         torch.testing.assert_close(result.fitness, eager.evaluate(population).fitness, rtol=0, atol=1e-10)
         torch.testing.assert_close(result.fitness, eager.evaluate_loop(population).fitness, rtol=0, atol=1e-10)
@@ -113,3 +116,48 @@ def test_each_individual_starts_from_its_own_initial_state(float64):
             torch.testing.assert_close(states[:, 2 * i:2 * i + 2], ref_states, rtol=0, atol=1e-12)
             torch.testing.assert_close(actions[:, 2 * i:2 * i + 2], ref_actions, rtol=0, atol=1e-12)
     assert not torch.allclose(actions[:, :2], actions[:, 2:])
+
+
+COMPILED_POPULATION = """
+import json, sys, torch
+torch.set_default_dtype(torch.float64)
+from plants import CartPole, compiled
+from train.cartpole.controllers import evolvable
+from train.cartpole.problem import start_states
+from train.rollout import ClosedLoop, PopulationSampled
+built = []
+original = compiled._build
+compiled._build = lambda *a: (built.append(1), original(*a))[1]
+controller = evolvable(seed=0)
+names = ["input_connection.kernel.values", "representation.kernel.values"]
+g = torch.Generator().manual_seed(3)
+x0 = start_states("grid")[::7]
+gaps = []
+for scale, length in ((0.05, 0.5), (0.3, 0.6)):  # other parameter sets, and a pole the program was not built on
+    plant = CartPole(l=length)
+    loop = ClosedLoop(controller, plant, dt=0.025, steps=40)
+    base = torch.cat([dict(controller.named_parameters())[n].detach() for n in names])
+    stacked = base + scale * torch.randn(2, 42, generator=g)
+    params = {names[0]: stacked[:, :21], names[1]: stacked[:, 21:]}  # views, as ParameterSpace.stacked gives
+    results = []
+    for on in (False, True):
+        system = PopulationSampled(controller, plant, compiled=on)
+        system.params = params
+        with torch.no_grad():
+            results.append(loop.population(system, x0))
+    gaps.append(max(float((a - b).abs().max()) for a, b in zip(*results)))
+print(json.dumps({"built": len(built), "gaps": gaps}))
+"""
+
+
+@pytest.mark.xdist_group("compiled_chunk")
+def test_a_compiled_population_equals_the_reference_for_every_parameter_set_and_plant(tmp_path):
+    env = {**os.environ, "TORCHFIELD_COMPILE": "1", "TORCHFIELD_CACHE": str(tmp_path), "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": os.getcwd()}
+    run = subprocess.run([sys.executable, "-c", COMPILED_POPULATION], env=env, capture_output=True, text=True,
+                         timeout=900, cwd=str(tmp_path), check=False)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "could not be compiled" not in run.stderr
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    assert result["built"] == 1  # one program serves both parameter sets and both poles
+    assert max(result["gaps"]) < 1e-10, result

@@ -110,10 +110,11 @@ class RolloutProblem(Problem):
         checkpoint_every: see :class:`~train.rollout.ClosedLoop`.
         reduce: ``"mean"`` (default) or ``"sum"`` over an individual's K rollouts.
         compiled: for a sampled controller, run the population's P x K rollouts as one stack
-            and fuse each step (the controller mapped over the P parameter sets, and the
-            plant's step) with ``torch.compile`` (:class:`~train.rollout.PopulationSampled`).
-            The first generation compiles for some seconds, later ones of the same size reuse
-            it; worth it for long runs. The fitness agrees with the eager path to rounding.
+            in compiled chunks of steps (the controller mapped over the P parameter sets, and
+            the plant's step; :class:`~train.rollout.PopulationSampled`). The first run of a
+            population size compiles its chunk once (about 40 s) into the persistent cache,
+            which later runs and processes load; worth it for long runs. The fitness agrees
+            with the eager path to rounding.
     """
 
     def __init__(
@@ -155,7 +156,6 @@ class RolloutProblem(Problem):
         self.compiled = compiled
         self._population: PopulationSampled | None = None
         self._mappable = True  # False once the walker's law has refused vmap: generations one by one
-        self._warm: set[tuple] = set()
         # where the controller's parameters sit in the loop, for functional_call
         self.prefix = next(name for name, m in self.loop.named_modules() if m is controller)
         self.controller, self.plant = controller, plant
@@ -217,19 +217,11 @@ class RolloutProblem(Problem):
         return torch.stack([self._fitness((record.rows(i * k, (i + 1) * k),)) for i in range(p)])
 
     def _evaluate_stacked(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
-        """``(P, K)`` fitness of the population's rollouts run as one compiled stack."""
-        if self._population is None:  # kept, with what it compiles, for the problem's life
+        """``(P, K)`` fitness of the population's rollouts run as one stack in compiled chunks."""
+        if self._population is None:
             self._population = PopulationSampled(self.controller, self.plant, compiled=True)
         self._population.params = self.space.stacked(population)
-        key = (tuple(population.shape), population.dtype, tuple(x0.shape), x0.dtype)
-        if key in self._warm:
-            # compiled for exactly these shapes already: skip re-checking every guard at each of
-            # the thousands of steps (dynamo still tells apart the graphs it holds)
-            with torch.compiler.set_stance("default", skip_guard_eval_unsafe=True):
-                states, actions = self.loop.population(self._population, x0)
-        else:
-            states, actions = self.loop.population(self._population, x0)
-            self._warm.add(key)
+        states, actions = self.loop.population(self._population, x0)
         return self._fitness((states, actions)).reshape(population.shape[0], x0.shape[0])
 
     def evaluate_loop(self, population: torch.Tensor) -> Evaluation:

@@ -13,6 +13,7 @@ evaluates populations through either.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -20,6 +21,8 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from plants import SimplestWalker, WalkRecord
+from plants import compiled as compiled_chunks
+from plants.chunked import simulate_chunked
 from plants.hybrid import HybridSystem, simulate
 from plants.plant import Plant
 from torchfield.integrators import Derivative
@@ -74,23 +77,50 @@ class _Initial(nn.Module):
         return self.controller.initial_state(batch)
 
 
+POPULATION_CHUNK = 8  # grid steps a compiled call; the chunk is unrolled, so compiling grows with it
+
+
+class _Stack(nn.Module):
+    """The controller, the plant and a population's parameter sets (buffers ``p0``, ``p1``, ...
+    for :attr:`names`): what a compiled chunk reads, handed in at each call."""
+
+    def __init__(self, controller: nn.Module, plant: Plant) -> None:
+        super().__init__()
+        self.controller, self.plant = controller, plant
+        self.names: tuple[str, ...] = ()
+
+    def set(self, params: dict[str, torch.Tensor]) -> None:
+        for i in range(len(self.names)):
+            delattr(self, f"p{i}")
+        self.names = tuple(params)
+        for i, value in enumerate(params.values()):
+            self.register_buffer(f"p{i}", value)
+
+    def params(self) -> dict[str, torch.Tensor]:
+        return {name: getattr(self, f"p{i}") for i, name in enumerate(self.names)}
+
+
 class PopulationSampled(Sampled):
     r"""P sampled controllers, one per parameter set, each driving its own K copies of ``plant``.
 
-    The continuous state is the ``(P K, S)`` stack of all rollouts, so the simulator's loop runs
-    once for the whole population; at each grid time ``torch.func.vmap`` maps the controller's
-    ``act`` over the P parameter sets, each on its ``(K, S)`` slice. With ``compiled`` both the
-    mapped ``act`` and the plant's step are fused by ``torch.compile``: the mapping sits inside
-    the compiled function, where a compiled step called inside ``vmap`` would run eagerly.
+    The continuous state is the ``(P K, S)`` stack of all rollouts, and the controllers' states
+    are stacked the same way, so the simulator's loop runs once for the whole population; at
+    each grid time ``torch.func.vmap`` maps the controller's ``act`` over the P parameter sets,
+    each on its ``(K, S)`` slice. With ``compiled``, :meth:`ClosedLoop.population` runs it on
+    the branch-free simulator (:func:`plants.chunked.simulate_chunked`), whose chunks of
+    :data:`POPULATION_CHUNK` steps are compiled ahead of time and kept in the persistent cache
+    (:mod:`plants.compiled`): one compiled chunk serves every population of one size, since the
+    parameter sets are among its inputs.
 
-    Set :attr:`params` (``name -> (P, ...)``, named as in ``controller``) before each simulation;
-    the system, and what it has compiled, is kept for many populations of one size.
+    Set :attr:`params` (``name -> (P, ...)``, named as in ``controller``) before each simulation.
     """
+
+    scannable = False  # the step maps the controller with vmap: a traced chunk is unrolled
 
     def __init__(self, controller: nn.Module, plant: Plant, *, compiled: bool = False) -> None:
         super().__init__(controller, plant)
         self.compiled = compiled
-        self.params: dict[str, torch.Tensor] = {}
+        self.stack = _Stack(controller, plant)
         act = _Act(controller)
 
         def mapped(params: dict[str, torch.Tensor], state: Any, observation: torch.Tensor):
@@ -101,7 +131,16 @@ class PopulationSampled(Sampled):
             return torch.func.vmap(one, in_dims=(0, dim, 0), out_dims=(dim, 0), randomness="same")(
                 params, state, observation)
 
-        self._mapped = torch.compile(mapped) if compiled else mapped
+        self._mapped = mapped
+
+    @property
+    def params(self) -> dict[str, torch.Tensor]:
+        """The parameter sets, ``name -> (P, ...)``."""
+        return self.stack.params()
+
+    @params.setter
+    def params(self, values: dict[str, torch.Tensor]) -> None:
+        self.stack.set(values)
 
     @property
     def size(self) -> int:
@@ -110,21 +149,36 @@ class PopulationSampled(Sampled):
 
     def initial(self, x0: torch.Tensor) -> tuple[torch.Tensor, Any]:
         """The stacked start ``(P K, S)`` (every individual from the K starts ``x0``) and the
-        controllers' initial states ``(P, K, ...)``, each from its own parameters."""
+        controllers' initial states ``(P K, ...)``, each from its own parameters."""
         k = x0.shape[0]
         c = None
         if self.controller.initial_state(k) is not None:  # each individual's own, from its parameters
             initial = _Initial(self.controller)
             c = torch.func.vmap(lambda p: torch.func.functional_call(initial, p, (k,)), randomness="same")(
                 self._prefixed())
+            c = c.reshape(self.size * k, *c.shape[2:])
         return x0.repeat(self.size, 1), c
 
     def _prefixed(self) -> dict[str, torch.Tensor]:
         return {f"controller.{name}": value for name, value in self.params.items()}
 
     def sample(self, y: torch.Tensor, q: tuple[Any, Any]) -> tuple[Any, torch.Tensor]:
-        state, action = self._mapped(self._prefixed(), q[0], y.reshape(self.size, -1, y.shape[1]))
+        p, state = self.size, q[0]
+        if state is not None:
+            state = state.reshape(p, -1, *state.shape[1:])
+        state, action = self._mapped(self._prefixed(), state, y.reshape(p, -1, y.shape[1]))
+        if state is not None:
+            state = state.reshape(y.shape[0], *state.shape[2:])
         return state, action.reshape(y.shape[0])
+
+    def runner(self, dt: float) -> Callable | None:
+        """The compiled chunk runner for this population's shapes, or ``None`` where chunks run
+        eagerly (``TORCHFIELD_COMPILE=0``). A missing chunk is compiled at once: a population's
+        evaluations are many runs of one shape."""
+        if not compiled_chunks.enabled():
+            return None
+        describe = f"population|{compiled_chunks.structure(self.stack)}|dt={dt!r}|{self.plant.integrator!r}"
+        return compiled_chunks.chunk_runner(self.stack, describe, lambda *inputs: None, payoff=0.0)
 
 
 class ClosedLoop(nn.Module):
@@ -160,11 +214,17 @@ class ClosedLoop(nn.Module):
 
     def population(self, system: PopulationSampled, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Every individual of ``system.params`` from each of the K starts ``x0``, in one simulation
-        (no gradient): ``(states (steps + 1, P K, S), actions (steps, P K))``, individual-major."""
+        (no gradient): ``(states (steps + 1, P K, S), actions (steps, P K))``, individual-major.
+        A ``compiled`` system runs in compiled chunks; the others step by step."""
         self.plant.check_state(x0, "x0")
         y, c = system.initial(x0)
-        _, _, xs, actions = self._chunk(y, c, self.steps, system)
-        return torch.cat([y[None], xs]), actions
+        if not system.compiled:
+            _, _, xs, actions = self._chunk(y, c, self.steps, system)
+            return torch.cat([y[None], xs]), actions
+        traj = simulate_chunked(system, y, (c, y.new_zeros(y.shape[0])), dt=self.dt, steps=self.steps,
+                                integrator=self.plant.integrator, observe=_with_action, chunk=POPULATION_CHUNK,
+                                runner=system.runner(self.dt))
+        return traj.observed[:, :, :-1], traj.observed[1:, :, -1]
 
     def forward(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         self.plant.check_state(x0, "x0")
