@@ -128,6 +128,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--compiled", action="store_true", help="walkers built with compiled=True")
     parser.add_argument("--compile", choices=("on", "off"), help="evolve: the population stack compiled or not")
     args = parser.parse_args(argv)
+    from torchfield.allocator import reuse_freed_memory
+
+    reuse_freed_memory()  # as the experiment commands do (both trees have it)
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.workload == "smnf":

@@ -265,8 +265,14 @@ def masked_step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integr
 
 
 def _narrow(x: Any) -> bool:
-    """Whether ``x`` is a narrow state ``(B, D)``, ``D <= NARROW``, kept column by column."""
-    return isinstance(x, torch.Tensor) and x.ndim == 2 and 0 < x.shape[1] <= NARROW
+    """Whether ``x`` is a narrow state ``(B, D)``, ``D <= NARROW``, kept column by column. A single
+    row is not: both layouts are one order in memory, and ``torch.cond`` refused branches whose
+    ``(1, D)`` outputs have the two layouts' different strides (the chunk then ran eagerly)."""
+    return isinstance(x, torch.Tensor) and x.ndim == 2 and 0 < x.shape[1] <= NARROW and x.shape[0] > 1
+
+
+def _single_row(x: Any) -> bool:
+    return isinstance(x, torch.Tensor) and x.ndim == 2 and x.shape[0] == 1
 
 
 def _cond(pred: torch.Tensor, on_true: Callable, on_false: Callable, operands: tuple, flags: tuple,
@@ -274,11 +280,13 @@ def _cond(pred: torch.Tensor, on_true: Callable, on_false: Callable, operands: t
     """``torch.cond`` whose branches hand the narrow states (``out_flags``) back column by column
     (:func:`_by_column`), both in the same layout, so that a state stays column by column from
     step to step (with one branch's copy by row, a Dormand-Prince stride at batch 1024 compiled
-    ran at 33k strides/s against 53k)."""
+    ran at 33k strides/s against 53k). A single row comes back by row: its strides are
+    ambiguous, and ``cond`` refuses branches whose outputs' strides differ."""
 
     def across(branch: Callable) -> Callable:
         def run(*ops):
-            return tuple(_by_column(o) if f else o for o, f in zip(branch(*ops), out_flags))
+            return tuple(_by_column(o) if f else _dense(o) if _single_row(o) else o
+                         for o, f in zip(branch(*ops), out_flags))
         return run
 
     return torch.cond(pred, across(on_true), across(on_false), operands)

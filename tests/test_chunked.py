@@ -310,3 +310,29 @@ def test_short_runs_of_one_chunk_compile_once_their_eager_time_adds_up(float64, 
             walker.rollout(v, 1.28)  # 128 steps: 4 chunks, predicted 4 s a walk
         seen.append(len(builds))
     assert seen == [0, 0, 1, 1]  # 4 s, 8 s: eager; 12 s: compiled (here it fails, and runs eagerly since)
+
+
+class _Exported(Exception):
+    """Raised after a chunk's export, in place of the (slow) compile."""
+
+
+@pytest.mark.parametrize("name", ["sf", "osm"])
+def test_a_single_walkers_chunk_exports(name, float64, monkeypatch, tmp_path):
+    """A batch of one: the gain map's finiteness check stays out of the trace, and torch.cond
+    takes both branches' (1, D) outputs in one layout; either failure left the chunk eager."""
+    exported = []
+
+    def export_only(path, owner, fn, steps, held, names, inputs):
+        torch.export.export(compiled_chunks._Chunk(owner, fn, steps, held, names), tuple(inputs), strict=False)
+        exported.append(name)
+        raise _Exported
+
+    monkeypatch.setenv("TORCHFIELD_COMPILE", "always")
+    monkeypatch.setenv("TORCHFIELD_CACHE", str(tmp_path))
+    monkeypatch.setattr(compiled_chunks, "_build", export_only)
+    monkeypatch.setattr(compiled_chunks, "_LOADED", {})
+    walker = chapter_walker(name)
+    with torch.no_grad(), pytest.warns(RuntimeWarning, match="_Exported"):
+        record = walker.rollout(torch.tensor([V0]), 0.32)  # one chunk, then eagerly
+    assert exported == [name]
+    assert bool(torch.isfinite(record.effort).all())

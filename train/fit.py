@@ -71,7 +71,7 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
         out: a run folder for the log, checkpoints and learning curve (see
             :func:`train.runner.run`).
         resume: continue the run in ``out``.
-        compiled: evaluate populations as one ``torch.compile``-fused stack (sampled controllers).
+        compiled: evaluate populations as one stack of rollouts in compiled chunks (sampled controllers).
         progress: show a progress bar.
 
     Returns:

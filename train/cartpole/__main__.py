@@ -121,7 +121,8 @@ def _goal(args: argparse.Namespace) -> dict:
                     help="nominal: the thesis's cart-pole; randomised: it and 4 with pole mass and length "
                          "drawn within +-25%% (the fitness is the mean over them)"),
              option("--compile", choices=("auto", "on", "off"), default="auto",
-                    help="fuse each generation's rollouts with torch.compile (auto: from 20 generations on)"),
+                    help="run each generation's rollouts as one stack in compiled chunks, compiled once a "
+                         "population size and cached (auto: from 20 generations on)"),
              NO_PROGRESS, tensorboard(), *ray_workers())
 def _evolve(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work

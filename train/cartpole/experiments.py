@@ -42,7 +42,7 @@ GOAL = 2.0
 RNN_WEIGHTS = ("mask", "w_rec", "w_in")
 EVOLVED = ("field", "robust", "tracking", "rnn", "rnn-positioning")
 FROM_PARAMS = ("evolved", "bptt", "rnn", "robust", "tracking")  # controllers built from a shipped params/<name>.pt
-COMPILE_FROM = 20  # generations; below, compiling (10-30 s) costs more than it saves
+COMPILE_FROM = 20  # generations; below, compiling a population's chunk (about 45 s, once) costs more than it saves
 
 
 def experts(x_goal: float = GOAL, seed: int = 0) -> TwoExperts:
@@ -110,9 +110,9 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     """Evolve on F1: the field's input and recurrence arrays (HAEA: Gaussian mutations, sigma 0.3,
     plus blend), or the RNN's mask, recurrent and input weights (the thesis's simple EA).
 
-    ``compiled``: evaluate each generation as one ``torch.compile``-fused stack of rollouts
-    (about 3x faster a generation after some seconds of compiling); ``None`` compiles from
-    :data:`COMPILE_FROM` generations on, where that pays.
+    ``compiled``: evaluate each generation as one stack of rollouts in compiled chunks (about
+    10x faster a generation; the chunk is compiled once a population size, about 45 s, and kept
+    in the persistent cache); ``None`` compiles from :data:`COMPILE_FROM` generations on.
 
     ``plants``: ``"nominal"`` (the thesis's) or ``"randomised"`` (it and 4 with pole mass and
     length drawn within +-25%, :func:`~train.cartpole.problem.training_plants`): every start runs

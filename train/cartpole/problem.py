@@ -179,7 +179,7 @@ def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_e
         tuned: parameter names, as in ``controller.named_parameters()``.
         fitness: ``(states, actions, dt) -> (N,)``, higher is better (default F1).
         truncate: truncated-BPTT window in steps (``None``: the whole rollout).
-        compiled: evaluate populations as one stack of rollouts fused by ``torch.compile``
+        compiled: evaluate populations as one stack of rollouts in compiled chunks
             (see :class:`~train.problem.RolloutProblem`).
         plants: the plants every start runs on (default the thesis's alone); with several, the
             fitness is the mean over them (:func:`training_plants`).

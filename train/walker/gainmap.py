@@ -16,6 +16,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from torchfield.validation import readable
+
 from .kmap import NODES, STEP
 
 SHIPPED = Path(__file__).with_name("params") / "kmap.json"
@@ -131,7 +133,7 @@ class GainMap(nn.Module):
         if v.ndim != 2 or v.shape[1] != 2:
             raise ValueError(f"`v` must have shape (B, 2) for (theta+, theta_dot+), got {tuple(v.shape)}")
         v = v.to(self.kmap.dtype)
-        if not bool(torch.isfinite(v).all()):
+        if readable(v) and not bool(torch.isfinite(v).all()):  # traced (a compiled chunk), rows are checked there
             raise ValueError("`v` holds NaN or infinite Poincare points; a fallen walker has no gain to read")
         n, m = self.kmap.shape
         p = (v[:, 0] / STEP).clamp(0, n - 1)
