@@ -150,7 +150,7 @@ print(json.dumps({"built": len(built), "gaps": gaps}))
 """
 
 
-@pytest.mark.xdist_group("compiled_chunk")
+@pytest.mark.xdist_group("compiled_population")  # beside the compiled walk's group: both compile for a minute
 def test_a_compiled_population_equals_the_reference_for_every_parameter_set_and_plant(tmp_path):
     env = {**os.environ, "TORCHFIELD_COMPILE": "1", "TORCHFIELD_CACHE": str(tmp_path), "OMP_NUM_THREADS": "1",
            "PYTHONPATH": os.getcwd()}
