@@ -383,11 +383,19 @@ def _checked_steps(steps: object, chunk: object) -> None:
 def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float, steps: int,
                      integrator: Integrator, observe: Callable[[torch.Tensor, Any], torch.Tensor] | None = None,
                      project: Callable[[torch.Tensor], torch.Tensor] | None = None, chunk: int = DEFAULT_CHUNK,
-                     newton: int | None = None, runner: Callable[[Callable], Callable] | None = None) -> Trajectory:
+                     newton: int | None = None, runner: Callable[[Callable], Callable] | None = None,
+                     block: int | None = None) -> Trajectory:
     """:func:`plants.hybrid.simulate` with branch-free steps, ``chunk`` grid steps per call.
 
     Agrees with the reference to rounding. Every chunk has ``chunk`` steps (the last one's
     tail is masked off), so a compiled chunk serves the whole run.
+
+    With ``block``, a larger batch of a system that stops runs ``block`` rows per call: before
+    each chunk its live rows are packed in order into as few blocks as they fill (the last one
+    padded with a stopped copy of a row), and a stopped row leaves them for good, its values
+    frozen as the whole-batch chunk would keep them. A batch of walkers most of which fall
+    costs only what its live rows cost, and one compiled chunk serves every batch size. Rows
+    never mix, so the values are the whole-batch run's.
 
     Args:
         project: what is kept of each post-jump state, ``(B, D) -> (B, P)`` (default all of it).
@@ -396,11 +404,15 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
         newton: Newton steps on the step map per event (default :func:`newton_steps`).
         runner: ``runner(chunk_fn, calls)`` wraps the chunk function for a run of ``calls`` chunks,
             e.g. :func:`plants.compiled.chunk_runner`'s compiled copy.
+        block: rows per call for a batch larger than it (default: the whole batch); applies to
+            systems that stop and whose rows are not grouped (``system.groups == 1``).
 
     Returns:
         a :class:`~plants.hybrid.Trajectory`; its ``event_states`` are the projected states.
     """
     _checked_steps(steps, chunk)
+    if block is not None and (isinstance(block, bool) or not isinstance(block, int) or block < 1):
+        raise ValueError(f"`block` must be a whole number of rows >= 1 or None, got {block!r}")
     observe = observe or (lambda y_, q_: y_)
     project = project or (lambda y_: y_)
     batch = y.shape[0]
@@ -412,12 +424,21 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     y = _dense(y)
     q = _dense(q)
     fn = _walk_fn(system, integrator, dt, observe, project, stops, newton)
-    run = fn if runner is None else runner(fn, math.ceil(steps / chunk))
+    blocked = block is not None and batch > block and stops and system.groups == 1
+    calls = math.ceil(steps / chunk) * (math.ceil(batch / block) if blocked else 1)
+    run = fn if runner is None else runner(fn, calls)
     observed = first.new_empty((steps + 1,) + tuple(first.shape))
     observed[0] = first
     times: list[torch.Tensor] = []
     points: list[torch.Tensor] = []
     total = torch.tensor(steps, device=y.device)
+    if blocked:
+        y, q = _run_blocks(run, block, chunk, steps, total, y, q, stopped, stop_step, last_event, observed,
+                           times, points)
+        event_times, event_states, counts = _pack(times, points, project(y))
+        return Trajectory(t=torch.arange(steps + 1, dtype=y.dtype, device=y.device) * dt, observed=observed,
+                          y=y, q=q, event_times=event_times, event_states=event_states, events=counts,
+                          stopped=stopped, stop_step=stop_step)
     n = 0
     while n < steps:
         k = min(chunk, steps - n)
@@ -436,6 +457,74 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     return Trajectory(t=torch.arange(steps + 1, dtype=y.dtype, device=y.device) * dt, observed=observed,
                       y=y, q=q, event_times=event_times, event_states=event_states, events=counts,
                       stopped=stopped, stop_step=stop_step)
+
+
+def _take(x: Any, rows: torch.Tensor) -> Any:
+    """Rows ``rows`` of ``x`` (a tensor, a tuple of them, or ``None``), row-major."""
+    if x is None:
+        return None
+    if isinstance(x, tuple):
+        return tuple(_take(v, rows) for v in x)
+    return x.index_select(0, rows)
+
+
+def _give(x: Any, rows: torch.Tensor, values: Any) -> None:
+    """Write ``values`` into rows ``rows`` of ``x`` in place."""
+    if x is None:
+        return
+    if isinstance(x, tuple):
+        for v, w in zip(x, values):
+            _give(v, rows, w)
+        return
+    x.index_copy_(0, rows, values.to(x.dtype))
+
+
+def _run_blocks(run: Callable, block: int, chunk: int, steps: int, total: torch.Tensor, y: torch.Tensor, q: Any,
+                stopped: torch.Tensor, stop_step: torch.Tensor, last_event: torch.Tensor, observed: torch.Tensor,
+                times: list, points: list) -> tuple[torch.Tensor, Any]:
+    """The chunks of :func:`simulate_chunked` on its live rows, ``block`` at a time (see there).
+    Writes ``stopped``, ``stop_step``, ``observed``, ``times`` and ``points`` in place; returns
+    the final ``(y, q)``."""
+    y = y.clone()
+    q = None if q is None else pytree.tree_map(torch.clone, q)
+    n = 0
+    while n < steps:
+        k = min(chunk, steps - n)
+        live = (~stopped).nonzero().flatten()
+        if live.numel() == 0:
+            break
+        hits = torch.zeros((k, y.shape[0]), dtype=torch.bool, device=y.device)
+        t_hits, at = None, None
+        for part in live.split(block):
+            m = part.numel()
+            rows = part if m == block else torch.cat([part, part[:1].expand(block - m)])
+            pad = torch.arange(block, device=y.device) >= m  # the padding steps as a stopped row
+            out = run(_take(y, rows), _take(q, rows), stopped.index_select(0, rows) | pad,
+                      stop_step.index_select(0, rows), last_event.index_select(0, rows),
+                      torch.tensor(n, device=y.device), total, chunk)
+            y_b, q_b, stopped_b, stop_step_b, last_b, seen, hit, t_hit, point = out
+            _give(y, part, y_b[:m])
+            _give(q, part, None if q is None else _take(q_b, torch.arange(m, device=y.device)))
+            stopped.index_copy_(0, part, stopped_b[:m])
+            stop_step.index_copy_(0, part, stop_step_b[:m])
+            last_event.index_copy_(0, part, last_b[:m])
+            observed[n + 1:n + 1 + k, part] = seen[:k, :m]
+            if hit is not None:
+                if t_hits is None:
+                    t_hits = t_hit.new_full((k, y.shape[0]), math.nan)
+                    at = point.new_full((k, y.shape[0]) + tuple(point.shape[2:]), math.nan)
+                hits[:, part] = hit[:k, :m]
+                t_hits[:, part] = t_hit[:k, :m]
+                at[:, part] = point[:k, :m]
+        if t_hits is not None:
+            keep = hits.any(dim=1).nonzero().flatten()
+            times.extend(t_hits[keep].unbind(0))
+            points.extend(at[keep].unbind(0))
+        n += k
+        fell = live[stopped.index_select(0, live)]  # frozen from here on: their last values stay
+        if n < steps and fell.numel():
+            observed[n + 1:, fell] = observed[n, fell]
+    return y, q
 
 
 def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, newton: int | None) -> Callable:

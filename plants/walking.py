@@ -184,8 +184,9 @@ def _recorded(walker: SimplestWalker, *tensors: torch.Tensor) -> bool:
         b.requires_grad for b in walker.buffers())
 
 
-# above it, a stateful law's walks take the reference: the SMNF's compiled chunk measured even with
-# it at 400 samples (28 to 29.5 ms a step against 28 to 29), and eager chunks slower
+# above it, a stateful law's first strikes take the reference, and its walks run in blocks of this
+# many live rows: the SMNF's compiled chunk on all 400 samples of a basin at once measured even with
+# the reference (25 to 30 ms a step), most of it spent on samples that had fallen
 CHUNKED_MAX_BATCH = 32
 
 
@@ -196,18 +197,19 @@ def _population(walker: SimplestWalker) -> bool:
     return walker.hip is not None and isinstance(walker.hip.law, PopulationLaw)
 
 
-def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: torch.Tensor | None) -> bool:
-    """Whether a walk runs on the reference simulator: where autograd records it, and for batches
-    above :data:`CHUNKED_MAX_BATCH` with a stateful hip law; otherwise it runs in branch-free
-    chunks. A population's law always runs in chunks, which call it on equal blocks of rows, and
-    never under autograd."""
+def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: torch.Tensor | None, *,
+                  blocks: bool = False) -> bool:
+    """Whether a walk runs on the reference simulator: where autograd records it, and (unless the
+    run goes in ``blocks`` of :data:`CHUNKED_MAX_BATCH` live rows) for batches above it with a
+    stateful hip law; otherwise it runs in branch-free chunks. A population's law always runs
+    in chunks, which call it on equal blocks of rows, and never under autograd."""
     recorded = _recorded(walker, *(t for t in (v, y, c) if t is not None))
     if _population(walker):
         if recorded:  # its kernels are built once, without a graph
             raise ValueError("a population's walk runs without autograd: call it under torch.no_grad(), "
                              "or walk each individual on its own to differentiate")
         return False
-    return recorded or (v.shape[0] > CHUNKED_MAX_BATCH and _stateful(walker))
+    return recorded or (not blocks and v.shape[0] > CHUNKED_MAX_BATCH and _stateful(walker))
 
 
 def _stateful(walker: SimplestWalker) -> bool:
@@ -244,9 +246,9 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
     """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt`` (default 0.01),
     or of the step :func:`plants.accuracy.choose_step` picks for the stride error ``tol``.
 
-    Without autograd and at batches up to :data:`CHUNKED_MAX_BATCH`, the walk runs in branch-free
-    chunks (:func:`plants.chunked.simulate_chunked`), compiled where :func:`plants.compiled.enabled`;
-    otherwise on the reference simulator.
+    Without autograd, the walk runs in branch-free chunks (:func:`plants.chunked.simulate_chunked`),
+    compiled where :func:`plants.compiled.enabled`, a stateful hip law's in blocks of
+    :data:`CHUNKED_MAX_BATCH` live rows; under autograd, on the reference simulator.
     """
     dt = WALK_DT if dt is None and tol is None else resolve_step(walker, v0, None, dt, tol)
     check_dt(dt)
@@ -256,13 +258,14 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
     y, c = system.start(v0)
     observe = system.recorder(record_hip)
     with _held(walker):
-        if _on_reference(walker, v0, y, c):
+        if _on_reference(walker, v0, y, c, blocks=True):
             traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator, observe=observe)
             poincare = traj.event_states[:, :, [0, 2]]
         else:  # keeps only the Poincare points of its post-strike states
             traj = simulate_chunked(system, y, _context(c, y), dt=dt, steps=steps, integrator=walker.integrator,
                                     observe=observe, project=poincare_point,
-                                    runner=_runner(walker, system, f"walk|record_hip={record_hip}", dt))
+                                    runner=_runner(walker, system, f"walk|record_hip={record_hip}", dt),
+                                    block=CHUNKED_MAX_BATCH if _stateful(walker) else None)
             poincare = traj.event_states
     grid = torch.arange(traj.observed.shape[0], device=v0.device)[:, None]
     down = grid >= traj.stop_step[None, :]  # fallen from the step that saw the fall on: no torque, no gain

@@ -101,6 +101,27 @@ def test_a_mixed_batch_in_chunks_equals_the_reference(name, float64):
     assert_same(new, ref)
 
 
+
+@pytest.mark.parametrize("name", ["osm", "smnf"])
+def test_a_batch_run_in_blocks_of_its_live_rows_equals_the_reference(name, float64):
+    """Eleven walkers in blocks of 3 rows: the live ones are repacked after every chunk of 5 steps
+    as others fall (one at once, more later), and the last block is padded."""
+    g = torch.Generator().manual_seed(2)
+    spread = torch.stack([0.05 + 0.4 * torch.rand(6, generator=g), -0.05 - 0.45 * torch.rand(6, generator=g)], 1)
+    v = torch.cat([torch.tensor([V0, (0.1, -0.2), (0.5, -0.5), (0.15, -0.3), (0.3, -0.05)]), spread])
+    walker = chapter_walker(name)
+    system = system_of(walker)
+    with torch.no_grad(), _held(walker):
+        y, c = system.start(v)
+        observe = system.recorder(True)
+        ref = simulate(system, y, c, dt=0.01, steps=333, integrator=walker.integrator, observe=observe)
+        new = simulate_chunked(system, y, _context(c, y), dt=0.01, steps=333, integrator=walker.integrator,
+                               observe=observe, chunk=5, block=3)
+    assert 2 < int(ref.stopped.sum()) < 9 and len(set(ref.stop_step.tolist())) > 3
+    assert_same(new, ref)
+    with pytest.raises(ValueError, match="block"):
+        simulate_chunked(system, y, _context(c, y), dt=0.01, steps=3, integrator=walker.integrator, block=0)
+
 def test_compaction_gathers_each_groups_hitting_rows_in_order():
     hit = torch.tensor([0, 1, 0, 1, 1, 0, 0, 0, 1, 0, 0, 0], dtype=torch.bool)  # 3 groups of 4 rows
     index, used, dest = _compaction(hit, groups=3, slots=2)

@@ -160,3 +160,25 @@ def test_the_traced_active_cell_sum_equals_the_dense_product_within_and_past_its
     assert int((few.view(5, -1) != 0).sum(1).max()) <= ACTIVE_CAPACITY < int((many.view(5, -1) != 0).sum(1).max())
     for a in (few, many, torch.zeros(5, 17, 17)):
         torch.testing.assert_close(compiled(a), dense(a), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("crowded", [0, 1, 3, 4, 5, 40])
+def test_the_traced_active_cell_sum_takes_its_crowded_samples_densely_one_by_one(float64, crowded):
+    """A batch of 64 (4 dense slots) in which ``crowded`` samples, scattered through it, have more
+    active cells than the capacity: the slots mend them; past 4, the whole batch goes dense."""
+    from torchfield.convolution import ACTIVE_CAPACITY, Lateral, crowded_slots
+
+    torch.manual_seed(1)
+    weight = torch.randn(9, 9)
+    op = Lateral(weight, (17, 17), "zero", "sparse")
+    dense = Lateral(weight, (17, 17), "zero", "matrix")
+    a = torch.zeros(64, 289)
+    for row in range(64):
+        a[row, torch.randperm(289)[:ACTIVE_CAPACITY]] = torch.rand(ACTIVE_CAPACITY) + 0.5  # at the capacity
+    rows = torch.randperm(64)[:crowded]
+    a[rows] += (torch.rand(crowded, 289) < 0.3).double() * torch.rand(crowded, 289)
+    assert int(((a != 0).sum(1) > ACTIVE_CAPACITY).sum()) == crowded and crowded_slots(64) == 4
+    a = a.reshape(64, 17, 17)
+    torch.testing.assert_close(op._active_apply(a), dense(a), rtol=0, atol=1e-12)  # eagerly, cond runs a branch
+    compiled = torch.compile(lambda x: op(x), fullgraph=True, dynamic=False)
+    torch.testing.assert_close(compiled(a), dense(a), rtol=0, atol=1e-12)

@@ -18,9 +18,10 @@ Three equivalent algorithms, all built from the same convolution weight:
   ``dL/da = g M^T`` (dense, and only where ``a`` needs it) and ``dL/dM = a^T g``, summed over
   the active cells only. Where a ``torch.func`` transform traces it, and below
   ``SPARSE_MIN_ROWS`` samples (``SPARSE_MIN_ROWS_RECORDED`` under autograd), where building the
-  compressed rows costs more than the GEMM saves, it runs as ``"matrix"``. Traced by ``torch.compile`` or ``torch.export``, it gathers
-  up to ``ACTIVE_CAPACITY`` active cells a sample with fixed shapes, and takes the dense
-  product for a batch in which some sample has more.
+  compressed rows costs more than the GEMM saves, it runs as ``"matrix"``. Traced by
+  ``torch.compile`` or ``torch.export``, it gathers up to ``ACTIVE_CAPACITY`` active cells a
+  sample with fixed shapes; the few samples with more take the dense product one by one (all
+  of them, where more than :func:`crowded_slots` do).
 
 :class:`Lateral` prepares the operator once (so an RK4 step or a whole trajectory builds the
 kernel once) and, with ``method="auto"``, picks the cheapest algorithm for the batch size it
@@ -40,8 +41,9 @@ import torch.nn.functional as F
 from .conv_choice import COST, MATRIX_MAX_CELLS, Plan, auto_plan, cost, fast_length, fft_size, planned
 from .validation import check_choice, in_transform
 
-__all__ = ["ACTIVE_CAPACITY", "BOUNDARIES", "COST", "MATRIX_MAX_CELLS", "METHODS", "SPARSE_MIN_ROWS",
-           "SPARSE_MIN_ROWS_RECORDED", "ActiveSum", "Lateral",
+__all__ = ["ACTIVE_CAPACITY", "BOUNDARIES", "COST", "CROWDED_LEAST", "CROWDED_SHARE", "MATRIX_MAX_CELLS", "METHODS",
+           "SPARSE_MIN_ROWS",
+           "SPARSE_MIN_ROWS_RECORDED", "ActiveSum", "Lateral", "crowded_slots",
            "dense_operator", "fast_length", "lateral"]
 
 BOUNDARIES = ("zero", "periodic")
@@ -49,7 +51,9 @@ METHODS = ("auto", "direct", "fft", "matrix", "sparse")
 SPARSE_MIN_ROWS = 32  # measured on the walker's 17 x 17 field: sparse loses at batch 16, wins from 64
 # with a backward too (the dense g M^T stays): even at 64, 1.3x faster at 128, 1.5x at 400 (3.5% active)
 SPARSE_MIN_ROWS_RECORDED = 96
-ACTIVE_CAPACITY = 32  # active cells a sample may have for the traced sparse sum (a bump of the SMNF's: 6 to 13)
+ACTIVE_CAPACITY = 16  # active cells a sample sums by gathered rows in traced code (a bump of the SMNF's: 6 to 13)
+CROWDED_SHARE = 16  # samples past the capacity that take the dense product one by one: one in this many
+CROWDED_LEAST = 4  # ... or at least this many
 
 
 class Lateral:
@@ -160,32 +164,37 @@ class Lateral:
         return out if add is None else out + add
 
     def _active_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
-        """The sum over each sample's nonzero cells, in traced code: up to ``ACTIVE_CAPACITY`` of
-        them are gathered (by a running count, with fixed shapes) and their rows of the operator
-        summed; a batch in which some sample has more runs the dense product instead."""
+        """The sum over each sample's nonzero cells, in traced code, with fixed shapes: up to
+        ``ACTIVE_CAPACITY`` of them per sample are gathered (by a running count) and their rows
+        of the operator summed. The samples with more (up to :func:`crowded_slots` of them) take
+        the dense product on their own, gathered into slots; a batch with more crowded samples
+        than that takes it for all."""
         matrix = self._matrix()
         cells, capacity = self.cells, min(ACTIVE_CAPACITY, self.cells)
         flat = a.reshape(-1, cells)
+        rows = flat.shape[0]
         active = flat != 0
-        count = active.sum(dim=1)
+        crowded = active.sum(dim=1) > capacity
+        slots = crowded_slots(rows)
+        sparse = _gathered_sum(flat, active, matrix, capacity)  # the crowded rows' sums are cut: replaced
 
-        def sparse(flat, active, matrix):
-            slot = torch.cumsum(active.to(torch.int64), dim=1) - 1  # each active cell's place in its row
-            slot = torch.where(active, slot, capacity)  # the others go to a spare slot, dropped
-            index = torch.zeros(flat.shape[0], capacity + 1, dtype=torch.int64, device=flat.device)
-            cell = torch.arange(cells, device=flat.device).expand_as(slot)
-            index = index.scatter(1, slot, cell)[:, :capacity]
-            weight = torch.zeros(flat.shape[0], capacity + 1, dtype=flat.dtype, device=flat.device)
-            weight = weight.scatter(1, slot, flat)[:, :capacity]  # 0 for the unused slots
-            out = weight[:, 0, None] * matrix[index[:, 0]]  # one gathered row at a time: contiguous, vectorized
-            for k in range(1, capacity):
-                out = out + weight[:, k, None] * matrix[index[:, k]]
-            return out
-
-        def dense(flat, active, matrix):
+        def dense(flat, crowded, sparse, matrix):
             return flat @ matrix
 
-        out = torch.cond((count > capacity).any(), dense, sparse, (flat, active, matrix)).reshape(a.shape)
+        def mend(flat, crowded, sparse, matrix):  # the crowded rows, densely, written over their cut sums
+            index, dest = _first_rows(crowded, slots)
+            fixed = flat.index_select(0, index) @ matrix
+            return torch.cat([sparse, sparse[:1]]).index_copy(0, dest, fixed)[:rows]
+
+        def keep(flat, crowded, sparse, matrix):
+            return sparse.clone()
+
+        def some(flat, crowded, sparse, matrix):
+            return torch.cond(crowded.any(), mend, keep, (flat, crowded, sparse, matrix))
+
+        operands = (flat, crowded, sparse, matrix)
+        out = (torch.cond(crowded.sum() > slots, dense, some, operands) if slots < rows
+               else torch.cond(crowded.any(), dense, keep, operands)).reshape(a.shape)
         return out if add is None else out + add
 
     # -- direct convolution ------------------------------------------------------------
@@ -238,6 +247,43 @@ def compressed(flat: torch.Tensor) -> torch.Tensor:
     with warnings.catch_warnings():  # torch calls its CSR support beta at every construction
         warnings.simplefilter("ignore", UserWarning)
         return torch.sparse_csr_tensor(crow, where % cells, flat.reshape(-1)[where], (rows, cells))
+
+
+def crowded_slots(rows: int) -> int:
+    """Samples of a batch of ``rows`` that the traced active-cell sum takes densely one by one
+    when they have more than ``ACTIVE_CAPACITY`` active cells: one in ``CROWDED_SHARE``, at least
+    ``CROWDED_LEAST`` (all of a smaller batch)."""
+    return min(rows, max(CROWDED_LEAST, rows // CROWDED_SHARE))
+
+
+def _gathered_sum(flat: torch.Tensor, active: torch.Tensor, matrix: torch.Tensor, capacity: int) -> torch.Tensor:
+    """``sum_k flat[b, j_k] M[j_k]`` over the first ``capacity`` active cells ``j_k`` of each row
+    ``b`` (fixed shapes: unused slots weigh 0). ``(rows, cells)``."""
+    rows, cells = flat.shape
+    slot = torch.cumsum(active.to(torch.int64), dim=1) - 1  # each active cell's place in its row
+    slot = torch.where(active & (slot < capacity), slot, capacity)  # the others go to a spare slot, dropped
+    index = torch.zeros(rows, capacity + 1, dtype=torch.int64, device=flat.device)
+    cell = torch.arange(cells, device=flat.device).expand_as(slot)
+    index = index.scatter(1, slot, cell)[:, :capacity]
+    weight = torch.zeros(rows, capacity + 1, dtype=flat.dtype, device=flat.device)
+    weight = weight.scatter(1, slot, flat)[:, :capacity]  # 0 for the unused slots
+    out = weight[:, 0, None] * matrix[index[:, 0]]  # one gathered row at a time: contiguous, vectorized
+    for k in range(1, capacity):
+        out = out + weight[:, k, None] * matrix[index[:, k]]
+    return out
+
+
+def _first_rows(mask: torch.Tensor, slots: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(index (slots,), dest (slots,))``: the first ``slots`` rows where ``mask`` holds, in order
+    (a free slot repeats row 0), and where each slot's result goes (``rows``, a spare row, for a
+    free slot). Fixed shapes."""
+    rows = mask.shape[0]
+    place = torch.cumsum(mask.to(torch.int64), dim=0) - 1
+    place = torch.where(mask & (place < slots), place, slots)
+    index = torch.zeros(slots + 1, dtype=torch.int64, device=mask.device)
+    index = index.scatter(0, place, torch.arange(rows, device=mask.device))[:slots]
+    used = torch.arange(slots, device=mask.device) < mask.sum()
+    return index, torch.where(used, index, rows)
 
 
 class ActiveSum(torch.autograd.Function):
