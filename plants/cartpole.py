@@ -158,7 +158,8 @@ class CartPole(Plant):
             def rates(state: torch.Tensor) -> torch.Tensor:
                 theta, x_dot, theta_dot = state[:, 1], state[:, 2], state[:, 3]
                 sin, cos = torch.sin(theta), torch.cos(theta)
-                x_dd = (force + m * l * (theta_dot * theta_dot) * sin - m * g * sin * cos - tau * cos / l) / (M + m * (sin * sin))
+                x_dd = ((force + m * l * (theta_dot * theta_dot) * sin - m * g * sin * cos - tau * cos / l)
+                        / (M + m * (sin * sin)))
                 theta_dd = (g * sin - x_dd * cos) / l + tau / (m * (l * l))
                 return torch.stack([x_dot, theta_dot, x_dd, theta_dd], dim=1)
 

@@ -96,7 +96,8 @@ class PopulationLaw(GainLaw):
                                  f"per individual, got {got}")
             sizes.add(value.shape[0])
         if len(sizes) != 1 or 0 in sizes:
-            raise ValueError(f"every `params` value must hold the same number P >= 1 of individuals, got {sorted(sizes)}")
+            raise ValueError(f"every `params` value must hold the same number P >= 1 of individuals, "
+                             f"got {sorted(sizes)}")
         self.law = law
         self.state_size, self.rereads, self.groups = law.state_size, law.rereads, sizes.pop()
         self._names = sorted(params)

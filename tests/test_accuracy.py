@@ -7,8 +7,7 @@ import pytest
 import torch
 from scipy.integrate import solve_ivp
 
-from plants import SimplestWalker, SwingLegPD
-from plants import accuracy
+from plants import SimplestWalker, SwingLegPD, accuracy
 from plants.accuracy import DEFAULT_TOL, FINEST, choose_step
 
 GAMMA = 0.009

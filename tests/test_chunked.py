@@ -13,9 +13,9 @@ import pytest
 import torch
 from test_hybrid import V0, V_STAR, Ball, E, G, bounce_times, dropped
 
+import plants.chunked as chunked
 from plants import SimplestWalker, SwingLegPD
 from plants import compiled as compiled_chunks
-import plants.chunked as chunked
 from plants.chunked import _compaction, event_slots, first_event_chunked, simulate_chunked
 from plants.hybrid import first_event, simulate
 from plants.walking import _context, _held, poincare_point, system_of

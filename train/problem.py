@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from plants import compiled as compiled_chunks
 from plants.hybrid import grid_steps
 from plants.plant import Plant
-from plants import compiled as compiled_chunks
 from plants.population import NotMappable, population_walker
 from plants.walking import CHUNKED_MAX_BATCH
 from torchfield.validation import check_dt, check_finite, check_positive, no_validation
