@@ -19,8 +19,8 @@ Three equivalent algorithms, all built from the same convolution weight:
   the active cells only. Where a ``torch.func`` transform traces it, and below
   ``SPARSE_MIN_ROWS`` samples (``SPARSE_MIN_ROWS_RECORDED`` under autograd), where building the
   compressed rows costs more than the GEMM saves, it runs as ``"matrix"``. Traced by
-  ``torch.compile`` or ``torch.export``, it gathers up to ``ACTIVE_CAPACITY`` active cells a
-  sample with fixed shapes; the few samples with more take the dense product one by one (all
+  ``torch.compile`` or ``torch.export``, it gathers up to :func:`active_capacity` active cells
+  a sample with fixed shapes; the few samples with more take the dense product one by one (all
   of them, where more than :func:`crowded_slots` do).
 
 :class:`Lateral` prepares the operator once (so an RK4 step or a whole trajectory builds the
@@ -42,16 +42,19 @@ from .conv_choice import COST, MATRIX_MAX_CELLS, Plan, auto_plan, cost, fast_len
 from .validation import check_choice, in_transform
 
 __all__ = ["ACTIVE_CAPACITY", "BOUNDARIES", "COST", "CROWDED_LEAST", "CROWDED_SHARE", "MATRIX_MAX_CELLS", "METHODS",
-           "SPARSE_MIN_ROWS",
-           "SPARSE_MIN_ROWS_RECORDED", "ActiveSum", "Lateral", "crowded_slots",
-           "dense_operator", "fast_length", "lateral"]
+           "SMALL_BATCH_CAPACITY", "SPARSE_MIN_ROWS", "SPARSE_MIN_ROWS_RECORDED", "ActiveSum", "Lateral",
+           "active_capacity", "crowded_slots", "dense_operator", "fast_length", "lateral"]
 
 BOUNDARIES = ("zero", "periodic")
 METHODS = ("auto", "direct", "fft", "matrix", "sparse")
 SPARSE_MIN_ROWS = 32  # measured on the walker's 17 x 17 field: sparse loses at batch 16, wins from 64
 # with a backward too (the dense g M^T stays): even at 64, 1.3x faster at 128, 1.5x at 400 (3.5% active)
 SPARSE_MIN_ROWS_RECORDED = 96
-ACTIVE_CAPACITY = 16  # active cells a sample sums by gathered rows in traced code (a bump of the SMNF's: 6 to 13)
+# active cells a sample sums by gathered rows in traced code (a bump of the SMNF's: 6 to 13; one
+# in transit at a heel strike has more, up to about 25): 32 up to CROWDED_LEAST samples, where a
+# crowded sample's dense product is the batch's; above, 16, the rare crowded samples mended
+ACTIVE_CAPACITY = 16
+SMALL_BATCH_CAPACITY = 32
 CROWDED_SHARE = 16  # samples past the capacity that take the dense product one by one: one in this many
 CROWDED_LEAST = 4  # ... or at least this many
 
@@ -165,36 +168,36 @@ class Lateral:
 
     def _active_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
         """The sum over each sample's nonzero cells, in traced code, with fixed shapes: up to
-        ``ACTIVE_CAPACITY`` of them per sample are gathered (by a running count) and their rows
-        of the operator summed. The samples with more (up to :func:`crowded_slots` of them) take
+        :func:`active_capacity` of them per sample are gathered (by a running count) and their
+        rows of the operator summed. The samples with more (up to :func:`crowded_slots` of them) take
         the dense product on their own, gathered into slots; a batch with more crowded samples
         than that takes it for all."""
         matrix = self._matrix()
-        cells, capacity = self.cells, min(ACTIVE_CAPACITY, self.cells)
+        cells = self.cells
         flat = a.reshape(-1, cells)
         rows = flat.shape[0]
+        capacity = min(active_capacity(rows), cells)
         active = flat != 0
         crowded = active.sum(dim=1) > capacity
         slots = crowded_slots(rows)
         sparse = _gathered_sum(flat, active, matrix, capacity)  # the crowded rows' sums are cut: replaced
 
-        def dense(flat, crowded, sparse, matrix):
+        index = _first_rows(crowded, slots)  # outside the branch: a scatter inside one did not export
+
+        def mend(flat, index, out, matrix):  # the crowded rows, densely, written over their cut sums
+            return out.index_copy(0, index, flat.index_select(0, index) @ matrix)
+
+        def dense(flat, index, out, matrix):
             return flat @ matrix
 
-        def mend(flat, crowded, sparse, matrix):  # the crowded rows, densely, written over their cut sums
-            index, dest = _first_rows(crowded, slots)
-            fixed = flat.index_select(0, index) @ matrix
-            return torch.cat([sparse, sparse[:1]]).index_copy(0, dest, fixed)[:rows]
+        def keep(flat, index, out, matrix):
+            return out.clone()
 
-        def keep(flat, crowded, sparse, matrix):
-            return sparse.clone()
-
-        def some(flat, crowded, sparse, matrix):
-            return torch.cond(crowded.any(), mend, keep, (flat, crowded, sparse, matrix))
-
-        operands = (flat, crowded, sparse, matrix)
-        out = (torch.cond(crowded.sum() > slots, dense, some, operands) if slots < rows
-               else torch.cond(crowded.any(), dense, keep, operands)).reshape(a.shape)
+        # two conds one after the other (one inside another's branch did not export)
+        out = torch.cond(crowded.any(), mend, keep, (flat, index, sparse, matrix))
+        if slots < rows:  # more crowded rows than slots: all of them densely
+            out = torch.cond(crowded.sum() > slots, dense, keep, (flat, index, out, matrix))
+        out = out.reshape(a.shape)
         return out if add is None else out + add
 
     # -- direct convolution ------------------------------------------------------------
@@ -249,6 +252,11 @@ def compressed(flat: torch.Tensor) -> torch.Tensor:
         return torch.sparse_csr_tensor(crow, where % cells, flat.reshape(-1)[where], (rows, cells))
 
 
+def active_capacity(rows: int) -> int:
+    """Active cells a sample of a batch of ``rows`` sums by gathered rows in traced code."""
+    return SMALL_BATCH_CAPACITY if rows <= CROWDED_LEAST else ACTIVE_CAPACITY
+
+
 def crowded_slots(rows: int) -> int:
     """Samples of a batch of ``rows`` that the traced active-cell sum takes densely one by one
     when they have more than ``ACTIVE_CAPACITY`` active cells: one in ``CROWDED_SHARE``, at least
@@ -273,18 +281,17 @@ def _gathered_sum(flat: torch.Tensor, active: torch.Tensor, matrix: torch.Tensor
     return out
 
 
-def _first_rows(mask: torch.Tensor, slots: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(index (slots,), dest (slots,))``: the first ``slots`` rows where ``mask`` holds, in order
-    (a free slot repeats row 0), and where each slot's result goes (``rows``, a spare row, for a
-    free slot). Fixed shapes."""
+def _first_rows(mask: torch.Tensor, slots: int) -> torch.Tensor:
+    """The first ``slots`` rows where ``mask`` holds, in order, ``(slots,)``; a free slot repeats
+    the first of them (row 0 where there is none), so that writing a result for each slot
+    writes each row's own. Fixed shapes."""
     rows = mask.shape[0]
     place = torch.cumsum(mask.to(torch.int64), dim=0) - 1
     place = torch.where(mask & (place < slots), place, slots)
     index = torch.zeros(slots + 1, dtype=torch.int64, device=mask.device)
     index = index.scatter(0, place, torch.arange(rows, device=mask.device))[:slots]
     used = torch.arange(slots, device=mask.device) < mask.sum()
-    return index, torch.where(used, index, rows)
-
+    return torch.where(used, index, index[:1])
 
 class ActiveSum(torch.autograd.Function):
     r"""``a M`` for ``a`` ``(rows, cells)`` with few nonzero cells a row, with a backward of its own.
