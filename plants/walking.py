@@ -248,7 +248,8 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
 
     Without autograd, the walk runs in branch-free chunks (:func:`plants.chunked.simulate_chunked`),
     compiled where :func:`plants.compiled.enabled`, a stateful hip law's in blocks of
-    :data:`CHUNKED_MAX_BATCH` live rows; under autograd, on the reference simulator.
+    :data:`CHUNKED_MAX_BATCH` live rows; where chunks run eagerly, a stateful law's batches over
+    :data:`CHUNKED_MAX_BATCH`, and every walk under autograd, run on the reference simulator.
     """
     dt = WALK_DT if dt is None and tol is None else resolve_step(walker, v0, None, dt, tol)
     check_dt(dt)
@@ -258,7 +259,8 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
     y, c = system.start(v0)
     observe = system.recorder(record_hip)
     with _held(walker):
-        if _on_reference(walker, v0, y, c, blocks=True):
+        blocks = compiled.enabled()  # eagerly, the reference's live-row stepping wins at large batches
+        if _on_reference(walker, v0, y, c, blocks=blocks):
             traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator, observe=observe)
             poincare = traj.event_states[:, :, [0, 2]]
         else:  # keeps only the Poincare points of its post-strike states
