@@ -156,7 +156,9 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
     return y_end, q_plus, s, y_plus
 
 
-EVENT_SLOTS_LEAST = 6  # the fewest rows of a group that a step's event work is compacted to
+# the fewest rows of a group that a step's event work is compacted to: a block of 32 walkers at
+# dt 0.02 has about 0.6 strikes a step, more than three in 0.5% of steps (then the whole block)
+EVENT_SLOTS_LEAST = 3
 EVENT_SLOTS_SHARE = 16  # ... or one in this many: a walker strikes about once in 50 to 130 steps
 
 

@@ -128,19 +128,19 @@ def test_compaction_gathers_each_groups_hitting_rows_in_order():
     assert index.tolist() == [1, 3, 4, 4, 8, 8]  # a free slot repeats its group's first row
     assert used.tolist() == [True, True, True, False, True, False]
     assert dest.tolist() == [1, 3, 4, 12, 8, 12]  # free slots write to the spare row
-    assert event_slots(4) == 4 and event_slots(40) == 6 and event_slots(400) == 25
+    assert event_slots(2) == 2 and event_slots(40) == 3 and event_slots(400) == 25
 
 
 @pytest.mark.parametrize("name", ["osm", "smnf"])
 def test_event_work_on_gathered_rows_equals_the_reference(name, float64, monkeypatch):
-    """Forty walkers, some falling: the hitting rows of a step gathered into six slots, and the
+    """Forty walkers, some falling: the hitting rows of a step gathered into three slots, and the
     whole batch where more hit at once (a dozen identical starts strike together)."""
     g = torch.Generator().manual_seed(5)
     spread = torch.stack([0.05 + 0.3 * torch.rand(26, generator=g), -0.05 - 0.35 * torch.rand(26, generator=g)], 1)
     v = torch.cat([torch.tensor([V0] * 12 + [(0.5, -0.5), (0.3, -0.05)]), spread])  # the third falls at once
     walker = chapter_walker(name)
     system = system_of(walker)
-    branches = {6: 0, 40: 0}  # event work on six gathered rows, on all forty
+    branches = {3: 0, 40: 0}  # event work on three gathered rows, on all forty
     original = chunked._events
 
     def counted(system, integrator, dt, y, *rest):
@@ -155,7 +155,7 @@ def test_event_work_on_gathered_rows_equals_the_reference(name, float64, monkeyp
         ref = simulate(system, y, c, dt=0.01, steps=steps, integrator=walker.integrator, observe=observe)
         new = simulate_chunked(system, y, _context(c, y), dt=0.01, steps=steps, integrator=walker.integrator,
                                observe=observe, chunk=16)
-    assert branches[6] > 10 and branches[40] >= 1
+    assert branches[3] > 10 and branches[40] >= 1
     assert ref.stopped.any() and not ref.stopped.all()
     assert_same(new, ref)
 
