@@ -485,11 +485,9 @@ def _run_blocks(run: Callable, block: int, chunk: int, steps: int, total: torch.
                 stopped: torch.Tensor, stop_step: torch.Tensor, last_event: torch.Tensor, observed: torch.Tensor,
                 times: list, points: list) -> tuple[torch.Tensor, Any]:
     """The chunks of :func:`simulate_chunked` on its live rows, ``block`` at a time (see there).
-    Writes ``stopped``, ``stop_step``, ``observed``, ``times`` and ``points`` in place; returns
-    the final ``(y, q)``."""
-    y = y.clone()
-    q = None if q is None else pytree.tree_map(torch.clone, q)
-    n = 0
+    Writes ``y``, ``q``, ``stopped``, ``stop_step``, ``last_event``, ``observed``, ``times`` and
+    ``points`` in place; returns the final ``(y, q)``."""
+    n = 0  # y and q are the caller's own copies: written in place
     while n < steps:
         k = min(chunk, steps - n)
         live = (~stopped).nonzero().flatten()
@@ -506,7 +504,7 @@ def _run_blocks(run: Callable, block: int, chunk: int, steps: int, total: torch.
                       torch.tensor(n, device=y.device), total, chunk)
             y_b, q_b, stopped_b, stop_step_b, last_b, seen, hit, t_hit, point = out
             _give(y, part, y_b[:m])
-            _give(q, part, None if q is None else _take(q_b, torch.arange(m, device=y.device)))
+            _give(q, part, _take(q_b, torch.arange(m, device=y.device)))
             stopped.index_copy_(0, part, stopped_b[:m])
             stop_step.index_copy_(0, part, stop_step_b[:m])
             last_event.index_copy_(0, part, last_b[:m])

@@ -36,6 +36,18 @@ def assert_same(a, b, atol=1e-10):
             torch.testing.assert_close(x, y, rtol=0, atol=atol, equal_nan=True, msg=name)
 
 
+def walked_both_ways(walker, v, *, steps=333, record_hip=False, **chunked_options):
+    """The walk from ``v`` on the reference simulator and in chunks (``chunked_options``), 0.01 s steps."""
+    system = system_of(walker)
+    with torch.no_grad(), _held(walker):
+        y, c = system.start(v)
+        observe = system.recorder(record_hip)
+        ref = simulate(system, y, c, dt=0.01, steps=steps, integrator=walker.integrator, observe=observe)
+        new = simulate_chunked(system, y, _context(c, y), dt=0.01, steps=steps, integrator=walker.integrator,
+                               observe=observe, **chunked_options)
+    return ref, new
+
+
 def test_bounces_in_chunks_follow_the_geometric_series_and_the_reference(float64):
     h0 = [0.5, 1.0, 2.0]
     dt, steps = 0.01, 250
@@ -87,19 +99,11 @@ def test_strides_from_garcias_points_equal_the_reference(method, float64):
 def test_a_mixed_batch_in_chunks_equals_the_reference(name, float64):
     # strides of different lengths, a start that falls, a start that never strikes before the end;
     # chunks of 5 steps put strikes and the fall at every offset of a chunk, some on its boundary
-    walker = chapter_walker(name)
     v = torch.tensor([V0, (0.1, -0.2), (0.3, -0.05), (0.5, -0.5), (0.15, -0.3)])
-    system = system_of(walker)
-    with torch.no_grad(), _held(walker):
-        y, c = system.start(v)
-        observe = system.recorder(False)
-        ref = simulate(system, y, c, dt=0.01, steps=333, integrator=walker.integrator, observe=observe)
-        new = simulate_chunked(system, y, _context(c, y), dt=0.01, steps=333, integrator=walker.integrator,
-                               observe=observe, chunk=5)
+    ref, new = walked_both_ways(chapter_walker(name), v, chunk=5)
     assert ref.stopped.any() and not ref.stopped.all()
     assert len(set(ref.events.tolist())) > 2
     assert_same(new, ref)
-
 
 
 @pytest.mark.parametrize("name", ["osm", "smnf"])
@@ -110,17 +114,14 @@ def test_a_batch_run_in_blocks_of_its_live_rows_equals_the_reference(name, float
     spread = torch.stack([0.05 + 0.4 * torch.rand(6, generator=g), -0.05 - 0.45 * torch.rand(6, generator=g)], 1)
     v = torch.cat([torch.tensor([V0, (0.1, -0.2), (0.5, -0.5), (0.15, -0.3), (0.3, -0.05)]), spread])
     walker = chapter_walker(name)
-    system = system_of(walker)
-    with torch.no_grad(), _held(walker):
-        y, c = system.start(v)
-        observe = system.recorder(True)
-        ref = simulate(system, y, c, dt=0.01, steps=333, integrator=walker.integrator, observe=observe)
-        new = simulate_chunked(system, y, _context(c, y), dt=0.01, steps=333, integrator=walker.integrator,
-                               observe=observe, chunk=5, block=3)
+    ref, new = walked_both_ways(walker, v, record_hip=True, chunk=5, block=3)
     assert 2 < int(ref.stopped.sum()) < 9 and len(set(ref.stop_step.tolist())) > 3
     assert_same(new, ref)
+    system = system_of(walker)
+    y, c = system.start(v)
     with pytest.raises(ValueError, match="block"):
         simulate_chunked(system, y, _context(c, y), dt=0.01, steps=3, integrator=walker.integrator, block=0)
+
 
 def test_compaction_gathers_each_groups_hitting_rows_in_order():
     hit = torch.tensor([0, 1, 0, 1, 1, 0, 0, 0, 1, 0, 0, 0], dtype=torch.bool)  # 3 groups of 4 rows
@@ -138,8 +139,6 @@ def test_event_work_on_gathered_rows_equals_the_reference(name, float64, monkeyp
     g = torch.Generator().manual_seed(5)
     spread = torch.stack([0.05 + 0.3 * torch.rand(26, generator=g), -0.05 - 0.35 * torch.rand(26, generator=g)], 1)
     v = torch.cat([torch.tensor([V0] * 12 + [(0.5, -0.5), (0.3, -0.05)]), spread])  # the third falls at once
-    walker = chapter_walker(name)
-    system = system_of(walker)
     branches = {3: 0, 40: 0}  # event work on three gathered rows, on all forty
     original = chunked._events
 
@@ -148,13 +147,7 @@ def test_event_work_on_gathered_rows_equals_the_reference(name, float64, monkeyp
         return original(system, integrator, dt, y, *rest)
 
     monkeypatch.setattr(chunked, "_events", counted)
-    steps = 333
-    with torch.no_grad(), _held(walker):
-        y, c = system.start(v)
-        observe = system.recorder(False)
-        ref = simulate(system, y, c, dt=0.01, steps=steps, integrator=walker.integrator, observe=observe)
-        new = simulate_chunked(system, y, _context(c, y), dt=0.01, steps=steps, integrator=walker.integrator,
-                               observe=observe, chunk=16)
+    ref, new = walked_both_ways(chapter_walker(name), v, chunk=16)
     assert branches[3] > 10 and branches[40] >= 1
     assert ref.stopped.any() and not ref.stopped.all()
     assert_same(new, ref)

@@ -169,9 +169,9 @@ class Lateral:
     def _active_apply(self, a: torch.Tensor, add: torch.Tensor | None = None) -> torch.Tensor:
         """The sum over each sample's nonzero cells, in traced code, with fixed shapes: up to
         :func:`active_capacity` of them per sample are gathered (by a running count) and their
-        rows of the operator summed. The samples with more (up to :func:`crowded_slots` of them) take
-        the dense product on their own, gathered into slots; a batch with more crowded samples
-        than that takes it for all."""
+        rows of the operator summed. The samples with more (up to :func:`crowded_slots` of them)
+        take the dense product on their own, gathered into slots; a batch with more crowded
+        samples than that takes it for all."""
         matrix = self._matrix()
         cells = self.cells
         flat = a.reshape(-1, cells)
@@ -259,7 +259,7 @@ def active_capacity(rows: int) -> int:
 
 def crowded_slots(rows: int) -> int:
     """Samples of a batch of ``rows`` that the traced active-cell sum takes densely one by one
-    when they have more than ``ACTIVE_CAPACITY`` active cells: one in ``CROWDED_SHARE``, at least
+    when they have more than :func:`active_capacity` active cells: one in ``CROWDED_SHARE``, at least
     ``CROWDED_LEAST`` (all of a smaller batch)."""
     return min(rows, max(CROWDED_LEAST, rows // CROWDED_SHARE))
 
@@ -292,6 +292,7 @@ def _first_rows(mask: torch.Tensor, slots: int) -> torch.Tensor:
     index = index.scatter(0, place, torch.arange(rows, device=mask.device))[:slots]
     used = torch.arange(slots, device=mask.device) < mask.sum()
     return torch.where(used, index, index[:1])
+
 
 class ActiveSum(torch.autograd.Function):
     r"""``a M`` for ``a`` ``(rows, cells)`` with few nonzero cells a row, with a backward of its own.
