@@ -28,7 +28,7 @@ import torch
 from scipy.integrate import solve_ivp
 
 from plants import SimplestWalker
-from plants.accuracy import DEFAULT_TOL, choose_step
+from plants.accuracy import DEFAULT_TOL, choose
 from torchfield import no_validation
 
 from .timing import medians, threads, top_ops
@@ -124,7 +124,7 @@ def tde_stride(v, rtol: float) -> np.ndarray:
     return np.array([-theta, math.cos(2.0 * theta) * theta_dot])
 
 
-def make_walker(method: str = "rk4") -> SimplestWalker:
+def make_walker(method: str | None = "rk4") -> SimplestWalker:
     """The passive walker, built under a float64 default dtype (built in float32 and then cast, its
     gamma would be float32's 0.0089999996, which moves the fixed point by about 1e-9)."""
     previous = torch.get_default_dtype()
@@ -156,12 +156,14 @@ def _configs(walker: SimplestWalker, batches: tuple[int, ...], dts: tuple[float,
                         "fn": lambda v=v, dt=dt: walker.stride(v, dt=dt), "fallen": int(fallen.sum()),
                         "error": float(np.abs(p_star - v_star).max()),
                         "diff": float(np.abs(v_next[:n_sc].numpy() - ref).max())})
-    v = torch.from_numpy(points[:batches[0]])  # the default: the step chosen for plants.accuracy.DEFAULT_TOL
-    v_next, _, fallen = walker.stride(v)
-    dt = choose_step(walker, v, DEFAULT_TOL)
-    p_star = walker.stride(torch.from_numpy(v_star[None]), dt=dt)[0][0].numpy()
-    out.append({"side": "ours", "config": f"default stride() (rk4, tol {DEFAULT_TOL:g}: dt={dt:g}) B={batches[0]}",
-                "dt": dt, "states": batches[0], "fn": lambda v=v: walker.stride(v), "fallen": int(fallen.sum()),
+    v = torch.from_numpy(points[:batches[0]])  # the default: method and step chosen for plants.accuracy.DEFAULT_TOL
+    default = make_walker(None)
+    v_next, _, fallen = default.stride(v)
+    integrator, dt = choose(default, v, DEFAULT_TOL)
+    p_star = default.stride(torch.from_numpy(v_star[None]))[0][0].numpy()
+    out.append({"side": "ours", "config": f"default stride() ({integrator.name}, tol {DEFAULT_TOL:g}: dt={dt:g}) "
+                f"B={batches[0]}", "dt": dt, "states": batches[0], "fn": lambda v=v: default.stride(v),
+                "fallen": int(fallen.sum()),
                 "error": float(np.abs(p_star - v_star).max()), "default": True,
                 "diff": float(np.abs(v_next[:n_sc].numpy() - ref).max())})
     for method, rtol in SCIPY:

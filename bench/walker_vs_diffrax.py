@@ -17,7 +17,7 @@ import os
 import numpy as np
 import torch
 
-from plants.accuracy import DEFAULT_TOL, choose_step
+from plants.accuracy import DEFAULT_TOL, choose
 from torchfield import no_validation
 
 from .timing import medians, threads
@@ -26,7 +26,8 @@ from .walker_strides import GAMMA, GARCIA_V_STAR, continuous_fixed_point, make_w
 NAME = "walker strides vs diffrax"
 AGREE, ERROR, TARGET = 1e-9, 1e-7, 2.0
 DEFAULT_PEER = "Tsit5 dt=0.2"
-OURS = (("rk4", None), ("rk4", 0.2), ("rk4", 0.1), ("rk4", 0.05), ("dopri5", 0.3), ("dopri5", 0.2), ("dopri5", 0.1))
+OURS = ((None, None), ("rk4", 0.2), ("rk4", 0.1), ("rk4", 0.05), ("dopri5", 0.2), ("dopri5", 0.1),
+        ("dop853", 0.8), ("dop853", 0.4))  # (None, None): the default SimplestWalker's stride(v)
 # (label, solver name, fixed step or None, rtol or None)
 PEERS = [("Tsit5 dt=0.2", "Tsit5", 0.2, None), ("Tsit5 dt=0.1", "Tsit5", 0.1, None),
          ("Dopri8 dt=0.4", "Dopri8", 0.4, None), ("Dopri8 dt=0.2", "Dopri8", 0.2, None),
@@ -93,7 +94,7 @@ def run(quick: bool = False) -> dict:
     check = {"reference_fixed_point": v_star.tolist(), "reference_residual": residual,
              "diffrax_fixed_point_error": tight_fp, "diffrax_next_points_diff": tight_next,
              "passed": tight_fp <= AGREE and tight_next <= AGREE}
-    def ours(method: str, dt: float):
+    def ours(method: str | None, dt: float | None):
         walker = make_walker(method)
 
         def strides(v: torch.Tensor):
@@ -105,9 +106,9 @@ def run(quick: bool = False) -> dict:
     for method, dt in OURS:
         if dt is not None:
             label = f"{method} dt={dt:g}"
-        else:  # the default stride(): the step chosen for DEFAULT_TOL on the batch's states
-            dt = choose_step(make_walker(method), torch.from_numpy(states[:min(batches)]), DEFAULT_TOL)
-            label = f"default stride() ({method}, tol {DEFAULT_TOL:g}: dt={dt:g})"
+        else:  # the default stride(): method and step chosen for DEFAULT_TOL on the batch's states
+            integrator, step = choose(make_walker(method), torch.from_numpy(states[:min(batches)]), DEFAULT_TOL)
+            label = f"default stride() ({integrator.name}, tol {DEFAULT_TOL:g}: dt={step:g})"
         fp = float(np.abs(ours(method, dt)(torch.from_numpy(v_star[None]))[0][0].numpy() - v_star).max())
         configs.append({"side": "torchfield", "config": label, "error": fp, "make": ours(method, dt),
                         "default": label.startswith("default")})

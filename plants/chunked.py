@@ -35,12 +35,20 @@ from torch.utils import _pytree as pytree
 from torchfield.integrators import Integrator
 
 from .events import attach_time, hermite_root, newton_root
-from .hybrid import MAX_STEPS, NARROW, HybridSystem, Trajectory, _pack
+from .hybrid import MAX_STEPS, NARROW, HybridSystem, Trajectory, _pack, finite_rows
 
 NEWTON_STEPS = 3  # from the Hermite guess, Newton's error squares each step: 1e-4 -> 1e-8 -> 1e-16 of the step
 LOW_ORDER_NEWTON_STEPS = 12  # below order 4 the flow's rate is a looser stand-in for the map's: linear convergence
 DEFAULT_CHUNK = 32
 FIRST_EVENT_CHUNK = 8  # a run to the first event ends within a few chunks: short ones waste fewer masked steps
+FIRST_EVENT_SPAN = 2.0  # seconds a chunk of a run to the first event spans at most (a stride lasts about 4 s)
+
+
+def first_event_chunk(dt: float) -> int:
+    """Grid steps a chunk of a run to the first event takes at step ``dt``: :data:`FIRST_EVENT_CHUNK`,
+    fewer where they would span more than :data:`FIRST_EVENT_SPAN` (a stride of ten steps of 0.4 s
+    runs in two chunks of five rather than two of eight)."""
+    return max(1, min(FIRST_EVENT_CHUNK, math.ceil(FIRST_EVENT_SPAN / dt - 1e-9)))
 
 
 def _rows(mask: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -125,17 +133,25 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
     with torch.no_grad():
         y0_d = y0.detach()
         y1_d = _safe(hit, y1).detach()
-        d0 = event.rate(y0_d, f0(0.0, y0_d)) * dt
-        d1 = event.rate(y1_d, f0(0.0, y1_d)) * dt
+        q0_d = None if q0 is None else q0.detach()
+        d0 = system.event_rate(q0_d, y0_d) * dt
+        d1 = system.event_rate(q0_d, y1_d) * dt
         guess = hermite_root(g_lo, g_hi, d0, d1) * dt
+
+        last: dict[str, torch.Tensor] = {}
 
         def g_and_rate(length: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             y_s = integrator.step(f0, 0.0, y0_d, length[:, None])
-            return event.condition(y_s), event.rate(y_s, f0(0.0, y_s))
+            last["s"], last["y"] = length, y_s
+            return event.condition(y_s), system.event_rate(q0_d, y_s)
 
         # Newton on the step map itself, bracketed in [0, dt], a fixed number of steps
         s = newton_root(g_and_rate, guess, g_lo, dt, fixed=newton_steps(integrator) if newton is None else newton)
-    y_at = integrator.step(f0 if q0 is None or not q0.requires_grad else system.flow(q0), 0.0, y0, s[:, None])
+    graph = torch.is_grad_enabled() and (y0.requires_grad or (q0 is not None and q0.requires_grad))
+    if graph:
+        y_at = integrator.step(f0 if q0 is None or not q0.requires_grad else system.flow(q0), 0.0, y0, s[:, None])
+    else:
+        y_at = _state_at(integrator, f0, y0_d, s, last["s"], last["y"], hit, dt)
     if y_at.requires_grad:
         velocity, rate = _map_rate(system, integrator, q0, y0_d, s)
         rate = torch.where(hit, rate, one)
@@ -154,6 +170,31 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
     else:
         y_end = y1.clone()  # a traced branch may not return its input
     return y_end, q_plus, s, y_plus
+
+
+CONVERGED = 1e-8  # a last Newton update below this share of the step moves the state along the flow
+
+
+def _state_at(integrator: Integrator, f: Callable, y0: torch.Tensor, s: torch.Tensor, s_last: torch.Tensor,
+              y_last: torch.Tensor, hit: torch.Tensor, dt: float) -> torch.Tensor:
+    """The step map at the located offsets ``s``, ``Phi_s(y0)``, without a graph. Where Newton's
+    last update ``s - s_last`` is below :data:`CONVERGED` of the step for every hitting row (as
+    it is once the iteration has converged, at the level of rounding), the last evaluated state
+    ``y_last = Phi_{s_last}(y0)`` moved along the flow, ``y_last + f(y_last) (s - s_last)``: one
+    evaluation of the flow instead of a step, and an error of order ``(s - s_last)^2``. Otherwise
+    the step is taken again."""
+
+    def along(y0, s, s_last, y_last):
+        return (y_last + f(0.0, y_last) * (s - s_last)[:, None],)
+
+    def again(y0, s, s_last, y_last):
+        return (integrator.step(f, 0.0, y0, s[:, None]),)
+
+    far = (((s - s_last).abs() > CONVERGED * dt) & hit).any()
+    operands = (y0, s, s_last, y_last)
+    if torch.compiler.is_compiling():
+        return _cond(far, again, along, operands, tuple(_narrow(x) for x in operands), (_narrow(y0),))[0]
+    return (again if bool(far) else along)(*operands)[0]
 
 
 # the fewest rows of a group that a step's event work is compacted to: a block of 32 walkers at
@@ -332,7 +373,7 @@ def _walk_fn(system: HybridSystem, integrator: Integrator, dt: float, observe: C
         q = system.sample(y, q)
         live = ~stopped
         if stops:  # a stopped or non-finite row steps from zeros and keeps its own values
-            bad = ~torch.isfinite(y).all(dim=1)
+            bad = ~finite_rows(y)
             live = live & ~bad
             y_in, q_in = _safe(live, y), _safe(live, q)
         else:
@@ -386,7 +427,7 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
                      integrator: Integrator, observe: Callable[[torch.Tensor, Any], torch.Tensor] | None = None,
                      project: Callable[[torch.Tensor], torch.Tensor] | None = None, chunk: int = DEFAULT_CHUNK,
                      newton: int | None = None, runner: Callable[[Callable], Callable] | None = None,
-                     block: int | None = None) -> Trajectory:
+                     block: int | None = None, alone: int = 0) -> Trajectory:
     """:func:`plants.hybrid.simulate` with branch-free steps, ``chunk`` grid steps per call.
 
     Agrees with the reference to rounding. Every chunk has ``chunk`` steps (the last one's
@@ -397,7 +438,8 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     padded with a stopped copy of a row), and a stopped row leaves them for good, its values
     frozen as the whole-batch chunk would keep them. A batch of walkers most of which fall
     costs only what its live rows cost, and one compiled chunk serves every batch size. Rows
-    never mix, so the values are the whole-batch run's.
+    never mix, so the values are the whole-batch run's. Where the rows left over after the full
+    blocks are at most ``alone``, they run one by one instead of in a padded block.
 
     Args:
         project: what is kept of each post-jump state, ``(B, D) -> (B, P)`` (default all of it).
@@ -408,6 +450,8 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
             e.g. :func:`plants.compiled.chunk_runner`'s compiled copy.
         block: rows per call for a batch larger than it (default: the whole batch); applies to
             systems that stop and whose rows are not grouped (``system.groups == 1``).
+        alone: with ``block``, the most rows left over that run one by one (a single row costs
+            a tenth of a block of 32 walkers with a field, so a few are cheaper alone).
 
     Returns:
         a :class:`~plants.hybrid.Trajectory`; its ``event_states`` are the projected states.
@@ -415,6 +459,8 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     _checked_steps(steps, chunk)
     if block is not None and (isinstance(block, bool) or not isinstance(block, int) or block < 1):
         raise ValueError(f"`block` must be a whole number of rows >= 1 or None, got {block!r}")
+    if isinstance(alone, bool) or not isinstance(alone, int) or alone < 0:
+        raise ValueError(f"`alone` must be a whole number of rows >= 0, got {alone!r}")
     observe = observe or (lambda y_, q_: y_)
     project = project or (lambda y_: y_)
     batch = y.shape[0]
@@ -435,7 +481,7 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     points: list[torch.Tensor] = []
     total = torch.tensor(steps, device=y.device)
     if blocked:
-        y, q = _run_blocks(run, block, chunk, steps, total, y, q, stopped, stop_step, last_event, observed,
+        y, q = _run_blocks(run, block, alone, chunk, steps, total, y, q, stopped, stop_step, last_event, observed,
                            times, points)
         event_times, event_states, counts = _pack(times, points, project(y))
         return Trajectory(t=torch.arange(steps + 1, dtype=y.dtype, device=y.device) * dt, observed=observed,
@@ -481,10 +527,20 @@ def _give(x: Any, rows: torch.Tensor, values: Any) -> None:
     x.index_copy_(0, rows, values.to(x.dtype))
 
 
-def _run_blocks(run: Callable, block: int, chunk: int, steps: int, total: torch.Tensor, y: torch.Tensor, q: Any,
-                stopped: torch.Tensor, stop_step: torch.Tensor, last_event: torch.Tensor, observed: torch.Tensor,
-                times: list, points: list) -> tuple[torch.Tensor, Any]:
-    """The chunks of :func:`simulate_chunked` on its live rows, ``block`` at a time (see there).
+def _parts(live: torch.Tensor, block: int, alone: int) -> list[torch.Tensor]:
+    """``live`` rows in blocks of ``block``, in order; a last part of at most ``alone`` rows
+    split into single rows."""
+    parts = list(live.split(block))
+    if parts and parts[-1].numel() < block and parts[-1].numel() <= alone:
+        parts[-1:] = list(parts[-1].split(1))
+    return parts
+
+
+def _run_blocks(run: Callable, block: int, alone: int, chunk: int, steps: int, total: torch.Tensor,
+                y: torch.Tensor, q: Any, stopped: torch.Tensor, stop_step: torch.Tensor, last_event: torch.Tensor,
+                observed: torch.Tensor, times: list, points: list) -> tuple[torch.Tensor, Any]:
+    """The chunks of :func:`simulate_chunked` on its live rows, ``block`` at a time, or one at a
+    time for at most ``alone`` left over (see there).
     Writes ``y``, ``q``, ``stopped``, ``stop_step``, ``last_event``, ``observed``, ``times`` and
     ``points`` in place; returns the final ``(y, q)``."""
     n = 0  # y and q are the caller's own copies: written in place
@@ -495,10 +551,11 @@ def _run_blocks(run: Callable, block: int, chunk: int, steps: int, total: torch.
             break
         hits = torch.zeros((k, y.shape[0]), dtype=torch.bool, device=y.device)
         t_hits, at = None, None
-        for part in live.split(block):
+        for part in _parts(live, block, alone):
             m = part.numel()
-            rows = part if m == block else torch.cat([part, part[:1].expand(block - m)])
-            pad = torch.arange(block, device=y.device) >= m  # the padding steps as a stopped row
+            size = 1 if m == 1 and alone else block
+            rows = part if m == size else torch.cat([part, part[:1].expand(size - m)])
+            pad = torch.arange(size, device=y.device) >= m  # the padding steps as a stopped row
             out = run(_take(y, rows), _take(q, rows), stopped.index_select(0, rows) | pad,
                       stop_step.index_select(0, rows), last_event.index_select(0, rows),
                       torch.tensor(n, device=y.device), total, chunk)
@@ -537,7 +594,7 @@ def _first_event_fn(system: HybridSystem, integrator: Integrator, dt: float, new
         valid = n < total
         live = ~(done | stopped) & valid
         q = system.sample(y, q)
-        bad = ~torch.isfinite(y).all(dim=1)
+        bad = ~finite_rows(y)
         y_in, q_in = _safe(live & ~bad, y), _safe(live & ~bad, q)
         y1, _, hit, s, y_plus = masked_step(system, y_in, q_in, dt, integrator, live & ~bad, finish=False,
                                             newton=newton, slots=slots)

@@ -90,11 +90,16 @@ def _file_digest(path: str) -> str:
     return _DIGESTS[path]
 
 
+_PACKAGE_FILES: list[str] = []  # torchfield's and plants' sources, listed once a process
+
+
 def source_digest(owner: nn.Module) -> str:
     """A digest of the code a chunk is made of (torchfield, plants, and the modules that define
     ``owner``'s submodules), so that edited code never loads a stale chunk."""
-    files = {str(f) for package in (torchfield, sys.modules[__package__])
-             for f in Path(package.__file__).parent.rglob("*.py")}
+    if not _PACKAGE_FILES:
+        _PACKAGE_FILES.extend(str(f) for package in (torchfield, sys.modules[__package__])
+                              for f in Path(package.__file__).parent.rglob("*.py"))
+    files = set(_PACKAGE_FILES)
     for m in owner.modules():
         source = getattr(sys.modules.get(type(m).__module__), "__file__", None)
         if source:
@@ -170,16 +175,19 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable, *, payoff: 
     """
 
     def wrap(fn: Callable, calls: int) -> Callable:
-        state = {"key": None, "eager": False}
+        state: dict = {"keys": {}, "eager": set()}  # a run may call the chunk at more than one batch size
 
         def run(*args):
             steps, inputs = args[-1], args[:-1]
             leaves, spec = pytree.tree_flatten(inputs)
-            if state["eager"] or not all(isinstance(a, torch.Tensor) for a in leaves):
+            if not all(isinstance(a, torch.Tensor) for a in leaves):
+                return fn(*args)
+            shapes = _signature(tuple(leaves))
+            if shapes in state["eager"]:
                 return fn(*args)
             # a compiled program assumes its inputs' strides: it is built, and called, on row-major ones
             inputs = pytree.tree_unflatten([a.contiguous() for a in leaves], spec)
-            if state["key"] is None:
+            if "held" not in state:
                 prepare(*inputs)  # the run's kernels, built once (outside the program) and handed in
                 state["held"] = held = held_parts(owner)
                 state["kernels"] = [t.detach().contiguous() for _, _, value in held for t in held_tensors(value)]
@@ -187,19 +195,19 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable, *, payoff: 
                 state["names"] = names = tuple(named)
                 state["kernels"] += [t.detach().contiguous() for t in named.values()]
             held, kernels, names = state["held"], state["kernels"], state["names"]
-            if state["key"] is None:
-                state["key"] = hashlib.sha256("|".join([
-                    source_digest(owner), describe, str(steps), _signature((*kernels, *leaves)), str(spec),
+            key = state["keys"].get(shapes)
+            if key is None:
+                key = state["keys"][shapes] = hashlib.sha256("|".join([
+                    source_digest(owner), describe, str(steps), _signature(tuple(kernels)), shapes, str(spec),
                     str([(type(m).__qualname__, name) for m, name, _ in held]), str(names), torchfield.__version__,
                 ]).encode()).hexdigest()[:32]
-            key = state["key"]
             if key not in _LOADED and not (cache_dir() / f"{key}.pt2").is_file() and not _always():
                 start = time.perf_counter()
                 out = fn(*args)
                 spent = _SPENT.get(key, 0.0) + (time.perf_counter() - start) * calls
                 if spent < (PAYOFF_SECONDS if payoff is None else payoff):
                     _SPENT[key] = spent
-                    state["eager"] = True
+                    state["eager"].add(shapes)
                     return out
                 _program(key, owner, fn, steps, held, names, (*kernels, *inputs))  # the rest of the run uses it
                 return out

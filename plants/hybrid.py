@@ -49,6 +49,13 @@ def columns(parts: list[torch.Tensor]) -> torch.Tensor:
     return torch.stack(parts, dim=0).t()
 
 
+def finite_rows(y: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` bool: the rows of ``y`` ``(B, D)`` whose entries are all finite, as ``(0 y).sum(1) == 0``
+    (an infinite or NaN entry makes the sum NaN): the value of ``isfinite(y).all(1)`` in plain
+    arithmetic, which a compiled loop vectorizes without converting masks."""
+    return (y * 0.0).sum(dim=1) == 0.0
+
+
 def grid_steps(t_end: float, dt: float) -> int:
     """The number of grid steps ``round(t_end / dt)`` of a run, at least 1 and at most :data:`MAX_STEPS`."""
     steps = t_end / dt
@@ -77,6 +84,12 @@ class HybridSystem:
     def jump(self, y: torch.Tensor, q: Any) -> tuple[torch.Tensor, Any]:
         """``(y+, q+)`` from the pre-event state of the samples whose event fired."""
         raise NotImplementedError(f"{type(self).__name__} has an event but no jump map")
+
+    def event_rate(self, q: Any, y: torch.Tensor) -> torch.Tensor:
+        """The event condition's rate along the flow, ``dg/dt = grad g(y) . f_q(y)``, ``(B,)``, no graph.
+        A system whose condition reads only components whose rates are themselves components
+        of the state (positions, whose rates are velocities) overrides it without evaluating the flow."""
+        return self.event.rate(y, self.flow(q)(0.0, y))
 
     def sample(self, y: torch.Tensor, q: Any) -> Any:
         """The discrete state after sampling at a grid time (identity: nothing is sampled)."""
@@ -187,7 +200,7 @@ def step(system: HybridSystem, y: torch.Tensor, q: Any, dt: float, integrator: I
     f_e = system.flow(q_e)
 
     def rate(x: torch.Tensor) -> torch.Tensor:
-        return event.rate(x, f_e(0.0, x))
+        return system.event_rate(q_e, x)
 
     with torch.no_grad():
         y0_d, g_lo = y0_e.detach(), g0[idx].detach()

@@ -175,6 +175,6 @@ def population_walker(walker: SimplestWalker, params: Mapping[str, torch.Tensor]
         raise ValueError("`walker` must be a SimplestWalker with a hip law (SwingLegPD(law))")
     hip = SwingLegPD(PopulationLaw(walker.hip.law, params), phi_ref=walker.hip.phi_ref)
     twin = SimplestWalker(float(walker.gamma), hip, fall_angle=walker.fall_angle, max_step_time=walker.max_step_time,
-                          method=walker.integrator, compiled=walker.compiled)
+                          method=walker.integrator if walker.method is not None else None, compiled=walker.compiled)
     twin.gamma = walker.gamma.detach().clone()
     return twin

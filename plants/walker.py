@@ -11,7 +11,7 @@ from torchfield.validation import check_finite, check_positive, check_tensor
 
 from .events import Event
 from .hip import SwingLegPD
-from .hybrid import NARROW, columns
+from .hybrid import NARROW, columns, finite_rows
 from .plant import Plant
 from .walking import WalkRecord, return_map, walk
 
@@ -43,7 +43,11 @@ class SimplestWalker(Plant):
         hip: a hip torque law such as :class:`SwingLegPD`, or ``None`` for the passive walker.
         fall_angle: stance-angle bound (default pi/2).
         max_step_time: longest step before the walker is declared fallen (default 10).
-        method: the integrator, ``"euler"``, ``"midpoint"``, ``"rk4"``, ``"dopri5"`` or an ``Integrator``.
+        method: the integrator, ``"euler"``, ``"midpoint"``, ``"rk4"``, ``"dopri5"``, ``"dop853"`` or an
+            ``Integrator``. ``None`` (the default): RK4 on a given grid step (:meth:`step`, and
+            walks at ``dt``); where a tolerance sets the step (:meth:`stride` and
+            :meth:`return_map` by default), the cheapest of RK4, Dormand-Prince 5 and DOP853 that
+            meets it (:func:`plants.accuracy.choose`).
         compiled: fuse each grid step of :meth:`rollout` with ``torch.compile`` (the flow with the
             event test, and the stop checks with the recording). The first walk of each batch
             size compiles for some seconds; later walks reuse it. Worth it for long walks with a
@@ -60,10 +64,11 @@ class SimplestWalker(Plant):
         *,
         fall_angle: float = math.pi / 2,
         max_step_time: float = 10.0,
-        method: str | Integrator = "rk4",
+        method: str | Integrator | None = None,
         compiled: bool = False,
     ) -> None:
-        super().__init__(method=method)
+        super().__init__(method="rk4" if method is None else method)
+        self.method = method  # None: chosen with the step where a tolerance sets it
         if not isinstance(compiled, bool):
             raise TypeError(f"`compiled` must be True or False, got {compiled!r}")
         self.compiled = compiled
@@ -107,6 +112,11 @@ class SimplestWalker(Plant):
         return state[:, 1] - 2 * state[:, 0]
 
     @staticmethod
+    def strike_rate(state: torch.Tensor) -> torch.Tensor:
+        """``d/dt (phi - 2 theta) = phi_dot - 2 theta_dot``: the strike condition's rate along the flow."""
+        return state[:, 3] - 2 * state[:, 2]
+
+    @staticmethod
     def transition(state: torch.Tensor) -> torch.Tensor:
         """The heel-strike map (eq. 4-2); components past the fourth pass unchanged."""
         theta, theta_dot = state[:, 0], state[:, 2]
@@ -127,7 +137,7 @@ class SimplestWalker(Plant):
 
     def fallen(self, state: torch.Tensor) -> torch.Tensor:
         """``(B,)`` bool: the stance leg is past ``fall_angle`` or the state is not finite."""
-        return (state[:, 0].abs() > self.fall_angle) | ~torch.isfinite(state).all(dim=1)
+        return (state[:, 0].abs() > self.fall_angle) | ~finite_rows(state)
 
     def check_v(self, v: torch.Tensor) -> torch.Tensor:
         check_tensor(v, "v", self.gamma)
@@ -144,19 +154,20 @@ class SimplestWalker(Plant):
         Args:
             v: Poincare points ``(B, 2)``, ``(theta+, theta_dot+)``.
             dt: the grid step of the walker's integrator, taken as given.
-            tol: the error bound of ``v_next``, from which the step is chosen (by step halving on
-                a few of the states, once per walker and parameter values: see
-                :func:`plants.accuracy.choose_step`). With neither, ``tol`` is
-                :data:`plants.accuracy.DEFAULT_TOL` (1e-8).
+            tol: the error bound of ``v_next``, from which the step (and, for a walker built
+                without a ``method``, the integrator) is chosen by step halving on a few of the
+                states, once per walker and parameter values: see :func:`plants.accuracy.choose`.
+                With neither, ``tol`` is :data:`plants.accuracy.DEFAULT_TOL` (1e-8).
 
         Returns ``(v_next (B, 2), step_time (B,), fallen (B,) bool)``; NaN where a sample fell.
         Differentiable in ``v``, ``gamma`` and the gains.
 
         Step size and error, passive walker on Garcia's gait (gamma 0.009, float64), as the
         fixed-point error ``|P(v*) - v*|``: RK4 at ``dt=0.01`` gives 1.5e-12; ``dt=0.05`` (what
-        the default ``tol`` picks on states near the gait, where ``dt=0.1`` errs by up to 2.9e-8)
-        4.3e-10; ``dt=0.1`` 4.4e-9 at about 10x the strides per second of ``dt=0.01``;
-        ``dt=0.2`` 4.6e-7 at about 15x; ``method="dopri5"`` at ``dt=0.2`` gives 4.0e-8.
+        the default ``tol`` picks on RK4, where ``dt=0.1`` errs by up to 2.9e-8 on states near
+        the gait) 4.3e-10; ``dt=0.1`` 4.4e-9; ``dt=0.2`` 4.6e-7; ``method="dopri5"`` at
+        ``dt=0.2`` gives 4.0e-8 and at ``dt=0.1`` 1.0e-9; ``"dop853"`` at ``dt=0.4`` (what the
+        default picks without a ``method``) 3.1e-11.
         """
         v_next, _, step_time, fallen = return_map(self, v, dt=dt, tol=tol)
         return v_next, step_time, fallen

@@ -15,13 +15,13 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from torchfield.integrators import Derivative
+from torchfield.integrators import Derivative, Integrator
 from torchfield.lattice import holding
 from torchfield.validation import check_dt, check_positive
 
 from . import compiled
 from .accuracy import resolve_step
-from .chunked import first_event_chunked, simulate_chunked
+from .chunked import first_event_chunk, first_event_chunked, simulate_chunked
 from .hip import safe_sqrt
 from .hybrid import HybridSystem, columns, first_event, grid_steps, simulate
 
@@ -119,6 +119,11 @@ class Walking(HybridSystem):
     def terminal(self, y: torch.Tensor) -> torch.Tensor:
         return self.walker.fallen(y)
 
+    def event_rate(self, c: torch.Tensor | None, y: torch.Tensor) -> torch.Tensor:
+        """The heel-strike condition's rate, read from the state (the angles' rates are its velocities):
+        the value :meth:`HybridSystem.event_rate` gets from the flow, without evaluating the hip law."""
+        return self.walker.strike_rate(y)
+
     def start(self, v: torch.Tensor, z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``(y, c)`` at the Poincare points ``v`` ``(B, 2)``, the law's state ``z`` (default its initial one)."""
         y = self.walker.from_poincare(self.walker.check_v(v))
@@ -188,6 +193,9 @@ def _recorded(walker: SimplestWalker, *tensors: torch.Tensor) -> bool:
 # many live rows: the SMNF's compiled chunk on all 400 samples of a basin at once measured even with
 # the reference (25 to 30 ms a step), most of it spent on samples that had fallen
 CHUNKED_MAX_BATCH = 32
+# rows left over after the full blocks that walk one by one: a single SMNF walker's chunk costs
+# about a tenth of a block's (0.1 against 1 ms a step)
+CHUNKED_ALONE = 8
 
 
 def _population(walker: SimplestWalker) -> bool:
@@ -218,7 +226,7 @@ def _stateful(walker: SimplestWalker) -> bool:
     return walker.hip is not None and walker.hip.law.state_size > 0
 
 
-def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
+def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float, integrator: Integrator):
     """The compiled chunk runner for this walker (see :mod:`plants.compiled`), or ``None`` to run
     eagerly: a population's law maps over its parameter sets with ``vmap``, which the compiled
     chunk cannot hold (inductor fails on the batching it leaves in the exported graph)."""
@@ -226,10 +234,11 @@ def _runner(walker: SimplestWalker, system: Walking, what: str, dt: float):
         return None
 
     def prepare(y, c, *rest):  # the hip law's kernels, built once a run and handed to the program
-        system.flow(c)(0.0, y)
-        system.jump(y, c)
+        if walker.hip is not None:  # a passive walker holds none
+            system.flow(c)(0.0, y)
+            system.jump(y, c)
 
-    describe = f"{what}|{compiled.structure(walker)}|dt={dt!r}|{walker.integrator!r}"
+    describe = f"{what}|{compiled.structure(walker)}|dt={dt!r}|{integrator!r}|{integrator.name}"
     return compiled.chunk_runner(walker, describe, prepare)
 
 
@@ -251,7 +260,10 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
     :data:`CHUNKED_MAX_BATCH` live rows; where chunks run eagerly, a stateful law's batches over
     :data:`CHUNKED_MAX_BATCH`, and every walk under autograd, run on the reference simulator.
     """
-    dt = WALK_DT if dt is None and tol is None else resolve_step(walker, v0, None, dt, tol)
+    if dt is None and tol is None:
+        dt, integrator = WALK_DT, walker.integrator
+    else:
+        dt, integrator = resolve_step(walker, v0, None, dt, tol)
     check_dt(dt)
     check_positive(t_end, "t_end")
     steps = grid_steps(t_end, dt)
@@ -261,13 +273,13 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
     with _held(walker):
         blocks = compiled.enabled()  # eagerly, the reference's live-row stepping wins at large batches
         if _on_reference(walker, v0, y, c, blocks=blocks):
-            traj = simulate(system, y, c, dt=dt, steps=steps, integrator=walker.integrator, observe=observe)
+            traj = simulate(system, y, c, dt=dt, steps=steps, integrator=integrator, observe=observe)
             poincare = traj.event_states[:, :, [0, 2]]
         else:  # keeps only the Poincare points of its post-strike states
-            traj = simulate_chunked(system, y, _context(c, y), dt=dt, steps=steps, integrator=walker.integrator,
+            traj = simulate_chunked(system, y, _context(c, y), dt=dt, steps=steps, integrator=integrator,
                                     observe=observe, project=poincare_point,
-                                    runner=_runner(walker, system, f"walk|record_hip={record_hip}", dt),
-                                    block=CHUNKED_MAX_BATCH if _stateful(walker) else None)
+                                    runner=_runner(walker, system, f"walk|record_hip={record_hip}", dt, integrator),
+                                    block=CHUNKED_MAX_BATCH if _stateful(walker) else None, alone=CHUNKED_ALONE)
             poincare = traj.event_states
     grid = torch.arange(traj.observed.shape[0], device=v0.device)[:, None]
     down = grid >= traj.stop_step[None, :]  # fallen from the step that saw the fall on: no torque, no gain
@@ -284,21 +296,25 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
 
 
 def return_map(walker: SimplestWalker, v: torch.Tensor, hip_state: torch.Tensor | None = None, *,
-               dt: float | None = None, tol: float | None = None
+               dt: float | None = None, tol: float | None = None, integrator: Integrator | None = None
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(v_next, z_next, step_time, fallen)`` from one heel strike to the next (NaN where fallen),
-    on the grid step ``dt``, or on the one chosen for the stride error ``tol`` (default
-    :data:`plants.accuracy.DEFAULT_TOL`; see :func:`plants.accuracy.choose_step`)."""
-    dt = resolve_step(walker, v, hip_state, dt, tol)
+    on the grid step ``dt``, or on the step and integrator chosen for the stride error ``tol``
+    (default :data:`plants.accuracy.DEFAULT_TOL`; see :func:`plants.accuracy.choose`).
+    ``integrator`` (with ``dt``) stands in for the walker's own."""
+    if integrator is not None and dt is None:
+        raise ValueError("an `integrator` is given with its grid step `dt`")
+    dt, chosen = resolve_step(walker, v, hip_state, dt, tol)
+    integrator = chosen if integrator is None else integrator
     check_dt(dt)
     system = system_of(walker)
     y, c = system.start(v, hip_state)
     with _held(walker):
         if _on_reference(walker, v, y, c):
             y_next, step_time, fallen = first_event(system, y, c, dt=dt, max_time=walker.max_step_time,
-                                                    integrator=walker.integrator)
+                                                    integrator=integrator)
         else:
             y_next, step_time, fallen = first_event_chunked(
-                system, y, _context(c, y), dt=dt, max_time=walker.max_step_time, integrator=walker.integrator,
-                runner=_runner(walker, system, "first_event", dt))
+                system, y, _context(c, y), dt=dt, max_time=walker.max_step_time, integrator=integrator,
+                runner=_runner(walker, system, "first_event", dt, integrator), chunk=first_event_chunk(dt))
     return y_next[:, [0, 2]], y_next[:, 5:], step_time, fallen

@@ -8,7 +8,7 @@ import torch
 from scipy.integrate import solve_ivp
 
 from plants import SimplestWalker, SwingLegPD, accuracy
-from plants.accuracy import DEFAULT_TOL, FINEST, choose_step
+from plants.accuracy import CANDIDATES, COARSEST, DEFAULT_TOL, FINEST, choose, choose_step
 
 GAMMA = 0.009
 STATES = [(0.20031090, -0.19983247), (0.1914, -0.1924), (0.2075, -0.2061), (0.1907, -0.1918), (0.2064, -0.2050)]
@@ -61,8 +61,32 @@ def test_the_default_is_the_default_tolerance(float64, reference):
     v = torch.tensor(STATES)
     v_next = walker.stride(v)[0]
     assert torch.equal(v_next, walker.stride(v, tol=DEFAULT_TOL)[0])
-    assert torch.equal(v_next, walker.stride(v, dt=choose_step(walker, v, DEFAULT_TOL))[0])
+    integrator, dt = choose(walker, v, DEFAULT_TOL)
+    assert torch.equal(v_next, SimplestWalker(gamma=GAMMA, method=integrator).stride(v, dt=dt)[0])
     assert np.abs(v_next.numpy() - reference).max() <= DEFAULT_TOL
+
+
+@pytest.mark.parametrize("tol", [1e-5, 1e-8, 1e-10])
+def test_without_a_method_the_cheapest_integrator_that_meets_the_tolerance_is_chosen(float64, reference, tol):
+    walker = SimplestWalker(gamma=GAMMA)
+    v = torch.tensor(STATES)
+    integrator, dt = choose(walker, v, tol)
+    assert integrator.name in CANDIDATES
+    error = np.abs(walker.stride(v, tol=tol)[0].numpy() - reference).max()
+    assert error <= tol
+    for name in CANDIDATES:  # no candidate's own step for tol costs fewer evaluations a second
+        other = SimplestWalker(gamma=GAMMA, method=name)
+        assert integrator.stages / dt <= other.integrator.stages / choose_step(other, v, tol)
+
+
+def test_the_default_strides_on_dop853_at_the_coarsest_step_within_the_default_tolerance(float64, reference):
+    walker = SimplestWalker(gamma=GAMMA)
+    v = torch.tensor(STATES)
+    integrator, dt = choose(walker, v, DEFAULT_TOL)
+    assert (integrator.name, dt) == ("dop853", COARSEST)
+    assert np.abs(walker.stride(v)[0].numpy() - reference).max() < 1e-10  # its error is far below the bound
+    assert walker.integrator.name == "rk4"  # steps and walks on a given grid keep RK4
+    assert walker.rollout(v[:1], 1.0).t[1].item() == pytest.approx(0.01)
 
 
 def test_a_stateless_hip_law_is_held_to_the_tolerance(float64):
@@ -92,10 +116,11 @@ def test_the_choice_is_kept_per_parameter_values(float64, monkeypatch):
 def test_walk_takes_a_tolerance(float64):
     walker = SimplestWalker(gamma=GAMMA)
     v = torch.tensor(STATES[:1])
-    dt = choose_step(walker, v, 1e-7)
+    integrator, dt = choose(walker, v, 1e-7)
     record = walker.rollout(v, 8.0, tol=1e-7)
     assert record.t[1].item() == pytest.approx(dt)
-    assert torch.equal(record.strike_times, walker.rollout(v, 8.0, dt=dt).strike_times)
+    same = SimplestWalker(gamma=GAMMA, method=integrator).rollout(v, 8.0, dt=dt)
+    assert torch.equal(record.strike_times, same.strike_times)
     assert walker.rollout(v, 1.0).t[1].item() == pytest.approx(0.01)  # a walk's default grid
 
 

@@ -106,21 +106,35 @@ def test_a_mixed_batch_in_chunks_equals_the_reference(name, float64):
     assert_same(new, ref)
 
 
+@pytest.mark.parametrize("alone", [0, 2])
 @pytest.mark.parametrize("name", ["osm", "smnf"])
-def test_a_batch_run_in_blocks_of_its_live_rows_equals_the_reference(name, float64):
+def test_a_batch_run_in_blocks_of_its_live_rows_equals_the_reference(name, alone, float64):
     """Eleven walkers in blocks of 3 rows: the live ones are repacked after every chunk of 5 steps
-    as others fall (one at once, more later), and the last block is padded."""
+    as others fall (one at once, more later), and the last block is padded, or (``alone=2``)
+    its one or two rows run one by one."""
     g = torch.Generator().manual_seed(2)
     spread = torch.stack([0.05 + 0.4 * torch.rand(6, generator=g), -0.05 - 0.45 * torch.rand(6, generator=g)], 1)
     v = torch.cat([torch.tensor([V0, (0.1, -0.2), (0.5, -0.5), (0.15, -0.3), (0.3, -0.05)]), spread])
     walker = chapter_walker(name)
-    ref, new = walked_both_ways(walker, v, record_hip=True, chunk=5, block=3)
+    sizes = []
+
+    def runner(fn, calls):  # records the batch sizes each chunk call is made at
+        def run(*args):
+            sizes.append(args[0].shape[0])
+            return fn(*args)
+        return run
+
+    ref, new = walked_both_ways(walker, v, record_hip=True, chunk=5, block=3, alone=alone, runner=runner)
     assert 2 < int(ref.stopped.sum()) < 9 and len(set(ref.stop_step.tolist())) > 3
     assert_same(new, ref)
+    assert set(sizes) == ({1, 3} if alone else {3})
     system = system_of(walker)
     y, c = system.start(v)
     with pytest.raises(ValueError, match="block"):
         simulate_chunked(system, y, _context(c, y), dt=0.01, steps=3, integrator=walker.integrator, block=0)
+    with pytest.raises(ValueError, match="alone"):
+        simulate_chunked(system, y, _context(c, y), dt=0.01, steps=3, integrator=walker.integrator, block=3,
+                         alone=-1)
 
 
 def test_compaction_gathers_each_groups_hitting_rows_in_order():

@@ -347,3 +347,15 @@ def test_dopri5_stride_converges_at_fifth_order_with_its_events(float64):
     errors = [float((walker.stride(v, dt=dt)[0] - reference).abs().max()) for dt in dts]
     assert 4.5 < slope(dts, errors) < 5.8  # the located event keeps the scheme's order
     assert errors[1] < 1e-7  # dt 0.2 is within the 1e-7 fixed-point budget
+
+
+def test_finite_rows_is_isfinite_all_along_each_row():
+    from plants.hybrid import finite_rows
+
+    g = torch.Generator().manual_seed(0)
+    y = torch.randn(200, 5, generator=g, dtype=torch.float64) * 10.0 ** torch.randint(-300, 300, (200, 5), generator=g)
+    specials = torch.tensor([math.nan, math.inf, -math.inf, -0.0, 1.7e308], dtype=torch.float64)
+    picks = torch.rand(200, 5, generator=g) < 0.1
+    y = torch.where(picks, specials[torch.randint(0, 5, (200, 5), generator=g)], y)
+    assert torch.equal(finite_rows(y), torch.isfinite(y).all(dim=1))
+    assert finite_rows(torch.zeros(3, 0, dtype=torch.float64)).all()

@@ -8,7 +8,7 @@ import torch
 from scipy.integrate import solve_ivp
 
 import torchfield as tf
-from torchfield.integrators import DOPRI5, RK4, Euler, ExplicitRK, Midpoint, get_integrator, integrate
+from torchfield.integrators import DOP853, DOPRI5, RK4, Euler, ExplicitRK, Midpoint, get_integrator, integrate
 
 
 def slope(dts, errors):
@@ -90,5 +90,28 @@ def test_a_tableau_reproduces_rk4_and_refuses_a_malformed_one():
     both = DOPRI5.step(lambda t, y: -y, 0.0, y.expand(2, 2), steps)
     assert torch.allclose(both[1], DOPRI5.step(lambda t, y: -y, 0.0, y[0], 0.2), rtol=1e-15, atol=0)
     assert get_integrator("dopri5") is DOPRI5 and DOPRI5.order == 5
+    assert [m.stages for m in (Euler(), Midpoint(), RK4(), DOPRI5, get_integrator("dop853"))] == [1, 2, 4, 6, 12]
     with pytest.raises(ValueError, match="Butcher tableau"):
         ExplicitRK("bad", 2, a=[[], [0.5, 0.5]], b=[0.0, 1.0], c=[0.0, 0.5])
+
+
+def test_dop853_is_consistent_and_matches_scipy_on_one_step():
+    method = get_integrator("dop853")
+    assert isinstance(method, DOP853)
+    # one step of y' = y errs from e^h by the ninth-order term: local order 9, global 8
+    hs = [0.8, 0.4, 0.2]
+    local = [abs(method.step(lambda t, y: y, 0.0, torch.ones(1, dtype=torch.float64), h).item() - math.exp(h))
+             for h in hs]
+    assert slope(hs, local) == pytest.approx(9, abs=0.3)
+    assert method.order == 8 and len(method.a) == len(method.b) == len(method.c) == 12
+    assert all(abs(sum(row) - c) < 1e-14 for row, c in zip(method.a, method.c))  # row sums are the nodes
+    assert abs(sum(method.b) - 1.0) < 1e-14
+    # one fixed step against scipy's own DOP853 forced to the same step
+    f = lambda t, y: np.array([y[1], -np.sin(y[0])])  # noqa: E731
+    solver = __import__("scipy.integrate", fromlist=["DOP853"]).DOP853(f, 0.0, [1.0, 0.0], 1.0, first_step=0.25,
+                                                                       rtol=1e3, atol=1e3)
+    solver.step()
+    assert solver.t == pytest.approx(0.25, abs=1e-15)
+    ours = method.step(lambda t, y: torch.stack([y[1], -torch.sin(y[0])]), 0.0, torch.tensor([1.0, 0.0],
+                       dtype=torch.float64), 0.25)
+    np.testing.assert_allclose(ours.numpy(), solver.y, rtol=0, atol=1e-15)

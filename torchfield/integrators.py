@@ -23,9 +23,11 @@ Derivative = Callable[[float, torch.Tensor], torch.Tensor]
 
 
 class Integrator:
-    """Base class: subclasses set ``order`` and implement :meth:`step`."""
+    """Base class: subclasses set ``order`` and ``stages`` (evaluations of ``f`` a step) and
+    implement :meth:`step`."""
 
     order: int = 0
+    stages: int = 0
     name: str = ""
 
     def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
@@ -39,6 +41,7 @@ class Euler(Integrator):
     """Forward Euler, order 1: ``y + dt f(t, y)``."""
 
     order = 1
+    stages = 1
     name = "euler"
 
     def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
@@ -49,6 +52,7 @@ class Midpoint(Integrator):
     """Explicit midpoint, order 2: ``y + dt f(t + dt/2, y + dt/2 f(t, y))``."""
 
     order = 2
+    stages = 2
     name = "midpoint"
 
     def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
@@ -64,6 +68,7 @@ class RK4(Integrator):
     """
 
     order = 4
+    stages = 4
     name = "rk4"
 
     def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
@@ -98,6 +103,7 @@ class ExplicitRK(Integrator):
             raise ValueError("a Butcher tableau has rows a_i of length i, and as many b and c as rows")
         self.name, self.order = name, order
         self.a, self.b, self.c = a, b, c
+        self.stages = len(b)
 
     def step(self, f: Derivative, t: float, y: torch.Tensor, dt: float) -> torch.Tensor:
         ks: list[torch.Tensor] = []
@@ -126,6 +132,20 @@ DOPRI5 = ExplicitRK(
 )
 
 
+class DOP853(ExplicitRK):
+    """Dormand and Prince's explicit method of order 8 (Hairer, Norsett and Wanner, *Solving
+    Ordinary Differential Equations I*, 1993), its eighth-order solution at a fixed step: 12
+    stages. Its tableau is scipy's (``scipy.integrate.DOP853``); ``get_integrator("dop853")``
+    builds it on first use, so that importing torchfield does not import scipy."""
+
+    def __init__(self) -> None:
+        from scipy.integrate._ivp import dop853_coefficients as tableau
+
+        n = tableau.N_STAGES
+        super().__init__("dop853", 8, a=[[float(x) for x in tableau.A[i, :i]] for i in range(n)],
+                         b=[float(x) for x in tableau.B], c=[float(x) for x in tableau.C[:n]])
+
+
 def axpy(y: torch.Tensor, k: torch.Tensor, a: float | torch.Tensor) -> torch.Tensor:
     """``y + a k`` as one fused kernel when ``a`` is a Python number."""
     if isinstance(a, (int, float)):
@@ -134,17 +154,19 @@ def axpy(y: torch.Tensor, k: torch.Tensor, a: float | torch.Tensor) -> torch.Ten
 
 
 INTEGRATORS: dict[str, Integrator] = {**{cls.name: cls() for cls in (Euler, Midpoint, RK4)}, "dopri5": DOPRI5}
+_BUILT_ON_USE: dict[str, type[Integrator]] = {"dop853": DOP853}  # their tableaux import scipy
 
 
 def get_integrator(method: str | Integrator) -> Integrator:
-    """Resolve ``"euler"``, ``"midpoint"``, ``"rk4"``, ``"dopri5"`` or an :class:`Integrator` instance."""
+    """Resolve ``"euler"``, ``"midpoint"``, ``"rk4"``, ``"dopri5"``, ``"dop853"`` or an :class:`Integrator` instance."""
     if isinstance(method, Integrator):
         return method
+    if isinstance(method, str) and method in _BUILT_ON_USE and method not in INTEGRATORS:
+        INTEGRATORS[method] = _BUILT_ON_USE[method]()
     if isinstance(method, str) and method in INTEGRATORS:
         return INTEGRATORS[method]
-    raise ValueError(
-        f"`method` must be one of {', '.join(map(repr, INTEGRATORS))} or an Integrator instance; got {method!r}"
-    )
+    names = ", ".join(map(repr, {**INTEGRATORS, **_BUILT_ON_USE}))
+    raise ValueError(f"`method` must be one of {names} or an Integrator instance; got {method!r}")
 
 
 def integrate(
