@@ -37,7 +37,8 @@ from torchfield.integrators import Integrator
 from .events import attach_time, hermite_root, newton_root
 from .hybrid import MAX_STEPS, NARROW, HybridSystem, Trajectory, _pack, finite_rows
 
-NEWTON_STEPS = 3  # from the Hermite guess, Newton's error squares each step: 1e-4 -> 1e-8 -> 1e-16 of the step
+NEWTON_STEPS = 2  # from the Hermite guess, Newton's error squares each step: 1e-4 -> 1e-8 -> 1e-16 of the step;
+# a third is taken only in a step where some row's last update was not yet at the level of rounding
 LOW_ORDER_NEWTON_STEPS = 12  # below order 4 the flow's rate is a looser stand-in for the map's: linear convergence
 DEFAULT_CHUNK = 32
 FIRST_EVENT_CHUNK = 8  # a run to the first event ends within a few chunks: short ones waste fewer masked steps
@@ -114,8 +115,9 @@ def _map_rate(system: HybridSystem, integrator: Integrator, q: Any, y0: torch.Te
 
 
 def newton_steps(integrator: Integrator) -> int:
-    """Newton steps per event for ``integrator``: the rate Newton divides by is the flow's, which
-    matches the step map's to the method's order, so low orders need more steps."""
+    """Newton steps per event for ``integrator`` before the checked last one (:func:`_state_at`):
+    the rate Newton divides by is the flow's, which matches the step map's to the method's
+    order, so low orders need more steps."""
     return NEWTON_STEPS if integrator.order >= 4 else LOW_ORDER_NEWTON_STEPS
 
 
@@ -142,16 +144,18 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
 
         def g_and_rate(length: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             y_s = integrator.step(f0, 0.0, y0_d, length[:, None])
-            last["s"], last["y"] = length, y_s
+            last["s"], last["y"] = length, y_s  # the last point evaluated, for _state_at
             return event.condition(y_s), system.event_rate(q0_d, y_s)
 
         # Newton on the step map itself, bracketed in [0, dt], a fixed number of steps
         s = newton_root(g_and_rate, guess, g_lo, dt, fixed=newton_steps(integrator) if newton is None else newton)
     graph = torch.is_grad_enabled() and (y0.requires_grad or (q0 is not None and q0.requires_grad))
-    if graph:
+    if graph:  # one more step, then the state on the step map with its graph
+        with torch.no_grad():
+            s = newton_root(g_and_rate, s, g_lo, dt, fixed=1)
         y_at = integrator.step(f0 if q0 is None or not q0.requires_grad else system.flow(q0), 0.0, y0, s[:, None])
     else:
-        y_at = _state_at(integrator, f0, y0_d, s, last["s"], last["y"], hit, dt)
+        y_at, s = _state_at(system, integrator, dt, y0_d, q0_d, s, last["s"], last["y"], hit)
     if y_at.requires_grad:
         velocity, rate = _map_rate(system, integrator, q0, y0_d, s)
         rate = torch.where(hit, rate, one)
@@ -172,29 +176,36 @@ def _events(system: HybridSystem, integrator: Integrator, dt: float, y: torch.Te
     return y_end, q_plus, s, y_plus
 
 
-CONVERGED = 1e-8  # a last Newton update below this share of the step moves the state along the flow
+CONVERGED = 1e-8  # a last Newton update below this share of the step: the iteration has converged
 
 
-def _state_at(integrator: Integrator, f: Callable, y0: torch.Tensor, s: torch.Tensor, s_last: torch.Tensor,
-              y_last: torch.Tensor, hit: torch.Tensor, dt: float) -> torch.Tensor:
-    """The step map at the located offsets ``s``, ``Phi_s(y0)``, without a graph. Where Newton's
-    last update ``s - s_last`` is below :data:`CONVERGED` of the step for every hitting row (as
-    it is once the iteration has converged, at the level of rounding), the last evaluated state
-    ``y_last = Phi_{s_last}(y0)`` moved along the flow, ``y_last + f(y_last) (s - s_last)``: one
-    evaluation of the flow instead of a step, and an error of order ``(s - s_last)^2``. Otherwise
-    the step is taken again."""
+def _state_at(system: HybridSystem, integrator: Integrator, dt: float, y0: torch.Tensor, q0: Any, s: torch.Tensor,
+              s_last: torch.Tensor, y_last: torch.Tensor, hit: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The located offset and the state there, ``(Phi_s(y0), s)``, without a graph, after Newton's
+    fixed steps (the last evaluated at ``s_last``, giving ``y_last = Phi_{s_last}(y0)``).
 
-    def along(y0, s, s_last, y_last):
-        return (y_last + f(0.0, y_last) * (s - s_last)[:, None],)
+    Where the last update ``s - s_last`` is below :data:`CONVERGED` of the step for every
+    hitting row, ``s`` is converged (the next update would be of the order of its square) and
+    the state is ``y_last`` moved along the flow, ``y_last + f(y_last) (s - s_last)``, exact to
+    that order: one evaluation of the flow instead of a step. Otherwise (a step in which some
+    row has not converged) one more Newton step is taken from ``s`` (kept where it would leave
+    the step) and the state moved the same way from there."""
 
-    def again(y0, s, s_last, y_last):
-        return (integrator.step(f, 0.0, y0, s[:, None]),)
+    def along(s, s_last, y_last, y0, q0):
+        return y_last + system.flow(q0)(0.0, y_last) * (s - s_last)[:, None], s.clone()
+
+    def again(s, s_last, y_last, y0, q0):
+        y_s = integrator.step(system.flow(q0), 0.0, y0, s[:, None])
+        g, rate = system.event.condition(y_s), system.event_rate(q0, y_s)
+        step = s - g / rate
+        s_next = torch.where((g != 0) & (step >= 0) & (step <= dt) & torch.isfinite(step), step, s)
+        return along(s_next, s, y_s, y0, q0)
 
     far = (((s - s_last).abs() > CONVERGED * dt) & hit).any()
-    operands = (y0, s, s_last, y_last)
-    if torch.compiler.is_compiling():
-        return _cond(far, again, along, operands, tuple(_narrow(x) for x in operands), (_narrow(y0),))[0]
-    return (again if bool(far) else along)(*operands)[0]
+    operands = (s, s_last, y_last, y0, q0)
+    if torch.compiler.is_compiling():  # every tensor a branch reads is an operand (see masked_step)
+        return _cond(far, again, along, operands, tuple(_narrow(x) for x in operands), (_narrow(y_last), False))
+    return (again if bool(far) else along)(*operands)
 
 
 # the fewest rows of a group that a step's event work is compacted to: a block of 32 walkers at
