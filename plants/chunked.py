@@ -42,13 +42,13 @@ NEWTON_STEPS = 2  # from the Hermite guess, Newton's error squares each step: 1e
 LOW_ORDER_NEWTON_STEPS = 12  # below order 4 the flow's rate is a looser stand-in for the map's: linear convergence
 DEFAULT_CHUNK = 32
 FIRST_EVENT_CHUNK = 8  # a run to the first event ends within a few chunks: short ones waste fewer masked steps
-FIRST_EVENT_SPAN = 2.0  # seconds a chunk of a run to the first event spans at most (a stride lasts about 4 s)
+FIRST_EVENT_SPAN = 2.4  # seconds a chunk of a run to the first event spans at most (strides last 3.4 to 4.4 s near the gait)
 
 
 def first_event_chunk(dt: float) -> int:
     """Grid steps a chunk of a run to the first event takes at step ``dt``: :data:`FIRST_EVENT_CHUNK`,
-    fewer where they would span more than :data:`FIRST_EVENT_SPAN` (a stride of ten steps of 0.4 s
-    runs in two chunks of five rather than two of eight)."""
+    fewer where they would span more than :data:`FIRST_EVENT_SPAN` (strides of nine to eleven
+    steps of 0.4 s run in two chunks of six rather than two of eight)."""
     return max(1, min(FIRST_EVENT_CHUNK, math.ceil(FIRST_EVENT_SPAN / dt - 1e-9)))
 
 
