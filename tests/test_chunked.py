@@ -78,6 +78,32 @@ def test_first_impact_in_chunks_is_the_free_fall_time_with_its_gradient(float64)
     torch.testing.assert_close(dv_dh, E * G / torch.sqrt(2 * G * h), rtol=1e-9, atol=0)
 
 
+@pytest.mark.parametrize("method, dt", [("dop853", 0.4), ("dopri5", 0.1)])
+def test_an_event_whose_newton_steps_have_not_converged_takes_one_more(method, dt, float64, monkeypatch):
+    """With a single fixed Newton step the last update is still far from rounding level, so the
+    checked finish takes another step; the strides equal the reference's converged ones."""
+    walker = SimplestWalker(gamma=0.009, method=method)
+    v = torch.tensor([V_STAR, (0.19, -0.2), (0.21, -0.19), (0.25, -0.1)])
+    system = system_of(walker)
+    y, c = system.start(v)
+    ref = first_event(system, y, c, dt=dt, max_time=walker.max_step_time, integrator=walker.integrator)
+    taken = []
+    finish = chunked._state_at
+
+    def counted(*args):
+        out = finish(*args)
+        s, s_last, hit = args[5], args[6], args[8]
+        taken.append(bool((((s - s_last).abs() > chunked.CONVERGED * dt) & hit).any()))
+        return out
+
+    monkeypatch.setattr(chunked, "_state_at", counted)
+    new = first_event_chunked(system, y, _context(c, y), dt=dt, max_time=walker.max_step_time,
+                              integrator=walker.integrator, newton=1)
+    assert any(taken)  # the extra step ran
+    for a, b in zip(ref, new):
+        torch.testing.assert_close(b, a, rtol=0, atol=1e-10, equal_nan=True)
+
+
 @pytest.mark.parametrize("method", ["rk4", "euler", "dopri5"])
 def test_strides_from_garcias_points_equal_the_reference(method, float64):
     walker = SimplestWalker(gamma=0.009, method=method)
