@@ -393,6 +393,31 @@ def test_value_map_decoder_is_eq_4_7_by_hand(f64):
         assert out[b].item() == pytest.approx(num / den, rel=1e-12)
 
 
+def test_value_map_decoder_averages_another_map_with_its_fallback(f64):
+    gen = torch.Generator().manual_seed(4)
+    own, other = torch.randn(4, 5, generator=gen, dtype=F64), torch.randn(4, 5, generator=gen, dtype=F64)
+    decoder = tf.ValueMapDecoder(own, fallback=2.5)
+    activity = torch.rand(3, 4, 5, generator=gen, dtype=F64)
+    activity[2] = 0.0  # a quiet field: the fallback
+    assert torch.equal(decoder.average(activity, own), decoder(activity))
+    assert torch.allclose(decoder.average(activity, other)[:2], tf.ValueMapDecoder(other)(activity)[:2], rtol=1e-14)
+    assert decoder.average(activity, other)[2].item() == 2.5
+    with pytest.raises(ValueError, match="map's shape"):
+        decoder.average(activity, torch.zeros(5, 4, dtype=F64))
+
+
+def test_decoders_traced_read_the_same_means_as_eager(f64):
+    """Traced code takes the weighted sums as products and row sums; the values agree to rounding."""
+    gen = torch.Generator().manual_seed(5)
+    values = torch.randn(6, 7, generator=gen, dtype=F64)
+    activity = torch.rand(4, 6, 7, generator=gen, dtype=F64)
+    activity[3] = 0.0
+    value_map, centroid = tf.ValueMapDecoder(values, fallback=-1.0), tf.CentroidDecoder((6, 7), (0.0, 0.0), (1.0, 2.0))
+    for decoder in (value_map, centroid):
+        traced = torch.compile(decoder, backend="eager", fullgraph=True)
+        assert torch.allclose(traced(activity), decoder(activity), rtol=1e-14, atol=1e-15)
+
+
 def test_value_map_decoder_1d_and_one_hot_reads_the_map():
     values = torch.tensor([3.0, -1.0, 7.0, 2.0])
     decoder = tf.ValueMapDecoder(values)

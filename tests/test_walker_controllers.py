@@ -12,7 +12,7 @@ from train.walker.controllers import hip, walker
 from train.walker.experiments import V0, evaluate, exact_firing, step_gains
 from train.walker.gainmap import GainMap, fill_unwalkable, load_map
 from train.walker.kmap import GAMMA, NODES, STEP, bisect_gains, walks
-from train.walker.smnf import SMNF, SMNFSettings, log1p_small
+from train.walker.smnf import SMNF, SMNFSettings
 
 
 def test_sf_walks_20_s_from_v0(float64):
@@ -69,18 +69,14 @@ def test_smnf_output_is_the_weighted_average_of_the_map(float64):
     assert k.item() == pytest.approx(want.item(), rel=1e-12)
 
 
-def test_the_readouts_log1p_agrees_with_torchs_in_value_and_gradient(float64):
-    x = torch.cat([torch.linspace(-700.0, 20.0, 200001), torch.tensor([-37.0, -36.7, 0.0, 1e-300])])
-    e = torch.exp(x)
-    ours, theirs = log1p_small(e), torch.log1p(e)
-    kept = theirs > 0
-    assert float(((ours - theirs) / theirs)[kept].abs().max()) < 5e-16  # a few ulps
-    assert torch.equal(ours[~kept], theirs[~kept])
-    x.requires_grad_()
-    (grad,) = torch.autograd.grad(log1p_small(torch.exp(x)).sum(), x)
-    sigmoid = torch.sigmoid(x.detach())
-    assert float(((grad - sigmoid) / sigmoid)[sigmoid > 0].abs().max()) < 1e-15
-    assert torch.autograd.gradcheck(lambda t: log1p_small(torch.exp(t)), (torch.linspace(-40.0, 19.0, 40).requires_grad_(),))
+def test_smnf_lifted_gain_is_the_blend_of_the_two_readouts(float64):
+    smnf = SMNF(settings=SMNFSettings(lift=0.375))
+    u = torch.randn(5, NODES * NODES, generator=torch.Generator().manual_seed(3)) - 0.5
+    w = smnf.weights(u).reshape(-1, NODES, NODES)
+    want = smnf.readout(w) + 0.375 * (smnf.lifted(w) - smnf.readout(w))
+    got = smnf.gain(u, smnf.context(torch.zeros(5, 2)))
+    assert not torch.equal(smnf.readout(w), smnf.lifted(w))  # the two maps differ here
+    assert torch.allclose(got, want, rtol=1e-14, atol=0.0)
 
 
 def test_smnf_input_codes_the_rescaled_point(float64):

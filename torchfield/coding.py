@@ -330,7 +330,11 @@ def _weighted_mean(a: torch.Tensor, values: torch.Tensor, fallback: torch.Tensor
     """
     total = a.sum(dim=1, keepdim=True)
     live = ~(total.abs() <= eps)  # NaN totals count as live, and divide to NaN
-    mean = (a @ values) / torch.where(live, total, torch.ones_like(total))
+    if torch.compiler.is_compiling():  # products and row sums fuse with the kernel that computes `a`;
+        weighted = (a[:, :, None] * values).sum(dim=1)  # a matrix product is a library call and a buffer
+    else:
+        weighted = a @ values
+    mean = weighted / torch.where(live, total, torch.ones_like(total))
     return torch.where(live, mean, fallback)
 
 
@@ -382,5 +386,14 @@ class ValueMapDecoder(ExactValues):
         check_finite(activity, "activity")
         if tuple(activity.shape[1:]) != tuple(self.values.shape):
             raise ValueError(f"`activity` needs shape (B, *{tuple(self.values.shape)}), got {tuple(activity.shape)}")
+        return self.average(activity, self.values)
+
+    def average(self, activity: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """``sum_x V(x) a(x) / sum_x a(x)`` for another map ``values`` of the same shape, with this
+        decoder's fallback (a blend of two maps read in one pass: the mean is linear in the map).
+
+        Shape: ``activity`` ``(B, *shape)``, ``values`` ``shape`` -> ``(B,)``."""
+        if tuple(values.shape) != tuple(self.values.shape):
+            raise ValueError(f"`values` must have the map's shape {tuple(self.values.shape)}, got {tuple(values.shape)}")
         a = activity.flatten(1)
-        return _weighted_mean(a, self.values.reshape(-1, 1), self.fallback, self.eps)[:, 0]
+        return _weighted_mean(a, values.reshape(-1, 1), self.fallback, self.eps)[:, 0]

@@ -55,19 +55,6 @@ from .kmap import NODES, STEP
 SPAN = (NODES - 1) * STEP  # 0.4: the shipped map's extent along each axis, the unit of the field's square
 
 
-def log1p_small(e: torch.Tensor) -> torch.Tensor:
-    r"""``log(1 + e)`` for ``e >= 0`` from ``log`` rather than ``log1p`` (about half the cost of the
-    readout's transcendentals in a compiled step). With ``u = 1 + e`` rounded,
-    ``log(1 + e) = log(u) r``, ``r = e / (u - 1)``, to a few ulps (Goldberg 1991, theorem 4), and
-    ``e`` where ``u`` rounds to 1. ``r`` is 1 only up to rounding, so it is held constant and a
-    term of value exactly 0 carries the rest of the derivative: the gradient is ``1 / u``, that of
-    ``log1p`` to rounding."""
-    u = 1.0 + e
-    r = (e / torch.where(u == 1.0, torch.ones_like(u), u - 1.0)).detach()
-    rest = ((1.0 - r) / u).detach()
-    return torch.where(u == 1.0, e, torch.log(u) * r + (e - e.detach()) * rest)
-
-
 @dataclass(frozen=True)
 class SMNFSettings:
     """The hand-set SMNF (distances in units of the unit square; one cell is 1/17 = 0.059).
@@ -165,8 +152,9 @@ class SMNF(GainSchedule):
     def gain(self, z: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         w = self.weights(z).reshape(-1, self.nodes, self.nodes)
         if not self.lift.requires_grad and readable(self.lift) and float(self.lift) == 0.0:
-            return self.readout(w)  # the map itself: one readout (a trace takes the blend, equal at lift 0)
-        return self.readout(w) + self.lift * (self.lifted(w) - self.readout(w))
+            return self.readout(w)  # the map itself (a trace takes the blend, the same map at lift 0)
+        # linear in the map: one weighted mean over W = M + lift (M_1 - M); both share the fallback
+        return self.readout.average(w, self.readout.values + self.lift * (self.lifted.values - self.readout.values))
 
     def weights(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weights: the soft positive part of the potentials, same shape as ``z``."""
@@ -174,7 +162,7 @@ class SMNF(GainSchedule):
         x = beta * z  # softplus (linear above 20, as torch's), written out so that a compiled chunk fuses
         # it; the exponent is clamped so that the branch not taken has a finite gradient
         e = torch.exp(x.clamp(max=20.0))
-        return torch.where(x > 20.0, x, log1p_small(e)) / beta
+        return torch.where(x > 20.0, x, torch.log1p(e)) / beta
 
     def centroid(self, z: torch.Tensor) -> torch.Tensor:
         """The action node's weighted centre of the field in Poincare coordinates, ``(B, 2)``."""
