@@ -13,7 +13,7 @@ from plants import CartPole, GainLaw, SimplestWalker, SwingLegPD
 from train.checkpoint import load_checkpoint
 from train.fitness import stability_f1
 from train.params import ParameterSpace
-from train.problem import ProblemSum, RolloutProblem
+from train.problem import Evaluation, ProblemSum, RolloutProblem
 from train.runner import make_trainer
 
 V0 = (0.02, -0.39)
@@ -181,6 +181,34 @@ def test_loss_reduces_like_evaluate_and_a_problem_sum_adds_its_parts(float64):
                            space=ParameterSpace(law, log=["k0"]))
     with pytest.raises(ValueError, match="one ParameterSpace"):
         ProblemSum(mean, other)  # the same names read in other coordinates
+
+
+def test_a_problem_sum_leaves_individuals_at_minus_infinity_out_of_its_later_parts(float64):
+    class Part:
+        dim = 2
+
+        def __init__(self, fn):
+            self.fn, self.seen = fn, []
+
+        def evaluate(self, population):
+            self.seen.append(population.clone())
+            fitness = self.fn(population)
+            return Evaluation(fitness, ~torch.isfinite(fitness))
+
+    Part.controller, Part.space = object(), object()
+    # the first part: -inf where the first coordinate is negative (a fall); the second: finite or -inf
+    first = Part(lambda x: torch.where(x[:, 0] < 0, torch.tensor(-math.inf), -x[:, 0] ** 2))
+    second = Part(lambda x: torch.where(x[:, 1] > 5, torch.tensor(-math.inf), -x[:, 1]))
+    population = torch.tensor([[1.0, 2.0], [-1.0, 3.0], [2.0, 9.0], [-3.0, 1.0], [0.5, -1.0]])
+    out = ProblemSum(first, second).evaluate(population)
+    assert torch.equal(second.seen[0], population[[0, 2, 4]])  # the two that fell are not evaluated again
+    want = first.fn(population) + second.fn(population)
+    assert torch.equal(out.fitness, want)
+    assert out.diverged.tolist() == [False, True, True, True, False]
+    everyone_fell = Part(lambda x: torch.full((x.shape[0],), -math.inf))
+    last = Part(lambda x: -x[:, 1])
+    assert torch.isneginf(ProblemSum(everyone_fell, last).evaluate(population).fitness).all()
+    assert last.seen == []  # nothing left to evaluate
 
 
 def test_make_trainer_refuses_options_its_method_ignores(float64):

@@ -213,6 +213,35 @@ def test_tuning_resumes_exactly_and_never_returns_worse_than_hand_set(tmp_path, 
     assert set(saved["settings"]) == set(base.to_dict())
 
 
+def test_the_tuning_cost_checks_only_the_required_points_and_equals_checking_all(float64):
+    """A fall from a point the hand-set SMNF does not walk from costs nothing, so the problem
+    walks from the required points only; the cost is the one of walking from all of them."""
+    from train.problem import ProblemSum, RolloutProblem
+    from train.walker.tuning import LOST_PENALTY, V0, check_points, encode, problem, walks_from
+
+    m, base = load_map(), SMNFSettings()
+    points = check_points(8)
+    required, _ = walks_from(base, m, points, t_end=4.0, dt=0.1)
+    assert 0 < int(required.sum()) < points.shape[0]
+    prob = problem(m, required, points, t_end=3.0, t_check=4.0, dt=0.1)
+    assert prob.parts[1].initial_states.shape[0] == int(required.sum())
+    law, space, w = prob.parts[0].controller, prob.space, prob.parts[0].plant
+
+    def effort(record, dt):
+        return torch.where(record.fallen, torch.full_like(record.effort, -math.inf), -record.effort)
+
+    def lost(record, dt):
+        return -LOST_PENALTY * (required & record.fallen).to(record.effort.dtype)
+
+    every_point = ProblemSum(RolloutProblem(law, w, torch.tensor([V0]), t_end=3.0, dt=0.1, fitness=effort, space=space),
+                             RolloutProblem(law, w, points, t_end=4.0, dt=0.1, fitness=lost, space=space, reduce="sum"))
+    x = encode(base)
+    population = torch.stack([x, x + 0.3, x + torch.linspace(-0.5, 0.5, x.numel())])
+    ours, theirs = prob.evaluate(population).fitness, every_point.evaluate(population).fitness
+    assert torch.isneginf(theirs).any() and torch.isfinite(theirs).any()  # some fall from v0, some walk
+    assert torch.allclose(ours, theirs, rtol=1e-12, atol=0.0) and torch.equal(torch.isneginf(ours), torch.isneginf(theirs))
+
+
 def test_convergence_is_measured_against_the_fixed_point(float64):
     from train.walker.experiments import summarise
 

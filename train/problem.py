@@ -255,6 +255,9 @@ class ProblemSum(Problem):
     each start of a shorter check that falls).
 
     Each part evaluates the population its own way; an individual diverges where any part does.
+    The parts run in order, and an individual whose fitness is already ``-inf`` (a part's worst
+    value: a fall, a divergence) is left out of the later parts, whose values cannot raise it
+    (each part's fitness is finite or ``-inf``).
     """
 
     def __init__(self, *parts: RolloutProblem) -> None:
@@ -269,11 +272,15 @@ class ProblemSum(Problem):
         self.controller, self.space, self.dim = first.controller, first.space, first.dim
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
-        results = [p.evaluate(population) for p in self.parts]
-        fitness = results[0].fitness
-        diverged = results[0].diverged
-        for r in results[1:]:
-            fitness, diverged = fitness + r.fitness, diverged | r.diverged
+        first = self.parts[0].evaluate(population)
+        fitness, diverged = first.fitness.clone(), first.diverged.clone()
+        for part in self.parts[1:]:
+            open_ = (fitness > -math.inf).nonzero().flatten()  # NaN is not open: it stays NaN
+            if open_.numel() == 0:
+                break
+            result = part.evaluate(population if open_.numel() == fitness.numel() else population[open_.cpu()])
+            fitness[open_] += result.fitness.to(fitness.device)
+            diverged[open_] |= result.diverged.to(diverged.device)
         return Evaluation(fitness, diverged)
 
     def loss(self) -> torch.Tensor:

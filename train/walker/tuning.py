@@ -72,7 +72,9 @@ def walks_from(settings: SMNFSettings, kmap: torch.Tensor, v: torch.Tensor, *, t
 
 def problem(kmap: torch.Tensor, required: torch.Tensor, points: torch.Tensor, *, t_end: float, t_check: float,
             dt: float, base: SMNFSettings | None = None) -> ProblemSum:
-    """Fitness ``-J`` of SMNF parameter vectors (see the module docstring), starting from ``base``."""
+    """Fitness ``-J`` of SMNF parameter vectors (see the module docstring), starting from ``base``:
+    the walk from ``v0``, then (for the settings that walk from it) the check walks from the
+    ``points`` where ``required`` holds (a fall from any other point would cost nothing)."""
     walker = make_walker("smnf", kmap, base or SMNFSettings())
     law: SMNF = walker.hip.law
     names = list(PARAMETERS.values())
@@ -82,17 +84,20 @@ def problem(kmap: torch.Tensor, required: torch.Tensor, points: torch.Tensor, *,
         return torch.where(record.fallen, torch.full_like(record.effort, -math.inf), -record.effort)
 
     def lost(record, dt_: float) -> torch.Tensor:
-        return -LOST_PENALTY * (required & record.fallen).to(record.effort.dtype)
+        return -LOST_PENALTY * record.fallen.to(record.effort.dtype)
 
     v0 = torch.tensor([V0], dtype=points.dtype)
-    return ProblemSum(RolloutProblem(law, walker, v0, t_end=t_end, dt=dt, fitness=effort, space=space),
-                      RolloutProblem(law, walker, points, t_end=t_check, dt=dt, fitness=lost, space=space,
-                                     reduce="sum"))
+    parts = [RolloutProblem(law, walker, v0, t_end=t_end, dt=dt, fitness=effort, space=space)]
+    if bool(required.any()):  # a setting is checked from the required points only: the others cost nothing
+        parts.append(RolloutProblem(law, walker, points[required], t_end=t_check, dt=dt, fitness=lost, space=space,
+                                    reduce="sum"))
+    return ProblemSum(*parts)
 
 
 def _cost(prob: ProblemSum, x: torch.Tensor, required: torch.Tensor) -> dict:
     """The parts of ``J`` at search vector ``x``."""
-    effort_part, check_part = (p.evaluate(x[None]).fitness[0] for p in prob.parts)
+    effort_part, *check = (p.evaluate(x[None]).fitness[0] for p in prob.parts)
+    check_part = check[0] if check else torch.zeros((), dtype=effort_part.dtype)  # no point to keep
     lost = round(-float(check_part) / LOST_PENALTY)
     walked = math.isfinite(float(effort_part))
     return {"cost": -float(effort_part + check_part), "walked": walked,
@@ -130,8 +135,8 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     prob = problem(kmap, required, points, t_end=t_end, t_check=t_check, dt=dt, base=start or base)
     hand = _cost(prob, encode(base), required)
     if method == "bptt":
-        effort_part, check_part = prob.parts
-        trainer = make_trainer(effort_part, method, lr=lr, clip=None, guard=check_part)
+        effort_part, *check = prob.parts
+        trainer = make_trainer(effort_part, method, lr=lr, clip=None, guard=check[0] if check else None)
     else:
         trainer = make_trainer(prob, method, seed=seed, population=population, sigma=sigma)
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
