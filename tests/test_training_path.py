@@ -211,6 +211,33 @@ def test_a_problem_sum_leaves_individuals_at_minus_infinity_out_of_its_later_par
     assert last.seen == []  # nothing left to evaluate
 
 
+def test_a_problem_sum_gives_each_parts_fitness_of_a_vector_it_evaluated_without_evaluating_again(float64):
+    class Part:
+        dim = 2
+
+        def __init__(self, fn):
+            self.fn, self.calls = fn, 0
+
+        def evaluate(self, population):
+            self.calls += 1
+            fitness = self.fn(population)
+            return Evaluation(fitness, ~torch.isfinite(fitness))
+
+    Part.controller, Part.space = object(), object()
+    first = Part(lambda x: torch.where(x[:, 0] < 0, torch.tensor(-math.inf), -x[:, 0] ** 2))
+    second = Part(lambda x: -x[:, 1])
+    both = ProblemSum(first, second)
+    population = torch.tensor([[1.0, 2.0], [-1.0, 3.0]])
+    both.evaluate(population)
+    assert (first.calls, second.calls) == (1, 1)
+    assert both.part_fitness(population[0].clone()) == [-1.0, -2.0]  # remembered: nothing evaluated
+    assert (first.calls, second.calls) == (1, 1)
+    assert both.part_fitness(population[1]) == [-math.inf, -3.0]  # left out of the second part: evaluated now
+    assert (first.calls, second.calls) == (1, 2)
+    assert both.part_fitness(torch.tensor([0.5, 1.0])) == [-0.25, -1.0]  # never seen: every part
+    assert (first.calls, second.calls) == (2, 3)
+
+
 def test_make_trainer_refuses_options_its_method_ignores(float64):
     _, problem = walker_problem()
     with pytest.raises(ValueError, match="'start'"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -249,6 +250,9 @@ class RolloutProblem(Problem):
         return -(fitness.sum() if self.reduce == "sum" else fitness.mean())
 
 
+REMEMBERED = 1024  # vectors whose part fitnesses a ProblemSum keeps
+
+
 class ProblemSum(Problem):
     """Several problems over one module and space, their fitnesses added: an objective made of
     rollouts of different lengths or starts (say, effort over a long walk plus a penalty for
@@ -257,7 +261,9 @@ class ProblemSum(Problem):
     Each part evaluates the population its own way; an individual diverges where any part does.
     The parts run in order, and an individual whose fitness is already ``-inf`` (a part's worst
     value: a fall, a divergence) is left out of the later parts, whose values cannot raise it
-    (each part's fitness is finite or ``-inf``).
+    (each part's fitness is finite or ``-inf``). Each part's fitness of the last
+    :data:`REMEMBERED` vectors evaluated is kept (:meth:`part_fitness`), so that a run's report
+    of its best vector does not walk it again.
     """
 
     def __init__(self, *parts: RolloutProblem) -> None:
@@ -270,18 +276,45 @@ class ProblemSum(Problem):
                                  "ParameterSpace object: pass space=the same space to each part")
         self.parts = parts
         self.controller, self.space, self.dim = first.controller, first.space, first.dim
+        self._remembered: OrderedDict[bytes, list[float | None]] = OrderedDict()
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
         first = self.parts[0].evaluate(population)
         fitness, diverged = first.fitness.clone(), first.diverged.clone()
-        for part in self.parts[1:]:
+        values = [first.fitness.tolist()] + [[None] * len(fitness) for _ in self.parts[1:]]
+        for j, part in enumerate(self.parts[1:], 1):
             open_ = (fitness > -math.inf).nonzero().flatten()  # NaN is not open: it stays NaN
             if open_.numel() == 0:
                 break
             result = part.evaluate(population if open_.numel() == fitness.numel() else population[open_.cpu()])
             fitness[open_] += result.fitness.to(fitness.device)
             diverged[open_] |= result.diverged.to(diverged.device)
+            for i, value in zip(open_.tolist(), result.fitness.tolist()):
+                values[j][i] = value
+        for i, x in enumerate(population):
+            self._remember(x, [v[i] for v in values])
         return Evaluation(fitness, diverged)
+
+    @staticmethod
+    def _key(x: torch.Tensor) -> bytes:
+        return x.detach().to("cpu", torch.float64).contiguous().numpy().tobytes()
+
+    def _remember(self, x: torch.Tensor, values: list[float | None]) -> None:
+        key = self._key(x)
+        self._remembered[key] = values
+        self._remembered.move_to_end(key)
+        while len(self._remembered) > REMEMBERED:
+            self._remembered.popitem(last=False)
+
+    def part_fitness(self, x: torch.Tensor) -> list[float]:
+        """Each part's fitness of the vector ``x`` ``(D,)``: as the last evaluation of it gave them
+        (a generation's, say), or evaluated now for the parts it was left out of, or all of them
+        for a vector not evaluated lately."""
+        known = self._remembered.get(self._key(x), [None] * len(self.parts))
+        values = [float(part.evaluate(x[None]).fitness[0]) if value is None else value
+                  for part, value in zip(self.parts, known)]
+        self._remember(x, values)
+        return values
 
     def loss(self) -> torch.Tensor:
         return sum(p.loss() for p in self.parts)

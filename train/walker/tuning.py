@@ -94,14 +94,19 @@ def problem(kmap: torch.Tensor, required: torch.Tensor, points: torch.Tensor, *,
     return ProblemSum(*parts)
 
 
-def _cost(prob: ProblemSum, x: torch.Tensor, required: torch.Tensor) -> dict:
-    """The parts of ``J`` at search vector ``x``."""
-    effort_part, *check = (p.evaluate(x[None]).fitness[0] for p in prob.parts)
-    check_part = check[0] if check else torch.zeros((), dtype=effort_part.dtype)  # no point to keep
-    lost = round(-float(check_part) / LOST_PENALTY)
-    walked = math.isfinite(float(effort_part))
-    return {"cost": -float(effort_part + check_part), "walked": walked,
-            "effort": -float(effort_part) if walked else math.inf, "lost": lost}
+def _cost(prob: ProblemSum, x: torch.Tensor, *, hand_set: bool = False) -> dict:
+    """The parts of ``J`` at search vector ``x``: as the problem's last evaluation of ``x`` gave
+    them (:meth:`~train.problem.ProblemSum.part_fitness`). The hand-set vector walks from
+    every required point by their definition, so its check part is 0 without walking."""
+    if hand_set:
+        effort_part, check_part = float(prob.parts[0].evaluate(x[None]).fitness[0]), 0.0
+    else:
+        effort_part, *check = prob.part_fitness(x)
+        check_part = check[0] if check else 0.0  # no point to keep
+    walked = math.isfinite(effort_part)
+    lost = round(-check_part / LOST_PENALTY) if math.isfinite(check_part) else None
+    return {"cost": -(effort_part + check_part), "walked": walked,
+            "effort": -effort_part if walked else math.inf, "lost": lost}
 
 
 def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigma: float = 0.4, seed: int = 0,
@@ -133,7 +138,7 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     points = check_points(every)
     required, _ = walks_from(base, kmap, points, t_end=t_check, dt=dt)
     prob = problem(kmap, required, points, t_end=t_end, t_check=t_check, dt=dt, base=start or base)
-    hand = _cost(prob, encode(base), required)
+    hand = _cost(prob, encode(base), hand_set=True)
     if method == "bptt":
         effort_part, *check = prob.parts
         trainer = make_trainer(effort_part, method, lr=lr, clip=None, guard=check[0] if check else None)
@@ -144,7 +149,7 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     if result["interrupted"]:  # no settings from a partial run; the checkpoint resumes it
         raise KeyboardInterrupt
     best_x = result["best_vector"]
-    tuned = hand if best_x is None else _cost(prob, best_x, required)
+    tuned = hand if best_x is None else _cost(prob, best_x)
     settings = base if best_x is None or tuned["cost"] >= hand["cost"] else decode(best_x, start or base)
     report = {"settings": asdict(settings), "evaluate_only": generations == 0,
               "tuned": None if generations == 0 else (tuned if settings is not base else hand), "hand_set": hand,
