@@ -52,7 +52,8 @@ def enabled() -> bool:
     return os.environ.get("TORCHFIELD_COMPILE", "1") != "0"
 
 
-def _always() -> bool:
+def always() -> bool:
+    """Whether ``$TORCHFIELD_COMPILE`` is ``always``: compile whatever a run's length."""
     return os.environ.get("TORCHFIELD_COMPILE", "1") == "always"
 
 
@@ -201,7 +202,7 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable, *, payoff: 
                     source_digest(owner), describe, str(steps), _signature(tuple(kernels)), shapes, str(spec),
                     str([(type(m).__qualname__, name) for m, name, _ in held]), str(names), torchfield.__version__,
                 ]).encode()).hexdigest()[:32]
-            if key not in _LOADED and not (cache_dir() / f"{key}.pt2").is_file() and not _always():
+            if key not in _LOADED and not (cache_dir() / f"{key}.pt2").is_file() and not always():
                 start = time.perf_counter()
                 out = fn(*args)
                 spent = _SPENT.get(key, 0.0) + (time.perf_counter() - start) * calls

@@ -9,7 +9,8 @@ re-read from the new Poincare point at each one when the law ``rereads``.
 from __future__ import annotations
 
 import weakref
-from contextlib import nullcontext
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -66,6 +67,7 @@ class Walking(HybridSystem):
     def __init__(self, walker: SimplestWalker) -> None:
         self.walker = walker
         self.event = walker.event
+        self.fused = False  # set for the length of a walk whose steps are fused (see walk)
 
     @property
     def hip(self):
@@ -77,7 +79,7 @@ class Walking(HybridSystem):
 
     @property
     def compiled(self) -> bool:
-        return self.walker.compiled
+        return self.walker.compiled or self.fused
 
     @property
     def groups(self) -> int:
@@ -220,6 +222,31 @@ def _on_reference(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: t
     return recorded or (not blocks and v.shape[0] > CHUNKED_MAX_BATCH and _stateful(walker))
 
 
+FUSED_GRAPH_STEPS = 3000  # a recorded walk of a field this long fuses its steps: compiling them once
+# (about 40 s cold, seconds once inductor's cache holds them) against about 10 ms a step of
+# eager forward and backward at batch 1 (2.8 ms fused)
+
+
+def _fuses(walker: SimplestWalker, v: torch.Tensor, y: torch.Tensor, c: torch.Tensor | None, steps: int) -> bool:
+    """Whether a walk on the reference simulator fuses its steps with ``torch.compile`` though the
+    walker was not built ``compiled``: a stateful hip law's walk that autograd records, of at
+    least :data:`FUSED_GRAPH_STEPS` steps (any length with ``TORCHFIELD_COMPILE=always``), where
+    :func:`plants.compiled.enabled`."""
+    if not compiled.enabled() or not _stateful(walker) or _population(walker):
+        return False
+    recorded = _recorded(walker, *(t for t in (v, y, c) if t is not None))
+    return recorded and (steps >= FUSED_GRAPH_STEPS or compiled.always())
+
+
+@contextmanager
+def _fused(system: Walking, on: bool) -> Iterator[None]:
+    before, system.fused = system.fused, system.fused or on
+    try:
+        yield
+    finally:
+        system.fused = before
+
+
 def _stateful(walker: SimplestWalker) -> bool:
     """Whether the hip law has a state of its own (a field): a passive walker's and a constant
     gain's chunks are faster than the reference at any batch, a field's only at small ones."""
@@ -258,7 +285,8 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
     Without autograd, the walk runs in branch-free chunks (:func:`plants.chunked.simulate_chunked`),
     compiled where :func:`plants.compiled.enabled`, a stateful hip law's in blocks of
     :data:`CHUNKED_MAX_BATCH` live rows; where chunks run eagerly, a stateful law's batches over
-    :data:`CHUNKED_MAX_BATCH`, and every walk under autograd, run on the reference simulator.
+    :data:`CHUNKED_MAX_BATCH`, and every walk under autograd, run on the reference simulator,
+    whose steps a long recorded walk of a field fuses with ``torch.compile`` (see :func:`_fuses`).
     """
     if dt is None and tol is None:
         dt, integrator = WALK_DT, walker.integrator
@@ -273,7 +301,8 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
     with _held(walker):
         blocks = compiled.enabled()  # eagerly, the reference's live-row stepping wins at large batches
         if _on_reference(walker, v0, y, c, blocks=blocks):
-            traj = simulate(system, y, c, dt=dt, steps=steps, integrator=integrator, observe=observe)
+            with _fused(system, _fuses(walker, v0, y, c, steps)):
+                traj = simulate(system, y, c, dt=dt, steps=steps, integrator=integrator, observe=observe)
             poincare = traj.event_states[:, :, [0, 2]]
         else:  # keeps only the Poincare points of its post-strike states
             traj = simulate_chunked(system, y, _context(c, y), dt=dt, steps=steps, integrator=integrator,

@@ -75,3 +75,44 @@ def test_curves_command_draws_finished_and_interrupted_runs(tmp_path):
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["a (a)"] == {"generations": 2, "minutes": 0.33, "best_cost": 55.0}
     assert (tmp_path / "fig" / "tuning_curves.png").stat().st_size > 1000
+
+
+def test_a_long_recorded_walk_of_a_field_fuses_its_steps_and_agrees_with_the_eager_walk(float64, monkeypatch):
+    """Under autograd a field's walk runs on the reference simulator; a long one (or any with
+    TORCHFIELD_COMPILE=always) fuses each step with torch.compile. Effort and gradient agree."""
+    import torch
+
+    from plants import walking
+    from train.walker.controllers import walker as make_walker
+    from train.walker.gainmap import load_map
+
+    kmap = load_map()[6:9, 6:9]
+    v = torch.tensor([[0.2, -0.2]])
+    compile_ = torch.compile  # traced and differentiated by AOTAutograd, run by eager kernels: a short compile
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: compile_(fn, backend="aot_eager"))
+
+    def effort_and_gradient(compile_mode: str):
+        monkeypatch.setenv("TORCHFIELD_COMPILE", compile_mode)
+        w = make_walker("smnf", kmap)
+        law = w.hip.law
+        record = w.rollout(v, 1.0, dt=0.02)
+        (grad,) = torch.autograd.grad(record.effort.sum(), law.input.kernel.a_exc)
+        return record.effort, grad, walking.system_of(w)
+
+    long_walk = walking.FUSED_GRAPH_STEPS
+    y = torch.zeros(1, 2)
+    plain = make_walker("smnf", kmap)
+    monkeypatch.setenv("TORCHFIELD_COMPILE", "1")
+    with torch.no_grad():
+        assert not walking._fuses(plain, y, y, None, long_walk)  # nothing recorded
+    assert walking._fuses(plain, y, y, None, long_walk) and not walking._fuses(plain, y, y, None, long_walk - 1)
+    assert not walking._fuses(make_walker("sf"), y, y, None, long_walk)  # no field: the chunks are fast
+    monkeypatch.setenv("TORCHFIELD_COMPILE", "0")
+    assert not walking._fuses(plain, y, y, None, long_walk)
+    eager_effort, eager_grad, eager_system = effort_and_gradient("0")
+    fused_effort, fused_grad, fused_system = effort_and_gradient("always")
+    assert "_compiled_parts" in fused_system.__dict__ and "_compiled_parts" not in eager_system.__dict__
+    assert not fused_system.fused  # only for the walk's length
+    torch.testing.assert_close(fused_effort, eager_effort, rtol=1e-12, atol=0.0)
+    torch.testing.assert_close(fused_grad, eager_grad, rtol=1e-10, atol=0.0)
+    assert float(eager_grad) != 0.0
