@@ -113,3 +113,23 @@ def test_bad_trace_arguments_are_refused():
         trace.step(trace.initial_state(1), torch.zeros(1, 4), dt=0.1)
     with pytest.raises((ValueError, TypeError), match="`dt`"):
         trace.step(trace.initial_state(1), torch.zeros(1, 5), dt=-0.1)
+
+
+def test_a_trace_step_longer_than_its_time_constants_is_refused():
+    trace = tf.MemoryTrace(4, tau_build=0.1, tau_decay=2.0, dtype=F64)
+    p, activity = trace.initial_state(1), torch.ones(1, 4, dtype=F64)
+    assert float(trace.step(p, activity, dt=0.1).max()) == pytest.approx(1.0)  # at tau_build: at most the target
+    with pytest.raises(ValueError, match="`dt`=2.0 is longer than the trace's `tau_build`=0.1"):
+        trace.step(p, activity, dt=2.0)  # Euler would take the trace to 20
+    slow_decay = tf.MemoryTrace(4, tau_build=1.0, tau_decay=0.5, dtype=F64)
+    with pytest.raises(ValueError, match="`tau_decay`"):
+        slow_decay.step(p, activity, dt=0.8)
+
+
+def test_activity_that_is_not_finite_makes_its_samples_trace_nan_and_no_other():
+    trace = tf.MemoryTrace(3, tau_build=0.2, tau_decay=1.0, dtype=F64)
+    p = torch.full((3, 3), 0.5, dtype=F64)
+    activity = torch.tensor([[1.0, 0.0, 0.0], [math.nan, 0.0, 0.0], [0.0, -math.inf, 0.0]], dtype=F64)
+    with tf.no_validation():
+        q = trace.step(p, activity, dt=0.1)
+    assert torch.isfinite(q[0]).all() and torch.isnan(q[1:]).all()

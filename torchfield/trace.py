@@ -15,6 +15,8 @@ active before is pre-activated: learning, habituation and the priming of a choic
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -76,12 +78,22 @@ class MemoryTrace(nn.Module):
         anywhere = active.flatten(1).any(dim=1).reshape((-1,) + (1,) * len(dims))
         build = (activity - p) / self.tau_build
         decay = -p / self.tau_decay
-        return torch.where(active, build, torch.where(anywhere, decay, torch.zeros_like(p)))
+        rate = torch.where(active, build, torch.where(anywhere, decay, torch.zeros_like(p)))
+        # a sample whose activity is not finite has no defined active set: its whole rate is NaN,
+        # so that the trace shows it rather than decaying as if the cell were silent
+        sound = torch.isfinite(activity).flatten(1).all(dim=1).reshape(anywhere.shape)
+        return torch.where(sound, rate, torch.full_like(rate, math.nan))
 
     def step(self, p: torch.Tensor, activity: torch.Tensor, *, dt: float,
              method: str | Integrator = "euler") -> torch.Tensor:
-        """One step of length ``dt`` with ``activity`` held over it (default Euler, as DFT tools step)."""
+        """One step of length ``dt`` with ``activity`` held over it (default Euler, as DFT tools step).
+        ``dt`` may not exceed the shorter time constant: a longer explicit step passes the value it
+        relaxes towards (an Euler step of ``20 tau_build`` takes a trace from 0 to 20 times the activity)."""
         check_dt(dt, dtype=p.dtype)
+        shortest, name = min((self.tau_build, "tau_build"), (self.tau_decay, "tau_decay"))
+        if float(dt) > shortest:
+            raise ValueError(f"`dt`={float(dt)!r} is longer than the trace's `{name}`={shortest!r}: an explicit step "
+                             f"that long overshoots; pass dt <= {shortest!r} or a longer `{name}`")
         integrator = get_integrator(method)
         self._check(activity, "activity")
         return integrator.step(lambda t, y: self.rate(y, activity), 0.0, p, dt)
