@@ -14,8 +14,8 @@ class FixedPoint:
     v: torch.Tensor  # (B, 2) fixed points (theta*, theta_dot*)
     step_time: torch.Tensor  # (B,) stride period at v
     jacobian: torch.Tensor  # (B, 2, 2) d stride / d v at v
-    multipliers: torch.Tensor  # (B, 2) complex eigenvalues of the Jacobian
-    residual: torch.Tensor  # (B,) |stride(v) - v|
+    multipliers: torch.Tensor  # (B, 2) complex eigenvalues of the Jacobian (NaN where the walker falls from v)
+    residual: torch.Tensor  # (B,) |stride(v) - v| (NaN where it falls)
     converged: torch.Tensor  # (B,) bool
 
 
@@ -62,8 +62,14 @@ def fixed_point(
         v = torch.where(fallen[:, None], v, v + delta)
     v_next, step_time, fallen, jac = stride_jacobian(walker, v, dt=dt)
     res = (v_next - v).norm(dim=1)
-    return FixedPoint(v=v, step_time=step_time, jacobian=jac, multipliers=torch.linalg.eigvals(jac),
-                      residual=res, converged=(res < max(tol, 1e-9)) & ~fallen)
+    # a sample that falls from where Newton left it has no stride, so no multipliers: NaN, never
+    # the zeros of its Jacobian, which would read as a stable gait
+    nan = torch.full_like(res, torch.nan)
+    jac = torch.where(fallen[:, None, None], nan[:, None, None], jac)
+    multipliers = torch.linalg.eigvals(jac.nan_to_num())
+    multipliers = torch.where(fallen[:, None], torch.full_like(multipliers, complex(torch.nan, torch.nan)), multipliers)
+    return FixedPoint(v=v, step_time=torch.where(fallen, nan, step_time), jacobian=jac, multipliers=multipliers,
+                      residual=torch.where(fallen, nan, res), converged=(res < max(tol, 1e-9)) & ~fallen)
 
 
 @dataclass
@@ -114,7 +120,11 @@ def full_fixed_point(walker: SimplestWalker, v: torch.Tensor, z: torch.Tensor, *
         x = x + torch.linalg.solve(jac - eye, -residual)
     x_next, period, fallen, jac = return_map_jacobian(walker, x[:2], x[2:], dt=dt)
     res = float((x_next - x).norm())
-    mult = torch.linalg.eigvals(jac)
-    mult = mult[torch.argsort(mult.abs(), descending=True)]
+    if fallen:  # no return from this state: no multipliers (NaN, never the zeros of its Jacobian)
+        jac, res = torch.full_like(jac, torch.nan), torch.nan
+        mult = torch.full((jac.shape[0],), complex(torch.nan, torch.nan), dtype=torch.linalg.eigvals(eye).dtype)
+    else:
+        mult = torch.linalg.eigvals(jac)
+        mult = mult[torch.argsort(mult.abs(), descending=True)]
     return FullFixedPoint(v=x[:2], z=x[2:], step_time=period, jacobian=jac, multipliers=mult, residual=res,
                           converged=(res < max(tol, accept)) and not fallen)

@@ -58,6 +58,16 @@ def test_garcia_fixed_point_and_period(float64):
     assert fp.multipliers[0].abs().max() < 1 < fp.multipliers[1].abs().max()
 
 
+def test_a_fixed_point_from_a_guess_that_falls_has_no_multipliers(float64):
+    walker = SimplestWalker(gamma=0.009)
+    fp = fixed_point(walker, torch.tensor([[0.2, -0.2], [0.2, 0.6]]), dt=0.005)  # the second falls backwards
+    assert fp.converged.tolist() == [True, False]
+    assert torch.isnan(fp.multipliers[1].abs()).all() and torch.isnan(fp.jacobian[1]).all()
+    assert math.isnan(float(fp.residual[1])) and math.isnan(float(fp.step_time[1]))
+    np.testing.assert_allclose(fp.v[0].numpy(), LONG, atol=2e-8)  # the other sample is untouched
+    assert fp.multipliers[0].abs().max() < 1
+
+
 def test_stride_maps_the_published_point_onto_itself(float64):
     walker = SimplestWalker(gamma=0.009)
     v = torch.tensor([LONG])
