@@ -78,3 +78,14 @@ def test_bad_schedules_and_runs_are_refused():
         tf.run(field, u0, None, t_end=1.0, dt=0.1, tol=-1.0)
     with pytest.raises(ValueError, match="`every`"):
         tf.run(field, u0, None, t_end=1.0, dt=0.1, every=0)
+
+
+def test_a_run_ends_at_t_end_or_is_refused():
+    field = _linear(8)
+    u0 = torch.zeros(1, 8, dtype=torch.float64)
+    history = tf.run(field, u0, None, t_end=0.9, dt=0.3, every=1)  # 0.9 / 0.3 is 2.9999999999999996: three steps
+    assert history.times.tolist() == pytest.approx([0.3, 0.6, 0.9])
+    with pytest.raises(ValueError, match=r"`t_end`=1.0 is not a whole number of steps of `dt`=0.3 .*0.9 or 1.2"):
+        tf.run(field, u0, None, t_end=1.0, dt=0.3)
+    with pytest.raises(ValueError, match="`tol`"):
+        tf.run(field, u0, None, t_end=0.9, dt=0.3, tol=True)  # not taken as 1

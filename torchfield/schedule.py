@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import torch
 
 from .field import NeuralField
-from .validation import check_dt
+from .validation import check_dt, whole_steps
 
 
 class Stimulus:
@@ -104,10 +104,11 @@ def run(field: NeuralField, u0: torch.Tensor, schedule: Schedule | Stimulus | No
     wanted = None if times is None else sorted(float(t) for t in times)
     if wanted is not None and any(not math.isfinite(t) or t < 0 or t > t_end for t in wanted):
         raise ValueError(f"`times` must lie in [0, t_end={t_end}], got {times!r}")
-    if tol is not None and not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol > 0):
+    if tol is not None and not (isinstance(tol, (int, float)) and not isinstance(tol, bool) and math.isfinite(tol)
+                                and tol > 0):
         raise ValueError(f"`tol` must be a positive number, got {tol!r}")
     schedule = Schedule(schedule) if isinstance(schedule, Stimulus) else schedule
-    steps = round(t_end / dt)
+    steps = whole_steps(t_end, dt)
     u = u0
     steady_at = torch.full((u0.shape[0],), math.inf, dtype=torch.float64)
     recorded_t, recorded = [], []

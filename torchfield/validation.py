@@ -79,6 +79,24 @@ def check_dt(dt: float | torch.Tensor, name: str = "dt", dtype: torch.dtype | No
     return dt
 
 
+WHOLE_STEPS_RTOL = 1e-9  # how near a whole number t_end / dt must be (0.3 / 0.1 is 2.9999999999999996)
+
+
+def whole_steps(t_end: float, dt: float) -> int:
+    """The number of steps ``dt`` in ``t_end``, which must be a whole number of them (to
+    :data:`WHOLE_STEPS_RTOL`): a run's time grid ends at ``t_end``, never short of it or past it.
+    At least one step."""
+    steps = float(t_end) / float(dt)
+    whole = round(steps)
+    if whole < 1:
+        raise ValueError(f"`t_end`={t_end} is shorter than one step of `dt`={dt}")
+    if abs(steps - whole) > WHOLE_STEPS_RTOL * whole:
+        below, above = math.floor(steps) * float(dt), math.ceil(steps) * float(dt)
+        raise ValueError(f"`t_end`={t_end} is not a whole number of steps of `dt`={dt} ({steps:.6g} steps): "
+                         f"pass t_end={below:.6g} or {above:.6g}, or a `dt` that divides it")
+    return whole
+
+
 def check_positive_in(value: float, name: str, dtype: torch.dtype, *, inverse: bool = True) -> float:
     """``value`` (already positive and finite) must stay so once rounded to ``dtype``, and so
     must its reciprocal where ``inverse`` (``1/tau`` scales the field's drive): ``tau=1e-300``
