@@ -25,7 +25,7 @@ import torch
 
 import torchfield
 from torchfield.allocator import reuse_freed_memory
-from train.cli import on_device
+from train.cli import _Parser, at_least, device, on_device, writable_file
 
 BENCHMARKS = {
     "field_vs_neuralfields": "bench.field_vs_neuralfields",
@@ -108,15 +108,20 @@ def markdown(results: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = _Parser(prog="python -m bench", description=__doc__.splitlines()[0],
+                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="every comparison at small sizes")
     parser.add_argument("--json", type=Path, default=Path("bench/results/bench.json"))
     parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), default=None)
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
-    parser.add_argument("--device", default="cpu", help="default device of the tensors the benchmarks make "
+    parser.add_argument("--threads", type=at_least(1), default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--device", type=device, default="cpu", help="default device of the tensors the benchmarks make "
                         "(the peers run where they run; `python -m bench.gpu` is the GPU check)")
     args = parser.parse_args(argv)
+    try:  # before any benchmark runs: where the results go must take them
+        writable_file(args.json)
+        writable_file(args.json.with_suffix(".md"), "--json's .md")
+    except (ValueError, OSError) as err:
+        parser.error(str(err))
     reuse_freed_memory()  # keep freed tensor memory, as the experiment commands do (torchfield.allocator)
     if args.threads is not None:
         torch.set_num_threads(args.threads)

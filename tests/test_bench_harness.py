@@ -83,6 +83,23 @@ def test_harness_records_a_missing_peer_or_a_failure_as_skipped(tmp_path, monkey
     assert (tmp_path / "s.md").read_text().count("skipped") == 2
 
 
+@pytest.mark.parametrize("argv, word", [
+    (["--threads", "0"], "--threads"),
+    (["--device", "cuda:7"], "--device"),
+    (["--json", "{tmp}"], "--json"),  # a folder
+    (["--json", "{tmp}/file.txt/b.json"], "--json"),  # a file where the folder would be
+])
+def test_the_harness_refuses_bad_options_before_any_benchmark_runs(tmp_path, monkeypatch, capsys, argv, word):
+    (tmp_path / "file.txt").write_text("")
+    ran = []
+    monkeypatch.setattr(harness, "run_one", lambda key, quick: ran.append(key) or {"seconds": 0})
+    with pytest.raises(SystemExit) as stop:
+        harness.main([a.format(tmp=tmp_path) for a in argv] + ["--only", "roofline"])
+    assert stop.value.code == 2 and ran == []
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and word in err and "\n" not in err
+
+
 def test_lateral_algorithms_agree_before_they_are_timed(monkeypatch):
     monkeypatch.setattr(lateral_cost, "QUICK_CASES", (((21,), 10), ((9, 9), 2)))
     monkeypatch.setattr(lateral_cost, "QUICK_BATCHES", (1, 3))
