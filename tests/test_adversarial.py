@@ -80,7 +80,7 @@ from torchfield import (  # noqa: E402
 )
 from train.bptt import BPTT  # noqa: E402
 from train.checkpoint import FORMAT, MAGIC, CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
-from train.cli import positive  # noqa: E402
+from train.cli import positive, seed  # noqa: E402
 from train.cmaes import CMAES  # noqa: E402
 from train.fitness import stability_f1  # noqa: E402
 from train.haea import HAEA  # noqa: E402
@@ -1370,6 +1370,8 @@ def bad_values(settings: dict) -> list[str]:
     if name.startswith("int >= "):
         low = int(name.split()[-1])
         return [str(low - 1), "-7", "2.5", "nan", "abc"]
+    if kind is seed:
+        return ["-1", "4294967296", "99999999999999999999", "2.5", "abc"]
     if kind is int:
         return ["1.5", "abc", "nan"]
     if kind is float:  # argparse takes nan and inf: the command itself must refuse them

@@ -20,7 +20,7 @@ import torch
 import torchfield as tf
 
 from .cartpole.problem import cartpole_problem
-from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder
+from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder, seed
 from .problem import RolloutProblem
 from .report import write_json
 from .rundir import check_run_folder
@@ -59,7 +59,7 @@ def build_problem(t_end: float, dt: float, smooth: bool) -> RolloutProblem:
              option("--lr", type=positive, default=0.02, help="BPTT learning rate"),
              option("--t-end", type=positive, default=5.0, help="rollout length (s)"),
              option("--dt", type=positive, default=0.025, help="control and integration step (s)"),
-             option("--seed", type=int, default=0, help="seeds the initial population and the trainer"),
+             option("--seed", type=seed, default=0, help="seeds the initial population and the trainer"),
              *run_folder(Path("out/train")), *ray_workers())
 def _train(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work

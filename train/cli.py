@@ -312,6 +312,20 @@ def at_least(low: int) -> Callable[[str], int]:
     return whole
 
 
+SEED_MAX = 2**32 - 1  # the largest seed every generator a run draws from takes (numpy's legacy one the least)
+
+
+def seed(text: str) -> int:
+    """argparse type: a seed, a whole number in ``[0, 2**32 - 1]``."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"must lie in [0, {SEED_MAX}], got {value}")
+    return value
+
+
 def finite(text: str) -> float:
     """argparse type: any finite number (a start state, a goal)."""
     value = _number(text)

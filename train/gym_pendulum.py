@@ -31,7 +31,7 @@ import torch
 import torchfield as tf
 
 from .algorithm import check_count
-from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder
+from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder, seed
 from .gym_problem import GymProblem, random_returns
 from .params import ParameterSpace
 from .report import write_json
@@ -204,7 +204,7 @@ def plot_episodes(angles: np.ndarray, path: Path, dt: float = 0.05) -> None:
              option("--episodes", type=at_least(1), default=8, help="training episodes per candidate"),
              option("--eval-episodes", type=at_least(1), default=50, help="held-out episodes for result.json"),
              option("--max-steps", type=at_least(1), default=200, help="steps per episode (Pendulum's limit: 200)"),
-             option("--seed", type=int, default=0, help="seeds the training episodes and the trainer"),
+             option("--seed", type=seed, default=0, help="seeds the training episodes and the trainer"),
              *run_folder(Path("out/gym-pendulum")), *ray_workers())
 def _evolve(args: argparse.Namespace) -> dict:
     check_run_folder(args.out, resume=args.resume, overwrite=args.overwrite)  # before any work

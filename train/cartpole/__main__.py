@@ -21,6 +21,7 @@ from ..cli import (
     option,
     positive,
     ray_workers,
+    seed,
     tensorboard,
     writable_file,
     writable_folder,
@@ -38,7 +39,7 @@ JSON = option("--json", type=Path, default=None, help="also write the result to 
 RESUME = option("--resume", action="store_true", help="continue from the checkpoint in --out")
 OVERWRITE = option("--overwrite", action="store_true", help="replace the run already in --out")
 NO_PROGRESS = option("--no-progress", action="store_true", help="no progress bar")
-SEED = option("--seed", type=int, default=0, help="seeds the initial kernels and the trainer")
+SEED = option("--seed", type=seed, default=0, help="seeds the initial kernels and the trainer")
 WRAP = option("--wrap-angle", action="store_true",
               help="give every controller the pole angle wrapped into [-pi, pi], as an angle sensor reads it")
 
