@@ -312,6 +312,19 @@ def at_least(low: int) -> Callable[[str], int]:
     return whole
 
 
+def between(low: int, high: int) -> Callable[[str], int]:
+    """argparse type: a whole number in ``[low, high]``."""
+
+    def whole(text: str) -> int:
+        value = at_least(low)(text)
+        if value > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high}, got {value}")
+        return value
+
+    whole.__name__ = f"int in [{low}, {high}]"
+    return whole
+
+
 SEED_MAX = 2**32 - 1  # the largest seed every generator a run draws from takes (numpy's legacy one the least)
 
 

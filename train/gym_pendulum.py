@@ -31,7 +31,7 @@ import torch
 import torchfield as tf
 
 from .algorithm import check_count
-from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder, seed
+from .cli import CommandLine, at_least, between, option, positive, ray_workers, run_folder, seed
 from .gym_problem import GymProblem, random_returns
 from .params import ParameterSpace
 from .report import write_json
@@ -45,6 +45,7 @@ HELD_OUT = 1000  # the held-out episodes' seeds start here, apart from the train
 WIDTH = 0.7  # the input bump's width, in cell pitches: wide enough to interpolate, narrow enough for the catch
 BOUND = 20.0  # |W| <= BOUND: the least-squares start needs values beyond the torque limit between cells
 STARTS = ("energy", "zero")
+GRID_MAX = 48  # cells per axis: 2,304 values searched, a CMA-ES covariance of 42 MB (grid 1000 asked for terabytes)
 
 
 def scaled_angle_and_speed(obs: torch.Tensor) -> torch.Tensor:
@@ -198,7 +199,8 @@ def plot_episodes(angles: np.ndarray, path: Path, dt: float = 0.05) -> None:
                     help="generations; 0 evaluates the starting controller only"),
              option("--population", type=at_least(4), default=16, help="population size"),
              option("--sigma", type=positive, default=0.3, help="mutation / CMA-ES step size (N m)"),
-             option("--grid", type=at_least(3), default=13, help="input field cells per axis"),
+             option("--grid", type=between(3, GRID_MAX), default=13,
+                    help=f"input field cells per axis (at most {GRID_MAX}: CMA-ES holds a covariance of grid^4 numbers)"),
              option("--start", choices=STARTS, default="energy",
                     help="the value map the search starts from: the energy-shaped fit or zero"),
              option("--episodes", type=at_least(1), default=8, help="training episodes per candidate"),
