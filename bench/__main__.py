@@ -114,7 +114,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--json", type=Path, default=Path("bench/results/bench.json"))
     parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), default=None)
     parser.add_argument("--threads", type=at_least(1), default=None, help="torch threads (default: torch's choice)")
-    parser.add_argument("--device", type=device, default="cpu", help="default device of the tensors the benchmarks make "
+    parser.add_argument("--device", type=device, default="cpu",
+                        help="default device of the tensors the benchmarks make "
                         "(the peers run where they run; `python -m bench.gpu` is the GPU check)")
     args = parser.parse_args(argv)
     try:  # before any benchmark runs: where the results go must take them

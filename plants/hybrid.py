@@ -25,6 +25,7 @@ within ``max_gap`` of the last (or of the start): it is frozen and flagged, the 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -155,8 +156,26 @@ def _compiled(system: HybridSystem, name: tuple, fn: Callable, dt: float) -> Cal
     cache = system.__dict__.setdefault("_compiled_parts", {})
     key = (name, float(dt))
     if key not in cache:
-        cache[key] = torch.compile(fn)
+        cache[key] = _or_eager(torch.compile(fn), fn, cache, key)
     return cache[key]
+
+
+def _or_eager(fused: Callable, fn: Callable, cache: dict, key: tuple) -> Callable:
+    """``fused``, or ``fn`` from the first call on which ``fused`` fails where ``fn`` does not
+    (a compiler missing or refusing the code: the step then runs eagerly, with a warning)."""
+
+    def run(*args):
+        try:
+            return fused(*args)
+        except Exception as err:  # noqa: BLE001 -- any failure of the compiler; fn's own errors raise below
+            out = fn(*args)
+            warnings.warn(f"a fused step could not be compiled ({type(err).__name__}: "
+                          f"{str(err).splitlines()[0] if str(err) else ''}); it runs eagerly", RuntimeWarning,
+                          stacklevel=2)
+            cache[key] = fn
+            return out
+
+    return run
 
 
 def _map_rate(event: Event, integrator: Integrator, f: Derivative, y0: torch.Tensor,

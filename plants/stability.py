@@ -66,7 +66,7 @@ def fixed_point(
     # the zeros of its Jacobian, which would read as a stable gait
     nan = torch.full_like(res, torch.nan)
     jac = torch.where(fallen[:, None, None], nan[:, None, None], jac)
-    multipliers = torch.linalg.eigvals(jac.nan_to_num())
+    multipliers = torch.linalg.eigvals(torch.where(fallen[:, None, None], torch.zeros_like(jac), jac))
     multipliers = torch.where(fallen[:, None], torch.full_like(multipliers, complex(torch.nan, torch.nan)), multipliers)
     return FixedPoint(v=v, step_time=torch.where(fallen, nan, step_time), jacobian=jac, multipliers=multipliers,
                       residual=torch.where(fallen, nan, res), converged=(res < max(tol, 1e-9)) & ~fallen)
@@ -80,8 +80,8 @@ class FullFixedPoint:
     z: torch.Tensor  # (S,) gain-schedule state at heel strike
     step_time: float
     jacobian: torch.Tensor  # (2 + S, 2 + S)
-    multipliers: torch.Tensor  # (2 + S,) complex, largest modulus first
-    residual: float
+    multipliers: torch.Tensor  # (2 + S,) complex, largest modulus first (NaN where the walker falls)
+    residual: float  # NaN where it falls
     converged: bool
 
 

@@ -52,8 +52,9 @@ class SimplestWalker(Plant):
             event test, and the stop checks with the recording). The first walk of each batch
             size compiles for some seconds; later walks reuse it. Worth it for long walks with a
             stateful hip law such as a neural field. Results agree with the eager step to
-            rounding (5e-15 over a 5 s SMNF walk). Walks without autograd run on compiled
-            chunks whatever this is, and a recorded walk of a field of at least
+            rounding (5e-15 over a 5 s SMNF walk). Where chunks compile
+            (``plants.compiled.enabled``), walks without autograd run on compiled chunks
+            whatever this is, and a recorded walk of a field of at least
             ``plants.walking.FUSED_GRAPH_STEPS`` steps fuses its steps anyway.
     """
 

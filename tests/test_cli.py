@@ -307,3 +307,30 @@ def test_walker_evaluate_takes_a_tolerance_in_place_of_a_step(capsys, float64):
         chosen = choose_step(walker("sf"), torch.tensor([[0.02, -0.39]], dtype=torch.float64), 1e-7)
     assert printed["tol"] == 1e-7 and printed["dt"] == summary["dt"] == chosen
     assert summary["walked"] and summary["steps"] > 0
+
+
+def test_a_ctrl_c_while_a_command_starts_is_one_line_with_status_130():
+    """`python -m train...` holds Ctrl-C from its first import until the command's own handling."""
+    import subprocess
+    import sys
+
+    script = ("import os, signal, sys, time\n"
+              "sys.argv = ['-m']  # as while `python -m` locates the command\n"
+              "import train\n"
+              "os.kill(os.getpid(), signal.SIGINT)\n"
+              "time.sleep(5)\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 130
+    assert done.stderr.strip() == "interrupted: stopped (Ctrl-C) while starting; nothing was run"
+    ready = ("import os, signal, sys\n"
+             "sys.argv = ['-m']\n"
+             "import train\n"
+             "from train.starting import ready\n"
+             "ready()\n"
+             "try:\n"
+             "    os.kill(os.getpid(), signal.SIGINT)\n"
+             "    import time; time.sleep(5)\n"
+             "except KeyboardInterrupt:\n"
+             "    print('caught')\n")
+    done = subprocess.run([sys.executable, "-c", ready], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "caught"

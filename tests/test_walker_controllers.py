@@ -239,7 +239,8 @@ def test_the_tuning_cost_checks_only_the_required_points_and_equals_checking_all
     population = torch.stack([x, x + 0.3, x + torch.linspace(-0.5, 0.5, x.numel())])
     ours, theirs = prob.evaluate(population).fitness, every_point.evaluate(population).fitness
     assert torch.isneginf(theirs).any() and torch.isfinite(theirs).any()  # some fall from v0, some walk
-    assert torch.allclose(ours, theirs, rtol=1e-12, atol=0.0) and torch.equal(torch.isneginf(ours), torch.isneginf(theirs))
+    assert torch.equal(torch.isneginf(ours), torch.isneginf(theirs))
+    assert torch.allclose(ours, theirs, rtol=1e-12, atol=0.0)
 
 
 def test_convergence_is_measured_against_the_fixed_point(float64):

@@ -116,3 +116,22 @@ def test_a_long_recorded_walk_of_a_field_fuses_its_steps_and_agrees_with_the_eag
     torch.testing.assert_close(fused_effort, eager_effort, rtol=1e-12, atol=0.0)
     torch.testing.assert_close(fused_grad, eager_grad, rtol=1e-10, atol=0.0)
     assert float(eager_grad) != 0.0
+
+
+def test_a_fused_step_that_cannot_compile_runs_eagerly_with_a_warning(monkeypatch):
+    import torch
+
+    from plants import hybrid
+
+    class System:
+        compiled = True
+
+    def fails(*args):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fails)
+    system = System()
+    step = hybrid._compiled(system, ("advance",), lambda x: x + 1, 0.1)
+    with pytest.warns(RuntimeWarning, match="could not be compiled .*no compiler here"):
+        assert step(torch.tensor(1.0)) == 2.0
+    assert hybrid._compiled(system, ("advance",), None, 0.1)(torch.tensor(2.0)) == 3.0  # eager from now on

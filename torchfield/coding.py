@@ -382,10 +382,6 @@ class ValueMapDecoder(ExactValues):
         self.eps = _check_eps(eps)
 
     def forward(self, activity: torch.Tensor) -> torch.Tensor:
-        check_tensor(activity, "activity", self.values)
-        check_finite(activity, "activity")
-        if tuple(activity.shape[1:]) != tuple(self.values.shape):
-            raise ValueError(f"`activity` needs shape (B, *{tuple(self.values.shape)}), got {tuple(activity.shape)}")
         return self.average(activity, self.values)
 
     def average(self, activity: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -393,7 +389,12 @@ class ValueMapDecoder(ExactValues):
         decoder's fallback (a blend of two maps read in one pass: the mean is linear in the map).
 
         Shape: ``activity`` ``(B, *shape)``, ``values`` ``shape`` -> ``(B,)``."""
+        check_tensor(activity, "activity", self.values)
+        check_finite(activity, "activity")
+        if tuple(activity.shape[1:]) != tuple(self.values.shape):
+            raise ValueError(f"`activity` needs shape (B, *{tuple(self.values.shape)}), got {tuple(activity.shape)}")
         if tuple(values.shape) != tuple(self.values.shape):
-            raise ValueError(f"`values` must have the map's shape {tuple(self.values.shape)}, got {tuple(values.shape)}")
+            raise ValueError(f"`values` must have the map's shape {tuple(self.values.shape)}, "
+                             f"got {tuple(values.shape)}")
         a = activity.flatten(1)
         return _weighted_mean(a, values.reshape(-1, 1), self.fallback, self.eps)[:, 0]

@@ -24,7 +24,7 @@ from .convolution import BOUNDARIES
 from .integrators import Integrator, get_integrator
 from .kernels import Kernel
 from .lattice import Lattice, normalise_shape
-from .validation import check_choice, check_dt, check_number, check_positive, check_tensor
+from .validation import check_choice, check_dt, check_number, check_positive, check_tensor, readable
 
 
 class MemoryTrace(nn.Module):
@@ -91,7 +91,8 @@ class MemoryTrace(nn.Module):
         relaxes towards (an Euler step of ``20 tau_build`` takes a trace from 0 to 20 times the activity)."""
         check_dt(dt, dtype=p.dtype)
         shortest, name = min((self.tau_build, "tau_build"), (self.tau_decay, "tau_decay"))
-        if float(dt) > shortest:
+        # a dt that cannot be read (under vmap) goes unchecked
+        if (not isinstance(dt, torch.Tensor) or readable(dt)) and float(dt) > shortest:
             raise ValueError(f"`dt`={float(dt)!r} is longer than the trace's `{name}`={shortest!r}: an explicit step "
                              f"that long overshoots; pass dt <= {shortest!r} or a longer `{name}`")
         integrator = get_integrator(method)

@@ -3,6 +3,13 @@
 them (``runner``); :func:`fit` is all of it in one call. The thesis's experiments are
 ``train.cartpole`` (chapter 3) and ``train.walker`` (chapter 4)."""
 
-from .fit import FitResult, fit
+import sys
+
+if sys.argv[:1] == ["-m"]:  # a command starting (`python -m train...`): a Ctrl-C while it imports is one line
+    from .starting import quiet_until_ready
+
+    quiet_until_ready()
+
+from .fit import FitResult, fit  # noqa: E402
 
 __all__ = ["FitResult", "fit"]

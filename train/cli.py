@@ -38,6 +38,7 @@ import torch
 from torchfield.allocator import reuse_freed_memory
 
 from .rundir import make_folder
+from .starting import ready
 
 Handler = Callable[[argparse.Namespace], dict]
 # what the library raises for input it refuses (CheckpointError is a ValueError)
@@ -226,6 +227,7 @@ class CommandLine:
 
     def main(self, argv: list[str] | None = None) -> dict:
         """Parse ``argv`` (default: ``sys.argv[1:]``), run the command and return its result."""
+        ready()  # from here a Ctrl-C is this command's to report
         parser = self.parser()
         args = parser.parse_args(argv)
         reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)

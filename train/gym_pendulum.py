@@ -200,7 +200,7 @@ def plot_episodes(angles: np.ndarray, path: Path, dt: float = 0.05) -> None:
              option("--population", type=at_least(4), default=16, help="population size"),
              option("--sigma", type=positive, default=0.3, help="mutation / CMA-ES step size (N m)"),
              option("--grid", type=between(3, GRID_MAX), default=13,
-                    help=f"input field cells per axis (at most {GRID_MAX}: CMA-ES holds a covariance of grid^4 numbers)"),
+                    help=f"input field cells per axis (at most {GRID_MAX}: CMA-ES holds grid^4 numbers)"),
              option("--start", choices=STARTS, default="energy",
                     help="the value map the search starts from: the energy-shaped fit or zero"),
              option("--episodes", type=at_least(1), default=8, help="training episodes per candidate"),

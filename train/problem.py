@@ -258,12 +258,13 @@ class ProblemSum(Problem):
     rollouts of different lengths or starts (say, effort over a long walk plus a penalty for
     each start of a shorter check that falls).
 
-    Each part evaluates the population its own way; an individual diverges where any part does.
-    The parts run in order, and an individual whose fitness is already ``-inf`` (a part's worst
-    value: a fall, a divergence) is left out of the later parts, whose values cannot raise it
-    (each part's fitness is finite or ``-inf``). Each part's fitness of the last
-    :data:`REMEMBERED` vectors evaluated is kept (:meth:`part_fitness`), so that a run's report
-    of its best vector does not walk it again.
+    Each part evaluates the population its own way; an individual diverges where any part that
+    evaluated it does. The parts run in order, and an individual whose fitness is already
+    ``-inf`` (a part's worst value: a fall, a divergence) is left out of the later parts, whose
+    values cannot raise it (each part's fitness is finite or ``-inf``). Each part's fitness of
+    the last :data:`REMEMBERED` vectors evaluated is kept (:meth:`part_fitness`), so that a run's
+    report of its best vector does not walk it again; the module's settings outside the search
+    space are taken to stay as they are meanwhile.
     """
 
     def __init__(self, *parts: RolloutProblem) -> None:
@@ -287,7 +288,8 @@ class ProblemSum(Problem):
             if open_.numel() == 0:
                 break
             result = part.evaluate(population if open_.numel() == fitness.numel() else population[open_.cpu()])
-            fitness[open_] += result.fitness.to(fitness.device)
+            fitness = fitness.to(torch.promote_types(fitness.dtype, result.fitness.dtype))  # as `a + b` would
+            fitness[open_] += result.fitness.to(fitness.device, fitness.dtype)
             diverged[open_] |= result.diverged.to(diverged.device)
             for i, value in zip(open_.tolist(), result.fitness.tolist()):
                 values[j][i] = value
@@ -310,6 +312,9 @@ class ProblemSum(Problem):
         """Each part's fitness of the vector ``x`` ``(D,)``: as the last evaluation of it gave them
         (a generation's, say), or evaluated now for the parts it was left out of, or all of them
         for a vector not evaluated lately."""
+        if not isinstance(x, torch.Tensor) or x.shape != (self.dim,):
+            raise ValueError(f"`x` must be one vector of shape ({self.dim},), got "
+                             f"{tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__}")
         known = self._remembered.get(self._key(x), [None] * len(self.parts))
         values = [float(part.evaluate(x[None]).fitness[0]) if value is None else value
                   for part, value in zip(self.parts, known)]

@@ -7,8 +7,8 @@ The cost of a setting is
 
 where the check points are the Poincare points of a grid over the map's region from which the
 hand-set SMNF walks ``t_check`` seconds: a setting may not walk from fewer of them. The problem
-is a :class:`~train.problem.ProblemSum` of two walker :class:`~train.problem.RolloutProblem`\ s
-(fitness ``-J``) over the SMNF's own parameters, each searched as ``log |value|`` (the resting
+is a :class:`~train.problem.ProblemSum` of walker :class:`~train.problem.RolloutProblem`\ s
+(fitness ``-J``; the check only where some point is required) over the SMNF's own parameters, each searched as ``log |value|`` (the resting
 level stays negative, the rest positive); it runs through :func:`train.runner.run`, with its
 checkpoints, exact resume, JSONL log and progress bar.
 """
@@ -96,8 +96,9 @@ def problem(kmap: torch.Tensor, required: torch.Tensor, points: torch.Tensor, *,
 
 def _cost(prob: ProblemSum, x: torch.Tensor, *, hand_set: bool = False) -> dict:
     """The parts of ``J`` at search vector ``x``: as the problem's last evaluation of ``x`` gave
-    them (:meth:`~train.problem.ProblemSum.part_fitness`). The hand-set vector walks from
-    every required point by their definition, so its check part is 0 without walking."""
+    them (:meth:`~train.problem.ProblemSum.part_fitness`). ``hand_set``: ``x`` is the hand-set
+    vector in a problem built on the hand-set settings, which walk from every required point by
+    their definition, so its check part is 0 without walking."""
     if hand_set:
         effort_part, check_part = float(prob.parts[0].evaluate(x[None]).fitness[0]), 0.0
     else:
@@ -138,7 +139,7 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
     points = check_points(every)
     required, _ = walks_from(base, kmap, points, t_end=t_check, dt=dt)
     prob = problem(kmap, required, points, t_end=t_end, t_check=t_check, dt=dt, base=start or base)
-    hand = _cost(prob, encode(base), hand_set=True)
+    hand = _cost(prob, encode(base), hand_set=start is None)  # from another start the problem's other settings differ
     if method == "bptt":
         effort_part, *check = prob.parts
         trainer = make_trainer(effort_part, method, lr=lr, clip=None, guard=check[0] if check else None)
