@@ -1370,6 +1370,9 @@ def bad_values(settings: dict) -> list[str]:
     if name.startswith("int >= "):
         low = int(name.split()[-1])
         return [str(low - 1), "-7", "2.5", "nan", "abc"]
+    if name.startswith("float in (0, "):
+        high = float(name[len("float in (0, "):-1])
+        return ["-1", "0", f"{high * 5:g}", "nan", "inf", "abc"]
     if name.startswith("int in ["):
         low, high = (int(x) for x in name[len("int in ["):-1].split(", "))
         return [str(low - 1), str(high + 1), "1000", "2.5", "abc"]

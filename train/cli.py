@@ -278,6 +278,19 @@ def positive(text: str) -> float:
     return value
 
 
+def positive_at_most(high: float) -> Callable[[str], float]:
+    """argparse type: a finite number above zero and at most ``high``."""
+
+    def number(text: str) -> float:
+        value = positive(text)
+        if value > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high:g}, got {text!r}")
+        return value
+
+    number.__name__ = f"float in (0, {high:g}]"
+    return number
+
+
 def non_negative(text: str) -> float:
     """argparse type: a finite number of at least zero (a weight)."""
     value = _number(text)

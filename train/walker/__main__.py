@@ -35,6 +35,7 @@ from ..cli import (
     non_negative,
     option,
     positive,
+    positive_at_most,
     ray_workers,
     seed,
     tensorboard,
@@ -78,8 +79,14 @@ class _Given(argparse.Action):
         setattr(namespace, f"{self.dest}_given", True)
 
 
+WALK_DT_MAX = 0.1  # s: the walker environment's longest control period; RK4 on a field's walk past it is
+# far off (dt 0.5 gave 12 times the effort of dt 0.01)
+
+
 def _dt(default: float) -> Option:
-    return option("--dt", type=positive, default=default, action=_Given, help="integration step (s)")
+    return option("--dt", type=positive_at_most(WALK_DT_MAX), default=default, action=_Given,
+                  help=f"integration step (s), at most {WALK_DT_MAX:g} (as the walker environment; --tol "
+                       "chooses longer steps where they are accurate)")
 
 
 TOL = option("--tol", type=positive, default=None,
