@@ -142,6 +142,22 @@ def test_bad_actions_name_the_shape_and_bounds(name):
         env.step(np.array([np.nan]))
     with pytest.raises(ValueError, match="`action` must be an array"):
         env.step("left")
+    with pytest.raises(ValueError, match="`action` must be real numbers"):
+        env.step(np.array([1.0 + 2.0j]))  # not taken as its real part
+    with pytest.raises(ValueError, match="`action` must be real numbers"):
+        env.step(torch.tensor([1.0 + 2.0j]))
+
+
+@pytest.mark.parametrize("name", sorted(ENVS))
+def test_a_policys_tensor_with_a_graph_is_an_action(name):
+    env = ENVS[name]()
+    env.reset(seed=0)
+    high = float(env.action_space.high[0])
+    weight = torch.tensor(0.5 * high, dtype=torch.float64, requires_grad=True)
+    by_tensor = env.step((weight * torch.ones(1)).to(torch.float32))  # carries a graph
+    env.reset(seed=0)
+    by_array = env.step(np.array([0.5 * high], dtype=np.float32))
+    assert by_tensor[1] == by_array[1] and np.array_equal(by_tensor[0], by_array[0])
 
 
 def test_bad_options_name_the_argument():

@@ -6,6 +6,7 @@ import math
 import numbers
 
 import numpy as np
+import torch
 
 
 def check_action(action: object, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -14,9 +15,18 @@ def check_action(action: object, low: np.ndarray, high: np.ndarray) -> np.ndarra
     Raises ``ValueError`` naming ``action`` with the shape and bounds it should have.
     """
     shape = low.shape
+    if isinstance(action, torch.Tensor):  # a policy's output, perhaps with a graph: its values only
+        action = action.detach().cpu()
+        action = action if action.is_complex() else action.to(torch.float64).numpy()
     try:
-        a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
+        raw = np.asarray(action)
+        if np.iscomplexobj(raw) or (isinstance(action, torch.Tensor) and action.is_complex()):
+            raise ValueError(f"`action` must be real numbers, got a complex {type(action).__name__}: "
+                             "pass its real part explicitly if that is what is meant")
+        a = raw.astype(np.float64)
+    except (TypeError, ValueError) as err:
+        if "real numbers" in str(err):
+            raise
         raise ValueError(f"`action` must be an array of shape {shape} in [{_fmt(low)}, {_fmt(high)}], "
                          f"got {action!r}") from None
     if a.shape != shape:
