@@ -52,6 +52,13 @@ def enabled() -> bool:
     return os.environ.get("TORCHFIELD_COMPILE", "1") != "0"
 
 
+def warn_eager(what: str, err: BaseException, stacklevel: int) -> None:
+    """Warn that ``what`` could not be compiled (``err``'s type and first line) and runs eagerly."""
+    first = str(err).splitlines()[0] if str(err) else ""
+    warnings.warn(f"{what} could not be compiled ({type(err).__name__}: {first}); it runs eagerly", RuntimeWarning,
+                  stacklevel=stacklevel + 1)
+
+
 def always() -> bool:
     """Whether ``$TORCHFIELD_COMPILE`` is ``always``: compile whatever a run's length."""
     return os.environ.get("TORCHFIELD_COMPILE", "1") == "always"
@@ -245,9 +252,7 @@ def _program(key: str, owner: nn.Module, fn: Callable, steps: int, held: list, n
                 _build(path, owner, fn, steps, held, names, inputs)
             program = _Program(path)
         except Exception as err:  # an unsupported construct: run eagerly rather than fail
-            warnings.warn(f"a simulation chunk could not be compiled ({type(err).__name__}: "
-                          f"{str(err).splitlines()[0] if str(err) else ''}); it runs eagerly",
-                          RuntimeWarning, stacklevel=4)
+            warn_eager("a simulation chunk", err, stacklevel=4)
             program = None
         _LOADED[key] = program
         return program

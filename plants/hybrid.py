@@ -25,7 +25,6 @@ within ``max_gap`` of the last (or of the start): it is frozen and flagged, the 
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -34,6 +33,7 @@ import torch
 
 from torchfield.integrators import Derivative, Integrator
 
+from .compiled import warn_eager
 from .events import Event, attach_time, hermite_root, newton_root
 
 MAX_STEPS = 10**8  # beyond this a run is a typo in dt or t_end, not an experiment
@@ -169,9 +169,7 @@ def _or_eager(fused: Callable, fn: Callable, cache: dict, key: tuple) -> Callabl
             return fused(*args)
         except Exception as err:  # noqa: BLE001 -- any failure of the compiler; fn's own errors raise below
             out = fn(*args)
-            warnings.warn(f"a fused step could not be compiled ({type(err).__name__}: "
-                          f"{str(err).splitlines()[0] if str(err) else ''}); it runs eagerly", RuntimeWarning,
-                          stacklevel=2)
+            warn_eager("a fused step", err, stacklevel=2)
             cache[key] = fn
             return out
 

@@ -38,12 +38,11 @@ import torch
 from torchfield.allocator import reuse_freed_memory
 
 from .rundir import make_folder
-from .starting import ready
+from .starting import INTERRUPTED, ready
 
 Handler = Callable[[argparse.Namespace], dict]
 # what the library raises for input it refuses (CheckpointError is a ValueError)
 REFUSED = (ValueError, TypeError, FileNotFoundError)
-INTERRUPTED = 130  # the shell's status for a process stopped by SIGINT (128 + 2)
 DEBUG = "TORCHFIELD_DEBUG"
 
 
@@ -345,13 +344,7 @@ SEED_MAX = 2**32 - 1  # the largest seed every generator a run draws from takes 
 
 def seed(text: str) -> int:
     """argparse type: a seed, a whole number in ``[0, 2**32 - 1]``."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if not 0 <= value <= SEED_MAX:
-        raise argparse.ArgumentTypeError(f"must lie in [0, {SEED_MAX}], got {value}")
-    return value
+    return between(0, SEED_MAX)(text)
 
 
 def finite(text: str) -> float:

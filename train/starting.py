@@ -7,11 +7,12 @@ import sys
 import threading
 
 STARTING = "interrupted: stopped (Ctrl-C) while starting; nothing was run"
+INTERRUPTED = 130  # the shell's status for a process stopped by SIGINT (128 + 2)
 
 
 def _stop(signum: int, frame: object) -> None:
     print(STARTING, file=sys.stderr)
-    raise SystemExit(130)  # as train.cli exits an interrupted command
+    raise SystemExit(INTERRUPTED)
 
 
 def quiet_until_ready() -> None:
