@@ -9,8 +9,8 @@ where the check points are the Poincare points of a grid over the map's region f
 hand-set SMNF walks ``t_check`` seconds: a setting may not walk from fewer of them. The problem
 is a :class:`~train.problem.ProblemSum` of walker :class:`~train.problem.RolloutProblem`\ s
 (fitness ``-J``; the check only where some point is required) over the SMNF's own parameters,
-each searched as ``log |value|`` (the resting level stays negative, the rest positive); it runs through :func:`train.runner.run`, with its
-checkpoints, exact resume, JSONL log and progress bar.
+each searched as ``log |value|`` (the resting level stays negative, the rest positive); it runs
+through :func:`train.runner.run`, with its checkpoints, exact resume, JSONL log and progress bar.
 """
 
 from __future__ import annotations
