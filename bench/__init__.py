@@ -1,1 +1,8 @@
 """Benchmarks of torchfield against the tools users would otherwise pick: ``python -m bench``."""
+
+import sys
+
+if sys.argv[:1] == ["-m"]:  # `python -m bench...` starts as the commands do (train.starting)
+    from train.starting import starting
+
+    starting()

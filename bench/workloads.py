@@ -20,6 +20,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path.cwd()))  # the tree being timed, ahead of any installed copy
 
+try:  # started as its commands start, where the timed tree has it (the allocator's settings, the frozen heap)
+    from train.starting import ready, starting
+except ImportError:
+    ready = starting = None
+else:
+    starting()
+
 import torch  # noqa: E402
 
 
@@ -131,6 +138,8 @@ def main(argv: list[str] | None = None) -> dict:
     from torchfield.allocator import reuse_freed_memory
 
     reuse_freed_memory()  # as the experiment commands do (both trees have it)
+    if ready is not None:
+        ready()
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.workload == "smnf":

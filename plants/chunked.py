@@ -491,9 +491,10 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     times: list[torch.Tensor] = []
     points: list[torch.Tensor] = []
     total = torch.tensor(steps, device=y.device)
+    starts = torch.arange(0, steps, chunk, device=y.device).unbind(0)  # each chunk's first step, made at once
     if blocked:
-        y, q = _run_blocks(run, block, alone, chunk, steps, total, y, q, stopped, stop_step, last_event, observed,
-                           times, points)
+        y, q = _run_blocks(run, block, alone, chunk, steps, starts, total, y, q, stopped, stop_step, last_event,
+                           observed, times, points)
         event_times, event_states, counts = _pack(times, points, project(y))
         return Trajectory(t=torch.arange(steps + 1, dtype=y.dtype, device=y.device) * dt, observed=observed,
                           y=y, q=q, event_times=event_times, event_states=event_states, events=counts,
@@ -502,9 +503,9 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
     while n < steps:
         k = min(chunk, steps - n)
         y, q, stopped, stop_step, last_event, seen, hits, t_hit, point = run(
-            y, q, stopped, stop_step, last_event, torch.tensor(n, device=y.device), total, chunk)
+            y, q, stopped, stop_step, last_event, starts[n // chunk], total, chunk)
         observed[n + 1:n + 1 + k] = seen[:k]
-        if hits is not None:
+        if hits is not None and bool(hits[:k].any()):
             keep = hits[:k].any(dim=1).nonzero().flatten()
             times.extend(t_hit[keep].unbind(0))
             points.extend(point[keep].unbind(0))
@@ -547,9 +548,10 @@ def _parts(live: torch.Tensor, block: int, alone: int) -> list[torch.Tensor]:
     return parts
 
 
-def _run_blocks(run: Callable, block: int, alone: int, chunk: int, steps: int, total: torch.Tensor,
-                y: torch.Tensor, q: Any, stopped: torch.Tensor, stop_step: torch.Tensor, last_event: torch.Tensor,
-                observed: torch.Tensor, times: list, points: list) -> tuple[torch.Tensor, Any]:
+def _run_blocks(run: Callable, block: int, alone: int, chunk: int, steps: int, starts: tuple[torch.Tensor, ...],
+                total: torch.Tensor, y: torch.Tensor, q: Any, stopped: torch.Tensor, stop_step: torch.Tensor,
+                last_event: torch.Tensor, observed: torch.Tensor, times: list, points: list
+                ) -> tuple[torch.Tensor, Any]:
     """The chunks of :func:`simulate_chunked` on its live rows, ``block`` at a time, or one at a
     time for at most ``alone`` left over (see there).
     Writes ``y``, ``q``, ``stopped``, ``stop_step``, ``last_event``, ``observed``, ``times`` and
@@ -569,7 +571,7 @@ def _run_blocks(run: Callable, block: int, alone: int, chunk: int, steps: int, t
             pad = torch.arange(size, device=y.device) >= m  # the padding steps as a stopped row
             out = run(_take(y, rows), _take(q, rows), stopped.index_select(0, rows) | pad,
                       stop_step.index_select(0, rows), last_event.index_select(0, rows),
-                      torch.tensor(n, device=y.device), total, chunk)
+                      starts[n // chunk], total, chunk)
             y_b, q_b, stopped_b, stop_step_b, last_b, seen, hit, t_hit, point = out
             _give(y, part, y_b[:m])
             _give(q, part, _take(q_b, torch.arange(m, device=y.device)))

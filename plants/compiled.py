@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import torch
@@ -153,8 +153,28 @@ def _signature(args: tuple) -> str:
     return ";".join(parts)
 
 
-def _flat(args: tuple) -> list[torch.Tensor]:
-    return [a for a in args if isinstance(a, torch.Tensor)]
+def _shapes(x: object, leaves: list[torch.Tensor]) -> object:
+    """``x``'s tensors appended to ``leaves`` (in pytree's order: tuples and lists in order), and
+    what a program of ``x`` depends on, as a hashable value: its structure and each tensor's
+    dtype, shape and device. ``TypeError`` for any other leaf, ``None`` included (a program's
+    inputs are tensors)."""
+    if isinstance(x, torch.Tensor):
+        leaves.append(x)
+        return x.dtype, x.shape, x.device
+    if type(x) is tuple or type(x) is list:
+        return type(x), tuple(_shapes(v, leaves) for v in x)
+    raise TypeError(f"not a tensor, a tuple or a list: {type(x).__name__}")
+
+
+def _builder(spec: pytree.TreeSpec) -> Callable[[Iterator[torch.Tensor]], object]:
+    """A function that rebuilds ``spec``'s structure from an iterator over its leaves (tuples
+    built here, pytree's own unflatten for any other node)."""
+    if spec.is_leaf():
+        return next
+    if spec.type is tuple:
+        parts = [_builder(child) for child in spec.children_specs]
+        return lambda leaves: tuple(part(leaves) for part in parts)
+    return lambda leaves: pytree.tree_unflatten([next(leaves) for _ in range(spec.num_leaves)], spec)
 
 
 PAYOFF_SECONDS = 60.0  # runs predicted to take longer eagerly compile their chunk (40 to 300 s, once a shape)
@@ -187,14 +207,15 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable, *, payoff: 
 
         def run(*args):
             steps, inputs = args[-1], args[:-1]
-            leaves, spec = pytree.tree_flatten(inputs)
-            if not all(isinstance(a, torch.Tensor) for a in leaves):
+            leaves: list[torch.Tensor] = []
+            try:
+                shapes = _shapes(inputs, leaves)
+            except TypeError:
                 return fn(*args)
-            shapes = _signature(tuple(leaves))
             if shapes in state["eager"]:
                 return fn(*args)
             # a compiled program assumes its inputs' strides: it is built, and called, on row-major ones
-            inputs = pytree.tree_unflatten([a.contiguous() for a in leaves], spec)
+            leaves = [a.contiguous() for a in leaves]
             if "held" not in state:
                 prepare(*inputs)  # the run's kernels, built once (outside the program) and handed in
                 state["held"] = held = held_parts(owner)
@@ -205,9 +226,11 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable, *, payoff: 
             held, kernels, names = state["held"], state["kernels"], state["names"]
             key = state["keys"].get(shapes)
             if key is None:
+                spec = pytree.tree_flatten(inputs)[1]
                 key = state["keys"][shapes] = hashlib.sha256("|".join([
-                    source_digest(owner), describe, str(steps), _signature(tuple(kernels)), shapes, str(spec),
-                    str([(type(m).__qualname__, name) for m, name, _ in held]), str(names), torchfield.__version__,
+                    source_digest(owner), describe, str(steps), _signature(tuple(kernels)), _signature(tuple(leaves)),
+                    str(spec), str([(type(m).__qualname__, name) for m, name, _ in held]), str(names),
+                    torchfield.__version__,
                 ]).encode()).hexdigest()[:32]
             if key not in _LOADED and not (cache_dir() / f"{key}.pt2").is_file() and not always():
                 start = time.perf_counter()
@@ -217,12 +240,12 @@ def chunk_runner(owner: nn.Module, describe: str, prepare: Callable, *, payoff: 
                     _SPENT[key] = spent
                     state["eager"].add(shapes)
                     return out
-                _program(key, owner, fn, steps, held, names, (*kernels, *inputs))  # the rest of the run uses it
+                _program(key, owner, fn, steps, held, names, (*kernels, *_rows(inputs)))  # the rest of the run uses it
                 return out
-            program = _program(key, owner, fn, steps, held, names, (*kernels, *inputs))
+            program = _LOADED.get(key) or _program(key, owner, fn, steps, held, names, (*kernels, *_rows(inputs)))
             if program is None:
                 return fn(*args)
-            return program((*kernels, *inputs))
+            return program.run([*kernels, *leaves])
 
         return run
 
@@ -234,11 +257,19 @@ class _Program:
 
     def __init__(self, path: Path) -> None:
         self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
-        self.out_spec = pytree.treespec_loads(self.loader.get_call_spec()[1])
+        self.build = _builder(pytree.treespec_loads(self.loader.get_call_spec()[1]))
+
+    def run(self, leaves: list[torch.Tensor]) -> tuple:
+        """The outputs for the inputs' tensors ``leaves``, row-major, as the program was built on."""
+        return tuple(self.build(iter(self.loader.run(leaves))))
 
     def __call__(self, inputs: tuple) -> tuple:
-        flat = self.loader.run(pytree.tree_leaves(inputs))  # row-major, as the program was built on
-        return tuple(pytree.tree_unflatten(flat, self.out_spec))
+        return self.run(pytree.tree_leaves(inputs))
+
+
+def _rows(inputs: tuple) -> tuple:
+    """``inputs`` with every tensor row-major."""
+    return pytree.tree_map(lambda a: a.contiguous() if isinstance(a, torch.Tensor) else a, inputs)
 
 
 def _program(key: str, owner: nn.Module, fn: Callable, steps: int, held: list, names: tuple[str, ...],

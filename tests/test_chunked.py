@@ -390,3 +390,32 @@ def test_a_single_walkers_chunk_exports(name, float64, monkeypatch, tmp_path):
         record = walker.rollout(torch.tensor([V0]), 0.32)  # one chunk, then eagerly
     assert exported == [name]
     assert bool(torch.isfinite(record.effort).all())
+
+
+def test_the_programs_own_flattening_matches_pytrees():
+    """A chunk's inputs are flattened, and its outputs rebuilt, without pytree's general walk; in
+    the same order and structure as pytree, and anything but tensors in tuples and lists is
+    refused (the chunk then runs eagerly, as it did when pytree found a leaf that was not a tensor)."""
+    from torch.utils import _pytree as pytree
+
+    a, b, c = torch.zeros(2), torch.ones(3, 1), torch.arange(4)
+    value = (a, (b, (c,)), [a, b])
+    leaves = []
+    shapes = compiled_chunks._shapes(value, leaves)
+    assert len(leaves) == 5 and all(x is y for x, y in zip(leaves, pytree.tree_leaves(value), strict=True))
+    assert compiled_chunks._shapes((torch.zeros(2), (torch.ones(3, 1), (c,)), [a, b]), []) == shapes
+    assert compiled_chunks._shapes((torch.zeros(3), (b, (c,)), [a, b]), []) != shapes
+    assert compiled_chunks._shapes((a.double(), (b, (c,)), [a, b]), []) != shapes
+    assert compiled_chunks._shapes((a, [b, (c,)], [a, b]), []) != shapes
+    for bad in ((a, 3), (a, None), (a, {"x": b})):
+        with pytest.raises(TypeError):
+            compiled_chunks._shapes(bad, [])
+    out = (a, (b, None), None, (c, (a,)))
+    flat, spec = pytree.tree_flatten(out)
+    rebuilt = compiled_chunks._builder(spec)(iter(flat))
+    assert pytree.tree_structure(rebuilt) == spec
+    assert all(x is y for x, y in zip(pytree.tree_leaves(rebuilt), flat, strict=True))
+    named = {"x": a, "y": (b, c)}  # another node type: pytree's own unflatten
+    flat, spec = pytree.tree_flatten((named, c))
+    rebuilt = compiled_chunks._builder(spec)(iter(flat))
+    assert rebuilt[0]["y"][1] is c and rebuilt[1] is c

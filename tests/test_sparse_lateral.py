@@ -182,3 +182,18 @@ def test_the_traced_active_cell_sum_takes_its_crowded_samples_densely_one_by_one
     torch.testing.assert_close(op._active_apply(a), dense(a), rtol=0, atol=1e-12)  # eagerly, cond runs a branch
     compiled = torch.compile(lambda x: op(x), fullgraph=True, dynamic=False)
     torch.testing.assert_close(compiled(a), dense(a), rtol=0, atol=1e-12)
+
+
+def test_the_short_running_count_equals_the_scan():
+    from torchfield.convolution import DIRECT_COUNT, _first_rows, _running_count
+
+    gen = torch.Generator().manual_seed(3)
+    for n in (1, 2, 31, DIRECT_COUNT, DIRECT_COUNT + 1, 400):
+        for share in (0.0, 0.3, 1.0):
+            mask = torch.rand(n, generator=gen) < share
+            assert torch.equal(_running_count(mask), torch.cumsum(mask.long(), 0))
+            slots = min(n, 4)
+            index = _first_rows(mask, slots)
+            rows = mask.nonzero().flatten()[:slots].tolist()
+            assert index[:len(rows)].tolist() == rows
+            assert set(index[len(rows):].tolist()) <= {rows[0] if rows else 0}

@@ -281,12 +281,26 @@ def _gathered_sum(flat: torch.Tensor, active: torch.Tensor, matrix: torch.Tensor
     return out
 
 
+DIRECT_COUNT = 64  # masks up to this long are counted by comparisons, longer ones by a scan
+
+
+def _running_count(mask: torch.Tensor) -> torch.Tensor:
+    """``count[i] = sum_{j <= i} mask[j]`` of a 1-d ``mask``, ``int64``. In traced code a scan is
+    a library call of its own at every use, so a short mask is counted by one fused reduction
+    over the pairs ``j <= i`` instead."""
+    n = mask.shape[0]
+    if n > DIRECT_COUNT:
+        return torch.cumsum(mask.to(torch.int64), dim=0)
+    j = torch.arange(n, device=mask.device)
+    return (mask[None, :] & (j[None, :] <= j[:, None])).sum(dim=1)
+
+
 def _first_rows(mask: torch.Tensor, slots: int) -> torch.Tensor:
     """The first ``slots`` rows where ``mask`` holds, in order, ``(slots,)``; a free slot repeats
     the first of them (row 0 where there is none), so that writing a result for each slot
     writes each row's own. Fixed shapes."""
     rows = mask.shape[0]
-    place = torch.cumsum(mask.to(torch.int64), dim=0) - 1
+    place = _running_count(mask) - 1
     place = torch.where(mask & (place < slots), place, slots)
     index = torch.zeros(slots + 1, dtype=torch.int64, device=mask.device)
     index = index.scatter(0, place, torch.arange(rows, device=mask.device))[:slots]

@@ -5,10 +5,10 @@ them (``runner``); :func:`fit` is all of it in one call. The thesis's experiment
 
 import sys
 
-if sys.argv[:1] == ["-m"]:  # a command starting (`python -m train...`): a Ctrl-C while it imports is one line
-    from .starting import quiet_until_ready
+if sys.argv[:1] == ["-m"]:  # a command starting (`python -m train...`): allocator tuned, Ctrl-C one line
+    from .starting import starting
 
-    quiet_until_ready()
+    starting()
 
 from .fit import FitResult, fit  # noqa: E402
 
