@@ -72,9 +72,9 @@ def test_the_line_search_halves_until_the_rollout_stays_finite(float64):
     x0 = space.get().clone()
     fitness_of = problem._fitness
 
-    def guarded_fitness(outputs):
+    def guarded_fitness(outputs, rollouts):
         far = float((space.get() - x0).abs().max()) > 0.1 + 1e-9
-        value = fitness_of(outputs)
+        value = fitness_of(outputs, rollouts)
         return torch.full_like(value, -math.inf) if far else value
 
     problem._fitness = guarded_fitness

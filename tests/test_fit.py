@@ -83,3 +83,38 @@ def test_fit_names_a_bad_method_or_parameter():
     with pytest.raises(ValueError, match="`generations`"):
         fit(LinearFeedback(), CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, generations=-1)
     assert math.isfinite(mean_f1(LinearFeedback()))
+
+
+BAD_FITS = [
+    ({"fitness": lambda s, a, dt: stability_f1(s, dt).mean()}, ValueError, r"`fitness` must return .* \(2,\) tensor; "
+     r"got a torch.float64 tensor of shape \(\)"),
+    ({"fitness": lambda s, a, dt: stability_f1(s, dt)[:1]}, ValueError, r"shape \(1,\)"),  # was broadcast silently
+    ({"fitness": lambda s, a, dt: torch.ones(2, dtype=torch.long)}, ValueError, "torch.int64"),
+    ({"fitness": lambda s, a, dt: 1.0}, ValueError, "got float"),
+    ({"fitness": 3}, TypeError, "`fitness` must be a function"),
+    ({"plant": "cartpole"}, TypeError, "`plant` must be a plants.Plant"),
+    ({"controller": "lin"}, TypeError, "`controller` must be an nn.Module"),
+    ({"tuned": "gains"}, TypeError, r"`tuned` must be a list of parameter names"),
+    ({"tuned": [0]}, TypeError, r"`tuned` must be a list"),
+    ({"lr": float("nan")}, ValueError, "`lr` must be positive"),
+    ({"seed": -1}, ValueError, r"`seed` must be a whole number in \[0, 4294967295\]"),
+    ({"seed": 2**32}, ValueError, "`seed`"),
+    ({"seed": True}, ValueError, "`seed`"),
+]
+
+
+@pytest.mark.parametrize("change, error, says", BAD_FITS)
+def test_fit_refuses_bad_arguments_naming_them(float64, change, error, says):
+    args = {"controller": LinearFeedback(), "plant": CartPole(), "starts": starts(), "fitness": f1}
+    args.update(change)
+    with pytest.raises(error, match=says):
+        fit(args.pop("controller"), args.pop("plant"), args.pop("starts"), **args, t_end=0.5, dt=0.025,
+            method="cmaes", generations=1, population=4)
+
+
+def test_bptt_names_a_rollout_without_a_gradient(float64):
+    def hard(states, actions, dt):  # a threshold between the parameters and the fitness
+        return (states[..., 1].abs() < 0.2).to(states.dtype).mean(0)
+
+    with pytest.raises(ValueError, match="method 'bptt' needs a fitness differentiable"):
+        fit(LinearFeedback(), CartPole(), starts(), fitness=hard, t_end=0.5, dt=0.025, method="bptt", generations=1)

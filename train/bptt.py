@@ -127,6 +127,10 @@ class BPTT:
         total = fitness + self._guard_fitness
         if total > self.best_fitness:
             self.best_fitness, self.best = total, here.clone()
+        if not loss.requires_grad:
+            raise ValueError("method 'bptt' needs a fitness differentiable in the tuned parameters, and this "
+                             "rollout's has no gradient (a hard threshold, sign or argmax between them and the "
+                             "fitness?); give the firing a surrogate gradient or tune by evolution")
         loss.backward()
         grad = self._gradient()
         norm = float(grad.norm())

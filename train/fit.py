@@ -18,7 +18,9 @@ import torch
 from torch import nn
 
 from plants.plant import Plant
+from torchfield.validation import check_positive
 
+from .cli import SEED_MAX
 from .params import ParameterSpace
 from .problem import RolloutProblem
 from .runner import make_trainer, run
@@ -77,6 +79,14 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
     Returns:
         A :class:`FitResult`; ``controller`` holds the best parameters found.
     """
+    if isinstance(tuned, str) or (tuned is not None and not all(isinstance(n, str) for n in tuned)):
+        raise TypeError(f"`tuned` must be a list of parameter names (['gains'], not 'gains'), got {tuned!r}")
+    check_positive(lr, "lr")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
+        raise ValueError(f"`seed` must be a whole number in [0, {SEED_MAX}], got {seed!r}")
+    if not isinstance(controller, nn.Module):
+        raise TypeError(f"`controller` must be an nn.Module (a controller or a hip's gain law), "
+                        f"got {type(controller).__name__}")
     space = ParameterSpace(controller, list(tuned) if tuned is not None else None)
     problem = RolloutProblem(controller, plant, starts, t_end=t_end, dt=dt, fitness=fitness, space=space,
                              compiled=compiled)

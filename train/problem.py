@@ -135,6 +135,14 @@ class RolloutProblem(Problem):
     ) -> None:
         if not isinstance(compiled, bool):
             raise TypeError(f"`compiled` must be True or False, got {compiled!r}")
+        if not isinstance(controller, nn.Module):
+            raise TypeError(f"`controller` must be an nn.Module (a controller or a hip's gain law), "
+                            f"got {type(controller).__name__}")
+        if not isinstance(plant, Plant):
+            raise TypeError(f"`plant` must be a plants.Plant such as CartPole() or SimplestWalker(...), "
+                            f"got {type(plant).__name__}")
+        if not callable(fitness):
+            raise TypeError(f"`fitness` must be a function of the rollouts and dt, got {type(fitness).__name__}")
         width = 2 if plant.event is not None else plant.state_dim
         if not isinstance(initial_states, torch.Tensor):
             raise TypeError(f"`initial_states` must be a (K, {width}) tensor, got {type(initial_states).__name__}")
@@ -165,8 +173,14 @@ class RolloutProblem(Problem):
         self.space = space or ParameterSpace(controller)
         self.dim = self.space.dim
 
-    def _fitness(self, outputs: tuple) -> torch.Tensor:
-        return self.fitness_fn(*outputs, self.dt)
+    def _fitness(self, outputs: tuple, rollouts: int) -> torch.Tensor:
+        value = self.fitness_fn(*outputs, self.dt)
+        if not isinstance(value, torch.Tensor) or not value.is_floating_point() or value.shape != (rollouts,):
+            got = (f"a {value.dtype} tensor of shape {tuple(value.shape)}" if isinstance(value, torch.Tensor)
+                   else type(value).__name__)
+            raise ValueError(f"`fitness` must return one floating value per rollout, a ({rollouts},) tensor; "
+                             f"got {got}")
+        return value
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
         """Fitness of ``(P, D)`` parameter vectors: P x K rollouts in one batched simulation (on
@@ -177,7 +191,7 @@ class RolloutProblem(Problem):
         x0 = self.initial_states
 
         def one(p: dict[str, torch.Tensor]) -> torch.Tensor:
-            return self._fitness(torch.func.functional_call(self.loop, p, (x0,)))
+            return self._fitness(torch.func.functional_call(self.loop, p, (x0,)), x0.shape[0])
 
         with torch.no_grad(), no_validation():
             if self.compiled:
@@ -215,7 +229,7 @@ class RolloutProblem(Problem):
             return None
         p, k = population.shape[0], x0.shape[0]
         record = walker.rollout(x0.repeat(p, 1), self.loop.steps * self.loop.dt, dt=self.loop.dt)
-        return torch.stack([self._fitness((record.rows(i * k, (i + 1) * k),)) for i in range(p)])
+        return torch.stack([self._fitness((record.rows(i * k, (i + 1) * k),), k) for i in range(p)])
 
     def _evaluate_stacked(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
         """``(P, K)`` fitness of the population's rollouts run as one stack in compiled chunks."""
@@ -223,7 +237,8 @@ class RolloutProblem(Problem):
             self._population = PopulationSampled(self.controller, self.plant, compiled=True)
         self._population.params = self.space.stacked(population)
         states, actions = self.loop.population(self._population, x0)
-        return self._fitness((states, actions)).reshape(population.shape[0], x0.shape[0])
+        rollouts = population.shape[0] * x0.shape[0]
+        return self._fitness((states, actions), rollouts).reshape(population.shape[0], x0.shape[0])
 
     def evaluate_loop(self, population: torch.Tensor) -> Evaluation:
         """The same, one individual at a time through the module itself (the reference the
@@ -238,7 +253,7 @@ class RolloutProblem(Problem):
                         out.append(torch.full(self.initial_states.shape[:1], float("nan"), dtype=x.dtype))
                         continue
                     self.space.set(x)
-                    out.append(self._fitness(self.loop(self.initial_states)))
+                    out.append(self._fitness(self.loop(self.initial_states), self.initial_states.shape[0]))
         finally:
             self.space.set(saved)
         return _combine(torch.stack(out), self.reduce, population)
@@ -246,7 +261,7 @@ class RolloutProblem(Problem):
     def loss(self) -> torch.Tensor:
         """``-fitness`` of the module's current parameters, reduced over the K rollouts as
         :meth:`evaluate` reduces them, differentiable (for BPTT)."""
-        fitness = self._fitness(self.loop(self.initial_states))
+        fitness = self._fitness(self.loop(self.initial_states), self.initial_states.shape[0])
         return -(fitness.sum() if self.reduce == "sum" else fitness.mean())
 
 
