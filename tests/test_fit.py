@@ -118,3 +118,24 @@ def test_bptt_names_a_rollout_without_a_gradient(float64):
 
     with pytest.raises(ValueError, match="method 'bptt' needs a fitness differentiable"):
         fit(LinearFeedback(), CartPole(), starts(), fitness=hard, t_end=0.5, dt=0.025, method="bptt", generations=1)
+
+
+def f1_doubled(states, actions, dt):
+    return 2 * stability_f1(states, dt)
+
+
+@pytest.mark.parametrize("change, differs", [
+    ({"fitness": f1_doubled}, "fitness"),
+    ({"starts": torch.tensor([[0.0, 0.3, 0.0, 0.0], [0.0, -0.25, 0.0, 0.5]])}, "starts"),
+    ({"plant": CartPole(m=0.12)}, "plant"),
+])
+def test_a_resume_with_another_fitness_starts_or_plant_is_refused(float64, tmp_path, change, differs):
+    args = {"plant": CartPole(), "starts": starts(), "fitness": f1}
+    fit(weak_feedback(), args["plant"], args["starts"], fitness=f1, t_end=0.5, dt=0.025, method="haea",
+        generations=1, population=4, out=tmp_path)
+    log = (tmp_path / "log.jsonl").read_text()
+    args.update(change)
+    with pytest.raises(ValueError, match=f"differs in: {differs}"):
+        fit(weak_feedback(), args["plant"], args["starts"], fitness=args["fitness"], t_end=0.5, dt=0.025,
+            method="haea", generations=2, population=4, out=tmp_path, resume=True)
+    assert (tmp_path / "log.jsonl").read_text() == log  # nothing written to the run

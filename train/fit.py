@@ -21,6 +21,7 @@ from plants.plant import Plant
 from torchfield.validation import check_positive
 
 from .cli import SEED_MAX
+from .identity import identity
 from .params import ParameterSpace
 from .problem import RolloutProblem
 from .runner import make_trainer, run
@@ -72,7 +73,10 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
         seed: seeds the trainer.
         out: a run folder for the log, checkpoints and learning curve (see
             :func:`train.runner.run`).
-        resume: continue the run in ``out``.
+        resume: continue the run in ``out``. The run's config records the fitness, starts, plant and
+            controller by name and digest (:func:`train.identity.identity`; the controller by its
+            structure, since the checkpoint holds its values), with the settings above; a resume
+            where any of them differs is refused, naming them.
         compiled: evaluate populations as one stack of rollouts in compiled chunks (sampled controllers).
         progress: show a progress bar.
 
@@ -92,7 +96,9 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
                              compiled=compiled)
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=sigma, lr=lr)
     config = {"method": method, "population": population, "sigma": sigma, "lr": lr, "seed": seed,
-              "t_end": t_end, "dt": dt, "tuned": list(space.names)}
+              "t_end": t_end, "dt": dt, "tuned": list(space.names), "fitness": identity(fitness),
+              "starts": identity(starts), "plant": identity(plant),
+              "controller": identity(controller, values=False)}  # its values: the checkpoint's
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
     vector = result["best_vector"]
     if vector is not None:
