@@ -159,3 +159,51 @@ def load_checkpoint(path: str | Path, *, config: dict | None = None) -> dict:
             "rerun with the original settings or start a new run in another --out folder"
         )
     return payload
+
+
+_CONTENT = (("config", dict), ("generation", int), ("trainer", dict), ("module", dict), ("rng", torch.Tensor))
+
+
+def check_content(payload: dict, path: str | Path) -> None:
+    """Refuse a training checkpoint whose digest is good but whose content is not a run's: a
+    missing or mistyped entry, a negative generation, an RNG state that is not a byte vector,
+    or a NaN in the trainer's or the module's tensors (evolution keeps a diverged individual's
+    fitness as ``-inf``, never NaN).
+
+    Raises:
+        CheckpointError: naming the file and the first fault.
+    """
+    def bad(why: str) -> CheckpointError:
+        return CheckpointError(f"checkpoint {path} has a valid digest but not a training run's content ({why}); "
+                               "delete it to start afresh, or restore a good copy")
+
+    for key, kind in _CONTENT:
+        if key not in payload:
+            raise bad(f"no {key!r}")
+        value = payload[key]
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise bad(f"{key!r} is a {type(value).__name__}, not a {kind.__name__}")
+    generation = payload["generation"]
+    if generation < 0:
+        raise bad(f"generation {generation}")
+    rng = payload["rng"]
+    if rng.dtype != torch.uint8 or rng.ndim != 1:
+        raise bad(f"'rng' is a {str(rng.dtype).removeprefix('torch.')} tensor of shape {tuple(rng.shape)}, "
+                  "not torch's byte-vector RNG state")
+    for key in ("trainer", "module"):
+        where = _first_nan(payload[key], key)
+        if where is not None:
+            raise bad(f"NaN in {where}")
+
+
+def _first_nan(value: object, where: str) -> str | None:
+    if isinstance(value, torch.Tensor):
+        return where if value.is_floating_point() and bool(torch.isnan(value).any()) else None
+    if isinstance(value, float):
+        return where if value != value else None
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, (list, tuple)) else ()
+    for key, item in items:
+        found = _first_nan(item, f"{where}[{key!r}]")
+        if found is not None:
+            return found
+    return None

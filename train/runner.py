@@ -16,7 +16,7 @@ from torchfield.validation import check_finite
 
 from .algorithm import check_count, check_scale
 from .bptt import BPTT
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import CheckpointError, check_content, load_checkpoint, save_checkpoint
 from .cmaes import CMAES
 from .distributed import in_process, on_workers
 from .haea import HAEA
@@ -179,11 +179,17 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
     start, history = 0, []
     if resume:
         payload = load_checkpoint(ckpt, config=config)
-        trainer.load_state_dict(payload["trainer"])
-        module.load_state_dict(payload["module"])
-        torch.set_rng_state(payload["rng"])
-        start = int(payload["generation"])
-        history = [json.loads(line) for line in log_path.read_text().splitlines()[:start]] if log_path.exists() else []
+        check_content(payload, ckpt)
+        start = payload["generation"]
+        history = read_log(log_path, start)
+        try:
+            trainer.load_state_dict(payload["trainer"])
+            module.load_state_dict(payload["module"])
+            torch.set_rng_state(payload["rng"])
+        except (KeyError, IndexError, RuntimeError, TypeError, ValueError) as err:
+            first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+            raise CheckpointError(f"checkpoint {ckpt} does not fit this run ({type(err).__name__}: {first}); "
+                                  "resume it with the trainer and module that wrote it, or start a new run") from None
     elif "seed" in config:
         torch.manual_seed(int(config["seed"]))
     evaluate_only = generations == 0 and start == 0
@@ -250,6 +256,39 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
         if finish is not None:
             finish(result)
     return result
+
+
+def read_log(path: Path, generations: int) -> list[dict]:
+    """The first ``generations`` records of the run log ``path``, one a generation, checked
+    against the checkpoint that says that many ran: a log that is missing, shorter, cut inside
+    one of those lines, or out of order is refused, naming the file. Lines after them (the
+    generation whose checkpoint a kill cut short) are dropped, as the run rewrites the log.
+
+    Raises:
+        CheckpointError: the log does not match its checkpoint.
+    """
+    if generations == 0:
+        return []
+    fix = "restore the log, or start a new run in another --out folder"
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        raise CheckpointError(f"log {path} is missing, though its checkpoint holds {generations} generation(s); "
+                              f"{fix}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"log {path} cannot be read ({getattr(err, 'strerror', None) or err}); {fix}") from None
+    if len(lines) < generations:
+        raise CheckpointError(f"log {path} holds {len(lines)} generation(s), its checkpoint {generations}; {fix}")
+    records = []
+    for number, line in enumerate(lines[:generations], 1):
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            raise CheckpointError(f"log {path} line {number} is not a JSON record (cut short?); {fix}") from None
+        if not isinstance(record, dict) or record.get("generation") != number:
+            raise CheckpointError(f"log {path} line {number} is not generation {number}'s record; {fix}")
+        records.append(record)
+    return records
 
 
 def learning_curve(history: list[dict], path: Path, title: str = "") -> None:
