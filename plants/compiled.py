@@ -172,7 +172,7 @@ def _builder(spec: pytree.TreeSpec) -> Callable[[Iterator[torch.Tensor]], object
     if spec.is_leaf():
         return next
     if spec.type is tuple:
-        parts = [_builder(child) for child in spec.children_specs]
+        parts = [_builder(child) for child in spec.children()]
         return lambda leaves: tuple(part(leaves) for part in parts)
     return lambda leaves: pytree.tree_unflatten([next(leaves) for _ in range(spec.num_leaves)], spec)
 

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
+from torchfield.validation import check_dt, check_finite, check_positive, check_tensor
+
 from .walker import SimplestWalker
 
 
@@ -51,6 +53,16 @@ def fixed_point(
         a :class:`FixedPoint` with the multipliers (eigenvalues of ``d stride / d v``): the
         gait is stable when both lie inside the unit circle.
     """
+    if not isinstance(walker, SimplestWalker):
+        raise TypeError(f"`walker` must be a SimplestWalker, got {type(walker).__name__}")
+    guess = check_tensor(guess, "guess", walker.gamma)
+    if guess.ndim != 2 or guess.shape[1] != 2:
+        raise ValueError(f"`guess` must have shape (B, 2) for (theta+, theta_dot+), got {tuple(guess.shape)}")
+    check_finite(guess, "guess", fix="start Newton from finite (theta+, theta_dot+) points")
+    check_dt(dt)
+    check_positive(tol, "tol")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
+        raise ValueError(f"`max_iter` must be a whole number >= 1, got {max_iter!r}")
     v = guess.detach().clone()
     eye = torch.eye(2, dtype=v.dtype, device=v.device)
     for _ in range(max_iter):

@@ -16,6 +16,12 @@ from .plant import Plant
 from .walking import WalkRecord, return_map, walk
 
 
+def _past_vertical(y: torch.Tensor) -> torch.Tensor:
+    """Where the stance leg has passed the vertical (``theta < 0``): a heel strike counts only there.
+    A named function, so that a walker, and an environment holding one, pickles."""
+    return y[:, 0] < 0
+
+
 class SimplestWalker(Plant):
     r"""The simplest walker (Garcia et al. 1998; Wisse's hip torque), ``M = g = l = 1``, ``beta -> 0``.
 
@@ -89,7 +95,7 @@ class SimplestWalker(Plant):
         self.hip = hip
         self.fall_angle = float(check_positive(fall_angle, "fall_angle"))
         self.max_step_time = float(check_positive(max_step_time, "max_step_time"))
-        self.event = Event(self.strike_condition, direction=1, guard=lambda y: y[:, 0] < 0, affine=True)
+        self.event = Event(self.strike_condition, direction=1, guard=_past_vertical, affine=True)
 
     @property
     def heel_strike(self) -> Event:

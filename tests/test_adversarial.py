@@ -1822,9 +1822,25 @@ def signal_cases() -> list[Case]:
 # the table, the test, the tally
 # ---------------------------------------------------------------------------------------------
 
+def surface_cases() -> list[Case]:
+    """The newer public calls, each parameter tried with what its annotation rules out (built
+    from the signatures: ``adversarial_surfaces``)."""
+    from adversarial_surfaces import surface_calls
+
+    cases = []
+    for id, parameter, label, call, allowed in surface_calls():
+        run = in64(lambda ws, c=call: c())
+        if allowed is None:
+            cases.append(refuse("surfaces", id, parameter, run))
+        else:
+            cases.append(either("surfaces", id, parameter, allowed, run))
+    return cases
+
+
 CASES: list[Case] = [*library_cases(), *nan_cases(), *range_cases(), *train_cases(), *checkpoint_cases(), *file_cases(),
-                     *cli_cases(), *command_file_cases(), *run_folder_cases(), *signal_cases()]
-CATEGORIES = ("library-input", "nan", "range/dtype", "train", "checkpoint", "files", "cli", "run-folder", "signals")
+                     *cli_cases(), *command_file_cases(), *run_folder_cases(), *signal_cases(), *surface_cases()]
+CATEGORIES = ("library-input", "nan", "range/dtype", "train", "checkpoint", "files", "cli", "run-folder", "signals",
+              "surfaces")
 
 
 def test_the_table_covers_every_class_of_fault():

@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import plants.envs as envs  # noqa: E402
 from plants import CartPole, SimplestWalker, SwingLegPD  # noqa: E402
-from plants.envs import CartPoleEnv, CartPoleVectorEnv, ControllerPolicy, WalkerEnv  # noqa: E402
+from plants.envs import CartPoleEnv, CartPoleVectorEnv, ControllerPolicy, WalkerEnv, WalkerVectorEnv  # noqa: E402
 
 ENVS = {
     "cartpole": lambda: CartPoleEnv(),
@@ -522,3 +522,32 @@ def test_the_checker_passes_with_rgb_array_rendering(env_id):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # advice on unbounded and unnormalised boxes
         check_env(gym.make(env_id, render_mode="rgb_array").unwrapped)  # renders every declared mode too
+
+
+@pytest.mark.parametrize("make", [lambda: CartPoleEnv(), lambda: CartPoleVectorEnv(2), lambda: WalkerEnv(),
+                                  lambda: WalkerEnv(action="gain"), lambda: WalkerVectorEnv(2)])
+def test_environments_pickle_mid_episode_and_step_alike(make):
+    """Vector-environment workers and RL libraries copy environments by pickling them."""
+    import pickle
+
+    env = make()
+    env.reset(seed=3)
+    action = env.action_space.sample() * 0
+    env.step(action)
+    copy = pickle.loads(pickle.dumps(env))
+    first, second = env.step(action), copy.step(action)
+    np.testing.assert_array_equal(first[0], second[0])
+    np.testing.assert_array_equal(first[1], second[1])
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, True, "3"])
+def test_a_bad_seed_is_refused_naming_it(seed):
+    for env in (CartPoleEnv(), CartPoleVectorEnv(2), WalkerEnv()):
+        with pytest.raises(ValueError, match="`seed` must be None or a whole number >= 0"):
+            env.reset(seed=seed)
+
+
+def test_a_vector_of_more_environments_than_memory_holds_is_refused():
+    for make in (CartPoleVectorEnv, WalkerVectorEnv):
+        with pytest.raises(ValueError, match="`num_envs` must be at most 16,777,216"):
+            make(10**12)

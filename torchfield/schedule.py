@@ -93,6 +93,9 @@ def run(field: NeuralField, u0: torch.Tensor, schedule: Schedule | Stimulus | No
         method: as for :meth:`NeuralField.step`.
         generator: as for :meth:`NeuralField.step`.
     """
+    if not isinstance(field, NeuralField):
+        raise TypeError(f"`field` must be a NeuralField, got {type(field).__name__}")
+    field._check_state(u0, "u0")
     dt = field._dt(dt)
     check_dt(dt, dtype=u0.dtype)
     if not (isinstance(t_end, (int, float)) and not isinstance(t_end, bool) and math.isfinite(t_end) and t_end >= dt):
@@ -101,7 +104,10 @@ def run(field: NeuralField, u0: torch.Tensor, schedule: Schedule | Stimulus | No
         raise ValueError("give `times` or `every`, not both")
     if every is not None and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
         raise ValueError(f"`every` must be a positive int (steps), got {every!r}")
-    wanted = None if times is None else sorted(float(t) for t in times)
+    try:
+        wanted = None if times is None else sorted(float(t) for t in times)
+    except (TypeError, ValueError):
+        raise ValueError(f"`times` must be a sequence of times in [0, t_end], got {times!r}") from None
     if wanted is not None and any(not math.isfinite(t) or t < 0 or t > t_end for t in wanted):
         raise ValueError(f"`times` must lie in [0, t_end={t_end}], got {times!r}")
     if tol is not None and not (isinstance(tol, (int, float)) and not isinstance(tol, bool) and math.isfinite(tol)

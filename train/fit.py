@@ -86,14 +86,20 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
     if isinstance(tuned, str) or (tuned is not None and not all(isinstance(n, str) for n in tuned)):
         raise TypeError(f"`tuned` must be a list of parameter names (['gains'], not 'gains'), got {tuned!r}")
     check_positive(lr, "lr")
+    for name, flag in (("resume", resume), ("compiled", compiled), ("progress", progress)):
+        if not isinstance(flag, bool):
+            raise TypeError(f"`{name}` must be True or False, got {flag!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
         raise ValueError(f"`seed` must be a whole number in [0, {SEED_MAX}], got {seed!r}")
     if not isinstance(controller, nn.Module):
         raise TypeError(f"`controller` must be an nn.Module (a controller or a hip's gain law), "
                         f"got {type(controller).__name__}")
     space = ParameterSpace(controller, list(tuned) if tuned is not None else None)
-    problem = RolloutProblem(controller, plant, starts, t_end=t_end, dt=dt, fitness=fitness, space=space,
-                             compiled=compiled)
+    try:
+        problem = RolloutProblem(controller, plant, starts, t_end=t_end, dt=dt, fitness=fitness, space=space,
+                                 compiled=compiled)
+    except (TypeError, ValueError) as err:  # the problem calls them initial_states; here they are `starts`
+        raise type(err)(str(err).replace("`initial_states`", "`starts`")) from None
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=sigma, lr=lr)
     config = {"method": method, "population": population, "sigma": sigma, "lr": lr, "seed": seed,
               "t_end": t_end, "dt": dt, "tuned": list(space.names), "fitness": identity(fitness),

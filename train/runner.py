@@ -63,6 +63,9 @@ class EvolutionTrainer:
         self.algorithm.load_state_dict(state)
 
 
+MAX_POPULATION = 2**20  # individuals a generation: more would not fit in memory before the first one ran
+
+
 def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: int = 32,
                  sigma: float = 0.3, lr: float = 1e-2, clip: float | None = 1.0,
                  start: torch.Tensor | None = None, operators: list | None = None, guard: Problem | None = None):
@@ -94,7 +97,7 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
         return BPTT(in_process(problem), lr=lr, clip=clip, guard=None if guard is None else in_process(guard))
     if guard is not None:
         raise ValueError(f"`guard` applies to 'bptt', not {method!r}: evolution ranks on the whole problem")
-    population = check_count(population, "population", MIN_POPULATION[method])
+    population = check_count(population, "population", MIN_POPULATION[method], MAX_POPULATION)
     sigma = check_scale(sigma, "sigma")
     problem = on_workers(problem)  # Ray workers evaluate it inside train.distributed.evaluate_on
     space = problem.space

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from ..cartpole import CartPole, wrap_angle
-from .checks import check_action, check_number, check_options, check_start
+from .checks import check_action, check_number, check_options, check_seed, check_start
 from .rendering import RENDER_MODES, check_render_mode, draw_cartpole, no_render_mode
 
 TERMINATIONS = (None, "track", "balance")
@@ -128,7 +128,7 @@ class CartPoleEnv(gym.Env):
         self._state: torch.Tensor | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))
         options = check_options(options, ("state", "theta"))
         if "state" in options and "theta" in options:
             raise ValueError("`options` may give `state` or `theta`, not both")

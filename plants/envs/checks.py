@@ -58,11 +58,21 @@ def check_number(value: object, name: str, *, positive: bool = False, minimum: f
     return v
 
 
-def check_steps(value: object, name: str) -> int:
-    """A whole number >= 1."""
+def check_steps(value: object, name: str, at_most: int | None = None) -> int:
+    """A whole number >= 1 (and at most ``at_most``, where given)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
         raise ValueError(f"`{name}` must be a whole number >= 1, got {value!r}")
+    if at_most is not None and value > at_most:
+        raise ValueError(f"`{name}` must be at most {at_most:,}; split a larger batch into several environments, "
+                         f"got {value!r}")
     return int(value)
+
+
+def check_seed(value: object) -> int | None:
+    """A reset's seed: ``None`` or a whole number >= 0 (what Gymnasium's seeding takes)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0):
+        raise ValueError(f"`seed` must be None or a whole number >= 0, got {value!r}")
+    return None if value is None else int(value)
 
 
 def check_start(value: object, name: str, size: int) -> np.ndarray:

@@ -17,9 +17,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .cartpole import CartPoleTask
-from .checks import check_action, check_options, check_start, check_steps
+from .checks import check_action, check_options, check_seed, check_start, check_steps
 from .rendering import RENDER_MODES, check_render_mode, no_render_mode
 from .walker_task import WalkerTorqueTask
+
+MAX_ENVS = 2**24  # environments a vector holds at most (their states alone pass a GB beyond)
 
 
 class TaskVectorEnv(VectorEnv):
@@ -40,7 +42,7 @@ class TaskVectorEnv(VectorEnv):
     def __init__(self, task, num_envs: int, max_episode_steps: int, render_mode: str | None = None) -> None:
         self.render_mode = check_render_mode(render_mode)
         self.task = task
-        self.num_envs = check_steps(num_envs, "num_envs")
+        self.num_envs = check_steps(num_envs, "num_envs", at_most=MAX_ENVS)
         self.max_episode_steps = check_steps(max_episode_steps, "max_episode_steps")
         self.single_observation_space, self.single_action_space = task.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -50,7 +52,7 @@ class TaskVectorEnv(VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))
         options = check_options(options, ("state", "reset_mask"))
         mask = self._reset_mask(options.get("reset_mask"))
         start = self._given_states(options["state"]) if "state" in options else self.task.start(

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ..hip import SwingLegPD
-from .checks import check_action, check_choice, check_number, check_options, check_start
+from .checks import check_action, check_choice, check_number, check_options, check_seed, check_start
 from .rendering import RENDER_MODES, check_render_mode, no_render_mode
 from .walker_task import V0, WalkerTorqueTask
 
@@ -78,7 +78,7 @@ class WalkerEnv(gym.Env):
         self._state: torch.Tensor | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))
         options = check_options(options, ("v", "state") if self.mode == "torque" else ("v",))
         if "v" in options and "state" in options:
             raise ValueError("`options` may give `v` or `state`, not both")
