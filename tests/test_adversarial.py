@@ -1828,7 +1828,7 @@ def surface_cases() -> list[Case]:
     from adversarial_surfaces import surface_calls
 
     cases = []
-    for id, parameter, label, call, allowed in surface_calls():
+    for id, parameter, _label, call, allowed in surface_calls():
         run = in64(lambda ws, c=call: c())
         if allowed is None:
             cases.append(refuse("surfaces", id, parameter, run))
