@@ -65,6 +65,21 @@ def _fixed(walker: Any, guess: Any, **kwargs: Any) -> Any:
     return fixed_point(walker, guess, **kwargs)
 
 
+def _board(start: int) -> Any:
+    import tempfile
+
+    from train.tensorboard_log import TensorBoardLog
+
+    with tempfile.TemporaryDirectory() as folder:
+        log = TensorBoardLog(folder, start=start)
+        log.close()
+        return log
+
+
+def _board_signature(start: int = 0) -> None:
+    """The parameter of :class:`train.tensorboard_log.TensorBoardLog` tried here (its folder is the run's)."""
+
+
 def _nan_multipliers(result: Any) -> bool:
     return not bool(torch.isfinite(result.multipliers).any())
 
@@ -90,6 +105,10 @@ SURFACES: dict[str, Surface] = {
                                           "t_end": 0.1, "dt": 0.01}, run,
                             allowed={("u0", "nan"): lambda h: not bool(torch.isfinite(h.final).any())},
                             skip=("generator",)),
+    "NeuralField": Surface(NeuralField, lambda: {"shape": 9, "kernel": Gaussian(1.0, 1.0, radius=2), "noise": 0.1},
+                           NeuralField, skip=("device", "dtype", "noise_kernel", "activation")),
+    "Stimulus": Surface(Stimulus, lambda: {"pattern": 1.0, "intervals": [(0.0, 0.5)]}, Stimulus),
+    "TensorBoardLog.start": Surface(lambda start, tmp=None: _board(start), lambda: {"start": 0}, _board_signature),
     "fit": Surface(fit, lambda: {"controller": LinearFeedback(), "plant": CartPole(),
                                  "starts": torch.tensor([[0.0, 0.3, 0.0, 0.0]]), "fitness": _f1, "t_end": 0.2,
                                  "dt": 0.025, "generations": 1, "population": 4}, fit,

@@ -46,7 +46,9 @@ def _check_radius(radius: int | None) -> int | None:
 
 def given_numbers(values, name: str):
     """:func:`~torchfield.exact.given_values` of a user's argument, with a TypeError naming it
-    where the data are not numbers (strings, ``None``, ragged lists)."""
+    where the data are not numbers (strings, ``None``, ragged lists, a bool)."""
+    if isinstance(values, bool):
+        raise TypeError(f"`{name}` must be a number, a tensor or a list of numbers, got {values!r}")
     try:
         given = given_values(values)
     except (TypeError, ValueError, RuntimeError) as error:

@@ -101,6 +101,9 @@ class TensorBoardLog:
     """
 
     def __init__(self, folder: str | Path, *, start: int = 0) -> None:
+        if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+            raise ValueError(f"`start` must be the generation the run resumes from, a whole number >= 0, "
+                             f"got {start!r}")
         writer = summary_writer()
         self.folder = Path(folder)
         self.writer = writer(log_dir=str(self.folder), purge_step=start + 1)
