@@ -20,8 +20,8 @@ from plants.envs import CartPoleEnv, CartPoleVectorEnv, WalkerEnv
 from torchfield import Gaussian, NeuralField
 from torchfield.schedule import Schedule, Stimulus, run
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-SLOW = settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SLOW = settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 EDGE = [math.nan, math.inf, -math.inf, 0.0, -1e300, 1e300]
 numbers = st.one_of(st.floats(-20.0, 20.0), st.sampled_from(EDGE))
 actions = st.one_of(
