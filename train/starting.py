@@ -40,7 +40,7 @@ def malloc_tunables(environ: dict[str, str]) -> str | None:
 def _glibc() -> bool:
     try:
         return bool(os.confstr("CS_GNU_LIBC_VERSION"))
-    except (ValueError, OSError):
+    except (AttributeError, ValueError, OSError):  # no confstr (Windows), no such name (macOS, musl)
         return False
 
 
