@@ -505,8 +505,9 @@ def simulate_chunked(system: HybridSystem, y: torch.Tensor, q: Any, *, dt: float
         y, q, stopped, stop_step, last_event, seen, hits, t_hit, point = run(
             y, q, stopped, stop_step, last_event, starts[n // chunk], total, chunk)
         observed[n + 1:n + 1 + k] = seen[:k]
-        if hits is not None and bool(hits[:k].any()):
-            keep = hits[:k].any(dim=1).nonzero().flatten()
+        struck = None if hits is None else hits[:k].any(dim=1)
+        if struck is not None and bool(struck.any()):
+            keep = struck.nonzero().flatten()
             times.extend(t_hit[keep].unbind(0))
             points.extend(point[keep].unbind(0))
         n += k

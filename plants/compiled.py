@@ -263,9 +263,6 @@ class _Program:
         """The outputs for the inputs' tensors ``leaves``, row-major, as the program was built on."""
         return tuple(self.build(iter(self.loader.run(leaves))))
 
-    def __call__(self, inputs: tuple) -> tuple:
-        return self.run(pytree.tree_leaves(inputs))
-
 
 def _rows(inputs: tuple) -> tuple:
     """``inputs`` with every tensor row-major."""

@@ -55,6 +55,18 @@ def check_step(env, out, single=True):
         assert terminated.dtype == bool and truncated.dtype == bool and np.isfinite(reward).all()
 
 
+def play(env, actions):
+    """Step a single environment through ``actions`` until its episode ends; each step's output
+    obeys the contract or its action is refused naming it."""
+    for action in actions:
+        out = refused(lambda a=action: env.step(a), ["action"])
+        if out is None:
+            continue
+        check_step(env, out)
+        if out[2] or out[3]:
+            break
+
+
 @FUZZ
 @given(seeds, st.lists(actions, min_size=1, max_size=6), st.sampled_from([None, "upright", "bounds"]))
 def test_cartpole_env_steps_or_refuses(seed, steps, termination):
@@ -65,13 +77,7 @@ def test_cartpole_env_steps_or_refuses(seed, steps, termination):
     if start is None:
         return
     assert np.isfinite(start[0]).all()
-    for action in steps:
-        out = refused(lambda a=action: env.step(a), ["action"])
-        if out is None:
-            continue
-        check_step(env, out)
-        if out[2] or out[3]:
-            break
+    play(env, steps)
 
 
 @FUZZ
@@ -101,13 +107,7 @@ def test_walker_env_steps_or_refuses(mode, seed, steps, dt):
         return
     if refused(lambda: env.reset(seed=seed), ["seed"]) is None:
         return
-    for action in steps:
-        out = refused(lambda a=action: env.step(a), ["action"])
-        if out is None:
-            continue
-        check_step(env, out)
-        if out[2] or out[3]:
-            break
+    play(env, steps)
 
 
 # -- schedule.run ------------------------------------------------------------------------------
