@@ -32,6 +32,7 @@ from typing import Any
 import torch
 
 from torchfield.integrators import Derivative, Integrator
+from torchfield.validation import whole_steps
 
 from .compiled import warn_eager
 from .events import Event, attach_time, hermite_root, newton_root
@@ -58,14 +59,14 @@ def finite_rows(y: torch.Tensor) -> torch.Tensor:
 
 
 def grid_steps(t_end: float, dt: float) -> int:
-    """The number of grid steps ``round(t_end / dt)`` of a run, at least 1 and at most :data:`MAX_STEPS`."""
+    """The number of grid steps ``t_end / dt`` of a run, at least 1 and at most :data:`MAX_STEPS`.
+    ``t_end`` must be a whole number of steps (to :data:`torchfield.validation.WHOLE_STEPS_RTOL`),
+    so that the grid ends at ``t_end``, as :func:`torchfield.schedule.run`'s does."""
     steps = t_end / dt
     if not steps < MAX_STEPS + 0.5:
         raise ValueError(f"`t_end`={t_end} / `dt`={dt} is {steps:.3g} steps, more than {MAX_STEPS:.0e}; "
                          "pass a larger `dt` or a shorter `t_end`")
-    if round(steps) < 1:
-        raise ValueError(f"`t_end`={t_end} is shorter than one step of `dt`={dt}")
-    return round(steps)
+    return whole_steps(t_end, dt)
 
 
 class HybridSystem:

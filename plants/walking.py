@@ -8,6 +8,7 @@ re-read from the new Poincare point at each one when the law ``rereads``.
 
 from __future__ import annotations
 
+import math
 import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager, nullcontext
@@ -18,7 +19,7 @@ import torch
 
 from torchfield.integrators import Derivative, Integrator
 from torchfield.lattice import holding
-from torchfield.validation import check_dt, check_positive
+from torchfield.validation import WHOLE_STEPS_RTOL, check_dt, check_positive
 
 from . import compiled
 from .accuracy import resolve_step
@@ -282,6 +283,9 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
     """Walk from Poincare points ``v0`` ``(B, 2)`` for ``t_end`` on a grid of ``dt`` (default 0.01),
     or of the step :func:`plants.accuracy.choose_step` picks for the stride error ``tol``.
 
+    The grid ends at ``t_end``: a given ``dt`` must divide it (``ValueError`` otherwise, naming
+    the nearest ``t_end`` that fit), and a step chosen for ``tol`` shrinks to the next one that does.
+
     Without autograd, the walk runs in branch-free chunks (:func:`plants.chunked.simulate_chunked`),
     compiled where :func:`plants.compiled.enabled`, a stateful hip law's in blocks of
     :data:`CHUNKED_MAX_BATCH` live rows; where chunks run eagerly, a stateful law's batches over
@@ -294,6 +298,8 @@ def walk(walker: SimplestWalker, v0: torch.Tensor, t_end: float, *, dt: float | 
         dt, integrator = resolve_step(walker, v0, None, dt, tol)
     check_dt(dt)
     check_positive(t_end, "t_end")
+    if tol is not None:  # a chosen step shrinks to divide t_end, which keeps it within tol
+        dt = t_end / math.ceil(t_end / dt * (1.0 - WHOLE_STEPS_RTOL))
     steps = grid_steps(t_end, dt)
     system = system_of(walker)
     y, c = system.start(v0)

@@ -980,6 +980,9 @@ def train_cases() -> list[Case]:
         add(refuse(cat, f"RolloutProblem:t_end={_brief(t_end)}#{i}", "`t_end`",
                    lambda _, t=t_end: cart_problem(t_end=t)))
     add(refuse(cat, "RolloutProblem:t_end<dt", "`t_end`", lambda _: cart_problem(t_end=0.01)))
+    add(refuse(cat, "RolloutProblem:t_end-off-the-grid", "`t_end`", lambda _: cart_problem(t_end=0.11)))
+    add(refuse(cat, "RolloutProblem[walker]:t_end-off-the-grid", "`t_end`",
+               in64(lambda _: walker_problem(t_end=0.53))))
     add(refuse(cat, "RolloutProblem:too-many-steps", "`t_end`", lambda _: cart_problem(t_end=1e9)))
     add(refuse(cat, "RolloutProblem[walker]:dt=0", "`dt`", in64(lambda _: walker_problem(dt=0.0))))
     add(refuse(cat, "RolloutProblem[walker]:too-many-steps", "`t_end`", in64(lambda _: walker_problem(t_end=1e9))))
@@ -1438,6 +1441,11 @@ def cli_cases() -> list[Case]:
     ]:
         argv = with_option(BASES[(program, command)], flag, value)
         add(refuse(cat, label, word, lambda ws, p=program, a=argv: shell(ws, p, *a)))
+    for (program, command), base in BASES.items():  # 0.1005 s is no whole number of any command's step
+        if "--t-end" in base:
+            argv = with_option(base, "--t-end", "0.1005")
+            add(refuse(cat, f"{program}:{command or '-'}:t-end-off-the-grid", "t_end",
+                       lambda ws, p=program, a=argv: shell(ws, p, *a)))
     tiny_dt = with_option(with_option(BASES[("train", None)], "--t-end", "1"), "--dt", "1e-9")
     add(refuse(cat, "train:-:tiny-dt-too-many-steps", "dt", lambda ws: shell(ws, "train", *tiny_dt)))
     return cases

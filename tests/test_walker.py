@@ -13,6 +13,11 @@ LONG = (0.20031090, -0.19983247)  # Garcia et al. 1998, gamma = 0.009
 SHORT = (0.19393737, -0.20386693)
 
 
+def on_grid(t: float, dt: float) -> float:
+    """The first time of the grid of ``dt`` at or after ``t``: a walk's ``t_end`` is a whole number of steps."""
+    return math.ceil(t / dt) * dt
+
+
 def scipy_walk(v, gamma, strikes, k=None, phi_ref=-0.3, t_end=None):
     """Reference: solve_ivp (DOP853, rtol 1e-12) stride by stride with a terminal heel-strike event.
 
@@ -83,7 +88,7 @@ def test_matches_scipy_through_three_heel_strikes(k, float64):
     hip = None if k is None else SwingLegPD(k)
     walker = SimplestWalker(gamma=0.009, hip=hip)
     ref_t, ref_v = scipy_walk(v0, 0.009, 3, k)
-    rec = walker.rollout(torch.tensor([v0]), t_end=ref_t[-1] + 0.5, dt=0.01)
+    rec = walker.rollout(torch.tensor([v0]), t_end=on_grid(ref_t[-1] + 0.5, 0.01), dt=0.01)
     assert rec.strikes.item() == 3 and not rec.fallen.any()
     np.testing.assert_allclose(rec.strike_times[0].numpy(), ref_t, atol=1e-7)
     np.testing.assert_allclose(rec.poincare[0].numpy(), ref_v, atol=1e-7)
@@ -95,7 +100,7 @@ def test_strike_times_converge_at_fourth_order(float64):
     ref_t, ref_v = scipy_walk(v0, 0.009, 3, 4.0)
     dts, errors = [0.08, 0.04, 0.02, 0.01], []
     for dt in dts:
-        rec = walker.rollout(torch.tensor([v0]), t_end=ref_t[-1] + 0.5, dt=dt)
+        rec = walker.rollout(torch.tensor([v0]), t_end=on_grid(ref_t[-1] + 0.5, dt), dt=dt)
         errors.append(max(np.abs(rec.strike_times[0].numpy() - ref_t).max(),
                           np.abs(rec.poincare[0].numpy() - ref_v).max()))
     slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
@@ -216,9 +221,21 @@ def test_falls_are_flagged_and_the_rest_walk_on(float64):
     assert torch.isnan(v_next[1]).all() and torch.isfinite(v_next[0]).all()
 
 
+def test_walk_ends_at_t_end_on_a_given_or_chosen_step(float64):
+    walker = SimplestWalker(gamma=0.009)
+    rec = walker.rollout(torch.tensor([LONG]), t_end=0.9, dt=0.3)  # 0.9 / 0.3 is 3.0000000000000004
+    assert rec.t[-1].item() == pytest.approx(0.9, abs=1e-12) and rec.t.shape[0] == 4
+    chosen = walker.rollout(torch.tensor([LONG]), t_end=4.01, tol=1e-6)  # the ladder's steps are 0.4 / 2**k
+    assert chosen.t[-1].item() == pytest.approx(4.01, abs=1e-12)
+    steps = chosen.t.shape[0] - 1
+    assert 4.01 / steps < walker.rollout(torch.tensor([LONG]), t_end=4.0, tol=1e-6).t[1].item() * (1 + 1e-12)
+    _, ref_v = scipy_walk(LONG, 0.009, 1)  # tol bounds the error of the stride's Poincare point
+    np.testing.assert_allclose(chosen.poincare[0, 0].numpy(), ref_v[0], atol=1e-6, rtol=0)
+
+
 def test_scuffing_and_post_impact_do_not_trigger(float64):
     walker = SimplestWalker(gamma=0.009)
-    rec = walker.rollout(torch.tensor([LONG]), t_end=3.8825 * 5 + 0.5, dt=0.01)
+    rec = walker.rollout(torch.tensor([LONG]), t_end=19.92, dt=0.01)  # five periods of 3.8825 s and a half second
     assert rec.strikes.item() == 5  # one strike per period, none at mid-stance or just after impact
     gaps = torch.diff(rec.strike_times[0])
     torch.testing.assert_close(gaps, torch.full_like(gaps, 3.88246375), atol=1e-6, rtol=0)
@@ -274,6 +291,8 @@ class TestBadInput:
                 walker.stride(torch.zeros(1, 2), dt=dt)
         with pytest.raises(ValueError, match="`t_end`"):
             walker.rollout(torch.zeros(1, 2), t_end=-1.0)
+        with pytest.raises(ValueError, match=r"`t_end`=1.005 is not a whole number of steps of `dt`=0.01"):
+            walker.rollout(torch.zeros(1, 2), t_end=1.005, dt=0.01)
 
     def test_event_direction(self):
         with pytest.raises(ValueError, match="`direction`"):
