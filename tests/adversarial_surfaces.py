@@ -25,6 +25,7 @@ from torchfield.schedule import Stimulus, run
 from torchfield.trace import MemoryTrace
 from train import fit
 from train.fitness import stability_f1
+from train.problem import Problem, RolloutProblem
 
 
 def _f1(states, actions, dt):
@@ -80,6 +81,47 @@ def _board_signature(start: int = 0) -> None:
     """The parameter of :class:`train.tensorboard_log.TensorBoardLog` tried here (its folder is the run's)."""
 
 
+def _problem() -> RolloutProblem:
+    return RolloutProblem(LinearFeedback(), CartPole(), torch.tensor([[0.0, 0.3, 0.0, 0.0]]), t_end=0.1, dt=0.025,
+                          fitness=_f1)
+
+
+def _ray(**kwargs: Any) -> Any:
+    """:class:`train.distributed.RayEvaluation`, opened and closed (every bad value is refused before Ray starts)."""
+    from train.distributed import RayEvaluation
+
+    with RayEvaluation(**kwargs) as problem:
+        return problem
+
+
+def _ray_signature(problem: Problem, *, workers: int | None = None, address: str | None = None,
+                   start_timeout: float = 30.0) -> None:
+    """The parameters of :class:`train.distributed.RayEvaluation`."""
+
+
+def _distributed(**kwargs: Any) -> Any:
+    from train.distributed import distributed
+
+    with distributed(**kwargs) as problem:
+        return problem
+
+
+def _distributed_signature(problem: Problem, *, workers: int | None = None, address: str | None = None) -> None:
+    """The parameters of :func:`train.distributed.distributed`."""
+
+
+def _evotorch(**kwargs: Any) -> Any:
+    from train.evotorch_problem import EvoTorchProblem
+
+    return EvoTorchProblem(**kwargs)
+
+
+def _evotorch_signature(problem: Problem, *, center: torch.Tensor | None = None, radius: float = 1.0,
+                        dtype: torch.dtype | None = None, seed: int | None = None) -> None:
+    """The parameters of :class:`train.evotorch_problem.EvoTorchProblem` (imported when a case runs:
+    the adapter needs the evotorch extra)."""
+
+
 def _nan_multipliers(result: Any) -> bool:
     return not bool(torch.isfinite(result.multipliers).any())
 
@@ -113,6 +155,11 @@ SURFACES: dict[str, Surface] = {
                                  "starts": torch.tensor([[0.0, 0.3, 0.0, 0.0]]), "fitness": _f1, "t_end": 0.2,
                                  "dt": 0.025, "generations": 1, "population": 4}, fit,
                    huge=("population",), skip=("out",)),
+    "RayEvaluation": Surface(_ray, lambda: {"problem": _problem(), "workers": 1}, _ray_signature, huge=("workers",)),
+    "distributed": Surface(_distributed, lambda: {"problem": _problem(), "workers": 1}, _distributed_signature,
+                           huge=("workers",)),
+    "EvoTorchProblem": Surface(_evotorch, lambda: {"problem": _problem(), "center": torch.zeros(4), "seed": 0},
+                               _evotorch_signature),
 }
 
 
@@ -140,7 +187,7 @@ def _bad(annotation: str, good: Any, huge: bool) -> list[tuple[str, Callable[[An
         out += [("int", lambda g: 1), ("str", lambda g: "yes")]
     elif head == "str":
         out += [("number", lambda g: 3), ("bogus", lambda g: "bogus")]
-    elif text.startswith(("Callable", "nn.Module", "Plant", "SimplestWalker", "NeuralField", "dict")):
+    elif text.startswith(("Callable", "nn.Module", "Plant", "SimplestWalker", "NeuralField", "dict", "Problem")):
         out += [("number", lambda g: 3), ("str", lambda g: "x")]
     if "None" not in text and good is not None:
         out.append(("none", lambda g: None))

@@ -104,3 +104,16 @@ def test_cli_table_and_json(tmp_path, monkeypatch, capsys):
     with pytest.raises(SystemExit) as help_exit:
         recorded.main(["--help"])
     assert help_exit.value.code == 0
+
+
+def test_a_cpu_of_another_vector_width_is_checked_against_its_own_rerun_of_the_reference():
+    full = DATA["full"]
+    avx2 = recorded.expected(full, "AVX2")
+    other = recorded.expected(full, "AVX512")
+    assert other == full["figures"]  # no rerun kept for it: the recorded figures as they are
+    moved = {k for k, v in recorded.flatten(full["figures"]).items() if recorded.flatten(avx2)[k] != v}
+    assert moved == {"cartpole/handtuned/simulate theta0=0.523599/f1",
+                     "cartpole/handtuned/simulate theta0=0.523599/settle_time"}
+    assert avx2["cartpole"]["handtuned"]["simulate theta0=0.523599"]["f1"] == pytest.approx(98.2183, abs=1e-4)
+    assert recorded.merged({"a": {"b": 1, "c": 2}}, {"a": {"c": 3}}) == {"a": {"b": 1, "c": 3}}
+

@@ -57,6 +57,7 @@ from .problem import Evaluation, Problem
 
 EXTRA = "pip install 'torchfield[distributed]'"
 CONNECT_TIMEOUT = 10.0  # seconds a --ray-address gets to answer before the run is refused
+MAX_WORKERS = 4096  # beyond this a worker count is a typo: a local session starts one process each
 START_TIMEOUT = 120.0  # seconds the workers get to start (the cluster may need to free CPUs)
 
 
@@ -79,6 +80,9 @@ def check_workers(workers: object) -> int | None:
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"`workers` (--workers) must be a whole number >= 1, got {workers!r}; "
                          "leave it out to evaluate in this process")
+    if workers > MAX_WORKERS:
+        raise ValueError(f"`workers` (--workers) must be at most {MAX_WORKERS} (each is a process), got {workers}; "
+                         "pass one per CPU the session has")
     return workers
 
 

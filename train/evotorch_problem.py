@@ -40,6 +40,7 @@ except ImportError as error:  # pragma: no cover - depends on the installation
                       "(or pip install 'evotorch>=0.5')") from error
 
 from .algorithm import check_count
+from .cli import SEED_MAX
 from .problem import Evaluation, Problem
 
 
@@ -100,6 +101,8 @@ class EvoTorchProblem(evotorch.Problem):
                              "parameters (leave `center` out) or pass a finite vector")
         if isinstance(seed, bool) or not (seed is None or isinstance(seed, numbers.Integral)):
             raise TypeError(f"`seed` must be a whole number or None, got {seed!r}")
+        if seed is not None and not 0 <= seed <= SEED_MAX:
+            raise ValueError(f"`seed` must be in [0, {SEED_MAX}] (what every generator of a run takes), got {seed!r}")
         self.center = center.detach().to(dtype=dtype, device=device).clone()
         # checked in the solutions' dtype: 1e39 is finite in float64 but inf in float32
         lower, upper = self.center - radius, self.center + radius

@@ -12,6 +12,8 @@ Every figure is computed through the calls the experiment commands make
 (:func:`train.walker.experiments.evaluate`, :func:`train.walker.controllers.walker`'s
 ``rollout``, :func:`train.cartpole.experiments.simulate` and ``evaluate``). Floats agree when
 ``|now - recorded| <= rtol * |recorded|``; counts, flags and missing values (``None``) must be equal.
+A set's ``by_cpu`` entry holds the figures that a CPU with other vector instructions gives at the
+reference commit itself, where they differ (:func:`expected`).
 
     python -m train.recorded                 # the short runs, about 15 s of CPU
     python -m train.recorded --full          # the full comparisons, about 2 minutes of CPU
@@ -211,10 +213,30 @@ def check(recorded: dict, now: dict, rtol: float) -> list[Row]:
     return rows
 
 
+def cpu() -> str:
+    """The vector instructions torch's CPU kernels use here (``"AVX2"``, ``"AVX512"``, ``"DEFAULT"``)."""
+    return torch.backends.cpu.get_cpu_capability()
+
+
+def merged(base: Any, override: Any) -> Any:
+    """``base`` with the leaves of ``override`` put in place (nested dicts merged, anything else replaced)."""
+    if not isinstance(base, dict) or not isinstance(override, dict):
+        return override
+    return {**base, **{k: merged(base[k], v) if k in base else v for k, v in override.items()}}
+
+
+def expected(data: dict, capability: str) -> dict:
+    """One set's figures as this CPU must give them: the recorded ones, with the set's
+    ``by_cpu[capability]`` figures in place. A float32 run whose argmax readout flips with the
+    rounding of another vector width was rerun at the reference commit on such a CPU, and its
+    figures for that CPU are kept there with how they were measured."""
+    return merged(data["figures"], data.get("by_cpu", {}).get(capability, {}).get("figures", {}))
+
+
 def run(kind: str = "short", path: str | Path = RECORDED) -> list[Row]:
     """Compute the ``short`` or ``full`` figures with the current code and check them."""
     data = load(path)[kind]
-    return check(data["figures"], figures(data["config"]), SHORT_RTOL if kind == "short" else FULL_RTOL)
+    return check(expected(data, cpu()), figures(data["config"]), SHORT_RTOL if kind == "short" else FULL_RTOL)
 
 
 def _cell(value: Any) -> str:
@@ -237,7 +259,7 @@ def _report(kind: str, rows: list[Row], seconds: float, reference: str) -> dict:
             d["relative_difference"] = None
         return d
 
-    return {"set": kind, "rtol": SHORT_RTOL if kind == "short" else FULL_RTOL, "reference": reference,
+    return {"set": kind, "rtol": SHORT_RTOL if kind == "short" else FULL_RTOL, "reference": reference, "cpu": cpu(),
             "seconds": round(seconds, 1), "ok": all(r.ok for r in rows), "rows": [clean(r) for r in rows]}
 
 
@@ -262,7 +284,7 @@ def _check(args: argparse.Namespace) -> dict:
     print(format_table(rows))
     bad = [r for r in rows if not r.ok]
     print(f"{kind}: {len(rows) - len(bad)} of {len(rows)} figures agree with the reference "
-          f"(rtol {SHORT_RTOL if kind == 'short' else FULL_RTOL:g}) in {seconds:.1f} s")
+          f"(rtol {SHORT_RTOL if kind == 'short' else FULL_RTOL:g}; CPU kernels: {cpu()}) in {seconds:.1f} s")
     report = _report(kind, rows, seconds, load(args.figures)["reference_commit"])
     if args.json is not None:
         write_json(args.json, report)
