@@ -24,8 +24,7 @@ from pathlib import Path
 import torch
 
 import torchfield
-from torchfield.allocator import reuse_freed_memory
-from train.cli import _Parser, at_least, device, on_device, writable_file
+from train.cli import CommandLine, at_least, option, writable_file
 
 BENCHMARKS = {
     "field_vs_neuralfields": "bench.field_vs_neuralfields",
@@ -107,32 +106,28 @@ def markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> dict:
-    parser = _Parser(prog="python -m bench", description=__doc__.splitlines()[0],
-                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="every comparison at small sizes")
-    parser.add_argument("--json", type=Path, default=Path("bench/results/bench.json"))
-    parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), default=None)
-    parser.add_argument("--threads", type=at_least(1), default=None, help="torch threads (default: torch's choice)")
-    parser.add_argument("--device", type=device, default="cpu",
-                        help="default device of the tensors the benchmarks make "
-                        "(the peers run where they run; `python -m bench.gpu` is the GPU check)")
-    args = parser.parse_args(argv)
-    try:  # before any benchmark runs: where the results go must take them
-        writable_file(args.json)
-        writable_file(args.json.with_suffix(".md"), "--json's .md")
-    except (ValueError, OSError) as err:
-        parser.error(str(err))
-    reuse_freed_memory()  # keep freed tensor memory, as the experiment commands do (torchfield.allocator)
+cli = CommandLine("python -m bench", __doc__.splitlines()[0])
+main = cli.main
+
+
+@cli.command(None, "run the benchmarks",
+             option("--quick", action="store_true", help="every comparison at small sizes"),
+             option("--json", type=Path, default=Path("bench/results/bench.json"),
+                    help="where the results go (and the Markdown table, beside it as .md)"),
+             option("--only", nargs="+", choices=sorted(BENCHMARKS), default=None, help="these benchmarks only"),
+             option("--threads", type=at_least(1), default=None, help="torch threads; left out, torch's choice"))
+def _bench(args: argparse.Namespace) -> dict:
+    # before any benchmark runs: where the results go must take them
+    writable_file(args.json)
+    writable_file(args.json.with_suffix(".md"), "--json's .md")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     start = time.perf_counter()
     results: dict = {"quick": args.quick, "machine": machine(), "benchmarks": {}}
-    results["machine"]["device"] = args.device
+    results["machine"]["device"] = args.device  # the default device of the tensors the benchmarks make
     for key in args.only or BENCHMARKS:
         print(f"[bench] {key} ...", flush=True)
-        with on_device(args.device):
-            results["benchmarks"][key] = run_one(key, args.quick)
+        results["benchmarks"][key] = run_one(key, args.quick)
         print(f"[bench] {key} done in {results['benchmarks'][key]['seconds']} s", flush=True)
     results["seconds"] = time.perf_counter() - start
     args.json.parent.mkdir(parents=True, exist_ok=True)

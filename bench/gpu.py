@@ -24,6 +24,7 @@ import torch
 
 import torchfield as tf
 from torchfield import no_validation
+from train.cli import _Parser, writable_file
 
 TOL = 1e-5
 
@@ -153,14 +154,30 @@ def cartpole_cases(batches: tuple[int, ...], device: torch.device, t_end: float)
     return rows
 
 
+def _device(text: str) -> torch.device:
+    """argparse type: a torch device (one this machine lacks is reported as untested, not refused)."""
+    try:
+        device = torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(f"must be a torch device such as cuda, cuda:1 or cpu, got {text!r}") from None
+    if device.type not in ("cpu", "cuda", "mps"):
+        raise argparse.ArgumentTypeError(f"must be a cpu, cuda or mps device, got {text!r}")
+    return device
+
+
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m bench.gpu", description=__doc__.splitlines()[0])
-    parser.add_argument("--device", default="cuda", help="the device to check against the CPU")
+    parser = _Parser(prog="python -m bench.gpu", description=__doc__.splitlines()[0])
+    parser.add_argument("--device", type=_device, default="cuda", help="the device to check against the CPU")
     parser.add_argument("--quick", action="store_true", help="small batches (a dry run of the script)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     parser.add_argument("--no-compile", action="store_true", help="skip the torch.compile timings")
     args = parser.parse_args(argv)
-    device = torch.device(args.device)
+    if args.json is not None:  # before any work: where the rows go must take them
+        try:
+            writable_file(args.json)
+        except (ValueError, OSError) as error:
+            parser.error(str(error))
+    device = args.device
     if device.type == "cuda" and not torch.cuda.is_available():
         result = {"untested": "no GPU available (torch.cuda.is_available() is False)"}
         print(json.dumps(result))

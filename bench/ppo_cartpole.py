@@ -47,6 +47,7 @@ from train.cartpole.controllers import DT, robust
 from train.cartpole.experiments import COMPILE_FROM, available, evaluate, robustness
 from train.cartpole.problem import PLANT_KINDS, START_KINDS, cartpole_problem, start_states, training_plants
 from train.cli import CommandLine, at_least, option, writable_folder
+from train.cli import seed as seed_number
 from train.fitness import F1_WORST, f1_cost
 from train.report import pyplot, save_figure, write_json
 from train.runner import make_trainer
@@ -485,7 +486,7 @@ cli = CommandLine("python -m bench.ppo_cartpole", __doc__.splitlines()[0])
 @cli.command(None, "PPO against the evolved field at an equal budget of env steps",
              option("--steps", type=at_least(1), default=1_920_000,
                     help="env steps of each method (cut to whole generations of evolution)"),
-             option("--seed", type=int, nargs="+", default=[0], help="seeds; each trains both methods"),
+             option("--seed", type=seed_number, nargs="+", default=[0], help="seeds; each trains both methods"),
              option("--out", type=Path, default=Path("out/ppo"), help="folder for ppo.json, ppo.md, ppo.png"),
              option("--population", type=at_least(2), default=16, help="HAEA's population"),
              option("--starts", choices=START_KINDS, default="thesis", help="the starts both train on"),

@@ -34,6 +34,7 @@ import atexit
 import contextlib
 import hashlib
 import importlib
+import importlib.util
 import io
 import json
 import math
@@ -107,7 +108,10 @@ GOOD = (CLEAN, CORRECT)
 REFUSE, CHECK, EITHER = "refuse", "check", "either"
 ARGUMENT = (ValueError, TypeError)
 PATHS = (ValueError, TypeError, OSError)
-PROGRAMS = {"train": "train.__main__", "cartpole": "train.cartpole.__main__", "walker": "train.walker.__main__"}
+PROGRAMS = {"train": "train.__main__", "cartpole": "train.cartpole.__main__", "walker": "train.walker.__main__",
+            "bench": "bench.__main__", "pendulum": "train.gym_pendulum"}
+if importlib.util.find_spec("stable_baselines3") is not None:  # the PPO benchmark needs the bench extra
+    PROGRAMS["ppo"] = "bench.ppo_cartpole"
 PROGRESS = re.compile(r"^\s*[\w ]+:\s+\d+%\|")  # a tqdm progress line, not a message
 
 
@@ -1338,6 +1342,10 @@ BASES: dict[tuple[str, str | None], list[str]] = {
     ("walker", "tune-front"): ["tune-front", "--generations", "1", "--population", "2", "--t-end", "0.1",
                                "--t-proxy", "0.1", "--proxy-grid", "2", "--out", "tf"],
     ("walker", "pareto"): ["pareto", "--controller", "sf", "--grid", "2", "--t-end", "0.1", "--out", "pp"],
+    ("bench", None): ["--quick", "--only", "roofline", "--json", "b.json"],
+    ("pendulum", None): ["--generations", "0", "--population", "4", "--grid", "3", "--episodes", "1",
+                         "--eval-episodes", "1", "--max-steps", "1", "--out", "pd", "--no-progress"],
+    **({("ppo", None): ["--steps", "400", "--out", "ppo"]} if "ppo" in PROGRAMS else {}),
 }
 # the costly call of each command whose options argparse checks in full: reaching it means a bad value got through
 COSTLY: dict[tuple[str, str | None], str] = {
@@ -1360,6 +1368,9 @@ COSTLY: dict[tuple[str, str | None], str] = {
     ("walker", "nodes"): "train.walker.nodes:node_check",
     ("walker", "tune-front"): "train.walker.objectives:tune_front_point",
     ("walker", "pareto"): "train.walker.pareto:front",
+    ("bench", None): "bench.__main__:run_one",
+    ("pendulum", None): "train.gym_pendulum:pendulum_problem",
+    ("ppo", None): "bench.ppo_cartpole:compare",
 }
 
 
