@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 from conftest import LinearFeedback
+from torch import nn
 
 from plants import CartPole, SimplestWalker, fixed_point
 from plants.envs import CartPoleEnv, CartPoleVectorEnv, WalkerEnv, WalkerVectorEnv
@@ -122,6 +123,24 @@ def _evotorch_signature(problem: Problem, *, center: torch.Tensor | None = None,
     the adapter needs the evotorch extra)."""
 
 
+def _gym(**kwargs: Any) -> Any:
+    from train.gym_problem import GymProblem
+
+    return GymProblem(**kwargs)
+
+
+def _gym_good() -> dict[str, Any]:
+    from train.gym_pendulum import make_env, pendulum_controller
+
+    return {"controller": pendulum_controller(3), "make_env": make_env, "episodes": 1, "max_steps": 2, "seed": 0}
+
+
+def _gym_signature(controller: nn.Module, make_env: Callable[[], object], *, episodes: int = 4,
+                   max_steps: int = 200, seed: int = 0) -> None:
+    """The parameters of :class:`train.gym_problem.GymProblem` tried here (``space`` and ``features``
+    take objects of their own kinds; gymnasium is imported when a case runs)."""
+
+
 def _nan_multipliers(result: Any) -> bool:
     return not bool(torch.isfinite(result.multipliers).any())
 
@@ -158,6 +177,7 @@ SURFACES: dict[str, Surface] = {
     "RayEvaluation": Surface(_ray, lambda: {"problem": _problem(), "workers": 1}, _ray_signature, huge=("workers",)),
     "distributed": Surface(_distributed, lambda: {"problem": _problem(), "workers": 1}, _distributed_signature,
                            huge=("workers",)),
+    "GymProblem": Surface(_gym, _gym_good, _gym_signature, huge=("episodes", "max_steps")),
     "EvoTorchProblem": Surface(_evotorch, lambda: {"problem": _problem(), "center": torch.zeros(4), "seed": 0},
                                _evotorch_signature),
 }

@@ -59,6 +59,7 @@ import torch
 from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # conftest, when run as a script
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))  # and bench, which is not installed
 from conftest import LinearFeedback  # noqa: E402
 
 from plants import CartPole, GainLaw, SimplestWalker, StrikePolicy, SwingLegPD, fixed_point, wrap_angle  # noqa: E402
@@ -484,6 +485,11 @@ def library_cases() -> list[Case]:
     cases: list[Case] = []
     add = cases.append
     cat = "library-input"
+    from torchfield.schedule import Schedule, Stimulus
+
+    for label, stimuli in [("number", (3.0,)), ("str", ("boost",)), ("none", (None,)),
+                           ("second-not-a-stimulus", (Stimulus(1.0, [(0.0, 1.0)]), [(0.0, 1.0)]))]:
+        add(refuse(cat, f"Schedule:{label}", "stimulus", lambda _, s=stimuli: Schedule(*s)))
 
     field_bad = {
         "shape": [0, -3, 2.5, "8", (3, 3, 3), None, True, (4, 0)],

@@ -19,11 +19,15 @@ import numpy as np
 import torch
 from torch import nn
 
+from plants.hybrid import MAX_STEPS
 from torchfield.controller import ControllerStep
 
 from .algorithm import check_count
+from .cli import SEED_MAX
 from .params import ParameterSpace
 from .problem import Evaluation, Problem, _check_population, _combine
+
+MAX_EPISODES = 2**16  # envs a problem builds for one candidate (each is an object of its own)
 
 
 def episode_returns(act: Callable[[np.ndarray], np.ndarray], envs: Sequence, seeds: Sequence[int],
@@ -136,7 +140,15 @@ class GymProblem(Problem):
                  features: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
         from plants.envs import ControllerPolicy  # needs gymnasium, as the envs do
 
-        episodes, max_steps = check_count(episodes, "episodes", 1), check_count(max_steps, "max_steps", 1)
+        if not isinstance(controller, nn.Module):
+            raise TypeError(f"`controller` must be an nn.Module (with act, or forward), "
+                            f"got {type(controller).__name__}")
+        if not callable(make_env):
+            raise TypeError(f"`make_env` must be a callable that builds one env (e.g. lambda: gymnasium.make(...)), "
+                            f"got {type(make_env).__name__}")
+        episodes = check_count(episodes, "episodes", 1, MAX_EPISODES)
+        max_steps = check_count(max_steps, "max_steps", 1, MAX_STEPS)
+        seed = check_count(seed, "seed", 0, SEED_MAX)
         self.controller, self.make_env = controller, make_env
         self.space = space if space is not None else ParameterSpace(controller)
         self.dim = self.space.dim
