@@ -1,0 +1,229 @@
+"""An architecture of DFT elements, stepped as cosivina steps its ``Simulator``.
+
+``init`` puts every element in its starting state (fields at rest, kernels' outputs at 0).
+A step updates the elements one by one in their order, each reading the current values of
+its inputs: an element sees the new values of the inputs before it in the order and the
+previous step's values of those after it (a field reads a kernel listed after it from the
+previous step, zero in the first). A run is ``init`` then ``steps`` steps, batched over
+variants of the parameters and differentiable in every continuous parameter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from .element import Element, Params, Tensor
+
+Connection = tuple[str, str]  # (source label, component)
+Components = dict[str, dict[str, Tensor]]  # label -> component -> (B, rows, cols)
+
+
+@dataclass
+class Run:
+    """What a run carries from step to step: the components of every element, the kernels
+    made from the parameters, and the parameters (with overrides) themselves."""
+
+    state: Components
+    prep: dict[str, dict[str, Any]]
+    params: dict[str, Params]
+    steps: int = 0
+
+
+class Architecture(nn.Module):
+    """Named elements and the connections between them, stepped by Euler with step ``dt``.
+
+    Args:
+        elements: the elements in their update order.
+        inputs: for each element's label, the ``(label, component)`` pairs it reads, in order;
+            a component ``""`` or ``None`` is the source's default (``output`` for most).
+        dt: the step (cosivina's ``deltaT``).
+        t_zero: the time at ``init`` (cosivina's ``tZero``), kept for saving.
+
+    Raises:
+        ValueError: a repeated label, a connection from a label or component that does not
+            exist, or an element given more or fewer inputs than it reads.
+    """
+
+    def __init__(self, elements: Sequence[Element], inputs: Mapping[str, Sequence[Connection]] | None = None, *,
+                 dt: float = 1.0, t_zero: float = 0.0) -> None:
+        super().__init__()
+        self.elements = nn.ModuleList(elements)
+        self.labels = [e.label for e in elements]
+        self.index = {}
+        for i, e in enumerate(elements):
+            if not isinstance(e, Element):
+                raise TypeError(f"element {i} must be a torchfield.dft element, got {type(e).__name__}")
+            if e.label in self.index:
+                raise ValueError(f"the label {e.label!r} is used by two elements; labels must be unique")
+            self.index[e.label] = i
+        inputs = dict(inputs or {})
+        unknown = sorted(set(inputs) - set(self.index))
+        if unknown:
+            raise ValueError(f"inputs are given for {unknown}, which are not elements of the architecture")
+        self.inputs: dict[str, list[Connection]] = {}
+        for e in elements:
+            self.inputs[e.label] = [self._connection(e, c) for c in inputs.get(e.label, ())]
+            least, most = e.inputs_needed
+            n = len(self.inputs[e.label])
+            if n < least or (most is not None and n > most):
+                wanted = f"{least}" if least == most else f"at least {least}" if most is None else f"{least} to {most}"
+                raise ValueError(f"{type(e).__name__} {e.label!r} reads {wanted} input(s), got {n}")
+        if not isinstance(dt, (int, float)) or isinstance(dt, bool) or not dt > 0 or dt == float("inf"):
+            raise ValueError(f"`dt` must be a positive number (cosivina's deltaT), got {dt!r}")
+        self.dt, self.t_zero = float(dt), float(t_zero)
+
+    def _connection(self, target: Element, connection: Connection) -> Connection:
+        if not (isinstance(connection, (tuple, list)) and len(connection) == 2):
+            raise ValueError(f"element {target.label!r}: an input must be (label, component), got {connection!r}")
+        label, component = connection
+        if label not in self.index:
+            raise ValueError(f"element {target.label!r} reads {label!r}, which is no element of the architecture")
+        source = self.elements[self.index[label]]
+        component = component or source.default
+        readable = (*source.components, "h") if type(source).__name__ == "NeuralField" else source.components
+        if component not in readable:
+            raise ValueError(f"element {target.label!r} reads component {component!r} of {label!r}, which has "
+                             f"only {list(readable)}")
+        return label, component
+
+    def __getitem__(self, label: str) -> Element:
+        """The element called ``label``."""
+        if label not in self.index:
+            raise KeyError(f"no element {label!r}; the elements are {self.labels}")
+        return self.elements[self.index[label]]
+
+    def fields(self) -> list[str]:
+        """The labels of the neural fields, in order."""
+        return [e.label for e in self.elements if type(e).__name__ == "NeuralField"]
+
+    # -- running ----------------------------------------------------------------------------
+
+    def _params(self, overrides: Mapping[str, Any] | None, batch: int,
+                base: dict[str, Params] | None = None) -> dict[str, Params]:
+        params = {e.label: e.params() for e in self.elements} if base is None else \
+            {label: dict(p) for label, p in base.items()}
+        for key, value in (overrides or {}).items():
+            label, _, name = str(key).rpartition(".")
+            if label not in self.index:
+                raise ValueError(f"override {key!r}: no element {label!r} (write 'label.parameter')")
+            if name not in params[label]:
+                raise ValueError(f"override {key!r}: {label!r} has no parameter {name!r}; it has "
+                                 f"{sorted(params[label])}")
+            own = getattr(self[label], name)
+            value = torch.as_tensor(value, dtype=own.dtype, device=own.device)
+            if value.shape != (batch, *own.shape) and value.shape != own.shape:
+                raise ValueError(f"override {key!r} must have shape {(batch, *own.shape)} (one value per run of "
+                                 f"the batch) or {tuple(own.shape)}, got {tuple(value.shape)}")
+            params[label][name] = value
+        return params
+
+    def start(self, batch: int = 1, overrides: Mapping[str, Any] | None = None) -> Run:
+        """cosivina's ``init()`` for ``batch`` variants: every element in its starting state.
+
+        Args:
+            batch: the number of variants run side by side.
+            overrides: ``{"label.parameter": values}``, ``(batch,)`` values (one per variant) or
+                one value for all, in place of the element's own parameter.
+        """
+        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+            raise ValueError(f"`batch` must be a whole number >= 1, got {batch!r}")
+        params = self._params(overrides, batch)
+        first = next((p for ps in params.values() for p in ps.values()), None)
+        like = torch.zeros(batch) if first is None else first.new_zeros(batch)
+        prep = {e.label: e.prepare(params[e.label]) for e in self.elements}
+        state = {e.label: e.start(params[e.label], prep[e.label], like) for e in self.elements}
+        return Run(state, prep, params)
+
+    def step(self, run: Run, generator: torch.Generator | None = None) -> Run:
+        """One step of every element in order (cosivina's ``step()``); returns the run moved on."""
+        state = dict(run.state)
+        for e in self.elements:
+            label = e.label
+            reads = [self.elements[self.index[src]].read(state[src], comp, run.params[src])
+                     for src, comp in self.inputs[label]]
+            changed = e.step(run.params[label], run.prep[label], reads, state[label], self.dt, generator)
+            if changed:
+                state[label] = {**state[label], **changed}
+        return Run(state, run.prep, run.params, run.steps + 1)
+
+    def run(self, steps: int, record: Iterable[str | Connection] | None = None, *, start: Run | None = None,
+            batch: int | None = None, overrides: Mapping[str, Any] | None = None,
+            generator: torch.Generator | None = None,
+            changes: Mapping[int, Mapping[str, Any]] | None = None) -> dict[str, Tensor]:
+        """``init()`` (or continue from ``start``), then ``steps`` steps, recording after each.
+
+        Args:
+            steps: the number of steps.
+            record: the labels whose values are kept after every step: a field's ``activation``,
+                any other element's default component, or ``(label, component)``. Default: every field.
+            start: a :class:`Run` to continue (from :meth:`start`, or ``run(..., start=...)``'s
+                ``"run"`` entry), instead of ``init()``.
+            batch: variants run side by side (default 1; the batch axis is then left out).
+            overrides: parameters per variant, as in :meth:`start`.
+            generator: the generator noise elements draw from.
+            changes: ``{step: {"label.parameter": value}}``: parameters changed before that step
+                (1-based), with the stimuli and kernels they make remade.
+
+        Returns:
+            ``{label: (steps, [batch,] rows, cols)}`` for each recorded label (keyed
+            ``"label.component"`` for a named component), and ``"run"``: the :class:`Run` at the end.
+        """
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise ValueError(f"`steps` must be a whole number >= 0, got {steps!r}")
+        wanted = self._recorded(record)
+        current = start if start is not None else self.start(1 if batch is None else batch, overrides)
+        squeeze = batch is None and _batch(current) == 1
+        traces: dict[str, list[Tensor]] = {key: [] for key, _, _ in wanted}
+        changes = dict(changes or {})
+        for k in range(1, steps + 1):
+            if k in changes:
+                current = self._changed(current, changes[k])
+            current = self.step(current, generator)
+            for key, label, component in wanted:
+                traces[key].append(current.state[label][component])
+        out: dict[str, Any] = {}
+        for key, label, component in wanted:
+            values = torch.stack(traces[key]) if traces[key] else current.state[label][component][None, :0]
+            out[key] = values[:, 0] if squeeze else values
+        out["run"] = current
+        return out
+
+    def _recorded(self, record: Iterable[str | Connection] | None) -> list[tuple[str, str, str]]:
+        if record is None:
+            return [(label, label, "activation") for label in self.fields()]
+        if isinstance(record, str):
+            record = [record]
+        out = []
+        for item in record:
+            label, component = (item, None) if isinstance(item, str) else tuple(item)
+            element = self[label]
+            if component is None:
+                component = "activation" if "activation" in element.components else element.default
+                key = label
+            else:
+                key = f"{label}.{component}"
+            if component not in element.components:
+                raise ValueError(f"cannot record {component!r} of {label!r}; it has {list(element.components)}")
+            out.append((key, label, component))
+        return out
+
+    def _changed(self, run: Run, change: Mapping[str, Any]) -> Run:
+        batch = next(iter(next(iter(run.state.values())).values())).shape[0]
+        params = self._params(change, batch, base=run.params)
+        prep, state = dict(run.prep), dict(run.state)
+        for label in {str(key).rpartition(".")[0] for key in change}:
+            e = self[label]
+            prep[label] = e.prepare(params[label])
+            if e.fixed_output:  # a stimulus is made at init: made anew with its new parameters
+                like = next(iter(state[label].values())).new_zeros(batch)
+                state[label] = e.start(params[label], prep[label], like)
+        return Run(state, prep, params, run.steps)
+
+
+def _batch(run: Run) -> int:
+    return next(iter(next(iter(run.state.values())).values())).shape[0]

@@ -1,0 +1,186 @@
+"""The interaction elements: truncated Gaussian kernels in 1D and 2D (cosivina's separable
+product over a rectangle), difference-of-Gaussian kernels with a global term, and the
+whole-field kernel applied by FFT.
+
+A kernel's weights are made once a run (:meth:`prepare`) from its parameters, so that
+gradients reach ``sigma`` and the amplitudes. Its reach (:func:`~torchfield.dft.gauss.reach`)
+is a whole number of cells, taken from the largest width in a batch of variants; each
+variant's Gaussian is normalised over that reach. A component with amplitude 0 reaches no cell.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from .element import Element, Params, State, Tensor, cell, column, fit, scalar
+from .gauss import gauss, kernel_weights, lateral, reach
+
+
+def _width(sigma: Tensor, amplitude: Tensor) -> float:
+    """The width that sets the reach: 0 where every amplitude in the batch is 0."""
+    return 0.0 if bool((amplitude == 0).all()) else scalar(sigma)
+
+
+class GaussKernel1D(Element):
+    """cosivina's ``GaussKernel1D``: ``output = amplitude * g (*) input`` along each row."""
+
+    numbers = {"sigma": 1.0, "amplitude": 0.0, "cutoffFactor": 5.0}
+    flags = {"circular": True, "normalized": True}
+    inputs_needed = (1, 1)
+
+    def prepare(self, p: Params) -> dict[str, Any]:
+        left, right = reach(_width(p["sigma"], p["amplitude"]), scalar(p["cutoffFactor"]), self.size[1], self.circular)
+        w = kernel_weights(column(p["sigma"]), column(p["amplitude"]), left, right, self.normalized)
+        return {"w": w, "reach": (left, right)}
+
+    def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
+             noise: Any) -> State:
+        x = fit(inputs[0], self.size, self.label)
+        return {"output": lateral(x, prep["w"], *prep["reach"], self.circular, -1)}
+
+
+class MexicanHatKernel1D(Element):
+    """cosivina's ``MexicanHatKernel1D``: ``(a_exc g_exc - a_inh g_inh) (*) input`` on one reach."""
+
+    numbers = {"sigmaExc": 1.0, "amplitudeExc": 0.0, "sigmaInh": 1.0, "amplitudeInh": 0.0, "cutoffFactor": 5.0}
+    flags = {"circular": True, "normalized": True}
+    inputs_needed = (1, 1)
+
+    def prepare(self, p: Params) -> dict[str, Any]:
+        width = max(_width(p["sigmaExc"], p["amplitudeExc"]), _width(p["sigmaInh"], p["amplitudeInh"]))
+        left, right = reach(width, scalar(p["cutoffFactor"]), self.size[1], self.circular)
+        w = (kernel_weights(column(p["sigmaExc"]), column(p["amplitudeExc"]), left, right, self.normalized)
+             - kernel_weights(column(p["sigmaInh"]), column(p["amplitudeInh"]), left, right, self.normalized))
+        return {"w": w, "reach": (left, right)}
+
+    def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
+             noise: Any) -> State:
+        x = fit(inputs[0], self.size, self.label)
+        return {"output": lateral(x, prep["w"], *prep["reach"], self.circular, -1)}
+
+
+class LateralInteractions1D(MexicanHatKernel1D):
+    """cosivina's ``LateralInteractions1D``: the Mexican hat plus ``amplitudeGlobal * fullSum``,
+    ``fullSum`` the input's total (a component of its own)."""
+
+    numbers = {**MexicanHatKernel1D.numbers, "amplitudeGlobal": 0.0}
+    components = ("output", "fullSum")
+
+    def start(self, p: Params, prep: dict[str, Any], like: Tensor) -> State:
+        return {"output": like.new_zeros(like.shape[0], *self.size), "fullSum": like.new_zeros(like.shape[0], 1, 1)}
+
+    def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
+             noise: Any) -> State:
+        x = fit(inputs[0], self.size, self.label)
+        total = inputs[0].sum(dim=(1, 2))[:, None, None]
+        out = lateral(x, prep["w"], *prep["reach"], self.circular, -1) + cell(p["amplitudeGlobal"]) * total
+        return {"output": out, "fullSum": total}
+
+
+class GaussKernel2D(Element):
+    """cosivina's ``GaussKernel2D``: a pass of ``amplitude * g_y`` down the columns, then of
+    ``g_x`` along the rows."""
+
+    numbers = {"sigmaY": 1.0, "sigmaX": 1.0, "amplitude": 0.0, "cutoffFactor": 5.0}
+    flags = {"circularY": True, "circularX": True, "normalized": True}
+    inputs_needed = (1, 1)
+
+    def prepare(self, p: Params) -> dict[str, Any]:
+        cut = scalar(p["cutoffFactor"])
+        ry = reach(_width(p["sigmaY"], p["amplitude"]), cut, self.size[0], self.circularY)
+        rx = reach(_width(p["sigmaX"], p["amplitude"]), cut, self.size[1], self.circularX)
+        wy = kernel_weights(column(p["sigmaY"]), column(p["amplitude"]), *ry, self.normalized)
+        wx = kernel_weights(column(p["sigmaX"]), torch.ones_like(column(p["amplitude"])), *rx, self.normalized)
+        return {"wy": wy, "wx": wx, "ry": ry, "rx": rx}
+
+    def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
+             noise: Any) -> State:
+        x = fit(inputs[0], self.size, self.label)
+        y = lateral(x, prep["wy"], *prep["ry"], self.circularY, -2)
+        return {"output": lateral(y, prep["wx"], *prep["rx"], self.circularX, -1)}
+
+
+class LateralInteractions2D(Element):
+    """cosivina's ``LateralInteractions2D``: separable excitatory and inhibitory kernels (each its
+    own reach) plus ``amplitudeGlobal * fullSum``; components ``verticalSum`` ``(1, cols)``,
+    ``horizontalSum`` ``(1, rows)`` and ``fullSum`` of the input too."""
+
+    numbers = {"sigmaExcY": 1.0, "sigmaExcX": 1.0, "amplitudeExc": 0.0, "sigmaInhY": 1.0, "sigmaInhX": 1.0,
+               "amplitudeInh": 0.0, "amplitudeGlobal": 0.0, "cutoffFactor": 5.0}
+    flags = {"circularY": True, "circularX": True, "normalized": True}
+    components = ("output", "verticalSum", "horizontalSum", "fullSum")
+    inputs_needed = (1, 1)
+
+    def prepare(self, p: Params) -> dict[str, Any]:
+        cut, out = scalar(p["cutoffFactor"]), {}
+        for part in ("Exc", "Inh"):
+            amplitude = p[f"amplitude{part}"]
+            ry = reach(_width(p[f"sigma{part}Y"], amplitude), cut, self.size[0], self.circularY)
+            rx = reach(_width(p[f"sigma{part}X"], amplitude), cut, self.size[1], self.circularX)
+            out[part] = (kernel_weights(column(p[f"sigma{part}Y"]), column(amplitude), *ry, self.normalized), ry,
+                         kernel_weights(column(p[f"sigma{part}X"]), torch.ones_like(column(amplitude)), *rx,
+                                        self.normalized), rx)
+        return out
+
+    def start(self, p: Params, prep: dict[str, Any], like: Tensor) -> State:
+        b, (rows, cols) = like.shape[0], self.size
+        return {"output": like.new_zeros(b, rows, cols), "verticalSum": like.new_zeros(b, 1, cols),
+                "horizontalSum": like.new_zeros(b, 1, rows), "fullSum": like.new_zeros(b, 1, 1)}
+
+    def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
+             noise: Any) -> State:
+        x = fit(inputs[0], self.size, self.label)
+        exc, inh = (lateral(lateral(x, wy, *ry, self.circularY, -2), wx, *rx, self.circularX, -1)
+                    for wy, ry, wx, rx in (prep["Exc"], prep["Inh"]))
+        total = x.sum(dim=(1, 2))[:, None, None]
+        return {"output": exc - inh + cell(p["amplitudeGlobal"]) * total, "verticalSum": x.sum(dim=1, keepdim=True),
+                "horizontalSum": x.sum(dim=2)[:, None, :], "fullSum": total}
+
+
+class KernelFFT(Element):
+    """cosivina's ``KernelFFT``: a difference of Gaussians over the whole ring plus a constant
+    ``amplitudeGlobal``, applied by FFT (every dimension circular). ``sigmaExc`` and ``sigmaInh``
+    hold one width per dimension of the field (one for a 1D field)."""
+
+    numbers = {"sigmaExc": 1.0, "amplitudeExc": 0.0, "sigmaInh": 1.0, "amplitudeInh": 0.0,
+               "amplitudeGlobal": 0.0, "paddingFactor": 5.0}
+    flags = {"circular": True, "normalized": True}
+    inputs_needed = (1, 1)
+
+    def _axis(self, n: int, like: Tensor) -> Tensor:
+        ahead = torch.arange(0, n // 2 + 1, dtype=like.dtype, device=like.device)
+        behind = torch.arange(-((n - 1) // 2), 0, dtype=like.dtype, device=like.device)
+        return torch.cat([ahead, behind])
+
+    def prepare(self, p: Params) -> dict[str, Any]:
+        rows, cols = self.size
+        two = rows > 1 and cols > 1
+        like = p["amplitudeExc"]
+
+        def sigma(name: str, i: int) -> Tensor:  # one width per dimension: (dims,), or (B, dims) overridden
+            s = p[name]
+            return column(s if s.ndim == 0 else s[..., i if two else 0])
+
+        kernel = 0.0
+        for part, sign in (("Exc", 1.0), ("Inh", -1.0)):
+            amplitude = column(p[f"amplitude{part}"])
+            if two:
+                gy = gauss(self._axis(rows, like), torch.zeros_like(amplitude), sigma(f"sigma{part}", 0),
+                           self.normalized)
+                gx = gauss(self._axis(cols, like), torch.zeros_like(amplitude), sigma(f"sigma{part}", 1),
+                           self.normalized)
+                k = amplitude[:, :, None] * gy[:, :, None] * gx[:, None, :]
+            else:
+                g = gauss(self._axis(max(rows, cols), like), torch.zeros_like(amplitude), sigma(f"sigma{part}", 0),
+                          self.normalized)
+                k = (amplitude * g).reshape(-1, rows, cols)
+            kernel = kernel + sign * k
+        kernel = kernel + cell(p["amplitudeGlobal"])
+        return {"fft": torch.fft.rfft2(kernel)}
+
+    def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
+             noise: Any) -> State:
+        x = fit(inputs[0], self.size, self.label)
+        return {"output": torch.fft.irfft2(torch.fft.rfft2(x) * prep["fft"], s=self.size)}
