@@ -144,7 +144,8 @@ def test_score_refuses_a_name_the_library_uses():
     # refused before any training: a repeated seed replaced its first run's files and curves; a
     # negative seed and a minibatch of 1 failed in PPO's setup after the field's training, a traceback
     (["--seed", "0", "0"], "must each be given once"),
-    (["--seed", "-1"], r"whole numbers in \[0, 2\*\*32\)"),
+    (["--seed", "-1"], r"--seed: must be at least 0"),
+    (["--seed", "4294967296"], r"--seed: must be at most 4294967295"),
     (["--batch-size", "1"], "--batch-size.* must be at least 2"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys):

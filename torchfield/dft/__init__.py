@@ -6,13 +6,26 @@
 """
 
 from .architecture import Architecture, Run
-from .arithmetic import (ExpandDimension2D, PointwiseProduct, ScaleInput, SumAllDimensions, SumDimension,
-                         SumInputs, Transpose)
+from .arithmetic import (
+                         ExpandDimension2D,
+                         PointwiseProduct,
+                         ScaleInput,
+                         SumAllDimensions,
+                         SumDimension,
+                         SumInputs,
+                         Transpose,
+)
 from .element import Element
 from .fields import MemoryTrace, NeuralField
 from .files import ELEMENTS, load, save, to_dict
-from .kernels import (GaussKernel1D, GaussKernel2D, KernelFFT, LateralInteractions1D, LateralInteractions2D,
-                      MexicanHatKernel1D)
+from .kernels import (
+                         GaussKernel1D,
+                         GaussKernel2D,
+                         KernelFFT,
+                         LateralInteractions1D,
+                         LateralInteractions2D,
+                         MexicanHatKernel1D,
+)
 from .stimuli import BoostStimulus, GaussStimulus1D, GaussStimulus2D, NormalNoise
 
 Architecture.save = save  # arch.save(path)

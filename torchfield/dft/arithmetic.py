@@ -25,7 +25,7 @@ class ScaleInput(Element):
     """``output = amplitude * input``."""
 
     numbers = {"amplitude": 0.0}
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
@@ -35,7 +35,7 @@ class ScaleInput(Element):
 class PointwiseProduct(Element):
     """``output = input 1 * input 2``, elementwise."""
 
-    inputs_needed = (2, 2)
+    inputs_needed = (2, None)
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
@@ -48,7 +48,7 @@ class SumDimension(Element):
 
     numbers = {"amplitude": 1.0}
     flags = {"sumDimensions": [1], "dimensionOrder": [1, 2]}
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def flag(self, name: str, value: Any) -> Any:
         dims = tuple(int(v) for v in (value if isinstance(value, (list, tuple)) else [value]))
@@ -84,7 +84,7 @@ class SumAllDimensions(Element):
 
     components = ("verticalSum", "horizontalSum", "fullSum")
     default = "fullSum"
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def start(self, p: Params, prep: dict[str, Any], like: Tensor) -> State:
         rows, cols = self.size
@@ -102,7 +102,7 @@ class SumAllDimensions(Element):
 class Transpose(Element):
     """``output = input`` transposed (``size`` is the output's)."""
 
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
@@ -114,7 +114,7 @@ class ExpandDimension2D(Element):
     column (2: as ``(rows, 1)``, repeated across) expanded to the size."""
 
     flags = {"expandDimension": 1}
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def flag(self, name: str, value: Any) -> Any:
         if value not in (1, 2):

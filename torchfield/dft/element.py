@@ -74,7 +74,9 @@ class Element(nn.Module):
     default: ClassVar[str] = "output"
     has_size: ClassVar[bool] = True
     fixed_output: ClassVar[bool] = False  # made at init from the parameters alone (a stimulus)
-    inputs_needed: ClassVar[tuple[int, int | None]] = (0, 0)  # (least, most) connections it reads
+    # (least, most) connections: an element that reads one input (or two) reads the first of them,
+    # and ignores any further ones, as cosivina does (the looking model connects noise there)
+    inputs_needed: ClassVar[tuple[int, int | None]] = (0, 0)
 
     def __init__(self, label: str, *, dtype: torch.dtype | None = None, **param: Any) -> None:
         super().__init__()

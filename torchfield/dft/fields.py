@@ -44,11 +44,12 @@ class NeuralField(Element):
 
 
 class MemoryTrace(Element):
-    """cosivina's ``MemoryTrace`` (MATLAB): components ``output`` and ``activeRegions``."""
+    """cosivina's ``MemoryTrace`` (MATLAB): components ``output`` and ``activeRegions``. It reads
+    its first input; cosivina ignores any further ones (the looking model connects noise there)."""
 
     numbers = {"tauBuild": 100.0, "tauDecay": 100.0, "threshold": 0.5}
     components = ("output", "activeRegions")
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:

@@ -19,12 +19,25 @@ from typing import Any
 import torch
 
 from .architecture import Architecture
-from .arithmetic import (ExpandDimension2D, PointwiseProduct, ScaleInput, SumAllDimensions, SumDimension,
-                         SumInputs, Transpose)
+from .arithmetic import (
+    ExpandDimension2D,
+    PointwiseProduct,
+    ScaleInput,
+    SumAllDimensions,
+    SumDimension,
+    SumInputs,
+    Transpose,
+)
 from .element import Element
 from .fields import MemoryTrace, NeuralField
-from .kernels import (GaussKernel1D, GaussKernel2D, KernelFFT, LateralInteractions1D, LateralInteractions2D,
-                      MexicanHatKernel1D)
+from .kernels import (
+    GaussKernel1D,
+    GaussKernel2D,
+    KernelFFT,
+    LateralInteractions1D,
+    LateralInteractions2D,
+    MexicanHatKernel1D,
+)
 from .stimuli import BoostStimulus, GaussStimulus1D, GaussStimulus2D, NormalNoise
 
 ELEMENTS: dict[str, type[Element]] = {cls.__name__: cls for cls in (

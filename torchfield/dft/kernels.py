@@ -28,7 +28,7 @@ class GaussKernel1D(Element):
 
     numbers = {"sigma": 1.0, "amplitude": 0.0, "cutoffFactor": 5.0}
     flags = {"circular": True, "normalized": True}
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def prepare(self, p: Params) -> dict[str, Any]:
         left, right = reach(_width(p["sigma"], p["amplitude"]), scalar(p["cutoffFactor"]), self.size[1], self.circular)
@@ -46,7 +46,7 @@ class MexicanHatKernel1D(Element):
 
     numbers = {"sigmaExc": 1.0, "amplitudeExc": 0.0, "sigmaInh": 1.0, "amplitudeInh": 0.0, "cutoffFactor": 5.0}
     flags = {"circular": True, "normalized": True}
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def prepare(self, p: Params) -> dict[str, Any]:
         width = max(_width(p["sigmaExc"], p["amplitudeExc"]), _width(p["sigmaInh"], p["amplitudeInh"]))
@@ -85,7 +85,7 @@ class GaussKernel2D(Element):
 
     numbers = {"sigmaY": 1.0, "sigmaX": 1.0, "amplitude": 0.0, "cutoffFactor": 5.0}
     flags = {"circularY": True, "circularX": True, "normalized": True}
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def prepare(self, p: Params) -> dict[str, Any]:
         cut = scalar(p["cutoffFactor"])
@@ -111,7 +111,7 @@ class LateralInteractions2D(Element):
                "amplitudeInh": 0.0, "amplitudeGlobal": 0.0, "cutoffFactor": 5.0}
     flags = {"circularY": True, "circularX": True, "normalized": True}
     components = ("output", "verticalSum", "horizontalSum", "fullSum")
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def prepare(self, p: Params) -> dict[str, Any]:
         cut, out = scalar(p["cutoffFactor"]), {}
@@ -147,7 +147,7 @@ class KernelFFT(Element):
     numbers = {"sigmaExc": 1.0, "amplitudeExc": 0.0, "sigmaInh": 1.0, "amplitudeInh": 0.0,
                "amplitudeGlobal": 0.0, "paddingFactor": 5.0}
     flags = {"circular": True, "normalized": True}
-    inputs_needed = (1, 1)
+    inputs_needed = (1, None)
 
     def _axis(self, n: int, like: Tensor) -> Tensor:
         ahead = torch.arange(0, n // 2 + 1, dtype=like.dtype, device=like.device)
