@@ -173,10 +173,13 @@ def test_batched_variants_equal_separate_runs():
     arch = small()
     h = torch.tensor([-3.0, -1.5, -4.0], dtype=torch.float64)
     amp = torch.tensor([4.0, 6.0, 0.0], dtype=torch.float64)
-    overrides = {"field u.h": h, "u -> u.amplitudeExc": amp, "noise.amplitude": torch.zeros(3, dtype=torch.float64)}
+    width = torch.tensor([2.0, 1.0, 3.5], dtype=torch.float64)  # each variant keeps its own reach
+    overrides = {"field u.h": h, "u -> u.amplitudeExc": amp, "u -> u.sigmaExc": width,
+                 "noise.amplitude": torch.zeros(3, dtype=torch.float64)}
     together = arch.run(40, batch=3, overrides=overrides)["field u"]
     for i in range(3):
-        alone = arch.run(40, overrides={"field u.h": h[i], "u -> u.amplitudeExc": amp[i], "noise.amplitude": 0.0})
+        alone = arch.run(40, overrides={"field u.h": h[i], "u -> u.amplitudeExc": amp[i], "u -> u.sigmaExc": width[i],
+                                        "noise.amplitude": 0.0})
         torch.testing.assert_close(together[:, i], alone["field u"], rtol=0, atol=1e-12)
 
 

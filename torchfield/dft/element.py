@@ -34,12 +34,6 @@ def cell(value: Tensor) -> Tensor:
     return value.reshape(-1, 1, 1)
 
 
-def scalar(value: Tensor) -> float:
-    """The one value of a parameter that sets a discrete choice (a kernel's reach), as a float;
-    of a batch of them, the largest."""
-    return float(value.detach().abs().max())
-
-
 def _size(value: Any, label: str) -> tuple[int, int]:
     flat = [value] if isinstance(value, numbers.Number) else _flatten(value)
     if len(flat) == 1:

@@ -3,7 +3,8 @@
 A field of ``n`` cells has positions ``1..n``. A kernel of width ``sigma`` is cut off at
 ``r = ceil(cutoff * sigma)`` cells; on a ring the reach is capped at ``floor((n - 1) / 2)``
 to one side and ``ceil((n - 1) / 2)`` to the other (so no cell is counted twice), on a finite
-field at ``n - 1``. A normalised Gaussian sums to 1 over the cells it covers. The lateral
+field at ``n - 1``. A normalised Gaussian sums to 1 over the cells it covers. In a batch of
+variants each row keeps its own reach (zeros beyond it), so a batched run equals separate ones. The lateral
 sum of a kernel ``w`` over offsets ``d = -left..right`` is
 
     c_i = sum_d w(d) u_(i + d),
@@ -19,22 +20,25 @@ import torch
 import torch.nn.functional as F
 
 
-def reach(sigma: float, cutoff: float, n: int, circular: bool) -> tuple[int, int]:
-    """``(left, right)``: the cells a kernel of width ``sigma`` reaches on each side."""
-    r = math.ceil(sigma * cutoff)
+def reach(width: torch.Tensor, cutoff: torch.Tensor, n: int, circular: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(left, right)``, each ``(B, 1)`` whole numbers: the cells a kernel of ``width`` ``(B, 1)``
+    reaches on each side (a width of 0, a kernel whose amplitude is 0, reaches none)."""
+    r = torch.ceil(width.detach() * cutoff.detach().reshape(-1, 1))
     if circular:
-        half = (n - 1) / 2
-        return int(min(r, math.floor(half))), int(min(r, math.ceil(half)))
-    r = int(min(r, n - 1))
+        return r.clamp(max=(n - 1) // 2), r.clamp(max=math.ceil((n - 1) / 2))
+    r = r.clamp(max=n - 1)
     return r, r
 
 
-def gauss(x: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, normalized: bool) -> torch.Tensor:
+def gauss(x: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, normalized: bool,
+          mask: torch.Tensor | None = None) -> torch.Tensor:
     """``exp(-(x - mu)^2 / (2 sigma^2))`` over the last axis of ``x``, for each row of ``mu``
-    and ``sigma`` ``(B, 1)``; a width of 0 is a unit impulse at ``mu``. ``normalized``: each
-    row divided by its sum (a row of zeros is left as it is)."""
+    and ``sigma`` ``(B, 1)``; a width of 0 is a unit impulse at ``mu``. Entries outside ``mask``
+    are 0. ``normalized``: each row divided by its sum (a row of zeros is left as it is)."""
     safe = torch.where(sigma == 0, torch.ones_like(sigma), sigma)
     g = torch.where(sigma == 0, (x == mu).to(x.dtype), torch.exp(-0.5 * ((x - mu) / safe) ** 2))
+    if mask is not None:
+        g = g * mask
     if normalized:
         total = g.sum(dim=-1, keepdim=True)
         g = g / torch.where(total == 0, torch.ones_like(total), total)
@@ -51,11 +55,15 @@ def ring_gauss(n: int, mu: torch.Tensor, sigma: torch.Tensor, normalized: bool, 
     return gauss(d, torch.zeros_like(mu), sigma, normalized)
 
 
-def kernel_weights(sigma: torch.Tensor, amplitude: torch.Tensor, left: int, right: int,
-                   normalized: bool) -> torch.Tensor:
-    """``(B, left + right + 1)``: ``amplitude * g(d)`` for offsets ``d = -left..right``."""
-    d = torch.arange(-left, right + 1, dtype=sigma.dtype, device=sigma.device)
-    return amplitude * gauss(d, torch.zeros_like(sigma), sigma, normalized)
+def kernel_weights(sigma: torch.Tensor, amplitude: torch.Tensor, left: torch.Tensor, right: torch.Tensor,
+                   normalized: bool) -> tuple[torch.Tensor, int, int]:
+    """``(w, L, R)``: ``w`` ``(B, L + R + 1)`` holds ``amplitude * g(d)`` for offsets
+    ``d = -L..R``, the widest reach of the batch, each row 0 beyond its own reach ``left``,
+    ``right`` ``(B, 1)`` and normalised over it."""
+    big_left, big_right = int(left.max()), int(right.max())
+    d = torch.arange(-big_left, big_right + 1, dtype=sigma.dtype, device=sigma.device)
+    mask = ((d >= -left) & (d <= right)).to(sigma.dtype)
+    return amplitude * gauss(d, torch.zeros_like(sigma), sigma, normalized, mask), big_left, big_right
 
 
 def lateral(u: torch.Tensor, weights: torch.Tensor, left: int, right: int, circular: bool, dim: int) -> torch.Tensor:
@@ -70,5 +78,7 @@ def lateral(u: torch.Tensor, weights: torch.Tensor, left: int, right: int, circu
         padded = torch.cat([u[..., n - left:], u, u[..., :right]], dim=-1)
     else:
         padded = F.pad(u, (left, right))
-    windows = padded.unfold(-1, left + right + 1, 1)  # (B, rows, cols, taps)
-    return torch.einsum("brck,bk->brc", windows, weights.expand(u.shape[0], -1))
+    b = u.shape[0]
+    weights = weights.expand(b, -1)  # one kernel per variant: a grouped convolution, variants as channels
+    out = F.conv1d(padded.transpose(0, 1), weights[:, None, :], groups=b)
+    return out.transpose(0, 1)

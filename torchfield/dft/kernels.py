@@ -4,8 +4,8 @@ whole-field kernel applied by FFT.
 
 A kernel's weights are made once a run (:meth:`prepare`) from its parameters, so that
 gradients reach ``sigma`` and the amplitudes. Its reach (:func:`~torchfield.dft.gauss.reach`)
-is a whole number of cells, taken from the largest width in a batch of variants; each
-variant's Gaussian is normalised over that reach. A component with amplitude 0 reaches no cell.
+is a whole number of cells for each variant of a batch, and each variant's Gaussian is
+normalised over its own reach. A component with amplitude 0 reaches no cell.
 """
 
 from __future__ import annotations
@@ -14,13 +14,19 @@ from typing import Any
 
 import torch
 
-from .element import Element, Params, State, Tensor, cell, column, fit, scalar
+from .element import Element, Params, State, Tensor, cell, column, fit
 from .gauss import gauss, kernel_weights, lateral, reach
 
 
-def _width(sigma: Tensor, amplitude: Tensor) -> float:
-    """The width that sets the reach: 0 where every amplitude in the batch is 0."""
-    return 0.0 if bool((amplitude == 0).all()) else scalar(sigma)
+def _width(sigma: Tensor, amplitude: Tensor) -> Tensor:
+    """``(B, 1)``: the width that sets each variant's reach, 0 where its amplitude is 0."""
+    sigma, amplitude = torch.broadcast_tensors(column(sigma), column(amplitude))
+    return torch.where(amplitude == 0, torch.zeros_like(sigma), sigma)
+
+
+def _weights(sigma: Tensor, amplitude: Tensor, reach_: tuple[Tensor, Tensor], normalized: bool) -> dict[str, Any]:
+    w, left, right = kernel_weights(column(sigma), column(amplitude), *reach_, normalized)
+    return {"w": w, "reach": (left, right)}
 
 
 class GaussKernel1D(Element):
@@ -31,9 +37,8 @@ class GaussKernel1D(Element):
     inputs_needed = (1, None)
 
     def prepare(self, p: Params) -> dict[str, Any]:
-        left, right = reach(_width(p["sigma"], p["amplitude"]), scalar(p["cutoffFactor"]), self.size[1], self.circular)
-        w = kernel_weights(column(p["sigma"]), column(p["amplitude"]), left, right, self.normalized)
-        return {"w": w, "reach": (left, right)}
+        span = reach(_width(p["sigma"], p["amplitude"]), p["cutoffFactor"], self.size[1], self.circular)
+        return _weights(p["sigma"], p["amplitude"], span, self.normalized)
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
@@ -49,11 +54,11 @@ class MexicanHatKernel1D(Element):
     inputs_needed = (1, None)
 
     def prepare(self, p: Params) -> dict[str, Any]:
-        width = max(_width(p["sigmaExc"], p["amplitudeExc"]), _width(p["sigmaInh"], p["amplitudeInh"]))
-        left, right = reach(width, scalar(p["cutoffFactor"]), self.size[1], self.circular)
-        w = (kernel_weights(column(p["sigmaExc"]), column(p["amplitudeExc"]), left, right, self.normalized)
-             - kernel_weights(column(p["sigmaInh"]), column(p["amplitudeInh"]), left, right, self.normalized))
-        return {"w": w, "reach": (left, right)}
+        width = torch.maximum(_width(p["sigmaExc"], p["amplitudeExc"]), _width(p["sigmaInh"], p["amplitudeInh"]))
+        span = reach(width, p["cutoffFactor"], self.size[1], self.circular)
+        exc = _weights(p["sigmaExc"], p["amplitudeExc"], span, self.normalized)
+        inh = _weights(p["sigmaInh"], p["amplitudeInh"], span, self.normalized)
+        return {"w": exc["w"] - inh["w"], "reach": exc["reach"]}
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
@@ -88,12 +93,12 @@ class GaussKernel2D(Element):
     inputs_needed = (1, None)
 
     def prepare(self, p: Params) -> dict[str, Any]:
-        cut = scalar(p["cutoffFactor"])
-        ry = reach(_width(p["sigmaY"], p["amplitude"]), cut, self.size[0], self.circularY)
-        rx = reach(_width(p["sigmaX"], p["amplitude"]), cut, self.size[1], self.circularX)
-        wy = kernel_weights(column(p["sigmaY"]), column(p["amplitude"]), *ry, self.normalized)
-        wx = kernel_weights(column(p["sigmaX"]), torch.ones_like(column(p["amplitude"])), *rx, self.normalized)
-        return {"wy": wy, "wx": wx, "ry": ry, "rx": rx}
+        cut, amplitude = p["cutoffFactor"], p["amplitude"]
+        y = _weights(p["sigmaY"], amplitude, reach(_width(p["sigmaY"], amplitude), cut, self.size[0], self.circularY),
+                     self.normalized)
+        x = _weights(p["sigmaX"], torch.ones_like(amplitude),
+                     reach(_width(p["sigmaX"], amplitude), cut, self.size[1], self.circularX), self.normalized)
+        return {"wy": y["w"], "ry": y["reach"], "wx": x["w"], "rx": x["reach"]}
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
@@ -114,14 +119,14 @@ class LateralInteractions2D(Element):
     inputs_needed = (1, None)
 
     def prepare(self, p: Params) -> dict[str, Any]:
-        cut, out = scalar(p["cutoffFactor"]), {}
+        cut, out = p["cutoffFactor"], {}
         for part in ("Exc", "Inh"):
-            amplitude = p[f"amplitude{part}"]
-            ry = reach(_width(p[f"sigma{part}Y"], amplitude), cut, self.size[0], self.circularY)
-            rx = reach(_width(p[f"sigma{part}X"], amplitude), cut, self.size[1], self.circularX)
-            out[part] = (kernel_weights(column(p[f"sigma{part}Y"]), column(amplitude), *ry, self.normalized), ry,
-                         kernel_weights(column(p[f"sigma{part}X"]), torch.ones_like(column(amplitude)), *rx,
-                                        self.normalized), rx)
+            amplitude, sy, sx = p[f"amplitude{part}"], p[f"sigma{part}Y"], p[f"sigma{part}X"]
+            y = _weights(sy, amplitude, reach(_width(sy, amplitude), cut, self.size[0], self.circularY),
+                         self.normalized)
+            x = _weights(sx, torch.ones_like(amplitude), reach(_width(sx, amplitude), cut, self.size[1],
+                                                                self.circularX), self.normalized)
+            out[part] = (y["w"], y["reach"], x["w"], x["reach"])
         return out
 
     def start(self, p: Params, prep: dict[str, Any], like: Tensor) -> State:
