@@ -246,3 +246,29 @@ def test_unreadable_files_are_refused_naming_the_file(tmp_path):
         small().run(1, overrides={"field u.gain": 1.0})
     with pytest.raises(ValueError, match="shape"):
         small().run(1, batch=2, overrides={"field u.h": torch.zeros(3)})
+
+
+def test_waves_keep_what_each_element_reads_in_file_order():
+    from torchfield.dft.plan import waves
+
+    labels = ["s", "u", "k", "n", "v"]
+    inputs = {"s": [], "u": [("s", "output"), ("k", "output"), ("n", "output")], "k": [("u", "output")], "n": [],
+              "v": [("k", "output")]}
+    w = waves(labels, inputs)
+    assert w["u"] > w["s"]  # u reads the stimulus made before it in the step
+    assert w["k"] > w["u"]  # the kernel reads u's new output
+    assert w["n"] >= w["u"]  # u reads the noise of the step before: the noise moves in u's wave or later
+    assert w["v"] > w["k"]
+
+
+def test_many_fields_of_one_shape_step_as_a_few_stacked_calls():
+    elements, inputs = [], {}
+    for i in range(12):
+        elements += [dft.GaussStimulus1D(f"s{i}", size=[1, 30], sigma=2.0, amplitude=6.0, position=3.0 + 2 * i),
+                     dft.NeuralField(f"u{i}", size=[1, 30], tau=10.0, h=-5.0, beta=100.0),
+                     dft.GaussKernel1D(f"k{i}", size=[1, 30], sigma=3.0, amplitude=5.0 + i, normalized=1)]
+        inputs |= {f"u{i}": [(f"s{i}", ""), (f"k{i}", "")], f"k{i}": [(f"u{i}", "output")]}
+    arch = dft.Architecture([e.double() for e in elements], inputs)
+    assert len(arch.plan().groups) == 3
+    with torch.no_grad():
+        torch.testing.assert_close(arch.run(50)["u7"], arch.run(50, stacked=False)["u7"], rtol=0, atol=1e-12)

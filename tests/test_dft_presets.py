@@ -53,3 +53,17 @@ def test_the_looking_models_load_and_run(name):
     with torch.no_grad():
         out = arch.run(20, record=[*arch.fields(), *traces], generator=torch.Generator().manual_seed(0))
     assert all(bool(torch.isfinite(v).all()) for k, v in out.items() if k != "run")
+
+
+@pytest.mark.parametrize("name", ["presetDCCS_young__stimA", "presetSceneRepresentation__stimA",
+                                  "presetThreeLayerField_changeDetection__stimB", "presetCouplingFFT__stimB"])
+def test_the_stacked_step_equals_the_element_by_element_step(name):
+    variant = next(v for v in VARIANTS if v["id"] == name)
+    arch = dft.load(PRESETS / "presets" / variant["json"], dtype=torch.float64)
+    labels = [f["label"] for f in variant["fields"]]
+    with torch.no_grad():
+        stacked = arch.run(60, record=labels)
+        one_by_one = arch.run(60, record=labels, stacked=False)
+    assert len(arch.plan().groups) < len(arch.elements)
+    for label in labels:
+        torch.testing.assert_close(stacked[label], one_by_one[label], rtol=0, atol=1e-12)

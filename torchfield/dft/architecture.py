@@ -26,12 +26,22 @@ Components = dict[str, dict[str, Tensor]]  # label -> component -> (B, rows, col
 @dataclass
 class Run:
     """What a run carries from step to step: the components of every element, the kernels
-    made from the parameters, and the parameters (with overrides) themselves."""
+    made from the parameters, and the parameters (with overrides) themselves. A run of the
+    stacked step (:mod:`~torchfield.dft.plan`) keeps them per group: ``state`` and ``prep``
+    are then lists, and ``stacked`` holds the groups' parameters."""
 
-    state: Components
-    prep: dict[str, dict[str, Any]]
+    state: Any
+    prep: Any
     params: dict[str, Params]
     steps: int = 0
+    stacked: list[Params] | None = None
+    batch: int = 1
+
+    def value(self, arch: Architecture, label: str, component: str) -> Tensor:
+        """``(B, rows, cols)``: one element's component now."""
+        if self.stacked is None:
+            return self.state[label][component]
+        return arch.plan().value(self.state, label, component)
 
 
 class Architecture(nn.Module):
@@ -137,7 +147,7 @@ class Architecture(nn.Module):
         like = torch.zeros(batch) if first is None else first.new_zeros(batch)
         prep = {e.label: e.prepare(params[e.label]) for e in self.elements}
         state = {e.label: e.start(params[e.label], prep[e.label], like) for e in self.elements}
-        return Run(state, prep, params)
+        return Run(state, prep, params, 0, None, batch)
 
     def step(self, run: Run, generator: torch.Generator | None = None) -> Run:
         """One step of every element in order (cosivina's ``step()``); returns the run moved on."""
@@ -149,25 +159,46 @@ class Architecture(nn.Module):
             changed = e.step(run.params[label], run.prep[label], reads, state[label], self.dt, generator)
             if changed:
                 state[label] = {**state[label], **changed}
-        return Run(state, run.prep, run.params, run.steps + 1)
+        return Run(state, run.prep, run.params, run.steps + 1, None, run.batch)
+
+    def plan(self) -> Any:
+        """The stacked step of this architecture (:class:`~torchfield.dft.plan.Plan`), made once."""
+        if getattr(self, "_plan", None) is None:
+            from .plan import Plan
+
+            self._plan = Plan.build(self)
+        return self._plan
+
+    def _start_fused(self, batch: int, overrides: Mapping[str, Any] | None) -> Run:
+        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+            raise ValueError(f"`batch` must be a whole number >= 1, got {batch!r}")
+        plan = self.plan()
+        params = self._params(overrides, batch)
+        first = next((p for ps in params.values() for p in ps.values()), None)
+        like = torch.zeros(batch) if first is None else first.new_zeros(batch)
+        stacked = plan.params(params, batch)
+        states, preps = plan.start(stacked, batch, like)
+        return Run(states, preps, params, 0, stacked, batch)
 
     def run(self, steps: int, record: Iterable[str | Connection] | None = None, *, start: Run | None = None,
             batch: int | None = None, overrides: Mapping[str, Any] | None = None,
             generator: torch.Generator | None = None,
-            changes: Mapping[int, Mapping[str, Any]] | None = None) -> dict[str, Tensor]:
+            changes: Mapping[int, Mapping[str, Any]] | None = None, stacked: bool = True) -> dict[str, Tensor]:
         """``init()`` (or continue from ``start``), then ``steps`` steps, recording after each.
 
         Args:
             steps: the number of steps.
             record: the labels whose values are kept after every step: a field's ``activation``,
                 any other element's default component, or ``(label, component)``. Default: every field.
-            start: a :class:`Run` to continue (from :meth:`start`, or ``run(..., start=...)``'s
-                ``"run"`` entry), instead of ``init()``.
+            start: a :class:`Run` to continue (the ``"run"`` entry of an earlier result), instead of ``init()``.
             batch: variants run side by side (default 1; the batch axis is then left out).
             overrides: parameters per variant, as in :meth:`start`.
             generator: the generator noise elements draw from.
             changes: ``{step: {"label.parameter": value}}``: parameters changed before that step
                 (1-based), with the stimuli and kernels they make remade.
+            stacked: step the elements stacked in waves (:mod:`~torchfield.dft.plan`, the same
+                numbers faster); ``False`` steps them one by one, the reference. Noise is drawn
+                per group when stacked, so the two draw different (equally seeded) noise.
 
         Returns:
             ``{label: (steps, [batch,] rows, cols)}`` for each recorded label (keyed
@@ -176,19 +207,30 @@ class Architecture(nn.Module):
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
             raise ValueError(f"`steps` must be a whole number >= 0, got {steps!r}")
         wanted = self._recorded(record)
-        current = start if start is not None else self.start(1 if batch is None else batch, overrides)
+        if start is not None:
+            current = start
+        elif stacked:
+            current = self._start_fused(1 if batch is None else batch, overrides)
+        else:
+            current = self.start(1 if batch is None else batch, overrides)
+        fused = current.stacked is not None
         squeeze = batch is None and _batch(current) == 1
         traces: dict[str, list[Tensor]] = {key: [] for key, _, _ in wanted}
         changes = dict(changes or {})
+        plan = self.plan() if fused else None
         for k in range(1, steps + 1):
             if k in changes:
                 current = self._changed(current, changes[k])
-            current = self.step(current, generator)
+            if fused:
+                states = plan.step(current.state, current.prep, current.stacked, self.dt, generator)
+                current = Run(states, current.prep, current.params, current.steps + 1, current.stacked, current.batch)
+            else:
+                current = self.step(current, generator)
             for key, label, component in wanted:
-                traces[key].append(current.state[label][component])
+                traces[key].append(current.value(self, label, component))
         out: dict[str, Any] = {}
         for key, label, component in wanted:
-            values = torch.stack(traces[key]) if traces[key] else current.state[label][component][None, :0]
+            values = torch.stack(traces[key]) if traces[key] else current.value(self, label, component)[None, :0]
             out[key] = values[:, 0] if squeeze else values
         out["run"] = current
         return out
@@ -213,10 +255,22 @@ class Architecture(nn.Module):
         return out
 
     def _changed(self, run: Run, change: Mapping[str, Any]) -> Run:
-        batch = next(iter(next(iter(run.state.values())).values())).shape[0]
+        batch = _batch(run)
         params = self._params(change, batch, base=run.params)
+        touched = {str(key).rpartition(".")[0] for key in change}
+        if run.stacked is not None:
+            plan = self.plan()
+            stacked, prep, state = plan.params(params, batch), list(run.prep), list(run.state)
+            for gi, g in enumerate(plan.groups):
+                if touched & set(g.members):
+                    prep[gi] = g.element.prepare(stacked[gi])
+                    if g.element.fixed_output:  # a stimulus is made at init: made anew with its new parameters
+                        like = stacked[gi][next(iter(stacked[gi]))].new_zeros(len(g.members) * batch)
+                        s = g.element.start(stacked[gi], prep[gi], like)
+                        state[gi] = {k: v.reshape(len(g.members), batch, *v.shape[1:]) for k, v in s.items()}
+            return Run(state, prep, params, run.steps, stacked, batch)
         prep, state = dict(run.prep), dict(run.state)
-        for label in {str(key).rpartition(".")[0] for key in change}:
+        for label in touched:
             e = self[label]
             prep[label] = e.prepare(params[label])
             if e.fixed_output:  # a stimulus is made at init: made anew with its new parameters
@@ -226,4 +280,6 @@ class Architecture(nn.Module):
 
 
 def _batch(run: Run) -> int:
+    if run.stacked is not None:
+        return run.batch
     return next(iter(next(iter(run.state.values())).values())).shape[0]

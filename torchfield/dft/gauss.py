@@ -82,3 +82,43 @@ def lateral(u: torch.Tensor, weights: torch.Tensor, left: int, right: int, circu
     weights = weights.expand(b, -1)  # one kernel per variant: a grouped convolution, variants as channels
     out = F.conv1d(padded.transpose(0, 1), weights[:, None, :], groups=b)
     return out.transpose(0, 1)
+
+
+MATRIX_MAX = 256  # fields up to this many cells along an axis take their kernel as an (n, n) matrix
+
+
+def lateral_matrix(weights: torch.Tensor, left: int, right: int, n: int, circular: bool) -> torch.Tensor:
+    """``(B or 1, n, n)``: the matrix ``M`` with ``(M u)_i = sum_d w(d) u_(i + d)`` on ``n`` cells
+    (a single matrix where every row of ``weights`` is the same kernel)."""
+    if weights.shape[0] > 1 and torch.equal(weights.detach(), weights.detach()[:1].expand_as(weights)):
+        weights = weights[:1]
+    d = torch.arange(-left, right + 1, device=weights.device)
+    target = torch.arange(n, device=weights.device)[:, None] + d[None, :]  # (n, taps)
+    inside = (target >= 0) & (target < n)
+    target = target % n if circular else target.clamp(0, n - 1)
+    w = weights[:, None, :] * (inside | circular).to(weights.dtype)  # (B, n, taps); past a finite edge: 0
+    m = weights.new_zeros(weights.shape[0], n, n)
+    return m.scatter_add(2, target[None].expand(weights.shape[0], -1, -1), w.expand(-1, n, -1))
+
+
+def apply_matrix(u: torch.Tensor, m: torch.Tensor, dim: int) -> torch.Tensor:
+    """``M`` applied along axis ``dim`` (-1 or -2) of ``u`` ``(B, rows, cols)``."""
+    if dim == -2:
+        return apply_matrix(u.transpose(-1, -2), m, -1).transpose(-1, -2)
+    if m.shape[0] == 1:
+        return u @ m[0].transpose(0, 1)
+    return torch.bmm(u, m.transpose(1, 2))
+
+
+def operator(weights: torch.Tensor, left: int, right: int, n: int, circular: bool) -> dict:
+    """What a kernel pass along an axis of ``n`` cells needs: its matrix, or its weights and reach."""
+    if n <= MATRIX_MAX:
+        return {"m": lateral_matrix(weights, left, right, n, circular)}
+    return {"w": weights, "reach": (left, right), "circular": circular}
+
+
+def apply(u: torch.Tensor, op: dict, dim: int) -> torch.Tensor:
+    """The kernel pass ``op`` (from :func:`operator`) along axis ``dim`` of ``u``."""
+    if "m" in op:
+        return apply_matrix(u, op["m"], dim)
+    return lateral(u, op["w"], *op["reach"], op["circular"], dim)

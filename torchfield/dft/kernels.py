@@ -15,7 +15,7 @@ from typing import Any
 import torch
 
 from .element import Element, Params, State, Tensor, cell, column, fit
-from .gauss import gauss, kernel_weights, lateral, reach
+from .gauss import apply, gauss, kernel_weights, operator, reach
 
 
 def _width(sigma: Tensor, amplitude: Tensor) -> Tensor:
@@ -29,6 +29,10 @@ def _weights(sigma: Tensor, amplitude: Tensor, reach_: tuple[Tensor, Tensor], no
     return {"w": w, "reach": (left, right)}
 
 
+def _pass(parts: dict[str, Any], n: int, circular: bool) -> dict[str, Any]:
+    return operator(parts["w"], *parts["reach"], n, circular)
+
+
 class GaussKernel1D(Element):
     """cosivina's ``GaussKernel1D``: ``output = amplitude * g (*) input`` along each row."""
 
@@ -38,12 +42,12 @@ class GaussKernel1D(Element):
 
     def prepare(self, p: Params) -> dict[str, Any]:
         span = reach(_width(p["sigma"], p["amplitude"]), p["cutoffFactor"], self.size[1], self.circular)
-        return _weights(p["sigma"], p["amplitude"], span, self.normalized)
+        return {"op": _pass(_weights(p["sigma"], p["amplitude"], span, self.normalized), self.size[1], self.circular)}
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
         x = fit(inputs[0], self.size, self.label)
-        return {"output": lateral(x, prep["w"], *prep["reach"], self.circular, -1)}
+        return {"output": apply(x, prep["op"], -1)}
 
 
 class MexicanHatKernel1D(Element):
@@ -58,12 +62,12 @@ class MexicanHatKernel1D(Element):
         span = reach(width, p["cutoffFactor"], self.size[1], self.circular)
         exc = _weights(p["sigmaExc"], p["amplitudeExc"], span, self.normalized)
         inh = _weights(p["sigmaInh"], p["amplitudeInh"], span, self.normalized)
-        return {"w": exc["w"] - inh["w"], "reach": exc["reach"]}
+        return {"op": _pass({"w": exc["w"] - inh["w"], "reach": exc["reach"]}, self.size[1], self.circular)}
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
         x = fit(inputs[0], self.size, self.label)
-        return {"output": lateral(x, prep["w"], *prep["reach"], self.circular, -1)}
+        return {"output": apply(x, prep["op"], -1)}
 
 
 class LateralInteractions1D(MexicanHatKernel1D):
@@ -80,7 +84,7 @@ class LateralInteractions1D(MexicanHatKernel1D):
              noise: Any) -> State:
         x = fit(inputs[0], self.size, self.label)
         total = inputs[0].sum(dim=(1, 2))[:, None, None]
-        out = lateral(x, prep["w"], *prep["reach"], self.circular, -1) + cell(p["amplitudeGlobal"]) * total
+        out = apply(x, prep["op"], -1) + cell(p["amplitudeGlobal"]) * total
         return {"output": out, "fullSum": total}
 
 
@@ -98,13 +102,12 @@ class GaussKernel2D(Element):
                      self.normalized)
         x = _weights(p["sigmaX"], torch.ones_like(amplitude),
                      reach(_width(p["sigmaX"], amplitude), cut, self.size[1], self.circularX), self.normalized)
-        return {"wy": y["w"], "ry": y["reach"], "wx": x["w"], "rx": x["reach"]}
+        return {"y": _pass(y, self.size[0], self.circularY), "x": _pass(x, self.size[1], self.circularX)}
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
         x = fit(inputs[0], self.size, self.label)
-        y = lateral(x, prep["wy"], *prep["ry"], self.circularY, -2)
-        return {"output": lateral(y, prep["wx"], *prep["rx"], self.circularX, -1)}
+        return {"output": apply(apply(x, prep["y"], -2), prep["x"], -1)}
 
 
 class LateralInteractions2D(Element):
@@ -126,7 +129,7 @@ class LateralInteractions2D(Element):
                          self.normalized)
             x = _weights(sx, torch.ones_like(amplitude), reach(_width(sx, amplitude), cut, self.size[1],
                                                                 self.circularX), self.normalized)
-            out[part] = (y["w"], y["reach"], x["w"], x["reach"])
+            out[part] = (_pass(y, self.size[0], self.circularY), _pass(x, self.size[1], self.circularX))
         return out
 
     def start(self, p: Params, prep: dict[str, Any], like: Tensor) -> State:
@@ -137,8 +140,7 @@ class LateralInteractions2D(Element):
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
         x = fit(inputs[0], self.size, self.label)
-        exc, inh = (lateral(lateral(x, wy, *ry, self.circularY, -2), wx, *rx, self.circularX, -1)
-                    for wy, ry, wx, rx in (prep["Exc"], prep["Inh"]))
+        exc, inh = (apply(apply(x, y, -2), xs, -1) for y, xs in (prep["Exc"], prep["Inh"]))
         total = x.sum(dim=(1, 2))[:, None, None]
         return {"output": exc - inh + cell(p["amplitudeGlobal"]) * total, "verticalSum": x.sum(dim=1, keepdim=True),
                 "horizontalSum": x.sum(dim=2)[:, None, :], "fullSum": total}

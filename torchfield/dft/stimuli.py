@@ -62,10 +62,13 @@ class NormalNoise(Element):
 
     numbers = {"amplitude": 0.0}
 
+    def prepare(self, p: Params) -> dict[str, Any]:
+        return {"silent": bool((p["amplitude"] == 0).all())}  # cosivina's zero amplitude: zeros, no draw
+
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
         out = state["output"]
-        if bool((p["amplitude"] == 0).all()):  # cosivina's zero amplitude: zeros, no draw
+        if prep["silent"]:
             return {"output": torch.zeros_like(out)}
         xi = torch.randn(out.shape, dtype=out.dtype, device=out.device, generator=noise)
         return {"output": cell(p["amplitude"]) / dt ** 0.5 * xi}
