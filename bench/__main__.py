@@ -38,6 +38,7 @@ BENCHMARKS = {
     "before_after": "bench.before_after",
     "walker_vs_diffrax": "bench.walker_vs_diffrax",
     "ray_scaling": "bench.ray_scaling",
+    "dft": "bench.dft",
 }
 
 

@@ -88,37 +88,52 @@ MATRIX_MAX = 256  # fields up to this many cells along an axis take their kernel
 
 
 def lateral_matrix(weights: torch.Tensor, left: int, right: int, n: int, circular: bool) -> torch.Tensor:
-    """``(B or 1, n, n)``: the matrix ``M`` with ``(M u)_i = sum_d w(d) u_(i + d)`` on ``n`` cells
-    (a single matrix where every row of ``weights`` is the same kernel)."""
-    if weights.shape[0] > 1 and torch.equal(weights.detach(), weights.detach()[:1].expand_as(weights)):
-        weights = weights[:1]
+    """``(K, n, n)``: the matrix ``M`` with ``(M u)_i = sum_d w(d) u_(i + d)`` on ``n`` cells, one
+    per row of ``weights`` ``(K, taps)``."""
     d = torch.arange(-left, right + 1, device=weights.device)
     target = torch.arange(n, device=weights.device)[:, None] + d[None, :]  # (n, taps)
     inside = (target >= 0) & (target < n)
     target = target % n if circular else target.clamp(0, n - 1)
-    w = weights[:, None, :] * (inside | circular).to(weights.dtype)  # (B, n, taps); past a finite edge: 0
+    w = weights[:, None, :] * (inside | circular).to(weights.dtype)  # (K, n, taps); past a finite edge: 0
     m = weights.new_zeros(weights.shape[0], n, n)
     return m.scatter_add(2, target[None].expand(weights.shape[0], -1, -1), w.expand(-1, n, -1))
 
 
-def apply_matrix(u: torch.Tensor, m: torch.Tensor, dim: int) -> torch.Tensor:
-    """``M`` applied along axis ``dim`` (-1 or -2) of ``u`` ``(B, rows, cols)``."""
+def _runs(weights: torch.Tensor) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]``: the rows of ``weights`` as runs of one kernel each."""
+    w = weights.detach()
+    change = (w[1:] != w[:-1]).any(dim=1).nonzero().flatten().tolist()
+    edges = [0, *(i + 1 for i in change), w.shape[0]]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def apply_matrix(u: torch.Tensor, op: dict, dim: int) -> torch.Tensor:
+    """The kernel pass ``op`` (matrices, one per run of rows) along axis ``dim`` (-1 or -2) of
+    ``u`` ``(B, rows, cols)``."""
     if dim == -2:
-        return apply_matrix(u.transpose(-1, -2), m, -1).transpose(-1, -2)
-    if m.shape[0] == 1:
+        return apply_matrix(u.transpose(-1, -2), op, -1).transpose(-1, -2)
+    m, runs = op["m"], op["runs"]
+    if len(runs) == 1:
         return u @ m[0].transpose(0, 1)
-    return torch.bmm(u, m.transpose(1, 2))
+    if len(runs) == u.shape[0]:
+        return torch.bmm(u, m.transpose(1, 2))
+    return torch.cat([u[a:b] @ m[k].transpose(0, 1) for k, (a, b) in enumerate(runs)])
 
 
 def operator(weights: torch.Tensor, left: int, right: int, n: int, circular: bool) -> dict:
-    """What a kernel pass along an axis of ``n`` cells needs: its matrix, or its weights and reach."""
+    """What a kernel pass along an axis of ``n`` cells needs: one matrix per run of rows that
+    share a kernel (the variants of one element, or a whole batch), or its weights and reach."""
     if n <= MATRIX_MAX:
-        return {"m": lateral_matrix(weights, left, right, n, circular)}
+        runs = _runs(weights)
+        if len(runs) > weights.shape[0] // 2:  # mostly distinct kernels: one matrix per row
+            runs = [(i, i + 1) for i in range(weights.shape[0])]
+        first = torch.tensor([a for a, _ in runs], device=weights.device)
+        return {"m": lateral_matrix(weights.index_select(0, first), left, right, n, circular), "runs": runs}
     return {"w": weights, "reach": (left, right), "circular": circular}
 
 
 def apply(u: torch.Tensor, op: dict, dim: int) -> torch.Tensor:
     """The kernel pass ``op`` (from :func:`operator`) along axis ``dim`` of ``u``."""
     if "m" in op:
-        return apply_matrix(u, op["m"], dim)
+        return apply_matrix(u, op, dim)
     return lateral(u, op["w"], *op["reach"], op["circular"], dim)

@@ -1,0 +1,103 @@
+"""DFT architectures (``torchfield.dft``): steps per second of the public benchmark's configuration
+and of cosivina's presets, stacked against element by element, and a batch of variants against
+runs one at a time.
+
+The benchmark configuration: N independent fields of 100 cells (2D: 100 x 100), each with a
+Gaussian stimulus, a normalised Gaussian kernel (width 3, amplitude 5), a sigmoid of steepness
+100, tau 25, h -5, and a noise element of amplitude 0: an architecture of 4N elements, written
+as cosivina JSON and loaded from it. Float64, one thread. Before timing, the stacked step must
+equal the element-by-element step (1e-12).
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from torchfield import dft
+
+PRESETS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dft" / "cosivina-presets"
+
+
+def benchmark_file(n: int, shape: tuple[int, int], folder: Path) -> Path:
+    """The benchmark configuration of ``n`` fields as a cosivina JSON file."""
+    two = shape[0] > 1
+    elements = []
+    for i in range(n):
+        if two:
+            stimulus = {"label": f"s{i}", "class": "GaussStimulus2D",
+                        "param": {"size": list(shape), "sigmaY": 5, "sigmaX": 5, "amplitude": 6,
+                                  "positionY": shape[0] / 2, "positionX": shape[1] / 2}}
+            kernel = {"class": "GaussKernel2D", "param": {"size": list(shape), "sigmaY": 3, "sigmaX": 3,
+                                                          "amplitude": 5, "normalized": 1, "cutoffFactor": 5}}
+        else:
+            stimulus = {"label": f"s{i}", "class": "GaussStimulus1D",
+                        "param": {"size": list(shape), "sigma": 5, "amplitude": 6, "position": shape[1] / 2}}
+            kernel = {"class": "GaussKernel1D", "param": {"size": list(shape), "sigma": 3, "amplitude": 5,
+                                                          "normalized": 1, "cutoffFactor": 5}}
+        elements += [
+            {**stimulus, "nInputs": 0, "input": None},
+            {"label": f"u{i}", "class": "NeuralField", "param": {"size": list(shape), "tau": 25, "h": -5, "beta": 100},
+             "nInputs": 3, "input": [{"label": f"{x}{i}", "component": "output"} for x in "skn"]},
+            {"label": f"k{i}", **kernel, "nInputs": 1, "input": {"label": f"u{i}", "component": "output"}},
+            {"label": f"n{i}", "class": "NormalNoise", "param": {"size": list(shape), "amplitude": 0},
+             "nInputs": 0, "input": None},
+        ]
+    path = folder / f"benchmark_{n}x{'x'.join(map(str, shape))}.json"
+    path.write_text(json.dumps({"simulator": {"deltaT": 1, "tZero": 0, "nElements": len(elements),
+                                              "elementLabels": [e["label"] for e in elements], "elements": elements}}))
+    return path
+
+
+def steps_per_second(arch: dft.Architecture, steps: int, *, stacked: bool = True, batch: int | None = None) -> float:
+    """Steps per second of a run of ``steps`` after a warm-up of 2 (recording nothing)."""
+    with torch.no_grad():
+        warm = arch.run(2, record=[], stacked=stacked, batch=batch)
+        start = time.perf_counter()
+        arch.run(steps, record=[], start=warm["run"])
+        return steps / (time.perf_counter() - start)
+
+
+def _agree(arch: dft.Architecture, steps: int = 5) -> float:
+    quiet = {f"{e.label}.amplitude": 0.0 for e in arch.elements if isinstance(e, dft.NormalNoise)}
+    with torch.no_grad():
+        a, b = arch.run(steps, overrides=quiet), arch.run(steps, overrides=quiet, stacked=False)
+    return max(float((a[k] - b[k]).abs().max()) for k in a if k != "run")
+
+
+def run(quick: bool = False) -> dict:
+    torch.set_num_threads(1)
+    rows, worst = [], 0.0
+    with tempfile.TemporaryDirectory() as folder:
+        for n, shape, steps in ([(100, (1, 100), 200), (10, (100, 100), 5)] if quick else
+                                [(100, (1, 100), 2000), (100, (100, 100), 20)]):
+            arch = dft.load(benchmark_file(n, shape, Path(folder)), dtype=torch.float64)
+            worst = max(worst, _agree(arch))
+            fast = steps_per_second(arch, steps)
+            slow = steps_per_second(arch, max(steps // 20, 2), stacked=False)
+            rows.append({"case": f"benchmark N={n} {'x'.join(map(str, shape))} ({len(arch.elements)} elements)",
+                         "stacked_steps_per_s": fast, "one_by_one_steps_per_s": slow, "speedup": fast / slow,
+                         "groups": len(arch.plan().groups)})
+    for name, steps in (("python-port_presetThreeLayerField_changeDetection", 400),
+                        ("presetSceneRepresentation", 50 if quick else 400)):
+        path = PRESETS / f"{name}.json"
+        if not path.exists():
+            continue
+        arch = dft.load(path, dtype=torch.float64)
+        worst = max(worst, _agree(arch))
+        rows.append({"case": f"{name}, batch 1 ({len(arch.elements)} elements)",
+                     "stacked_steps_per_s": steps_per_second(arch, steps // 4 if quick else steps),
+                     "groups": len(arch.plan().groups)})
+        if "changeDetection" in name:
+            batch = 64 if quick else 1024
+            one = steps_per_second(arch, 100)
+            many = steps_per_second(arch, 20 if quick else 100, batch=batch)
+            rows.append({"case": f"{name}, batch {batch} against batch 1", "stacked_steps_per_s": many,
+                         "runs_per_s_ratio": many * batch / one})
+    return {"name": "DFT architectures: stacked steps", "rows": rows,
+            "check": {"stacked_vs_one_by_one_max_abs": worst, "passed": worst <= 1e-12},
+            "notes": ["float64, one thread; steps/s after a warm-up of 2 steps, recording nothing"]}
