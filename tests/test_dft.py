@@ -272,3 +272,15 @@ def test_many_fields_of_one_shape_step_as_a_few_stacked_calls():
     assert len(arch.plan().groups) == 3
     with torch.no_grad():
         torch.testing.assert_close(arch.run(50)["u7"], arch.run(50, stacked=False)["u7"], rtol=0, atol=1e-12)
+
+
+def test_the_benchmark_configuration_loads_from_json_and_stacks(tmp_path):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench import dft as bench_dft
+
+    arch = dft.load(bench_dft.benchmark_file(3, (1, 20), tmp_path), dtype=torch.float64)
+    assert len(arch.elements) == 12 and len(arch.plan().groups) == 4
+    assert bench_dft._agree(arch) == 0.0 and bench_dft.steps_per_second(arch, 3) > 0
