@@ -67,3 +67,26 @@ def test_the_stacked_step_equals_the_element_by_element_step(name):
     assert len(arch.plan().groups) < len(arch.elements)
     for label in labels:
         torch.testing.assert_close(stacked[label], one_by_one[label], rtol=0, atol=1e-12)
+
+
+def test_the_command_writes_the_fields_the_architecture_computes(tmp_path, capsys):
+    from torchfield.dft.__main__ import main
+
+    variant = next(v for v in VARIANTS if v["id"] == "presetTwoLayerField_selection__stimB")
+    path = PRESETS / "presets" / variant["json"]
+    summary = main(["run", str(path), "--steps", "150", "--out", str(tmp_path / "r"), "--no-progress"])
+    saved = np.load(tmp_path / "r" / "fields.npz")
+    with torch.no_grad():
+        direct = dft.load(path, dtype=torch.float64).run(150)
+    for label in ("field u", "field v"):
+        np.testing.assert_array_equal(saved[f"field::{label}"], direct[label].numpy())
+        assert (tmp_path / "r" / f"{label.replace(' ', '_')}.png").stat().st_size > 0
+    assert json.loads((tmp_path / "r" / "run.json").read_text())["fields"] == summary["fields"]
+    assert dft.to_dict(dft.load(tmp_path / "r" / "architecture.json")) == dft.to_dict(dft.load(path))
+    for out, argv, message in [("r", ["--steps", "5"], "already holds files"),
+                               ("new", ["--record", "field w"], "'field w'"),
+                               ("new", ["--steps", "0"], "--steps: must be at least 1")]:
+        with pytest.raises(SystemExit) as stop:
+            main(["run", str(path), "--out", str(tmp_path / out), *argv])
+        err = capsys.readouterr().err.strip()
+        assert stop.value.code == 2 and err.startswith("error:") and "\n" not in err and message in err
