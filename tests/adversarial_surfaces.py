@@ -45,6 +45,7 @@ class Surface:
     allowed: dict[tuple[str, str], Callable[[Any], bool]] = field(default_factory=dict)
     huge: tuple[str, ...] = ()  # sizes tried at 10**12: refused, never a MemoryError or a hang
     skip: tuple[str, ...] = ()
+    paths: bool = False  # a bad value may also be refused as a missing file, naming it
 
 
 def _reset(env_type: type, **kwargs: Any) -> Any:
@@ -141,6 +142,44 @@ def _gym_signature(controller: nn.Module, make_env: Callable[[], object], *, epi
     take objects of their own kinds; gymnasium is imported when a case runs)."""
 
 
+def _dft_small() -> Any:
+    from torchfield import dft
+
+    return dft.Architecture([dft.GaussStimulus1D("s", size=[1, 10], sigma=2.0, amplitude=5.0, position=4.0),
+                             dft.NeuralField("u", size=[1, 10], tau=10.0, h=-5.0, beta=4.0),
+                             dft.GaussKernel1D("k", size=[1, 10], sigma=2.0, amplitude=3.0)],
+                            {"u": [("s", ""), ("k", "")], "k": [("u", "output")]})
+
+
+def _dft_run(**kwargs: Any) -> Any:
+    return _dft_small().run(**kwargs)
+
+
+def _dft_run_signature(steps: int, record: list | None = None, *, batch: int | None = None,
+                       overrides: dict | None = None, changes: dict | None = None, stacked: bool = True) -> None:
+    """The parameters of :meth:`torchfield.dft.Architecture.run` tried here."""
+
+
+def _dft_load(**kwargs: Any) -> Any:
+    from torchfield import dft
+
+    return dft.load(**kwargs)
+
+
+def _dft_load_signature(source: dict, *, dtype: torch.dtype | None = None) -> None:
+    """The parameters of :func:`torchfield.dft.load` (a parsed file)."""
+
+
+def _dft_field(**kwargs: Any) -> Any:
+    from torchfield import dft
+
+    return dft.NeuralField(**kwargs)
+
+
+def _dft_field_signature(label: str, size: list, tau: float = 10.0, h: float = -5.0, beta: float = 4.0) -> None:
+    """cosivina's parameters of :class:`torchfield.dft.NeuralField`, given as keywords."""
+
+
 def _nan_multipliers(result: Any) -> bool:
     return not bool(torch.isfinite(result.multipliers).any())
 
@@ -178,6 +217,12 @@ SURFACES: dict[str, Surface] = {
     "distributed": Surface(_distributed, lambda: {"problem": _problem(), "workers": 1}, _distributed_signature,
                            huge=("workers",)),
     "GymProblem": Surface(_gym, _gym_good, _gym_signature, huge=("episodes", "max_steps")),
+    "dft.Architecture.run": Surface(_dft_run, lambda: {"steps": 3, "batch": 2, "overrides": {"u.h": -4.0}},
+                                    _dft_run_signature, huge=("steps", "batch")),
+    "dft.load": Surface(_dft_load, lambda: {"source": __import__("torchfield.dft", fromlist=["to_dict"]).to_dict(
+        _dft_small())}, _dft_load_signature, paths=True),
+    "dft.NeuralField": Surface(_dft_field, lambda: {"label": "u", "size": [1, 10], "tau": 10.0, "h": -5.0, "beta": 4.0},
+                               _dft_field_signature, allowed={("label", "bogus"): lambda e: e.label == "bogus"}),
     "EvoTorchProblem": Surface(_evotorch, lambda: {"problem": _problem(), "center": torch.zeros(4), "seed": 0},
                                _evotorch_signature),
 }
@@ -214,8 +259,8 @@ def _bad(annotation: str, good: Any, huge: bool) -> list[tuple[str, Callable[[An
     return out
 
 
-def surface_calls() -> list[tuple[str, str, str, Callable[[], Any], Callable[[Any], bool] | None]]:
-    """``(id, parameter, label, call, allowed)`` for every bad value of every surface."""
+def surface_calls() -> list[tuple[str, str, str, Callable[[], Any], Callable[[Any], bool] | None, bool]]:
+    """``(id, parameter, label, call, allowed, paths)`` for every bad value of every surface."""
     calls = []
     for name, surface in SURFACES.items():
         parameters = inspect.signature(surface.signature).parameters
@@ -235,5 +280,5 @@ def surface_calls() -> list[tuple[str, str, str, Callable[[], Any], Callable[[An
                     return surface.call(**arguments)
 
                 calls.append((f"{name}:{parameter.name}={label}", parameter.name, label, call,
-                              surface.allowed.get((parameter.name, label))))
+                              surface.allowed.get((parameter.name, label)), surface.paths))
     return calls

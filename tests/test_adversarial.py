@@ -1853,10 +1853,10 @@ def surface_cases() -> list[Case]:
     from adversarial_surfaces import surface_calls
 
     cases = []
-    for id, parameter, _label, call, allowed in surface_calls():
+    for id, parameter, _label, call, allowed, paths in surface_calls():
         run = in64(lambda ws, c=call: c())
         if allowed is None:
-            cases.append(refuse("surfaces", id, parameter, run))
+            cases.append(refuse("surfaces", id, parameter, run, **({"errors": PATHS} if paths else {})))
         else:
             cases.append(either("surfaces", id, parameter, allowed, run))
     return cases

@@ -284,3 +284,28 @@ def test_the_benchmark_configuration_loads_from_json_and_stacks(tmp_path):
     arch = dft.load(bench_dft.benchmark_file(3, (1, 20), tmp_path), dtype=torch.float64)
     assert len(arch.elements) == 12 and len(arch.plan().groups) == 4
     assert bench_dft._agree(arch) == 0.0 and bench_dft.steps_per_second(arch, 3) > 0
+
+
+def test_fitting_recovers_resting_levels_and_amplitudes_from_a_run():
+    from torchfield.dft.fitting import autograd_gradient, difference_gradient, fit
+
+    arch = small()
+    quiet = {"noise.amplitude": 0.0}
+    arch["noise"].amplitude.data.zero_()
+    names = ["field u.h", "u -> u.amplitudeExc", "stimulus.amplitude"]
+    truth = {"field u.h": -3.0, "u -> u.amplitudeExc": 4.0, "stimulus.amplitude": 6.0}
+    with torch.no_grad():
+        data = {"field u": arch.run(30, overrides=quiet)["field u"]}
+    start = {"field u.h": -3.9, "u -> u.amplitudeExc": 2.8, "stimulus.amplitude": 7.8}  # 30% off
+    found = fit(arch, data, names, steps=30, start=start, iterations=150, lr=0.05)
+    assert found.losses[-1] < 1e-4 * found.losses[0]
+    assert all(abs(found.values[n] - truth[n]) < 0.02 * abs(truth[n]) for n in names)
+    _, exact = autograd_gradient(lambda f: ((arch.run(30, overrides={n: f[i] * start[n] for i, n in
+                                                                    enumerate(names)})["field u"] - data["field u"])
+                                            ** 2).mean(), torch.ones(3, dtype=torch.float64))
+    _, approx = difference_gradient(lambda f: ((arch.run(30, overrides={n: f[i] * start[n] for i, n in
+                                                                       enumerate(names)})["field u"] - data["field u"])
+                                               ** 2).mean(), torch.ones(3, dtype=torch.float64))
+    torch.testing.assert_close(exact, approx, rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match="'field u.gain'"):
+        fit(arch, data, ["field u.gain"], steps=30)

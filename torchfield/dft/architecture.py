@@ -19,6 +19,8 @@ from torch import nn
 
 from .element import Element, Params, Tensor
 
+MAX_STEPS = 10**8  # beyond this a step count is a typo, not an experiment
+MAX_BATCH = 2**24  # variants a run holds at most (their states alone pass a GB long before)
 Connection = tuple[str, str]  # (source label, component)
 Components = dict[str, dict[str, Tensor]]  # label -> component -> (B, rows, cols)
 
@@ -204,8 +206,17 @@ class Architecture(nn.Module):
             ``{label: (steps, [batch,] rows, cols)}`` for each recorded label (keyed
             ``"label.component"`` for a named component), and ``"run"``: the :class:`Run` at the end.
         """
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-            raise ValueError(f"`steps` must be a whole number >= 0, got {steps!r}")
+        if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= MAX_STEPS:
+            raise ValueError(f"`steps` must be a whole number in [0, {MAX_STEPS:.0e}], got {steps!r}")
+        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or not 1 <= batch <= MAX_BATCH):
+            raise ValueError(f"`batch` must be a whole number in [1, {MAX_BATCH}] (or None), got {batch!r}")
+        if not isinstance(stacked, bool):
+            raise TypeError(f"`stacked` must be True or False, got {stacked!r}")
+        if overrides is not None and not isinstance(overrides, Mapping):
+            raise TypeError(f"`overrides` must be a dict {{'label.parameter': values}}, got {type(overrides).__name__}")
+        if changes is not None and not (isinstance(changes, Mapping) and all(
+                isinstance(k, int) and not isinstance(k, bool) and isinstance(v, Mapping) for k, v in changes.items())):
+            raise TypeError(f"`changes` must be a dict {{step: {{'label.parameter': value}}}}, got {changes!r}"[:300])
         wanted = self._recorded(record)
         if start is not None:
             current = start

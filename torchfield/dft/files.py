@@ -85,7 +85,8 @@ def load(source: str | os.PathLike | Mapping[str, Any], *, dtype: torch.dtype | 
         try:
             data = json.loads(Path(source).read_text())
         except FileNotFoundError:
-            raise FileNotFoundError(f"{where}: no such file") from None
+            raise FileNotFoundError(f"{where}: no such file (`source` is a cosivina JSON file or its parsed dict)") \
+                from None
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise ValueError(f"{where} is not JSON ({error})") from None
     elif isinstance(source, Mapping):
