@@ -39,6 +39,7 @@ BENCHMARKS = {
     "walker_vs_diffrax": "bench.walker_vs_diffrax",
     "ray_scaling": "bench.ray_scaling",
     "dft": "bench.dft",
+    "dft_fit": "bench.dft_fit",
 }
 
 
