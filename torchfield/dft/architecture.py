@@ -142,11 +142,7 @@ class Architecture(nn.Module):
             overrides: ``{"label.parameter": values}``, ``(batch,)`` values (one per variant) or
                 one value for all, in place of the element's own parameter.
         """
-        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-            raise ValueError(f"`batch` must be a whole number >= 1, got {batch!r}")
-        params = self._params(overrides, batch)
-        first = next((p for ps in params.values() for p in ps.values()), None)
-        like = torch.zeros(batch) if first is None else first.new_zeros(batch)
+        params, like = self._begin(batch, overrides)
         prep = {e.label: e.prepare(params[e.label]) for e in self.elements}
         state = {e.label: e.start(params[e.label], prep[e.label], like) for e in self.elements}
         return Run(state, prep, params, 0, None, batch)
@@ -171,15 +167,19 @@ class Architecture(nn.Module):
             self._plan = Plan.build(self)
         return self._plan
 
-    def _start_fused(self, batch: int, overrides: Mapping[str, Any] | None) -> Run:
-        if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-            raise ValueError(f"`batch` must be a whole number >= 1, got {batch!r}")
-        plan = self.plan()
+    def _begin(self, batch: int, overrides: Mapping[str, Any] | None) -> tuple[dict[str, Params], Tensor]:
+        """The parameters of a run of ``batch`` variants, and a ``(batch,)`` tensor of their dtype and device."""
+        if isinstance(batch, bool) or not isinstance(batch, int) or not 1 <= batch <= MAX_BATCH:
+            raise ValueError(f"`batch` must be a whole number in [1, {MAX_BATCH}], got {batch!r}")
         params = self._params(overrides, batch)
         first = next((p for ps in params.values() for p in ps.values()), None)
-        like = torch.zeros(batch) if first is None else first.new_zeros(batch)
-        stacked = plan.params(params, batch)
-        states, preps = plan.start(stacked, batch, like)
+        return params, torch.zeros(batch) if first is None else first.new_zeros(batch)
+
+    def _start_stacked(self, batch: int, overrides: Mapping[str, Any] | None) -> Run:
+        """:meth:`start` for the stacked step: every group's components after ``init()``."""
+        params, like = self._begin(batch, overrides)
+        stacked = self.plan().params(params, batch)
+        states, preps = self.plan().start(stacked, batch, like)
         return Run(states, preps, params, 0, stacked, batch)
 
     def run(self, steps: int, record: Iterable[str | Connection] | None = None, *, start: Run | None = None,
@@ -208,8 +208,6 @@ class Architecture(nn.Module):
         """
         if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= MAX_STEPS:
             raise ValueError(f"`steps` must be a whole number in [0, {MAX_STEPS:.0e}], got {steps!r}")
-        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int) or not 1 <= batch <= MAX_BATCH):
-            raise ValueError(f"`batch` must be a whole number in [1, {MAX_BATCH}] (or None), got {batch!r}")
         if not isinstance(stacked, bool):
             raise TypeError(f"`stacked` must be True or False, got {stacked!r}")
         if overrides is not None and not isinstance(overrides, Mapping):
@@ -221,7 +219,7 @@ class Architecture(nn.Module):
         if start is not None:
             current = start
         elif stacked:
-            current = self._start_fused(1 if batch is None else batch, overrides)
+            current = self._start_stacked(1 if batch is None else batch, overrides)
         else:
             current = self.start(1 if batch is None else batch, overrides)
         fused = current.stacked is not None
@@ -287,7 +285,7 @@ class Architecture(nn.Module):
             if e.fixed_output:  # a stimulus is made at init: made anew with its new parameters
                 like = next(iter(state[label].values())).new_zeros(batch)
                 state[label] = e.start(params[label], prep[label], like)
-        return Run(state, prep, params, run.steps)
+        return Run(state, prep, params, run.steps, None, batch)
 
 
 def _batch(run: Run) -> int:

@@ -75,27 +75,28 @@ class Plan:
             e = arch[label]
             buckets.setdefault((wave[label], _signature(e)), []).append(label)
         # groups of a wave are split further until every member reads the same groups and components
-        self.where: dict[str, tuple[int, int]] = {}
-        self.groups: list[Group] = []
-        pending = sorted(buckets.items(), key=lambda item: item[0][0])
-        for (w, _), labels in pending:
-            self._add(w, labels)
-        self.groups.sort(key=lambda g: g.wave)
+        groups: list[Group] = []
+        for (w, _), labels in buckets.items():
+            groups += self._by_pattern(w, labels)
+        self._settle(groups)
+
+    def _settle(self, groups: list[Group]) -> None:
+        """Take ``groups`` in wave order, index their members and resolve their reads."""
+        self.groups = sorted(groups, key=lambda g: g.wave)
         self.where = {label: (gi, k) for gi, g in enumerate(self.groups) for k, label in enumerate(g.members)}
         for g in self.groups:
             g.reads = self._reads(g)
 
-    def _add(self, w: int, labels: list[str]) -> None:
+    def _by_pattern(self, w: int, labels: list[str]) -> list[Group]:
         by_pattern: dict[str, list[str]] = {}
         for label in labels:
             pattern = json.dumps([c for _, c in self.arch.inputs[label]] + [len(self.arch.inputs[label])])
             by_pattern.setdefault(pattern, []).append(label)
-        for members in by_pattern.values():
-            self.groups.append(Group(w, self.arch[members[0]], members))
+        return [Group(w, self.arch[members[0]], members) for members in by_pattern.values()]
 
     def _reads(self, g: Group) -> list[tuple[int, str, Tensor | None]]:
-        """Where each input slot of ``g``'s members comes from; a group whose members read
-        different source groups in one slot is split before (see :meth:`split`)."""
+        """Where each input slot of ``g``'s members comes from; empty where the members read
+        different source groups in one slot (:meth:`build` then splits the group)."""
         reads = []
         for j in range(len(self.arch.inputs[g.members[0]])):
             sources = [self.arch.inputs[m][j] for m in g.members]
@@ -127,10 +128,7 @@ class Plan:
                 key = json.dumps([self.where[s][0] for s, _ in self.arch.inputs[m]])
                 by_sources.setdefault(key, []).append(m)
             keep += [Group(g.wave, self.arch[ms[0]], ms) for ms in by_sources.values()]
-        self.groups = sorted(keep, key=lambda g: g.wave)
-        self.where = {label: (gi, k) for gi, g in enumerate(self.groups) for k, label in enumerate(g.members)}
-        for g in self.groups:
-            g.reads = self._reads(g)
+        self._settle(keep)
 
     # -- running ----------------------------------------------------------------------------
 
