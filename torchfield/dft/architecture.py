@@ -185,7 +185,8 @@ class Architecture(nn.Module):
     def run(self, steps: int, record: Iterable[str | Connection] | None = None, *, start: Run | None = None,
             batch: int | None = None, overrides: Mapping[str, Any] | None = None,
             generator: torch.Generator | None = None,
-            changes: Mapping[int, Mapping[str, Any]] | None = None, stacked: bool = True) -> dict[str, Tensor]:
+            changes: Mapping[int, Mapping[str, Any]] | None = None, stacked: bool = True,
+            compiled: bool = False) -> dict[str, Tensor]:
         """``init()`` (or continue from ``start``), then ``steps`` steps, recording after each.
 
         Args:
@@ -201,6 +202,9 @@ class Architecture(nn.Module):
             stacked: step the elements stacked in waves (:mod:`~torchfield.dft.plan`, the same
                 numbers faster); ``False`` steps them one by one, the reference. Noise is drawn
                 per group when stacked, so the two draw different (equally seeded) noise.
+            compiled: run the stacked step as one program made by ``torch.compile`` (the same
+                numbers and noise as the stacked step, to rounding): seconds to compile, once per
+                architecture and shape, then several times faster (see ``docs/performance.md``).
 
         Returns:
             ``{label: (steps, [batch,] rows, cols)}`` for each recorded label (keyed
@@ -210,6 +214,10 @@ class Architecture(nn.Module):
             raise ValueError(f"`steps` must be a whole number in [0, {MAX_STEPS:.0e}], got {steps!r}")
         if not isinstance(stacked, bool):
             raise TypeError(f"`stacked` must be True or False, got {stacked!r}")
+        if not isinstance(compiled, bool):
+            raise TypeError(f"`compiled` must be True or False, got {compiled!r}")
+        if compiled and not stacked:
+            raise ValueError("`compiled=True` compiles the stacked step; it cannot be used with `stacked=False`")
         if overrides is not None and not isinstance(overrides, Mapping):
             raise TypeError(f"`overrides` must be a dict {{'label.parameter': values}}, got {type(overrides).__name__}")
         if changes is not None and not (isinstance(changes, Mapping) and all(
@@ -223,6 +231,9 @@ class Architecture(nn.Module):
         else:
             current = self.start(1 if batch is None else batch, overrides)
         fused = current.stacked is not None
+        if compiled and not fused:
+            raise ValueError("`compiled=True` compiles the stacked step; `start` is a run of the element-by-element "
+                             "step (stacked=False): start it stacked")
         squeeze = batch is None and _batch(current) == 1
         traces: dict[str, list[Tensor]] = {key: [] for key, _, _ in wanted}
         changes = dict(changes or {})
@@ -231,7 +242,7 @@ class Architecture(nn.Module):
             if k in changes:
                 current = self._changed(current, changes[k])
             if fused:
-                states = plan.step(current.state, current.prep, current.stacked, self.dt, generator)
+                states = plan.step(current.state, current.prep, current.stacked, self.dt, generator, compiled)
                 current = Run(states, current.prep, current.params, current.steps + 1, current.stacked, current.batch)
             else:
                 current = self.step(current, generator)
@@ -273,7 +284,7 @@ class Architecture(nn.Module):
             for gi, g in enumerate(plan.groups):
                 if touched & set(g.members):
                     prep[gi] = g.element.prepare(stacked[gi])
-                    if g.element.fixed_output:  # a stimulus is made at init: made anew with its new parameters
+                    if g.element.restarts(stacked[gi], prep[gi]):  # a stimulus: made anew from its new parameters
                         like = stacked[gi][next(iter(stacked[gi]))].new_zeros(len(g.members) * batch)
                         s = g.element.start(stacked[gi], prep[gi], like)
                         state[gi] = {k: v.reshape(len(g.members), batch, *v.shape[1:]) for k, v in s.items()}
@@ -282,7 +293,7 @@ class Architecture(nn.Module):
         for label in touched:
             e = self[label]
             prep[label] = e.prepare(params[label])
-            if e.fixed_output:  # a stimulus is made at init: made anew with its new parameters
+            if e.restarts(params[label], prep[label]):  # a stimulus: made anew from its new parameters
                 like = next(iter(state[label].values())).new_zeros(batch)
                 state[label] = e.start(params[label], prep[label], like)
         return Run(state, prep, params, run.steps, None, batch)

@@ -124,8 +124,19 @@ class Element(nn.Module):
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
              noise: Any) -> State:
-        """The components that change in one step of ``dt`` (the others keep their values)."""
+        """The components that change in one step of ``dt`` (the others keep their values).
+        ``noise`` is the generator a random element draws from, or the draws themselves
+        (:meth:`draw`'s, made before a compiled step)."""
         return {}
+
+    def restarts(self, p: Params, prep: dict[str, Any]) -> bool:
+        """Whether a change of parameters mid-run restarts the components (:meth:`start` anew):
+        so for an output made at init from the parameters alone (``fixed_output``)."""
+        return self.fixed_output
+
+    def draw(self, p: Params, prep: dict[str, Any], state: State, generator: torch.Generator | None) -> Tensor | None:
+        """The random numbers one step uses, drawn from ``generator`` (None: the element draws none)."""
+        return None
 
     def read(self, state: State, component: str, p: Params) -> Tensor:
         """The value a connection reads from ``component`` (``state[component]``)."""

@@ -123,17 +123,44 @@ def apply_matrix(u: torch.Tensor, op: dict, dim: int) -> torch.Tensor:
 def operator(weights: torch.Tensor, left: int, right: int, n: int, circular: bool) -> dict:
     """What a kernel pass along an axis of ``n`` cells needs: one matrix per run of rows that
     share a kernel (the variants of one element, or a whole batch), or its weights and reach."""
-    if n <= MATRIX_MAX:
+    if n <= MATRIX_MAX and left + right > 0:
         runs = _runs(weights)
         if len(runs) > weights.shape[0] // 2:  # mostly distinct kernels: one matrix per row
             runs = [(i, i + 1) for i in range(weights.shape[0])]
         first = torch.tensor([a for a, _ in runs], device=weights.device)
-        return {"m": lateral_matrix(weights.index_select(0, first), left, right, n, circular), "runs": runs}
+        m = lateral_matrix(weights.index_select(0, first), left, right, n, circular)
+        return {"m": m, "runs": runs, "w": weights, "reach": (left, right), "circular": circular}
     return {"w": weights, "reach": (left, right), "circular": circular}
 
 
+SHIFTS_MAX = 64  # a compiled step sums kernels of up to this many taps as shifted copies
+
+
+def shifted(u: torch.Tensor, weights: torch.Tensor, left: int, right: int, circular: bool, dim: int) -> torch.Tensor:
+    """:func:`lateral` as a sum of shifted copies, ``c = sum_d w(d) u(. + d)``, one term per tap:
+    one multiply for a one-tap kernel, and the form a compiled step fuses into one loop."""
+    if dim == -2:
+        return shifted(u.transpose(-1, -2), weights, left, right, circular, -1).transpose(-1, -2)
+    n = u.shape[-1]
+    if left == 0 and right == 0:
+        return u * weights[:, :1, None]
+    if circular:
+        padded = torch.cat([u[..., n - left:], u, u[..., :right]], dim=-1)
+    else:
+        padded = F.pad(u, (left, right))
+    out = weights[:, :1, None] * padded[..., :n]
+    for j in range(1, left + right + 1):
+        out = out + weights[:, j:j + 1, None] * padded[..., j:j + n]
+    return out
+
+
 def apply(u: torch.Tensor, op: dict, dim: int) -> torch.Tensor:
-    """The kernel pass ``op`` (from :func:`operator`) along axis ``dim`` of ``u``."""
+    """The kernel pass ``op`` (from :func:`operator`) along axis ``dim`` of ``u``: a one-tap
+    kernel as a product; inside a compiled step, a kernel of at most :data:`SHIFTS_MAX` taps as
+    shifted copies (which the compiler fuses); else as matrices or a grouped convolution."""
+    left, right = op["reach"]
+    if left + right == 0 or (left + right < SHIFTS_MAX and torch.compiler.is_compiling()):
+        return shifted(u, op["w"], left, right, op["circular"], dim)
     if "m" in op:
         return apply_matrix(u, op, dim)
-    return lateral(u, op["w"], *op["reach"], op["circular"], dim)
+    return lateral(u, op["w"], left, right, op["circular"], dim)

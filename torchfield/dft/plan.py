@@ -150,14 +150,52 @@ class Plan:
         for g, p in zip(self.groups, params):
             prep = g.element.prepare(p)
             s = g.element.start(p, prep, like.new_zeros(len(g.members) * batch))
+            if not g.element.fixed_output:  # laid out as a compiled step lays out what it makes
+                s = {k: v.clone(memory_format=torch.contiguous_format) for k, v in s.items()}
             states.append({k: v.reshape(len(g.members), batch, *v.shape[1:]) for k, v in s.items()})
             preps.append(prep)
         return states, preps
 
     def step(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params], dt: float,
-             generator: torch.Generator | None) -> list[Stacked]:
-        """One step of every group, wave by wave; returns the new stacked states."""
-        states = list(states)
+             generator: torch.Generator | None, compiled: bool = False) -> list[Stacked]:
+        """One step of every group, wave by wave; returns the new stacked states. The random
+        numbers are drawn first, group by group; ``compiled``: the rest runs as one program
+        made by ``torch.compile`` (made once, and again only when shapes or reaches change)."""
+        draws = self.draw(states, preps, params, generator)
+        if not compiled:
+            changed = self.advance(states, preps, params, dt, draws)
+        else:
+            if getattr(self, "_compiled", None) is None:
+                self._compiled = torch.compile(self._advance_canonical, fullgraph=True, dynamic=False)
+            changed = self._compiled(states, preps, params, dt, draws)
+        return [{**s, **changed[gi]} if gi in changed else s for gi, s in enumerate(states)]
+
+    def _advance_canonical(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params],
+                           dt: float, draws: Mapping[int, Tensor]) -> dict[int, Stacked]:
+        """:meth:`advance` with every new component laid out contiguously, so that a compiled
+        step's outputs, fed back in, match the layout it was compiled for."""
+        changed = self.advance(states, preps, params, dt, draws)
+        return {gi: {k: v.clone(memory_format=torch.contiguous_format) for k, v in c.items()}
+                for gi, c in changed.items()}
+
+    def draw(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params],
+             generator: torch.Generator | None) -> dict[int, Tensor]:
+        """The random numbers of one step, by group (those that draw)."""
+        draws = {}
+        for gi, g in enumerate(self.groups):
+            if type(g.element).draw is Element.draw:
+                continue
+            flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in states[gi].items()}
+            xi = g.element.draw(params[gi], preps[gi], flat, generator)
+            if xi is not None:
+                draws[gi] = xi
+        return draws
+
+    def advance(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params], dt: float,
+                draws: Mapping[int, Tensor]) -> dict[int, Stacked]:
+        """One step of every group given its random numbers ``draws``: the components that
+        changed, by group."""
+        states, out = list(states), {}
         i = 0
         while i < len(self.groups):
             w = self.groups[i].wave
@@ -175,11 +213,12 @@ class Plan:
                         value = value.index_select(0, index.to(value.device))
                     reads.append(value.reshape(n * batch, *value.shape[2:]))
                 flat = {k: v.reshape(n * batch, *v.shape[2:]) for k, v in before[gi].items()}
-                changed = g.element.step(params[gi], preps[gi], reads, flat, dt, generator)
+                changed = g.element.step(params[gi], preps[gi], reads, flat, dt, draws.get(gi))
                 if changed:
-                    states[gi] = {**before[gi], **{k: v.reshape(n, batch, *v.shape[1:]) for k, v in changed.items()}}
+                    out[gi] = {k: v.reshape(n, batch, *v.shape[1:]) for k, v in changed.items()}
+                    states[gi] = {**before[gi], **out[gi]}
             i = j
-        return states
+        return out
 
     def _read(self, src: int, component: str, states: list[Stacked], params: list[Params]) -> Tensor:
         g = self.groups[src]

@@ -65,10 +65,18 @@ class NormalNoise(Element):
     def prepare(self, p: Params) -> dict[str, Any]:
         return {"silent": bool((p["amplitude"] == 0).all())}  # cosivina's zero amplitude: zeros, no draw
 
-    def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
-             noise: Any) -> State:
+    def restarts(self, p: Params, prep: dict[str, Any]) -> bool:
+        return prep["silent"]  # a silent noise's output stays the zeros it starts with
+
+    def draw(self, p: Params, prep: dict[str, Any], state: State, generator: torch.Generator | None) -> Tensor | None:
         out = state["output"]
         if prep["silent"]:
-            return {"output": torch.zeros_like(out)}
-        xi = torch.randn(out.shape, dtype=out.dtype, device=out.device, generator=noise)
+            return None
+        return torch.randn(out.shape, dtype=out.dtype, device=out.device, generator=generator)
+
+    def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
+             noise: Any) -> State:
+        if prep["silent"]:
+            return {}  # the output stays at its start, zeros
+        xi = noise if isinstance(noise, Tensor) else self.draw(p, prep, state, noise)
         return {"output": cell(p["amplitude"]) / dt ** 0.5 * xi}
