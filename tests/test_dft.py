@@ -217,6 +217,44 @@ def test_gradients_reach_every_continuous_parameter():
     assert all(getattr(arch[label], name).grad is not None for label, name in names)
 
 
+def test_the_compiled_step_equals_the_stacked_step_noise_batches_and_gradients():
+    """One torch.compile program per step: the same numbers as the eager stacked step (the same
+    draws from the same generator), per-variant reaches kept, and the same gradients."""
+    arch = small()
+    width = torch.tensor([2.0, 1.0, 3.5], dtype=torch.float64)
+    h = torch.tensor([-3.0, -1.5, -4.0], dtype=torch.float64, requires_grad=True)
+    runs = [arch.run(25, batch=3, overrides={"u -> u.sigmaExc": width, "field u.h": h}, compiled=c,
+                     generator=torch.Generator().manual_seed(3), record=["field u", ("u -> u", "output")])
+            for c in (False, True)]
+    for key in ("field u", "u -> u.output"):
+        torch.testing.assert_close(runs[1][key], runs[0][key], rtol=0, atol=1e-12)
+    grads = [torch.autograd.grad(r["field u"][-1].square().sum(), h)[0] for r in runs]
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-12, atol=1e-12)
+
+
+def test_compiled_runs_are_refused_where_there_is_no_stacked_step():
+    arch = small()
+    with pytest.raises(TypeError, match="`compiled` must be True or False"):
+        arch.run(2, compiled="yes")
+    with pytest.raises(ValueError, match="cannot be used with `stacked=False`"):
+        arch.run(2, compiled=True, stacked=False)
+    one_by_one = arch.run(2, stacked=False)["run"]
+    with pytest.raises(ValueError, match="start it stacked"):
+        arch.run(2, compiled=True, start=one_by_one)
+
+
+def test_one_tap_kernels_and_silent_noise_keep_their_values_through_changes():
+    """A kernel of width 0 is a product; noise turned silent mid-run gives zeros from then on."""
+    arch = small()
+    out = arch.run(6, record=[("noise", "output")], changes={4: {"noise.amplitude": 0.0}},
+                   generator=torch.Generator().manual_seed(0))["noise.output"]
+    assert bool((out[:3] != 0).all()) and bool((out[3:] == 0).all())
+    u = torch.randn(2, 1, 9, dtype=torch.float64)
+    k = dft.GaussKernel1D("k", size=[1, 9], sigma=0.0, amplitude=2.5, dtype=torch.float64)
+    torch.testing.assert_close(k.step(k.params(), k.prepare(k.params()), [u], {}, 1.0, None)["output"], 2.5 * u,
+                               rtol=0, atol=0)
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda s: s["elements"][1].update({"class": "HebbianConnection"}), "unknown element class 'HebbianConnection'"),
     (lambda s: s["elements"][1]["input"][0].update({"label": "nowhere"}), "reads 'nowhere'"),
