@@ -53,19 +53,22 @@ def benchmark_file(n: int, shape: tuple[int, int], folder: Path) -> Path:
     return path
 
 
-def steps_per_second(arch: dft.Architecture, steps: int, *, stacked: bool = True, batch: int | None = None) -> float:
-    """Steps per second of a run of ``steps`` after a warm-up of 2 (recording nothing)."""
+def steps_per_second(arch: dft.Architecture, steps: int, *, stacked: bool = True, batch: int | None = None,
+                     compiled: bool = False) -> float:
+    """Steps per second of a run of ``steps`` after a warm-up of 2 (recording nothing; a compiled
+    run compiles in its warm-up)."""
     with torch.no_grad():
-        warm = arch.run(2, record=[], stacked=stacked, batch=batch)
+        warm = arch.run(2, record=[], stacked=stacked, batch=batch, compiled=compiled)
         start = time.perf_counter()
-        arch.run(steps, record=[], start=warm["run"])
+        arch.run(steps, record=[], start=warm["run"], compiled=compiled)
         return steps / (time.perf_counter() - start)
 
 
-def _agree(arch: dft.Architecture, steps: int = 5) -> float:
+def _agree(arch: dft.Architecture, steps: int = 5, compiled: bool = False) -> float:
+    """The largest difference between the stacked (or compiled) step and the element-by-element step, noise off."""
     quiet = {f"{e.label}.amplitude": 0.0 for e in arch.elements if isinstance(e, dft.NormalNoise)}
     with torch.no_grad():
-        a, b = arch.run(steps, overrides=quiet), arch.run(steps, overrides=quiet, stacked=False)
+        a, b = arch.run(steps, overrides=quiet, compiled=compiled), arch.run(steps, overrides=quiet, stacked=False)
     return max(float((a[k] - b[k]).abs().max()) for k in a if k != "run")
 
 
@@ -74,13 +77,14 @@ def run(quick: bool = False) -> dict:
     rows, worst = [], 0.0
     with tempfile.TemporaryDirectory() as folder:
         for n, shape, steps in ([(100, (1, 100), 200), (10, (100, 100), 5)] if quick else
-                                [(100, (1, 100), 2000), (100, (100, 100), 20)]):
+                                [(100, (1, 100), 3000), (100, (100, 100), 30)]):
             arch = dft.load(benchmark_file(n, shape, Path(folder)), dtype=torch.float64)
-            worst = max(worst, _agree(arch))
-            fast = steps_per_second(arch, steps)
+            worst = max(worst, _agree(arch), _agree(arch, compiled=True))
+            eager = steps_per_second(arch, steps)
+            fast = steps_per_second(arch, steps, compiled=True)
             slow = steps_per_second(arch, max(steps // 20, 2), stacked=False)
             rows.append({"case": f"benchmark N={n} {'x'.join(map(str, shape))} ({len(arch.elements)} elements)",
-                         "stacked_steps_per_s": fast, "one_by_one_steps_per_s": slow, "speedup": fast / slow,
+                         "compiled_steps_per_s": fast, "stacked_steps_per_s": eager, "one_by_one_steps_per_s": slow,
                          "groups": len(arch.plan().groups)})
     for name, steps in (("python-port_presetThreeLayerField_changeDetection", 400),
                         ("presetSceneRepresentation", 50 if quick else 400)):
@@ -88,16 +92,20 @@ def run(quick: bool = False) -> dict:
         if not path.exists():
             continue
         arch = dft.load(path, dtype=torch.float64)
-        worst = max(worst, _agree(arch))
+        worst = max(worst, _agree(arch), _agree(arch, compiled=True))
+        steps = steps // 4 if quick else steps
         rows.append({"case": f"{name}, batch 1 ({len(arch.elements)} elements)",
-                     "stacked_steps_per_s": steps_per_second(arch, steps // 4 if quick else steps),
-                     "groups": len(arch.plan().groups)})
+                     "compiled_steps_per_s": steps_per_second(arch, steps, compiled=True),
+                     "stacked_steps_per_s": steps_per_second(arch, steps), "groups": len(arch.plan().groups)})
         if "changeDetection" in name:
             batch = 64 if quick else 1024
-            one = steps_per_second(arch, 100)
-            many = steps_per_second(arch, 20 if quick else 100, batch=batch)
-            rows.append({"case": f"{name}, batch {batch} against batch 1", "stacked_steps_per_s": many,
-                         "runs_per_s_ratio": many * batch / one})
-    return {"name": "DFT architectures: stacked steps", "rows": rows,
-            "check": {"stacked_vs_one_by_one_max_abs": worst, "passed": worst <= 1e-12},
-            "notes": ["float64, one thread; steps/s after a warm-up of 2 steps, recording nothing"]}
+            row = {"case": f"{name}, batch {batch} against batch 1"}
+            for mode, compiled in (("stacked", False), ("compiled", True)):
+                one = steps_per_second(arch, 200, compiled=compiled)
+                many = steps_per_second(arch, 10 if quick else 50, batch=batch, compiled=compiled)
+                row |= {f"{mode}_steps_per_s": many, f"{mode}_runs_per_s_ratio": many * batch / one}
+            rows.append(row)
+    return {"name": "DFT architectures: stacked and compiled steps", "rows": rows,
+            "check": {"stacked_and_compiled_vs_one_by_one_max_abs": worst, "passed": worst <= 1e-12},
+            "notes": ["float64, one thread; steps/s after a warm-up of 2 steps, recording nothing; "
+                      "a compiled run compiles in its warm-up"]}

@@ -100,6 +100,11 @@ def test_the_command_writes_the_fields_the_architecture_computes(tmp_path, capsy
         assert (tmp_path / "r" / f"{label.replace(' ', '_')}.png").stat().st_size > 0
     assert json.loads((tmp_path / "r" / "run.json").read_text())["fields"] == summary["fields"]
     assert dft.to_dict(dft.load(tmp_path / "r" / "architecture.json")) == dft.to_dict(dft.load(path))
+    compiled = main(["run", str(path), "--steps", "150", "--out", str(tmp_path / "c"), "--no-progress", "--compile"])
+    assert compiled["compiled"] and not summary["compiled"]
+    fast = np.load(tmp_path / "c" / "fields.npz")
+    for label in ("field u", "field v"):  # run in chunks, the compiled program serves each
+        np.testing.assert_allclose(fast[f"field::{label}"], saved[f"field::{label}"], rtol=0, atol=1e-12)
     for out, argv, message in [("r", ["--steps", "5"], "already holds files"),
                                ("new", ["--record", "field w"], "'field w'"),
                                ("new", ["--steps", "0"], "--steps: must be at least 1")]:

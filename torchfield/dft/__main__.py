@@ -56,6 +56,8 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=_whole(0), default=0, help="seeds the noise")
     run.add_argument("--no-noise", action="store_true", help="every NormalNoise amplitude at 0")
     run.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
+    run.add_argument("--compile", action="store_true",
+                     help="step as one torch.compile program: seconds to compile, then faster on long runs")
     run.add_argument("--overwrite", action="store_true", help="replace the files of a run already in --out")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     return root
@@ -131,7 +133,7 @@ def run_preset(args: argparse.Namespace) -> dict:
         while done < args.steps:
             n = min(chunk, args.steps - done)
             result = arch.run(n, record=record, start=state, overrides=overrides if state is None else None,
-                              generator=generator)
+                              generator=generator, compiled=args.compile)
             state = result["run"]
             for label in record:
                 traces[label].append(result[label].numpy())
@@ -144,7 +146,7 @@ def run_preset(args: argparse.Namespace) -> dict:
     for label, values in fields.items():
         figure(label, values, out / f"{_file_name(label)}.png")
     summary = {"preset": str(args.preset), "steps": args.steps, "dtype": str(dtype).replace("torch.", ""),
-               "noise": "off" if args.no_noise else f"seed {args.seed}", "seconds": round(seconds, 3),
+               "noise": "off" if args.no_noise else f"seed {args.seed}", "compiled": args.compile, "seconds": round(seconds, 3),
                "steps_per_s": round(args.steps / seconds, 1) if seconds > 0 else None,
                "fields": {label: _last(v) for label, v in fields.items()}}
     (out / "run.json").write_text(json.dumps(summary, indent=1) + "\n")

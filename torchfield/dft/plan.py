@@ -14,6 +14,7 @@ of tensor operations.
 from __future__ import annotations
 
 import json
+import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -165,8 +166,10 @@ class Plan:
         if not compiled:
             changed = self.advance(states, preps, params, dt, draws)
         else:
-            if getattr(self, "_compiled", None) is None:
-                self._compiled = torch.compile(self._advance_canonical, fullgraph=True, dynamic=False)
+            if getattr(self, "_compiled", None) is None:  # its own code object: torch keeps at most
+                # 8 compiled programs per code object, and every plan's would share one
+                own = types.FunctionType(Plan._advance_canonical.__code__.replace(), globals())
+                self._compiled = torch.compile(types.MethodType(own, self), fullgraph=True, dynamic=False)
             changed = self._compiled(states, preps, params, dt, draws)
         return [{**s, **changed[gi]} if gi in changed else s for gi, s in enumerate(states)]
 
