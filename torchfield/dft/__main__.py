@@ -57,7 +57,8 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--no-noise", action="store_true", help="every NormalNoise amplitude at 0")
     run.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     run.add_argument("--compile", action="store_true",
-                     help="step as one torch.compile program: seconds to compile, then faster on long runs")
+                     help="run the steps as torch.compile programs (noise from a counter keyed by --seed): "
+                          "seconds to a minute to compile, then several times faster")
     run.add_argument("--overwrite", action="store_true", help="replace the files of a run already in --out")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     return root
@@ -146,7 +147,8 @@ def run_preset(args: argparse.Namespace) -> dict:
     for label, values in fields.items():
         figure(label, values, out / f"{_file_name(label)}.png")
     summary = {"preset": str(args.preset), "steps": args.steps, "dtype": str(dtype).replace("torch.", ""),
-               "noise": "off" if args.no_noise else f"seed {args.seed}", "compiled": args.compile, "seconds": round(seconds, 3),
+               "noise": "off" if args.no_noise else f"seed {args.seed}", "compiled": args.compile,
+               "seconds": round(seconds, 3),
                "steps_per_s": round(args.steps / seconds, 1) if seconds > 0 else None,
                "fields": {label: _last(v) for label, v in fields.items()}}
     (out / "run.json").write_text(json.dumps(summary, indent=1) + "\n")

@@ -17,6 +17,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from .counter import run_key
 from .element import Element, Params, Tensor
 
 MAX_STEPS = 10**8  # beyond this a step count is a typo, not an experiment
@@ -202,9 +203,13 @@ class Architecture(nn.Module):
             stacked: step the elements stacked in waves (:mod:`~torchfield.dft.plan`, the same
                 numbers faster); ``False`` steps them one by one, the reference. Noise is drawn
                 per group when stacked, so the two draw different (equally seeded) noise.
-            compiled: run the stacked step as one program made by ``torch.compile`` (the same
-                numbers and noise as the stacked step, to rounding): seconds to compile, once per
-                architecture and shape, then several times faster (see ``docs/performance.md``).
+            compiled: run the stacked steps between changes as one program made by
+                ``torch.compile`` (a loop over the steps with its wrapper in C++; a step per program
+                where gradients are recorded). The same numbers as the stacked step, to rounding;
+                its noise comes from a counter keyed from ``generator``
+                (:mod:`~torchfield.dft.counter`), not from the generator's stream. Seconds to a
+                minute to compile, once per architecture, batch and record, then several times
+                faster (see ``docs/performance.md``).
 
         Returns:
             ``{label: (steps, [batch,] rows, cols)}`` for each recorded label (keyed
@@ -235,25 +240,68 @@ class Architecture(nn.Module):
             raise ValueError("`compiled=True` compiles the stacked step; `start` is a run of the element-by-element "
                              "step (stacked=False): start it stacked")
         squeeze = batch is None and _batch(current) == 1
-        traces: dict[str, list[Tensor]] = {key: [] for key, _, _ in wanted}
         changes = dict(changes or {})
+        if compiled:
+            current, traces = self._run_compiled(current, steps, wanted, changes, generator)
+        else:
+            current, traces = self._run_eager(current, steps, wanted, changes, generator)
+        out: dict[str, Any] = {}
+        for key, label, component in wanted:
+            values = torch.cat(traces[key]) if traces[key] else current.value(self, label, component)[None, :0]
+            out[key] = values[:, 0] if squeeze else values
+        out["run"] = current
+        return out
+
+    def _run_eager(self, current: Run, steps: int, wanted: list[tuple[str, str, str]],
+                   changes: Mapping[int, Mapping[str, Any]], generator: torch.Generator | None
+                   ) -> tuple[Run, dict[str, list[Tensor]]]:
+        traces: dict[str, list[Tensor]] = {key: [] for key, _, _ in wanted}
+        fused = current.stacked is not None
         plan = self.plan() if fused else None
         for k in range(1, steps + 1):
             if k in changes:
                 current = self._changed(current, changes[k])
             if fused:
-                states = plan.step(current.state, current.prep, current.stacked, self.dt, generator, compiled)
+                states = plan.step(current.state, current.prep, current.stacked, self.dt, generator)
                 current = Run(states, current.prep, current.params, current.steps + 1, current.stacked, current.batch)
             else:
                 current = self.step(current, generator)
             for key, label, component in wanted:
-                traces[key].append(current.value(self, label, component))
-        out: dict[str, Any] = {}
-        for key, label, component in wanted:
-            values = torch.stack(traces[key]) if traces[key] else current.value(self, label, component)[None, :0]
-            out[key] = values[:, 0] if squeeze else values
-        out["run"] = current
-        return out
+                traces[key].append(current.value(self, label, component)[None])
+        return current, traces
+
+    def _run_compiled(self, current: Run, steps: int, wanted: list[tuple[str, str, str]],
+                      changes: Mapping[int, Mapping[str, Any]], generator: torch.Generator | None
+                      ) -> tuple[Run, dict[str, list[Tensor]]]:
+        """The steps between parameter changes as compiled programs: one loop over the steps
+        each, or one compiled step per step where gradients are recorded or an element cannot
+        be looped (:attr:`~torchfield.dft.element.Element.loops`). The noise comes from
+        a counter keyed from ``generator`` (:mod:`~torchfield.dft.counter`)."""
+        plan = self.plan()
+        keys = plan.keys(run_key(generator), current.batch)
+        traces: dict[str, list[Tensor]] = {key: [] for key, _, _ in wanted}
+        record = [(label, component) for _, label, component in wanted]
+        edges = [1, *sorted(k for k in changes if 1 < k <= steps), steps + 1]
+        for a, b in zip(edges[:-1], edges[1:]):
+            if a in changes and a <= steps:
+                current = self._changed(current, changes[a])
+            numbers = torch.arange(current.steps + 1, current.steps + 1 + b - a)
+            if not len(numbers):
+                continue
+            tensors = [v for part in (current.state, current.stacked) for d in part for v in d.values()]
+            if not plan.loops or torch.is_grad_enabled() and any(v.requires_grad for v in tensors):
+                states = current.state
+                for number in numbers:
+                    states = plan.step(states, current.prep, current.stacked, self.dt, None, (keys, number))
+                    for (key, _, _), (label, component) in zip(wanted, record):
+                        traces[key].append(plan.value(states, label, component)[None])
+            else:
+                states, ys = plan.loop(current.state, current.prep, current.stacked, self.dt, keys, numbers, record)
+                for (key, _, _), y in zip(wanted, ys):
+                    traces[key].append(y)
+            current = Run(states, current.prep, current.params, current.steps + len(numbers), current.stacked,
+                          current.batch)
+        return current, traces
 
     def _recorded(self, record: Iterable[str | Connection] | None) -> list[tuple[str, str, str]]:
         if record is None:

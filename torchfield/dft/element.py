@@ -68,6 +68,9 @@ class Element(nn.Module):
     default: ClassVar[str] = "output"
     has_size: ClassVar[bool] = True
     fixed_output: ClassVar[bool] = False  # made at init from the parameters alone (a stimulus)
+    # whether a compiled run can step the element inside its loop over steps (torch's compiler
+    # cannot yet lower a loop whose body holds complex tensors, as an FFT kernel's does)
+    loops: ClassVar[bool] = True
     # (least, most) connections: an element that reads one input (or two) reads the first of them,
     # and ignores any further ones, as cosivina does (the looking model connects noise there)
     inputs_needed: ClassVar[tuple[int, int | None]] = (0, 0)
@@ -134,8 +137,10 @@ class Element(nn.Module):
         so for an output made at init from the parameters alone (``fixed_output``)."""
         return self.fixed_output
 
-    def draw(self, p: Params, prep: dict[str, Any], state: State, generator: torch.Generator | None) -> Tensor | None:
-        """The random numbers one step uses, drawn from ``generator`` (None: the element draws none)."""
+    def draw(self, p: Params, prep: dict[str, Any], state: State, generator: Any) -> Tensor | None:
+        """The random numbers one step uses, drawn from ``generator`` (a ``torch.Generator`` or
+        None, or inside a compiled run a :class:`~torchfield.dft.counter.Counter`); None: the
+        element draws none."""
         return None
 
     def read(self, state: State, component: str, p: Params) -> Tensor:

@@ -15,15 +15,18 @@ from __future__ import annotations
 
 import json
 import types
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
+from torch._higher_order_ops import scan
 
+from .counter import Counter, row_keys
 from .element import Element, Params, Tensor
 
 Stacked = dict[str, Tensor]  # component -> (G, B, rows, cols)
+Keys = dict[int, tuple[Tensor, Tensor]]  # group -> the row keys of its counter noise
 
 
 @dataclass
@@ -80,6 +83,7 @@ class Plan:
         for (w, _), labels in buckets.items():
             groups += self._by_pattern(w, labels)
         self._settle(groups)
+        self.loops = all(type(arch[label]).loops for label in arch.labels)
 
     def _settle(self, groups: list[Group]) -> None:
         """Take ``groups`` in wave order, index their members and resolve their reads."""
@@ -158,38 +162,91 @@ class Plan:
         return states, preps
 
     def step(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params], dt: float,
-             generator: torch.Generator | None, compiled: bool = False) -> list[Stacked]:
+             generator: torch.Generator | None, counter: tuple[Keys, Tensor] | None = None) -> list[Stacked]:
         """One step of every group, wave by wave; returns the new stacked states. The random
-        numbers are drawn first, group by group; ``compiled``: the rest runs as one program
-        made by ``torch.compile`` (made once, and again only when shapes or reaches change)."""
-        draws = self.draw(states, preps, params, generator)
-        if not compiled:
-            changed = self.advance(states, preps, params, dt, draws)
+        numbers are drawn first, group by group, from ``generator``; given ``counter``
+        ``(keys, step)`` (:meth:`keys`), the step runs instead as one program made by
+        ``torch.compile`` that computes its noise from the counter (made once, and again only
+        when shapes or reaches change)."""
+        if counter is None:
+            changed = self.advance(states, preps, params, dt, self.draw(states, preps, params, generator))
         else:
-            if getattr(self, "_compiled", None) is None:  # its own code object: torch keeps at most
-                # 8 compiled programs per code object, and every plan's would share one
-                own = types.FunctionType(Plan._advance_canonical.__code__.replace(), globals())
-                self._compiled = torch.compile(types.MethodType(own, self), fullgraph=True, dynamic=False)
-            changed = self._compiled(states, preps, params, dt, draws)
+            changed = self._program("_compiled_step", Plan._step_canonical)(states, preps, params, dt, *counter)
         return [{**s, **changed[gi]} if gi in changed else s for gi, s in enumerate(states)]
 
-    def _advance_canonical(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params],
-                           dt: float, draws: Mapping[int, Tensor]) -> dict[int, Stacked]:
-        """:meth:`advance` with every new component laid out contiguously, so that a compiled
-        step's outputs, fed back in, match the layout it was compiled for."""
-        changed = self.advance(states, preps, params, dt, draws)
+    def _program(self, name: str, function: Any) -> Any:
+        """``function`` (a method) compiled for this plan, made once: on its own code object,
+        since torch keeps at most 8 compiled programs per code object and every plan's would share one."""
+        if getattr(self, name, None) is None:
+            own = types.FunctionType(function.__code__.replace(), globals())
+            setattr(self, name, torch.compile(types.MethodType(own, self), fullgraph=True, dynamic=False))
+        return getattr(self, name)
+
+    def _step_canonical(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params], dt: float,
+                        keys: Keys, step: Tensor) -> dict[int, Stacked]:
+        """:meth:`advance` with the counter's noise and every new component laid out
+        contiguously, so that a compiled step's outputs, fed back in, match the layout it was compiled for."""
+        changed = self.advance(states, preps, params, dt, self.draw(states, preps, params, None, keys, step))
         return {gi: {k: v.clone(memory_format=torch.contiguous_format) for k, v in c.items()}
                 for gi, c in changed.items()}
 
+    def keys(self, key: Tensor, batch: int) -> Keys:
+        """The row keys (:func:`~torchfield.dft.counter.row_keys`) of every group that draws,
+        for a run keyed ``key`` ``(2,)`` of ``batch`` variants."""
+        out = {}
+        for gi, g in enumerate(self.groups):
+            if type(g.element).draw is not Element.draw:
+                positions = torch.tensor([self.arch.index[m] for m in g.members], device=key.device)
+                out[gi] = row_keys(key, positions, batch)
+        return out
+
+    def loop(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params], dt: float,
+             keys: Keys, steps: Tensor, record: Sequence[tuple[str, str]]) -> tuple[list[Stacked], list[Tensor]]:
+        """The steps numbered ``steps`` ``(K,)`` (consecutive) as one compiled program: a
+        ``scan`` over the steps, its wrapper in C++ so that a step costs no Python. Returns the
+        states after the last step and, for each ``(label, component)`` of ``record``, its
+        values after each step ``(K, B, rows, cols)``. Noise comes from the counter (``keys``)."""
+        moving = [gi for gi, g in enumerate(self.groups) if not g.element.fixed_output]
+        carry = [{k: v.contiguous() for k, v in states[gi].items()} for gi in moving]
+        torch._dynamo.maybe_mark_dynamic(steps, 0)  # one program for every number of steps
+        with torch._inductor.config.patch(cpp_wrapper=True):
+            carry, ys = self._program("_compiled_loop", Plan._loop_canonical)(
+                carry, states, preps, params, dt, keys, steps, tuple(record))
+        out = list(states)
+        for j, gi in enumerate(moving):
+            out[gi] = carry[j]
+        return out, list(ys)
+
+    def _loop_canonical(self, carry: list[Stacked], states: list[Stacked], preps: list[dict[str, Any]],
+                        params: list[Params], dt: float, keys: Keys, steps: Tensor,
+                        record: tuple[tuple[str, str], ...]) -> tuple[list[Stacked], tuple[Tensor, ...]]:
+        moving = [gi for gi, g in enumerate(self.groups) if not g.element.fixed_output]
+
+        def one(carry: list[Stacked], step: Tensor) -> tuple[list[Stacked], tuple[Tensor, ...]]:
+            now = list(states)
+            for j, gi in enumerate(moving):
+                now[gi] = carry[j]
+            changed = self.advance(now, preps, params, dt, self.draw(now, preps, params, None, keys, step))
+            new = [{k: changed.get(gi, {}).get(k, v).clone(memory_format=torch.contiguous_format)
+                    for k, v in carry[j].items()} for j, gi in enumerate(moving)]
+            for j, gi in enumerate(moving):
+                now[gi] = new[j]
+            return new, tuple(self.value(now, label, component).clone() for label, component in record)
+
+        return scan(one, carry, steps)
+
     def draw(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params],
-             generator: torch.Generator | None) -> dict[int, Tensor]:
-        """The random numbers of one step, by group (those that draw)."""
+             generator: torch.Generator | None, keys: Keys | None = None, step: Tensor | None = None
+             ) -> dict[int, Tensor]:
+        """The random numbers of one step, by group (those that draw): from ``generator``, or
+        given ``keys`` from the counter at ``step``."""
         draws = {}
         for gi, g in enumerate(self.groups):
             if type(g.element).draw is Element.draw:
                 continue
             flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in states[gi].items()}
-            xi = g.element.draw(params[gi], preps[gi], flat, generator)
+            source = generator if keys is None else Counter(keys[gi], step)
+            xi = g.element.draw(params[gi], preps[gi], flat, source)
             if xi is not None:
                 draws[gi] = xi
         return draws

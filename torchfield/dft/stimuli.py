@@ -3,7 +3,8 @@
 A stimulus is fixed once the architecture starts: ``amplitude * g(x)`` with ``g`` a Gaussian
 over positions ``1..n`` (round the ring where ``circular``), normalised to sum 1 where
 ``normalized``; a 2D stimulus is the product of a Gaussian over rows and one over columns.
-Noise draws ``amplitude / sqrt(dt) * xi``, ``xi`` standard normal, at every step.
+Noise draws ``amplitude / sqrt(dt) * xi``, ``xi`` standard normal, at every step: from a
+``torch.Generator``, or in a compiled run from a counter (:mod:`~torchfield.dft.counter`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import Any
 
 import torch
 
+from .counter import Counter
 from .element import Element, Params, State, Tensor, cell, column
 from .gauss import ring_gauss
 
@@ -68,10 +70,13 @@ class NormalNoise(Element):
     def restarts(self, p: Params, prep: dict[str, Any]) -> bool:
         return prep["silent"]  # a silent noise's output stays the zeros it starts with
 
-    def draw(self, p: Params, prep: dict[str, Any], state: State, generator: torch.Generator | None) -> Tensor | None:
+    def draw(self, p: Params, prep: dict[str, Any], state: State,
+             generator: torch.Generator | Counter | None) -> Tensor | None:
         out = state["output"]
         if prep["silent"]:
             return None
+        if isinstance(generator, Counter):
+            return generator.normal(out)
         return torch.randn(out.shape, dtype=out.dtype, device=out.device, generator=generator)
 
     def step(self, p: Params, prep: dict[str, Any], inputs: list[Tensor], state: State, dt: float,
