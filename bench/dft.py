@@ -21,6 +21,10 @@ import torch
 from torchfield import dft
 
 PRESETS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dft" / "cosivina-presets"
+# cosivina_python at batch 1, 400 steps, in the faster mode that runs each preset, measured on
+# this machine beside these benchmarks (float64, one thread; not a dependency of the project)
+COSIVINA_PYTHON = {"python-port_presetThreeLayerField_changeDetection": 2793.0,  # without numba (numba fails)
+                   "presetSceneRepresentation": 307.0}  # with numba (32.3 without)
 
 
 def benchmark_file(n: int, shape: tuple[int, int], folder: Path) -> Path:
@@ -54,14 +58,17 @@ def benchmark_file(n: int, shape: tuple[int, int], folder: Path) -> Path:
 
 
 def steps_per_second(arch: dft.Architecture, steps: int, *, stacked: bool = True, batch: int | None = None,
-                     compiled: bool = False) -> float:
-    """Steps per second of a run of ``steps`` after a warm-up of 2 (recording nothing; a compiled
-    run compiles in its warm-up)."""
+                     compiled: bool = False, repeats: int = 3) -> float:
+    """Steps per second of the fastest of ``repeats`` runs of ``steps`` after a warm-up of 2
+    (recording nothing; a compiled run compiles in its warm-up)."""
+    best = float("inf")
     with torch.no_grad():
         warm = arch.run(2, record=[], stacked=stacked, batch=batch, compiled=compiled)
-        start = time.perf_counter()
-        arch.run(steps, record=[], start=warm["run"], compiled=compiled)
-        return steps / (time.perf_counter() - start)
+        for _ in range(repeats):
+            start = time.perf_counter()
+            arch.run(steps, record=[], start=warm["run"], compiled=compiled)
+            best = min(best, time.perf_counter() - start)
+    return steps / best
 
 
 def _agree(arch: dft.Architecture, steps: int = 5, compiled: bool = False) -> float:
@@ -82,7 +89,7 @@ def run(quick: bool = False) -> dict:
             worst = max(worst, _agree(arch), _agree(arch, compiled=True))
             eager = steps_per_second(arch, steps)
             fast = steps_per_second(arch, steps, compiled=True)
-            slow = steps_per_second(arch, max(steps // 20, 2), stacked=False)
+            slow = steps_per_second(arch, max(steps // 20, 2), stacked=False, repeats=1)
             rows.append({"case": f"benchmark N={n} {'x'.join(map(str, shape))} ({len(arch.elements)} elements)",
                          "compiled_steps_per_s": fast, "stacked_steps_per_s": eager, "one_by_one_steps_per_s": slow,
                          "groups": len(arch.plan().groups)})
@@ -94,18 +101,23 @@ def run(quick: bool = False) -> dict:
         arch = dft.load(path, dtype=torch.float64)
         worst = max(worst, _agree(arch), _agree(arch, compiled=True))
         steps = steps // 4 if quick else steps
+        fast = steps_per_second(arch, steps, compiled=True)
         rows.append({"case": f"{name}, batch 1 ({len(arch.elements)} elements)",
-                     "compiled_steps_per_s": steps_per_second(arch, steps, compiled=True),
-                     "stacked_steps_per_s": steps_per_second(arch, steps), "groups": len(arch.plan().groups)})
+                     "compiled_steps_per_s": fast, "stacked_steps_per_s": steps_per_second(arch, steps),
+                     "cosivina_python_steps_per_s": COSIVINA_PYTHON[name],
+                     "compiled_vs_cosivina_python": fast / COSIVINA_PYTHON[name], "groups": len(arch.plan().groups)})
         if "changeDetection" in name:
             batch = 64 if quick else 1024
             row = {"case": f"{name}, batch {batch} against batch 1"}
             for mode, compiled in (("stacked", False), ("compiled", True)):
                 one = steps_per_second(arch, 200, compiled=compiled)
-                many = steps_per_second(arch, 10 if quick else 50, batch=batch, compiled=compiled)
+                many = steps_per_second(arch, 10 if quick else 50, batch=batch, compiled=compiled, repeats=1)
                 row |= {f"{mode}_steps_per_s": many, f"{mode}_runs_per_s_ratio": many * batch / one}
             rows.append(row)
     return {"name": "DFT architectures: stacked and compiled steps", "rows": rows,
             "check": {"stacked_and_compiled_vs_one_by_one_max_abs": worst, "passed": worst <= 1e-12},
             "notes": ["float64, one thread; steps/s after a warm-up of 2 steps, recording nothing; "
-                      "a compiled run compiles in its warm-up"]}
+                      "a compiled run compiles in its warm-up",
+                      "compiled: one scan program over the steps with a C++ wrapper, except for presets with an "
+                      "FFT kernel (SceneRepresentation), which run one compiled program per step",
+                      "cosivina_python figures: measured on this machine beside the benchmarks (2026-12-24)"]}
