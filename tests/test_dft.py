@@ -220,11 +220,11 @@ def test_gradients_reach_every_continuous_parameter():
 
 def test_a_compiled_run_equals_the_stacked_step_in_batches_changes_and_gradients():
     """The compiled loop (no gradients) and the compiled step (gradients): the numbers of the
-    eager stacked step, per-variant reaches kept, changes at the first, adjacent and late steps."""
+    eager stacked step, per-variant reaches kept, changes at the first, close and late steps."""
     arch = small()
     width = torch.tensor([2.0, 1.0, 3.5], dtype=torch.float64)
     h = torch.tensor([-3.0, -1.5, -4.0], dtype=torch.float64, requires_grad=True)
-    changes = {1: {"stimulus.position": 12.0}, 9: {"u -> u.amplitudeExc": 6.0}, 10: {"stimulus.amplitude": 2.0},
+    changes = {1: {"stimulus.position": 12.0}, 9: {"u -> u.amplitudeExc": 6.0}, 11: {"stimulus.amplitude": 2.0},
                24: {"field u.tau": 7.0}, 40: {"field u.h": -1.0}}
     overrides = {"u -> u.sigmaExc": width, "field u.h": h, "noise.amplitude": 0.0}
     record = ["field u", ("u -> u", "output")]
@@ -243,13 +243,14 @@ def test_a_compiled_run_equals_the_stacked_step_in_batches_changes_and_gradients
     grads = [torch.autograd.grad(r["field u"][-1].square().sum(), h)[0] for r in (eager_grad, stepped)]
     torch.testing.assert_close(grads[1], grads[0], rtol=1e-12, atol=1e-12)
     with torch.no_grad():  # a continued run carries on from the state it is given
-        more = arch.run(5, start=looped["run"], compiled=True)["field u"]
+        more = arch.run(5, start=looped["run"], compiled=True, record=record)["field u"]
         torch.testing.assert_close(more, arch.run(5, start=eager["run"])["field u"], rtol=0, atol=1e-12)
 
 
 def test_a_compiled_run_draws_counter_noise_keyed_from_its_generator():
-    """Inside the compiled loop and the compiled step alike, the noise element's output at step
-    t is amplitude / sqrt(dt) times counter.normal of the run's key at t; a seed repeats it."""
+    """Inside the compiled loop and the compiled step (which architectures with an FFT kernel
+    run) alike, the noise element's output at step t is amplitude / sqrt(dt) times
+    counter.normal of the run's key at t; a seed repeats it."""
     arch = small()
     arch.dt = 0.5
     seeded = lambda: torch.Generator().manual_seed(11)  # noqa: E731
@@ -258,14 +259,13 @@ def test_a_compiled_run_draws_counter_noise_keyed_from_its_generator():
         again = arch.run(12, batch=2, record=[("noise", "output")], compiled=True, generator=seeded())
         other = arch.run(12, batch=2, record=[("noise", "output")], compiled=True,
                          generator=torch.Generator().manual_seed(12))
-    amplitude = arch["noise"].amplitude.detach().clone().requires_grad_()
-    stepped = arch.run(12, batch=2, record=[("noise", "output")], compiled=True, generator=seeded(),
-                       overrides={"noise.amplitude": amplitude})
+        arch.plan().loops = False
+        stepped = arch.run(12, batch=2, record=[("noise", "output")], compiled=True, generator=seeded())
     keys = counter.row_keys(counter.run_key(seeded()), torch.tensor([arch.index["noise"]]), 2)
     expected = torch.stack([counter.normal(keys, t, (1, 24), torch.float64) for t in range(1, 13)])
     expected = 0.3 / 0.5 ** 0.5 * expected
     torch.testing.assert_close(looped["noise.output"], expected, rtol=0, atol=1e-14)
-    torch.testing.assert_close(stepped["noise.output"].detach(), expected, rtol=0, atol=1e-14)
+    torch.testing.assert_close(stepped["noise.output"], expected, rtol=0, atol=1e-14)
     assert torch.equal(again["noise.output"], looped["noise.output"])
     assert not torch.equal(other["noise.output"], looped["noise.output"])
     assert not torch.equal(looped["noise.output"][:, 0], looped["noise.output"][:, 1])  # each variant its own

@@ -291,8 +291,9 @@ class Architecture(nn.Module):
             tensors = [v for part in (current.state, current.stacked) for d in part for v in d.values()]
             if not plan.loops or torch.is_grad_enabled() and any(v.requires_grad for v in tensors):
                 states = current.state
-                for number in numbers:
-                    states = plan.step(states, current.prep, current.stacked, self.dt, None, (keys, number))
+                for number in numbers:  # each step's number its own tensor: a view would change the
+                    # storage offset the program is compiled for, step by step
+                    states = plan.step(states, current.prep, current.stacked, self.dt, None, (keys, number.clone()))
                     for (key, _, _), (label, component) in zip(wanted, record):
                         traces[key].append(plan.value(states, label, component)[None])
             else:
