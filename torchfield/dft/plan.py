@@ -8,7 +8,8 @@ the wave and then writes, so every element still reads what it read in file orde
 wave, elements of one class, size, settings and input pattern are **stacked**: one call of
 the class's step on a batch of ``G x B`` rows (``G`` elements, ``B`` variants), with each
 element's parameters per row. A preset of a hundred fields of one shape steps as a handful
-of tensor operations.
+of tensor operations. A compiled run makes the steps between two parameter changes one
+program (:meth:`Plan.loop`), with its noise from a counter (:mod:`~torchfield.dft.counter`).
 """
 
 from __future__ import annotations
@@ -220,6 +221,9 @@ class Plan:
     def _loop_canonical(self, carry: list[Stacked], states: list[Stacked], preps: list[dict[str, Any]],
                         params: list[Params], dt: float, keys: Keys, steps: Tensor,
                         record: tuple[tuple[str, str], ...]) -> tuple[list[Stacked], tuple[Tensor, ...]]:
+        """What :meth:`loop` compiles: ``carry`` holds the groups that change (the stimuli stay
+        in ``states``), each step's new components laid out contiguously, as a scan needs its
+        carry to keep its layout; each recorded value is copied out of the carry."""
         moving = [gi for gi, g in enumerate(self.groups) if not g.element.fixed_output]
 
         def one(carry: list[Stacked], step: Tensor) -> tuple[list[Stacked], tuple[Tensor, ...]]:
