@@ -9,10 +9,11 @@ already validated their inputs once. Shape, dtype and device checks always apply
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import functools
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import torch
 from torch._C._functorch import is_functorch_wrapped_tensor, maybe_current_level
@@ -180,3 +181,19 @@ def check_choice(value: str, name: str, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ValueError(f"`{name}` must be one of {', '.join(map(repr, choices))}; got {value!r}")
     return value
+
+
+def at_least(low: int) -> Callable[[str], int]:
+    """argparse type: a whole number of at least ``low``."""
+
+    def whole(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    whole.__name__ = f"int >= {low}"
+    return whole

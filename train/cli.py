@@ -36,6 +36,7 @@ from typing import Any, NoReturn
 import torch
 
 from torchfield.allocator import reuse_freed_memory
+from torchfield.validation import at_least
 
 from .rundir import make_folder
 from .starting import INTERRUPTED, ready
@@ -308,22 +309,6 @@ def firing_rate(text: str) -> float | None:
     except argparse.ArgumentTypeError:
         message = f"expected 'heaviside' or a positive sigmoid steepness, got {text!r}"
         raise argparse.ArgumentTypeError(message) from None
-
-
-def at_least(low: int) -> Callable[[str], int]:
-    """argparse type: a whole number of at least ``low``."""
-
-    def whole(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
-        return value
-
-    whole.__name__ = f"int >= {low}"
-    return whole
 
 
 def between(low: int, high: int) -> Callable[[str], int]:

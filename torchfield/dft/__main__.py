@@ -20,25 +20,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..validation import at_least
 from .files import load, save
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line at the shell, exit code 2
         self.exit(2, f"error: {message} (see `{self.prog} --help`)\n")
-
-
-def _whole(low: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
-        return value
-
-    return parse
 
 
 def parser() -> argparse.ArgumentParser:
@@ -49,11 +37,11 @@ def parser() -> argparse.ArgumentParser:
                          formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     run.error = root.error  # type: ignore[method-assign]
     run.add_argument("preset", type=Path, help="the cosivina JSON file")
-    run.add_argument("--steps", type=_whole(1), default=500, help="steps after init()")
+    run.add_argument("--steps", type=at_least(1), default=500, help="steps after init()")
     run.add_argument("--out", type=Path, default=Path("out/dft"), help="the folder the run writes")
     run.add_argument("--record", nargs="+", default=None, metavar="LABEL",
                      help="the elements to keep (default: every field's activation)")
-    run.add_argument("--seed", type=_whole(0), default=0, help="seeds the noise")
+    run.add_argument("--seed", type=at_least(0), default=0, help="seeds the noise")
     run.add_argument("--no-noise", action="store_true", help="every NormalNoise amplitude at 0")
     run.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     run.add_argument("--compile", action="store_true",
