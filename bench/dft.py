@@ -12,12 +12,15 @@ equal the element-by-element step (1e-12).
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
+from bench import dft_floor
 from torchfield import dft
 
 PRESETS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dft" / "cosivina-presets"
@@ -25,6 +28,44 @@ PRESETS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dft" /
 # this machine beside these benchmarks (float64, one thread; not a dependency of the project)
 COSIVINA_PYTHON = {"python-port_presetThreeLayerField_changeDetection": 2793.0,  # without numba (numba fails)
                    "presetSceneRepresentation": 307.0}  # with numba (32.3 without)
+# a step of cosivina_python, timed in its own process: init, 5 steps, then the best of 3 runs
+_COSIVINA_TIMING = """
+import sys, time
+mode, path, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
+module = __import__("cosivina." + mode, fromlist=["Simulator"])
+sim = module.Simulator(file=path)
+sim.init()
+for _ in range(5):
+    sim.step()
+best = 0.0
+for _ in range(3):
+    sim.init()
+    start = time.perf_counter()
+    for _ in range(steps):
+        sim.step()
+    best = max(best, steps / (time.perf_counter() - start))
+print(best)
+"""
+
+
+def cosivina_python(path: Path, steps: int) -> float | None:
+    """cosivina_python's steps/s on the preset ``path`` at batch 1, in the faster of its two modes
+    (numba, plain numpy) that runs it, measured now in a process of its own where
+    ``BENCH_COSIVINA_PYTHON`` names an interpreter that has numpy, scipy and numba and
+    ``BENCH_COSIVINA_REPO`` a checkout of cosivina_python (neither is a dependency of the
+    project); None where they are not set."""
+    python, repo = os.environ.get("BENCH_COSIVINA_PYTHON"), os.environ.get("BENCH_COSIVINA_REPO")
+    if not python or not repo:
+        return None
+    env = {**os.environ, "PYTHONPATH": repo, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+           "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+    found = []
+    for mode in ("numba", "nonumba"):
+        done = subprocess.run([python, "-c", _COSIVINA_TIMING, mode, str(path), str(steps)], env=env,
+                              capture_output=True, text=True)
+        if done.returncode == 0:
+            found.append(float(done.stdout.split()[-1]))
+    return max(found) if found else None
 
 
 def benchmark_file(n: int, shape: tuple[int, int], folder: Path) -> Path:
@@ -100,19 +141,32 @@ def run(quick: bool = False) -> dict:
             continue
         arch = dft.load(path, dtype=torch.float64)
         worst = max(worst, _agree(arch), _agree(arch, compiled=True))
+        peer = None if quick else cosivina_python(path, steps)
         steps = steps // 4 if quick else steps
         fast = steps_per_second(arch, steps, compiled=True)
-        rows.append({"case": f"{name}, batch 1 ({len(arch.elements)} elements)",
-                     "compiled_steps_per_s": fast, "stacked_steps_per_s": steps_per_second(arch, steps),
-                     "cosivina_python_steps_per_s": COSIVINA_PYTHON[name],
-                     "compiled_vs_cosivina_python": fast / COSIVINA_PYTHON[name], "groups": len(arch.plan().groups)})
+        theirs = peer or COSIVINA_PYTHON[name]
+        row = {"case": f"{name}, batch 1 ({len(arch.elements)} elements)",
+               "compiled_steps_per_s": fast, "stacked_steps_per_s": steps_per_second(arch, steps),
+               "cosivina_python_steps_per_s": theirs, "cosivina_python_measured_now": peer is not None,
+               "compiled_vs_cosivina_python": fast / theirs, "groups": len(arch.plan().groups)}
+        if any(isinstance(e, dft.KernelFFT) for e in arch.elements):
+            floor = dft_floor.two_dimensional(arch)
+            row |= {f"floor_{k.removeprefix('floor_')}": v for k, v in floor.items()}
+            row |= {"floor_steps_per_s": 1e6 / floor["floor_us"],
+                    "floor_vs_cosivina_python": 1e6 / floor["floor_us"] / theirs}
+        rows.append(row)
         if "changeDetection" in name:
             batch = 64 if quick else 1024
             row = {"case": f"{name}, batch {batch} against batch 1"}
             for mode, compiled in (("stacked", False), ("compiled", True)):
                 one = steps_per_second(arch, 200, compiled=compiled)
                 many = steps_per_second(arch, 10 if quick else 50, batch=batch, compiled=compiled, repeats=1)
-                row |= {f"{mode}_steps_per_s": many, f"{mode}_runs_per_s_ratio": many * batch / one}
+                row |= {f"{mode}_steps_per_s": many, f"{mode}_runs_per_s_ratio": many * batch / one,
+                        f"{mode}_batch_1_steps_per_s": one}
+            floor = dft_floor.batched(arch, batch)
+            row |= {f"floor_{k.removeprefix('floor_')}": v for k, v in floor.items()}
+            row |= {"floor_steps_per_s": 1e6 / floor["floor_us"],
+                    "floor_vs_compiled_batch_1": 1e6 / floor["floor_us"] * batch / row["compiled_batch_1_steps_per_s"]}
             rows.append(row)
     return {"name": "DFT architectures: stacked and compiled steps", "rows": rows,
             "check": {"stacked_and_compiled_vs_one_by_one_max_abs": worst, "passed": worst <= 1e-12},
@@ -120,4 +174,8 @@ def run(quick: bool = False) -> dict:
                       "a compiled run compiles in its warm-up",
                       "compiled: one scan program over the steps with a C++ wrapper, except for presets with an "
                       "FFT kernel (SceneRepresentation), which run one compiled program per step",
-                      "cosivina_python figures: measured on this machine beside the benchmarks (2026-12-24)"]}
+                      "cosivina_python: measured in this run where BENCH_COSIVINA_PYTHON and BENCH_COSIVINA_REPO "
+                      "are set (cosivina_python_measured_now), else the figures measured on this machine on "
+                      "2026-12-24",
+                      "floor: the operations the step cannot avoid, timed alone (bench.dft_floor); "
+                      "floor_vs_*: the best ratio a step that did nothing else could reach"]}

@@ -363,6 +363,26 @@ def test_the_benchmark_configuration_loads_from_json_and_stacks(tmp_path):
     assert bench_dft._agree(arch) == 0.0 and bench_dft.steps_per_second(arch, 3) > 0
 
 
+def test_the_floor_counts_the_elements_a_step_cannot_skip_and_cosivina_python_is_timed_only_when_named(
+        tmp_path, monkeypatch):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench import dft as bench_dft
+    from bench import dft_floor
+
+    arch = dft.load(bench_dft.benchmark_file(3, (6, 7), tmp_path), dtype=torch.float64)
+    arch["n1"].amplitude.data.fill_(0.5)  # one noise element of three is not silent
+    found = dft_floor.census(arch)
+    assert [len(found[k]) for k in ("fields_2d", "ffts", "gauss_2d", "fields", "noises", "kernels_1d")] == \
+        [3, 0, 3, 3, 1, 0]
+    scene = dft.load(bench_dft.PRESETS / "presetSceneRepresentation.json", dtype=torch.float64)
+    assert [len(dft_floor.census(scene)[k]) for k in ("fields_2d", "ffts", "gauss_2d")] == [6, 4, 6]
+    monkeypatch.delenv("BENCH_COSIVINA_PYTHON", raising=False)
+    assert bench_dft.cosivina_python(bench_dft.PRESETS / "presetSceneRepresentation.json", 10) is None
+
+
 def test_fitting_recovers_resting_levels_and_amplitudes_from_a_run():
     from torchfield.dft.fitting import autograd_gradient, difference_gradient, fit
 

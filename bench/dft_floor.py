@@ -1,0 +1,130 @@
+"""The arithmetic floor of a DFT architecture's step: the operations that every implementation
+of the step must do, each timed alone with torch's own kernels (float64, one thread), with no
+wrapper, no allocation between them and nothing else of the step.
+
+- **2D presets** (SceneRepresentation): the sigmoid of every two-dimensional field's cells;
+  one ``rfft2``, spectrum product and ``irfft2`` for each ``KernelFFT``; and the two passes of
+  every two-dimensional Gaussian whose amplitude is not 0, as compiled shifted sums over its
+  own reach (the form a compiled step uses). Every 2D field, FFT and Gaussian of the preset is
+  counted at its own size; the FFTs of a preset's kernels have one size.
+- **A batch of variants**: the sigmoid of every field, each kernel whose reach is not 0 as the
+  matrix product the library applies at that batch, and the counter noise of every noise
+  element (compiled).
+
+The cost of calling a compiled program is measured and taken off each compiled part, so the
+floor is a lower bound. A step can be no faster than the sum, so a speed target that allows less time than the floor
+cannot be met on the machine that measured it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import torch
+
+from torchfield import dft
+from torchfield.dft import counter
+from torchfield.dft.gauss import apply, shifted
+
+
+def seconds(f: Callable[[], object], calls: int = 50, repeats: int = 5) -> float:
+    """Seconds a call of ``f``, the fastest of ``repeats`` rounds of ``calls`` after two warm-up calls."""
+    f(), f()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            f()
+        best = min(best, (time.perf_counter() - start) / calls)
+    return best
+
+
+def _overhead() -> float:
+    """Seconds of calling a compiled program that does next to nothing: taken off each compiled
+    part, so that the floor counts arithmetic, not calls."""
+    one = torch.zeros(1, dtype=torch.float64)
+    f = torch.compile(lambda u: u + 1, dynamic=False)
+    return seconds(lambda: f(one), calls=200)
+
+
+def _compiled(f: Callable[[], object], calls: int = 50) -> float:
+    return max(seconds(f, calls) - _overhead(), 0.0)
+
+
+def _params(e: dft.Element) -> dict[str, torch.Tensor]:
+    return {k: v.detach().reshape(1, *v.shape) for k, v in e.params().items()}
+
+
+def _sigmoid(fields: list[dft.NeuralField], batch: int) -> float:
+    if not fields:
+        return 0.0
+    rows, cols = fields[0].size
+    u = torch.randn(len(fields) * batch, rows, cols, dtype=torch.float64)
+    beta = torch.full((len(fields) * batch, 1, 1), 4.0, dtype=torch.float64)
+    f = torch.compile(lambda u, beta: torch.sigmoid(beta * u), dynamic=False)
+    return _compiled(lambda: f(u, beta))
+
+
+def _gauss_2d(kernels: list[dft.Element]) -> float:
+    """The two passes of every two-dimensional Gaussian component whose amplitude is not 0."""
+    passes = []
+    for e in kernels:
+        prep = e.prepare(_params(e))
+        pairs = [(prep["y"], prep["x"])] if "y" in prep else [prep["Exc"], prep["Inh"]]
+        passes += [(y, x) for y, x in pairs if sum(y["reach"]) + sum(x["reach"]) > 0]
+    if not passes:
+        return 0.0
+    rows, cols = kernels[0].size
+    u = torch.randn(1, rows, cols, dtype=torch.float64)
+
+    def all_passes(u: torch.Tensor) -> list[torch.Tensor]:
+        return [shifted(shifted(u, y["w"], *y["reach"], y["circular"], -2), x["w"], *x["reach"], x["circular"], -1)
+                for y, x in passes]
+
+    f = torch.compile(all_passes, dynamic=False)
+    return _compiled(lambda: f(u))
+
+
+def census(arch: dft.Architecture) -> dict[str, list[dft.Element]]:
+    """The elements a floor counts: ``fields_2d``, ``ffts`` and ``gauss_2d`` (2D Gaussian kernels)
+    of a 2D preset; ``fields``, ``noises`` (amplitude not 0) and ``kernels_1d`` of a 1D one."""
+    of = lambda *kinds: [e for e in arch.elements if isinstance(e, kinds)]  # noqa: E731
+    return {"fields_2d": [e for e in of(dft.NeuralField) if min(e.size) > 1], "ffts": of(dft.KernelFFT),
+            "gauss_2d": of(dft.GaussKernel2D, dft.LateralInteractions2D), "fields": of(dft.NeuralField),
+            "noises": [e for e in of(dft.NormalNoise) if float(e.amplitude.detach()) != 0],
+            "kernels_1d": of(dft.GaussKernel1D, dft.MexicanHatKernel1D)}
+
+
+def two_dimensional(arch: dft.Architecture) -> dict:
+    """Microseconds of the floor of one step at batch 1 of an architecture with 2D fields, by part."""
+    found = census(arch)
+    fields, ffts, kernels = found["fields_2d"], found["ffts"], found["gauss_2d"]
+    fft = 0.0
+    if ffts:
+        rows, cols = ffts[0].size
+        x = torch.randn(len(ffts), rows, cols, dtype=torch.float64)
+        spectrum = torch.fft.rfft2(torch.randn(len(ffts), rows, cols, dtype=torch.float64))
+        fft = seconds(lambda: torch.fft.irfft2(torch.fft.rfft2(x) * spectrum, s=(rows, cols)))
+    parts = {"sigmoid_us": _sigmoid(fields, 1) * 1e6, "fft_us": fft * 1e6, "gauss_2d_us": _gauss_2d(kernels) * 1e6}
+    return {**parts, "floor_us": sum(parts.values()),
+            "counted": f"{len(fields)} 2D fields, {len(ffts)} KernelFFT, {len(kernels)} 2D Gaussian kernels"}
+
+
+def batched(arch: dft.Architecture, batch: int) -> dict:
+    """Microseconds of the floor of one step of ``batch`` variants of a 1D architecture, by part."""
+    found = census(arch)
+    fields, noises = found["fields"], found["noises"]
+    ops = [op for op in (e.prepare(_params(e))["op"] for e in found["kernels_1d"]) if sum(op["reach"]) > 0]
+    n = fields[0].size[1]
+    x = torch.randn(batch, 1, n, dtype=torch.float64)
+    kernels = seconds(lambda: [apply(x, op, -1) for op in ops], calls=10)
+    keys = counter.row_keys(counter.run_key(torch.Generator().manual_seed(0)), torch.arange(len(noises)), batch)
+    step = torch.tensor(1)
+    draw = torch.compile(lambda keys, step: counter.normal(keys, step, (1, n), torch.float64),
+                         dynamic=False)
+    noise = _compiled(lambda: draw(keys, step), calls=10) if noises else 0.0
+    parts = {"sigmoid_us": _sigmoid(fields, batch) * 1e6, "kernels_us": kernels * 1e6, "noise_us": noise * 1e6}
+    return {**parts, "floor_us": sum(parts.values()),
+            "counted": f"{len(fields)} fields, {len(ops)} kernels with a reach, {len(noises)} noise elements, "
+                       f"batch {batch}"}
