@@ -2,7 +2,7 @@
 
 import sys
 
-if sys.argv[:1] == ["-m"]:  # `python -m bench...` starts as the commands do (train.starting)
-    from train.starting import starting
+if sys.argv[:1] == ["-m"]:  # `python -m bench...` starts as the commands do (train.runs.starting)
+    from train.runs.starting import starting
 
     starting()

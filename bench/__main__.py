@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 
 import torchfield
-from train.cli import CommandLine, at_least, option, writable_file
+from train.runs.cli import CommandLine, at_least, option, writable_file
 
 BENCHMARKS = {
     "field_vs_neuralfields": "bench.field_vs_neuralfields",

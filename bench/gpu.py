@@ -24,7 +24,7 @@ import torch
 
 import torchfield as tf
 from torchfield import no_validation
-from train.cli import _Parser, writable_file
+from train.runs.cli import _Parser, writable_file
 
 TOL = 1e-5
 

@@ -20,9 +20,9 @@ import torch
 
 import torchfield as tf
 from plants import CartPole
-from train.fitness import stability_f1
-from train.params import ParameterSpace
-from train.problem import RolloutProblem
+from train.problems.fitness import stability_f1
+from train.problems.params import ParameterSpace
+from train.problems.problem import RolloutProblem
 
 from .timing import medians
 

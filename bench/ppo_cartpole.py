@@ -42,15 +42,15 @@ from torch import nn
 from plants import CartPole
 from plants.envs import CartPoleTask, TaskVectorEnv
 from torchfield.controller import ControllerStep
-from train import runner
 from train.cartpole.controllers import DT, robust
 from train.cartpole.experiments import COMPILE_FROM, available, evaluate, robustness
 from train.cartpole.problem import PLANT_KINDS, START_KINDS, cartpole_problem, start_states, training_plants
-from train.cli import CommandLine, at_least, option, writable_folder
-from train.cli import seed as seed_number
-from train.fitness import F1_WORST, f1_cost
-from train.report import pyplot, save_figure, write_json
-from train.runner import make_trainer
+from train.problems.fitness import F1_WORST, f1_cost
+from train.runs import runner
+from train.runs.cli import CommandLine, at_least, option, writable_folder
+from train.runs.cli import seed as seed_number
+from train.runs.report import pyplot, save_figure, write_json
+from train.runs.runner import make_trainer
 
 NAME = "PPO vs evolved field on the cart-pole"
 EPISODE = 400  # steps of 0.025 s: the thesis's 10 s run

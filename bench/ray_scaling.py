@@ -2,7 +2,7 @@
 
 Three populations, each evaluated eagerly in turn in one run (:func:`bench.timing.medians`): in
 this process at one torch thread (and, for the cart-pole, two), and on a
-:class:`~train.distributed.RayEvaluation` of 1 and of 2 workers (one thread each). Every mode
+:class:`~train.runs.distributed.RayEvaluation` of 1 and of 2 workers (one thread each). Every mode
 must give the same fitness, bit for bit.
 
 * ``python -m train.cartpole evolve --starts grid``: HAEA's P = 32 field controllers x K = 21
@@ -30,7 +30,7 @@ import torch
 
 from train.cartpole.controllers import evolvable
 from train.cartpole.problem import cartpole_problem, start_states
-from train.problem import Problem
+from train.problems.problem import Problem
 
 from .timing import medians, threads
 
@@ -60,7 +60,7 @@ def _population(problem: Problem, size: int, sigma: float) -> torch.Tensor:
 def _case(label: str, make: Callable[[], Problem], size: int, sigma: float, *, repeats: int,
           two_threads: bool) -> tuple[list[dict], dict]:
     """One population's rows (one per mode) and what was checked."""
-    from train.distributed import RayEvaluation
+    from train.runs.distributed import RayEvaluation
 
     problem = make()
     pop = _population(problem, size, sigma)

@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path.cwd()))  # the tree being timed, ahead of any installed copy
 
 try:  # started as its commands start, where the timed tree has it (the allocator's settings, the frozen heap)
-    from train.starting import ready, starting
+    from train.runs.starting import ready, starting
 except ImportError:
     ready = starting = None
 else:

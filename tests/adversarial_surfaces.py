@@ -25,8 +25,8 @@ from torchfield import Gaussian, NeuralField
 from torchfield.schedule import Stimulus, run
 from torchfield.trace import MemoryTrace
 from train import fit
-from train.fitness import stability_f1
-from train.problem import Problem, RolloutProblem
+from train.problems.fitness import stability_f1
+from train.problems.problem import Problem, RolloutProblem
 
 
 def _f1(states, actions, dt):
@@ -71,7 +71,7 @@ def _fixed(walker: Any, guess: Any, **kwargs: Any) -> Any:
 def _board(start: int) -> Any:
     import tempfile
 
-    from train.tensorboard_log import TensorBoardLog
+    from train.runs.tensorboard_log import TensorBoardLog
 
     with tempfile.TemporaryDirectory() as folder:
         log = TensorBoardLog(folder, start=start)
@@ -80,7 +80,7 @@ def _board(start: int) -> Any:
 
 
 def _board_signature(start: int = 0) -> None:
-    """The parameter of :class:`train.tensorboard_log.TensorBoardLog` tried here (its folder is the run's)."""
+    """The parameter of :class:`train.runs.tensorboard_log.TensorBoardLog` tried here (its folder is the run's)."""
 
 
 def _problem() -> RolloutProblem:
@@ -89,8 +89,9 @@ def _problem() -> RolloutProblem:
 
 
 def _ray(**kwargs: Any) -> Any:
-    """:class:`train.distributed.RayEvaluation`, opened and closed (every bad value is refused before Ray starts)."""
-    from train.distributed import RayEvaluation
+    """:class:`train.runs.distributed.RayEvaluation`, opened and closed (every bad value is refused
+    before Ray starts)."""
+    from train.runs.distributed import RayEvaluation
 
     with RayEvaluation(**kwargs) as problem:
         return problem
@@ -98,47 +99,47 @@ def _ray(**kwargs: Any) -> Any:
 
 def _ray_signature(problem: Problem, *, workers: int | None = None, address: str | None = None,
                    start_timeout: float = 30.0) -> None:
-    """The parameters of :class:`train.distributed.RayEvaluation`."""
+    """The parameters of :class:`train.runs.distributed.RayEvaluation`."""
 
 
 def _distributed(**kwargs: Any) -> Any:
-    from train.distributed import distributed
+    from train.runs.distributed import distributed
 
     with distributed(**kwargs) as problem:
         return problem
 
 
 def _distributed_signature(problem: Problem, *, workers: int | None = None, address: str | None = None) -> None:
-    """The parameters of :func:`train.distributed.distributed`."""
+    """The parameters of :func:`train.runs.distributed.distributed`."""
 
 
 def _evotorch(**kwargs: Any) -> Any:
-    from train.evotorch_problem import EvoTorchProblem
+    from train.problems.evotorch_problem import EvoTorchProblem
 
     return EvoTorchProblem(**kwargs)
 
 
 def _evotorch_signature(problem: Problem, *, center: torch.Tensor | None = None, radius: float = 1.0,
                         dtype: torch.dtype | None = None, seed: int | None = None) -> None:
-    """The parameters of :class:`train.evotorch_problem.EvoTorchProblem` (imported when a case runs:
+    """The parameters of :class:`train.problems.evotorch_problem.EvoTorchProblem` (imported when a case runs:
     the adapter needs the evotorch extra)."""
 
 
 def _gym(**kwargs: Any) -> Any:
-    from train.gym_problem import GymProblem
+    from train.problems.gym_problem import GymProblem
 
     return GymProblem(**kwargs)
 
 
 def _gym_good() -> dict[str, Any]:
-    from train.gym_pendulum import make_env, pendulum_controller
+    from train.pendulum.experiments import make_env, pendulum_controller
 
     return {"controller": pendulum_controller(3), "make_env": make_env, "episodes": 1, "max_steps": 2, "seed": 0}
 
 
 def _gym_signature(controller: nn.Module, make_env: Callable[[], object], *, episodes: int = 4,
                    max_steps: int = 200, seed: int = 0) -> None:
-    """The parameters of :class:`train.gym_problem.GymProblem` tried here (``space`` and ``features``
+    """The parameters of :class:`train.problems.gym_problem.GymProblem` tried here (``space`` and ``features``
     take objects of their own kinds; gymnasium is imported when a case runs)."""
 
 

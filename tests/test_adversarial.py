@@ -4,7 +4,7 @@ The pass is a table of bad inputs and faults. Each row is a :class:`Case`: an id
 a callable that performs it inside a fresh folder, and what must happen:
 
 * ``refuse``: a clean error. In the library, ``ValueError``/``TypeError`` whose message names the
-  argument (the case's ``word``), ``train.checkpoint.CheckpointError``, or an ``OSError`` that
+  argument (the case's ``word``), ``train.runs.checkpoint.CheckpointError``, or an ``OSError`` that
   carries its path. In a command (``python -m train``, ``train.cartpole``, ``train.walker``, run
   in-process through ``cli.main`` or, for a few, as a real process), exit status 2 and one
   ``error: ...`` line on stderr, before any costly work where the check could come first.
@@ -80,19 +80,19 @@ from torchfield import (  # noqa: E402
     WizardHat,
     no_validation,
 )
-from train.bptt import BPTT  # noqa: E402
-from train.checkpoint import FORMAT, MAGIC, CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
-from train.cli import positive, seed  # noqa: E402
-from train.cmaes import CMAES  # noqa: E402
-from train.fitness import stability_f1  # noqa: E402
-from train.haea import HAEA  # noqa: E402
-from train.operators import GaussianMutation  # noqa: E402
-from train.params import ParameterSpace  # noqa: E402
-from train.problem import FunctionProblem, RolloutProblem  # noqa: E402
-from train.report import write_atomically, write_json  # noqa: E402
-from train.rundir import RunFolder  # noqa: E402
-from train.runner import EvolutionTrainer, make_trainer, run  # noqa: E402
-from train.simple_ea import SimpleEA  # noqa: E402
+from train.problems.fitness import stability_f1  # noqa: E402
+from train.problems.params import ParameterSpace  # noqa: E402
+from train.problems.problem import FunctionProblem, RolloutProblem  # noqa: E402
+from train.runs.checkpoint import FORMAT, MAGIC, CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from train.runs.cli import positive, seed  # noqa: E402
+from train.runs.report import write_atomically, write_json  # noqa: E402
+from train.runs.rundir import RunFolder  # noqa: E402
+from train.runs.runner import EvolutionTrainer, make_trainer, run  # noqa: E402
+from train.search.bptt import BPTT  # noqa: E402
+from train.search.cmaes import CMAES  # noqa: E402
+from train.search.haea import HAEA  # noqa: E402
+from train.search.operators import GaussianMutation  # noqa: E402
+from train.search.simple_ea import SimpleEA  # noqa: E402
 from train.walker.__main__ import double_precision as float64  # noqa: E402
 from train.walker.controllers import load_tuned  # noqa: E402
 from train.walker.controllers import walker as named_walker  # noqa: E402
@@ -110,7 +110,7 @@ REFUSE, CHECK, EITHER = "refuse", "check", "either"
 ARGUMENT = (ValueError, TypeError)
 PATHS = (ValueError, TypeError, OSError)
 PROGRAMS = {"train": "train.__main__", "cartpole": "train.cartpole.__main__", "walker": "train.walker.__main__",
-            "bench": "bench.__main__", "pendulum": "train.gym_pendulum"}
+            "bench": "bench.__main__", "pendulum": "train.pendulum.experiments"}
 if importlib.util.find_spec("stable_baselines3") is not None:  # the PPO benchmark needs the bench extra
     PROGRAMS["ppo"] = "bench.ppo_cartpole"
 PROGRESS = re.compile(r"^\s*[\w ]+:\s+\d+%\|")  # a tqdm progress line, not a message
@@ -1375,7 +1375,7 @@ COSTLY: dict[tuple[str, str | None], str] = {
     ("walker", "tune-front"): "train.walker.objectives:tune_front_point",
     ("walker", "pareto"): "train.walker.pareto:front",
     ("bench", None): "bench.__main__:run_one",
-    ("pendulum", None): "train.gym_pendulum:pendulum_problem",
+    ("pendulum", None): "train.pendulum.experiments:pendulum_problem",
     ("ppo", None): "bench.ppo_cartpole:compare",
 }
 
@@ -1715,7 +1715,7 @@ def run_folder_cases() -> list[Case]:
                   lambda sh: sh.facts["first"][0] == 130 and sh.code == 0 and sh.facts["same"], resumed))
 
         def double(ws: Workspace, go: Callable = again, step: tuple = step, kind: str = kind) -> Shell:
-            import train.runner as runner
+            import train.runs.runner as runner
 
             sh = go(patches=[interrupt(*step, at=2), interrupt(runner, "save_checkpoint", at=2)])(ws)
             sh.facts = {"generation": load_checkpoint(ws / "run" / "checkpoint.pt")["generation"],
@@ -1758,7 +1758,7 @@ def run_folder_cases() -> list[Case]:
 
 SELF_SIGINT = """
 import importlib, os, signal, sys
-from train.runner import EvolutionTrainer
+from train.runs.runner import EvolutionTrainer
 step, calls = EvolutionTrainer.step, []
 def interrupted(self):
     calls.append(1)
@@ -1785,7 +1785,7 @@ main(sys.argv[2:])
 
 HOLDER = """
 import sys
-from train.rundir import RunFolder
+from train.runs.rundir import RunFolder
 RunFolder(sys.argv[1], resume=True).acquire()
 print("held", flush=True)
 sys.stdin.read()

@@ -21,7 +21,7 @@ from plants import CartPole  # noqa: E402
 from train.cartpole.controllers import CONTROLLERS  # noqa: E402
 from train.cartpole.experiments import evaluate  # noqa: E402
 from train.cartpole.problem import start_states  # noqa: E402
-from train.fitness import stability_f1  # noqa: E402
+from train.problems.fitness import stability_f1  # noqa: E402
 
 TINY = ["--steps", "8000", "--population", "2", "--starts", "thesis", "--plants", "nominal", "--num-envs", "10",
         "--points", "1", "--epochs", "1", "--batch-size", "200"]

@@ -9,10 +9,10 @@ import torch
 from test_training_path import WALK_STARTS, AffinePolicy, walk_fitness
 
 from plants import SimplestWalker, SwingLegPD
-from train.bptt import BPTT
-from train.params import ParameterSpace
-from train.problem import RolloutProblem
-from train.runner import make_trainer, run
+from train.problems.params import ParameterSpace
+from train.problems.problem import RolloutProblem
+from train.runs.runner import make_trainer, run
+from train.search.bptt import BPTT
 
 
 def _problem(fitness=walk_fitness, log=(), starts=WALK_STARTS):
@@ -53,7 +53,7 @@ def test_a_guard_rejects_every_proposal_that_lowers_its_fitness(float64):
         controller = law
 
         def evaluate(self, population):
-            from train.problem import Evaluation
+            from train.problems.problem import Evaluation
             moved = (population - x0).abs().sum(-1)
             return Evaluation(-moved, torch.zeros(population.shape[0], dtype=torch.bool))
 

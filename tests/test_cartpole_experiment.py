@@ -340,7 +340,7 @@ def test_robustness_with_a_wrapped_angle_rescues_runs_that_turn_round():
 
 def test_evolve_robust_on_randomised_plants_saves_a_periodic_field(tmp_path):
     from train.cartpole.controllers import robust
-    from train.checkpoint import load_checkpoint
+    from train.runs.checkpoint import load_checkpoint
 
     summary = main(["evolve", "--controller", "robust", "--plants", "randomised", "--generations", "2",
                     "--population", "4", "--t-end", "0.5", "--compile", "off", "--no-progress", "--out", str(tmp_path)])

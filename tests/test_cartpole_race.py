@@ -10,7 +10,7 @@ from plants import CartPole
 from train.cartpole.__main__ import main as cartpole_main
 from train.cartpole.problem import f1_with_swing_energy, start_states
 from train.cartpole.race import backprop, evolution, gradient_architecture
-from train.fitness import stability_f1
+from train.problems.fitness import stability_f1
 
 
 def test_each_method_spends_its_budget_and_its_best_never_falls(float64):

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from train.checkpoint import CheckpointError, encode, load_checkpoint, save_checkpoint
+from train.runs.checkpoint import CheckpointError, encode, load_checkpoint, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -134,7 +134,7 @@ def test_checkpoint_errors_carry_no_terminal_colour_codes(tmp_path):
     import io
     from fractions import Fraction
 
-    from train.checkpoint import MAGIC
+    from train.runs.checkpoint import MAGIC
 
     buffer = io.BytesIO()
     torch.save({"format": "torchfield-train-1", "x": Fraction(1, 2)}, buffer)  # what a weights_only load refuses

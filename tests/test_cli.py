@@ -1,4 +1,4 @@
-"""The shared command line (train.cli) and result writers (train.report) behind all three programs."""
+"""The shared command line (train.runs.cli) and result writers (train.runs.report) behind all three programs."""
 
 import argparse
 import json
@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from train.cli import CommandLine, at_least, finite, option, positive
-from train.report import write_json
+from train.runs.cli import CommandLine, at_least, finite, option, positive
+from train.runs.report import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -229,7 +229,7 @@ def test_an_os_error_on_a_path_is_one_line(capsys):
 
 def test_ctrl_c_says_where_the_run_stopped_and_how_to_resume(tmp_path, capsys, monkeypatch):
     from train.__main__ import main
-    from train.runner import EvolutionTrainer
+    from train.runs.runner import EvolutionTrainer
 
     step, calls = EvolutionTrainer.step, []
 
@@ -325,7 +325,7 @@ def test_a_ctrl_c_while_a_command_starts_is_one_line_with_status_130():
     ready = ("import os, signal, sys\n"
              "sys.argv = ['-m']\n"
              "import train\n"
-             "from train.starting import ready\n"
+             "from train.runs.starting import ready\n"
              "ready()\n"
              "try:\n"
              "    os.kill(os.getpid(), signal.SIGINT)\n"

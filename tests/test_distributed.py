@@ -12,15 +12,15 @@ import torch
 
 import torchfield as tf
 from plants import CartPole
-from train.checkpoint import load_checkpoint
-from train.fitness import stability_f1
-from train.params import ParameterSpace
-from train.problem import FunctionProblem, RolloutProblem
-from train.runner import make_trainer, run
+from train.problems.fitness import stability_f1
+from train.problems.params import ParameterSpace
+from train.problems.problem import FunctionProblem, RolloutProblem
+from train.runs.checkpoint import load_checkpoint
+from train.runs.runner import make_trainer, run
 
 ray = pytest.importorskip("ray")
 
-from train.distributed import RayEvaluation, WorkerLost, distributed, in_process  # noqa: E402
+from train.runs.distributed import RayEvaluation, WorkerLost, distributed, in_process  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("ray")
 
@@ -279,7 +279,7 @@ def test_cartpole_evolve_on_workers_equals_one_process(tmp_path, capsys):
 
 def test_gym_pendulum_on_workers_equals_one_process(tmp_path, capsys):
     pytest.importorskip("gymnasium")
-    from train.gym_pendulum import main
+    from train.pendulum.experiments import main
 
     common = ["--generations", "1", "--population", "4", "--no-progress"]
     main([*common, "--out", str(tmp_path / "one")])
@@ -291,7 +291,7 @@ def test_gym_pendulum_on_workers_equals_one_process(tmp_path, capsys):
 
 def test_cartpole_robustness_on_workers_equals_one_process():
     from train.cartpole.experiments import robustness
-    from train.distributed import evaluate_on
+    from train.runs.distributed import evaluate_on
 
     settings = dict(t_end=2.0, thetas=4, omegas=2, wrap_angle=True)
     alone = robustness(["direct", "handtuned"], **settings)

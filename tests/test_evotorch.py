@@ -1,4 +1,5 @@
-"""torchfield problems searched by EvoTorch's algorithms through :class:`train.evotorch_problem.EvoTorchProblem`."""
+"""torchfield problems searched by EvoTorch's algorithms through
+:class:`train.problems.evotorch_problem.EvoTorchProblem`."""
 
 import math
 import re
@@ -15,8 +16,8 @@ from evotorch.algorithms import CMAES, PGPE, SNES, XNES  # noqa: E402
 
 from train.cartpole.controllers import evolvable  # noqa: E402
 from train.cartpole.problem import cartpole_problem, start_states  # noqa: E402
-from train.evotorch_problem import EvoTorchProblem, worst_fitness  # noqa: E402
-from train.problem import Evaluation, FunctionProblem, Problem  # noqa: E402
+from train.problems.evotorch_problem import EvoTorchProblem, worst_fitness  # noqa: E402
+from train.problems.problem import Evaluation, FunctionProblem, Problem  # noqa: E402
 
 
 def _sphere(dim: int = 5) -> FunctionProblem:
@@ -183,10 +184,11 @@ def test_dtype_and_dimension_mismatches_name_the_argument():
 
 def test_a_missing_evotorch_names_the_extra_and_train_does_not_import_it():
     block = "import sys; sys.modules['evotorch'] = None; "
-    out = subprocess.run([sys.executable, "-c", block + "import train.evotorch_problem"],
+    out = subprocess.run([sys.executable, "-c", block + "import train.problems.evotorch_problem"],
                          capture_output=True, text=True)
     assert out.returncode != 0 and "pip install 'torchfield[evotorch]'" in out.stderr
-    out = subprocess.run([sys.executable, "-c", "import sys, train, train.problem; print('evotorch' in sys.modules)"],
+    probe = "import sys, train, train.problems.problem; print('evotorch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", probe],
                          capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -201,7 +203,7 @@ def test_the_documented_example_runs_and_improves_the_controller(capsys):
 
 def test_a_gymnasium_problem_goes_through_the_adapter_in_float64():
     pytest.importorskip("gymnasium")
-    from train.gym_pendulum import pendulum_problem
+    from train.pendulum.experiments import pendulum_problem
 
     problem = pendulum_problem(grid=5, episodes=2, max_steps=20, seed=0)
     adapter = EvoTorchProblem(problem, radius=0.5, seed=0)

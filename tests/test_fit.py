@@ -9,8 +9,8 @@ from test_training_path import WALK_STARTS, AffinePolicy, walk_fitness
 
 from plants import CartPole, SimplestWalker, SwingLegPD
 from train import FitResult, fit
-from train.fitness import stability_f1
-from train.problem import RolloutProblem
+from train.problems.fitness import stability_f1
+from train.problems.problem import RolloutProblem
 
 
 def starts():

@@ -24,9 +24,9 @@ from plants.walker import SimplestWalker
 from torchfield import Connection, NeuralField, no_validation
 from torchfield.coding import ArgmaxDecoder, CentroidDecoder, ValueMapDecoder, VectorCoder
 from torchfield.kernels import ArrayKernel, Gaussian, MexicanHat, WizardHat
-from train.fitness import stability_f1
-from train.params import ParameterSpace
-from train.problem import RolloutProblem
+from train.problems.fitness import stability_f1
+from train.problems.params import ParameterSpace
+from train.problems.problem import RolloutProblem
 
 FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SLOW = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])

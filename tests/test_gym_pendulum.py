@@ -9,7 +9,7 @@ import torch
 
 gym = pytest.importorskip("gymnasium")
 
-from train.gym_pendulum import (  # noqa: E402
+from train.pendulum.experiments import (  # noqa: E402
     HELD_OUT,
     energy_shaped,
     episode_angles,
@@ -19,8 +19,8 @@ from train.gym_pendulum import (  # noqa: E402
     pendulum_problem,
     swing_up_torque,
 )
-from train.gym_problem import GymProblem, episode_returns, random_returns  # noqa: E402
-from train.runner import make_trainer  # noqa: E402
+from train.problems.gym_problem import GymProblem, episode_returns, random_returns  # noqa: E402
+from train.runs.runner import make_trainer  # noqa: E402
 
 
 def test_episode_returns_match_a_plain_gymnasium_loop():
@@ -83,7 +83,7 @@ def test_the_command_has_help(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["--help"])
     out = capsys.readouterr().out
-    assert exit_info.value.code == 0 and out.startswith("usage: python -m train.gym_pendulum") and "--episodes" in out
+    assert exit_info.value.code == 0 and out.startswith("usage: python -m train.pendulum") and "--episodes" in out
 
 
 @pytest.mark.parametrize("argv", [
@@ -147,7 +147,7 @@ def test_the_batched_population_equals_one_candidate_at_a_time_with_a_diverged_o
 def test_a_stateful_field_controller_is_batched_over_the_population_too():
     import torchfield as tf
     from plants.envs import CartPoleEnv
-    from train.params import ParameterSpace
+    from train.problems.params import ParameterSpace
 
     coder = tf.VectorCoder(11, -0.5, 0.5, weights=[0.0, 1.0, 0.0, 0.3], mode="soft", width=0.1)
     field = tf.NeuralField(11, tf.Gaussian(1.0, 2.0, radius=3), tau=0.1, rest=-0.1)
@@ -162,7 +162,7 @@ def test_a_stateful_field_controller_is_batched_over_the_population_too():
 
 
 def test_the_fitted_map_barely_jumps_across_the_coders_seam_at_hanging():
-    from train.gym_pendulum import scaled_angle_and_speed
+    from train.pendulum.experiments import scaled_angle_and_speed
 
     ctl = pendulum_controller(13)
     energy_shaped(ctl)

@@ -7,7 +7,7 @@ import sys
 import torch
 
 from plants import CartPole
-from train.identity import identity
+from train.runs.identity import identity
 
 
 def f1(states, actions, dt):
@@ -53,7 +53,7 @@ def test_tensors_and_modules_by_values_or_structure():
 def test_the_digest_is_the_same_in_another_process():
     script = ("import sys; sys.path.insert(0, 'tests')\n"
               "from test_identity import f1, scaled, Weighted\n"
-              "from train.identity import identity\n"
+              "from train.runs.identity import identity\n"
               "print(identity(f1)['digest'], identity(scaled(2.0))['digest'], identity(Weighted(1.0))['digest'])\n")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True)
     assert done.stdout.split() == [identity(f1)["digest"], identity(scaled(2.0))["digest"],

@@ -9,13 +9,13 @@ import torch
 from conftest import LinearFeedback
 
 from plants import CartPole
-from train.cmaes import CMAES
-from train.fitness import stability_f1
-from train.haea import HAEA
-from train.operators import BlendCrossover, GaussianMutation
-from train.problem import RolloutProblem
-from train.runner import make_trainer
-from train.simple_ea import SimpleEA
+from train.problems.fitness import stability_f1
+from train.problems.problem import RolloutProblem
+from train.runs.runner import make_trainer
+from train.search.cmaes import CMAES
+from train.search.haea import HAEA
+from train.search.operators import BlendCrossover, GaussianMutation
+from train.search.simple_ea import SimpleEA
 
 START = torch.randn(6, 3, generator=torch.Generator().manual_seed(0))
 ALGORITHMS = {

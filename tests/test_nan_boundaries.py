@@ -11,8 +11,8 @@ from plants.cartpole import CartPole
 from torchfield import Connection, NeuralField, no_validation
 from torchfield.coding import ArgmaxDecoder, CentroidDecoder, ValueMapDecoder, VectorCoder
 from torchfield.kernels import ArrayKernel, Gaussian, MexicanHat, WizardHat
-from train.fitness import stability_f1
-from train.problem import RolloutProblem
+from train.problems.fitness import stability_f1
+from train.problems.problem import RolloutProblem
 
 NAN = float("nan")
 

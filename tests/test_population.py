@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from plants import ConstantGain, PopulationLaw, SimplestWalker, SwingLegPD, population_walker
-from train.problem import RolloutProblem
+from train.problems.problem import RolloutProblem
 from train.walker.controllers import walker as chapter_walker
 from train.walker.gainmap import load_map
 from train.walker.tuning import PARAMETERS, check_points, problem

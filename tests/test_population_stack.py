@@ -14,9 +14,9 @@ from test_training_path import WALK_STARTS, walker_problem
 
 from plants import CartPole
 from train.cartpole.__main__ import main as cartpole_main
-from train.fitness import stability_f1
-from train.problem import RolloutProblem
-from train.rollout import ClosedLoop, PopulationSampled
+from train.problems.fitness import stability_f1
+from train.problems.problem import RolloutProblem
+from train.problems.rollout import ClosedLoop, PopulationSampled
 
 
 def test_compiled_stack_equals_the_vmapped_and_the_per_individual_fitness(float64):
@@ -76,7 +76,7 @@ def test_evolve_command_takes_a_compile_choice(tmp_path, capsys):
 
 def test_a_resumed_evolution_keeps_the_path_it_started_on(tmp_path, monkeypatch):
     from train.cartpole import experiments
-    from train.checkpoint import load_checkpoint
+    from train.runs.checkpoint import load_checkpoint
 
     monkeypatch.setattr(experiments, "COMPILE_FROM", 3)
     out = tmp_path / "run"
@@ -99,7 +99,7 @@ def test_a_resumed_evolution_keeps_the_path_it_started_on(tmp_path, monkeypatch)
 def test_each_individual_starts_from_its_own_initial_state(float64):
     from test_train import field_controller
 
-    from train.params import ParameterSpace
+    from train.problems.params import ParameterSpace
 
     ctl = field_controller()
     space = ParameterSpace(ctl, ["representation.rest"])  # the resting level is also the field's initial state
@@ -124,7 +124,7 @@ torch.set_default_dtype(torch.float64)
 from plants import CartPole, compiled
 from train.cartpole.controllers import evolvable
 from train.cartpole.problem import start_states
-from train.rollout import ClosedLoop, PopulationSampled
+from train.problems.rollout import ClosedLoop, PopulationSampled
 built = []
 original = compiled._build
 compiled._build = lambda *a: (built.append(1), original(*a))[1]

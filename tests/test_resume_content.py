@@ -9,8 +9,8 @@ from conftest import LinearFeedback
 
 from plants import CartPole
 from train import fit
-from train.checkpoint import CheckpointError, decode, encode
-from train.fitness import stability_f1
+from train.problems.fitness import stability_f1
+from train.runs.checkpoint import CheckpointError, decode, encode
 
 STARTS = [[0.0, 0.3, 0.0, 0.0], [0.0, -0.2, 0.0, 0.5]]
 

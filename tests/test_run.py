@@ -8,11 +8,11 @@ import torch
 
 import torchfield as tf
 from plants import CartPole
-from train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from train.fitness import stability_f1
-from train.params import ParameterSpace
-from train.problem import RolloutProblem
-from train.runner import make_trainer, run
+from train.problems.fitness import stability_f1
+from train.problems.params import ParameterSpace
+from train.problems.problem import RolloutProblem
+from train.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from train.runs.runner import make_trainer, run
 
 
 def smooth_problem(activation=None, t_end=0.5, n=11, rest=-0.5):
@@ -235,7 +235,7 @@ class Hopeless:
     """Every candidate's fitness is NaN."""
 
     def __init__(self):
-        from train.problem import FunctionProblem
+        from train.problems.problem import FunctionProblem
 
         self.controller = torch.nn.Linear(3, 1, bias=False)
         self.space = ParameterSpace(self.controller)
@@ -289,7 +289,7 @@ def test_truncation_points_hold_with_checkpointing(float64):
 def test_cmaes_is_independent_of_numpy_global_rng():
     import numpy as np
 
-    from train.cmaes import CMAES
+    from train.search.cmaes import CMAES
 
     def go(noise):
         algo = CMAES(torch.zeros(4, dtype=torch.float64), 0.5, seed=3)

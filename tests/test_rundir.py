@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from train.checkpoint import load_checkpoint
-from train.rundir import LOCK, RunFolder, check_run_folder
+from train.runs.checkpoint import load_checkpoint
+from train.runs.rundir import LOCK, RunFolder, check_run_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from train.starting import TCACHE_COUNT, malloc_tunables
+from train.runs.starting import TCACHE_COUNT, malloc_tunables
 
 GLIBC = bool(getattr(os, "confstr_names", {}).get("CS_GNU_LIBC_VERSION")) and bool(os.confstr("CS_GNU_LIBC_VERSION"))
 OURS = f"glibc.malloc.tcache_count={TCACHE_COUNT}"
@@ -25,7 +25,7 @@ COMMAND = ("import gc, os, sys\n"
            "print('start', os.getpid(), flush=True)\n"
            "sys.argv = ['-m']  # as while `python -m` locates the command\n"
            "import train\n"
-           "from train.starting import ready\n"
+           "from train.runs.starting import ready\n"
            "frozen = gc.get_freeze_count()\n"
            "ready()\n"
            "print('tunables', os.environ.get('GLIBC_TUNABLES'))\n"
@@ -56,7 +56,7 @@ def test_a_users_own_tunables_are_kept_and_not_reexecuted():
 
 
 def test_a_library_import_neither_reexecutes_nor_freezes():
-    lines = _run("import gc, os\nprint('start')\nimport train\nfrom train.starting import ready\nready()\n"
+    lines = _run("import gc, os\nprint('start')\nimport train\nfrom train.runs.starting import ready\nready()\n"
                  "print('tunables', os.environ.get('GLIBC_TUNABLES'))\nprint('frozen', gc.get_freeze_count())\n")
     assert lines == ["start", "tunables None", "frozen 0"]
 

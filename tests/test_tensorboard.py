@@ -7,7 +7,7 @@ import time
 import pytest
 import torch
 
-from train.runner import make_trainer, run
+from train.runs.runner import make_trainer, run
 
 pytest.importorskip("tensorboard")
 
@@ -15,8 +15,8 @@ pytest.importorskip("tensorboard")
 from tensorboard.backend.event_processing.plugin_event_accumulator import EventAccumulator  # noqa: E402
 from tensorboard.util.tensor_util import make_ndarray  # noqa: E402
 
-from train.problem import FunctionProblem  # noqa: E402
-from train.tensorboard_log import scalars  # noqa: E402
+from train.problems.problem import FunctionProblem  # noqa: E402
+from train.runs.tensorboard_log import scalars  # noqa: E402
 
 
 def read_board(folder):
@@ -48,7 +48,7 @@ def sphere_trainer():
         def __init__(self):
             super().__init__(lambda x: (x ** 2).sum(dim=1), dim=3)
             self.controller = torch.nn.Linear(1, 3)
-            from train.params import ParameterSpace
+            from train.problems.params import ParameterSpace
 
             self.space = ParameterSpace(self.controller, ["bias"])
 
@@ -153,7 +153,7 @@ def test_experiment_commands_log_their_run_to_tensorboard(tmp_path):
 
 
 def test_logging_runs_sets_the_default_of_every_run_inside(tmp_path):
-    from train.tensorboard_log import logging_runs, runs_default
+    from train.runs.tensorboard_log import logging_runs, runs_default
 
     assert runs_default() is None
     with logging_runs(True):

@@ -8,13 +8,13 @@ from conftest import LinearFeedback
 
 import torchfield as tf
 from plants import CartPole
-from train.cmaes import CMAES
-from train.fitness import stability_f1
-from train.haea import HAEA
-from train.operators import BlendCrossover, GaussianMutation
-from train.params import ParameterSpace
-from train.problem import FunctionProblem, RolloutProblem
-from train.simple_ea import SimpleEA
+from train.problems.fitness import stability_f1
+from train.problems.params import ParameterSpace
+from train.problems.problem import FunctionProblem, RolloutProblem
+from train.search.cmaes import CMAES
+from train.search.haea import HAEA
+from train.search.operators import BlendCrossover, GaussianMutation
+from train.search.simple_ea import SimpleEA
 
 
 def sphere(x):
@@ -302,7 +302,7 @@ def test_set_refuses_a_log_entry_that_overflows_and_writes_nothing():
 def test_write_json_writes_non_finite_floats_as_null(tmp_path):
     import json
 
-    from train.report import write_json
+    from train.runs.report import write_json
 
     path = write_json(tmp_path / "r.json", {"f1": math.nan, "x": [math.inf, (1.5, -math.inf)], "d": {"y": 2.0}})
 

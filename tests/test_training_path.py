@@ -10,11 +10,11 @@ from torch import nn
 
 import torchfield as tf
 from plants import CartPole, GainLaw, SimplestWalker, SwingLegPD
-from train.checkpoint import load_checkpoint
-from train.fitness import stability_f1
-from train.params import ParameterSpace
-from train.problem import Evaluation, ProblemSum, RolloutProblem
-from train.runner import make_trainer
+from train.problems.fitness import stability_f1
+from train.problems.params import ParameterSpace
+from train.problems.problem import Evaluation, ProblemSum, RolloutProblem
+from train.runs.checkpoint import load_checkpoint
+from train.runs.runner import make_trainer
 
 V0 = (0.02, -0.39)
 

@@ -216,7 +216,7 @@ def test_tuning_resumes_exactly_and_never_returns_worse_than_hand_set(tmp_path, 
 def test_the_tuning_cost_checks_only_the_required_points_and_equals_checking_all(float64):
     """A fall from a point the hand-set SMNF does not walk from costs nothing, so the problem
     walks from the required points only; the cost is the one of walking from all of them."""
-    from train.problem import ProblemSum, RolloutProblem
+    from train.problems.problem import ProblemSum, RolloutProblem
     from train.walker.tuning import LOST_PENALTY, V0, check_points, encode, problem, walks_from
 
     m, base = load_map(), SMNFSettings()

@@ -1,11 +1,11 @@
 """torchfield: differentiable Amari neural fields for PyTorch."""
 
-from . import activations, allocator, coding, integrators, kernels
+from . import activations, allocator, coding, integrators, kernels, validation
 from .activations import Heaviside, Identity, Sigmoid, TanhRate
 from .allocator import reuse_freed_memory
 from .coding import ArgmaxDecoder, CentroidDecoder, ValueMapDecoder, VectorCoder
 from .connection import Connection
-from .controller import ControllerStep, LayeredController
+from .controller import Controller, ControllerStep, LayeredController
 from .convolution import Lateral, lateral
 from .field import NeuralField
 from .integrators import RK4, Euler, Integrator, Midpoint, get_integrator, integrate
@@ -17,10 +17,10 @@ from .validation import no_validation
 __version__ = "0.1.0"
 
 __all__ = [
-    "activations", "allocator", "coding", "integrators", "kernels", "reuse_freed_memory",
+    "activations", "allocator", "coding", "integrators", "kernels", "validation", "reuse_freed_memory",
     "Heaviside", "Identity", "Sigmoid", "TanhRate",
     "ArgmaxDecoder", "CentroidDecoder", "ValueMapDecoder", "VectorCoder",
-    "Connection", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",
+    "Connection", "Controller", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",
     "RK4", "Euler", "Integrator", "Midpoint", "get_integrator", "integrate",
     "ArrayKernel", "Gaussian", "Kernel", "MexicanHat", "WizardHat",
     "MemoryTrace", "History", "Schedule", "Stimulus", "run",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import torch
 from torch import nn
@@ -21,6 +21,24 @@ class ControllerStep(NamedTuple):
     state: torch.Tensor | None  # representation potential u, (B, *shape); None for the direct variant
     input: torch.Tensor  # the coded input layer, (B, *shape)
     rates: torch.Tensor  # what the action is decoded from, (B, *shape)
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What a closed loop asks of a controller: a start state for a batch, then one pure step
+    per control period.
+
+    ``initial_state(batch_size)`` is the state of ``batch_size`` controllers at rest (None for
+    a controller without one). ``act(state, observation)`` takes that state and the
+    observations ``(B, obs)`` and returns a :class:`ControllerStep`: the actions ``(B,)`` or
+    ``(B, K)`` and the next state, leaving the module as it was, so that ``torch.func`` can map
+    it over parameter sets and differentiate it. :class:`LayeredController` is one; so is any
+    module with the two methods (``isinstance(m, Controller)`` checks that they exist).
+    """
+
+    def initial_state(self, batch_size: int) -> Any: ...
+
+    def act(self, state: Any, observation: torch.Tensor) -> ControllerStep: ...
 
 
 class LayeredController(nn.Module):

@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import functools
 import math
+import numbers
 from collections.abc import Callable, Iterator
 
 import torch
@@ -96,6 +97,16 @@ def whole_steps(t_end: float, dt: float) -> int:
         raise ValueError(f"`t_end`={t_end} is not a whole number of steps of `dt`={dt} ({steps:.6g} steps): "
                          f"pass t_end={below:.6g} or {above:.6g}, or a `dt` that divides it")
     return whole
+
+
+def check_count(value: object, name: str, minimum: int, maximum: int | None = None) -> int:
+    """``value`` must be a whole number (not a bool, float or string) of at least ``minimum``
+    (and at most ``maximum``, where given); returned as an int."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"`{name}` must be a whole number >= {minimum}, got {value!r}")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"`{name}` must be at most {maximum:,}, got {value!r}")
+    return int(value)
 
 
 def check_positive_in(value: float, name: str, dtype: torch.dtype, *, inverse: bool = True) -> float:

@@ -20,11 +20,11 @@ import torch
 import torchfield as tf
 
 from .cartpole.problem import cartpole_problem
-from .cli import CommandLine, at_least, option, positive, ray_workers, run_folder, seed
-from .problem import RolloutProblem
-from .report import write_json
-from .rundir import check_run_folder
-from .runner import METHODS, make_trainer, run_in_folder
+from .problems.problem import RolloutProblem
+from .runs.cli import CommandLine, at_least, option, positive, ray_workers, run_folder, seed
+from .runs.report import write_json
+from .runs.rundir import check_run_folder
+from .runs.runner import METHODS, make_trainer, run_in_folder
 
 cli = CommandLine("python -m train", __doc__.splitlines()[0])
 main = cli.main

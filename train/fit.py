@@ -1,9 +1,9 @@
 """One call to tune a controller on a plant, by gradient or by evolution.
 
 :func:`fit` is the whole training path in one function: it builds the
-:class:`~train.problem.RolloutProblem` of ``controller`` on ``plant`` from the starts, makes
-the trainer for ``method`` (:func:`~train.runner.make_trainer`) and runs it
-(:func:`~train.runner.run`, with its checkpoints, resume and logs where ``out`` is given).
+:class:`~train.problems.problem.RolloutProblem` of ``controller`` on ``plant`` from the starts, makes
+the trainer for ``method`` (:func:`~train.runs.runner.make_trainer`) and runs it
+(:func:`~train.runs.runner.run`, with its checkpoints, resume and logs where ``out`` is given).
 The best parameters found are written into ``controller``. The same call tunes a sampled
 controller on the cart-pole and a gain law in the walker's hip (``plant=SimplestWalker(hip=...)``).
 """
@@ -20,11 +20,11 @@ from torch import nn
 from plants.plant import Plant
 from torchfield.validation import check_positive
 
-from .cli import SEED_MAX
-from .identity import identity
-from .params import ParameterSpace
-from .problem import RolloutProblem
-from .runner import make_trainer, run
+from .problems.params import ParameterSpace
+from .problems.problem import RolloutProblem
+from .runs.cli import SEED_MAX
+from .runs.identity import identity
+from .runs.runner import make_trainer, run
 
 
 @dataclass
@@ -72,9 +72,9 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
         lr: the gradient step's learning rate.
         seed: seeds the trainer.
         out: a run folder for the log, checkpoints and learning curve (see
-            :func:`train.runner.run`).
+            :func:`train.runs.runner.run`).
         resume: continue the run in ``out``. The run's config records the fitness, starts, plant and
-            controller by name and digest (:func:`train.identity.identity`; the controller by its
+            controller by name and digest (:func:`train.runs.identity.identity`; the controller by its
             structure, since the checkpoint holds its values), with the settings above; a resume
             where any of them differs is refused, naming them.
         compiled: evaluate populations as one stack of rollouts in compiled chunks (sampled controllers).

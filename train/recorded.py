@@ -37,8 +37,8 @@ import torch
 from torchfield import no_validation
 
 from .cartpole import experiments as cartpole_experiments
-from .cli import CommandLine, option
-from .report import write_json
+from .runs.cli import CommandLine, option
+from .runs.report import write_json
 from .walker import experiments as walker_experiments
 from .walker.controllers import walker as make_walker
 

@@ -21,8 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from .cli import CommandLine, option
-from .report import write_atomically
+from .runs.cli import CommandLine, option
+from .runs.report import write_atomically
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 MARK = re.compile(r"(<!-- table: (?P<name>[a-z0-9-]+) -->\n)(?P<body>.*?)(<!-- end table -->)", re.DOTALL)

@@ -12,7 +12,7 @@ import json
 import math
 from pathlib import Path
 
-from ..cli import (
+from ..runs.cli import (
     CommandLine,
     at_least,
     finite,
@@ -26,8 +26,8 @@ from ..cli import (
     writable_file,
     writable_folder,
 )
-from ..report import write_json
-from ..rundir import check_run_folder
+from ..runs.report import write_json
+from ..runs.rundir import check_run_folder
 from .experiments import EVOLVED, PARAMS, available, compare, evaluate, evolve, goal, robustness, train_bptt
 from .problem import PLANT_KINDS, START_KINDS
 

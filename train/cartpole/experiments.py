@@ -17,12 +17,12 @@ from plants.hybrid import grid_steps
 from torchfield import no_validation
 from torchfield.validation import check_finite
 
-from ..checkpoint import load_checkpoint, save_weights
-from ..distributed import workers_for
-from ..problem import Evaluation, Problem
-from ..report import write_json
-from ..rollout import ClosedLoop
-from ..runner import make_trainer, run
+from ..problems.problem import Evaluation, Problem
+from ..problems.rollout import ClosedLoop
+from ..runs.checkpoint import load_checkpoint, save_weights
+from ..runs.distributed import workers_for
+from ..runs.report import write_json
+from ..runs.runner import make_trainer, run
 from .controllers import CONTROLLERS, DT, TRACK, TRACKING_GAINS, AngleWrapped, evolvable, robust, tracking, trainable
 from .metrics import run_metrics, settle_time, upright
 from .problem import (
@@ -362,7 +362,7 @@ def robustness(names: list[str], *, t_end: float = 10.0, thetas: int = 12, omega
 
     Success: the pole is up, ``|theta| < 0.1`` rad (wrapped), throughout the final 2 s. All
     starts of one plant variant run as one batch (:class:`HeldUp`, split over the Ray workers of
-    :func:`train.distributed.evaluate_on`). ``success_on_track`` counts a success only if the
+    :func:`train.runs.distributed.evaluate_on`). ``success_on_track`` counts a success only if the
     cart also stays within ``|x| <= TRACK`` (2.4 m) throughout the run. ``given``: controllers of
     the caller's own, found by name before the library's.
     """

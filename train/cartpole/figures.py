@@ -11,7 +11,7 @@ import torch
 
 from plants.cartpole import wrap_angle as _wrap_tensor
 
-from ..report import pyplot, save_figure
+from ..runs.report import pyplot, save_figure
 
 
 def wrap_angle(theta: np.ndarray) -> np.ndarray:

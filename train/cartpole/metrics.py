@@ -6,7 +6,7 @@ import torch
 
 from plants.cartpole import wrap_angle
 
-from ..fitness import stability_f1
+from ..problems.fitness import stability_f1
 
 SETTLED = 0.05  # rad
 

@@ -1,7 +1,7 @@
 """The cart-pole as a training problem: fitness F1 of a controller's rollouts from a set of starts.
 
 Every cart-pole trainer (``python -m train``, ``python -m train.cartpole evolve`` and
-``bptt``) builds its :class:`~train.problem.RolloutProblem` with :func:`cartpole_problem`.
+``bptt``) builds its :class:`~train.problems.problem.RolloutProblem` with :func:`cartpole_problem`.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from torch import nn
 from plants import CartPole
 from torchfield.validation import check_positive
 
-from ..fitness import stability_f1
-from ..params import ParameterSpace
-from ..problem import ProblemSum, RolloutProblem
+from ..problems.fitness import stability_f1
+from ..problems.params import ParameterSpace
+from ..problems.problem import ProblemSum, RolloutProblem
 from .controllers import DT, TRACK
 
 Fitness = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
@@ -28,7 +28,7 @@ EVOLVE_STATES = [(0.0, math.pi / 6, 0.0, 0.0), (0.0, math.pi / 3, 0.0, 0.0), (0.
 
 
 def f1(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
-    """F1 (:func:`train.fitness.stability_f1`) of each rollout; the forces do not count."""
+    """F1 (:func:`train.problems.fitness.stability_f1`) of each rollout; the forces do not count."""
     return stability_f1(states, dt)
 
 
@@ -180,7 +180,7 @@ def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_e
         fitness: ``(states, actions, dt) -> (N,)``, higher is better (default F1).
         truncate: truncated-BPTT window in steps (``None``: the whole rollout).
         compiled: evaluate populations as one stack of rollouts in compiled chunks
-            (see :class:`~train.problem.RolloutProblem`).
+            (see :class:`~train.problems.problem.RolloutProblem`).
         plants: the plants every start runs on (default the thesis's alone); with several, the
             fitness is the mean over them (:func:`training_plants`).
         log: the tuned parameters searched as ``log |value|`` (positive gains).

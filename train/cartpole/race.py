@@ -31,10 +31,10 @@ import torch
 
 import torchfield as tf
 
-from ..bptt import BPTT
-from ..report import pyplot, save_figure, write_json
-from ..rundir import RunFolder
-from ..runner import make_trainer
+from ..runs.report import pyplot, save_figure, write_json
+from ..runs.rundir import RunFolder
+from ..runs.runner import make_trainer
+from ..search.bptt import BPTT
 from .controllers import evolvable
 from .gradients import controller as smooth_controller
 from .gradients import soft_coder

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from ..cli import (
+from ..runs.cli import (
     CommandLine,
     Option,
     at_least,
@@ -42,7 +42,7 @@ from ..cli import (
     writable_file,
     writable_folder,
 )
-from ..report import write_json
+from ..runs.report import write_json
 from .controllers import NAMES
 
 
@@ -270,7 +270,7 @@ def _stability(args: argparse.Namespace) -> dict:
                     help="start from these settings (an smnf_tuned.json) instead of the hand-set ones"),
              _dt(0.02), KMAP, tensorboard(), *ray_workers())
 def _tune(args: argparse.Namespace) -> dict:
-    from ..rundir import check_run_folder
+    from ..runs.rundir import check_run_folder
     from .tuning import tune
 
     _walk_length(args)
@@ -309,7 +309,7 @@ def _curves(args: argparse.Namespace) -> dict:
             data = json.loads(report.read_text())
             method, hand = data["config"]["method"], data["hand_set"]["cost"]
         elif checkpoint.is_file():  # an interrupted run
-            from ..checkpoint import load_checkpoint
+            from ..runs.checkpoint import load_checkpoint
 
             method = load_checkpoint(checkpoint)["config"].get("method", folder.name)
         else:
@@ -399,7 +399,7 @@ def _nodes(args: argparse.Namespace) -> dict:
                                                                       "instead of the shipped wide map"),
              tensorboard(), *ray_workers())
 def _tune_front(args: argparse.Namespace) -> dict:
-    from ..rundir import check_run_folder
+    from ..runs.rundir import check_run_folder
     from .controllers import load_tuned
     from .gainmap import load_map
     from .objectives import tune_front_point

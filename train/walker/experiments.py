@@ -17,9 +17,9 @@ from plants import SimplestWalker, WalkRecord, fixed_point, full_fixed_point
 from torchfield import no_validation
 from torchfield.validation import check_finite
 
-from ..distributed import workers_for
-from ..problem import Evaluation, Problem
-from ..report import write_json
+from ..problems.problem import Evaluation, Problem
+from ..runs.distributed import workers_for
+from ..runs.report import write_json
 from .controllers import COMPARED, SMNF_NAMES, WIDE_NAMES, hip, settings_hash
 from .controllers import walker as make_walker
 from .kmap import GAMMA, NODES, bisect_gains, disagreement, grid, haea_gains, monotonicity
@@ -202,7 +202,7 @@ class Walks(Problem):
 def basin(name: str, *, n: int = 20, t_end: float = 100.0, dt: float = 0.02, chunk: int = 400,
           kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> dict:
     """Whether controller ``name`` walks ``t_end`` from each point of :func:`basin_grid` ``(n)``,
-    ``chunk`` points at a time (split over the Ray workers of :func:`train.distributed.evaluate_on`)."""
+    ``chunk`` points at a time (split over the Ray workers of :func:`train.runs.distributed.evaluate_on`)."""
     start = time.perf_counter()
     points = basin_grid(n)
     walker = make_walker(name, kmap, settings)

@@ -9,7 +9,7 @@ import torch
 
 from plants import WalkRecord
 
-from ..report import pyplot, save_figure
+from ..runs.report import pyplot, save_figure
 from .kmap import NODES, STEP
 from .smnf import SMNF
 

@@ -2,7 +2,7 @@
 the walker, started from a Poincare point, walks for ``t_walk`` seconds.
 
 Two searches, each with every node in one batched simulation per round: bisection, and HAEA
-(the thesis's search) as a :class:`GainMapProblem` run by :func:`train.runner.run`.
+(the thesis's search) as a :class:`GainMapProblem` run by :func:`train.runs.runner.run`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from torch import nn
 
 from plants import SimplestWalker, SwingLegPD
 
-from ..params import ParameterSpace
-from ..problem import Evaluation, Problem
+from ..problems.params import ParameterSpace
+from ..problems.problem import Evaluation, Problem
 
 GAMMA = 0.004
 NODES, STEP = 17, 0.025  # theta0 in [0, 0.4], theta_dot0 in [-0.4, 0]
@@ -57,12 +57,12 @@ class GainWalks(Problem):
 def bisect_gains(v: torch.Tensor, *, k_max: float = 400.0, iterations: int = 12, t_walk: float = 30.0,
                  dt: float = 0.02, gamma: float = GAMMA) -> tuple[torch.Tensor, torch.Tensor]:
     """Smallest walking gain per node by bisection on ``[0, k_max]``, every node in one batch
-    (split over the Ray workers of :func:`train.distributed.evaluate_on`).
+    (split over the Ray workers of :func:`train.runs.distributed.evaluate_on`).
 
     Assumes that walking is monotone in the gain at each node (a larger gain widens the basin).
     Returns ``(gains, walkable)``: NaN gains where even ``k_max`` falls.
     """
-    from ..distributed import workers_for
+    from ..runs.distributed import workers_for
 
     with workers_for(GainWalks(t_walk=t_walk, dt=dt, gamma=gamma)) as problem:
         return _bisect(v, problem, k_max=k_max, iterations=iterations)
@@ -138,8 +138,8 @@ def haea_gains(v: torch.Tensor, *, population: int = 8, generations: int = 15, k
 
     Returns ``(gains, walkable)``: the best walking gain of each node, NaN where none walked.
     """
-    from train.operators import GaussianMutation
-    from train.runner import make_trainer, run
+    from train.runs.runner import make_trainer, run
+    from train.search.operators import GaussianMutation
 
     n = v.shape[0]
     problem = GainMapProblem(v, population=population, k_max=k_max, t_walk=t_walk, dt=dt, gamma=gamma)

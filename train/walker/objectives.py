@@ -16,7 +16,7 @@ the search (CMA-ES samples inside it). Each weighting ``(w_b, w_s)`` gives one p
 effort-basin front; :mod:`train.walker.pareto` measures those points on the real basin.
 
 The setting is searched as ``log |value|`` of the ten settings of :data:`~train.walker.tuning.PARAMETERS`
-and of ``lift`` (capped at 1); the run goes through :func:`train.runner.run`, so it is logged,
+and of ``lift`` (capped at 1); the run goes through :func:`train.runs.runner.run`, so it is logged,
 checkpointed and resumable like ``tune``.
 """
 
@@ -31,10 +31,10 @@ import torch
 
 from torchfield import no_validation
 
-from ..params import ParameterSpace
-from ..problem import ProblemSum, RolloutProblem
-from ..report import write_json
-from ..runner import make_trainer, run
+from ..problems.params import ParameterSpace
+from ..problems.problem import ProblemSum, RolloutProblem
+from ..runs.report import write_json
+from ..runs.runner import make_trainer, run
 from .controllers import load_tuned
 from .controllers import walker as make_walker
 from .experiments import basin_grid

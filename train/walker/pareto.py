@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
-from ..report import write_json
+from ..runs.report import write_json
 from .controllers import NAMES, load_tuned, settings_hash, shipped_settings
 from .experiments import basin, evaluate
 from .smnf import SMNFSettings

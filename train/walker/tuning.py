@@ -1,4 +1,4 @@
-r"""Tuning the SMNF: its time constant, resting level and kernels, by any trainer of :mod:`train.runner`.
+r"""Tuning the SMNF: its time constant, resting level and kernels, by any trainer of :mod:`train.runs.runner`.
 
 The cost of a setting is
 
@@ -7,10 +7,10 @@ The cost of a setting is
 
 where the check points are the Poincare points of a grid over the map's region from which the
 hand-set SMNF walks ``t_check`` seconds: a setting may not walk from fewer of them. The problem
-is a :class:`~train.problem.ProblemSum` of walker :class:`~train.problem.RolloutProblem`\ s
+is a :class:`~train.problems.problem.ProblemSum` of walker :class:`~train.problems.problem.RolloutProblem`\ s
 (fitness ``-J``; the check only where some point is required) over the SMNF's own parameters,
 each searched as ``log |value|`` (the resting level stays negative, the rest positive); it runs
-through :func:`train.runner.run`, with its checkpoints, exact resume, JSONL log and progress bar.
+through :func:`train.runs.runner.run`, with its checkpoints, exact resume, JSONL log and progress bar.
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ import torch
 
 from torchfield import no_validation
 
-from ..params import ParameterSpace
-from ..problem import ProblemSum, RolloutProblem
-from ..report import write_json
-from ..runner import make_trainer, run
+from ..problems.params import ParameterSpace
+from ..problems.problem import ProblemSum, RolloutProblem
+from ..runs.report import write_json
+from ..runs.runner import make_trainer, run
 from .controllers import walker as make_walker
 from .kmap import NODES, STEP
 from .smnf import SMNF, SMNFSettings
@@ -96,7 +96,7 @@ def problem(kmap: torch.Tensor, required: torch.Tensor, points: torch.Tensor, *,
 
 def _cost(prob: ProblemSum, x: torch.Tensor, *, hand_set: bool = False) -> dict:
     """The parts of ``J`` at search vector ``x``: as the problem's last evaluation of ``x`` gave
-    them (:meth:`~train.problem.ProblemSum.part_fitness`). ``hand_set``: ``x`` is the hand-set
+    them (:meth:`~train.problems.problem.ProblemSum.part_fitness`). ``hand_set``: ``x`` is the hand-set
     vector in a problem built on the hand-set settings, which walk from every required point by
     their definition, so its check part is 0 without walking."""
     if hand_set:
@@ -122,7 +122,7 @@ def tune(kmap: torch.Tensor, *, generations: int = 12, population: int = 8, sigm
 
     ``method="bptt"`` descends the effort's gradient through every heel strike (Adam in the
     same log coordinates, step ``lr``), and the check walks guard each step: one that loses a
-    check point is undone and the step halved (:class:`~train.bptt.BPTT`). The evolution
+    check point is undone and the step halved (:class:`~train.search.bptt.BPTT`). The evolution
     methods rank candidates on the whole cost.
 
     The check points a setting must keep are always those the hand-set SMNF walks from, and

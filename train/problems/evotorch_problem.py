@@ -1,11 +1,11 @@
-"""Any torchfield :class:`~train.problem.Problem` as an EvoTorch problem, and the best solution back.
+"""Any torchfield :class:`~train.problems.problem.Problem` as an EvoTorch problem, and the best solution back.
 
 :class:`EvoTorchProblem` hands EvoTorch's search algorithms (SNES, XNES, PGPE, CMA-ES, CEM, the
 genetic algorithms) the problem's batched fitness: each generation's ``(P, D)`` population goes
 through ``problem.evaluate`` once, and its fitness, which EvoTorch maximises, becomes the
 solutions' evaluations. The search starts around the module's current parameters
 (:attr:`EvoTorchProblem.center`), and :meth:`EvoTorchProblem.write` puts the best solution found
-back into the module through the problem's :class:`~train.params.ParameterSpace`.
+back into the module through the problem's :class:`~train.problems.params.ParameterSpace`.
 
 A diverged individual (a NaN or infinite rollout, or a non-finite fitness of any kind) is
 scored the lowest finite number of the evaluation dtype, ``-finfo(dtype).max``
@@ -32,15 +32,16 @@ import numbers
 
 import torch
 
+from torchfield.validation import check_count
+
 try:
     import evotorch
     from evotorch.algorithms.searchalgorithm import SearchAlgorithm
 except ImportError as error:  # pragma: no cover - depends on the installation
-    raise ImportError("train.evotorch_problem needs EvoTorch: pip install 'torchfield[evotorch]' "
+    raise ImportError("train.problems.evotorch_problem needs EvoTorch: pip install 'torchfield[evotorch]' "
                       "(or pip install 'evotorch>=0.5')") from error
 
-from .algorithm import check_count
-from .cli import SEED_MAX
+from ..runs.cli import SEED_MAX
 from .problem import Evaluation, Problem
 
 
@@ -57,8 +58,8 @@ class EvoTorchProblem(evotorch.Problem):
     is written, exactly as the torchfield trainers do.
 
     Args:
-        problem: the torchfield problem (a :class:`~train.problem.RolloutProblem`, a
-            :class:`~train.gym_problem.GymProblem`, a :class:`~train.problem.FunctionProblem`, ...).
+        problem: the torchfield problem (a :class:`~train.problems.problem.RolloutProblem`, a
+            :class:`~train.problems.gym_problem.GymProblem`, a :class:`~train.problems.problem.FunctionProblem`, ...).
         center: where the search starts, ``(D,)``; default the module's current parameters
             (``problem.space.get()``), or zeros for a problem without a space.
         radius: half-width of the initial box around ``center``, a positive number.
@@ -68,14 +69,14 @@ class EvoTorchProblem(evotorch.Problem):
 
     Attributes:
         center: ``(D,)`` the start of the search, in ``dtype``.
-        last_evaluation: the :class:`~train.problem.Evaluation` of the latest batch: its
+        last_evaluation: the :class:`~train.problems.problem.Evaluation` of the latest batch: its
             fitness (``-inf`` where diverged) and which individuals diverged.
     """
 
     def __init__(self, problem: Problem, *, center: torch.Tensor | None = None, radius: float = 1.0,
                  dtype: torch.dtype | None = None, seed: int | None = None) -> None:
         if not isinstance(problem, Problem):
-            raise TypeError(f"`problem` must be a torchfield train.problem.Problem (with evaluate and dim), "
+            raise TypeError(f"`problem` must be a torchfield train.problems.problem.Problem (with evaluate and dim), "
                             f"got {type(problem).__name__}")
         dim = check_count(problem.dim, "problem.dim", 1)
         space = problem.space

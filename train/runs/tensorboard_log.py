@@ -3,7 +3,7 @@
 The runner writes one JSON object per generation to ``log.jsonl``; :class:`TensorBoardLog`
 writes the same numbers (``best``, ``mean``, ``diverged``, ``seconds`` and whatever else a
 trainer reports, booleans and text left out) as scalars named by their keys. It knows nothing
-of trainers or problems: :func:`train.runner.run` hands it each record.
+of trainers or problems: :func:`train.runs.runner.run` hands it each record.
 
 A resumed run appends a new event file to the same folder. Its first event tells TensorBoard to
 drop any older scalar at or after the generation the run resumes from (``purge_step``), so
@@ -48,7 +48,7 @@ _FOR_RUNS: contextvars.ContextVar[bool | str | Path | None] = contextvars.Contex
 
 @contextlib.contextmanager
 def logging_runs(tensorboard: bool | str | Path | None) -> Iterator[None]:
-    """Within the block, every :func:`train.runner.run` that is not told otherwise logs to TensorBoard
+    """Within the block, every :func:`train.runs.runner.run` that is not told otherwise logs to TensorBoard
     as ``run(..., tensorboard=tensorboard)`` would (what ``--tensorboard`` does for a command that
     trains deep inside an experiment)."""
     tensorboard_folder(tensorboard, Path("."))  # a bad value is refused on entry
@@ -65,7 +65,7 @@ def runs_default() -> bool | str | Path | None:
 
 
 def tensorboard_folder(tensorboard: object, out: Path | None) -> Path | None:
-    """Where :func:`train.runner.run`'s ``tensorboard`` option writes: ``None``/``False``: nowhere;
+    """Where :func:`train.runs.runner.run`'s ``tensorboard`` option writes: ``None``/``False``: nowhere;
     ``True``: ``out/tensorboard``; a path: there. Anything else raises ``TypeError``."""
     if tensorboard is None or tensorboard is False:
         return None

@@ -7,7 +7,7 @@ Two ways a controller meets a plant, one simulator (:func:`plants.hybrid.simulat
 * :class:`Walk`: a gain law inside the walker's hip (the SMNF, a gain map) acts continuously
   and is re-read at heel strikes.
 
-:func:`closed_loop` picks the right one for a plant, and :class:`~train.problem.RolloutProblem`
+:func:`closed_loop` picks the right one for a plant, and :class:`~train.problems.problem.RolloutProblem`
 evaluates populations through either.
 """
 
@@ -25,6 +25,7 @@ from plants import compiled as compiled_chunks
 from plants.chunked import simulate_chunked
 from plants.hybrid import HybridSystem, simulate
 from plants.plant import Plant
+from torchfield.controller import Controller
 from torchfield.integrators import Derivative
 from torchfield.lattice import holding
 
@@ -182,9 +183,9 @@ class PopulationSampled(Sampled):
 
 
 class ClosedLoop(nn.Module):
-    """``controller`` (a :class:`torchfield.LayeredController` or anything with
-    ``initial_state(n)`` and ``act(state, observation)``) driving ``plant`` for ``steps`` steps
-    of ``dt``, with the plant's integrator.
+    """``controller`` (a :class:`torchfield.Controller`: a :class:`torchfield.LayeredController`
+    or any module with ``initial_state(n)`` and ``act(state, observation)``) driving ``plant``
+    for ``steps`` steps of ``dt``, with the plant's integrator.
 
     Args:
         truncate: for BPTT, detach the controller and plant states every ``truncate`` steps
@@ -195,9 +196,13 @@ class ClosedLoop(nn.Module):
     Returns from ``forward(x0)``: ``(states (steps + 1, N, S), actions (steps, N))``.
     """
 
-    def __init__(self, controller: nn.Module, plant: Plant, *, dt: float, steps: int,
+    def __init__(self, controller: Controller, plant: Plant, *, dt: float, steps: int,
                  truncate: int | None = None, checkpoint_every: int | None = None) -> None:
         super().__init__()
+        if not isinstance(controller, nn.Module) or not isinstance(controller, Controller):
+            raise TypeError("`controller` must be a module with initial_state(batch_size) and "
+                            "act(state, observation) (a torchfield.Controller, such as a LayeredController), "
+                            f"got {type(controller).__name__}")
         for name, value in (("steps", steps), ("truncate", truncate), ("checkpoint_every", checkpoint_every)):
             if value is not None and (not isinstance(value, int) or value < 1):
                 raise ValueError(f"`{name}` must be a positive int, got {value!r}")

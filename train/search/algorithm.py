@@ -2,21 +2,9 @@
 
 from __future__ import annotations
 
-import numbers
-
 import torch
 
 from torchfield.validation import check_finite, check_positive
-
-
-def check_count(value: object, name: str, minimum: int, maximum: int | None = None) -> int:
-    """``value`` must be a whole number (not a bool, float or string) of at least ``minimum``
-    (and at most ``maximum``, where given)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValueError(f"`{name}` must be a whole number >= {minimum}, got {value!r}")
-    if maximum is not None and value > maximum:
-        raise ValueError(f"`{name}` must be at most {maximum:,}, got {value!r}")
-    return int(value)
 
 
 def check_scale(value: object, name: str) -> float:

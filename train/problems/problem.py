@@ -6,6 +6,7 @@ import math
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import torch
 from torch import nn
@@ -29,14 +30,22 @@ class Evaluation:
     diverged: torch.Tensor  # (P,) bool: some rollout of that individual went NaN / infinite
 
 
-class Problem:
-    """Base: ``evaluate(population (P, D)) -> Evaluation`` and a differentiable ``loss()``."""
+@runtime_checkable
+class Problem(Protocol):
+    """What a trainer and the run loop read of a problem.
 
-    space: ParameterSpace | None = None
+    ``evaluate(population (P, dim))`` scores each row (fitness, maximised); ``space`` maps a
+    row to the parameters of ``controller`` and back (None for a plain function of the
+    vector); ``controller`` is the module a run saves in its checkpoints and restores on resume
+    (None: a run keeps only the trainer's state). A problem trained by backprop also has a
+    differentiable ``loss()``. The problems here subclass it; any object with these members is one.
+    """
+
     dim: int
+    space: ParameterSpace | None = None
+    controller: nn.Module | None = None
 
-    def evaluate(self, population: torch.Tensor) -> Evaluation:
-        raise NotImplementedError
+    def evaluate(self, population: torch.Tensor) -> Evaluation: ...
 
 
 class FunctionProblem(Problem):
@@ -82,8 +91,8 @@ def _combine(per_rollout: torch.Tensor, reduce: str = "mean", population: torch.
 class RolloutProblem(Problem):
     """Tune ``controller`` on ``plant`` from K initial states, on either plant.
 
-    The rollout module comes from :func:`~train.rollout.closed_loop`: a sampled controller's
-    :class:`~train.rollout.ClosedLoop` (the cart-pole), or the walker's :class:`~train.rollout.Walk`,
+    The rollout module comes from :func:`~train.problems.rollout.closed_loop`: a sampled controller's
+    :class:`~train.problems.rollout.ClosedLoop` (the cart-pole), or the walker's :class:`~train.problems.rollout.Walk`,
     whose controller is its hip's gain law. An individual's fitness reduces its K rollouts'
     fitness (``reduce``: their mean or sum); a rollout that diverges (NaN or inf) gives that
     individual the worst fitness, ``-inf``, and is reported in :attr:`Evaluation.diverged`,
@@ -107,12 +116,12 @@ class RolloutProblem(Problem):
             ``fitness(states (T+1, N, S), actions (T, N), dt)`` for a sampled controller,
             ``fitness(record, dt)`` for the walker (a :class:`plants.WalkRecord`).
         space: which parameters are tuned (default: all that require grad).
-        truncate: see :class:`~train.rollout.ClosedLoop`.
-        checkpoint_every: see :class:`~train.rollout.ClosedLoop`.
+        truncate: see :class:`~train.problems.rollout.ClosedLoop`.
+        checkpoint_every: see :class:`~train.problems.rollout.ClosedLoop`.
         reduce: ``"mean"`` (default) or ``"sum"`` over an individual's K rollouts.
         compiled: for a sampled controller, run the population's P x K rollouts as one stack
             in compiled chunks of steps (the controller mapped over the P parameter sets, and
-            the plant's step; :class:`~train.rollout.PopulationSampled`). The first run of a
+            the plant's step; :class:`~train.problems.rollout.PopulationSampled`). The first run of a
             population size compiles its chunk once (about 40 s) into the persistent cache,
             which later runs and processes load; worth it for long runs. The fitness agrees
             with the eager path to rounding.

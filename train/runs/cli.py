@@ -89,7 +89,7 @@ def run_folder(default: Path) -> tuple[Option, ...]:
 
 def tensorboard() -> Option:
     """``--tensorboard [DIR]``: the command's training run also logs TensorBoard scalars (the
-    handler runs inside :func:`train.tensorboard_log.logging_runs`)."""
+    handler runs inside :func:`train.runs.tensorboard_log.logging_runs`)."""
     return option("--tensorboard", nargs="?", const=True, default=None, type=folder, metavar="DIR",
                   help="also log each generation's numbers as TensorBoard scalars, in DIR (default: "
                        "--out/tensorboard); needs the tensorboard extra")
@@ -109,7 +109,7 @@ def _tensorboard(args: argparse.Namespace) -> contextlib.AbstractContextManager:
 def ray_workers() -> tuple[Option, ...]:
     """The options of a command whose populations Ray workers may evaluate: ``--workers N`` (a local
     Ray session of N workers) and ``--ray-address ADDR`` (join a running cluster). The command's
-    handler runs inside :func:`train.distributed.evaluate_on`, so the populations of every trainer
+    handler runs inside :func:`train.runs.distributed.evaluate_on`, so the populations of every trainer
     it makes are evaluated there."""
     return (option("--workers", type=at_least(1), default=None, metavar="N",
                    help="evaluate each population on N local Ray workers, one slice each (the run one process "

@@ -10,7 +10,7 @@ from .algorithm import check_scale
 class GaussianMutation:
     """``child = parent + sigma * N(0, I)`` on the entries ``indices`` (all by default).
 
-    With ``indices`` set to a parameter's slice of the :class:`~train.params.ParameterSpace`,
+    With ``indices`` set to a parameter's slice of the :class:`~train.problems.params.ParameterSpace`,
     this is the thesis's "parametric mutation of the input array" or "... recurrence array";
     adding a random kernel is the kernel-space sum of eq. 3-2.
     """

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from torchfield.validation import check_finite
+from torchfield.validation import check_count, check_finite
 
-from .algorithm import SearchAlgorithm, check_count, check_scale
+from .algorithm import SearchAlgorithm, check_scale
 
 
 class StandardNormal:

@@ -1,6 +1,6 @@
 r"""Backprop through time: Adam on the negative fitness of a differentiable rollout.
 
-The step is taken in the coordinates of the problem's :class:`~train.params.ParameterSpace`,
+The step is taken in the coordinates of the problem's :class:`~train.problems.params.ParameterSpace`,
 the same ones evolution searches: on a ``log`` entry ``x = log |p|``, so that
 ``dL/dx = p dL/dp`` and a step of ``lr`` changes the parameter by about ``lr`` of itself,
 whatever its scale (a time constant of 0.5 s and a kernel width of 0.06 move alike).
@@ -22,7 +22,7 @@ import torch
 
 from torchfield.validation import check_positive
 
-from .problem import Problem, RolloutProblem
+from ..problems.problem import Problem, RolloutProblem
 
 
 class BPTT:

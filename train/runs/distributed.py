@@ -1,4 +1,4 @@
-"""Populations evaluated by Ray workers: a :class:`~train.problem.Problem` that splits the work.
+"""Populations evaluated by Ray workers: a :class:`~train.problems.problem.Problem` that splits the work.
 
 ``RayEvaluation(problem, workers=N).evaluate(x)`` cuts the ``(P, D)`` population into N
 contiguous slices (``torch.tensor_split``: sizes differ by at most one), each Ray actor
@@ -29,7 +29,7 @@ Example, one problem::
     with distributed(problem, workers=2) as evaluated:
         run(make_trainer(evaluated, "haea", population=32), generations=50, out="out/run")
 
-or every problem an experiment hands to :func:`~train.runner.make_trainer` (what ``--workers``
+or every problem an experiment hands to :func:`~train.runs.runner.make_trainer` (what ``--workers``
 and ``--ray-address`` do on the command line)::
 
     with evaluate_on(workers=2):
@@ -53,7 +53,7 @@ from typing import Any
 
 import torch
 
-from .problem import Evaluation, Problem
+from ..problems.problem import Evaluation, Problem
 
 EXTRA = "pip install 'torchfield[distributed]'"
 CONNECT_TIMEOUT = 10.0  # seconds a --ray-address gets to answer before the run is refused
@@ -192,8 +192,8 @@ def _kill(actors: list) -> None:
 class RayEvaluation(Problem):
     """``problem`` evaluated slice by slice on Ray actors; see the module docstring.
 
-    It is a :class:`~train.problem.Problem` with the wrapped one's ``space``, ``dim`` and
-    ``controller``, so :func:`train.runner.make_trainer` and :func:`train.runner.run` take it as
+    It is a :class:`~train.problems.problem.Problem` with the wrapped one's ``space``, ``dim`` and
+    ``controller``, so :func:`train.runs.runner.make_trainer` and :func:`train.runs.runner.run` take it as
     they take ``problem``. Use it as a context manager (or call :meth:`close`) to stop the actors.
 
     Args:
@@ -207,7 +207,7 @@ class RayEvaluation(Problem):
     def __init__(self, problem: Problem, *, workers: int | None = None, address: str | None = None,
                  start_timeout: float = START_TIMEOUT) -> None:
         if not isinstance(problem, Problem):
-            raise TypeError(f"`problem` must be a train.problem.Problem, got {type(problem).__name__}")
+            raise TypeError(f"`problem` must be a train.problems.problem.Problem, got {type(problem).__name__}")
         if isinstance(problem, RayEvaluation):
             raise TypeError("`problem` is already evaluated on Ray workers; pass the problem it wraps")
         workers, address = check_workers(workers), _check_address(address)
@@ -375,7 +375,7 @@ _ACTIVE: contextvars.ContextVar[_Workers | None] = contextvars.ContextVar("ray_w
 
 @contextlib.contextmanager
 def evaluate_on(workers: int | None = None, address: str | None = None) -> Iterator[None]:
-    """Within the block, :func:`on_workers` (and so :func:`~train.runner.make_trainer`, for the
+    """Within the block, :func:`on_workers` (and so :func:`~train.runs.runner.make_trainer`, for the
     evolution methods) evaluates every problem on Ray workers; nothing changes where both
     arguments are ``None``. The Ray session is opened on entry (a bad ``address`` is refused
     before any work) and, with every evaluation made inside, closed on exit.

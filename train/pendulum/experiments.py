@@ -1,7 +1,7 @@
 """Evolve a neural-field controller for Gymnasium's Pendulum-v1 swing-up through the policy adapter.
 
-    python -m train.gym_pendulum --generations 60 --out out/gym-pendulum
-    python -m train.gym_pendulum --generations 100 --out out/gym-pendulum --resume   # carry on
+    python -m train.pendulum --generations 60 --out out/gym-pendulum
+    python -m train.pendulum --generations 100 --out out/gym-pendulum --resume   # carry on
 
 The controller is the thesis's input-field architecture (:meth:`~torchfield.LayeredController.direct`):
 the pendulum's angle ``theta = atan2(sin, cos)`` (periodic) and angular velocity ``omega`` are
@@ -29,14 +29,14 @@ import numpy as np
 import torch
 
 import torchfield as tf
+from torchfield.validation import check_count
 
-from .algorithm import check_count
-from .cli import CommandLine, at_least, between, option, positive, ray_workers, run_folder, seed
-from .gym_problem import GymProblem, random_returns
-from .params import ParameterSpace
-from .report import write_json
-from .rundir import check_run_folder
-from .runner import make_trainer, run_in_folder
+from ..problems.gym_problem import GymProblem, random_returns
+from ..problems.params import ParameterSpace
+from ..runs.cli import CommandLine, at_least, between, option, positive, ray_workers, run_folder, seed
+from ..runs.report import write_json
+from ..runs.rundir import check_run_folder
+from ..runs.runner import make_trainer, run_in_folder
 
 ENV_ID = "Pendulum-v1"
 MAX_SPEED = 8.0  # rad/s, Pendulum's observation bound
@@ -157,7 +157,7 @@ def _summary(returns: np.ndarray) -> dict:
     return {"mean": float(returns.mean()), "std": float(returns.std()), "episodes": int(returns.size)}
 
 
-cli = CommandLine("python -m train.gym_pendulum", __doc__.splitlines()[0])
+cli = CommandLine("python -m train.pendulum", __doc__.splitlines()[0])
 main = cli.main
 
 

@@ -12,20 +12,20 @@ from pathlib import Path
 
 import torch
 
-from torchfield.validation import check_finite
+from torchfield.validation import check_count, check_finite
 
-from .algorithm import check_count, check_scale
-from .bptt import BPTT
+from ..problems.problem import Problem
+from ..search.algorithm import check_scale
+from ..search.bptt import BPTT
+from ..search.cmaes import CMAES
+from ..search.haea import HAEA
+from ..search.operators import BlendCrossover, GaussianMutation
+from ..search.simple_ea import SimpleEA
 from .checkpoint import CheckpointError, check_content, load_checkpoint, save_checkpoint
-from .cmaes import CMAES
 from .distributed import in_process, on_workers
-from .haea import HAEA
 from .interrupts import held_interrupt
-from .operators import BlendCrossover, GaussianMutation
-from .problem import Problem
 from .report import write_atomically
 from .rundir import RunFolder
-from .simple_ea import SimpleEA
 from .tensorboard_log import FOLDER, TensorBoardLog, check_unused, runs_default, summary_writer, tensorboard_folder
 
 METHODS = ("haea", "ea", "cmaes", "bptt")
@@ -77,10 +77,10 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
     adds the blend crossover, unless ``operators`` names them.
 
     ``guard`` (BPTT only) is a problem checked after every gradient step, which undoes a step
-    that lowers its fitness (see :class:`~train.bptt.BPTT`).
+    that lowers its fitness (see :class:`~train.search.bptt.BPTT`).
 
-    Inside :func:`train.distributed.evaluate_on` the evolution methods evaluate their populations
-    on Ray workers; BPTT always steps in this process (a :class:`~train.distributed.RayEvaluation`
+    Inside :func:`train.runs.distributed.evaluate_on` the evolution methods evaluate their populations
+    on Ray workers; BPTT always steps in this process (a :class:`~train.runs.distributed.RayEvaluation`
     it is given is unwrapped).
 
     ``population`` must be a whole number (at least 2 for HAEA and CMA-ES, 4 for the EA),
@@ -99,8 +99,11 @@ def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: in
         raise ValueError(f"`guard` applies to 'bptt', not {method!r}: evolution ranks on the whole problem")
     population = check_count(population, "population", MIN_POPULATION[method], MAX_POPULATION)
     sigma = check_scale(sigma, "sigma")
-    problem = on_workers(problem)  # Ray workers evaluate it inside train.distributed.evaluate_on
+    problem = on_workers(problem)  # Ray workers evaluate it inside train.runs.distributed.evaluate_on
     space = problem.space
+    if space is None:
+        raise ValueError(f"`problem` ({type(problem).__name__}) has no parameter space: the trainers search "
+                         "a module's parameters through `problem.space`; give it a ParameterSpace(module)")
     x0 = space.get().to(torch.float64)
     if method == "cmaes":
         bounded = bool(torch.isfinite(space.low).any() or torch.isfinite(space.high).any())
@@ -137,7 +140,7 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
     Ctrl-C writes a checkpoint and returns with ``interrupted=True``. ``generations=0`` trains
     nothing ("evaluate only"): the log holds one line saying so and ``best_vector`` is ``None``.
 
-    ``out`` is checked and locked (:class:`train.rundir.RunFolder`) before anything is computed:
+    ``out`` is checked and locked (:class:`train.runs.rundir.RunFolder`) before anything is computed:
     a folder another live run holds, or one that already holds a run, is refused unless
     ``resume`` (continue it) or ``overwrite`` (replace it) is set.
 
@@ -146,9 +149,9 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
     with the last checkpoint and curve; a second Ctrl-C waits until all of them are written.
 
     ``tensorboard``: also write each generation's numbers as TensorBoard scalars
-    (:class:`train.tensorboard_log.TensorBoardLog`), in ``out/tensorboard`` for ``True`` or in the
+    (:class:`train.runs.tensorboard_log.TensorBoardLog`), in ``out/tensorboard`` for ``True`` or in the
     folder given; a resumed run appends to them. ``None`` takes the value of an enclosing
-    :func:`train.tensorboard_log.logging_runs` block (none: no TensorBoard).
+    :func:`train.runs.tensorboard_log.logging_runs` block (none: no TensorBoard).
 
     Returns: ``{"generation", "best", "best_vector", "interrupted", "evaluate_only", "log"}``.
     """
@@ -187,7 +190,8 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
         history = read_log(log_path, start)
         try:
             trainer.load_state_dict(payload["trainer"])
-            module.load_state_dict(payload["module"])
+            if module is not None:
+                module.load_state_dict(payload["module"])
             torch.set_rng_state(payload["rng"])
         except (KeyError, IndexError, RuntimeError, TypeError, ValueError) as err:
             first = str(err).strip().splitlines()[0] if str(err).strip() else ""
@@ -212,7 +216,7 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
         # a deep copy: Ctrl-C usually lands inside a generation, after `ask` has drawn from the
         # generators; the checkpoint must hold the last *completed* generation
         return copy.deepcopy({"config": config, "generation": generation, "trainer": trainer.state_dict(),
-                              "module": module.state_dict(), "rng": torch.get_rng_state()})
+                              "module": {} if module is None else module.state_dict(), "rng": torch.get_rng_state()})
 
     def checkpoint(state: dict) -> None:
         if ckpt is not None:
@@ -311,7 +315,7 @@ def learning_curve(history: list[dict], path: Path, title: str = "") -> None:
 
 def run_in_folder(trainer, args, *, config: dict, finish: Callable[[dict], None] | None = None) -> dict:
     """:func:`run` for a command whose options include ``--generations`` and those of
-    :func:`train.cli.run_folder` (``--out``, ``--resume``, ``--overwrite``, ``--no-progress``,
+    :func:`train.runs.cli.run_folder` (``--out``, ``--resume``, ``--overwrite``, ``--no-progress``,
     ``--tensorboard``)."""
     return run(trainer, generations=args.generations, out=args.out, config=config, resume=args.resume,
                overwrite=args.overwrite, progress=not args.no_progress, finish=finish,

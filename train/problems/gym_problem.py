@@ -2,7 +2,7 @@
 
 A population of P candidate parameter vectors plays its P x E episodes (``episodes`` = E per
 candidate) in lockstep, one env per episode: each step is one controller call for all of them,
-the P parameter sets stacked (:meth:`~train.params.ParameterSpace.stacked`) and the controller
+the P parameter sets stacked (:meth:`~train.problems.params.ParameterSpace.stacked`) and the controller
 mapped over them with ``torch.func.vmap`` of ``functional_call``
 (:class:`PopulationController`), seen through :class:`~plants.envs.ControllerPolicy`. The same
 env seeds serve every candidate and every generation, so candidates are ranked on equal terms.
@@ -21,9 +21,9 @@ from torch import nn
 
 from plants.hybrid import MAX_STEPS
 from torchfield.controller import ControllerStep
+from torchfield.validation import check_count
 
-from .algorithm import check_count
-from .cli import SEED_MAX
+from ..runs.cli import SEED_MAX
 from .params import ParameterSpace
 from .problem import Evaluation, Problem, _check_population, _combine
 
