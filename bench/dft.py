@@ -150,10 +150,7 @@ def run(quick: bool = False) -> dict:
                "cosivina_python_steps_per_s": theirs, "cosivina_python_measured_now": peer is not None,
                "compiled_vs_cosivina_python": fast / theirs, "groups": len(arch.plan().groups)}
         if any(isinstance(e, dft.KernelFFT) for e in arch.elements):
-            floor = dft_floor.two_dimensional(arch)
-            row |= {f"floor_{k.removeprefix('floor_')}": v for k, v in floor.items()}
-            row |= {"floor_steps_per_s": 1e6 / floor["floor_us"],
-                    "floor_vs_cosivina_python": 1e6 / floor["floor_us"] / theirs}
+            row |= dft_floor.columns(dft_floor.two_dimensional(arch), theirs, "cosivina_python")
         rows.append(row)
         if "changeDetection" in name:
             batch = 64 if quick else 1024
@@ -163,10 +160,8 @@ def run(quick: bool = False) -> dict:
                 many = steps_per_second(arch, 10 if quick else 50, batch=batch, compiled=compiled, repeats=1)
                 row |= {f"{mode}_steps_per_s": many, f"{mode}_runs_per_s_ratio": many * batch / one,
                         f"{mode}_batch_1_steps_per_s": one}
-            floor = dft_floor.batched(arch, batch)
-            row |= {f"floor_{k.removeprefix('floor_')}": v for k, v in floor.items()}
-            row |= {"floor_steps_per_s": 1e6 / floor["floor_us"],
-                    "floor_vs_compiled_batch_1": 1e6 / floor["floor_us"] * batch / row["compiled_batch_1_steps_per_s"]}
+            row |= dft_floor.columns(dft_floor.batched(arch, batch), row["compiled_batch_1_steps_per_s"] / batch,
+                                     "compiled_batch_1")
             rows.append(row)
     return {"name": "DFT architectures: stacked and compiled steps", "rows": rows,
             "check": {"stacked_and_compiled_vs_one_by_one_max_abs": worst, "passed": worst <= 1e-12},

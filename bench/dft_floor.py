@@ -11,13 +11,14 @@ wrapper, no allocation between them and nothing else of the step.
   matrix product the library applies at that batch, and the counter noise of every noise
   element (compiled).
 
-The cost of calling a compiled program is measured and taken off each compiled part, so the
-floor is a lower bound. A step can be no faster than the sum, so a speed target that allows less time than the floor
-cannot be met on the machine that measured it.
+The cost of calling a compiled program is measured once and taken off each compiled part, so
+the floor is a lower bound. A step can be no faster than the sum, so a speed target that
+allows less time than the floor cannot be met on the machine that measured it.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 
@@ -40,6 +41,7 @@ def seconds(f: Callable[[], object], calls: int = 50, repeats: int = 5) -> float
     return best
 
 
+@functools.cache
 def _overhead() -> float:
     """Seconds of calling a compiled program that does next to nothing: taken off each compiled
     part, so that the floor counts arithmetic, not calls."""
@@ -94,6 +96,14 @@ def census(arch: dft.Architecture) -> dict[str, list[dft.Element]]:
             "gauss_2d": of(dft.GaussKernel2D, dft.LateralInteractions2D), "fields": of(dft.NeuralField),
             "noises": [e for e in of(dft.NormalNoise) if float(e.amplitude.detach()) != 0],
             "kernels_1d": of(dft.GaussKernel1D, dft.MexicanHatKernel1D)}
+
+
+def columns(floor: dict, steps_per_s: float, peer: str) -> dict:
+    """A floor as columns of a bench row: its parts, the steps/s it allows, and that rate over
+    ``steps_per_s`` (the rate it is compared with, named ``peer``)."""
+    allowed = 1e6 / floor["floor_us"]
+    return {**{f"floor_{k.removeprefix('floor_')}": v for k, v in floor.items()},
+            "floor_steps_per_s": allowed, f"floor_vs_{peer}": allowed / steps_per_s}
 
 
 def two_dimensional(arch: dft.Architecture) -> dict:
