@@ -23,6 +23,7 @@ from plants import CartPole
 from train.problems.fitness import stability_f1
 from train.problems.params import ParameterSpace
 from train.problems.problem import RolloutProblem
+from train.problems.rollout import ClosedLoop
 
 from .timing import medians
 
@@ -39,7 +40,7 @@ def make_problem(t_end: float, dt: float, states: int) -> RolloutProblem:
     x0 = torch.zeros(states, 4)
     x0[:, 1] = torch.tensor([math.pi / 6, math.pi / 3, math.pi, -0.3, 0.5, -1.0, 2.0, -2.5])[:states]
     space = ParameterSpace(ctl, ["input_connection.kernel.values", "representation.kernel.values"])
-    return RolloutProblem(ctl, CartPole(), x0, t_end=t_end, dt=dt, fitness=lambda s, a, h: stability_f1(s, h),
+    return RolloutProblem(ClosedLoop(ctl, CartPole(), t_end=t_end, dt=dt), x0, lambda s, a, h: stability_f1(s, h),
                           space=space)
 
 

@@ -27,6 +27,7 @@ from torchfield.trace import MemoryTrace
 from train import fit
 from train.problems.fitness import stability_f1
 from train.problems.problem import Problem, RolloutProblem
+from train.problems.rollout import ClosedLoop
 
 
 def _f1(states, actions, dt):
@@ -84,8 +85,8 @@ def _board_signature(start: int = 0) -> None:
 
 
 def _problem() -> RolloutProblem:
-    return RolloutProblem(LinearFeedback(), CartPole(), torch.tensor([[0.0, 0.3, 0.0, 0.0]]), t_end=0.1, dt=0.025,
-                          fitness=_f1)
+    return RolloutProblem(ClosedLoop(LinearFeedback(), CartPole(), t_end=0.1, dt=0.025),
+                          torch.tensor([[0.0, 0.3, 0.0, 0.0]]), _f1)
 
 
 def _ray(**kwargs: Any) -> Any:
@@ -210,9 +211,9 @@ SURFACES: dict[str, Surface] = {
                            NeuralField, skip=("device", "dtype", "noise_kernel", "activation")),
     "Stimulus": Surface(Stimulus, lambda: {"pattern": 1.0, "intervals": [(0.0, 0.5)]}, Stimulus),
     "TensorBoardLog.start": Surface(lambda start, tmp=None: _board(start), lambda: {"start": 0}, _board_signature),
-    "fit": Surface(fit, lambda: {"controller": LinearFeedback(), "plant": CartPole(),
-                                 "starts": torch.tensor([[0.0, 0.3, 0.0, 0.0]]), "fitness": _f1, "t_end": 0.2,
-                                 "dt": 0.025, "generations": 1, "population": 4}, fit,
+    "fit": Surface(fit, lambda: {"rollout": ClosedLoop(LinearFeedback(), CartPole(), t_end=0.2, dt=0.025),
+                                 "starts": torch.tensor([[0.0, 0.3, 0.0, 0.0]]), "fitness": _f1,
+                                 "generations": 1, "population": 4}, fit,
                    huge=("population",), skip=("out",)),
     "RayEvaluation": Surface(_ray, lambda: {"problem": _problem(), "workers": 1}, _ray_signature, huge=("workers",)),
     "distributed": Surface(_distributed, lambda: {"problem": _problem(), "workers": 1}, _distributed_signature,

@@ -83,6 +83,7 @@ from torchfield import (  # noqa: E402
 from train.problems.fitness import stability_f1  # noqa: E402
 from train.problems.params import ParameterSpace  # noqa: E402
 from train.problems.problem import FunctionProblem, RolloutProblem  # noqa: E402
+from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import FORMAT, MAGIC, CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from train.runs.cli import positive, seed  # noqa: E402
 from train.runs.report import write_atomically, write_json  # noqa: E402
@@ -98,6 +99,7 @@ from train.walker.controllers import load_tuned  # noqa: E402
 from train.walker.controllers import walker as named_walker  # noqa: E402
 from train.walker.gainmap import load_map  # noqa: E402
 from train.walker.smnf import SMNFSettings  # noqa: E402
+from train.walker.walk import Walk
 
 ROOT = Path(__file__).resolve().parents[1]
 NAN, INF = math.nan, math.inf
@@ -436,8 +438,8 @@ def controller(**kw: Any) -> LayeredController:
 def cart_problem(x0: torch.Tensor | None = None, **kw: Any) -> RolloutProblem:
     x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0], [0.0, -0.1, 0.0, 0.0]]) if x0 is None else x0
     fitness = kw.pop("fitness", lambda s, a, dt: stability_f1(s, dt))
-    return RolloutProblem(LinearFeedback(), CartPole(), x0, t_end=kw.pop("t_end", 0.1), dt=kw.pop("dt", 0.025),
-                          fitness=fitness, **kw)
+    return RolloutProblem(ClosedLoop(LinearFeedback(), CartPole(), t_end=kw.pop("t_end", 0.1), dt=kw.pop("dt", 0.025)),
+                          x0, fitness, **kw)
 
 
 class TunedGain(GainLaw):
@@ -458,8 +460,8 @@ def walker_problem(starts: list | None = None, **kw: Any) -> RolloutProblem:
     law = TunedGain()
     walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(law))
     v = torch.tensor(WALK_STARTS if starts is None else starts)
-    return RolloutProblem(law, walker, v, t_end=kw.pop("t_end", 0.5), dt=kw.pop("dt", 0.02),
-                          fitness=lambda record, dt: -record.effort, **kw)
+    return RolloutProblem(Walk(walker, t_end=kw.pop("t_end", 0.5), dt=kw.pop("dt", 0.02)),
+                          v, lambda record, dt: -record.effort, **kw)
 
 
 class Hopeless(FunctionProblem):
@@ -835,9 +837,9 @@ def nan_cases() -> list[Case]:
 
     for label, x0 in [("nan", [[0.0, NAN, 0.0, 0.0]]), ("inf", [[0.0, 0.1, INF, 0.0]]),
                       ("one-nan-of-five", [[0.0, 0.1 * i, 0.0, 0.0] for i in range(4)] + [[NAN, 0.0, 0.0, 0.0]])]:
-        add(refuse(cat, f"RolloutProblem[cartpole]:start-{label}", "`initial_states`",
+        add(refuse(cat, f"RolloutProblem[cartpole]:start-{label}", "`starts`",
                    lambda _, x=x0: cart_problem(torch.tensor(x))))
-    add(refuse(cat, "RolloutProblem[walker]:start-nan", "`initial_states`",
+    add(refuse(cat, "RolloutProblem[walker]:start-nan", "`starts`",
                in64(lambda _: walker_problem([[0.2, -0.2], [NAN, -0.2]]))))
 
     def evaluate(make_population: Callable[[torch.Tensor], torch.Tensor], method: str = "evaluate"):
@@ -998,7 +1000,7 @@ def train_cases() -> list[Case]:
     add(refuse(cat, "RolloutProblem[walker]:too-many-steps", "`t_end`", in64(lambda _: walker_problem(t_end=1e9))))
     for label, x0 in [("empty", torch.zeros(0, 4)), ("width-3", torch.zeros(2, 3)), ("1d", torch.zeros(4)),
                       ("list", [[0.0, 0.1, 0.0, 0.0]])]:
-        add(refuse(cat, f"RolloutProblem:initial_states-{label}", "`initial_states`", lambda _, x=x0: cart_problem(x)))
+        add(refuse(cat, f"RolloutProblem:starts-{label}", "`starts`", lambda _, x=x0: cart_problem(x)))
     add(refuse(cat, "RolloutProblem:reduce", "`reduce`", lambda _: cart_problem(reduce="median")))
 
     def evaluate(population: Callable[[int], Any]) -> Callable[[Workspace], Any]:
@@ -1715,9 +1717,9 @@ def run_folder_cases() -> list[Case]:
                   lambda sh: sh.facts["first"][0] == 130 and sh.code == 0 and sh.facts["same"], resumed))
 
         def double(ws: Workspace, go: Callable = again, step: tuple = step, kind: str = kind) -> Shell:
-            import train.runs.runner as runner
+            import train.runs.recorders as recorders
 
-            sh = go(patches=[interrupt(*step, at=2), interrupt(runner, "save_checkpoint", at=2)])(ws)
+            sh = go(patches=[interrupt(*step, at=2), interrupt(recorders, "save_checkpoint", at=2)])(ws)
             sh.facts = {"generation": load_checkpoint(ws / "run" / "checkpoint.pt")["generation"],
                         "params": (ws / "run" / PARAMS[kind]).is_file() if kind in PARAMS else True}
             return sh

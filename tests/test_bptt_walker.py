@@ -13,13 +13,14 @@ from train.problems.params import ParameterSpace
 from train.problems.problem import RolloutProblem
 from train.runs.runner import make_trainer, run
 from train.search.bptt import BPTT
+from train.walker.walk import Walk
 
 
 def _problem(fitness=walk_fitness, log=(), starts=WALK_STARTS):
     law = AffinePolicy()
     walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(law))
     space = ParameterSpace(law, ["k0", "slope"], log=list(log))
-    return law, space, RolloutProblem(law, walker, starts, t_end=2.0, dt=0.02, fitness=fitness, space=space)
+    return law, space, RolloutProblem(Walk(walker, t_end=2.0, dt=0.02), starts, fitness, space=space)
 
 
 def test_a_log_entry_takes_a_relative_step(float64):
@@ -70,14 +71,14 @@ def test_the_line_search_halves_until_the_rollout_stays_finite(float64):
     """Proposals further than 0.1 from the start diverge: lr 0.4 -> 0.2 -> 0.1 is taken on the third try."""
     law, space, problem = _problem()
     x0 = space.get().clone()
-    fitness_of = problem._fitness
+    fitness_of = problem._score
 
     def guarded_fitness(outputs, rollouts):
         far = float((space.get() - x0).abs().max()) > 0.1 + 1e-9
         value = fitness_of(outputs, rollouts)
         return torch.full_like(value, -math.inf) if far else value
 
-    problem._fitness = guarded_fitness
+    problem._score = guarded_fitness
     trainer = BPTT(problem, lr=0.4, clip=None)
     info = trainer.step()
     assert info["rejected"] == 2 and info["lr"] == pytest.approx(0.1)
@@ -99,8 +100,8 @@ def test_a_guarded_run_resumes_exactly(tmp_path, float64):
     def trained(out, generations, resume=False):
         law, space, problem = _problem(log=["k0"])
         _, _, guard = _problem(log=["k0"])
-        guard = RolloutProblem(law, problem.plant, WALK_STARTS[:1], t_end=1.0, dt=0.02,
-                               fitness=lambda r, dt: -1e3 * r.fallen.double(), space=space)
+        guard = RolloutProblem(Walk(problem.rollout.plant, t_end=1.0, dt=0.02),
+                               WALK_STARTS[:1], lambda r, dt: -1e3 * r.fallen.double(), space=space)
         trainer = BPTT(problem, lr=0.2, clip=None, guard=guard)
         return run(trainer, generations=generations, out=out, config={"k": 1}, resume=resume, progress=False)
 

@@ -15,6 +15,7 @@ from plants import CartPole
 from train.problems.fitness import stability_f1
 from train.problems.params import ParameterSpace
 from train.problems.problem import FunctionProblem, RolloutProblem
+from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import load_checkpoint
 from train.runs.runner import make_trainer, run
 
@@ -46,8 +47,8 @@ def field_problem(t_end=0.5):
                                action_connection=tf.Connection(n, tf.WizardHat(1.0, 2.0, 0.0, radius=5)), dt=0.025)
     space = ParameterSpace(ctl, ["input_connection.kernel.values", "representation.kernel.values"])
     x0 = torch.tensor([[0.0, 0.3, 0.0, 0.0], [0.0, -0.2, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0]])
-    return RolloutProblem(ctl, CartPole(), x0, t_end=t_end, dt=0.025, fitness=lambda s, a, dt: stability_f1(s, dt),
-                          space=space)
+    return RolloutProblem(ClosedLoop(ctl, CartPole(), t_end=t_end, dt=0.025),
+                          x0, lambda s, a, dt: stability_f1(s, dt), space=space)
 
 
 def population(problem, p=7, seed=1):

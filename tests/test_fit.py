@@ -11,6 +11,8 @@ from plants import CartPole, SimplestWalker, SwingLegPD
 from train import FitResult, fit
 from train.problems.fitness import stability_f1
 from train.problems.problem import RolloutProblem
+from train.problems.rollout import ClosedLoop
+from train.walker.walk import Walk
 
 
 def starts():
@@ -30,7 +32,7 @@ def weak_feedback():
 
 
 def mean_f1(ctl):
-    problem = RolloutProblem(ctl, CartPole(), starts(), t_end=2.0, dt=0.025, fitness=f1)
+    problem = RolloutProblem(ClosedLoop(ctl, CartPole(), t_end=2.0, dt=0.025), starts(), f1)
     return -problem.loss().item()
 
 
@@ -38,7 +40,7 @@ def mean_f1(ctl):
 def test_fit_improves_a_cartpole_controller_and_leaves_it_holding_the_best(float64, method):
     ctl = weak_feedback()
     before = mean_f1(ctl)
-    result = fit(ctl, CartPole(), starts(), fitness=f1, t_end=2.0, dt=0.025, method=method, generations=6,
+    result = fit(ClosedLoop(ctl, CartPole(), t_end=2.0, dt=0.025), starts(), fitness=f1, method=method, generations=6,
                  population=8, sigma=0.5, lr=0.05)
     assert isinstance(result, FitResult) and result.generations == 6 and not result.interrupted
     assert len(result.log) == 6
@@ -52,9 +54,9 @@ def test_fit_improves_a_cartpole_controller_and_leaves_it_holding_the_best(float
 def test_fit_tunes_a_gain_law_in_the_walkers_hip(float64):
     law = AffinePolicy(k0=60.0, slope=-100.0)
     walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(law))
-    start = RolloutProblem(law, walker, WALK_STARTS, t_end=4.0, dt=0.02, fitness=walk_fitness)
+    start = RolloutProblem(Walk(walker, t_end=4.0, dt=0.02), WALK_STARTS, walk_fitness)
     before = start.evaluate(start.space.get()[None]).fitness.item()
-    result = fit(law, walker, WALK_STARTS, fitness=walk_fitness, t_end=4.0, dt=0.02, method="cmaes",
+    result = fit(Walk(walker, t_end=4.0, dt=0.02), WALK_STARTS, fitness=walk_fitness, method="cmaes",
                  generations=3, population=6, sigma=5.0, tuned=["k0"])
     assert result.fitness >= before and result.vector.shape == (1,)
     assert law.k0.item() == pytest.approx(result.vector.item()) and law.slope.item() == -100.0  # only k0 tuned
@@ -62,14 +64,14 @@ def test_fit_tunes_a_gain_law_in_the_walkers_hip(float64):
 
 def test_fit_resumes_a_run_folder_to_the_same_result(float64, tmp_path):
     whole = weak_feedback()
-    fit(whole, CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=4, population=6,
-        out=tmp_path / "whole")
+    fit(ClosedLoop(whole, CartPole(), t_end=1.0, dt=0.025), starts(), fitness=f1, method="haea", generations=4,
+        population=6, out=tmp_path / "whole")
     part = weak_feedback()
-    fit(part, CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=2, population=6,
-        out=tmp_path / "part")
+    fit(ClosedLoop(part, CartPole(), t_end=1.0, dt=0.025), starts(), fitness=f1, method="haea", generations=2,
+        population=6, out=tmp_path / "part")
     resumed = weak_feedback()
-    result = fit(resumed, CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, method="haea", generations=4,
-                 population=6, out=tmp_path / "part", resume=True)
+    result = fit(ClosedLoop(resumed, CartPole(), t_end=1.0, dt=0.025), starts(), fitness=f1, method="haea",
+                 generations=4, population=6, out=tmp_path / "part", resume=True)
     assert result.generations == 4
     assert torch.equal(resumed.gains, whole.gains)
     assert (tmp_path / "part" / "log.jsonl").read_text().count("\n") == 4
@@ -77,11 +79,11 @@ def test_fit_resumes_a_run_folder_to_the_same_result(float64, tmp_path):
 
 def test_fit_names_a_bad_method_or_parameter():
     with pytest.raises(ValueError, match="`method` must be one of"):
-        fit(LinearFeedback(), CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, method="sgd")
+        fit(ClosedLoop(LinearFeedback(), CartPole(), t_end=1.0, dt=0.025), starts(), fitness=f1, method="sgd")
     with pytest.raises(ValueError, match="unknown parameter name"):
-        fit(LinearFeedback(), CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, tuned=["gain"])
+        fit(ClosedLoop(LinearFeedback(), CartPole(), t_end=1.0, dt=0.025), starts(), fitness=f1, tuned=["gain"])
     with pytest.raises(ValueError, match="`generations`"):
-        fit(LinearFeedback(), CartPole(), starts(), fitness=f1, t_end=1.0, dt=0.025, generations=-1)
+        fit(ClosedLoop(LinearFeedback(), CartPole(), t_end=1.0, dt=0.025), starts(), fitness=f1, generations=-1)
     assert math.isfinite(mean_f1(LinearFeedback()))
 
 
@@ -93,7 +95,7 @@ BAD_FITS = [
     ({"fitness": lambda s, a, dt: 1.0}, ValueError, "got float"),
     ({"fitness": 3}, TypeError, "`fitness` must be a function"),
     ({"plant": "cartpole"}, TypeError, "`plant` must be a plants.Plant"),
-    ({"controller": "lin"}, TypeError, "`controller` must be an nn.Module"),
+    ({"controller": "lin"}, TypeError, "`controller` must be a module with initial_state"),
     ({"tuned": "gains"}, TypeError, r"`tuned` must be a list of parameter names"),
     ({"tuned": [0]}, TypeError, r"`tuned` must be a list"),
     ({"lr": float("nan")}, ValueError, "`lr` must be positive"),
@@ -108,8 +110,13 @@ def test_fit_refuses_bad_arguments_naming_them(float64, change, error, says):
     args = {"controller": LinearFeedback(), "plant": CartPole(), "starts": starts(), "fitness": f1}
     args.update(change)
     with pytest.raises(error, match=says):
-        fit(args.pop("controller"), args.pop("plant"), args.pop("starts"), **args, t_end=0.5, dt=0.025,
-            method="cmaes", generations=1, population=4)
+        loop = ClosedLoop(args.pop("controller"), args.pop("plant"), t_end=0.5, dt=0.025)
+        fit(loop, args.pop("starts"), **args, method="cmaes", generations=1, population=4)
+
+
+def test_fit_takes_a_rollout_holding_the_controller():
+    with pytest.raises(TypeError, match="`rollout` must be a rollout module.*LinearFeedback"):
+        fit(LinearFeedback(), starts(), fitness=f1)
 
 
 def test_bptt_names_a_rollout_without_a_gradient(float64):
@@ -117,7 +124,8 @@ def test_bptt_names_a_rollout_without_a_gradient(float64):
         return (states[..., 1].abs() < 0.2).to(states.dtype).mean(0)
 
     with pytest.raises(ValueError, match="method 'bptt' needs a fitness differentiable"):
-        fit(LinearFeedback(), CartPole(), starts(), fitness=hard, t_end=0.5, dt=0.025, method="bptt", generations=1)
+        fit(ClosedLoop(LinearFeedback(), CartPole(), t_end=0.5, dt=0.025), starts(), fitness=hard, method="bptt",
+            generations=1)
 
 
 def f1_doubled(states, actions, dt):
@@ -131,11 +139,11 @@ def f1_doubled(states, actions, dt):
 ])
 def test_a_resume_with_another_fitness_starts_or_plant_is_refused(float64, tmp_path, change, differs):
     args = {"plant": CartPole(), "starts": starts(), "fitness": f1}
-    fit(weak_feedback(), args["plant"], args["starts"], fitness=f1, t_end=0.5, dt=0.025, method="haea",
+    fit(ClosedLoop(weak_feedback(), args["plant"], t_end=0.5, dt=0.025), args["starts"], fitness=f1, method="haea",
         generations=1, population=4, out=tmp_path)
     log = (tmp_path / "log.jsonl").read_text()
     args.update(change)
     with pytest.raises(ValueError, match=f"differs in: {differs}"):
-        fit(weak_feedback(), args["plant"], args["starts"], fitness=args["fitness"], t_end=0.5, dt=0.025,
+        fit(ClosedLoop(weak_feedback(), args["plant"], t_end=0.5, dt=0.025), args["starts"], fitness=args["fitness"],
             method="haea", generations=2, population=4, out=tmp_path, resume=True)
     assert (tmp_path / "log.jsonl").read_text() == log  # nothing written to the run

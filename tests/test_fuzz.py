@@ -27,6 +27,7 @@ from torchfield.kernels import ArrayKernel, Gaussian, MexicanHat, WizardHat
 from train.problems.fitness import stability_f1
 from train.problems.params import ParameterSpace
 from train.problems.problem import RolloutProblem
+from train.problems.rollout import ClosedLoop
 
 FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SLOW = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -220,9 +221,9 @@ def test_walker(gamma, k_phi, phi_ref, v):
        st.one_of(st.floats(0.01, 0.05), st.sampled_from(EDGE)), st.integers(0, 3),
        st.lists(st.one_of(st.floats(-40, 5), st.sampled_from([math.nan, math.inf])), min_size=4, max_size=4))
 def test_rollout_problem(x0, t_end, dt, population_size, individual):
-    problem = attempt(lambda: RolloutProblem(LinearFeedback(), CartPole(), torch.tensor([x0]), t_end=t_end, dt=dt,
-                                             fitness=lambda s, a, dt: stability_f1(s, dt)),
-                      ["initial_states", "t_end", "dt"])
+    problem = attempt(lambda: RolloutProblem(ClosedLoop(LinearFeedback(), CartPole(), t_end=t_end, dt=dt),
+                                             torch.tensor([x0]), lambda s, a, dt: stability_f1(s, dt)),
+                      ["starts", "t_end", "dt"])
     if problem is None:
         return
     population = torch.tensor([individual] * population_size).reshape(population_size, 4)

@@ -11,6 +11,7 @@ from conftest import LinearFeedback
 from plants import CartPole
 from train.problems.fitness import stability_f1
 from train.problems.problem import RolloutProblem
+from train.problems.rollout import ClosedLoop
 from train.runs.runner import make_trainer
 from train.search.cmaes import CMAES
 from train.search.haea import HAEA
@@ -35,7 +36,7 @@ def f1(states, actions, dt):
 
 def cartpole_problem() -> RolloutProblem:
     x0 = torch.tensor([[0.0, math.pi / 6, 0, 0], [0.0, -0.3, 0, 0]])
-    return RolloutProblem(LinearFeedback(), CartPole(), x0, t_end=0.5, dt=0.025, fitness=f1)
+    return RolloutProblem(ClosedLoop(LinearFeedback(), CartPole(), t_end=0.5, dt=0.025), x0, f1)
 
 
 @pytest.mark.parametrize("name", sorted(ALGORITHMS))

@@ -13,6 +13,7 @@ from torchfield.coding import ArgmaxDecoder, CentroidDecoder, ValueMapDecoder, V
 from torchfield.kernels import ArrayKernel, Gaussian, MexicanHat, WizardHat
 from train.problems.fitness import stability_f1
 from train.problems.problem import RolloutProblem
+from train.problems.rollout import ClosedLoop
 
 NAN = float("nan")
 
@@ -168,18 +169,18 @@ def test_field_step_under_no_validation_propagates_nan():
 
 def _cartpole_problem(x0=None, **kw):
     x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0], [0.0, -0.1, 0.0, 0.0]]) if x0 is None else x0
-    return RolloutProblem(LinearFeedback(), CartPole(), x0, t_end=kw.pop("t_end", 0.5), dt=kw.pop("dt", 0.025),
-                          fitness=lambda s, a, dt: stability_f1(s, dt))
+    return RolloutProblem(ClosedLoop(LinearFeedback(), CartPole(), t_end=kw.pop("t_end", 0.5), dt=kw.pop("dt", 0.025)),
+                          x0, lambda s, a, dt: stability_f1(s, dt))
 
 
 @pytest.mark.parametrize("bad", [NAN, float("inf")])
-def test_rollout_problem_refuses_non_finite_initial_states(bad):
-    with pytest.raises(ValueError, match="`initial_states`"):
+def test_rollout_problem_refuses_non_finite_starts(bad):
+    with pytest.raises(ValueError, match="`starts`"):
         _cartpole_problem(torch.tensor([[0.0, bad, 0.0, 0.0]]))
 
 
 @pytest.mark.parametrize("kw, name", [({"dt": 0.0}, "`dt`"), ({"dt": -0.1}, "`dt`"), ({"t_end": NAN}, "`t_end`"),
-                                      ({"x0": torch.zeros(0, 4)}, "`initial_states`")])
+                                      ({"x0": torch.zeros(0, 4)}, "`starts`")])
 def test_rollout_problem_refuses_bad_arguments(kw, name):
     with pytest.raises(ValueError, match=name):
         _cartpole_problem(**kw)

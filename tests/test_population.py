@@ -11,6 +11,7 @@ from train.problems.problem import RolloutProblem
 from train.walker.controllers import walker as chapter_walker
 from train.walker.gainmap import load_map
 from train.walker.tuning import PARAMETERS, check_points, problem
+from train.walker.walk import Walk
 
 V = torch.tensor([[0.02, -0.39], [0.1, -0.2], [0.3, -0.05]], dtype=torch.float64)  # the last one falls
 
@@ -69,7 +70,7 @@ def test_the_tuners_problem_scores_a_generation_in_one_batch_as_one_by_one(float
     required = torch.ones(points.shape[0], dtype=torch.bool)
     prob = problem(load_map(), required, points, t_end=2.0, t_check=1.5, dt=0.02)
     part = prob.parts[1]
-    assert isinstance(part, RolloutProblem) and not part.batched
+    assert isinstance(part, RolloutProblem) and isinstance(part.rollout, Walk)
     x = part.space.get()
     population = torch.stack([x, x + 0.05, x - 0.05, x.clone().fill_(math.nan)])
     batched = prob.evaluate(population)
@@ -128,8 +129,7 @@ def test_a_law_vmap_cannot_map_is_refused_and_its_generation_runs_one_by_one(flo
     walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(StrikePolicy(policy)))
     with pytest.raises(NotMappable, match="cannot be mapped over parameter sets"):
         population_walker(walker, {"policy.k": torch.tensor([60.0, 100.0])})
-    prob = RolloutProblem(policy, walker, V[:2], t_end=1.0, dt=0.01,
-                          fitness=lambda record, dt: -record.effort)
+    prob = RolloutProblem(Walk(walker, t_end=1.0, dt=0.01, controller=policy), V[:2], lambda record, dt: -record.effort)
     population = torch.tensor([[60.0], [100.0], [150.0]])
     batched, looped = prob.evaluate(population), prob.evaluate_loop(population)
     torch.testing.assert_close(batched.fitness, looped.fitness, rtol=0, atol=1e-12)

@@ -10,19 +10,16 @@ import pytest
 import torch
 from conftest import LinearFeedback
 from test_train import cartpole_problem
-from test_training_path import WALK_STARTS, walker_problem
 
 from plants import CartPole
 from train.cartpole.__main__ import main as cartpole_main
-from train.problems.fitness import stability_f1
-from train.problems.problem import RolloutProblem
-from train.problems.rollout import ClosedLoop, PopulationSampled
+from train.problems.rollout import ClosedLoop
 
 
 def test_compiled_stack_equals_the_vmapped_and_the_per_individual_fitness(float64):
     eager = cartpole_problem(t_end=1.0)
     compiled = cartpole_problem(t_end=1.0)
-    compiled.compiled = True
+    compiled.rollout.compiled = True
     g = torch.Generator().manual_seed(5)
     population = eager.space.get() + 0.3 * torch.randn(3, eager.dim, generator=g, dtype=torch.float64)
     population[1, 0] = math.nan  # a diverged individual stays diverged in the stack
@@ -38,12 +35,11 @@ def test_compiled_stack_equals_the_vmapped_and_the_per_individual_fitness(float6
 def test_the_stack_is_individual_major_and_starts_every_individual_at_the_same_states(float64):
     ctl = LinearFeedback()
     x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0], [0.0, -0.1, 0.0, 0.0]])
-    loop = ClosedLoop(ctl, CartPole(), dt=0.025, steps=20)
-    system = PopulationSampled(ctl, CartPole())
+    loop = ClosedLoop(ctl, CartPole(), t_end=0.5, dt=0.025)
     gains = dict(ctl.named_parameters())
-    system.params = {k: torch.stack([v.detach(), 2 * v.detach()]) for k, v in gains.items()}
+    params = {k: torch.stack([v.detach(), 2 * v.detach()]) for k, v in gains.items()}
     with torch.no_grad():
-        states, actions = loop.population(system, x0)
+        states, actions = loop.stack(params, x0)
         ref_states, ref_actions = loop(x0)
     assert states.shape == (21, 4, 4) and actions.shape == (20, 4)
     torch.testing.assert_close(states[:, :2], ref_states, rtol=0, atol=1e-12)  # individual 0: the module's own gains
@@ -52,15 +48,9 @@ def test_the_stack_is_individual_major_and_starts_every_individual_at_the_same_s
     assert not torch.allclose(actions[:, 2:], actions[:, :2])  # doubled gains push harder
 
 
-def test_compiled_takes_a_bool_and_only_sampled_controllers():
-    x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0]])
+def test_compiled_takes_a_bool():
     with pytest.raises(TypeError, match="`compiled` must be True or False"):
-        RolloutProblem(LinearFeedback(), CartPole(), x0, t_end=1.0, dt=0.025,
-                       fitness=lambda s, a, dt: stability_f1(s, dt), compiled="yes")
-    law, problem = walker_problem()
-    with pytest.raises(ValueError, match="sampled controllers"):
-        RolloutProblem(law, problem.plant, WALK_STARTS, t_end=1.0, dt=0.02, fitness=problem.fitness_fn,
-                       compiled=True)
+        ClosedLoop(LinearFeedback(), CartPole(), t_end=1.0, dt=0.025, compiled="yes")
 
 
 def test_evolve_command_takes_a_compile_choice(tmp_path, capsys):
@@ -104,12 +94,10 @@ def test_each_individual_starts_from_its_own_initial_state(float64):
     ctl = field_controller()
     space = ParameterSpace(ctl, ["representation.rest"])  # the resting level is also the field's initial state
     x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0], [0.0, -0.1, 0.0, 0.3]])
-    loop = ClosedLoop(ctl, CartPole(), dt=0.025, steps=8)
-    system = PopulationSampled(ctl, CartPole())
+    loop = ClosedLoop(ctl, CartPole(), t_end=0.2, dt=0.025)
     rests = torch.tensor([[-0.5], [0.4]])  # above zero the whole field fires at once
-    system.params = space.stacked(rests)
     with torch.no_grad():
-        states, actions = loop.population(system, x0)
+        states, actions = loop.stack(space.stacked(rests), x0)
         for i, rest in enumerate(rests):
             space.set(rest)
             ref_states, ref_actions = loop(x0)
@@ -124,7 +112,7 @@ torch.set_default_dtype(torch.float64)
 from plants import CartPole, compiled
 from train.cartpole.controllers import evolvable
 from train.cartpole.problem import start_states
-from train.problems.rollout import ClosedLoop, PopulationSampled
+from train.problems.rollout import ClosedLoop
 built = []
 original = compiled._build
 compiled._build = lambda *a: (built.append(1), original(*a))[1]
@@ -135,16 +123,14 @@ x0 = start_states("grid")[::7]
 gaps = []
 for scale, length in ((0.05, 0.5), (0.3, 0.6)):  # other parameter sets, and a pole the program was not built on
     plant = CartPole(l=length)
-    loop = ClosedLoop(controller, plant, dt=0.025, steps=40)
     base = torch.cat([dict(controller.named_parameters())[n].detach() for n in names])
     stacked = base + scale * torch.randn(2, 42, generator=g)
     params = {names[0]: stacked[:, :21], names[1]: stacked[:, 21:]}  # views, as ParameterSpace.stacked gives
     results = []
     for on in (False, True):
-        system = PopulationSampled(controller, plant, compiled=on)
-        system.params = params
+        loop = ClosedLoop(controller, plant, t_end=1.0, dt=0.025, compiled=on)
         with torch.no_grad():
-            results.append(loop.population(system, x0))
+            results.append(loop.stack(params, x0))
     gaps.append(max(float((a - b).abs().max()) for a, b in zip(*results)))
 print(json.dumps({"built": len(built), "gaps": gaps}))
 """

@@ -6,18 +6,21 @@ import json
 
 import pytest
 import torch
+from conftest import LinearFeedback
+from test_training_path import AffinePolicy
 from torch import nn
 
 import torchfield as tf
-from plants import CartPole
+from plants import CartPole, SimplestWalker, SwingLegPD
 from train.cartpole.controllers import AngleWrapped
 from train.cartpole.goal import GoalSeeking
 from train.cartpole.rnn import FuzzyRNN, TwoExperts
 from train.problems.gym_problem import PopulationController
 from train.problems.params import ParameterSpace
 from train.problems.problem import Evaluation, FunctionProblem, Problem, RolloutProblem
-from train.problems.rollout import ClosedLoop
+from train.problems.rollout import ClosedLoop, Rollout
 from train.runs.runner import make_trainer, run
+from train.walker.walk import Walk
 
 
 @pytest.mark.parametrize("kind", [tf.LayeredController, AngleWrapped, GoalSeeking, FuzzyRNN, TwoExperts,
@@ -28,10 +31,50 @@ def test_every_shipped_controller_is_a_controller(kind):
 
 def test_a_closed_loop_refuses_a_module_without_the_controller_methods():
     with pytest.raises(TypeError, match=r"initial_state\(batch_size\) and act\(state, observation\).*Linear"):
-        ClosedLoop(nn.Linear(4, 1), CartPole(), dt=0.025, steps=3)
-    with pytest.raises(TypeError, match=r"act\(state, observation\).*Linear"):
-        RolloutProblem(nn.Linear(4, 1), CartPole(), torch.zeros(1, 4), t_end=0.1, dt=0.025,
-                       fitness=lambda states, actions, dt: states.sum())
+        ClosedLoop(nn.Linear(4, 1), CartPole(), t_end=0.075, dt=0.025)
+
+
+def test_both_rollouts_are_rollouts_and_know_their_starts():
+    loop = ClosedLoop(LinearFeedback(), CartPole(), t_end=0.1, dt=0.025)
+    law = AffinePolicy()
+    walk = Walk(SimplestWalker(gamma=0.004, hip=SwingLegPD(law)), t_end=0.1, dt=0.02)
+    assert isinstance(loop, Rollout) and isinstance(walk, Rollout)
+    assert (loop.start_width, loop.steps) == (4, 4) and (walk.start_width, walk.steps) == (2, 5)
+    assert walk.controller is law
+    with pytest.raises(ValueError, match=r"`starts` must have shape \(K, 2\)"):
+        RolloutProblem(walk, torch.zeros(1, 4), lambda record, dt: -record.effort)
+    with pytest.raises(ValueError, match="has events.*Walk"):
+        ClosedLoop(LinearFeedback(), SimplestWalker(gamma=0.004, hip=SwingLegPD(law)), t_end=0.1, dt=0.02)
+
+
+def test_a_rollout_problem_refuses_what_is_not_a_rollout():
+    with pytest.raises(TypeError, match="`rollout` must be a rollout module.*Linear"):
+        RolloutProblem(nn.Linear(4, 1), torch.zeros(1, 4), lambda states, actions, dt: states.sum())
+
+
+class Drift(nn.Module):
+    """A rollout of its own: a point moving at the controller's speed, scored by where it ends."""
+
+    start_width, dt, steps = 1, 0.5, 2
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.controller = nn.Linear(1, 1, bias=False)
+
+    def forward(self, starts: torch.Tensor) -> tuple[torch.Tensor]:
+        return (starts[:, 0] + self.steps * self.dt * self.controller.weight[0, 0],)
+
+    def population(self, params, starts, score):
+        return torch.stack([score((starts[:, 0] + self.steps * self.dt * w[0, 0],), starts.shape[0])
+                            for w in params["weight"]])
+
+
+def test_any_module_with_the_rollout_members_trains_through_a_rollout_problem():
+    problem = RolloutProblem(Drift(), torch.tensor([[0.0], [1.0]]), lambda end, dt: -(end - 3.0) ** 2)
+    result = problem.evaluate(torch.tensor([[2.0], [2.5], [float("nan")]]))
+    # ends 2 and 3, then 2.5 and 3.5: mean -(1 + 0) / 2 and -(0.25 + 0.25) / 2
+    assert result.fitness[:2].tolist() == [-0.5, -0.25] and result.diverged.tolist() == [False, False, True]
+    torch.testing.assert_close(problem.evaluate_loop(torch.tensor([[2.0], [2.5]])).fitness, result.fitness[:2])
 
 
 def test_the_problems_declare_what_the_run_loop_reads():

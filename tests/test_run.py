@@ -11,6 +11,7 @@ from plants import CartPole
 from train.problems.fitness import stability_f1
 from train.problems.params import ParameterSpace
 from train.problems.problem import RolloutProblem
+from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from train.runs.runner import make_trainer, run
 
@@ -26,15 +27,15 @@ def smooth_problem(activation=None, t_end=0.5, n=11, rest=-0.5):
                                action_connection=act, dt=0.025)
     space = ParameterSpace(ctl, ["input_connection.kernel.values", "representation.kernel.values"])
     x0 = torch.tensor([[0.0, 0.3, 0.0, 0.0], [0.0, -0.2, 0.0, 0.0]])
-    return RolloutProblem(ctl, CartPole(), x0, t_end=t_end, dt=0.025,
-                          fitness=lambda s, a, dt: stability_f1(s, dt), space=space)
+    return RolloutProblem(ClosedLoop(ctl, CartPole(), t_end=t_end, dt=0.025),
+                          x0, lambda s, a, dt: stability_f1(s, dt), space=space)
 
 
 @pytest.mark.parametrize("rollout", [{}, {"checkpoint_every": 5}, {"truncate": 100}])
 def test_bptt_gradient_matches_finite_differences(rollout, float64):
     problem = smooth_problem()
-    problem.loop.truncate = rollout.get("truncate")
-    problem.loop.checkpoint_every = rollout.get("checkpoint_every")
+    problem.rollout.truncate = rollout.get("truncate")
+    problem.rollout.checkpoint_every = rollout.get("checkpoint_every")
     values = problem.controller.representation.kernel.values
     loss = problem.loss()
     (grad,) = torch.autograd.grad(loss, values)
@@ -54,7 +55,7 @@ def test_truncated_bptt_cuts_the_gradient(float64):
     problem = smooth_problem()
     values = problem.controller.representation.kernel.values
     (full,) = torch.autograd.grad(problem.loss(), values)
-    problem.loop.truncate = 4
+    problem.rollout.truncate = 4
     (cut,) = torch.autograd.grad(problem.loss(), values)
     assert torch.isfinite(cut).all() and not torch.allclose(full, cut)
 
@@ -66,7 +67,7 @@ def test_heaviside_field_trains_through_the_surrogate():
         values.copy_(torch.tensor([1.0, 0.6, 0.2, 0.0, -0.1, -0.1]))
         ctl, c = problem.controller, problem.controller.initial_state(2)
         for _ in range(10):
-            step = ctl.act(c, problem.initial_states)
+            step = ctl.act(c, problem.starts)
             c = step.state
         assert 0 < step.rates.sum() < step.rates.numel()  # a bump, not a silent or saturated field
     (grad,) = torch.autograd.grad(problem.loss(), values)
@@ -194,9 +195,9 @@ def test_bad_config():
         make_trainer(problem, "sgd")
     with pytest.raises(ValueError, match="`resume` needs `out`"):
         run(make_trainer(problem, "haea", population=4), generations=1, resume=True, progress=False)
-    with pytest.raises(ValueError, match="`initial_states`"):
-        RolloutProblem(problem.controller, CartPole(), torch.zeros(2, 3), t_end=1.0, dt=0.025,
-                       fitness=lambda s, a, dt: stability_f1(s, dt))
+    with pytest.raises(ValueError, match="`starts`"):
+        RolloutProblem(ClosedLoop(problem.controller, CartPole(), t_end=1.0, dt=0.025),
+                       torch.zeros(2, 3), lambda s, a, dt: stability_f1(s, dt))
     with pytest.raises(ValueError, match="`lr`"):
         make_trainer(problem, "bptt", lr=-1.0)
     assert math.isfinite(problem.loss().item())
@@ -277,12 +278,12 @@ def test_cli_runs_resumes_and_refuses_a_changed_config(tmp_path, capsys):
 
 def test_truncation_points_hold_with_checkpointing(float64):
     problem = smooth_problem()
-    problem.loop.truncate, problem.loop.checkpoint_every = 10, 4
-    x0 = problem.initial_states.clone().requires_grad_(True)
-    states, _ = problem.loop(x0)
+    problem.rollout.truncate, problem.rollout.checkpoint_every = 10, 4
+    x0 = problem.starts.clone().requires_grad_(True)
+    states, _ = problem.rollout(x0)
     (grad,) = torch.autograd.grad(states[15].sum(), x0)
     assert torch.equal(grad, torch.zeros_like(grad))  # step 15 lies after the cut at step 10
-    (grad,) = torch.autograd.grad(problem.loop(x0)[0][8].sum(), x0)
+    (grad,) = torch.autograd.grad(problem.rollout(x0)[0][8].sum(), x0)
     assert grad.abs().sum() > 0
 
 

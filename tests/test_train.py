@@ -11,6 +11,7 @@ from plants import CartPole
 from train.problems.fitness import stability_f1
 from train.problems.params import ParameterSpace
 from train.problems.problem import FunctionProblem, RolloutProblem
+from train.problems.rollout import ClosedLoop
 from train.search.cmaes import CMAES
 from train.search.haea import HAEA
 from train.search.operators import BlendCrossover, GaussianMutation
@@ -39,8 +40,8 @@ def cartpole_problem(t_end=2.0):
     ctl = field_controller()
     space = ParameterSpace(ctl, ["input_connection.kernel.values", "representation.kernel.values"])
     x0 = torch.tensor([[0.0, math.pi / 6, 0, 0], [0.0, math.pi / 3, 0, 0], [0.0, math.pi, 0, 0], [0.0, -0.3, 0, 0]])
-    return RolloutProblem(ctl, CartPole(), x0, t_end=t_end, dt=0.025,
-                          fitness=lambda s, a, dt: stability_f1(s, dt), space=space)
+    return RolloutProblem(ClosedLoop(ctl, CartPole(), t_end=t_end, dt=0.025),
+                          x0, lambda s, a, dt: stability_f1(s, dt), space=space)
 
 
 def test_parameter_space_roundtrip_bounds_and_stacking():
@@ -90,8 +91,8 @@ def test_batched_population_equals_per_individual_loop(float64):
 
 def test_diverged_individual_gets_worst_fitness_and_the_rest_carry_on(float64):
     x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0], [0.0, -0.1, 0.0, 0.0]])
-    problem = RolloutProblem(LinearFeedback(), CartPole(), x0, t_end=2.0, dt=0.025,
-                             fitness=lambda s, a, dt: stability_f1(s, dt))
+    problem = RolloutProblem(ClosedLoop(LinearFeedback(), CartPole(), t_end=2.0, dt=0.025),
+                             x0, lambda s, a, dt: stability_f1(s, dt))
     population = problem.space.get().repeat(3, 1)
     population[1, 1] = float("nan")  # a NaN gain: NaN force, NaN state
     result = problem.evaluate(population)

@@ -13,8 +13,10 @@ from plants import CartPole, GainLaw, SimplestWalker, SwingLegPD
 from train.problems.fitness import stability_f1
 from train.problems.params import ParameterSpace
 from train.problems.problem import Evaluation, ProblemSum, RolloutProblem
+from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import load_checkpoint
 from train.runs.runner import make_trainer
+from train.walker.walk import Walk
 
 V0 = (0.02, -0.39)
 
@@ -42,12 +44,12 @@ POPULATION_SHIFT = torch.tensor([[0.0, 0.0], [20.0, 30.0], [-30.0, -50.0]], dtyp
 def walker_problem():
     law = AffinePolicy()
     walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(law))
-    return law, RolloutProblem(law, walker, WALK_STARTS, t_end=4.0, dt=0.02, fitness=walk_fitness)
+    return law, RolloutProblem(Walk(walker, t_end=4.0, dt=0.02), WALK_STARTS, walk_fitness)
 
 
 def test_walker_evaluate_equals_the_loop_and_fresh_walks(float64):
     law, problem = walker_problem()
-    assert not problem.batched and problem.space.names == ["k0", "slope"]
+    assert isinstance(problem.rollout, Walk) and problem.space.names == ["k0", "slope"]
     population = problem.space.get() + POPULATION_SHIFT
     batched = problem.evaluate(population)
     loop = problem.evaluate_loop(population)
@@ -80,9 +82,9 @@ def test_cartpole_vmapped_evaluate_equals_the_loop_and_a_hand_written_rollout(fl
     plant = CartPole()
     space = ParameterSpace(ctl, ["input_connection.kernel.values", "representation.kernel.values"])
     x0 = torch.tensor([[0.0, math.pi / 6, 0, 0], [0.0, -0.3, 0, 0], [0.0, math.pi / 2, 0, 0]])
-    problem = RolloutProblem(ctl, plant, x0, t_end=1.0, dt=0.025, fitness=lambda s, a, dt: stability_f1(s, dt),
-                             space=space)
-    assert problem.batched
+    problem = RolloutProblem(ClosedLoop(ctl, plant, t_end=1.0, dt=0.025),
+                             x0, lambda s, a, dt: stability_f1(s, dt), space=space)
+    assert isinstance(problem.rollout, ClosedLoop)
     g = torch.Generator().manual_seed(3)
     population = space.get() + 0.3 * torch.randn(4, space.dim, generator=g)
     before = space.get()
@@ -92,9 +94,9 @@ def test_cartpole_vmapped_evaluate_equals_the_loop_and_a_hand_written_rollout(fl
     assert torch.equal(space.get(), before)  # neither path left its parameters behind
     # the simulator's closed loop is the sampled loop written out: act, hold, step
     with torch.no_grad():
-        states, actions = problem.loop(x0)
+        states, actions = problem.rollout(x0)
         c, x = ctl.initial_state(3), x0
-        for n in range(problem.loop.steps):
+        for n in range(problem.rollout.steps):
             out = ctl.act(c, x)
             c, x = out.state, plant.step(x, out.action.reshape(3), dt=0.025)
             torch.testing.assert_close(actions[n], out.action.reshape(3), rtol=0, atol=1e-12)
@@ -169,16 +171,15 @@ def test_loss_reduces_like_evaluate_and_a_problem_sum_adds_its_parts(float64):
     law = AffinePolicy()
     walker = SimplestWalker(gamma=0.004, hip=SwingLegPD(law))
     space = ParameterSpace(law)
-    mean = RolloutProblem(law, walker, WALK_STARTS, t_end=2.0, dt=0.02, fitness=walk_fitness, space=space)
-    total = RolloutProblem(law, walker, WALK_STARTS, t_end=2.0, dt=0.02, fitness=walk_fitness, space=space,
-                           reduce="sum")
+    mean = RolloutProblem(Walk(walker, t_end=2.0, dt=0.02), WALK_STARTS, walk_fitness, space=space)
+    total = RolloutProblem(Walk(walker, t_end=2.0, dt=0.02), WALK_STARTS, walk_fitness, space=space, reduce="sum")
     x = space.get()[None]
     for problem in (mean, total):
         assert -problem.loss().item() == pytest.approx(problem.evaluate(x).fitness[0].item(), rel=1e-12)
     both = ProblemSum(mean, total)
     assert -both.loss().item() == pytest.approx(both.evaluate(x).fitness[0].item(), rel=1e-12)
-    other = RolloutProblem(law, walker, WALK_STARTS, t_end=2.0, dt=0.02, fitness=walk_fitness,
-                           space=ParameterSpace(law, log=["k0"]))
+    other = RolloutProblem(Walk(walker, t_end=2.0, dt=0.02),
+                           WALK_STARTS, walk_fitness, space=ParameterSpace(law, log=["k0"]))
     with pytest.raises(ValueError, match="one ParameterSpace"):
         ProblemSum(mean, other)  # the same names read in other coordinates
 

@@ -218,14 +218,15 @@ def test_the_tuning_cost_checks_only_the_required_points_and_equals_checking_all
     walks from the required points only; the cost is the one of walking from all of them."""
     from train.problems.problem import ProblemSum, RolloutProblem
     from train.walker.tuning import LOST_PENALTY, V0, check_points, encode, problem, walks_from
+    from train.walker.walk import Walk
 
     m, base = load_map(), SMNFSettings()
     points = check_points(8)
     required, _ = walks_from(base, m, points, t_end=4.0, dt=0.1)
     assert 0 < int(required.sum()) < points.shape[0]
     prob = problem(m, required, points, t_end=3.0, t_check=4.0, dt=0.1)
-    assert prob.parts[1].initial_states.shape[0] == int(required.sum())
-    law, space, w = prob.parts[0].controller, prob.space, prob.parts[0].plant
+    assert prob.parts[1].starts.shape[0] == int(required.sum())
+    space, w = prob.space, prob.parts[0].rollout.plant
 
     def effort(record, dt):
         return torch.where(record.fallen, torch.full_like(record.effort, -math.inf), -record.effort)
@@ -233,8 +234,8 @@ def test_the_tuning_cost_checks_only_the_required_points_and_equals_checking_all
     def lost(record, dt):
         return -LOST_PENALTY * (required & record.fallen).to(record.effort.dtype)
 
-    every_point = ProblemSum(RolloutProblem(law, w, torch.tensor([V0]), t_end=3.0, dt=0.1, fitness=effort, space=space),
-                             RolloutProblem(law, w, points, t_end=4.0, dt=0.1, fitness=lost, space=space, reduce="sum"))
+    every_point = ProblemSum(RolloutProblem(Walk(w, t_end=3.0, dt=0.1), torch.tensor([V0]), effort, space=space),
+                             RolloutProblem(Walk(w, t_end=4.0, dt=0.1), points, lost, space=space, reduce="sum"))
     x = encode(base)
     population = torch.stack([x, x + 0.3, x + torch.linspace(-0.5, 0.5, x.numel())])
     ours, theirs = prob.evaluate(population).fitness, every_point.evaluate(population).fitness

@@ -1,11 +1,12 @@
-"""One call to tune a controller on a plant, by gradient or by evolution.
+"""One call to tune a controller in its closed loop, by gradient or by evolution.
 
 :func:`fit` is the whole training path in one function: it builds the
-:class:`~train.problems.problem.RolloutProblem` of ``controller`` on ``plant`` from the starts, makes
-the trainer for ``method`` (:func:`~train.runs.runner.make_trainer`) and runs it
+:class:`~train.problems.problem.RolloutProblem` of a rollout from the starts, makes the trainer
+for ``method`` (:func:`~train.runs.runner.make_trainer`) and runs it
 (:func:`~train.runs.runner.run`, with its checkpoints, resume and logs where ``out`` is given).
-The best parameters found are written into ``controller``. The same call tunes a sampled
-controller on the cart-pole and a gain law in the walker's hip (``plant=SimplestWalker(hip=...)``).
+The best parameters found are written into the rollout's controller. The same call tunes a
+sampled controller on the cart-pole (``ClosedLoop(controller, CartPole(), ...)``) and a gain law
+in the walker's hip (``Walk(SimplestWalker(hip=SwingLegPD(law)), ...)``).
 """
 
 from __future__ import annotations
@@ -17,11 +18,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from plants.plant import Plant
 from torchfield.validation import check_positive
 
 from .problems.params import ParameterSpace
 from .problems.problem import RolloutProblem
+from .problems.rollout import Rollout
 from .runs.cli import SEED_MAX
 from .runs.identity import identity
 from .runs.runner import make_trainer, run
@@ -44,29 +45,27 @@ class FitResult:
     log: list[dict] = field(default_factory=list)
 
 
-def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: Callable[..., torch.Tensor],
-        t_end: float, dt: float, method: str = "cmaes", generations: int = 50,
-        tuned: Sequence[str] | None = None, population: int = 16, sigma: float = 0.3, lr: float = 1e-2,
-        seed: int = 0, out: str | Path | None = None, resume: bool = False, compiled: bool = False,
+def fit(rollout: Rollout, starts: torch.Tensor, *, fitness: Callable[..., torch.Tensor], method: str = "cmaes",
+        generations: int = 50, tuned: Sequence[str] | None = None, population: int = 16, sigma: float = 0.3,
+        lr: float = 1e-2, seed: int = 0, out: str | Path | None = None, resume: bool = False,
         progress: bool = False) -> FitResult:
-    """Tune ``controller``'s parameters ``tuned`` so that its rollouts on ``plant`` from ``starts``
-    maximise the mean of ``fitness``.
+    """Tune the parameters ``tuned`` of ``rollout.controller`` so that its rollouts from
+    ``starts`` maximise the mean of ``fitness``.
 
     Args:
-        controller: the module to tune: a sampled controller (``initial_state``/``act``, such
-            as :class:`torchfield.LayeredController`), or the gain law in ``plant``'s hip.
-        plant: the plant (:class:`plants.CartPole`, :class:`plants.SimplestWalker`, ...).
-        starts: ``(K, S)`` initial states (the walker: ``(K, 2)`` Poincare points).
-        fitness: per rollout, higher is better: ``fitness(states (T+1, K, S), actions (T, K), dt)``
-            for a sampled controller, ``fitness(record, dt)`` on the walker. For ``"bptt"`` it
-            must be differentiable.
-        t_end: rollout length (s).
-        dt: control and integration step (s).
+        rollout: the closed loop holding the controller (a :class:`~train.problems.rollout.Rollout`):
+            ``ClosedLoop(controller, CartPole(), t_end=, dt=)`` for a sampled controller
+            (``compiled=True`` runs populations in compiled chunks), ``Walk(walker, t_end=, dt=)``
+            for the gain law in a walker's hip.
+        starts: ``(K, rollout.start_width)`` initial states (the walker: ``(K, 2)`` Poincare points).
+        fitness: per rollout, higher is better, from the rollout's outputs and ``dt``:
+            ``fitness(states (T+1, K, S), actions (T, K), dt)`` for a closed loop,
+            ``fitness(record, dt)`` for a walk. For ``"bptt"`` it must be differentiable.
         method: ``"bptt"`` (Adam on the gradient through the rollouts), ``"cmaes"``, ``"haea"``
             or ``"ea"``.
         generations: generations, or gradient steps for ``"bptt"``.
-        tuned: parameter names as in ``controller.named_parameters()`` (default: all that
-            require grad).
+        tuned: parameter names as in ``rollout.controller.named_parameters()`` (default: all
+            that require grad).
         population: evolution's population size.
         sigma: evolution's initial spread.
         lr: the gradient step's learning rate.
@@ -75,35 +74,31 @@ def fit(controller: nn.Module, plant: Plant, starts: torch.Tensor, *, fitness: C
             :func:`train.runs.runner.run`).
         resume: continue the run in ``out``. The run's config records the fitness, starts, plant and
             controller by name and digest (:func:`train.runs.identity.identity`; the controller by its
-            structure, since the checkpoint holds its values), with the settings above; a resume
-            where any of them differs is refused, naming them.
-        compiled: evaluate populations as one stack of rollouts in compiled chunks (sampled controllers).
+            structure, since the checkpoint holds its values), with the settings above and the
+            rollout's grid; a resume where any of them differs is refused, naming them.
         progress: show a progress bar.
 
     Returns:
-        A :class:`FitResult`; ``controller`` holds the best parameters found.
+        A :class:`FitResult`; the controller holds the best parameters found.
     """
     if isinstance(tuned, str) or (tuned is not None and not all(isinstance(n, str) for n in tuned)):
         raise TypeError(f"`tuned` must be a list of parameter names (['gains'], not 'gains'), got {tuned!r}")
     check_positive(lr, "lr")
-    for name, flag in (("resume", resume), ("compiled", compiled), ("progress", progress)):
+    for name, flag in (("resume", resume), ("progress", progress)):
         if not isinstance(flag, bool):
             raise TypeError(f"`{name}` must be True or False, got {flag!r}")
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
         raise ValueError(f"`seed` must be a whole number in [0, {SEED_MAX}], got {seed!r}")
-    if not isinstance(controller, nn.Module):
-        raise TypeError(f"`controller` must be an nn.Module (a controller or a hip's gain law), "
-                        f"got {type(controller).__name__}")
+    if not isinstance(rollout, nn.Module) or not isinstance(rollout, Rollout):
+        raise TypeError("`rollout` must be a rollout module holding the controller, such as "
+                        f"ClosedLoop(controller, CartPole(), t_end=2.0, dt=0.025), got {type(rollout).__name__}")
+    controller = rollout.controller
     space = ParameterSpace(controller, list(tuned) if tuned is not None else None)
-    try:
-        problem = RolloutProblem(controller, plant, starts, t_end=t_end, dt=dt, fitness=fitness, space=space,
-                                 compiled=compiled)
-    except (TypeError, ValueError) as err:  # the problem calls them initial_states; here they are `starts`
-        raise type(err)(str(err).replace("`initial_states`", "`starts`")) from None
+    problem = RolloutProblem(rollout, starts, fitness, space=space)
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=sigma, lr=lr)
     config = {"method": method, "population": population, "sigma": sigma, "lr": lr, "seed": seed,
-              "t_end": t_end, "dt": dt, "tuned": list(space.names), "fitness": identity(fitness),
-              "starts": identity(starts), "plant": identity(plant),
+              "steps": rollout.steps, "dt": rollout.dt, "tuned": list(space.names),
+              "fitness": identity(fitness), "starts": identity(starts), "plant": identity(rollout.plant),
               "controller": identity(controller, values=False)}  # its values: the checkpoint's
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
     vector = result["best_vector"]

@@ -61,7 +61,7 @@ def rollout(controller: nn.Module, plant: CartPole, start: torch.Tensor,
             t_end: float) -> tuple[torch.Tensor, torch.Tensor]:
     """``(states (T + 1, N, 4), actions (T, N))`` of the closed loop from ``start`` ``(N, 4)``, no gradients."""
     check_finite(start, "start", always=True, fix="start from finite states (x, theta, x_dot, theta_dot)")
-    loop = ClosedLoop(controller, plant, dt=DT, steps=grid_steps(t_end, DT))
+    loop = ClosedLoop(controller, plant, t_end=t_end, dt=DT)
     with torch.no_grad(), no_validation():  # checked once here, not at every step
         return loop(start)
 

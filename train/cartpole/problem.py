@@ -18,6 +18,7 @@ from torchfield.validation import check_positive
 from ..problems.fitness import stability_f1
 from ..problems.params import ParameterSpace
 from ..problems.problem import ProblemSum, RolloutProblem
+from ..problems.rollout import ClosedLoop
 from .controllers import DT, TRACK
 
 Fitness = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
@@ -180,7 +181,7 @@ def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_e
         fitness: ``(states, actions, dt) -> (N,)``, higher is better (default F1).
         truncate: truncated-BPTT window in steps (``None``: the whole rollout).
         compiled: evaluate populations as one stack of rollouts in compiled chunks
-            (see :class:`~train.problems.problem.RolloutProblem`).
+            (see :class:`~train.problems.rollout.ClosedLoop`).
         plants: the plants every start runs on (default the thesis's alone); with several, the
             fitness is the mean over them (:func:`training_plants`).
         log: the tuned parameters searched as ``log |value|`` (positive gains).
@@ -190,12 +191,13 @@ def cartpole_problem(controller: nn.Module, initial_states: torch.Tensor, *, t_e
     if not plants:
         raise ValueError("`plants` must hold at least one CartPole (or be None for the thesis's)")
     if len(plants) == 1:
-        return RolloutProblem(controller, plants[0], initial_states, t_end=t_end, dt=dt, fitness=fitness,
-                              space=space, truncate=truncate, compiled=compiled)
+        loop = ClosedLoop(controller, plants[0], t_end=t_end, dt=dt, truncate=truncate, compiled=compiled)
+        return RolloutProblem(loop, initial_states, fitness, space=space)
     n = len(plants)
 
     def share(states: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
         return fitness(states, actions, dt) / n
 
-    return ProblemSum(*(RolloutProblem(controller, p, initial_states, t_end=t_end, dt=dt, fitness=share,
-                                       space=space, truncate=truncate, compiled=compiled) for p in plants))
+    return ProblemSum(*(RolloutProblem(ClosedLoop(controller, p, t_end=t_end, dt=dt, truncate=truncate,
+                                                  compiled=compiled), initial_states, share, space=space)
+                        for p in plants))

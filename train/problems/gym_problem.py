@@ -4,7 +4,8 @@ A population of P candidate parameter vectors plays its P x E episodes (``episod
 candidate) in lockstep, one env per episode: each step is one controller call for all of them,
 the P parameter sets stacked (:meth:`~train.problems.params.ParameterSpace.stacked`) and the controller
 mapped over them with ``torch.func.vmap`` of ``functional_call``
-(:class:`PopulationController`), seen through :class:`~plants.envs.ControllerPolicy`. The same
+(:class:`~train.problems.population.PopulationController`), seen through
+:class:`~plants.envs.ControllerPolicy`. The same
 env seeds serve every candidate and every generation, so candidates are ranked on equal terms.
 :meth:`GymProblem.evaluate_loop` plays the candidates one after another through the module
 itself, the reference the batched path equals.
@@ -20,11 +21,11 @@ import torch
 from torch import nn
 
 from plants.hybrid import MAX_STEPS
-from torchfield.controller import ControllerStep
 from torchfield.validation import check_count
 
 from ..runs.cli import SEED_MAX
 from .params import ParameterSpace
+from .population import PopulationController
 from .problem import Evaluation, Problem, _check_population, _combine
 
 MAX_EPISODES = 2**16  # envs a problem builds for one candidate (each is an object of its own)
@@ -53,74 +54,6 @@ def episode_returns(act: Callable[[np.ndarray], np.ndarray], envs: Sequence, see
         if not running.any():
             break
     return total
-
-
-class _Calls(nn.Module):
-    """``controller``'s ``initial_state`` / ``act`` (or ``forward``) as this module's ``forward``,
-    so that ``functional_call`` can swap its parameters for any of them."""
-
-    def __init__(self, controller: nn.Module) -> None:
-        super().__init__()
-        self.controller = controller
-
-    def forward(self, state, observation: torch.Tensor | None, batch: int = 0):
-        ctl = self.controller
-        if observation is None:
-            return ctl.initial_state(batch)
-        if not (hasattr(ctl, "act") and hasattr(ctl, "initial_state")):
-            return None, ctl(observation)
-        step = ctl.act(state, observation)
-        return step.state, step.action
-
-
-class PopulationController(nn.Module):
-    """P parameter sets of one controller acting side by side on ``(P E, n)`` observations:
-    row ``b`` belongs to individual ``b // E``, and each individual's E rows are one batch of its
-    own controller. ``initial_state(P E)`` and ``act(state, obs)`` map the controller over the
-    parameter sets with ``torch.func.vmap`` (noise, if any, drawn once for all of them).
-
-    Args:
-        controller: the module (with ``initial_state``/``act``, or a stateless ``forward``).
-        params: ``{name: (P, *shape)}``, names as in ``controller.named_parameters()``; the
-            parameters it does not name keep the module's values.
-    """
-
-    def __init__(self, controller: nn.Module, params: dict[str, torch.Tensor]) -> None:
-        super().__init__()
-        self.calls = _Calls(controller)
-        self.params = {f"controller.{k}": v for k, v in params.items()}
-        self.size = next(iter(params.values())).shape[0]
-
-    def _rows(self, batch: int) -> int:
-        if batch % self.size:
-            raise ValueError(f"`batch` must be a multiple of the population size {self.size}, got {batch}")
-        return batch // self.size
-
-    def initial_state(self, batch_size: int):
-        rows = self._rows(batch_size)
-
-        def one(p):
-            return torch.func.functional_call(self.calls, p, (None, None, rows))
-
-        first = one({k: v[0] for k, v in self.params.items()})
-        if first is None:  # a stateless controller (the direct variant) stays stateless
-            return None
-        return torch.func.vmap(one, randomness="same")(self.params)
-
-    def act(self, state, observation: torch.Tensor) -> ControllerStep:
-        obs = observation.reshape(self.size, self._rows(observation.shape[0]), *observation.shape[1:])
-        if state is None:
-            def one(p, o):
-                return torch.func.functional_call(self.calls, p, (None, o))[1]
-
-            action = torch.func.vmap(one, randomness="same")(self.params, obs)
-        else:
-            def one(p, s, o):
-                return torch.func.functional_call(self.calls, p, (s, o))
-
-            state, action = torch.func.vmap(one, randomness="same")(self.params, state, obs)
-        action = action.reshape(observation.shape[0], *action.shape[2:])
-        return ControllerStep(action, state, observation, observation)
 
 
 class GymProblem(Problem):

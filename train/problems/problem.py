@@ -11,15 +11,10 @@ from typing import Protocol, runtime_checkable
 import torch
 from torch import nn
 
-from plants import compiled as compiled_chunks
-from plants.hybrid import grid_steps
-from plants.plant import Plant
-from plants.population import NotMappable, population_walker
-from plants.walking import CHUNKED_MAX_BATCH
-from torchfield.validation import check_dt, check_finite, check_positive, no_validation
+from torchfield.validation import check_dt, check_finite, no_validation
 
 from .params import ParameterSpace
-from .rollout import ClosedLoop, PopulationSampled, closed_loop
+from .rollout import Rollout
 
 
 @dataclass
@@ -89,101 +84,55 @@ def _combine(per_rollout: torch.Tensor, reduce: str = "mean", population: torch.
 
 
 class RolloutProblem(Problem):
-    """Tune ``controller`` on ``plant`` from K initial states, on either plant.
+    """Tune a rollout's controller for ``fitness`` over its rollouts from K ``starts``.
 
-    The rollout module comes from :func:`~train.problems.rollout.closed_loop`: a sampled controller's
-    :class:`~train.problems.rollout.ClosedLoop` (the cart-pole), or the walker's :class:`~train.problems.rollout.Walk`,
-    whose controller is its hip's gain law. An individual's fitness reduces its K rollouts'
-    fitness (``reduce``: their mean or sum); a rollout that diverges (NaN or inf) gives that
-    individual the worst fitness, ``-inf``, and is reported in :attr:`Evaluation.diverged`,
-    without stopping the generation.
+    The rollout is an object the caller builds (a :class:`~train.problems.rollout.Rollout`):
+    a sampled controller's :class:`~train.problems.rollout.ClosedLoop` on the cart-pole, the
+    walker's :class:`~train.walker.walk.Walk`, or any module with the same members. It knows
+    its starts' width, what it outputs and how a population of parameter sets runs
+    (:meth:`~train.problems.rollout.Rollout.population`): a closed loop maps itself over the
+    P stacked parameter sets with ``torch.func.vmap`` (or runs them as one compiled stack),
+    each call simulating the K starts as a batch.
 
-    Without events, a population is evaluated in one batched simulation: the P parameter sets
-    are stacked (``ParameterSpace.stacked``) and ``torch.func.vmap`` maps ``functional_call``
-    of the loop over them, each call simulating the K initial states as a batch. On the walker,
-    whose heel strikes are located per sample, each individual's K walks run as one batch, one
-    individual after another, on compiled chunks; where chunks run eagerly, up to
-    ``CHUNKED_MAX_BATCH`` walks in all run as one batch of walkers whose hip law holds the P
-    parameter sets (:class:`plants.PopulationLaw`).
+    An individual's fitness reduces its K rollouts' fitness (``reduce``: their mean or sum); a
+    rollout that diverges (NaN or inf) gives that individual the worst fitness, ``-inf``, and
+    is reported in :attr:`Evaluation.diverged`, without stopping the generation.
 
     Args:
-        controller: the module to tune.
-        plant: the plant.
-        initial_states: ``(K, S)`` (the walker: Poincare points ``(K, 2)``).
-        t_end: rollout length.
-        dt: control and integration step.
-        fitness: higher is better, ``(N,)`` from the loop's outputs and ``dt``:
-            ``fitness(states (T+1, N, S), actions (T, N), dt)`` for a sampled controller,
-            ``fitness(record, dt)`` for the walker (a :class:`plants.WalkRecord`).
-        space: which parameters are tuned (default: all that require grad).
-        truncate: see :class:`~train.problems.rollout.ClosedLoop`.
-        checkpoint_every: see :class:`~train.problems.rollout.ClosedLoop`.
+        rollout: the closed loop, holding the controller to tune.
+        starts: ``(K, rollout.start_width)`` initial states.
+        fitness: higher is better, ``(K,)`` from the rollout's outputs and its ``dt``:
+            ``fitness(*rollout(starts), dt)``; a closed loop's outputs are ``(states, actions)``,
+            a walk's its :class:`plants.WalkRecord`.
+        space: which parameters of ``rollout.controller`` are tuned (default: all that require grad).
         reduce: ``"mean"`` (default) or ``"sum"`` over an individual's K rollouts.
-        compiled: for a sampled controller, run the population's P x K rollouts as one stack
-            in compiled chunks of steps (the controller mapped over the P parameter sets, and
-            the plant's step; :class:`~train.problems.rollout.PopulationSampled`). The first run of a
-            population size compiles its chunk once (about 40 s) into the persistent cache,
-            which later runs and processes load; worth it for long runs. The fitness agrees
-            with the eager path to rounding.
     """
 
-    def __init__(
-        self,
-        controller: nn.Module,
-        plant: Plant,
-        initial_states: torch.Tensor,
-        *,
-        t_end: float,
-        dt: float,
-        fitness: Callable[..., torch.Tensor],
-        space: ParameterSpace | None = None,
-        truncate: int | None = None,
-        checkpoint_every: int | None = None,
-        reduce: str = "mean",
-        compiled: bool = False,
-    ) -> None:
-        if not isinstance(compiled, bool):
-            raise TypeError(f"`compiled` must be True or False, got {compiled!r}")
-        if not isinstance(controller, nn.Module):
-            raise TypeError(f"`controller` must be an nn.Module (a controller or a hip's gain law), "
-                            f"got {type(controller).__name__}")
-        if not isinstance(plant, Plant):
-            raise TypeError(f"`plant` must be a plants.Plant such as CartPole() or SimplestWalker(...), "
-                            f"got {type(plant).__name__}")
+    def __init__(self, rollout: Rollout, starts: torch.Tensor, fitness: Callable[..., torch.Tensor], *,
+                 space: ParameterSpace | None = None, reduce: str = "mean") -> None:
+        if not isinstance(rollout, nn.Module) or not isinstance(rollout, Rollout):
+            raise TypeError("`rollout` must be a rollout module (train.problems.rollout.ClosedLoop(controller, "
+                            "plant, t_end=, dt=), train.walker.walk.Walk(walker, t_end=, dt=), or a module with the "
+                            f"members of train.problems.rollout.Rollout), got {type(rollout).__name__}")
         if not callable(fitness):
             raise TypeError(f"`fitness` must be a function of the rollouts and dt, got {type(fitness).__name__}")
-        width = 2 if plant.event is not None else plant.state_dim
-        if not isinstance(initial_states, torch.Tensor):
-            raise TypeError(f"`initial_states` must be a (K, {width}) tensor, got {type(initial_states).__name__}")
-        if initial_states.ndim != 2 or initial_states.shape[1] != width or initial_states.shape[0] == 0:
-            raise ValueError(f"`initial_states` must have shape (K, {width}) with K >= 1, "
-                             f"got {tuple(initial_states.shape)}")
+        width = rollout.start_width
+        if not isinstance(starts, torch.Tensor):
+            raise TypeError(f"`starts` must be a (K, {width}) tensor, got {type(starts).__name__}")
+        if starts.ndim != 2 or starts.shape[1] != width or starts.shape[0] == 0:
+            raise ValueError(f"`starts` must have shape (K, {width}) with K >= 1, got {tuple(starts.shape)}")
         # a NaN start would be scored (as diverged, -inf) every generation instead of fixed once
-        check_finite(initial_states, "initial_states", always=True, fix="pass finite initial states")
-        check_dt(dt, dtype=initial_states.dtype if initial_states.is_floating_point() else None)
-        check_positive(t_end, "t_end")
-        steps = grid_steps(t_end, dt)
+        check_finite(starts, "starts", always=True, fix="pass finite starts")
+        check_dt(rollout.dt, dtype=starts.dtype if starts.is_floating_point() else None)
         if reduce not in ("mean", "sum"):
             raise ValueError(f"`reduce` must be 'mean' or 'sum', got {reduce!r}")
-        self.loop = closed_loop(controller, plant, dt=dt, steps=steps, truncate=truncate,
-                                checkpoint_every=checkpoint_every)
-        self.batched = isinstance(self.loop, ClosedLoop)
-        if compiled and not self.batched:
-            raise ValueError("`compiled` applies to sampled controllers; build a compiled walker instead "
-                             "(SimplestWalker(..., compiled=True))")
-        self.compiled = compiled
-        self._population: PopulationSampled | None = None
-        self._mappable = True  # False once the walker's law has refused vmap: generations one by one
-        # where the controller's parameters sit in the loop, for functional_call
-        self.prefix = next(name for name, m in self.loop.named_modules() if m is controller)
-        self.controller, self.plant = controller, plant
-        self.initial_states = initial_states
-        self.dt, self.fitness_fn, self.reduce = dt, fitness, reduce
-        self.space = space or ParameterSpace(controller)
+        self.rollout, self.starts, self.fitness, self.reduce = rollout, starts, fitness, reduce
+        self.controller = rollout.controller
+        self.space = space or ParameterSpace(self.controller)
         self.dim = self.space.dim
 
-    def _fitness(self, outputs: tuple, rollouts: int) -> torch.Tensor:
-        value = self.fitness_fn(*outputs, self.dt)
+    def _score(self, outputs: tuple, rollouts: int) -> torch.Tensor:
+        value = self.fitness(*outputs, self.rollout.dt)
         if not isinstance(value, torch.Tensor) or not value.is_floating_point() or value.shape != (rollouts,):
             got = (f"a {value.dtype} tensor of shape {tuple(value.shape)}" if isinstance(value, torch.Tensor)
                    else type(value).__name__)
@@ -192,66 +141,17 @@ class RolloutProblem(Problem):
         return value
 
     def evaluate(self, population: torch.Tensor) -> Evaluation:
-        """Fitness of ``(P, D)`` parameter vectors: P x K rollouts in one batched simulation (on
-        the walker, see the class docstring). An individual with a NaN or inf parameter is
-        diverged, whatever its rollouts give."""
+        """Fitness of ``(P, D)`` parameter vectors, the rollout's way of running a population
+        (see the class docstring). An individual with a NaN or inf parameter is diverged,
+        whatever its rollouts give."""
         _check_population(population, self.dim)
-        params = {f"{self.prefix}.{k}": v for k, v in self.space.stacked(population).items()}
-        x0 = self.initial_states
-
-        def one(p: dict[str, torch.Tensor]) -> torch.Tensor:
-            return self._fitness(torch.func.functional_call(self.loop, p, (x0,)), x0.shape[0])
-
         with torch.no_grad(), no_validation():
-            if self.compiled:
-                per_rollout = self._evaluate_stacked(population, x0)
-            elif self.batched:
-                per_rollout = torch.func.vmap(one, randomness="same")(params)  # (P, K)
-            else:
-                per_rollout = self._evaluate_walkers(population, x0) if self._as_population(population) else None
-                if per_rollout is None:
-                    per_rollout = torch.stack([one({k: v[i] for k, v in params.items()})
-                                               for i in range(population.shape[0])])
+            per_rollout = self.rollout.population(self.space.stacked(population), self.starts, self._score)
         return _combine(per_rollout, self.reduce, population)
-
-    def _as_population(self, population: torch.Tensor) -> bool:
-        """Whether a walker generation runs as one population batch (see :meth:`_evaluate_walkers`)."""
-        return (self._mappable and not compiled_chunks.enabled()
-                and population.shape[0] * self.initial_states.shape[0] <= CHUNKED_MAX_BATCH)
-
-    def _evaluate_walkers(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor | None:
-        """``(P, K)`` fitness of the population's walks, all P x K in one batch
-        (:func:`plants.population_walker`); each individual's fitness from its own K walks.
-        ``None`` where the law cannot be mapped (:class:`plants.population.NotMappable`).
-        Used where chunks run eagerly (``TORCHFIELD_COMPILE=0``), up to ``CHUNKED_MAX_BATCH``
-        walkers in all: P = 8 individuals from K = 1 start, 1.25x faster than one by one; from
-        K = 81, 2x slower, where the reference simulator's active-cell sums and live-row stepping
-        win. Where chunks are compiled, one individual after another on the compiled chunk is
-        faster still (about 20x at K = 1), and a population cannot be compiled (see
-        :mod:`plants.population`)."""
-        law = self.plant.hip.law
-        prefix = "" if self.controller is law else "policy."  # a StrikePolicy's policy module is tuned
-        try:
-            walker = population_walker(self.plant, {prefix + k: v for k, v in self.space.stacked(population).items()})
-        except NotMappable:
-            self._mappable = False
-            return None
-        p, k = population.shape[0], x0.shape[0]
-        record = walker.rollout(x0.repeat(p, 1), self.loop.steps * self.loop.dt, dt=self.loop.dt)
-        return torch.stack([self._fitness((record.rows(i * k, (i + 1) * k),), k) for i in range(p)])
-
-    def _evaluate_stacked(self, population: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
-        """``(P, K)`` fitness of the population's rollouts run as one stack in compiled chunks."""
-        if self._population is None:
-            self._population = PopulationSampled(self.controller, self.plant, compiled=True)
-        self._population.params = self.space.stacked(population)
-        states, actions = self.loop.population(self._population, x0)
-        rollouts = population.shape[0] * x0.shape[0]
-        return self._fitness((states, actions), rollouts).reshape(population.shape[0], x0.shape[0])
 
     def evaluate_loop(self, population: torch.Tensor) -> Evaluation:
         """The same, one individual at a time through the module itself (the reference the
-        batched path must equal)."""
+        population path must equal)."""
         _check_population(population, self.dim)
         out = []
         saved = self.space.get()
@@ -259,10 +159,10 @@ class RolloutProblem(Problem):
             with torch.no_grad(), no_validation():
                 for x in population:
                     if not bool(torch.isfinite(x).all()):  # never written into the module: diverged
-                        out.append(torch.full(self.initial_states.shape[:1], float("nan"), dtype=x.dtype))
+                        out.append(torch.full(self.starts.shape[:1], float("nan"), dtype=x.dtype))
                         continue
                     self.space.set(x)
-                    out.append(self._fitness(self.loop(self.initial_states), self.initial_states.shape[0]))
+                    out.append(self._score(self.rollout(self.starts), self.starts.shape[0]))
         finally:
             self.space.set(saved)
         return _combine(torch.stack(out), self.reduce, population)
@@ -270,7 +170,7 @@ class RolloutProblem(Problem):
     def loss(self) -> torch.Tensor:
         """``-fitness`` of the module's current parameters, reduced over the K rollouts as
         :meth:`evaluate` reduces them, differentiable (for BPTT)."""
-        fitness = self._fitness(self.loop(self.initial_states), self.initial_states.shape[0])
+        fitness = self._score(self.rollout(self.starts), self.starts.shape[0])
         return -(fitness.sum() if self.reduce == "sum" else fitness.mean())
 
 

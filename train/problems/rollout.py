@@ -1,33 +1,91 @@
 """Closed-loop rollouts on the hybrid simulator, as modules (so ``functional_call`` can swap parameters).
 
-Two ways a controller meets a plant, one simulator (:func:`plants.hybrid.simulate`):
-
-* :class:`ClosedLoop`: a sampled controller (the cart-pole's field controller) chooses the
-  plant's input at each grid time and holds it over the step;
-* :class:`Walk`: a gain law inside the walker's hip (the SMNF, a gain map) acts continuously
-  and is re-read at heel strikes.
-
-:func:`closed_loop` picks the right one for a plant, and :class:`~train.problems.problem.RolloutProblem`
-evaluates populations through either.
+A :class:`Rollout` is what a :class:`~train.problems.problem.RolloutProblem` runs: a module
+holding the tuned controller, which simulates a batch of starts and scores a population of
+the controller's parameter sets. :class:`ClosedLoop` is the rollout of a sampled controller
+(a :class:`torchfield.Controller`) on any plant without events: the controller reads the
+plant's state at each grid time and picks the input held over the step, on one simulator
+(:func:`plants.hybrid.simulate`). A plant that meets its controller otherwise (the walker's
+gain law in its hip) brings its own rollout (:class:`train.walker.walk.Walk`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
-from plants import SimplestWalker, WalkRecord
 from plants import compiled as compiled_chunks
 from plants.chunked import simulate_chunked
-from plants.hybrid import HybridSystem, simulate
+from plants.hybrid import HybridSystem, grid_steps, simulate
 from plants.plant import Plant
 from torchfield.controller import Controller
 from torchfield.integrators import Derivative
 from torchfield.lattice import holding
+from torchfield.validation import check_dt, check_positive
+
+from .population import PopulationController
+
+Score = Callable[[tuple, int], torch.Tensor]  # (a rollout's outputs for n starts, n) -> (n,) fitness
+
+
+@runtime_checkable
+class Rollout(Protocol):
+    """What a :class:`~train.problems.problem.RolloutProblem` asks of a rollout.
+
+    * ``controller``: the tuned module, a submodule of the rollout (so that
+      ``torch.func.functional_call`` of the rollout can swap its parameters);
+    * ``dt`` and ``steps``: the grid, handed to the fitness as ``dt``;
+    * ``start_width``: S, the width of the ``(K, S)`` starts;
+    * ``forward(starts)``: the rollouts of the module's own parameters, a tuple of outputs
+      (differentiable where the plant is), which the fitness reads as ``fitness(*outputs, dt)``;
+    * ``population(params, starts, score)``: ``(P, K)``, each of the P parameter sets
+      ``params`` (``name -> (P, ...)``, named as in ``controller``) scored by
+      ``score(outputs, n)`` on its rollouts from the K starts, without gradient.
+    """
+
+    controller: nn.Module
+    dt: float
+    steps: int
+    start_width: int
+
+    def __call__(self, starts: torch.Tensor) -> tuple: ...
+
+    def population(self, params: dict[str, torch.Tensor], starts: torch.Tensor, score: Score) -> torch.Tensor: ...
+
+
+def prefixed(rollout: nn.Module, params: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``params`` named as in ``rollout.controller``, renamed as in ``rollout`` (for ``functional_call``)."""
+    prefix = next(name for name, m in rollout.named_modules() if m is rollout.controller)
+    return {f"{prefix}.{k}": v for k, v in params.items()}
+
+
+def mapped(rollout: nn.Module, params: dict[str, torch.Tensor], starts: torch.Tensor, score: Score) -> torch.Tensor:
+    """``(P, K)``: ``rollout`` mapped over the P parameter sets with ``torch.func.vmap`` of
+    ``functional_call``, each call simulating the K starts as one batch."""
+    def one(p: dict[str, torch.Tensor]) -> torch.Tensor:
+        return score(torch.func.functional_call(rollout, p, (starts,)), starts.shape[0])
+
+    return torch.func.vmap(one, randomness="same")(prefixed(rollout, params))
+
+
+def one_by_one(rollout: nn.Module, params: dict[str, torch.Tensor], starts: torch.Tensor,
+               score: Score) -> torch.Tensor:
+    """``(P, K)``: ``rollout`` run for one parameter set after another (``functional_call``)."""
+    renamed = prefixed(rollout, params)
+    count = next(iter(renamed.values())).shape[0]
+    return torch.stack([score(torch.func.functional_call(rollout, {k: v[i] for k, v in renamed.items()},
+                                                         (starts,)), starts.shape[0]) for i in range(count)])
+
+
+def rollout_steps(t_end: float, dt: float) -> int:
+    """The grid steps of a rollout of ``t_end`` in steps of ``dt``, both checked."""
+    check_dt(dt)
+    check_positive(t_end, "t_end")
+    return grid_steps(t_end, dt)
 
 
 class Sampled(HybridSystem):
@@ -36,6 +94,8 @@ class Sampled(HybridSystem):
 
     def __init__(self, controller: nn.Module, plant: Plant) -> None:
         self.controller, self.plant = controller, plant
+        # a population's step maps its controller with vmap, which a traced scan cannot hold
+        self.scannable = not isinstance(controller, PopulationController)
 
     def sample(self, y: torch.Tensor, q: tuple[Any, Any]) -> tuple[Any, torch.Tensor]:
         out = self.controller.act(q[0], y)
@@ -55,181 +115,112 @@ def _with_action(y: torch.Tensor, q: tuple[Any, Any]) -> torch.Tensor:
     return torch.cat([y, action[:, None]], dim=1)
 
 
-class _Act(nn.Module):
-    """``controller.act`` as a module's forward, so ``functional_call`` can swap its parameters."""
-
-    def __init__(self, controller: nn.Module) -> None:
-        super().__init__()
-        self.controller = controller
-
-    def forward(self, state: Any, observation: torch.Tensor) -> tuple[Any, torch.Tensor]:
-        out = self.controller.act(state, observation)
-        return out.state, out.action.reshape(observation.shape[0])
-
-
-class _Initial(nn.Module):
-    """``controller.initial_state`` as a module's forward (it may read tuned parameters, a resting level)."""
-
-    def __init__(self, controller: nn.Module) -> None:
-        super().__init__()
-        self.controller = controller
-
-    def forward(self, batch: int) -> Any:
-        return self.controller.initial_state(batch)
-
-
 POPULATION_CHUNK = 8  # grid steps a compiled call; the chunk is unrolled, so compiling grows with it
 
 
 class _Stack(nn.Module):
-    """The controller, the plant and a population's parameter sets (buffers ``p0``, ``p1``, ...
-    for :attr:`names`): what a compiled chunk reads, handed in at each call."""
+    """A population's controllers and the plant: what a compiled chunk reads, handed in at each call."""
 
-    def __init__(self, controller: nn.Module, plant: Plant) -> None:
+    def __init__(self, population: PopulationController, plant: Plant) -> None:
         super().__init__()
-        self.controller, self.plant = controller, plant
-        self.names: tuple[str, ...] = ()
-
-    def set(self, params: dict[str, torch.Tensor]) -> None:
-        for i in range(len(self.names)):
-            delattr(self, f"p{i}")
-        self.names = tuple(params)
-        for i, value in enumerate(params.values()):
-            self.register_buffer(f"p{i}", value)
-
-    def params(self) -> dict[str, torch.Tensor]:
-        return {name: getattr(self, f"p{i}") for i, name in enumerate(self.names)}
-
-
-class PopulationSampled(Sampled):
-    r"""P sampled controllers, one per parameter set, each driving its own K copies of ``plant``.
-
-    The continuous state is the ``(P K, S)`` stack of all rollouts, and the controllers' states
-    are stacked the same way, so the simulator's loop runs once for the whole population; at
-    each grid time ``torch.func.vmap`` maps the controller's ``act`` over the P parameter sets,
-    each on its ``(K, S)`` slice. With ``compiled``, :meth:`ClosedLoop.population` runs it on
-    the branch-free simulator (:func:`plants.chunked.simulate_chunked`), whose chunks of
-    :data:`POPULATION_CHUNK` steps are compiled ahead of time and kept in the persistent cache
-    (:mod:`plants.compiled`): one compiled chunk serves every population of one size, since the
-    parameter sets are among its inputs.
-
-    Set :attr:`params` (``name -> (P, ...)``, named as in ``controller``) before each simulation.
-    """
-
-    scannable = False  # the step maps the controller with vmap: a traced chunk is unrolled
-
-    def __init__(self, controller: nn.Module, plant: Plant, *, compiled: bool = False) -> None:
-        super().__init__(controller, plant)
-        self.compiled = compiled
-        self.stack = _Stack(controller, plant)
-        act = _Act(controller)
-
-        def mapped(params: dict[str, torch.Tensor], state: Any, observation: torch.Tensor):
-            def one(p: dict[str, torch.Tensor], c: Any, x: torch.Tensor):
-                return torch.func.functional_call(act, p, (c, x))
-
-            dim = None if state is None else 0  # a stateless controller has no state to map
-            return torch.func.vmap(one, in_dims=(0, dim, 0), out_dims=(dim, 0), randomness="same")(
-                params, state, observation)
-
-        self._mapped = mapped
-
-    @property
-    def params(self) -> dict[str, torch.Tensor]:
-        """The parameter sets, ``name -> (P, ...)``."""
-        return self.stack.params()
-
-    @params.setter
-    def params(self, values: dict[str, torch.Tensor]) -> None:
-        self.stack.set(values)
-
-    @property
-    def size(self) -> int:
-        """P, the number of parameter sets in :attr:`params`."""
-        return next(iter(self.params.values())).shape[0]
-
-    def initial(self, x0: torch.Tensor) -> tuple[torch.Tensor, Any]:
-        """The stacked start ``(P K, S)`` (every individual from the K starts ``x0``) and the
-        controllers' initial states ``(P K, ...)``, each from its own parameters."""
-        k = x0.shape[0]
-        c = None
-        if self.controller.initial_state(k) is not None:  # each individual's own, from its parameters
-            initial = _Initial(self.controller)
-            c = torch.func.vmap(lambda p: torch.func.functional_call(initial, p, (k,)), randomness="same")(
-                self._prefixed())
-            c = c.reshape(self.size * k, *c.shape[2:])
-        return x0.repeat(self.size, 1), c
-
-    def _prefixed(self) -> dict[str, torch.Tensor]:
-        return {f"controller.{name}": value for name, value in self.params.items()}
-
-    def sample(self, y: torch.Tensor, q: tuple[Any, Any]) -> tuple[Any, torch.Tensor]:
-        p, state = self.size, q[0]
-        if state is not None:
-            state = state.reshape(p, -1, *state.shape[1:])
-        state, action = self._mapped(self._prefixed(), state, y.reshape(p, -1, y.shape[1]))
-        if state is not None:
-            state = state.reshape(y.shape[0], *state.shape[2:])
-        return state, action.reshape(y.shape[0])
-
-    def runner(self, dt: float) -> Callable | None:
-        """The compiled chunk runner for this population's shapes, or ``None`` where chunks run
-        eagerly (``TORCHFIELD_COMPILE=0``). A missing chunk is compiled at once: a population's
-        evaluations are many runs of one shape."""
-        if not compiled_chunks.enabled():
-            return None
-        describe = f"population|{compiled_chunks.structure(self.stack)}|dt={dt!r}|{self.plant.integrator!r}"
-        return compiled_chunks.chunk_runner(self.stack, describe, lambda *inputs: None, payoff=0.0)
+        self.population, self.plant = population, plant
 
 
 class ClosedLoop(nn.Module):
     """``controller`` (a :class:`torchfield.Controller`: a :class:`torchfield.LayeredController`
     or any module with ``initial_state(n)`` and ``act(state, observation)``) driving ``plant``
-    for ``steps`` steps of ``dt``, with the plant's integrator.
+    for ``t_end`` in steps of ``dt``, with the plant's integrator: a :class:`Rollout`.
 
     Args:
+        controller: the sampled controller.
+        plant: a plant without events (:class:`plants.CartPole`, ...).
+        t_end: rollout length, a whole number of steps.
+        dt: control and integration step.
         truncate: for BPTT, detach the controller and plant states every ``truncate`` steps
             (truncated backprop through time); ``None`` keeps the whole graph.
         checkpoint_every: recompute the graph of each chunk of this many steps in the
             backward pass instead of storing it (gradient checkpointing); ``None`` stores it.
+        compiled: run a population's P x K rollouts as one stack in compiled chunks of steps
+            (:meth:`stack`); otherwise ``torch.func.vmap`` maps the loop over the parameter
+            sets. The first run of a population size compiles its chunk once (about 40 s) into
+            the persistent cache, which later runs and processes load; worth it for long runs.
+            The fitness agrees with the mapped path to rounding.
 
-    Returns from ``forward(x0)``: ``(states (steps + 1, N, S), actions (steps, N))``.
+    Returns from ``forward(x0 (N, S))``: ``(states (steps + 1, N, S), actions (steps, N))``.
     """
 
-    def __init__(self, controller: Controller, plant: Plant, *, dt: float, steps: int,
-                 truncate: int | None = None, checkpoint_every: int | None = None) -> None:
+    def __init__(self, controller: Controller, plant: Plant, *, t_end: float, dt: float,
+                 truncate: int | None = None, checkpoint_every: int | None = None, compiled: bool = False) -> None:
         super().__init__()
+        if not isinstance(compiled, bool):
+            raise TypeError(f"`compiled` must be True or False, got {compiled!r}")
         if not isinstance(controller, nn.Module) or not isinstance(controller, Controller):
             raise TypeError("`controller` must be a module with initial_state(batch_size) and "
                             "act(state, observation) (a torchfield.Controller, such as a LayeredController), "
                             f"got {type(controller).__name__}")
-        for name, value in (("steps", steps), ("truncate", truncate), ("checkpoint_every", checkpoint_every)):
+        if not isinstance(plant, Plant):
+            raise TypeError(f"`plant` must be a plants.Plant such as CartPole(), got {type(plant).__name__}")
+        if plant.event is not None:
+            raise ValueError(f"{type(plant).__name__} has events, which a sampled controller does not see; "
+                             "run it with the rollout its controller acts through (the walker: train.walker.walk.Walk)")
+        for name, value in (("truncate", truncate), ("checkpoint_every", checkpoint_every)):
             if value is not None and (not isinstance(value, int) or value < 1):
                 raise ValueError(f"`{name}` must be a positive int, got {value!r}")
-        if plant.event is not None:
-            raise ValueError(f"{type(plant).__name__} has events; run it with `Walk` or `closed_loop`")
+        self.steps = rollout_steps(t_end, dt)
         self.controller, self.plant = controller, plant
-        self.dt, self.steps = float(dt), steps
-        self.truncate, self.checkpoint_every = truncate, checkpoint_every
+        self.dt = float(dt)
+        self.truncate, self.checkpoint_every, self.compiled = truncate, checkpoint_every, compiled
+        self._stacks: list[_Stack] = []  # the stack's population and plant (a list: not a submodule of the loop)
+
+    @property
+    def start_width(self) -> int:
+        """S: a start is one plant state."""
+        return self.plant.state_dim
 
     def _chunk(self, x: torch.Tensor, c: Any, n: int, system: Sampled | None = None):
         traj = simulate(system or Sampled(self.controller, self.plant), x, (c, None), dt=self.dt, steps=n,
                         integrator=self.plant.integrator, observe=_with_action)
         return traj.y, traj.q[0], traj.observed[1:, :, :-1], traj.observed[1:, :, -1]
 
-    def population(self, system: PopulationSampled, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Every individual of ``system.params`` from each of the K starts ``x0``, in one simulation
-        (no gradient): ``(states (steps + 1, P K, S), actions (steps, P K))``, individual-major.
-        A ``compiled`` system runs in compiled chunks; the others step by step."""
+    def population(self, params: dict[str, torch.Tensor], starts: torch.Tensor, score: Score) -> torch.Tensor:
+        """``(P, K)`` scores of the P parameter sets' rollouts from the K starts: mapped with
+        ``vmap``, or (``compiled``) as one stack in compiled chunks."""
+        if not self.compiled:
+            return mapped(self, params, starts, score)
+        states, actions = self.stack(params, starts)
+        count = next(iter(params.values())).shape[0]
+        return score((states, actions), count * starts.shape[0]).reshape(count, starts.shape[0])
+
+    def stack(self, params: dict[str, torch.Tensor], x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every parameter set of ``params`` (``name -> (P, ...)``) from each of the K starts ``x0``,
+        as one simulation of a :class:`~train.problems.population.PopulationController` (no
+        gradient): ``(states (steps + 1, P K, S), actions (steps, P K))``, individual-major.
+        A ``compiled`` loop runs it in compiled chunks; otherwise step by step."""
         self.plant.check_state(x0, "x0")
-        y, c = system.initial(x0)
-        if not system.compiled:
+        if not self._stacks:
+            self._stacks.append(_Stack(PopulationController(self.controller, params), self.plant))
+        crowd = self._stacks[0].population
+        crowd.params = params
+        system = Sampled(crowd, self.plant)
+        rows = crowd.size * x0.shape[0]
+        y, c = x0.repeat(crowd.size, 1), crowd.initial_state(rows)
+        if not self.compiled:
             _, _, xs, actions = self._chunk(y, c, self.steps, system)
             return torch.cat([y[None], xs]), actions
-        traj = simulate_chunked(system, y, (c, y.new_zeros(y.shape[0])), dt=self.dt, steps=self.steps,
+        traj = simulate_chunked(system, y, (c, y.new_zeros(rows)), dt=self.dt, steps=self.steps,
                                 integrator=self.plant.integrator, observe=_with_action, chunk=POPULATION_CHUNK,
-                                runner=system.runner(self.dt))
+                                runner=self._runner())
         return traj.observed[:, :, :-1], traj.observed[1:, :, -1]
+
+    def _runner(self) -> Callable | None:
+        """The compiled chunk runner for the stack's shapes, or ``None`` where chunks run eagerly
+        (``TORCHFIELD_COMPILE=0``). A missing chunk is compiled at once: a population's
+        evaluations are many runs of one shape."""
+        if not compiled_chunks.enabled():
+            return None
+        stack = self._stacks[0]
+        describe = f"population|{compiled_chunks.structure(stack)}|dt={self.dt!r}|{self.plant.integrator!r}"
+        return compiled_chunks.chunk_runner(stack, describe, lambda *inputs: None, payoff=0.0)
 
     def forward(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         self.plant.check_state(x0, "x0")
@@ -261,36 +252,3 @@ class ClosedLoop(nn.Module):
         return torch.cat(xs), torch.cat(actions)
 
 
-class Walk(nn.Module):
-    """The walker with its hip's gain law for ``steps`` steps of ``dt``: ``forward(v0 (N, 2))``
-    returns a :class:`plants.WalkRecord`. The law's kernels are built once per walk."""
-
-    def __init__(self, walker: SimplestWalker, *, dt: float, steps: int) -> None:
-        super().__init__()
-        if walker.hip is None:
-            raise ValueError("the walker has no hip law to tune; pass SimplestWalker(hip=SwingLegPD(law))")
-        self.walker, self.dt, self.steps = walker, float(dt), steps
-
-    @property
-    def controller(self) -> nn.Module:
-        """The gain law (registered once, under ``walker.hip.law``)."""
-        return self.walker.hip.law
-
-    def forward(self, v0: torch.Tensor) -> tuple[WalkRecord]:
-        return (self.walker.rollout(v0, self.steps * self.dt, dt=self.dt),)
-
-
-def closed_loop(controller: nn.Module, plant: Plant, *, dt: float, steps: int, truncate: int | None = None,
-                checkpoint_every: int | None = None) -> nn.Module:
-    """The rollout module of ``controller`` on ``plant``: :class:`Walk` for the walker, whose
-    controller is its hip's gain law (or the policy module a :class:`plants.StrikePolicy` wraps),
-    :class:`ClosedLoop` for a sampled controller otherwise."""
-    if isinstance(plant, SimplestWalker):
-        law = None if plant.hip is None else plant.hip.law
-        if law is None or (law is not controller and getattr(law, "policy", None) is not controller):
-            raise ValueError("on the walker the controller is its hip's gain law: pass "
-                             "plant=SimplestWalker(hip=SwingLegPD(controller)) and the same controller")
-        if truncate or checkpoint_every:
-            raise ValueError("`truncate` and `checkpoint_every` apply to sampled controllers, not the walker")
-        return Walk(plant, dt=dt, steps=steps)
-    return ClosedLoop(controller, plant, dt=dt, steps=steps, truncate=truncate, checkpoint_every=checkpoint_every)

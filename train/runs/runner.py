@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import numbers
@@ -21,9 +20,10 @@ from ..search.cmaes import CMAES
 from ..search.haea import HAEA
 from ..search.operators import BlendCrossover, GaussianMutation
 from ..search.simple_ea import SimpleEA
-from .checkpoint import CheckpointError, check_content, load_checkpoint, save_checkpoint
+from .checkpoint import CheckpointError, check_content, load_checkpoint
 from .distributed import in_process, on_workers
 from .interrupts import held_interrupt
+from .recorders import Checkpoints, LearningCurve, LogFile, Progress, Recorder
 from .report import write_atomically
 from .rundir import RunFolder
 from .tensorboard_log import FOLDER, TensorBoardLog, check_unused, runs_default, summary_writer, tensorboard_folder
@@ -177,57 +177,30 @@ def run(trainer, *, generations: int, out: str | Path | None = None, config: dic
 
 def _train(trainer, generations: int, out: Path | None, config: dict, resume: bool, checkpoint_every: int,
            progress: bool, finish: Callable[[dict], None] | None, board_folder: Path | None = None) -> dict:
-    from tqdm.auto import tqdm
-
     module = trainer.problem.controller
-    log_path = out / "log.jsonl" if out else None
-    ckpt = out / "checkpoint.pt" if out else None
-    start, history = 0, []
-    if resume:
-        payload = load_checkpoint(ckpt, config=config)
-        check_content(payload, ckpt)
-        start = payload["generation"]
-        history = read_log(log_path, start)
-        try:
-            trainer.load_state_dict(payload["trainer"])
-            if module is not None:
-                module.load_state_dict(payload["module"])
-            torch.set_rng_state(payload["rng"])
-        except (KeyError, IndexError, RuntimeError, TypeError, ValueError) as err:
-            first = str(err).strip().splitlines()[0] if str(err).strip() else ""
-            raise CheckpointError(f"checkpoint {ckpt} does not fit this run ({type(err).__name__}: {first}); "
-                                  "resume it with the trainer and module that wrote it, or start a new run") from None
-    elif "seed" in config:
+    start, history = _resume(trainer, module, out, config) if resume else (0, [])
+    if not resume and "seed" in config:
         torch.manual_seed(int(config["seed"]))
-    evaluate_only = generations == 0 and start == 0
-    if evaluate_only:
-        result = {"generation": 0, "best": trainer.best_fitness, "best_vector": None, "interrupted": False,
-                  "evaluate_only": True, "log": []}
-        with held_interrupt():
-            if log_path:
-                write_atomically(log_path, json.dumps(EVALUATE_ONLY) + "\n")
-            if finish is not None:
-                finish(result)
-        return result
-    if out:
-        write_atomically(log_path, "".join(json.dumps(h) + "\n" for h in history))
+    if generations == 0 and start == 0:
+        return _evaluate_only(trainer, out, finish)
+    recorders = _recorders(trainer, module, generations, start, history, out, config, checkpoint_every, progress,
+                           board_folder)
+    generation, interrupted = _loop(trainer, generations, start, history, recorders)
+    with held_interrupt():  # a second Ctrl-C waits for the last checkpoint and the caller's results
+        for recorder in recorders:
+            recorder.end(interrupted)
+        result = {"generation": generation, "best": trainer.best_fitness, "best_vector": trainer.best,
+                  "interrupted": interrupted, "evaluate_only": False, "log": history}
+        if finish is not None:
+            finish(result)
+    return result
 
-    def snapshot(generation: int) -> dict:
-        # a deep copy: Ctrl-C usually lands inside a generation, after `ask` has drawn from the
-        # generators; the checkpoint must hold the last *completed* generation
-        return copy.deepcopy({"config": config, "generation": generation, "trainer": trainer.state_dict(),
-                              "module": {} if module is None else module.state_dict(), "rng": torch.get_rng_state()})
 
-    def checkpoint(state: dict) -> None:
-        if ckpt is not None:
-            save_checkpoint(ckpt, state)
-
-    last_complete = snapshot(start) if ckpt is not None else None
-
-    interrupted = False
+def _loop(trainer, generations: int, start: int, history: list[dict], recorders: list[Recorder]) -> tuple[int, bool]:
+    """Step ``trainer`` from generation ``start`` to ``generations``, handing each record to the
+    recorders; ``(generations completed, interrupted)``. Ctrl-C stops it after the last
+    completed generation; the recorders are closed however it stops."""
     generation = start
-    board = None if board_folder is None else TensorBoardLog(board_folder, start=start)
-    bar = tqdm(total=generations, initial=start, disable=not progress, desc="train", unit="gen")
     try:
         while generation < generations:
             t0 = time.perf_counter()
@@ -235,31 +208,58 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
             generation += 1
             record = {"generation": generation, **info, "seconds": round(time.perf_counter() - t0, 4)}
             history.append(record)
-            if log_path:
-                with open(log_path, "a") as fh:
-                    fh.write(json.dumps(record) + "\n")
-            if board is not None:
-                board.write(record)
-            bar.update(1)
-            bar.set_postfix(best=f"{info['best']:.4g}", mean=f"{info['mean']:.4g}")
-            if ckpt is not None:
-                last_complete = snapshot(generation)
-                if generation % checkpoint_every == 0 or generation == generations:
-                    checkpoint(last_complete)
+            for recorder in recorders:
+                recorder.record(record)
     except KeyboardInterrupt:
-        interrupted = True
+        return generation, True
     finally:
-        bar.close()
-        if board is not None:
-            board.close()
-    with held_interrupt():  # a second Ctrl-C waits for the last checkpoint and the caller's results
-        if interrupted and last_complete is not None:
-            checkpoint(last_complete)
-            generation = last_complete["generation"]
-        if out and history and not interrupted:
-            learning_curve(history, out / "learning_curve.png", title=config.get("method", ""))
-        result = {"generation": generation, "best": trainer.best_fitness, "best_vector": trainer.best,
-                  "interrupted": interrupted, "evaluate_only": False, "log": history}
+        for recorder in recorders:
+            recorder.close()
+    return generation, False
+
+
+def _recorders(trainer, module, generations: int, start: int, history: list[dict], out: Path | None, config: dict,
+               checkpoint_every: int, progress: bool, board_folder: Path | None) -> list[Recorder]:
+    """The run's keepers, in the order each generation reaches them."""
+    recorders: list[Recorder] = []
+    if out:
+        recorders.append(LogFile(out / "log.jsonl", history))
+    if board_folder is not None:
+        recorders.append(TensorBoardLog(board_folder, start=start))
+    recorders.append(Progress(generations, start, show=progress))
+    if out:
+        recorders += [Checkpoints(out / "checkpoint.pt", trainer, module, config, start=start,
+                                  generations=generations, every=checkpoint_every),
+                      LearningCurve(out / "learning_curve.png", history, title=config.get("method", ""))]
+    return recorders
+
+
+def _resume(trainer, module, out: Path, config: dict) -> tuple[int, list[dict]]:
+    """Load the run in ``out`` into ``trainer``, ``module`` and torch's RNG: ``(generation, log records)``."""
+    ckpt = out / "checkpoint.pt"
+    payload = load_checkpoint(ckpt, config=config)
+    check_content(payload, ckpt)
+    start = payload["generation"]
+    history = read_log(out / "log.jsonl", start)
+    try:
+        trainer.load_state_dict(payload["trainer"])
+        if module is not None:
+            module.load_state_dict(payload["module"])
+        torch.set_rng_state(payload["rng"])
+    except (KeyError, IndexError, RuntimeError, TypeError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise CheckpointError(f"checkpoint {ckpt} does not fit this run ({type(err).__name__}: {first}); "
+                              "resume it with the trainer and module that wrote it, or start a new run") from None
+    return start, history
+
+
+def _evaluate_only(trainer, out: Path | None, finish: Callable[[dict], None] | None) -> dict:
+    """A run of no generations: nothing trained, one log line saying so."""
+    result = {"generation": 0, "best": trainer.best_fitness, "best_vector": None, "interrupted": False,
+              "evaluate_only": True, "log": []}
+    with held_interrupt():
+        if out:
+            write_atomically(out / "log.jsonl", json.dumps(EVALUATE_ONLY) + "\n")
         if finish is not None:
             finish(result)
     return result
@@ -296,21 +296,6 @@ def read_log(path: Path, generations: int) -> list[dict]:
             raise CheckpointError(f"log {path} line {number} is not generation {number}'s record; {fix}")
         records.append(record)
     return records
-
-
-def learning_curve(history: list[dict], path: Path, title: str = "") -> None:
-    """Best and mean fitness per generation, written to ``path``."""
-    from .report import pyplot, save_figure
-
-    g = [h["generation"] for h in history]
-    fig, ax = pyplot().subplots(figsize=(6, 3.6))
-    ax.plot(g, [h["best"] for h in history], label="best", color="C3")
-    ax.plot(g, [h["mean"] if math.isfinite(h["mean"]) else float("nan") for h in history], label="mean",
-            color="C0", alpha=0.7)
-    ax.set(xlabel="generation", ylabel="fitness", title=f"learning curve {title}".strip())
-    ax.grid(alpha=0.3)
-    ax.legend()
-    save_figure(fig, path, dpi=120)
 
 
 def run_in_folder(trainer, args, *, config: dict, finish: Callable[[dict], None] | None = None) -> dict:

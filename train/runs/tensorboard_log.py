@@ -92,7 +92,8 @@ def check_unused(folder: Path, *, resume: bool, replaces: bool) -> None:
                          "or resume that run")
 
 class TensorBoardLog:
-    """Scalars of each generation's log record, in ``folder``, from generation ``start + 1`` on.
+    """Scalars of each generation's log record, in ``folder``, from generation ``start + 1`` on
+    (a :class:`train.runs.recorders.Recorder`).
 
     Args:
         folder: the TensorBoard log directory (made if missing).
@@ -108,12 +109,15 @@ class TensorBoardLog:
         self.folder = Path(folder)
         self.writer = writer(log_dir=str(self.folder), purge_step=start + 1)
 
-    def write(self, record: dict) -> None:
+    def record(self, record: dict) -> None:
         """Add ``record``'s numbers at ``step = record["generation"]``, as float64 tensors (the JSONL's
         values exactly; an infinite ``mean``, where no individual was finite, goes as it is)."""
         step = int(record["generation"])
         for key, value in scalars(record).items():
             self.writer.add_scalar(key, value, step, new_style=True, double_precision=True)
+
+    def end(self, interrupted: bool) -> None:
+        pass
 
     def close(self) -> None:
         """Flush and close the event file."""

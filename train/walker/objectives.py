@@ -41,6 +41,7 @@ from .experiments import basin_grid
 from .gainmap import WIDE, load_map
 from .smnf import SMNF, SMNFSettings
 from .tuning import PARAMETERS, V0
+from .walk import Walk
 
 SEARCHED = {**PARAMETERS, "lift": "lift"}  # each setting and the SMNF parameter that holds it
 START_LIFT = 0.5  # log-searched, so the start needs a lift above 0
@@ -94,9 +95,8 @@ def problem(kmap: torch.Tensor, starts: torch.Tensor, *, base: SMNFSettings, w_b
         return -w_basin * record.fallen.to(record.effort.dtype)
 
     v0 = torch.tensor([V0], dtype=starts.dtype)
-    return ProblemSum(RolloutProblem(law, walker, v0, t_end=t_end, dt=dt_v0, fitness=effort, space=space),
-                      RolloutProblem(law, walker, starts, t_end=t_proxy, dt=dt, fitness=fallen, space=space,
-                                     reduce="sum"))
+    return ProblemSum(RolloutProblem(Walk(walker, t_end=t_end, dt=dt_v0), v0, effort, space=space),
+                      RolloutProblem(Walk(walker, t_end=t_proxy, dt=dt), starts, fallen, space=space, reduce="sum"))
 
 
 def measure(settings: SMNFSettings, kmap: torch.Tensor, starts: torch.Tensor, *, t_end: float, dt_v0: float,

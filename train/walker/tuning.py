@@ -31,6 +31,7 @@ from ..runs.runner import make_trainer, run
 from .controllers import walker as make_walker
 from .kmap import NODES, STEP
 from .smnf import SMNF, SMNFSettings
+from .walk import Walk
 
 # each setting and the SMNF parameter that holds it, in the order of the search vector
 PARAMETERS = {"tau": "field.tau", "rest": "field.rest",
@@ -87,9 +88,9 @@ def problem(kmap: torch.Tensor, required: torch.Tensor, points: torch.Tensor, *,
         return -LOST_PENALTY * record.fallen.to(record.effort.dtype)
 
     v0 = torch.tensor([V0], dtype=points.dtype)
-    parts = [RolloutProblem(law, walker, v0, t_end=t_end, dt=dt, fitness=effort, space=space)]
+    parts = [RolloutProblem(Walk(walker, t_end=t_end, dt=dt), v0, effort, space=space)]
     if bool(required.any()):  # a setting is checked from the required points only: the others cost nothing
-        parts.append(RolloutProblem(law, walker, points[required], t_end=t_check, dt=dt, fitness=lost, space=space,
+        parts.append(RolloutProblem(Walk(walker, t_end=t_check, dt=dt), points[required], lost, space=space,
                                     reduce="sum"))
     return ProblemSum(*parts)
 
