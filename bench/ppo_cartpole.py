@@ -50,7 +50,8 @@ from train.runs import runner
 from train.runs.cli import CommandLine, at_least, option, writable_folder
 from train.runs.cli import seed as seed_number
 from train.runs.report import pyplot, save_figure, write_json
-from train.runs.runner import make_trainer
+from train.search.evolution import Evolution
+from train.search.haea import HAEA
 
 NAME = "PPO vs evolved field on the cart-pole"
 EPISODE = 400  # steps of 0.025 s: the thesis's 10 s run
@@ -307,7 +308,7 @@ def train_field(generations: int, population: int, seed: int, starts: torch.Tens
     problem = CountedProblem(cartpole_problem(controller, starts, t_end=EPISODE * DT,
                                               compiled=generations >= COMPILE_FROM, plants=list(plants)),
                              starts.shape[0] * len(plants))
-    trainer = make_trainer(problem, "haea", seed=seed, population=population, sigma=0.3)
+    trainer = Evolution(problem, HAEA.around(problem.space, population=population, sigma=0.3, seed=seed))
     untrained = score({"field-untrained": lambda: robust(seed=seed)})["field-untrained"]
     evaluated, wall, curve = 0, 0.0, [{"steps": 0, **untrained}]
     load0 = os.getloadavg()[0]

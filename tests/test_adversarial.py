@@ -86,11 +86,13 @@ from train.problems.problem import FunctionProblem, RolloutProblem  # noqa: E402
 from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import FORMAT, MAGIC, CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from train.runs.cli import positive, seed  # noqa: E402
+from train.runs.methods import make_trainer  # noqa: E402
 from train.runs.report import write_atomically, write_json  # noqa: E402
 from train.runs.rundir import RunFolder  # noqa: E402
-from train.runs.runner import EvolutionTrainer, make_trainer, run  # noqa: E402
+from train.runs.runner import run  # noqa: E402
 from train.search.bptt import BPTT  # noqa: E402
 from train.search.cmaes import CMAES  # noqa: E402
+from train.search.evolution import Evolution  # noqa: E402
 from train.search.haea import HAEA  # noqa: E402
 from train.search.operators import GaussianMutation  # noqa: E402
 from train.search.simple_ea import SimpleEA  # noqa: E402
@@ -1600,7 +1602,7 @@ def interrupt(owner: Any, name: str, at: int) -> tuple[Any, str, Callable]:
 
 
 def trainer_step(kind: str) -> tuple[Any, str]:
-    return (BPTT, "step") if kind == "bptt" else (EvolutionTrainer, "step")
+    return (BPTT, "step") if kind == "bptt" else (Evolution, "step")
 
 
 def flip_middle(folder: Path) -> None:
@@ -1760,14 +1762,14 @@ def run_folder_cases() -> list[Case]:
 
 SELF_SIGINT = """
 import importlib, os, signal, sys
-from train.runs.runner import EvolutionTrainer
-step, calls = EvolutionTrainer.step, []
+from train.search.evolution import Evolution
+step, calls = Evolution.step, []
 def interrupted(self):
     calls.append(1)
     if len(calls) == int(sys.argv[1]):
         os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C, delivered inside the generation
     return step(self)
-EvolutionTrainer.step = interrupted
+Evolution.step = interrupted
 importlib.import_module(sys.argv[2]).cli.main(sys.argv[3:])
 """
 

@@ -11,7 +11,8 @@ from test_training_path import WALK_STARTS, AffinePolicy, walk_fitness
 from plants import SimplestWalker, SwingLegPD
 from train.problems.params import ParameterSpace
 from train.problems.problem import RolloutProblem
-from train.runs.runner import make_trainer, run
+from train.runs.methods import make_trainer
+from train.runs.runner import run
 from train.search.bptt import BPTT
 from train.walker.walk import Walk
 

@@ -229,9 +229,9 @@ def test_an_os_error_on_a_path_is_one_line(capsys):
 
 def test_ctrl_c_says_where_the_run_stopped_and_how_to_resume(tmp_path, capsys, monkeypatch):
     from train.__main__ import main
-    from train.runs.runner import EvolutionTrainer
+    from train.search.evolution import Evolution
 
-    step, calls = EvolutionTrainer.step, []
+    step, calls = Evolution.step, []
 
     def interrupted(self):
         calls.append(1)
@@ -239,7 +239,7 @@ def test_ctrl_c_says_where_the_run_stopped_and_how_to_resume(tmp_path, capsys, m
             raise KeyboardInterrupt
         return step(self)
 
-    monkeypatch.setattr(EvolutionTrainer, "step", interrupted)
+    monkeypatch.setattr(Evolution, "step", interrupted)
     common = ["--population", "4", "--t-end", "0.1", "--out", str(tmp_path), "--no-progress"]
     with pytest.raises(SystemExit) as exit_info:
         main(["--generations", "5", *common])

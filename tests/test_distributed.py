@@ -17,7 +17,8 @@ from train.problems.params import ParameterSpace
 from train.problems.problem import FunctionProblem, RolloutProblem
 from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import load_checkpoint
-from train.runs.runner import make_trainer, run
+from train.runs.methods import make_trainer
+from train.runs.runner import run
 
 ray = pytest.importorskip("ray")
 

@@ -20,7 +20,7 @@ from train.pendulum.experiments import (  # noqa: E402
     swing_up_torque,
 )
 from train.problems.gym_problem import GymProblem, episode_returns, random_returns  # noqa: E402
-from train.runs.runner import make_trainer  # noqa: E402
+from train.runs.methods import make_trainer  # noqa: E402
 
 
 def test_episode_returns_match_a_plain_gymnasium_loop():

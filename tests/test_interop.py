@@ -12,7 +12,7 @@ from plants import CartPole
 from train.problems.fitness import stability_f1
 from train.problems.problem import RolloutProblem
 from train.problems.rollout import ClosedLoop
-from train.runs.runner import make_trainer
+from train.runs.methods import make_trainer
 from train.search.cmaes import CMAES
 from train.search.haea import HAEA
 from train.search.operators import BlendCrossover, GaussianMutation

@@ -19,7 +19,8 @@ from train.problems.gym_problem import PopulationController
 from train.problems.params import ParameterSpace
 from train.problems.problem import Evaluation, FunctionProblem, Problem, RolloutProblem
 from train.problems.rollout import ClosedLoop, Rollout
-from train.runs.runner import make_trainer, run
+from train.runs.methods import make_trainer
+from train.runs.runner import run
 from train.walker.walk import Walk
 
 

@@ -13,7 +13,8 @@ from train.problems.params import ParameterSpace
 from train.problems.problem import RolloutProblem
 from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from train.runs.runner import make_trainer, run
+from train.runs.methods import make_trainer
+from train.runs.runner import run
 
 
 def smooth_problem(activation=None, t_end=0.5, n=11, rest=-0.5):

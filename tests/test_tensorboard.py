@@ -7,7 +7,8 @@ import time
 import pytest
 import torch
 
-from train.runs.runner import make_trainer, run
+from train.runs.methods import make_trainer
+from train.runs.runner import run
 
 pytest.importorskip("tensorboard")
 

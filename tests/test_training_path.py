@@ -15,7 +15,7 @@ from train.problems.params import ParameterSpace
 from train.problems.problem import Evaluation, ProblemSum, RolloutProblem
 from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import load_checkpoint
-from train.runs.runner import make_trainer
+from train.runs.methods import make_trainer
 from train.walker.walk import Walk
 
 V0 = (0.02, -0.39)

@@ -22,9 +22,10 @@ import torchfield as tf
 from .cartpole.problem import cartpole_problem
 from .problems.problem import RolloutProblem
 from .runs.cli import CommandLine, at_least, option, positive, ray_workers, run_folder, seed
+from .runs.methods import METHODS, make_trainer
 from .runs.report import write_json
 from .runs.rundir import check_run_folder
-from .runs.runner import METHODS, make_trainer, run_in_folder
+from .runs.runner import run_in_folder
 
 cli = CommandLine("python -m train", __doc__.splitlines()[0])
 main = cli.main

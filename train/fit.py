@@ -2,7 +2,7 @@
 
 :func:`fit` is the whole training path in one function: it builds the
 :class:`~train.problems.problem.RolloutProblem` of a rollout from the starts, makes the trainer
-for ``method`` (:func:`~train.runs.runner.make_trainer`) and runs it
+for ``method`` (:func:`~train.runs.methods.make_trainer`) and runs it
 (:func:`~train.runs.runner.run`, with its checkpoints, resume and logs where ``out`` is given).
 The best parameters found are written into the rollout's controller. The same call tunes a
 sampled controller on the cart-pole (``ClosedLoop(controller, CartPole(), ...)``) and a gain law
@@ -25,7 +25,8 @@ from .problems.problem import RolloutProblem
 from .problems.rollout import Rollout
 from .runs.cli import SEED_MAX
 from .runs.identity import identity
-from .runs.runner import make_trainer, run
+from .runs.methods import make_trainer
+from .runs.runner import run
 
 
 @dataclass

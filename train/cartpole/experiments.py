@@ -21,8 +21,10 @@ from ..problems.problem import Evaluation, Problem
 from ..problems.rollout import ClosedLoop
 from ..runs.checkpoint import load_checkpoint, save_weights
 from ..runs.distributed import workers_for
+from ..runs.methods import make_trainer
 from ..runs.report import write_json
-from ..runs.runner import make_trainer, run
+from ..runs.runner import run
+from ..search.bptt import BPTT
 from .controllers import CONTROLLERS, DT, TRACK, TRACKING_GAINS, AngleWrapped, evolvable, robust, tracking, trainable
 from .metrics import run_metrics, settle_time, upright
 from .problem import (
@@ -81,7 +83,7 @@ def train_bptt(iterations: int, lr: float, seed: int, out: Path, resume: bool, t
 
     controller = bptt_controller(coder, seed=seed)
     problem = cartpole_problem(controller, start_states(starts), t_end=t_end, truncate=truncate)
-    trainer = make_trainer(problem, "bptt", seed=seed, lr=lr)
+    trainer = BPTT(problem, lr=lr)
     config = {"experiment": "cartpole-bptt", "lr": lr, "seed": seed, "t_end": t_end, "truncate": truncate}
     if coder != "hard" or starts != "thesis":
         config.update(coder=coder, starts=starts)

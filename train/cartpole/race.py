@@ -31,10 +31,12 @@ import torch
 
 import torchfield as tf
 
+from ..runs.distributed import on_workers
 from ..runs.report import pyplot, save_figure, write_json
 from ..runs.rundir import RunFolder
-from ..runs.runner import make_trainer
 from ..search.bptt import BPTT
+from ..search.evolution import Evolution
+from ..search.haea import HAEA
 from .controllers import evolvable
 from .gradients import controller as smooth_controller
 from .gradients import soft_coder
@@ -77,7 +79,7 @@ def evolution(seconds: float, *, t_end: float, starts: torch.Tensor, population:
     ``[{"seconds", "best"}]``, one entry per generation."""
     controller = evolvable(seed=seed) if controller is None else controller
     problem = cartpole_problem(controller, starts, t_end=t_end, compiled=compiled)
-    trainer = make_trainer(problem, "haea", seed=seed, population=population, sigma=0.3)
+    trainer = Evolution(on_workers(problem), HAEA.around(problem.space, population=population, sigma=0.3, seed=seed))
     log: list[dict] = []
     _train_until(trainer, 0.0, seconds, log)
     return log

@@ -34,9 +34,10 @@ from torchfield.validation import check_count
 from ..problems.gym_problem import GymProblem, random_returns
 from ..problems.params import ParameterSpace
 from ..runs.cli import CommandLine, at_least, between, option, positive, ray_workers, run_folder, seed
+from ..runs.methods import make_trainer
 from ..runs.report import write_json
 from ..runs.rundir import check_run_folder
-from ..runs.runner import make_trainer, run_in_folder
+from ..runs.runner import run_in_folder
 
 ENV_ID = "Pendulum-v1"
 MAX_SPEED = 8.0  # rad/s, Pendulum's observation bound

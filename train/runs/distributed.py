@@ -29,7 +29,7 @@ Example, one problem::
     with distributed(problem, workers=2) as evaluated:
         run(make_trainer(evaluated, "haea", population=32), generations=50, out="out/run")
 
-or every problem an experiment hands to :func:`~train.runs.runner.make_trainer` (what ``--workers``
+or every problem an experiment hands to :func:`~train.runs.methods.make_trainer` (what ``--workers``
 and ``--ray-address`` do on the command line)::
 
     with evaluate_on(workers=2):
@@ -193,7 +193,7 @@ class RayEvaluation(Problem):
     """``problem`` evaluated slice by slice on Ray actors; see the module docstring.
 
     It is a :class:`~train.problems.problem.Problem` with the wrapped one's ``space``, ``dim`` and
-    ``controller``, so :func:`train.runs.runner.make_trainer` and :func:`train.runs.runner.run` take it as
+    ``controller``, so :func:`train.runs.methods.make_trainer` and :func:`train.runs.runner.run` take it as
     they take ``problem``. Use it as a context manager (or call :meth:`close`) to stop the actors.
 
     Args:
@@ -375,7 +375,7 @@ _ACTIVE: contextvars.ContextVar[_Workers | None] = contextvars.ContextVar("ray_w
 
 @contextlib.contextmanager
 def evaluate_on(workers: int | None = None, address: str | None = None) -> Iterator[None]:
-    """Within the block, :func:`on_workers` (and so :func:`~train.runs.runner.make_trainer`, for the
+    """Within the block, :func:`on_workers` (and so :func:`~train.runs.methods.make_trainer`, for the
     evolution methods) evaluates every problem on Ray workers; nothing changes where both
     arguments are ``None``. The Ray session is opened on entry (a bad ``address`` is refused
     before any work) and, with every evaluation made inside, closed on exit.

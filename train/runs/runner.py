@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import numbers
 import time
 from collections.abc import Callable
@@ -11,122 +10,15 @@ from pathlib import Path
 
 import torch
 
-from torchfield.validation import check_count, check_finite
-
-from ..problems.problem import Problem
-from ..search.algorithm import check_scale
-from ..search.bptt import BPTT
-from ..search.cmaes import CMAES
-from ..search.haea import HAEA
-from ..search.operators import BlendCrossover, GaussianMutation
-from ..search.simple_ea import SimpleEA
 from .checkpoint import CheckpointError, check_content, load_checkpoint
-from .distributed import in_process, on_workers
 from .interrupts import held_interrupt
 from .recorders import Checkpoints, LearningCurve, LogFile, Progress, Recorder
 from .report import write_atomically
 from .rundir import RunFolder
 from .tensorboard_log import FOLDER, TensorBoardLog, check_unused, runs_default, summary_writer, tensorboard_folder
 
-METHODS = ("haea", "ea", "cmaes", "bptt")
-MIN_POPULATION = {"haea": 2, "ea": 4, "cmaes": 2}  # HAEA needs a mate, the EA an elite, a culled one and parents
 # the one log line of a run with generations=0: nothing was trained, so nothing is "tuned"
 EVALUATE_ONLY = {"generation": 0, "evaluate_only": True, "trained": False}
-
-
-class EvolutionTrainer:
-    """One generation = ask, evaluate the population in one batched simulation, tell."""
-
-    def __init__(self, problem, algorithm) -> None:
-        self.problem, self.algorithm = problem, algorithm
-
-    def step(self) -> dict:
-        x = self.algorithm.ask()
-        result = self.problem.evaluate(x)
-        self.algorithm.tell(result.fitness)
-        finite = result.fitness[torch.isfinite(result.fitness)]
-        return {"best": self.algorithm.best_fitness, "mean": float(finite.mean()) if finite.numel() else -math.inf,
-                "diverged": int(result.diverged.sum())}
-
-    @property
-    def best(self) -> torch.Tensor | None:
-        return self.algorithm.best
-
-    @property
-    def best_fitness(self) -> float:
-        return self.algorithm.best_fitness
-
-    def state_dict(self) -> dict:
-        return self.algorithm.state_dict()
-
-    def load_state_dict(self, state: dict) -> None:
-        self.algorithm.load_state_dict(state)
-
-
-MAX_POPULATION = 2**20  # individuals a generation: more would not fit in memory before the first one ran
-
-
-def make_trainer(problem: Problem, method: str, *, seed: int = 0, population: int = 32,
-                 sigma: float = 0.3, lr: float = 1e-2, clip: float | None = 1.0,
-                 start: torch.Tensor | None = None, operators: list | None = None, guard: Problem | None = None):
-    """The trainer for ``method`` (``"haea"``, ``"ea"``, ``"cmaes"`` or ``"bptt"``) on one problem.
-
-    Evolution starts from the module's current parameters plus ``sigma`` Gaussian noise (or
-    from the population ``start`` ``(P, D)``); its mutation operators act on one tuned
-    parameter each (the thesis's "input array" and "recurrence array" mutations), and HAEA
-    adds the blend crossover, unless ``operators`` names them.
-
-    ``guard`` (BPTT only) is a problem checked after every gradient step, which undoes a step
-    that lowers its fitness (see :class:`~train.search.bptt.BPTT`).
-
-    Inside :func:`train.runs.distributed.evaluate_on` the evolution methods evaluate their populations
-    on Ray workers; BPTT always steps in this process (a :class:`~train.runs.distributed.RayEvaluation`
-    it is given is unwrapped).
-
-    ``population`` must be a whole number (at least 2 for HAEA and CMA-ES, 4 for the EA),
-    ``sigma`` a positive finite number and ``start`` finite; BPTT's ``lr`` and ``clip`` are
-    positive finite numbers (``clip=None`` turns clipping off). A bad value raises
-    ``ValueError``/``TypeError`` naming it before anything is built.
-    """
-    if method not in METHODS:
-        raise ValueError(f"`method` must be one of {', '.join(map(repr, METHODS))}; got {method!r}")
-    unused = [name for name, value in (("start", start), ("operators", operators)) if value is not None]
-    if method in ("bptt", "cmaes") and unused:
-        raise ValueError(f"{' and '.join(map(repr, unused))} apply to 'haea' and 'ea', not {method!r}; leave them out")
-    if method == "bptt":  # gradient steps run in this process, on the problem Ray workers would evaluate
-        return BPTT(in_process(problem), lr=lr, clip=clip, guard=None if guard is None else in_process(guard))
-    if guard is not None:
-        raise ValueError(f"`guard` applies to 'bptt', not {method!r}: evolution ranks on the whole problem")
-    population = check_count(population, "population", MIN_POPULATION[method], MAX_POPULATION)
-    sigma = check_scale(sigma, "sigma")
-    problem = on_workers(problem)  # Ray workers evaluate it inside train.runs.distributed.evaluate_on
-    space = problem.space
-    if space is None:
-        raise ValueError(f"`problem` ({type(problem).__name__}) has no parameter space: the trainers search "
-                         "a module's parameters through `problem.space`; give it a ParameterSpace(module)")
-    x0 = space.get().to(torch.float64)
-    if method == "cmaes":
-        bounded = bool(torch.isfinite(space.low).any() or torch.isfinite(space.high).any())
-        bounds = (space.low.numpy(), space.high.numpy()) if bounded else None
-        return EvolutionTrainer(problem, CMAES(x0, sigma, popsize=population, seed=seed + 1, bounds=bounds))
-    if start is None:
-        gen = torch.Generator().manual_seed(seed)
-        start = x0 + sigma * torch.randn(population, space.dim, generator=gen, dtype=torch.float64)
-        start[0] = x0  # keep the hand-set parameters in the population
-    elif not isinstance(start, torch.Tensor):
-        raise TypeError(f"`start` must be a (P, {space.dim}) tensor, got {type(start).__name__}")
-    elif start.ndim != 2 or start.shape[1] != space.dim:
-        raise ValueError(f"`start` must have shape (P, {space.dim}), got {tuple(start.shape)}")
-    else:
-        check_finite(start, "start", always=True, fix="every starting individual must be a finite parameter vector")
-    mutations = [GaussianMutation(sigma, space.slice(n), name=f"mutate:{n}") for n in space.names]
-    if method == "haea":
-        ops = operators if operators is not None else mutations + [BlendCrossover()]
-        algo = HAEA(start, ops, seed=seed + 1, bounds=(space.low, space.high))
-    else:
-        algo = SimpleEA(start, operators if operators is not None else mutations, seed=seed + 1,
-                        bounds=(space.low, space.high))
-    return EvolutionTrainer(problem, algo)
 
 
 def run(trainer, *, generations: int, out: str | Path | None = None, config: dict | None = None,

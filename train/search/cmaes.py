@@ -7,7 +7,9 @@ import torch
 
 from torchfield.validation import check_count, check_finite
 
+from ..problems.params import ParameterSpace
 from .algorithm import SearchAlgorithm, check_scale
+from .around import MAX_POPULATION, searched
 
 
 class StandardNormal:
@@ -31,6 +33,19 @@ class CMAES(SearchAlgorithm):
         seed: ``cma``'s seed (must be positive).
         bounds: optional ``(low, high)`` floats or ``(D,)`` tensors.
     """
+
+    min_population = 2
+
+    @classmethod
+    def around(cls, space: ParameterSpace, *, population: int = 32, sigma: float = 0.3, seed: int = 0) -> CMAES:
+        """CMA-ES over ``space`` from its module's parameters, ``population`` candidates a
+        generation, step ``sigma``, bounded where the space is; ``cma`` seeded ``seed + 1``."""
+        space = searched(space)
+        population = check_count(population, "population", cls.min_population, MAX_POPULATION)
+        sigma = check_scale(sigma, "sigma")
+        bounded = bool(torch.isfinite(space.low).any() or torch.isfinite(space.high).any())
+        bounds = (space.low.numpy(), space.high.numpy()) if bounded else None
+        return cls(space.get().to(torch.float64), sigma, popsize=population, seed=seed + 1, bounds=bounds)
 
     def __init__(self, x0: torch.Tensor, sigma0: float, *, popsize: int | None = None, seed: int = 1,
                  bounds: tuple | None = None) -> None:

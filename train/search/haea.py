@@ -7,7 +7,10 @@ from collections.abc import Sequence
 
 import torch
 
-from .algorithm import PopulationSearch
+from ..problems.params import ParameterSpace
+from .algorithm import PopulationSearch, check_scale
+from .around import first_population, mutations, searched
+from .operators import BlendCrossover
 
 
 class HAEA(PopulationSearch):
@@ -31,6 +34,21 @@ class HAEA(PopulationSearch):
         seed: seeds the algorithm's own generator (runs are reproducible bit for bit on CPU).
         bounds: optional ``(low, high)`` tensors; children are clipped to them.
     """
+
+    min_population = 2  # an individual and a mate
+
+    @classmethod
+    def around(cls, space: ParameterSpace, *, population: int = 32, sigma: float = 0.3, seed: int = 0,
+               start: torch.Tensor | None = None, operators: Sequence | None = None) -> HAEA:
+        """HAEA over ``space`` from its module's parameters (:mod:`train.search.around`): the
+        population ``start`` or ``population`` individuals around them (noise seeded with
+        ``seed``), varied by a mutation of each tuned parameter and the blend crossover unless
+        ``operators`` are given, clipped to the space's bounds; its own draws seeded ``seed + 1``."""
+        space = searched(space)
+        sigma = check_scale(sigma, "sigma")
+        first = first_population(space, population, sigma, seed, cls.min_population, start)
+        ops = operators if operators is not None else mutations(space, sigma) + [BlendCrossover()]
+        return cls(first, ops, seed=seed + 1, bounds=(space.low, space.high))
 
     def __init__(self, population: torch.Tensor, operators: Sequence, *, seed: int = 0,
                  bounds: tuple[torch.Tensor, torch.Tensor] | None = None, random_rates: bool = False) -> None:

@@ -6,7 +6,9 @@ from collections.abc import Sequence
 
 import torch
 
-from .algorithm import PopulationSearch
+from ..problems.params import ParameterSpace
+from .algorithm import PopulationSearch, check_scale
+from .around import first_population, mutations, searched
 
 
 class SimpleEA(PopulationSearch):
@@ -25,6 +27,21 @@ class SimpleEA(PopulationSearch):
         cull: the fraction replaced (thesis: 0.05); at least one individual.
         seed: seeds the generator.
     """
+
+    min_population = 4  # an elite, a culled one and two parents
+
+    @classmethod
+    def around(cls, space: ParameterSpace, *, population: int = 32, sigma: float = 0.3, seed: int = 0,
+               start: torch.Tensor | None = None, operators: Sequence | None = None) -> SimpleEA:
+        """The EA over ``space`` from its module's parameters (:mod:`train.search.around`): the
+        population ``start`` or ``population`` individuals around them (noise seeded with
+        ``seed``), varied by a mutation of each tuned parameter unless ``operators`` are
+        given, clipped to the space's bounds; its own draws seeded ``seed + 1``."""
+        space = searched(space)
+        sigma = check_scale(sigma, "sigma")
+        first = first_population(space, population, sigma, seed, cls.min_population, start)
+        ops = operators if operators is not None else mutations(space, sigma)
+        return cls(first, ops, seed=seed + 1, bounds=(space.low, space.high))
 
     def __init__(self, population: torch.Tensor, operators: Sequence, *, elite: float = 0.05,
                  cull: float = 0.05, seed: int = 0, bounds: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:

@@ -138,7 +138,10 @@ def haea_gains(v: torch.Tensor, *, population: int = 8, generations: int = 15, k
 
     Returns ``(gains, walkable)``: the best walking gain of each node, NaN where none walked.
     """
-    from train.runs.runner import make_trainer, run
+    from train.runs.distributed import on_workers
+    from train.runs.runner import run
+    from train.search.evolution import Evolution
+    from train.search.haea import HAEA
     from train.search.operators import GaussianMutation
 
     n = v.shape[0]
@@ -146,8 +149,9 @@ def haea_gains(v: torch.Tensor, *, population: int = 8, generations: int = 15, k
     low, high = float(problem.space.low[0]), float(problem.space.high[0])
     g = torch.Generator().manual_seed(seed)
     start = low + (high - low) * torch.rand(n * population, 1, generator=g, dtype=torch.float64)
-    trainer = make_trainer(problem, "haea", seed=seed, start=start,
-                           operators=[GaussianMutation(0.5, name="coarse"), GaussianMutation(0.05, name="fine")])
+    search = HAEA.around(problem.space, seed=seed, start=start,
+                         operators=[GaussianMutation(0.5, name="coarse"), GaussianMutation(0.05, name="fine")])
+    trainer = Evolution(on_workers(problem), search)
     config = {"search": "gain map", "nodes": n, "population": population, "k_max": k_max, "t_walk": t_walk,
               "dt": dt, "gamma": gamma, "seed": seed}
     result = run(trainer, generations=generations + 1, out=out, config=config, resume=resume, progress=progress)

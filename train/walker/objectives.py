@@ -33,8 +33,11 @@ from torchfield import no_validation
 
 from ..problems.params import ParameterSpace
 from ..problems.problem import ProblemSum, RolloutProblem
+from ..runs.distributed import on_workers
 from ..runs.report import write_json
-from ..runs.runner import make_trainer, run
+from ..runs.runner import run
+from ..search.cmaes import CMAES
+from ..search.evolution import Evolution
 from .controllers import load_tuned
 from .controllers import walker as make_walker
 from .experiments import basin_grid
@@ -140,7 +143,7 @@ def tune_front_point(*, w_basin: float, w_smooth: float = 100.0, free_change: fl
               "kmap": hashlib.sha256(kmap.double().numpy().tobytes()).hexdigest()[:16]}
     prob = problem(kmap, starts, base=base, w_basin=w_basin, w_smooth=w_smooth, free_change=free_change,
                    tau_min=tau_min, t_end=t_end, dt_v0=dt_v0, t_proxy=t_proxy, dt=dt)
-    trainer = make_trainer(prob, "cmaes", seed=seed, population=population, sigma=sigma)
+    trainer = Evolution(on_workers(prob), CMAES.around(prob.space, population=population, sigma=sigma, seed=seed))
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, overwrite=overwrite,
                  progress=progress)
     if result["interrupted"]:  # the checkpoint resumes it

@@ -26,8 +26,9 @@ from torchfield import no_validation
 
 from ..problems.params import ParameterSpace
 from ..problems.problem import ProblemSum, RolloutProblem
+from ..runs.methods import make_trainer
 from ..runs.report import write_json
-from ..runs.runner import make_trainer, run
+from ..runs.runner import run
 from .controllers import walker as make_walker
 from .kmap import NODES, STEP
 from .smnf import SMNF, SMNFSettings
