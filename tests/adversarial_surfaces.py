@@ -20,7 +20,7 @@ from conftest import LinearFeedback
 from torch import nn
 
 from plants import CartPole, SimplestWalker, fixed_point
-from plants.envs import CartPoleEnv, CartPoleVectorEnv, WalkerEnv, WalkerVectorEnv
+from plants.envs import CartPoleEnv, CartPoleVectorEnv, WalkerEnv, WalkerStrideEnv, WalkerVectorEnv
 from torchfield import Gaussian, NeuralField
 from torchfield.schedule import Stimulus, run
 from torchfield.trace import MemoryTrace
@@ -191,6 +191,7 @@ SURFACES: dict[str, Surface] = {
     "CartPoleVectorEnv": Surface(CartPoleVectorEnv, lambda: {"num_envs": 2}, CartPoleVectorEnv,
                                  huge=("num_envs",), skip=("device",)),
     "WalkerEnv": Surface(WalkerEnv, lambda: {}, WalkerEnv),
+    "WalkerStrideEnv": Surface(WalkerStrideEnv, lambda: {}, WalkerStrideEnv),
     "WalkerVectorEnv": Surface(WalkerVectorEnv, lambda: {"num_envs": 2}, WalkerVectorEnv,
                                huge=("num_envs",), skip=("device",)),
     "CartPoleEnv.reset": Surface(lambda **kw: _reset(CartPoleEnv, **kw), lambda: {"seed": 0}, CartPoleEnv.reset),

@@ -14,13 +14,13 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 import plants.envs as envs  # noqa: E402
 from plants import CartPole, SimplestWalker, SwingLegPD  # noqa: E402
-from plants.envs import CartPoleEnv, CartPoleVectorEnv, ControllerPolicy, WalkerEnv, WalkerVectorEnv  # noqa: E402
+from plants.envs import CartPoleEnv, CartPoleVectorEnv, ControllerPolicy, WalkerEnv, WalkerStrideEnv, WalkerVectorEnv  # noqa: E402
 
 ENVS = {
     "cartpole": lambda: CartPoleEnv(),
     "cartpole-balance": lambda: CartPoleEnv(termination="balance"),
-    "walker-torque": lambda: WalkerEnv(action="torque"),
-    "walker-gain": lambda: WalkerEnv(action="gain"),
+    "walker-torque": lambda: WalkerEnv(),
+    "walker-gain": lambda: WalkerStrideEnv(),
 }
 
 
@@ -92,7 +92,7 @@ def _pd_torque(state: np.ndarray, k: float = 100.0, phi_ref: float = -0.3) -> fl
 
 
 def test_walker_torque_mode_walks_under_wisses_feedback_and_falls_without_it():
-    env = WalkerEnv(action="torque")
+    env = WalkerEnv()
     obs, _ = env.reset(options={"v": (0.02, -0.39)})
     strikes, total, effort = 0, 0.0, 0.0
     for _ in range(500):  # 5 s
@@ -113,7 +113,7 @@ def test_walker_torque_mode_walks_under_wisses_feedback_and_falls_without_it():
 
 
 def test_walker_gain_mode_takes_one_stride_per_step_as_the_stride_map():
-    env = WalkerEnv(action="gain")
+    env = WalkerStrideEnv()
     obs, _ = env.reset(options={"v": (0.2003, -0.1998)})
     walker = SimplestWalker(0.009, SwingLegPD(20.0)).double()
     v = torch.tensor([[0.2003, -0.1998]], dtype=torch.float64)
@@ -167,8 +167,8 @@ def test_bad_options_name_the_argument():
         CartPoleEnv(force_limit=-1.0)
     with pytest.raises(TypeError, match="`init_range`"):
         CartPoleEnv(init_range="wide")
-    with pytest.raises(ValueError, match="`action` must be one of"):
-        WalkerEnv(action="speed")
+    with pytest.raises(TypeError, match="action"):  # one env per action type
+        WalkerEnv(action="gain")
     with pytest.raises(ValueError, match="`gamma`"):
         WalkerEnv(gamma=0.5)
     with pytest.raises(ValueError, match="`render_mode`"):
@@ -300,7 +300,7 @@ def test_batched_walkers_step_as_single_torque_mode_walkers_through_heel_strikes
     n = 6
     vec = WalkerVectorEnv(n)
     vec.reset(seed=2)
-    singles = [WalkerEnv(action="torque") for _ in range(n)]
+    singles = [WalkerEnv() for _ in range(n)]
     for env, row in zip(singles, vec.state[:, :4].numpy()):
         env.reset(options={"state": row})
     strikes = 0
@@ -326,7 +326,7 @@ def test_walker_vector_env_restarts_a_fallen_walker_and_refuses_the_gain_mode():
     assert terminated.tolist() == [True, False]
     obs, rewards, terminated, _, _ = vec.step(zero)
     assert rewards[0] == 0.0 and not terminated.any() and abs(obs[0, 0] - 0.02) <= 0.01 + 1e-6
-    with pytest.raises(ValueError, match="`action` must be 'torque'"):
+    with pytest.raises(TypeError, match="action"):  # a gain per stride is WalkerStrideEnv's
         WalkerVectorEnv(2, action="gain")
 
 
@@ -395,8 +395,8 @@ def test_every_env_renders_rgb_arrays_and_declares_the_mode(name):
     assert ENVS[name]().metadata["render_fps"] == fps
     env = {"cartpole": lambda: CartPoleEnv(render_mode="rgb_array"),
            "cartpole-balance": lambda: CartPoleEnv(termination="balance", render_mode="rgb_array"),
-           "walker-torque": lambda: WalkerEnv(action="torque", render_mode="rgb_array"),
-           "walker-gain": lambda: WalkerEnv(action="gain", render_mode="rgb_array")}[name]()
+           "walker-torque": lambda: WalkerEnv(render_mode="rgb_array"),
+           "walker-gain": lambda: WalkerStrideEnv(render_mode="rgb_array")}[name]()
     with pytest.raises(RuntimeError, match="reset"):
         env.render()
     env.reset(seed=0)
@@ -433,7 +433,7 @@ def test_the_cartpole_frame_puts_the_cart_and_pole_where_the_state_says():
 def test_the_walker_frame_puts_the_hip_and_the_swing_foot_where_the_angles_say():
     from plants.envs import rendering
 
-    env = WalkerEnv(action="torque", gamma=0.0, render_mode="rgb_array")
+    env = WalkerEnv(gamma=0.0, render_mode="rgb_array")
     theta, phi = 0.3, 0.9
     env.reset(options={"state": [theta, phi, 0.0, 0.0]})
     image = env.render()
@@ -446,7 +446,7 @@ def test_the_walker_frame_puts_the_hip_and_the_swing_foot_where_the_angles_say()
     low = swing[swing[:, 0].argmax()]  # the swing leg's lowest pixel: its foot
     assert low[1] == pytest.approx(rendering.WIDTH / 2 + (-math.sin(theta) + math.sin(theta - phi)) * scale, abs=4)
     assert low[0] == pytest.approx(foot_row - (math.cos(theta) - math.cos(theta - phi)) * scale, abs=4)
-    gain = WalkerEnv(action="gain", render_mode="rgb_array")
+    gain = WalkerStrideEnv(render_mode="rgb_array")
     gain.reset(options={"v": (0.2, -0.2)})  # drawn at the heel strike: both feet on the ground
     feet = _dark(gain.render(), rendering.SWING)
     assert abs(feet[:, 0].max() - _dark(gain.render(), rendering.STANCE)[:, 0].max()) <= 3
@@ -498,7 +498,7 @@ def test_render_without_a_mode_warns_and_returns_none():
 
 
 @pytest.mark.parametrize("build", [lambda m: CartPoleEnv(render_mode=m), lambda m: WalkerEnv(render_mode=m),
-                                   lambda m: WalkerEnv(action="gain", render_mode=m),
+                                   lambda m: WalkerStrideEnv(render_mode=m),
                                    lambda m: CartPoleVectorEnv(2, render_mode=m),
                                    lambda m: envs.WalkerVectorEnv(2, render_mode=m)])
 @pytest.mark.parametrize("mode", ["human", "ansi", "rgb", 3])
@@ -525,7 +525,7 @@ def test_the_checker_passes_with_rgb_array_rendering(env_id):
 
 
 @pytest.mark.parametrize("make", [lambda: CartPoleEnv(), lambda: CartPoleVectorEnv(2), lambda: WalkerEnv(),
-                                  lambda: WalkerEnv(action="gain"), lambda: WalkerVectorEnv(2)])
+                                  lambda: WalkerStrideEnv(), lambda: WalkerVectorEnv(2)])
 def test_environments_pickle_mid_episode_and_step_alike(make):
     """Vector-environment workers and RL libraries copy environments by pickling them."""
     import pickle

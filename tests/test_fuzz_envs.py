@@ -16,7 +16,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from plants.envs import CartPoleEnv, CartPoleVectorEnv, WalkerEnv
+from plants.envs import CartPoleEnv, CartPoleVectorEnv, WalkerEnv, WalkerStrideEnv
 from torchfield import Gaussian, NeuralField
 from torchfield.schedule import Schedule, Stimulus, run
 
@@ -102,7 +102,7 @@ def test_cartpole_vector_env_steps_or_refuses(n, seed, values, layout):
 @given(st.sampled_from(["torque", "gain"]), seeds, st.lists(actions, min_size=1, max_size=3),
        st.one_of(st.floats(0.001, 0.1), st.sampled_from([0.0, -0.01, 0.5, math.nan])))
 def test_walker_env_steps_or_refuses(mode, seed, steps, dt):
-    env = refused(lambda: WalkerEnv(action=mode, dt=dt), ["action", "dt"])
+    env = refused(lambda: (WalkerEnv if mode == "torque" else WalkerStrideEnv)(dt=dt), ["dt"])
     if env is None:
         return
     if refused(lambda: env.reset(seed=seed), ["seed"]) is None:

@@ -82,17 +82,7 @@ def fit(rollout: Rollout, starts: torch.Tensor, *, fitness: Callable[..., torch.
     Returns:
         A :class:`FitResult`; the controller holds the best parameters found.
     """
-    if isinstance(tuned, str) or (tuned is not None and not all(isinstance(n, str) for n in tuned)):
-        raise TypeError(f"`tuned` must be a list of parameter names (['gains'], not 'gains'), got {tuned!r}")
-    check_positive(lr, "lr")
-    for name, flag in (("resume", resume), ("progress", progress)):
-        if not isinstance(flag, bool):
-            raise TypeError(f"`{name}` must be True or False, got {flag!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
-        raise ValueError(f"`seed` must be a whole number in [0, {SEED_MAX}], got {seed!r}")
-    if not isinstance(rollout, nn.Module) or not isinstance(rollout, Rollout):
-        raise TypeError("`rollout` must be a rollout module holding the controller, such as "
-                        f"ClosedLoop(controller, CartPole(), t_end=2.0, dt=0.025), got {type(rollout).__name__}")
+    _check(rollout, tuned, lr, resume, progress, seed)
     controller = rollout.controller
     space = ParameterSpace(controller, list(tuned) if tuned is not None else None)
     problem = RolloutProblem(rollout, starts, fitness, space=space)
@@ -108,3 +98,18 @@ def fit(rollout: Rollout, starts: torch.Tensor, *, fitness: Callable[..., torch.
     best = result["best"]
     return FitResult(fitness=float("nan") if best is None else float(best), vector=vector,
                      generations=result["generation"], interrupted=result["interrupted"], log=result["log"])
+
+
+def _check(rollout: object, tuned: object, lr: object, resume: object, progress: object, seed: object) -> None:
+    """Refuse :func:`fit`'s bad arguments before anything is built, naming them."""
+    if isinstance(tuned, str) or (tuned is not None and not all(isinstance(n, str) for n in tuned)):
+        raise TypeError(f"`tuned` must be a list of parameter names (['gains'], not 'gains'), got {tuned!r}")
+    check_positive(lr, "lr")
+    for name, flag in (("resume", resume), ("progress", progress)):
+        if not isinstance(flag, bool):
+            raise TypeError(f"`{name}` must be True or False, got {flag!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
+        raise ValueError(f"`seed` must be a whole number in [0, {SEED_MAX}], got {seed!r}")
+    if not isinstance(rollout, nn.Module) or not isinstance(rollout, Rollout):
+        raise TypeError("`rollout` must be a rollout module holding the controller, such as "
+                        f"ClosedLoop(controller, CartPole(), t_end=2.0, dt=0.025), got {type(rollout).__name__}")

@@ -1,8 +1,10 @@
 """Gymnasium environments over the plants: importing this package registers their ids.
 
 * ``torchfield/CartPole-v0``: the thesis's cart-pole, a force in [-10, 10] N, 400 steps of 0.025 s;
-* ``torchfield/Walker-v0``: the simplest walker, a hip torque per 0.01 s step, 2000 steps;
-* ``torchfield/WalkerGain-v0``: the simplest walker, a swing-leg gain per stride, 100 strides.
+* ``torchfield/Walker-v0``: the simplest walker, a hip torque per 0.01 s step, 2000 steps
+  (:class:`WalkerEnv`);
+* ``torchfield/WalkerGain-v0``: the simplest walker, a swing-leg gain per stride, 100 strides
+  (:class:`WalkerStrideEnv`).
 
 ``gymnasium.make("torchfield/CartPole-v0", termination="track")`` passes options to the env.
 ``gymnasium.make("plants.envs:torchfield/CartPole-v0")`` imports this package first, for code
@@ -32,11 +34,12 @@ from .cartpole import CartPoleEnv, CartPoleTask
 from .policy import ControllerPolicy
 from .vector import CartPoleVectorEnv, TaskVectorEnv, WalkerVectorEnv
 from .walker import WalkerEnv
+from .walker_stride import WalkerStrideEnv
 
 IDS = {
     "torchfield/CartPole-v0": ("plants.envs.cartpole:CartPoleEnv", 400, {}),
-    "torchfield/Walker-v0": ("plants.envs.walker:WalkerEnv", 2000, {"action": "torque"}),  # 20 s
-    "torchfield/WalkerGain-v0": ("plants.envs.walker:WalkerEnv", 100, {"action": "gain"}),
+    "torchfield/Walker-v0": ("plants.envs.walker:WalkerEnv", 2000, {}),  # 20 s
+    "torchfield/WalkerGain-v0": ("plants.envs.walker_stride:WalkerStrideEnv", 100, {}),
 }
 
 VECTOR = {"torchfield/CartPole-v0": "plants.envs.vector:CartPoleVectorEnv",
@@ -54,4 +57,4 @@ def register() -> None:
 register()
 
 __all__ = ["CartPoleEnv", "CartPoleTask", "CartPoleVectorEnv", "ControllerPolicy", "TaskVectorEnv", "WalkerEnv",
-           "WalkerVectorEnv", "IDS", "VECTOR", "register"]
+           "WalkerStrideEnv", "WalkerVectorEnv", "IDS", "VECTOR", "register"]

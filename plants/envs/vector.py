@@ -144,9 +144,10 @@ class CartPoleVectorEnv(TaskVectorEnv):
 
 
 class WalkerVectorEnv(TaskVectorEnv):
-    """``num_envs`` simplest walkers under a hip torque per step (as :class:`~plants.envs.WalkerEnv`'s
-    torque mode); a fall terminates. ``max_episode_steps`` defaults to 2000 (20 s at ``dt = 0.01``).
-    ``action`` must be ``"torque"`` (it is there so that the registered id's options apply).
+    """``num_envs`` simplest walkers under a hip torque per step (as :class:`~plants.envs.WalkerEnv`);
+    a fall terminates. ``max_episode_steps`` defaults to 2000 (20 s at ``dt = 0.01``). A gain per
+    stride ends each walker's step at its own heel strike, so :class:`~plants.envs.WalkerStrideEnv`
+    is vectorised with ``gymnasium.vector.SyncVectorEnv``.
 
     Args: ``gamma, dt, max_torque, effort_weight, spread, device`` as for
     :class:`~plants.envs.walker_task.WalkerTorqueTask`; ``render_mode``: None or ``"rgb_array"``.
@@ -154,13 +155,9 @@ class WalkerVectorEnv(TaskVectorEnv):
 
     metadata = {**TaskVectorEnv.metadata, "render_fps": 100}
 
-    def __init__(self, num_envs: int, *, action: str = "torque", max_episode_steps: int = 2000, gamma: float = 0.009,
+    def __init__(self, num_envs: int, *, max_episode_steps: int = 2000, gamma: float = 0.009,
                  dt: float = 0.01, max_torque: float = 100.0, effort_weight: float = 1e-3, spread: float = 0.01,
                  device: str | torch.device = "cpu", render_mode: str | None = None) -> None:
-        if action != "torque":
-            raise ValueError(f"`action` must be 'torque' for the batched walker, got {action!r}; a gain per stride "
-                             "ends each walker's step at its own heel strike, so vectorise WalkerEnv(action='gain') "
-                             "with gymnasium.vector.SyncVectorEnv")
         task = WalkerTorqueTask(gamma=gamma, dt=dt, max_torque=max_torque, effort_weight=effort_weight,
                                 spread=spread, device=device)
         super().__init__(task, num_envs, max_episode_steps, render_mode)

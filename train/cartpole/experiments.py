@@ -20,11 +20,13 @@ from torchfield.validation import check_finite
 from ..problems.problem import Evaluation, Problem
 from ..problems.rollout import ClosedLoop
 from ..runs.checkpoint import load_checkpoint, save_weights
-from ..runs.distributed import workers_for
-from ..runs.methods import make_trainer
+from ..runs.distributed import on_workers, workers_for
 from ..runs.report import write_json
 from ..runs.runner import run
 from ..search.bptt import BPTT
+from ..search.evolution import Evolution
+from ..search.haea import HAEA
+from ..search.simple_ea import SimpleEA
 from .controllers import CONTROLLERS, DT, TRACK, TRACKING_GAINS, AngleWrapped, evolvable, robust, tracking, trainable
 from .metrics import run_metrics, settle_time, upright
 from .problem import (
@@ -106,6 +108,32 @@ def _keep_best(problem, module: nn.Module, target: Path):
     return finish
 
 
+def _evolved(controller_name: str, starts: str, t_end: float, compiled: bool, on: list[CartPole],
+             seed: int) -> tuple[nn.Module, Problem]:
+    """The controller :func:`evolve` tunes and its problem."""
+    if controller_name in ("field", "robust"):
+        controller = evolvable(seed=seed, periodic=controller_name == "robust")
+        return controller, cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled,
+                                            plants=on)
+    if controller_name == "tracking":
+        controller = tracking(seed=seed)  # from the robust kernels; the cart's weights and gains start small
+        controller.stabiliser.load_state_dict(torch.load(PARAMS / "robust.pt", weights_only=True))
+        tuned = [*TRACKING_GAINS, *(f"stabiliser.{n}" for n in [*FIELD_KERNELS, "coder.weights"])]
+        return controller, cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=tuned,
+                                            fitness=upright_on_track(), compiled=compiled, plants=on,
+                                            log=TRACKING_GAINS)
+    if controller_name == "rnn":
+        controller = FuzzyRNN(seed=0)
+        return controller, cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=RNN_WEIGHTS,
+                                            compiled=compiled, plants=on)
+    if controller_name == "rnn-positioning":
+        controller = experts(seed=seed)
+        return controller, cartpole_problem(controller, torch.tensor(POSITIONING_STARTS), t_end=t_end,
+                                            tuned=[f"positioning.{n}" for n in RNN_WEIGHTS],
+                                            fitness=f1_to_goal(GOAL), compiled=compiled, plants=on)
+    raise ValueError(f"`controller_name` must be one of {', '.join(EVOLVED)}, got {controller_name!r}")
+
+
 def evolve(generations: int, population: int, seed: int, out: Path, resume: bool, t_end: float,
            progress: bool = True, starts: str = "thesis", controller_name: str = "field",
            overwrite: bool = False, compiled: bool | None = None, plants: str = "nominal") -> dict:
@@ -134,29 +162,11 @@ def evolve(generations: int, population: int, seed: int, out: Path, resume: bool
     recorded = _recorded_choice(out, "compiled") if resume else None
     if compiled is None:
         compiled = bool(recorded) if resume else generations >= COMPILE_FROM
-    on = training_plants(plants, seed=seed)
-    if controller_name in ("field", "robust"):
-        controller = evolvable(seed=seed, periodic=controller_name == "robust")
-        problem = cartpole_problem(controller, start_states(starts), t_end=t_end, compiled=compiled, plants=on)
-    elif controller_name == "tracking":
-        controller = tracking(seed=seed)  # from the robust kernels; the cart's weights and gains start small
-        controller.stabiliser.load_state_dict(torch.load(PARAMS / "robust.pt", weights_only=True))
-        problem = cartpole_problem(controller, start_states(starts), t_end=t_end,
-                                   tuned=[*TRACKING_GAINS, *(f"stabiliser.{n}" for n in [*FIELD_KERNELS, "coder.weights"])],
-                                   fitness=upright_on_track(), compiled=compiled, plants=on, log=TRACKING_GAINS)
-    elif controller_name == "rnn":
-        controller = FuzzyRNN(seed=0)
-        problem = cartpole_problem(controller, start_states(starts), t_end=t_end, tuned=RNN_WEIGHTS,
-                                   compiled=compiled, plants=on)
-    elif controller_name == "rnn-positioning":
-        controller = experts(seed=seed)
-        problem = cartpole_problem(controller, torch.tensor(POSITIONING_STARTS), t_end=t_end,
-                                   tuned=[f"positioning.{n}" for n in RNN_WEIGHTS], fitness=f1_to_goal(GOAL),
-                                   compiled=compiled, plants=on)
-    else:
-        raise ValueError(f"`controller_name` must be one of {', '.join(EVOLVED)}, got {controller_name!r}")
-    method = "haea" if controller_name in ("field", "robust", "tracking") else "ea"
-    trainer = make_trainer(problem, method, seed=seed, population=population, sigma=0.3)
+    controller, problem = _evolved(controller_name, starts, t_end, compiled, training_plants(plants, seed=seed),
+                                   seed)
+    search = HAEA if controller_name in ("field", "robust", "tracking") else SimpleEA
+    trainer = Evolution(on_workers(problem), search.around(problem.space, population=population, sigma=0.3,
+                                                           seed=seed))
     config = {"experiment": "cartpole-evolve", "population": population, "seed": seed, "t_end": t_end,
               "starts": starts, "controller": controller_name}
     if plants != "nominal":  # a run from before the choice existed ran on the nominal plant
