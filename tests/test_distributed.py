@@ -81,9 +81,13 @@ class DiesOnce(FunctionProblem):
         if os.getpid() != self.home:
             if self.always and self.flag.exists():
                 os._exit(3)
-            if not self.always and not self.flag.exists():
-                self.flag.touch()
-                os._exit(3)
+            if not self.always:
+                try:  # made exclusively: of two workers that find it missing at once, one dies
+                    os.close(os.open(self.flag, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                except FileExistsError:
+                    pass
+                else:
+                    os._exit(3)
         return super().evaluate(population)
 
 

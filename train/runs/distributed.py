@@ -16,8 +16,9 @@ problem whose rows are evaluated independently (every problem in :mod:`train`: `
 individuals, or one individual after another) therefore gives exactly the fitness it gives in
 one process, and a run's log, checkpoints and resume are those of the single-process run.
 
-A worker that dies mid-generation (its process exits, its node is lost) is replaced by a fresh
-actor and its slice evaluated once more; a second loss raises :class:`WorkerLost`, and the
+A worker that dies mid-generation (its process exits, its node is lost) is restarted by Ray
+(``max_restarts``) and its slice evaluated once more on it (``max_task_retries=1``); the restarted
+actor loads the current problem with that slice. A second loss raises :class:`WorkerLost`, and the
 generation never completes, so the run's last checkpoint stands. An ordinary exception inside
 ``evaluate`` (a bad population) is raised again in the caller as it was.
 
@@ -148,21 +149,25 @@ def _same_state(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
 
 
 class _Worker:
-    """What each Ray actor runs: its own copy of the problem, one slice per call."""
+    """What each Ray actor runs: its own copy of the problem, one slice per call.
 
-    def __init__(self, problem: Problem) -> None:
-        self.problem = problem
+    Each call names the problem it is for (the shipped object and its version, the object in
+    a list so that Ray hands over the reference, not the object), and a worker loads it when
+    its copy is older: an actor Ray restarted after its process died starts empty and loads
+    the current problem on its first call."""
+
+    def __init__(self) -> None:
+        self.problem: Problem | None = None
+        self.version = -1
         torch.set_num_threads(1)  # one CPU per actor; Ray schedules them one per core
-
-    def load(self, problem: Problem) -> int:
-        self.problem = problem
-        return os.getpid()
 
     def pid(self) -> int:
         return os.getpid()
 
-    def evaluate(self, population: torch.Tensor, rng: torch.Tensor,
-                 dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]:
+    def evaluate(self, shipped: list, version: int, population: torch.Tensor, rng: torch.Tensor,
+                 dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, float, int]:
+        if version != self.version:
+            self.problem, self.version = _ray().get(shipped[0]), version
         previous = torch.get_default_dtype()
         torch.set_default_dtype(dtype)
         torch.set_rng_state(rng)
@@ -171,7 +176,7 @@ class _Worker:
             result = self.problem.evaluate(population)
         finally:
             torch.set_default_dtype(previous)
-        return result.fitness, result.diverged, torch.get_rng_state(), time.perf_counter() - start
+        return result.fitness, result.diverged, torch.get_rng_state(), time.perf_counter() - start, os.getpid()
 
 
 def _lost() -> tuple[type[BaseException], ...]:
@@ -225,11 +230,14 @@ class RayEvaluation(Problem):
         ray = _ray()
         self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         self.start_timeout = float(start_timeout)
-        self.replaced = 0  # actors started again after their worker died
+        self.replaced = 0  # actors Ray started again after their worker died
         self.compute_seconds: list[float] = []  # the last generation: each slice's time inside evaluate
-        self._actor_class = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
+        # Ray restarts a dead actor (always) and runs the task it lost once more on it
+        self._actor_class = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=1)(_Worker)
         self._actors: list = []
+        self._pids: list[int] = []  # each actor's process, as last seen: a new one is a restart
         self._shipped: Any = None
+        self._version = 0
         self._shipped_state: dict[str, torch.Tensor] | None = None
         self._finalizer = weakref.finalize(self, _kill, self._actors)
         self._closed = False
@@ -249,20 +257,23 @@ class RayEvaluation(Problem):
         self._ship()
         slices = torch.tensor_split(population, min(self.workers, population.shape[0]))
         rng, dtype = torch.get_rng_state(), torch.get_default_dtype()
-        pending = [self._actors[i].evaluate.remote(s, rng, dtype) for i, s in enumerate(slices)]
-        results, lost = [], _lost()
+        shipped = [self._shipped]
+        pending = [self._actors[i].evaluate.remote(shipped, self._version, s, rng, dtype)
+                   for i, s in enumerate(slices)]
+        results = []
         for i, ref in enumerate(pending):
             try:
                 results.append(self._get(ref))
-            except lost:
-                self._replace(i)
-                try:
-                    results.append(self._get(self._actors[i].evaluate.remote(slices[i], rng, dtype)))
-                except lost as error:
-                    self._replace(i)  # leave a live actor for the next generation
-                    raise WorkerLost(f"a Ray worker died twice evaluating individuals of one generation "
-                                     f"({type(error).__name__}); the generation is lost but a run's last "
-                                     "checkpoint is kept: --resume continues from it") from None
+            except _lost() as error:  # Ray's retry on the restarted actor died too; Ray starts it again
+                self.replaced += 2
+                self._pids[i] = -1
+                raise WorkerLost(f"a Ray worker died twice evaluating individuals of one generation "
+                                 f"({type(error).__name__}); the generation is lost but a run's last "
+                                 "checkpoint is kept: --resume continues from it") from None
+            pid = results[-1][4]
+            if self._pids[i] not in (pid, -1):
+                self.replaced += 1
+            self._pids[i] = pid
         torch.set_rng_state(results[0][2])
         self.compute_seconds = [r[3] for r in results]
         return Evaluation(torch.cat([r[0] for r in results]), torch.cat([r[1] for r in results]))
@@ -304,28 +315,19 @@ class RayEvaluation(Problem):
             raise TypeError(f"the problem cannot be sent to Ray workers ({reason}); build it from picklable "
                             "parts (cloudpickle handles lambdas, not locks, open files or compiled graphs)") from None
         self._shipped_state = {k: v.clone() for k, v in state.items()}
-        if self._actors:
-            self._wait([actor.load.remote(self._shipped) for actor in self._actors])
-            return
-        self._actors.extend(self._actor_class.remote(self._shipped) for _ in range(self.workers))
-        self._wait([actor.pid.remote() for actor in self._actors])
+        self._version += 1  # each worker loads it with its next slice
+        if not self._actors:
+            self._actors.extend(self._actor_class.remote() for _ in range(self.workers))
+            self._pids[:] = self._wait([actor.pid.remote() for actor in self._actors])
 
-    def _wait(self, refs: list) -> None:
+    def _wait(self, refs: list) -> list:
         ray = _ray()
         ready, _ = ray.wait(refs, num_returns=len(refs), timeout=self.start_timeout)
         if len(ready) < len(refs):
             free = ray.available_resources().get("CPU", 0)
             raise WorkerLost(f"only {len(ready)} of {len(refs)} Ray workers started within {self.start_timeout:g} s "
                              f"(the session has {free:g} CPUs free); pass fewer --workers or free the cluster")
-        ray.get(ready)
-
-    def _replace(self, i: int) -> None:
-        ray = _ray()
-        with contextlib.suppress(Exception):
-            ray.kill(self._actors[i])
-        self._actors[i] = self._actor_class.remote(self._shipped)
-        self.replaced += 1
-        self._wait([self._actors[i].pid.remote()])
+        return ray.get(refs)
 
     def close(self) -> None:
         """Stop the actors, and the Ray session if this object started it."""

@@ -1,8 +1,8 @@
 """A run folder (``--out``): checked before any work, locked while a run writes to it, never silently reused.
 
-A run holds ``out/.lock`` for its whole life: an exclusive ``flock`` on that file (which the
-kernel drops when the process dies, however it dies) and, inside it, the holder's pid and host
-for the error message. A lock left behind by a dead process is simply taken over. A folder that
+A run holds ``out/.lock`` for its whole life: an exclusive ``flock`` on that file, taken with
+``filelock`` (the kernel drops it when the process dies, however it dies), and, inside it, the
+holder's pid and host for the error message. A lock left behind by a dead process is simply taken over. A folder that
 already holds a run (``checkpoint.pt`` or ``log.jsonl``) is refused unless the new run resumes
 it or overwrites it.
 
@@ -74,7 +74,7 @@ class RunFolder:
             raise ValueError("pass either resume (continue the run in --out) or overwrite (replace it), not both")
         self.out, self.resume, self.overwrite = Path(out), bool(resume), bool(overwrite)
         self.clears = bool(clear)
-        self._fd: int | None = None
+        self._held = None  # the filelock.FileLock while this run holds the folder
 
     def __enter__(self) -> RunFolder:
         self.acquire()
@@ -105,51 +105,44 @@ class RunFolder:
 
     def release(self) -> None:
         """Drop the lock (and its file); safe to call twice."""
-        if self._fd is None:
+        if self._held is None:
             return
         try:
-            (self.out / LOCK).unlink(missing_ok=True)  # while still holding it, so no one locks a dead file
+            (self.out / LOCK).unlink(missing_ok=True)  # while still holding it: a peer that opened it retries
         finally:
-            os.close(self._fd)
-            self._fd = None
+            self._held.release()
+            self._held = None
 
     def _lock(self) -> None:
-        import fcntl
+        """Take ``out/.lock`` (``filelock``: an exclusive ``flock`` the kernel drops with the process)
+        and write the holder's pid and host into it, for the message a second run gets."""
+        from filelock import FileLock, Timeout
 
         path = self.out / LOCK
-        while True:
+        lock = FileLock(path, timeout=0)
+        try:
+            lock.acquire()
+        except Timeout:
+            holder = _read_holder(path)
+            pid, host = holder.get("pid", "?"), holder.get("host", "?")
+            raise ValueError(f"{self.out} is in use by process {pid} on {host}; wait for it or pick "
+                             "another --out") from None
+        except OSError as err:
+            raise ValueError(f"cannot lock the run folder {self.out} ({err.strerror or err}); "
+                             "pick another --out") from None
+        try:  # the lock is ours; whatever pid the file names is dead (or it would still hold the lock)
+            fd = os.open(path, os.O_WRONLY)
             try:
-                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-            except OSError as err:
-                raise ValueError(f"cannot write to the run folder {self.out} ({err.strerror or err}); "
-                                 "pick another --out") from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                holder = _read_holder(fd)
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, (json.dumps({"pid": os.getpid(), "host": socket.gethostname()}) + "\n").encode(), 0)
+                os.fsync(fd)
+            finally:
                 os.close(fd)
-                pid, host = holder.get("pid", "?"), holder.get("host", "?")
-                raise ValueError(f"{self.out} is in use by process {pid} on {host}; wait for it or pick "
-                                 "another --out") from None
-            except OSError as err:
-                os.close(fd)
-                raise ValueError(f"cannot lock the run folder {self.out} ({err.strerror or err}); "
-                                 "pick another --out") from None
-            # the holder may have removed the file between our open and our lock: lock the new one
-            try:
-                same = os.fstat(fd).st_ino == os.stat(path).st_ino
-            except FileNotFoundError:
-                same = False
-            if not same:
-                os.close(fd)
-                continue
-            # the lock is ours; whatever pid the file names is dead (or it would still hold the lock)
-            text = json.dumps({"pid": os.getpid(), "host": socket.gethostname()}) + "\n"
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, text.encode(), 0)
-            os.fsync(fd)
-            self._fd = fd
-            return
+        except OSError as err:
+            lock.release()
+            raise ValueError(f"cannot write to the run folder {self.out} ({err.strerror or err}); "
+                             "pick another --out") from None
+        self._held = lock
 
     def _remove_stale_temporaries(self) -> None:
         for path in self.out.iterdir():
@@ -158,9 +151,9 @@ class RunFolder:
                 path.unlink(missing_ok=True)
 
 
-def _read_holder(fd: int) -> dict:
+def _read_holder(path: Path) -> dict:
     try:
-        holder = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+        holder = json.loads(path.read_text() or "{}")
     except (ValueError, OSError):
         return {}
     return holder if isinstance(holder, dict) else {}
