@@ -69,7 +69,7 @@ def test_lift_blends_the_map_and_its_neighbourhood_maxima(float64):
         k = SMNF(kmap, SMNFSettings(lift=lift)).gain(u, c)
         assert k.item() == pytest.approx(float(plain + lift * (lifted - plain)), rel=1e-12)
     assert lifted > plain
-    with pytest.raises(ValueError, match="settings.lift"):
+    with pytest.raises(ValueError, match=r"`lift` must lie in \[0, 1\]"):
         SMNF(kmap, SMNFSettings(lift=1.5))
 
 

@@ -26,6 +26,7 @@ RUN_FILES = ("checkpoint.pt", "log.jsonl")
 # so a replaced run's parameters or summary never sit next to the new run's log
 DISCARDED = ("checkpoint.pt", "log.jsonl", "learning_curve.png", "result.json", "evolved.pt", "bptt.pt", "rnn.pt",
              "rnn_positioning.pt", "smnf_tuned.json")
+_HELD: set = set()  # the locks this process holds: a dropped RunFolder keeps its folder until release or exit
 _TMP = re.compile(r"^\..+\.(\d+)\.[0-9a-f]+\.tmp$")  # what save_checkpoint and the runner write first
 
 
@@ -111,6 +112,7 @@ class RunFolder:
             (self.out / LOCK).unlink(missing_ok=True)  # while still holding it: a peer that opened it retries
         finally:
             self._held.release()
+            _HELD.discard(self._held)
             self._held = None
 
     def _lock(self) -> None:
@@ -143,6 +145,7 @@ class RunFolder:
             raise ValueError(f"cannot write to the run folder {self.out} ({err.strerror or err}); "
                              "pick another --out") from None
         self._held = lock
+        _HELD.add(lock)
 
     def _remove_stale_temporaries(self) -> None:
         for path in self.out.iterdir():

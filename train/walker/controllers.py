@@ -17,8 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -27,7 +26,7 @@ from plants import SimplestWalker, SwingLegPD
 
 from .gainmap import WIDE, GainMap, load_map
 from .kmap import GAMMA
-from .smnf import SMNF, SMNFSettings
+from .smnf import SMNF, SMNFSettings, kind
 
 NAMES = ("sf", "osm", "osm-shift", "smnf", "smnf-tuned", "osm-wide", "smnf-wide")
 COMPARED = ("sf", "osm", "smnf", "smnf-tuned")  # the thesis's comparison; osm-shift is reported beside it
@@ -38,7 +37,6 @@ TUNED = Path(__file__).with_name("params") / "smnf_tuned.json"
 TUNED_WIDE = Path(__file__).with_name("params") / "smnf_wide.json"
 
 
-POSITIVE = ("tau", "in_exc_width", "in_inh_width", "lat_exc_width", "lat_inh_width", "readout_beta", "firing_beta")
 
 
 def load_tuned(path: str | Path | None = None) -> SMNFSettings:
@@ -68,41 +66,13 @@ def load_tuned(path: str | Path | None = None) -> SMNFSettings:
     except ValueError as err:  # JSONDecodeError, or an integer too long to convert
         raise bad(f"not JSON ({err})") from None
     if not isinstance(data, dict) or "settings" not in data:
-        raise bad(f'must be a JSON object with a "settings" object, got {_kind(data)}'
+        raise bad(f'must be a JSON object with a "settings" object, got {kind(data)}'
                   + (f" with keys {sorted(data)}" if isinstance(data, dict) else ""))
-    settings = data["settings"]
-    if not isinstance(settings, dict):
-        raise bad(f'"settings" must be an object of SMNFSettings fields, got {_kind(settings)}')
-    known = [f.name for f in fields(SMNFSettings)]
-    unknown = sorted(set(settings) - set(known))
-    if unknown:
-        raise bad(f'"settings" has unknown field(s) {", ".join(map(repr, unknown))}; '
-                  f"the fields are {', '.join(known)}")
-    values = {}
-    for name, value in settings.items():
-        if name == "firing_beta" and value is None:  # the Heaviside field
-            values[name] = None
-            continue
-        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad(f"`settings.{name}` must be a number, got {_kind(value)} {shown}")
-        try:
-            number = float(value)
-        except OverflowError:  # an integer beyond any float
-            number = math.inf
-        if not math.isfinite(number):
-            raise bad(f"`settings.{name}` must be a finite number, got {shown}")
-        if name in POSITIVE and not number > 0:
-            raise bad(f"`settings.{name}` must be positive, got {shown}")
-        if name == "lift" and not 0 <= number <= 1:
-            raise bad(f"`settings.lift` must lie in [0, 1], got {shown}")
-        values[name] = number
-    return SMNFSettings(**values)
+    try:
+        return SMNFSettings.from_dict(data["settings"])
+    except ValueError as err:
+        raise bad(str(err)) from None
 
-
-def _kind(value: object) -> str:
-    names = {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}
-    return names.get(type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__)
 
 
 def default_map(name: str) -> torch.Tensor | None:

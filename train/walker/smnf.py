@@ -40,7 +40,7 @@ same blend of the two readouts.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import torch
 
@@ -72,6 +72,10 @@ class SMNFSettings:
 
     ``lift`` in ``[0, 1]``: how far ``W`` is raised from the map towards its neighbourhood maxima
     (see the module docstring).
+
+    Every setting is a finite number (kept as a float); the time constant, the widths and the
+    two betas positive. A bad one raises ``ValueError`` naming it (``tau``, ...; from a file,
+    :meth:`from_dict`, ``settings.tau``).
     """
 
     tau: float = 0.5
@@ -88,8 +92,55 @@ class SMNFSettings:
     firing_beta: float | None = None
     lift: float = 0.0
 
+    def __post_init__(self) -> None:
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if not (item.name == "firing_beta" and value is None):  # None: the Heaviside field
+                object.__setattr__(self, item.name, _setting(item.name, value, item.name))
+
+    @classmethod
+    def from_dict(cls, settings: object) -> SMNFSettings:
+        """The settings an object of fields names (a file's ``"settings"``); those left out keep
+        their defaults. ``ValueError`` names an unknown field or a bad value."""
+        if not isinstance(settings, dict):
+            raise ValueError(f'"settings" must be an object of SMNFSettings fields, got {kind(settings)}')
+        known = [item.name for item in fields(cls)]
+        unknown = sorted(set(settings) - set(known))
+        if unknown:
+            raise ValueError(f'"settings" has unknown field(s) {", ".join(map(repr, unknown))}; '
+                             f"the fields are {', '.join(known)}")
+        return cls(**{name: value if name == "firing_beta" and value is None else
+                      _setting(name, value, f"settings.{name}") for name, value in settings.items()})
+
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+POSITIVE = ("tau", "in_exc_width", "in_inh_width", "lat_exc_width", "lat_inh_width", "readout_beta", "firing_beta")
+
+
+def _setting(name: str, value: object, label: str) -> float:
+    """Setting ``name`` as a float, or ``ValueError`` naming it as ``label``."""
+    shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"`{label}` must be a number, got {kind(value)} {shown}")
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond any float
+        number = math.inf
+    if not math.isfinite(number):
+        raise ValueError(f"`{label}` must be a finite number, got {shown}")
+    if name in POSITIVE and not number > 0:
+        raise ValueError(f"`{label}` must be positive, got {shown}")
+    if name == "lift" and not 0 <= number <= 1:
+        raise ValueError(f"`{label}` must lie in [0, 1], got {shown}")
+    return number
+
+
+def kind(value: object) -> str:
+    """What a JSON value is, in words."""
+    names = {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}
+    return names.get(type(value), "a number" if isinstance(value, (int, float)) else type(value).__name__)
 
 
 class SMNF(GainSchedule):
@@ -103,8 +154,6 @@ class SMNF(GainSchedule):
     def __init__(self, kmap: torch.Tensor | None = None, settings: SMNFSettings | None = None) -> None:
         super().__init__()
         s = SMNFSettings() if settings is None else settings
-        if not 0.0 <= s.lift <= 1.0:
-            raise ValueError(f"`settings.lift` must lie in [0, 1], got {s.lift!r}")
         self.settings = s
         kmap = load_map() if kmap is None else torch.as_tensor(kmap)
         if kmap.ndim != 2 or kmap.shape[0] != kmap.shape[1] or kmap.shape[0] < 2:
