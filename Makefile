@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m torchfield.demo --out out
+	$(PY) -m train.demo --out out
 	$(PY) -m train.cartpole compare --out out/cartpole
 	$(PY) -m train.walker compare --out out/walker
 

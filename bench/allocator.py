@@ -1,4 +1,4 @@
-"""RK4 field steps at batch 4096 before and after ``torchfield.reuse_freed_memory``.
+"""RK4 field steps at batch 4096 before and after ``train.runs.allocator.reuse_freed_memory``.
 
 glibc's mmap threshold only ever rises within a process, so each setting runs in a fresh
 Python process (:func:`child`), which times its steps with :mod:`bench.timing` and prints JSON.
@@ -13,7 +13,8 @@ from pathlib import Path
 
 import torch
 
-from torchfield import NeuralField, WizardHat, no_validation, reuse_freed_memory
+from torchfield import NeuralField, WizardHat, no_validation
+from train.runs.allocator import reuse_freed_memory
 
 from .timing import median_time
 

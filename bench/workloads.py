@@ -135,7 +135,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--compiled", action="store_true", help="walkers built with compiled=True")
     parser.add_argument("--compile", choices=("on", "off"), help="evolve: the population stack compiled or not")
     args = parser.parse_args(argv)
-    from torchfield.allocator import reuse_freed_memory
+    try:
+        from train.runs.allocator import reuse_freed_memory
+    except ImportError:  # the baseline tree keeps it in torchfield
+        from torchfield.allocator import reuse_freed_memory
 
     reuse_freed_memory()  # as the experiment commands do (both trees have it)
     if ready is not None:

@@ -33,7 +33,7 @@ def test_threads_sets_and_restores():
 
 
 def test_reuse_freed_memory_accepts_and_validates():
-    from torchfield import reuse_freed_memory
+    from train.runs.allocator import reuse_freed_memory
 
     if sys.platform.startswith("linux"):
         assert reuse_freed_memory() is True  # glibc

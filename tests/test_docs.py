@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-import torchfield.demo
+import train.demo
 
 ROOT = Path(__file__).parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
@@ -56,7 +56,7 @@ def test_every_page_is_in_the_site_navigation():
 
 
 def test_demo_writes_figures_and_matches_amari(tmp_path):
-    metrics = torchfield.demo.main(["--out", str(tmp_path)])
+    metrics = train.demo.main(["--out", str(tmp_path)])
     assert (tmp_path / "field_1d.png").stat().st_size > 10_000
     assert (tmp_path / "field_2d.png").stat().st_size > 10_000
     one = metrics["1d"]

@@ -5,7 +5,7 @@ import json
 import pytest
 import torch
 
-from torchfield import regimes
+from train import regimes
 
 
 @pytest.fixture(scope="module")

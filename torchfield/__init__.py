@@ -1,8 +1,7 @@
 """torchfield: differentiable Amari neural fields for PyTorch."""
 
-from . import activations, allocator, coding, integrators, kernels, validation
+from . import activations, coding, integrators, kernels, validation
 from .activations import Heaviside, Identity, Sigmoid, TanhRate
-from .allocator import reuse_freed_memory
 from .coding import ArgmaxDecoder, CentroidDecoder, ValueMapDecoder, VectorCoder
 from .connection import Connection
 from .controller import Controller, ControllerStep, LayeredController
@@ -17,7 +16,7 @@ from .validation import no_validation
 __version__ = "0.1.0"
 
 __all__ = [
-    "activations", "allocator", "coding", "integrators", "kernels", "validation", "reuse_freed_memory",
+    "activations", "coding", "integrators", "kernels", "validation", 
     "Heaviside", "Identity", "Sigmoid", "TanhRate",
     "ArgmaxDecoder", "CentroidDecoder", "ValueMapDecoder", "VectorCoder",
     "Connection", "Controller", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",

@@ -35,7 +35,7 @@ from typing import Any, NoReturn
 
 import torch
 
-from torchfield.allocator import reuse_freed_memory
+from .allocator import reuse_freed_memory
 from torchfield.validation import at_least
 
 from .rundir import make_folder
@@ -230,7 +230,7 @@ class CommandLine:
         ready()  # from here a Ctrl-C is this command's to report
         parser = self.parser()
         args = parser.parse_args(argv)
-        reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (torchfield.allocator)
+        reuse_freed_memory()  # keep freed tensor memory: batched steps run 1.5-3x faster (train.runs.allocator)
         debug = args.debug or os.environ.get(DEBUG, "") not in ("", "0")
         prog = self.prog if args.command is None else f"{self.prog} {args.command}"
         try:

@@ -1,4 +1,4 @@
-"""The canonical one-layer regimes of dynamic field theory, measured: ``python -m torchfield.regimes``.
+"""The canonical one-layer regimes of dynamic field theory, measured: ``python -m train.regimes``.
 
 A ring of 100 cells, ``tau = 20``, resting level ``h = -5``, sigmoid output of steepness 4,
 Euler steps of 1 (the DFT tools' conventions), a Gaussian stimulus of width 5 cells whose
@@ -24,10 +24,9 @@ from pathlib import Path
 
 import torch
 
-from .activations import Sigmoid
-from .field import NeuralField
-from .kernels import ArrayKernel, MexicanHat
-from .schedule import Stimulus, run
+from torchfield import NeuralField, Sigmoid
+from torchfield.kernels import ArrayKernel, MexicanHat
+from torchfield.schedule import Stimulus, run
 
 CELLS, TAU, REST, BETA, DT, WIDTH = 100, 20.0, -5.0, 4.0, 1.0, 5.0
 SETTINGS = {"none": (0.0, 0.0, 0.0), "detection": (6.0, 2.0, 0.0), "memory": (15.0, 5.0, 0.0),
@@ -125,7 +124,7 @@ def figure(result: dict, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m torchfield.regimes", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m train.regimes", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out/regimes"), help="folder for regimes.json and the figure")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)

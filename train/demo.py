@@ -1,6 +1,6 @@
 """Demo: 1D and 2D Amari fields forming a bump under a stimulus and holding it after it is removed.
 
-    python -m torchfield.demo --out out
+    python -m train.demo --out out
 
 Writes ``field_1d.png`` (u(x, t) with Amari's predicted width), ``field_2d.png`` (snapshots)
 and ``demo.json`` (measured and predicted bump widths).
