@@ -16,15 +16,14 @@ import argparse
 import importlib
 import json
 import os
-import platform
 import time
 import traceback
 from pathlib import Path
 
 import torch
 
-import torchfield
 from train.runs.cli import CommandLine, at_least, option, writable_file
+from train.runs.report import machine
 
 BENCHMARKS = {
     "field_vs_neuralfields": "bench.field_vs_neuralfields",
@@ -41,17 +40,6 @@ BENCHMARKS = {
     "dft": "bench.dft",
     "dft_fit": "bench.dft_fit",
 }
-
-
-def machine() -> dict:
-    """CPU model, cores, torch threads and versions."""
-    cpu = platform.processor()
-    if os.path.exists("/proc/cpuinfo"):
-        with open("/proc/cpuinfo") as fh:
-            cpu = next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")), cpu)
-    return {"cpu": cpu, "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-            "torch": torch.__version__, "torchfield": torchfield.__version__, "python": platform.python_version(),
-            "cpu_capability": torch.backends.cpu.get_cpu_capability()}
 
 
 def _busy_seconds() -> float:

@@ -116,7 +116,7 @@ PATHS = (ValueError, TypeError, OSError)
 PROGRAMS = {"train": "train.__main__", "cartpole": "train.cartpole.__main__", "walker": "train.walker.__main__",
             "bench": "bench.__main__", "pendulum": "train.pendulum.experiments"}
 if importlib.util.find_spec("stable_baselines3") is not None:  # the PPO benchmark needs the bench extra
-    PROGRAMS["ppo"] = "bench.ppo_cartpole"
+    PROGRAMS["ppo"] = "train.cartpole.ppo"
 PROGRESS = re.compile(r"^\s*[\w ]+:\s+\d+%\|")  # a tqdm progress line, not a message
 
 
@@ -1380,7 +1380,7 @@ COSTLY: dict[tuple[str, str | None], str] = {
     ("walker", "pareto"): "train.walker.pareto:front",
     ("bench", None): "bench.__main__:run_one",
     ("pendulum", None): "train.pendulum.experiments:pendulum_problem",
-    ("ppo", None): "bench.ppo_cartpole:compare",
+    ("ppo", None): "train.cartpole.ppo:compare",
 }
 
 

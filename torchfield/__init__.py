@@ -16,7 +16,7 @@ from .validation import no_validation
 __version__ = "0.1.0"
 
 __all__ = [
-    "activations", "coding", "integrators", "kernels", "validation", 
+    "activations", "coding", "integrators", "kernels", "validation",
     "Heaviside", "Identity", "Sigmoid", "TanhRate",
     "ArgmaxDecoder", "CentroidDecoder", "ValueMapDecoder", "VectorCoder",
     "Connection", "Controller", "ControllerStep", "LayeredController", "Lateral", "lateral", "NeuralField",

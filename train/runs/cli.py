@@ -35,9 +35,9 @@ from typing import Any, NoReturn
 
 import torch
 
-from .allocator import reuse_freed_memory
 from torchfield.validation import at_least
 
+from .allocator import reuse_freed_memory
 from .rundir import make_folder
 from .starting import INTERRUPTED, ready
 

@@ -5,10 +5,15 @@ from __future__ import annotations
 import json
 import math
 import os
+import platform
 import secrets
 from pathlib import Path
 from types import ModuleType
 from typing import Any
+
+import torch
+
+import torchfield
 
 
 def write_json(path: str | Path, data: Any, *, indent: int | None = 1) -> Path:
@@ -96,3 +101,14 @@ def save_figure(fig: Any, path: str | Path, *, dpi: int = 110, tight: bool = Tru
         fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     pyplot().close(fig)
+
+
+def machine() -> dict:
+    """CPU model, cores, torch threads and versions."""
+    cpu = platform.processor()
+    if os.path.exists("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")), cpu)
+    return {"cpu": cpu, "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "torch": torch.__version__, "torchfield": torchfield.__version__, "python": platform.python_version(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability()}

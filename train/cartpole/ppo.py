@@ -18,7 +18,7 @@ for F1 from theta0 = pi/6 (its default) and from pi, :func:`~train.cartpole.expe
 for the held-out 60 x 5 test with the angle wrapped: PPO's deterministic actor becomes a batched controller
 (:class:`PPOController`), handed to both by name (their ``given``).
 
-    python -m bench.ppo_cartpole --steps 1920000 --seed 0 1 --out out/ppo
+    python -m train.cartpole.ppo --steps 1920000 --seed 0 1 --out out/ppo
 """
 
 from __future__ import annotations
@@ -34,24 +34,29 @@ from pathlib import Path
 import numpy as np
 import torch
 from gymnasium import spaces
-from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecEnv
+
+try:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecEnv
+except ImportError as error:  # pragma: no cover - depends on the installation
+    raise ImportError('the PPO comparison needs stable-baselines3: pip install "torchfield[bench]"') from error
 from torch import nn
 
 from plants import CartPole
 from plants.envs import CartPoleTask, TaskVectorEnv
 from torchfield.controller import ControllerStep
-from train.cartpole.controllers import DT, robust
-from train.cartpole.experiments import COMPILE_FROM, available, evaluate, robustness
-from train.cartpole.problem import PLANT_KINDS, START_KINDS, cartpole_problem, start_states, training_plants
-from train.problems.fitness import F1_WORST, f1_cost
-from train.runs import runner
-from train.runs.cli import CommandLine, at_least, option, writable_folder
-from train.runs.cli import seed as seed_number
-from train.runs.report import pyplot, save_figure, write_json
-from train.search.evolution import Evolution
-from train.search.haea import HAEA
+
+from ..problems.fitness import F1_WORST, f1_cost
+from ..runs import runner
+from ..runs.cli import CommandLine, at_least, option, writable_folder
+from ..runs.cli import seed as seed_number
+from ..runs.report import machine, pyplot, save_figure, write_json
+from ..search.evolution import Evolution
+from ..search.haea import HAEA
+from .controllers import DT, robust
+from .experiments import COMPILE_FROM, available, evaluate, robustness
+from .problem import PLANT_KINDS, START_KINDS, cartpole_problem, start_states, training_plants
 
 NAME = "PPO vs evolved field on the cart-pole"
 EPISODE = 400  # steps of 0.025 s: the thesis's 10 s run
@@ -396,8 +401,6 @@ def _scores(point: dict) -> dict:
 
 
 def _machine() -> dict:
-    from bench.__main__ import machine
-
     return {**machine(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
 
 
@@ -442,7 +445,7 @@ def table(result: dict) -> str:
 def command(result: dict) -> str:
     """The command line that reproduces ``result``."""
     b = result["budget"]
-    return (f"python -m bench.ppo_cartpole --steps {b['env_steps']} --seed {' '.join(map(str, result['seeds']))} "
+    return (f"python -m train.cartpole.ppo --steps {b['env_steps']} --seed {' '.join(map(str, result['seeds']))} "
             f"--population {b['population']} --starts {b['starts']} --plants {b['plants']} "
             f"--num-envs {result['ppo']['num_envs']} --batch-size {result['ppo']['batch_size']} "
             f"--epochs {result['ppo']['n_epochs']}")
@@ -481,7 +484,7 @@ def figure(result: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
-cli = CommandLine("python -m bench.ppo_cartpole", __doc__.splitlines()[0])
+cli = CommandLine("python -m train.cartpole.ppo", __doc__.splitlines()[0])
 
 
 @cli.command(None, "PPO against the evolved field at an equal budget of env steps",

@@ -16,8 +16,8 @@ pytestmark = pytest.mark.xdist_group("ppo")
 
 from stable_baselines3 import PPO  # noqa: E402
 
-from bench import ppo_cartpole as bp  # noqa: E402
 from plants import CartPole  # noqa: E402
+from train.cartpole import ppo as bp  # noqa: E402
 from train.cartpole.controllers import CONTROLLERS  # noqa: E402
 from train.cartpole.experiments import evaluate  # noqa: E402
 from train.cartpole.problem import start_states  # noqa: E402
