@@ -6,7 +6,7 @@ figures both trees compute (efforts, gradients, basin fractions, best F1) must a
 ratio is reported. Where this tree can also compile the walker's step (``compiled=True``), that
 variant is timed too.
 
-    git worktree add ../base 5271f42
+    git worktree add ../base <baseline commit>
     python -m bench --only before_after
 """
 
@@ -107,7 +107,8 @@ def run(quick: bool = False, threads: int = 0) -> dict:
     threads = threads or torch.get_num_threads()
     if not (BASE / "train").is_dir():
         return {"name": "closed-loop jobs against the older tree", "skipped":
-                f"no older tree at {BASE}: `git worktree add ../base 5271f42` (or set TORCHFIELD_BASE)"}
+                f"no older tree at {BASE}: check the baseline commit out there (`git worktree add ../base "
+                f"<commit>`) or set TORCHFIELD_BASE"}
     cases = [c for c in CASES if not quick or "batch 400" not in c[0]] + (QUICK_CASES if quick else FULL_CASES)
     rows = []
     for case, args, target, keys in cases:

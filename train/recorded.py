@@ -1,6 +1,7 @@
-"""The chapter-3 and chapter-4 figures recorded from the reference implementation at commit 5271f42, and their check.
+"""The chapter-3 and chapter-4 figures recorded from the reference implementation, and their check.
 
-``recorded_figures.json`` holds two sets, each with the exact configuration that produced it:
+``recorded_figures.json`` names the reference implementation's commit (``reference_commit``) and
+holds two sets, each with the exact configuration that produced it:
 
 * ``short``: walks of a few seconds for every walker controller (from v0 and from a batch of
   other starts) and short cart-pole runs, all in float64, checked to ``SHORT_RTOL``;
@@ -265,7 +266,7 @@ def _report(kind: str, rows: list[Row], seconds: float, reference: str) -> dict:
 
 cli = CommandLine("python -m train.recorded",
                   "Rerun the chapter-3 and chapter-4 experiments and check them against the figures recorded "
-                  "from the reference implementation (commit 5271f42); exits 1 if any differs.")
+                  "from the reference implementation (the commit recorded_figures.json names); exits 1 if any differs.")
 main = cli.main
 
 
