@@ -19,6 +19,9 @@ from torchfield.validation import (
 
 from .plant import Plant
 
+DT = 0.025  # s, the thesis's control period (400 steps: its 10 s run)
+TRACK = 2.4  # m, the half-length of Gymnasium's track
+
 
 class CartPole(Plant):
     r"""A pole on a cart driven by a horizontal force ``F``.

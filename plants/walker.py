@@ -15,6 +15,8 @@ from .hybrid import NARROW, columns, finite_rows
 from .plant import Plant
 from .walking import WalkRecord, return_map, walk
 
+V0 = (0.02, -0.39)  # the thesis's start Poincare point (theta+, theta_dot+), just after a heel strike
+
 
 def _past_vertical(y: torch.Tensor) -> torch.Tensor:
     """Where the stance leg has passed the vertical (``theta < 0``): a heel strike counts only there.

@@ -18,14 +18,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ..cartpole import CartPole, wrap_angle
+from ..cartpole import DT, TRACK, CartPole, wrap_angle
 from .checks import check_action, check_number, check_options, check_seed, check_start
 from .rendering import RENDER_MODES, check_render_mode, draw_cartpole, no_render_mode
 
 TERMINATIONS = (None, "track", "balance")
-TRACK_LIMIT = 2.4  # m, Gymnasium's CartPole track
 ANGLE_LIMIT = 12 * math.pi / 180  # rad, Gymnasium's balance limit and the reward's band
-DT = 0.025  # s, the thesis's control period
 
 
 class CartPoleTask:
@@ -82,7 +80,7 @@ class CartPoleTask:
         """``(B,)`` bool by the chosen ``termination`` (always where the state is not finite)."""
         done = ~torch.isfinite(state).all(dim=1)
         if self.termination is not None:
-            done = done | (state[:, 0].abs() > TRACK_LIMIT)
+            done = done | (state[:, 0].abs() > TRACK)
         if self.termination == "balance":
             done = done | (wrap_angle(state[:, 1]).abs() > ANGLE_LIMIT)
         return done
@@ -91,7 +89,7 @@ class CartPoleTask:
         """A ``(400, 600, 3)`` uint8 picture of one state ``(4,)`` (:func:`~plants.envs.rendering.draw_cartpole`)."""
         plant = self.plant
         length = float(plant.l) * (2.0 if plant.pole == "rod" else 1.0)
-        return draw_cartpole(float(state[0]), float(state[1]), pole_length=length, track_limit=TRACK_LIMIT)
+        return draw_cartpole(float(state[0]), float(state[1]), pole_length=length, track_limit=TRACK)
 
     def spaces(self) -> tuple[gym.spaces.Box, gym.spaces.Box]:
         """``(observation_space, action_space)`` of one cart-pole."""

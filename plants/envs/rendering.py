@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from ..cartpole import TRACK
+
 WIDTH, HEIGHT = 600, 400
 BACKGROUND = (255, 255, 255)
 CART = (40, 40, 40)
@@ -94,7 +96,7 @@ class Canvas:
             self._fill(window, np.ones(np.broadcast_shapes(x.shape, y.shape), dtype=bool), color)
 
 
-def draw_cartpole(x: float, theta: float, *, pole_length: float, track_limit: float = 2.4,
+def draw_cartpole(x: float, theta: float, *, pole_length: float, track_limit: float = TRACK,
                   width: int = WIDTH, height: int = HEIGHT) -> np.ndarray:
     """The cart-pole at cart position ``x`` (m) and pole angle ``theta`` (rad from upright).
 

@@ -15,11 +15,9 @@ import torch
 
 from ..hybrid import step as hybrid_step
 from ..plant import Held
-from ..walker import SimplestWalker
+from ..walker import V0, SimplestWalker
 from .checks import check_number
 from .rendering import draw_walker
-
-V0 = (0.02, -0.39)  # the thesis's start Poincare point (theta+, theta_dot+)
 
 
 class WalkerTorqueTask:

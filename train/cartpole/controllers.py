@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 import torchfield as tf
+from plants.cartpole import DT
 from torchfield.coding import wrap
 from torchfield.controller import ControllerStep
 
@@ -35,8 +36,6 @@ K_OMEGA = 0.5
 CODE_RANGE = 0.25
 REST = -0.7
 TAU = 0.1
-DT = 0.025
-TRACK = 2.4  # half-length of Gymnasium's track (m)
 PERIODS = (None, 2 * math.pi, None, None)  # of (x, theta, x_dot, theta_dot): the angle turns round
 
 

@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from plants import CartPole, wrap_angle
+from plants.cartpole import DT, TRACK
 from plants.hybrid import grid_steps
 from torchfield import no_validation
 from torchfield.validation import check_finite
@@ -27,7 +28,7 @@ from ..search.bptt import BPTT
 from ..search.evolution import Evolution
 from ..search.haea import HAEA
 from ..search.simple_ea import SimpleEA
-from .controllers import CONTROLLERS, DT, TRACK, TRACKING_GAINS, AngleWrapped, evolvable, robust, tracking, trainable
+from .controllers import CONTROLLERS, TRACKING_GAINS, AngleWrapped, evolvable, robust, tracking, trainable
 from .metrics import run_metrics, settle_time, upright
 from .problem import (
     FIELD_KERNELS,

@@ -44,6 +44,7 @@ except ImportError as error:  # pragma: no cover - depends on the installation
 from torch import nn
 
 from plants import CartPole
+from plants.cartpole import DT
 from plants.envs import CartPoleTask, TaskVectorEnv
 from torchfield.controller import ControllerStep
 
@@ -54,7 +55,7 @@ from ..runs.cli import seed as seed_number
 from ..runs.report import machine, pyplot, save_figure, write_json
 from ..search.evolution import Evolution
 from ..search.haea import HAEA
-from .controllers import DT, robust
+from .controllers import robust
 from .experiments import COMPILE_FROM, available, evaluate, robustness
 from .problem import PLANT_KINDS, START_KINDS, cartpole_problem, start_states, training_plants
 

@@ -13,13 +13,13 @@ import torch
 from torch import nn
 
 from plants import CartPole
+from plants.cartpole import DT, TRACK
 from torchfield.validation import check_positive
 
 from ..problems.fitness import stability_f1
 from ..problems.params import ParameterSpace
 from ..problems.problem import ProblemSum, RolloutProblem
 from ..problems.rollout import ClosedLoop
-from .controllers import DT, TRACK
 
 Fitness = Callable[[torch.Tensor, torch.Tensor, float], torch.Tensor]
 FIELD_KERNELS = ("input_connection.kernel.values", "representation.kernel.values")  # input and recurrence arrays

@@ -14,6 +14,7 @@ from typing import Any
 import torch
 
 from plants import SimplestWalker, WalkRecord, fixed_point, full_fixed_point
+from plants.walker import V0
 from torchfield import no_validation
 from torchfield.validation import check_finite
 
@@ -25,7 +26,6 @@ from .controllers import walker as make_walker
 from .kmap import GAMMA, NODES, bisect_gains, disagreement, grid, haea_gains, monotonicity
 from .smnf import SMNFSettings
 
-V0 = (0.02, -0.39)  # the thesis's start, near the most demanding corner of the map
 CONVERGED = 1e-3  # |v_n - v_final| below this counts as at the fixed point
 # the thesis's table, the literal map reading beside it, and the controllers on the wide map
 WALKED_IN_COMPARE = (*COMPARED, "osm-shift", *WIDE_NAMES)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import torch
 
+from plants.walker import V0
 from torchfield import no_validation
 
 from ..problems.params import ParameterSpace
@@ -42,7 +43,6 @@ PARAMETERS = {"tau": "field.tau", "rest": "field.rest",
               "lat_inh": "field.kernel.a_inh", "lat_inh_width": "field.kernel.s_inh"}
 TUNED = tuple(PARAMETERS)
 LOST_PENALTY = 1000.0
-V0 = (0.02, -0.39)
 
 
 def encode(settings: SMNFSettings) -> torch.Tensor:
