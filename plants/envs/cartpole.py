@@ -20,7 +20,7 @@ import torch
 
 from ..cartpole import DT, TRACK, CartPole, wrap_angle
 from .checks import check_action, check_number, check_options, check_seed, check_start
-from .rendering import RENDER_MODES, check_render_mode, draw_cartpole, no_render_mode
+from .rendering import RENDER_MODES, check_render_mode, draw_cartpole, frame
 
 TERMINATIONS = (None, "track", "balance")
 ANGLE_LIMIT = 12 * math.pi / 180  # rad, Gymnasium's balance limit and the reward's band
@@ -149,12 +149,7 @@ class CartPoleEnv(gym.Env):
 
     def render(self) -> np.ndarray | None:
         """The current state as a ``(400, 600, 3)`` uint8 image (``render_mode="rgb_array"``), else None."""
-        if self.render_mode is None:
-            no_render_mode()
-            return None
-        if self._state is None:
-            raise RuntimeError("call `reset()` before `render()`")
-        return self.task.draw(self.state)
+        return frame(self.render_mode, self._state is not None, lambda: self.task.draw(self.state))
 
     @property
     def state(self) -> np.ndarray:

@@ -15,6 +15,8 @@ within half the thickness of the segment), with no dependency beyond numpy. A fr
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -170,6 +172,17 @@ def check_render_mode(render_mode: object) -> str | None:
         raise ValueError(f"`render_mode` must be None or 'rgb_array', got {render_mode!r}; for a window use "
                          "gymnasium.make(id, render_mode='human'), which shows the rgb_array frames (needs pygame)")
     return render_mode
+
+
+def frame(render_mode: str | None, started: bool, draw: Callable[[], Any]) -> Any:
+    """What an env's ``render()`` returns: ``draw()`` under ``render_mode="rgb_array"``; ``None``
+    (with Gymnasium's warning) without a render mode; ``RuntimeError`` before the first ``reset()``."""
+    if render_mode is None:
+        no_render_mode()
+        return None
+    if not started:
+        raise RuntimeError("call `reset()` before `render()`")
+    return draw()
 
 
 def no_render_mode() -> None:

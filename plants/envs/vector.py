@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from .cartpole import CartPoleTask
 from .checks import check_action, check_options, check_seed, check_start, check_steps
-from .rendering import RENDER_MODES, check_render_mode, no_render_mode
+from .rendering import RENDER_MODES, check_render_mode, frame
 from .walker_task import WalkerTorqueTask
 
 MAX_ENVS = 2**24  # environments a vector holds at most (their states alone pass a GB beyond)
@@ -90,12 +90,8 @@ class TaskVectorEnv(VectorEnv):
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """One frame per sub-environment (``render_mode="rgb_array"``), else None."""
-        if self.render_mode is None:
-            no_render_mode()
-            return None
-        if self._state is None:
-            raise RuntimeError("call `reset()` before `render()`")
-        return tuple(self.task.draw(row) for row in self._state.cpu().numpy())
+        return frame(self.render_mode, self._state is not None,
+                     lambda: tuple(self.task.draw(row) for row in self._state.cpu().numpy()))
 
     @property
     def state(self) -> torch.Tensor:

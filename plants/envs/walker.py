@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from .checks import check_action, check_options, check_seed, check_start
-from .rendering import RENDER_MODES, check_render_mode, no_render_mode
+from .rendering import RENDER_MODES, check_render_mode, frame
 from .walker_task import V0, WalkerTorqueTask
 
 
@@ -77,12 +77,7 @@ class WalkerEnv(gym.Env):
 
     def render(self) -> np.ndarray | None:
         """The walker as a ``(400, 600, 3)`` uint8 image (``render_mode="rgb_array"``), else None."""
-        if self.render_mode is None:
-            no_render_mode()
-            return None
-        if self._state is None:
-            raise RuntimeError("call `reset()` before `render()`")
-        return self.task.draw(self.state)
+        return frame(self.render_mode, self._state is not None, lambda: self.task.draw(self.state))
 
     @property
     def state(self) -> np.ndarray:

@@ -16,7 +16,7 @@ import torch
 
 from ..hip import ConstantGain, SwingLegPD
 from .checks import check_action, check_number, check_options, check_seed
-from .rendering import RENDER_MODES, check_render_mode, no_render_mode
+from .rendering import RENDER_MODES, check_render_mode, frame
 from .walker import start_point
 from .walker_task import WalkerTorqueTask
 
@@ -73,13 +73,8 @@ class WalkerStrideEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         """The walker at the stride's first heel strike as a ``(400, 600, 3)`` uint8 image
         (``render_mode="rgb_array"``), else None."""
-        if self.render_mode is None:
-            no_render_mode()
-            return None
-        if self._point is None:
-            raise RuntimeError("call `reset()` before `render()`")
-        theta = self.state[0]
-        return self.task.draw(np.array([theta, 2 * theta]))
+        return frame(self.render_mode, self._point is not None,
+                     lambda: self.task.draw(np.array([self.state[0], 2 * self.state[0]])))
 
     @property
     def state(self) -> np.ndarray:
