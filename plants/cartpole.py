@@ -106,9 +106,9 @@ class CartPole(Plant):
         return torch.clamp(a, -self.force_limit, self.force_limit)
 
     def derivative(self, state: torch.Tensor, action: torch.Tensor | None = None) -> torch.Tensor:
-        return self.held(action, state.shape[0])(state)
+        return self.with_input(action, state.shape[0])(state)
 
-    def held(self, action: torch.Tensor | None, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
+    def with_input(self, action: torch.Tensor | None, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
         """The equations of motion under a held force: the force is checked and clipped, and the
         constant coefficients formed, once per step rather than at each integrator stage.
 

@@ -76,7 +76,7 @@ class Plant(nn.Module):
         """The state right after :attr:`event` (plants with an event implement it)."""
         raise NotImplementedError(f"{type(self).__name__} has no jump map")
 
-    def held(self, action: torch.Tensor | None, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
+    def with_input(self, action: torch.Tensor | None, batch: int) -> Callable[[torch.Tensor], torch.Tensor]:
         """``state -> derivative`` under ``action`` held over a step. Subclasses may check and
         prepare the action (and constant coefficients) once here instead of at every stage."""
         return lambda y: self.derivative(y, action)
@@ -106,13 +106,13 @@ class Plant(nn.Module):
             action = torch.as_tensor(action, dtype=state.dtype, device=state.device)
             if action.ndim == 0:
                 action = action.expand(state.shape[0])
-        return self.post_step(hybrid_step(Held(self, state.shape[0]), state, action, dt, integrator).y)
+        return self.post_step(hybrid_step(ZeroOrderHold(self, state.shape[0]), state, action, dt, integrator).y)
 
 
-class Held(HybridSystem):
+class ZeroOrderHold(HybridSystem):
     """A plant under an action held over the step, as a hybrid system: ``q`` is the action.
 
-    The plant's :meth:`Plant.held` prepares the action once per flow (per step, and once more
+    The plant's :meth:`Plant.with_input` prepares the action once per flow (per step, and once more
     for the samples that fire the event, with their rows of the action). ``batch`` (default: the
     action's rows) is what a whole-batch action is checked against."""
 
@@ -125,7 +125,7 @@ class Held(HybridSystem):
         rows = isinstance(action, torch.Tensor) and action.ndim >= 1
         subset = self.event is not None and rows
         batch = action.shape[0] if subset or (self.batch is None and rows) else (self.batch or 1)
-        rates = self.plant.held(action, batch)
+        rates = self.plant.with_input(action, batch)
         return lambda t, y: rates(y)
 
     def jump(self, y: torch.Tensor, action: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:

@@ -693,7 +693,7 @@ def test_fused_rates_equal_the_tensor_formulas(float64, pole, tau):
     g = torch.Generator().manual_seed(3)
     state = torch.randn(64, 4, generator=g)
     force = 15.0 * torch.randn(64, generator=g)  # some beyond the limit: both clip the same way
-    fused = cp.held(force, 64)(state)
+    fused = cp.with_input(force, 64)(state)
     tensor = cp._rates_tensor(cp.force(force, 64))(state)
     torch.testing.assert_close(fused, tensor, rtol=1e-13, atol=1e-12)
     cp.m.requires_grad_(True)  # a constant that needs a gradient takes the tensor path

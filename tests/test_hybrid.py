@@ -10,7 +10,7 @@ from plants import CartPole, ConstantGain, GainSchedule, SimplestWalker, StrikeP
 from plants.events import Event
 from plants.hybrid import HybridSystem, first_event, simulate
 from plants.hybrid import step as hybrid_step
-from plants.plant import Held
+from plants.plant import ZeroOrderHold
 from torchfield.integrators import get_integrator
 
 G = 9.81
@@ -236,7 +236,7 @@ def test_plant_step_across_a_heel_strike_takes_the_post_strike_branch(torque, fl
     unjumped = rk4.step(lambda t, y: walker.derivative(y, action), 0.0, before, dt)
     assert (unjumped[:2, 0] < 0).all() and (after[:2, 0] > 0).all()  # the new stance leg leans forward
     assert torch.equal(after[2], unjumped[2])  # no strike in this step: the plain integration
-    torch.testing.assert_close(after, hybrid_step(Held(walker), before, action, dt, rk4).y, rtol=0, atol=0)
+    torch.testing.assert_close(after, hybrid_step(ZeroOrderHold(walker), before, action, dt, rk4).y, rtol=0, atol=0)
     # an independent reference: bisect the strike on RK4's step, jump, integrate the rest
     for i in range(2):
         a = None if action is None else action[i:i + 1]

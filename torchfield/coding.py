@@ -182,7 +182,7 @@ class VectorCoder(_Grid):
                 raise ValueError(f"`weights` must have shape (S,) for 1D or ({self.ndim}, S), got {tuple(w.shape)}")
             check_finite(w, "weights", always=True, fix="pass finite weights")
             # the grid's dtype and device: codes and values must agree
-            self.hold("weights", w, parameter=learn_weights, device=self.axis0.device, dtype=self.axis0.dtype)
+            self.store("weights", w, parameter=learn_weights, device=self.axis0.device, dtype=self.axis0.dtype)
             check_finite(self.weights, "weights", always=True,
                          fix=f"they overflow {self.weights.dtype}; pass smaller weights")
         self.periods = self._check_periods(periods)
@@ -275,7 +275,7 @@ class _Decoder(_Grid):
             raise ValueError(f"`fallback` must be a scalar or {self.ndim} values (one per axis), "
                              f"got shape {tuple(given.shape)}")
         check_finite(given, "fallback", always=True, fix="pass a finite fallback")
-        self.hold("fallback", given.reshape(-1).expand(self.ndim), device=device, dtype=dtype)
+        self.store("fallback", given.reshape(-1).expand(self.ndim), device=device, dtype=dtype)
         check_finite(self.fallback, "fallback", always=True,
                      fix=f"it overflows {self.fallback.dtype}; pass a smaller `fallback`")
         self.eps = _check_eps(eps)
@@ -372,7 +372,7 @@ class ValueMapDecoder(ExactValues):
             raise ValueError(f"`values` must be a non-empty 1D or 2D map, got shape {tuple(w.shape)}")
         check_finite(w, "values", always=True, fix="pass a finite value map")
         device = own_device if device is None else device
-        self.hold("values", w, parameter=learnable, device=device, dtype=dtype or natural)
+        self.store("values", w, parameter=learnable, device=device, dtype=dtype or natural)
         check_finite(self.values, "values", always=True,
                      fix=f"they overflow {self.values.dtype}; pass smaller values or build in a wider dtype")
         self.exact_buffer("fallback", constant, [float(check_number(fallback, "fallback"))], device=device,

@@ -82,7 +82,7 @@ class ExactValues(nn.Module):
         self.remember(name, make, *args)
         return getattr(self, name)
 
-    def hold(self, name: str, values: torch.Tensor, *, parameter: bool = False, device=None,
+    def store(self, name: str, values: torch.Tensor, *, parameter: bool = False, device=None,
              dtype=None) -> torch.Tensor:
         """Register a copy of ``values`` as parameter or buffer ``name``, on ``device`` in ``dtype``
         (default: the default ones), remembered exactly where its values can be read."""

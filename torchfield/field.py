@@ -149,7 +149,7 @@ class NeuralField(Lattice):
         if given.shape not in (torch.Size(()), torch.Size(self.shape)):
             raise ValueError(f"`rest` must be a scalar or of the field's shape {self.shape}, got {tuple(given.shape)}")
         check_finite(given, "rest", always=True, fix="pass a finite resting level")
-        self.hold("rest", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
+        self.store("rest", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
         check_finite(self.rest, "rest", always=True, fix=f"it overflows {self.rest.dtype}; pass a smaller `rest`")
 
     def check_cast(self, cast) -> None:

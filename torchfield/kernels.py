@@ -130,7 +130,7 @@ class Kernel(ExactValues):
             check_finite(value, name, always=True, fix=f"pass a finite `{name}`")
             device = value.device if device is None else device
             dtype = dtype or (value.dtype if torch.is_floating_point(value) else torch.get_default_dtype())
-            held = self.hold(name, value, parameter=True, device=device, dtype=dtype)
+            held = self.store(name, value, parameter=True, device=device, dtype=dtype)
         else:
             if not isinstance(value, (int, float)) or isinstance(value, bool):
                 raise TypeError(f"`{name}` must be a float, got {type(value).__name__}")
@@ -330,7 +330,7 @@ class ArrayKernel(Kernel):
         check_finite(given, "values", always=True, fix="pass finite kernel values")
         super().__init__(given.numel() - 1)
         dtype = dtype or natural
-        self.hold("values", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
+        self.store("values", given, parameter=True, device=own_device if device is None else device, dtype=dtype)
         _check_stored(self.values, "values", values)
 
     def support(self, d: torch.Tensor, radius: int) -> torch.Tensor:
@@ -378,7 +378,7 @@ class ScaledKernel(Kernel):
         if given.numel() != 1:
             raise ValueError(f"`scale` must be a single number, got a tensor of shape {tuple(given.shape)}")
         check_finite(given, "scale", always=True, fix="pass a finite scale")
-        self.hold("scale", given, device=ref.device, dtype=ref.dtype)
+        self.store("scale", given, device=ref.device, dtype=ref.dtype)
         _check_stored(self.scale, "scale", scale)
 
     def weight(self, ndim: int = 1, spacing: float = 1.0, radius: int | None = None, *,

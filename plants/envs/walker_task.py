@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from ..hybrid import step as hybrid_step
-from ..plant import Held
+from ..plant import ZeroOrderHold
 from ..walker import V0, SimplestWalker
 from .checks import check_number
 from .rendering import draw_walker
@@ -69,7 +69,7 @@ class WalkerTorqueTask:
         ``self.struck`` holds which samples struck their heel in the step."""
         walker = self.walker
         with torch.no_grad():
-            out = hybrid_step(Held(walker, state.shape[0]), state[:, :4], torque, self.dt, walker.integrator)
+            out = hybrid_step(ZeroOrderHold(walker, state.shape[0]), state[:, :4], torque, self.dt, walker.integrator)
         struck = out.hit if out.hit is not None else torch.zeros(state.shape[0], dtype=torch.bool,
                                                                  device=state.device)
         since = torch.where(struck, torch.zeros_like(state[:, 4]), state[:, 4] + self.dt)

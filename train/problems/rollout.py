@@ -102,7 +102,7 @@ class Sampled(HybridSystem):
         return out.state, out.action.reshape(y.shape[0])
 
     def flow(self, q: tuple[Any, Any]) -> Derivative:
-        rates = self.plant.held(q[1], q[1].shape[0])
+        rates = self.plant.with_input(q[1], q[1].shape[0])
         return lambda t, y: rates(y)
 
     def post_step(self, y: torch.Tensor) -> torch.Tensor:

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 
 @contextlib.contextmanager
-def held_interrupt() -> Iterator[None]:
+def deferred_interrupt() -> Iterator[None]:
     """Hold SIGINT back inside the block; if one came, raise ``KeyboardInterrupt`` once the block is done.
 
     For the last writes of a run (its checkpoint, parameters and summary): a second Ctrl-C

@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 
 from .checkpoint import CheckpointError, check_content, load_checkpoint
-from .interrupts import held_interrupt
+from .interrupts import deferred_interrupt
 from .recorders import Checkpoints, LearningCurve, LogFile, Progress, Recorder
 from .report import write_atomically
 from .rundir import RunFolder
@@ -78,7 +78,7 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
     recorders = _recorders(trainer, module, generations, start, history, out, config, checkpoint_every, progress,
                            board_folder)
     generation, interrupted = _loop(trainer, generations, start, history, recorders)
-    with held_interrupt():  # a second Ctrl-C waits for the last checkpoint and the caller's results
+    with deferred_interrupt():  # a second Ctrl-C waits for the last checkpoint and the caller's results
         for recorder in recorders:
             recorder.end(interrupted)
         result = {"generation": generation, "best": trainer.best_fitness, "best_vector": trainer.best,
@@ -149,7 +149,7 @@ def _evaluate_only(trainer, out: Path | None, finish: Callable[[dict], None] | N
     """A run of no generations: nothing trained, one log line saying so."""
     result = {"generation": 0, "best": trainer.best_fitness, "best_vector": None, "interrupted": False,
               "evaluate_only": True, "log": []}
-    with held_interrupt():
+    with deferred_interrupt():
         if out:
             write_atomically(out / "log.jsonl", json.dumps(EVALUATE_ONLY) + "\n")
         if finish is not None:
