@@ -16,6 +16,7 @@ import math
 import numbers
 from collections.abc import Callable, Iterator
 
+import numpy as np
 import torch
 from torch._C._functorch import is_functorch_wrapped_tensor, maybe_current_level
 from torch._subclasses.fake_tensor import FakeTensor
@@ -99,13 +100,13 @@ def whole_steps(t_end: float, dt: float) -> int:
     return whole
 
 
-def check_count(value: object, name: str, minimum: int, maximum: int | None = None) -> int:
+def check_count(value: object, name: str, minimum: int, maximum: int | None = None, *, fix: str = "") -> int:
     """``value`` must be a whole number (not a bool, float or string) of at least ``minimum``
-    (and at most ``maximum``, where given); returned as an int."""
+    (and at most ``maximum``, where given, ``fix`` saying what to do instead); returned as an int."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
         raise ValueError(f"`{name}` must be a whole number >= {minimum}, got {value!r}")
     if maximum is not None and value > maximum:
-        raise ValueError(f"`{name}` must be at most {maximum:,}, got {value!r}")
+        raise ValueError(f"`{name}` must be at most {maximum:,}{'; ' + fix if fix else ''}, got {value!r}")
     return int(value)
 
 
@@ -124,26 +125,39 @@ def check_positive_in(value: float, name: str, dtype: torch.dtype, *, inverse: b
     )
 
 
-def check_positive(value: float, name: str) -> float:
-    """A scalar constructor argument that must be > 0 and finite (tau, sigma, steepness)."""
-    return _check_scalar(value, name, positive=True)
+def check_positive(value: float, name: str, *, maximum: float | None = None) -> float:
+    """A scalar constructor argument that must be > 0 and finite (tau, sigma, steepness), and at
+    most ``maximum`` where given."""
+    return _in_range(_check_scalar(value, name, positive=True), name, None, maximum)
 
 
-def check_number(value: float, name: str) -> float:
-    """A scalar constructor argument of either sign that must be finite (threshold, amplitude, fallback)."""
-    return _check_scalar(value, name, positive=False)
+def check_number(value: float, name: str, *, minimum: float | None = None, maximum: float | None = None) -> float:
+    """A scalar constructor argument of either sign that must be finite (threshold, amplitude,
+    fallback), and within ``[minimum, maximum]`` where given."""
+    return _in_range(_check_scalar(value, name, positive=False), name, minimum, maximum)
+
+
+def _in_range(value: float, name: str, minimum: float | None, maximum: float | None) -> float:
+    if minimum is None and maximum is None or (isinstance(value, torch.Tensor) and not readable(value)):
+        return value
+    number = float(value)
+    if (minimum is not None and number < minimum) or (maximum is not None and number > maximum):
+        low = "-inf" if minimum is None else f"{minimum:g}"
+        high = "inf" if maximum is None else f"{maximum:g}"
+        raise ValueError(f"`{name}` must lie in [{low}, {high}], got {value!r}")
+    return value
 
 
 def _check_scalar(value: float, name: str, *, positive: bool) -> float:
-    """One number (a Python number or a one-element tensor) that is finite, and ``> 0`` where ``positive``."""
+    """One number (a real number or a one-element tensor) that is finite, and ``> 0`` where ``positive``."""
     if isinstance(value, torch.Tensor):
         if value.numel() != 1:
             raise ValueError(f"`{name}` must be a single number, got a tensor of shape {tuple(value.shape)}")
         if not readable(value):
             return value
         number = value.detach().item()
-    elif isinstance(value, (int, float)) and not isinstance(value, bool):
-        number = value
+    elif isinstance(value, numbers.Real) and not isinstance(value, bool):
+        number = float(value)
     else:
         raise TypeError(f"`{name}` must be a {'positive' if positive else 'finite'} number, "
                         f"got {type(value).__name__}")
@@ -208,3 +222,72 @@ def at_least(low: int) -> Callable[[str], int]:
 
     whole.__name__ = f"int >= {low}"
     return whole
+
+
+# -- what Gymnasium-facing code takes: actions in their Box, resets' seeds, starts and options --
+
+
+def check_action(action: object, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """``action`` as a float64 array of the Box's shape, finite and inside ``[low, high]``.
+
+    Raises ``ValueError`` naming ``action`` with the shape and bounds it should have.
+    """
+    shape = low.shape
+    if isinstance(action, torch.Tensor):  # a policy's output, perhaps with a graph: its values only
+        action = action.detach().cpu()
+        action = action if action.is_complex() else action.to(torch.float64).numpy()
+    try:
+        raw = np.asarray(action)
+        if np.iscomplexobj(raw) or (isinstance(action, torch.Tensor) and action.is_complex()):
+            raise ValueError(f"`action` must be real numbers, got a complex {type(action).__name__}: "
+                             "pass its real part explicitly if that is what is meant")
+        a = raw.astype(np.float64)
+    except (TypeError, ValueError) as err:
+        if "real numbers" in str(err):
+            raise
+        raise ValueError(f"`action` must be an array of shape {shape} in [{_fmt(low)}, {_fmt(high)}], "
+                         f"got {action!r}") from None
+    if a.shape != shape:
+        raise ValueError(f"`action` must have shape {shape} (the action space's), got {a.shape}; "
+                         f"pass e.g. np.array({np.zeros(shape).tolist()}, dtype=np.float32)")
+    if not np.isfinite(a).all():
+        raise ValueError(f"`action` must be finite, got {a.tolist()}")
+    if (a < low).any() or (a > high).any():
+        raise ValueError(f"`action` must lie in [{_fmt(low)}, {_fmt(high)}] (the action space), got {a.tolist()}; "
+                         "clip it to the space first")
+    return a
+
+
+def _fmt(bound: np.ndarray) -> str:
+    values = np.asarray(bound, dtype=np.float64).ravel()
+    return f"{values[0]:g}" if np.all(values == values[0]) else str(values.tolist())
+
+
+def check_seed(value: object) -> int | None:
+    """A reset's seed: ``None`` or a whole number >= 0 (what Gymnasium's seeding takes)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0):
+        raise ValueError(f"`seed` must be None or a whole number >= 0, got {value!r}")
+    return None if value is None else int(value)
+
+
+def check_start(value: object, name: str, size: int) -> np.ndarray:
+    """A finite start vector of ``size`` numbers (a reset option)."""
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"`{name}` must be {size} numbers, got {value!r}") from None
+    if v.shape != (size,) or not np.isfinite(v).all():
+        raise ValueError(f"`{name}` must be {size} finite numbers, got {value!r}")
+    return v
+
+
+def check_options(options: dict | None, allowed: tuple[str, ...]) -> dict:
+    """``reset``'s options: a dict whose keys are among ``allowed``."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise TypeError(f"`options` must be a dict or None, got {type(options).__name__}")
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(f"`options` has unknown key(s) {unknown}; use one of {list(allowed)}")
+    return options

@@ -18,8 +18,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from torchfield.validation import check_action, check_number, check_options, check_positive, check_seed, check_start
+
 from ..cartpole import DT, TRACK, CartPole, wrap_angle
-from .checks import check_action, check_number, check_options, check_seed, check_start
 from .rendering import RENDER_MODES, check_render_mode, draw_cartpole, frame
 
 TERMINATIONS = (None, "track", "balance")
@@ -42,11 +43,11 @@ class CartPoleTask:
 
     def __init__(self, *, force_limit: float = 10.0, termination: str | None = None, init_range: float = 0.05,
                  dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu") -> None:
-        self.force_limit = check_number(force_limit, "force_limit", positive=True)
+        self.force_limit = float(check_positive(force_limit, "force_limit"))
         if termination not in TERMINATIONS:
             raise ValueError(f"`termination` must be one of {TERMINATIONS}, got {termination!r}")
         self.termination = termination
-        self.init_range = check_number(init_range, "init_range", minimum=0.0, maximum=math.pi)
+        self.init_range = float(check_number(init_range, "init_range", minimum=0.0, maximum=math.pi))
         if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
             raise TypeError(f"`dtype` must be a floating torch dtype such as torch.float64, got {dtype!r}")
         self.plant = CartPole(force_limit=self.force_limit).to(device=device, dtype=dtype)
@@ -133,7 +134,7 @@ class CartPoleEnv(gym.Env):
         if "state" in options:
             start = torch.as_tensor(check_start(options["state"], "state", 4), dtype=self.task.dtype)[None]
         elif "theta" in options:
-            start = self.task.plant.initial_state(1, theta=check_number(options["theta"], "theta"))
+            start = self.task.plant.initial_state(1, theta=float(check_number(options["theta"], "theta")))
         else:
             start = self.task.start(self.np_random, 1)
         self._state = start

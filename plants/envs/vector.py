@@ -16,8 +16,9 @@ import torch
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from torchfield.validation import check_action, check_count, check_options, check_seed, check_start
+
 from .cartpole import CartPoleTask
-from .checks import check_action, check_options, check_seed, check_start, check_steps
 from .rendering import RENDER_MODES, check_render_mode, frame
 from .walker_task import WalkerTorqueTask
 
@@ -42,8 +43,9 @@ class TaskVectorEnv(VectorEnv):
     def __init__(self, task, num_envs: int, max_episode_steps: int, render_mode: str | None = None) -> None:
         self.render_mode = check_render_mode(render_mode)
         self.task = task
-        self.num_envs = check_steps(num_envs, "num_envs", at_most=MAX_ENVS)
-        self.max_episode_steps = check_steps(max_episode_steps, "max_episode_steps")
+        self.num_envs = check_count(num_envs, "num_envs", 1, MAX_ENVS,
+                                    fix="split a larger batch into several environments")
+        self.max_episode_steps = check_count(max_episode_steps, "max_episode_steps", 1)
         self.single_observation_space, self.single_action_space = task.spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)

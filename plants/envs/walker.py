@@ -18,7 +18,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from .checks import check_action, check_options, check_seed, check_start
+from torchfield.validation import check_action, check_options, check_seed, check_start
+
 from .rendering import RENDER_MODES, check_render_mode, frame
 from .walker_task import V0, WalkerTorqueTask
 

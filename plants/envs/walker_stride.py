@@ -14,8 +14,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from torchfield.validation import check_action, check_number, check_options, check_positive, check_seed
+
 from ..hip import ConstantGain, SwingLegPD
-from .checks import check_action, check_number, check_options, check_seed
 from .rendering import RENDER_MODES, check_render_mode, frame
 from .walker import start_point
 from .walker_task import WalkerTorqueTask
@@ -45,8 +46,8 @@ class WalkerStrideEnv(gym.Env):
         self.render_mode = check_render_mode(render_mode)
         self.task = WalkerTorqueTask(gamma=gamma, dt=dt, spread=spread)
         self.dt, self.spread, self.walker = self.task.dt, self.task.spread, self.task.walker
-        self.max_gain = check_number(max_gain, "max_gain", positive=True)
-        self.phi_ref = check_number(phi_ref, "phi_ref")
+        self.max_gain = float(check_positive(max_gain, "max_gain"))
+        self.phi_ref = float(check_number(phi_ref, "phi_ref"))
         self.walker.hip = SwingLegPD(ConstantGain(0.0), phi_ref=self.phi_ref)  # its gain is each step's action
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
         self.action_space = gym.spaces.Box(0.0, self.max_gain, shape=(1,), dtype=np.float32)

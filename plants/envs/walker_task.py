@@ -13,10 +13,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from torchfield.validation import check_number, check_positive
+
 from ..hybrid import step as hybrid_step
 from ..plant import ZeroOrderHold
 from ..walker import V0, SimplestWalker
-from .checks import check_number
 from .rendering import draw_walker
 
 
@@ -31,11 +32,11 @@ class WalkerTorqueTask:
 
     def __init__(self, *, gamma: float = 0.009, dt: float = 0.01, max_torque: float = 100.0,
                  effort_weight: float = 1e-3, spread: float = 0.01, device: str | torch.device = "cpu") -> None:
-        self.dt = check_number(dt, "dt", positive=True, maximum=0.1)
-        self.max_torque = check_number(max_torque, "max_torque", positive=True)
-        self.effort_weight = check_number(effort_weight, "effort_weight", minimum=0.0)
-        self.spread = check_number(spread, "spread", minimum=0.0, maximum=0.1)
-        gamma = check_number(gamma, "gamma", minimum=-0.0999, maximum=0.0999)
+        self.dt = float(check_positive(dt, "dt", maximum=0.1))
+        self.max_torque = float(check_positive(max_torque, "max_torque"))
+        self.effort_weight = float(check_number(effort_weight, "effort_weight", minimum=0.0))
+        self.spread = float(check_number(spread, "spread", minimum=0.0, maximum=0.1))
+        gamma = float(check_number(gamma, "gamma", minimum=-0.0999, maximum=0.0999))
         self.walker = SimplestWalker(gamma).to(device=device, dtype=torch.float64)
         self.dtype, self.device = torch.float64, torch.device(device)
 
