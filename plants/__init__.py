@@ -7,8 +7,7 @@ from .hybrid import HybridSystem, Trajectory, first_event, simulate
 from .plant import Plant
 from .population import PopulationLaw, population_walker
 from .stability import FixedPoint, FullFixedPoint, fixed_point, full_fixed_point
-from .walker import SimplestWalker
-from .walking import Walking, WalkRecord
+from .walker import SimplestWalker, Walking, WalkRecord
 
 __all__ = ["CartPole", "wrap_angle", "Event", "attach_time", "hermite_root", "locate", "newton_root", "Plant",
            "ConstantGain", "GainLaw", "StrikePolicy", "HybridSystem", "Trajectory", "first_event", "simulate",

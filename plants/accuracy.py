@@ -147,7 +147,7 @@ def choose_step(walker: SimplestWalker, v: torch.Tensor, tol: float,
     if hip_state is not None and (hip_state.ndim != 2 or hip_state.shape[0] != v.shape[0]):
         raise ValueError(f"`hip_state` must have shape ({v.shape[0]}, S), one row per point of `v`, "
                          f"got {tuple(hip_state.shape)}")
-    from .walking import return_map  # the walk's own module imports this one
+    from .walker import return_map  # the walker's module imports this one
 
     probe_v, probe_z = _probe(v, hip_state)
     with torch.no_grad(), no_validation():

@@ -18,7 +18,7 @@ from plants import SimplestWalker, SwingLegPD
 from plants import compiled as compiled_chunks
 from plants.chunked import _compaction, event_slots, first_event_chunked, simulate_chunked
 from plants.hybrid import first_event, simulate
-from plants.walking import _context, _held, poincare_point, system_of
+from plants.walker import _context, _held, poincare_point, system_of
 from torchfield.integrators import get_integrator
 from train.walker.controllers import walker as chapter_walker
 

@@ -82,7 +82,7 @@ def test_a_long_recorded_walk_of_a_field_fuses_its_steps_and_agrees_with_the_eag
     TORCHFIELD_COMPILE=always) fuses each step with torch.compile. Effort and gradient agree."""
     import torch
 
-    from plants import walking
+    from plants import walker as walking
     from train.walker.controllers import walker as make_walker
     from train.walker.gainmap import load_map
 

@@ -8,7 +8,7 @@ from torch import nn
 from plants import SimplestWalker, WalkRecord
 from plants import compiled as compiled_chunks
 from plants.population import NotMappable, population_walker
-from plants.walking import CHUNKED_MAX_BATCH
+from plants.walker import CHUNKED_MAX_BATCH
 
 from ..problems.rollout import Score, one_by_one, rollout_steps
 
