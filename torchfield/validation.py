@@ -22,6 +22,7 @@ from torch._C._functorch import is_functorch_wrapped_tensor, maybe_current_level
 from torch._subclasses.fake_tensor import FakeTensor
 
 _ENABLED = True
+SEED_MAX = 2**32 - 1  # the largest seed every generator a run draws from takes (numpy's legacy one the least)
 
 
 @contextlib.contextmanager

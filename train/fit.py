@@ -18,12 +18,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from torchfield.validation import check_positive
+from torchfield.validation import SEED_MAX, check_positive
 
 from .problems.params import ParameterSpace
 from .problems.problem import RolloutProblem
 from .problems.rollout import Rollout
-from .runs.cli import SEED_MAX
 from .runs.identity import identity
 from .runs.methods import make_trainer
 from .runs.runner import run

@@ -32,7 +32,7 @@ import numbers
 
 import torch
 
-from torchfield.validation import check_count
+from torchfield.validation import SEED_MAX, check_count
 
 try:
     import evotorch
@@ -41,7 +41,6 @@ except ImportError as error:  # pragma: no cover - depends on the installation
     raise ImportError("train.problems.evotorch_problem needs EvoTorch: pip install 'torchfield[evotorch]' "
                       "(or pip install 'evotorch>=0.5')") from error
 
-from ..runs.cli import SEED_MAX
 from .problem import Evaluation, Problem
 
 

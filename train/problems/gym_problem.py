@@ -21,9 +21,8 @@ import torch
 from torch import nn
 
 from plants.hybrid import MAX_STEPS
-from torchfield.validation import check_count
+from torchfield.validation import SEED_MAX, check_count
 
-from ..runs.cli import SEED_MAX
 from .params import ParameterSpace
 from .population import PopulationController
 from .problem import Evaluation, Problem, _check_population, _combine

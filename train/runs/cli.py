@@ -35,7 +35,7 @@ from typing import Any, NoReturn
 
 import torch
 
-from torchfield.validation import at_least
+from torchfield.validation import SEED_MAX, at_least
 
 from .allocator import reuse_freed_memory
 from .rundir import make_folder
@@ -324,7 +324,6 @@ def between(low: int, high: int) -> Callable[[str], int]:
     return whole
 
 
-SEED_MAX = 2**32 - 1  # the largest seed every generator a run draws from takes (numpy's legacy one the least)
 
 
 def seed(text: str) -> int:
