@@ -282,12 +282,6 @@ class RayEvaluation(Problem):
         """The wrapped problem's differentiable loss, in this process (gradients are not distributed)."""
         return self.problem.loss()
 
-    def __getattr__(self, name: str) -> Any:
-        # what trainers and experiments read from a problem besides the contract (parts, initial_states)
-        if name.startswith("_") or name == "problem":
-            raise AttributeError(name)
-        return getattr(self.problem, name)
-
     # -- actors -------------------------------------------------------------------------------
 
     def _get(self, ref: Any) -> tuple:
