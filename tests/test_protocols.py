@@ -111,3 +111,39 @@ def test_a_problem_without_a_module_to_save_trains_checkpoints_and_resumes(tmp_p
 def test_a_trainer_refuses_a_problem_without_a_parameter_space():
     with pytest.raises(ValueError, match=r"FunctionProblem\) has no parameter space.*ParameterSpace\(module\)"):
         make_trainer(FunctionProblem(lambda x: x.sum(dim=1), 2), "haea")
+
+
+class TwoStates(nn.Module):
+    """A controller whose state is a pair of tensors, as an LSTM's is."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.w = nn.Parameter(torch.ones(2))
+
+    def initial_state(self, batch_size: int):
+        return torch.zeros(batch_size, 2), torch.ones(batch_size, 2)
+
+    def act(self, state, observation):
+        h, c = state
+        h = h + self.w * observation
+        return tf.ControllerStep(h.sum(1) * c[:, 0], (h, c + h), observation, observation)
+
+
+def test_a_population_of_controllers_with_a_pair_of_states_acts_as_each_does():
+    controller = TwoStates()
+    weights = torch.tensor([[1.0, 2.0], [-1.0, 0.5], [3.0, 0.0]])
+    crowd = PopulationController(controller, {"w": weights})
+    obs = torch.arange(12.0).reshape(6, 2)  # individual i's two rows: 2i, 2i + 1
+    state = crowd.initial_state(6)
+    for _ in range(2):
+        step = crowd.act(state, obs)
+        state = step.state
+    for i, w in enumerate(weights):
+        with torch.no_grad():
+            controller.w.copy_(w)
+        own = controller.initial_state(2)
+        for _ in range(2):
+            alone = controller.act(own, obs[2 * i:2 * i + 2])
+            own = alone.state
+        torch.testing.assert_close(step.action[2 * i:2 * i + 2], alone.action)
+        torch.testing.assert_close(step.state[1][2 * i:2 * i + 2], alone.state[1])

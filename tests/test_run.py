@@ -340,3 +340,40 @@ def test_a_folder_holding_a_run_is_not_reused_silently(tmp_path):
         run(trainer(), generations=2, out=tmp_path, config={"seed": 1}, progress=False)
     again = run(trainer(), generations=2, out=tmp_path, config={"seed": 1}, overwrite=True, progress=False)
     assert again["best"] == first["best"] and len((tmp_path / "log.jsonl").read_text().splitlines()) == 2
+
+
+class Counting:
+    """A trainer whose state is its generation count, for the run loop alone."""
+
+    problem = type("NoModule", (), {"controller": None})()
+    best_fitness, best = 0.0, None
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def step(self) -> dict:
+        self.count += 1
+        return {"best": float(self.count), "mean": 0.0, "diverged": 0}
+
+    def state_dict(self) -> dict:
+        return {"count": self.count}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.count = state["count"]
+
+
+def test_a_ctrl_c_inside_a_recorder_reports_the_generation_its_checkpoint_holds(tmp_path, monkeypatch):
+    from train.runs import recorders
+
+    shown = recorders.Progress.record
+
+    def interrupted_at_three(self, record):
+        if record["generation"] == 3:
+            raise KeyboardInterrupt
+        shown(self, record)
+
+    monkeypatch.setattr(recorders.Progress, "record", interrupted_at_three)
+    result = run(Counting(), generations=5, out=tmp_path / "run", progress=False)
+    saved = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert result["interrupted"] and result["generation"] == saved["generation"] == 2
+    assert saved["trainer"] == {"count": 2}

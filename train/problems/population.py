@@ -6,6 +6,7 @@ from typing import Any
 
 import torch
 from torch import nn
+from torch.utils._pytree import tree_map
 
 from torchfield.controller import ControllerStep
 
@@ -39,7 +40,8 @@ class PopulationController(nn.Module):
 
     ``initial_state(P E)`` and ``act(state, observation)`` map the controller over the
     parameter sets with ``torch.func.vmap`` of ``functional_call`` (noise, if any, drawn once
-    for all of them); the state is kept flat, ``(P E, ...)``, as any controller's is. The
+    for all of them); the state (a tensor, or a tuple or dict of them) is kept flat, ``(P E, ...)``,
+    as any controller's is. The
     parameter sets are buffers (``p0``, ``p1``, ... for :attr:`names`), so a compiled program
     that reads this module takes them as inputs and serves every population of one size.
 
@@ -97,7 +99,7 @@ class PopulationController(nn.Module):
             return torch.func.functional_call(self.calls, p, (None, None, rows))
 
         state = torch.func.vmap(one, randomness="same")(self._prefixed())  # each from its own parameters
-        return state.reshape(batch_size, *state.shape[2:])
+        return tree_map(lambda leaf: leaf.reshape(batch_size, *leaf.shape[2:]), state)
 
     def act(self, state: Any, observation: torch.Tensor) -> ControllerStep:
         rows = self._rows(observation.shape[0])
@@ -111,8 +113,8 @@ class PopulationController(nn.Module):
             def one(p: dict[str, torch.Tensor], s: Any, o: torch.Tensor) -> tuple[Any, torch.Tensor]:
                 return torch.func.functional_call(self.calls, p, (s, o))
 
-            state = state.reshape(self.size, rows, *state.shape[1:])
+            state = tree_map(lambda leaf: leaf.reshape(self.size, rows, *leaf.shape[1:]), state)
             state, action = torch.func.vmap(one, randomness="same")(self._prefixed(), state, obs)
-            state = state.reshape(observation.shape[0], *state.shape[2:])
+            state = tree_map(lambda leaf: leaf.reshape(observation.shape[0], *leaf.shape[2:]), state)
         action = action.reshape(observation.shape[0], *action.shape[2:])
         return ControllerStep(action, state, observation, observation)

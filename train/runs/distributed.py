@@ -17,10 +17,11 @@ individuals, or one individual after another) therefore gives exactly the fitnes
 one process, and a run's log, checkpoints and resume are those of the single-process run.
 
 A worker that dies mid-generation (its process exits, its node is lost) is restarted by Ray
-(``max_restarts``) and its slice evaluated once more on it (``max_task_retries=1``); the restarted
-actor loads the current problem with that slice. A second loss raises :class:`WorkerLost`, and the
-generation never completes, so the run's last checkpoint stands. An ordinary exception inside
-``evaluate`` (a bad population) is raised again in the caller as it was.
+(``max_restarts``), and its slice is evaluated once more on it once it is back (within
+``start_timeout``); the restarted actor loads the current problem with that slice. A second
+loss raises :class:`WorkerLost`, and the generation never completes, so the run's last
+checkpoint stands. An ordinary exception inside ``evaluate`` (a bad population) is raised again
+in the caller as it was.
 
 Only ``evaluate`` is distributed: ``loss()`` (BPTT's gradient through one rollout) runs on the
 wrapped problem in the calling process.
@@ -182,7 +183,7 @@ class _Worker:
 def _lost() -> tuple[type[BaseException], ...]:
     """Ray's errors for a worker that is gone (its process exited, its node died)."""
     errors = _ray().exceptions
-    return errors.RayActorError, errors.WorkerCrashedError, errors.NodeDiedError
+    return errors.RayActorError, errors.WorkerCrashedError, errors.NodeDiedError, errors.ActorUnavailableError
 
 
 def _kill(actors: list) -> None:
@@ -232,8 +233,9 @@ class RayEvaluation(Problem):
         self.start_timeout = float(start_timeout)
         self.replaced = 0  # actors Ray started again after their worker died
         self.compute_seconds: list[float] = []  # the last generation: each slice's time inside evaluate
-        # Ray restarts a dead actor (always) and runs the task it lost once more on it
-        self._actor_class = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=1)(_Worker)
+        # Ray restarts a dead actor (always); the slice it lost is sent once more once it has
+        # restarted within `start_timeout` (a restart that never gets a CPU is WorkerLost, not a hang)
+        self._actor_class = ray.remote(num_cpus=1, max_restarts=-1)(_Worker)
         self._actors: list = []
         self._pids: list[int] = []  # each actor's process, as last seen: a new one is a restart
         self._shipped: Any = None
@@ -264,16 +266,17 @@ class RayEvaluation(Problem):
         for i, ref in enumerate(pending):
             try:
                 results.append(self._get(ref))
-            except _lost() as error:  # Ray's retry on the restarted actor died too; Ray starts it again
-                self.replaced += 2
-                self._pids[i] = -1
-                raise WorkerLost(f"a Ray worker died twice evaluating individuals of one generation "
-                                 f"({type(error).__name__}); the generation is lost but a run's last "
-                                 "checkpoint is kept: --resume continues from it") from None
-            pid = results[-1][4]
-            if self._pids[i] not in (pid, -1):
-                self.replaced += 1
-            self._pids[i] = pid
+            except _lost():
+                self._restarted(i)
+                try:
+                    results.append(self._get(self._actors[i].evaluate.remote(shipped, self._version, slices[i],
+                                                                             rng, dtype)))
+                except _lost() as error:
+                    self._restarted(i)  # leave a live actor for the next generation
+                    raise WorkerLost(f"a Ray worker died twice evaluating individuals of one generation "
+                                     f"({type(error).__name__}); the generation is lost but a run's last "
+                                     "checkpoint is kept: --resume continues from it") from None
+            self._pids[i] = results[-1][4]
         torch.set_rng_state(results[0][2])
         self.compute_seconds = [r[3] for r in results]
         return Evaluation(torch.cat([r[0] for r in results]), torch.cat([r[1] for r in results]))
@@ -283,6 +286,12 @@ class RayEvaluation(Problem):
         return self.problem.loss()
 
     # -- actors -------------------------------------------------------------------------------
+
+    def _restarted(self, i: int) -> None:
+        """Wait (``start_timeout``) for Ray to restart actor ``i`` after its worker died: the probe
+        is retried while the actor restarts (a call to it then fails as unavailable)."""
+        self._pids[i] = self._wait([self._actors[i].pid.options(max_task_retries=-1).remote()])[0]
+        self.replaced += 1
 
     def _get(self, ref: Any) -> tuple:
         ray = _ray()

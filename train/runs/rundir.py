@@ -21,6 +21,7 @@ import socket
 from pathlib import Path
 
 LOCK = ".lock"
+LOCK_ATTEMPTS = 3  # tries at a lock whose file vanished under us (its holder was releasing it)
 RUN_FILES = ("checkpoint.pt", "log.jsonl")
 # what --overwrite removes: the runner's files and the results the training commands write beside them,
 # so a replaced run's parameters or summary never sit next to the new run's log
@@ -121,17 +122,22 @@ class RunFolder:
         from filelock import FileLock, Timeout
 
         path = self.out / LOCK
-        lock = FileLock(path, timeout=0)
-        try:
-            lock.acquire()
-        except Timeout:
-            holder = _read_holder(path)
-            pid, host = holder.get("pid", "?"), holder.get("host", "?")
-            raise ValueError(f"{self.out} is in use by process {pid} on {host}; wait for it or pick "
-                             "another --out") from None
-        except OSError as err:
-            raise ValueError(f"cannot lock the run folder {self.out} ({err.strerror or err}); "
-                             "pick another --out") from None
+        lock = FileLock(path, timeout=0, fallback_to_soft=False)  # a folder without flock is refused
+        for attempt in range(LOCK_ATTEMPTS):
+            try:
+                lock.acquire()
+                break
+            except Timeout:
+                # a holder releasing removes the file while it still holds it: a peer that opened
+                # it just before finds it unlinked, and takes the next one instead
+                if path.exists() or attempt == LOCK_ATTEMPTS - 1:
+                    holder = _read_holder(path)
+                    pid, host = holder.get("pid", "?"), holder.get("host", "?")
+                    raise ValueError(f"{self.out} is in use by process {pid} on {host}; wait for it or pick "
+                                     "another --out") from None
+            except OSError as err:
+                raise ValueError(f"cannot lock the run folder {self.out} ({err.strerror or err}); "
+                                 "pick another --out") from None
         try:  # the lock is ours; whatever pid the file names is dead (or it would still hold the lock)
             fd = os.open(path, os.O_WRONLY)
             try:

@@ -78,6 +78,9 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
     recorders = _recorders(trainer, module, generations, start, history, out, config, checkpoint_every, progress,
                            board_folder)
     generation, interrupted = _loop(trainer, generations, start, history, recorders)
+    kept = next((r for r in recorders if isinstance(r, Checkpoints)), None)
+    if interrupted and kept is not None:  # the generation the checkpoint written at Ctrl-C holds
+        generation = kept.last["generation"]
     with deferred_interrupt():  # a second Ctrl-C waits for the last checkpoint and the caller's results
         for recorder in recorders:
             recorder.end(interrupted)
@@ -90,18 +93,19 @@ def _train(trainer, generations: int, out: Path | None, config: dict, resume: bo
 
 def _loop(trainer, generations: int, start: int, history: list[dict], recorders: list[Recorder]) -> tuple[int, bool]:
     """Step ``trainer`` from generation ``start`` to ``generations``, handing each record to the
-    recorders; ``(generations completed, interrupted)``. Ctrl-C stops it after the last
-    completed generation; the recorders are closed however it stops."""
+    recorders; ``(generations completed, interrupted)``, a generation completed once every
+    recorder has it. Ctrl-C stops it after the last completed generation; the recorders are
+    closed however it stops."""
     generation = start
     try:
         while generation < generations:
             t0 = time.perf_counter()
             info = trainer.step()
-            generation += 1
-            record = {"generation": generation, **info, "seconds": round(time.perf_counter() - t0, 4)}
+            record = {"generation": generation + 1, **info, "seconds": round(time.perf_counter() - t0, 4)}
             history.append(record)
             for recorder in recorders:
                 recorder.record(record)
+            generation += 1
     except KeyboardInterrupt:
         return generation, True
     finally:
@@ -112,18 +116,23 @@ def _loop(trainer, generations: int, start: int, history: list[dict], recorders:
 
 def _recorders(trainer, module, generations: int, start: int, history: list[dict], out: Path | None, config: dict,
                checkpoint_every: int, progress: bool, board_folder: Path | None) -> list[Recorder]:
-    """The run's keepers, in the order each generation reaches them."""
-    recorders: list[Recorder] = []
+    """The run's keepers, in the order each generation reaches them. The checkpoints' first state
+    is copied before the event file and the bar open; one that fails to open closes the others."""
+    kept: list[Recorder] = []
     if out:
-        recorders.append(LogFile(out / "log.jsonl", history))
-    if board_folder is not None:
-        recorders.append(TensorBoardLog(board_folder, start=start))
-    recorders.append(Progress(generations, start, show=progress))
-    if out:
-        recorders += [Checkpoints(out / "checkpoint.pt", trainer, module, config, start=start,
-                                  generations=generations, every=checkpoint_every),
-                      LearningCurve(out / "learning_curve.png", history, title=config.get("method", ""))]
-    return recorders
+        kept = [Checkpoints(out / "checkpoint.pt", trainer, module, config, start=start, generations=generations,
+                            every=checkpoint_every),
+                LearningCurve(out / "learning_curve.png", history, title=config.get("method", ""))]
+    recorders: list[Recorder] = [LogFile(out / "log.jsonl", history)] if out else []
+    try:
+        if board_folder is not None:
+            recorders.append(TensorBoardLog(board_folder, start=start))
+        recorders.append(Progress(generations, start, show=progress))
+    except BaseException:
+        for recorder in recorders:
+            recorder.close()
+        raise
+    return recorders + kept
 
 
 def _resume(trainer, module, out: Path, config: dict) -> tuple[int, list[dict]]:
