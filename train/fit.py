@@ -87,8 +87,9 @@ def fit(rollout: Rollout, starts: torch.Tensor, *, fitness: Callable[..., torch.
     problem = RolloutProblem(rollout, starts, fitness, space=space)
     trainer = make_trainer(problem, method, seed=seed, population=population, sigma=sigma, lr=lr)
     config = {"method": method, "population": population, "sigma": sigma, "lr": lr, "seed": seed,
-              "steps": rollout.steps, "dt": rollout.dt, "tuned": list(space.names),
-              "fitness": identity(fitness), "starts": identity(starts), "plant": identity(rollout.plant),
+              "t_end": getattr(rollout, "t_end", rollout.steps * rollout.dt), "dt": rollout.dt,
+              "tuned": list(space.names), "fitness": identity(fitness), "starts": identity(starts),
+              "plant": identity(getattr(rollout, "plant", None)),
               "controller": identity(controller, values=False)}  # its values: the checkpoint's
     result = run(trainer, generations=generations, out=out, config=config, resume=resume, progress=progress)
     vector = result["best_vector"]

@@ -167,6 +167,7 @@ class ClosedLoop(nn.Module):
             if value is not None and (not isinstance(value, int) or value < 1):
                 raise ValueError(f"`{name}` must be a positive int, got {value!r}")
         self.steps = rollout_steps(t_end, dt)
+        self.t_end = float(t_end)
         self.controller, self.plant = controller, plant
         self.dt = float(dt)
         self.truncate, self.checkpoint_every, self.compiled = truncate, checkpoint_every, compiled

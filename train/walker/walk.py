@@ -49,7 +49,7 @@ class Walk(nn.Module):
             raise ValueError("on the walker the controller is its hip's gain law: pass "
                              "SimplestWalker(hip=SwingLegPD(controller)) and the same controller")
         self.steps = rollout_steps(t_end, dt)
-        self.walker, self.dt = walker, float(dt)
+        self.walker, self.t_end, self.dt = walker, float(t_end), float(dt)
         self._tuned = [controller]  # a list: the law is registered once, under walker.hip.law
         self._mappable = True  # False once the law has refused vmap: populations one by one
 
