@@ -10,6 +10,7 @@ from conftest import LinearFeedback
 from plants import CartPole
 from train import fit
 from train.problems.fitness import stability_f1
+from train.problems.rollout import ClosedLoop
 from train.runs.checkpoint import CheckpointError, decode, encode
 
 STARTS = [[0.0, 0.3, 0.0, 0.0], [0.0, -0.2, 0.0, 0.5]]
@@ -20,8 +21,8 @@ def f1(states, actions, dt):
 
 
 def _fit(out, generations, resume=False):
-    return fit(LinearFeedback(), CartPole(), torch.tensor(STARTS), fitness=f1, t_end=0.5, dt=0.025, method="haea",
-               generations=generations, population=4, out=out, resume=resume)
+    return fit(ClosedLoop(LinearFeedback(), CartPole(), t_end=0.5, dt=0.025), torch.tensor(STARTS), fitness=f1,
+               method="haea", generations=generations, population=4, out=out, resume=resume)
 
 
 @pytest.fixture
