@@ -404,7 +404,6 @@ def flagged(expected: list[bool]) -> Callable[[Any], bool]:
     return holds
 
 
-
 def in64(fn: Callable[[Workspace], Any]) -> Callable[[Workspace], Any]:
     def run64(ws: Workspace) -> Any:
         with float64():

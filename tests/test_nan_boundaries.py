@@ -166,7 +166,6 @@ def test_field_step_under_no_validation_propagates_nan():
     assert torch.isfinite(out[0]).all() and math.isnan(out[1, 3].item())
 
 
-
 def _cartpole_problem(x0=None, **kw):
     x0 = torch.tensor([[0.0, 0.2, 0.0, 0.0], [0.0, -0.1, 0.0, 0.0]]) if x0 is None else x0
     return RolloutProblem(ClosedLoop(LinearFeedback(), CartPole(), t_end=kw.pop("t_end", 0.5), dt=kw.pop("dt", 0.025)),

@@ -62,8 +62,6 @@ def _sanitise(fitness: torch.Tensor) -> Evaluation:
     return Evaluation(torch.where(bad, torch.full_like(fitness, -math.inf), fitness), bad)
 
 
-
-
 def _check_population(population: torch.Tensor, dim: int) -> None:
     if not isinstance(population, torch.Tensor):
         raise TypeError(f"`population` must be a (P, {dim}) tensor, got {type(population).__name__}")

@@ -324,8 +324,6 @@ def between(low: int, high: int) -> Callable[[str], int]:
     return whole
 
 
-
-
 def seed(text: str) -> int:
     """argparse type: a seed, a whole number in ``[0, 2**32 - 1]``."""
     return between(0, SEED_MAX)(text)

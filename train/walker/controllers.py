@@ -37,8 +37,6 @@ TUNED = Path(__file__).with_name("params") / "smnf_tuned.json"
 TUNED_WIDE = Path(__file__).with_name("params") / "smnf_wide.json"
 
 
-
-
 def load_tuned(path: str | Path | None = None) -> SMNFSettings:
     """The tuned SMNF's settings (default: the shipped ones).
 
@@ -72,7 +70,6 @@ def load_tuned(path: str | Path | None = None) -> SMNFSettings:
         return SMNFSettings.from_dict(data["settings"])
     except ValueError as err:
         raise bad(str(err)) from None
-
 
 
 def default_map(name: str) -> torch.Tensor | None:
