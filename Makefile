@@ -33,7 +33,7 @@ bench: $(STAMP)
 	$(PY) -m bench --json bench/results/bench.json
 
 results: $(STAMP)
-	$(PY) -m train.recorded --full
+	$(PY) -m tests.recorded --full
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

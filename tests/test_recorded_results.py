@@ -1,11 +1,11 @@
 """The chapter-3 and chapter-4 results agree with the figures recorded from the reference
-implementation at commit 5271f42 (``train/recorded_figures.json``).
+implementation at commit 5271f42 (``tests/recorded_figures.json``).
 
 The short runs exercise every path of the full comparisons: each walker controller's heel
 strikes, the gain read at each strike, the SMNF field, falls, batched starts and the Newton
 search for the gait; the cart-pole's hand-tuned and evolved field controllers through both the
 ``compare`` and the ``evaluate`` runs. They are computed here in float64 and must agree to
-``SHORT_RTOL`` (1e-9 relative), counts and flags exactly. ``python -m train.recorded --full``
+``SHORT_RTOL`` (1e-9 relative), counts and flags exactly. ``python -m tests.recorded --full``
 checks the full figures.
 """
 
@@ -13,8 +13,7 @@ import json
 import math
 
 import pytest
-
-from train import recorded
+import recorded
 
 # one worker runs every test here, so the figures (a module fixture) are computed once
 pytestmark = pytest.mark.xdist_group("recorded")
@@ -117,3 +116,30 @@ def test_a_cpu_of_another_vector_width_is_checked_against_its_own_rerun_of_the_r
     assert avx2["cartpole"]["handtuned"]["simulate theta0=0.523599"]["f1"] == pytest.approx(98.2183, abs=1e-4)
     assert recorded.merged({"a": {"b": 1, "c": 2}}, {"a": {"c": 3}}) == {"a": {"b": 1, "c": 3}}
 
+
+
+def test_the_train_command_runs_this_check_and_says_when_it_is_missing(tmp_path, monkeypatch, capsys):
+    """``python -m train.recorded`` runs ``tests/recorded.py``: its own figures, its exit code; a
+    package installed without the tests ends in one ``error:`` line with exit code 2."""
+    import subprocess
+    import sys
+
+    from train import recorded as command
+
+    figures = tmp_path / "figures.json"
+    data = json.loads(recorded.RECORDED.read_text())
+    data["short"]["config"]["walker"].update(controllers=[], gait=None)  # nothing to run
+    data["short"]["config"]["cartpole"]["controllers"] = []
+    data["short"]["figures"] = {"walker": {}, "cartpole": {"x": 1.0}}
+    figures.write_text(json.dumps(data))
+    out = tmp_path / "table.json"
+    done = subprocess.run([sys.executable, "-m", "train.recorded", "--figures", str(figures), "--json", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1, done.stderr  # the recorded figure x is missing from the run
+    assert json.loads(out.read_text())["rows"][0]["figure"] == "cartpole/x"
+    monkeypatch.setattr(command, "CHECK", tmp_path / "absent.py")
+    with pytest.raises(SystemExit) as stop:
+        command.main()
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "absent.py" in err

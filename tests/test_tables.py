@@ -5,8 +5,9 @@ import shutil
 from pathlib import Path
 
 import pytest
+import recorded
 
-from train import recorded, tables
+from train import tables
 from train.cartpole import experiments as cartpole_experiments
 
 DOCS = tables.DOCS
@@ -74,7 +75,7 @@ def test_the_cartpole_table_is_what_compare_computes():
 
 def test_the_cartpole_json_agrees_with_the_recorded_figures_of_its_cpu():
     """The page's JSON was written on an AVX2 CPU; the hand-tuned run from pi/6 is the one whose
-    argmax readout flips with the vector width (``train.recorded``'s ``by_cpu``)."""
+    argmax readout flips with the vector width (``tests/recorded.py``'s ``by_cpu``)."""
     shown = json.loads((DOCS / "cartpole" / "compare.json").read_text())
     full = recorded.expected(recorded.load()["full"], "AVX2")["cartpole"]
     for name, runs in full.items():
@@ -85,7 +86,7 @@ def test_the_cartpole_json_agrees_with_the_recorded_figures_of_its_cpu():
 
 
 def test_the_walker_table_agrees_with_the_recorded_full_figures():
-    """``train.recorded --full`` checks the commands against these figures; the page's JSON must agree."""
+    """``python -m tests.recorded --full`` checks the commands against these figures; the page's JSON must agree."""
     shown = json.loads((DOCS / "walker" / "compare.json").read_text())
     full = recorded.load()["full"]
     assert full["config"]["walker"]["t_end"] == shown["t_end"] and full["config"]["walker"]["dt"] == shown["dt"]
