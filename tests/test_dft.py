@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from torchfield import dft
-from torchfield.dft import counter
+from torchfield.dft import counter, native
 
 
 def numpy_lateral(u, weights, left, right, circular):
@@ -218,7 +218,14 @@ def test_gradients_reach_every_continuous_parameter():
     assert all(getattr(arch[label], name).grad is not None for label, name in names)
 
 
-def test_a_compiled_run_equals_the_stacked_step_in_batches_changes_and_gradients():
+@pytest.fixture(params=[True, False], ids=["C loop", "torch.compile loop"])
+def loop_in_c(request, monkeypatch):
+    """Compiled runs loop in generated C, or (turned off) by torch.compile."""
+    monkeypatch.setattr(native, "ENABLED", request.param)
+    return request.param
+
+
+def test_a_compiled_run_equals_the_stacked_step_in_batches_changes_and_gradients(loop_in_c):
     """The compiled loop (no gradients) and the compiled step (gradients): the numbers of the
     eager stacked step, per-variant reaches kept, changes at the first, close and late steps."""
     arch = small()
@@ -240,6 +247,7 @@ def test_a_compiled_run_equals_the_stacked_step_in_batches_changes_and_gradients
         torch.testing.assert_close(looped[key], eager[key], rtol=0, atol=1e-12)
         torch.testing.assert_close(stepped[key], eager[key], rtol=0, atol=1e-12)
     assert looped["run"].steps == 25 and looped["run"].params["field u"]["tau"] == 7.0
+    assert arch.plan().native is loop_in_c
     grads = [torch.autograd.grad(r["field u"][-1].square().sum(), h)[0] for r in (eager_grad, stepped)]
     torch.testing.assert_close(grads[1], grads[0], rtol=1e-12, atol=1e-12)
     with torch.no_grad():  # a continued run carries on from the state it is given
@@ -247,7 +255,7 @@ def test_a_compiled_run_equals_the_stacked_step_in_batches_changes_and_gradients
         torch.testing.assert_close(more, arch.run(5, start=eager["run"])["field u"], rtol=0, atol=1e-12)
 
 
-def test_a_compiled_run_draws_counter_noise_keyed_from_its_generator():
+def test_a_compiled_run_draws_counter_noise_keyed_from_its_generator(loop_in_c):
     """Inside the compiled loop and the compiled step (which architectures with an FFT kernel
     run) alike, the noise element's output at step t is amplitude / sqrt(dt) times
     counter.normal of the run's key at t; a seed repeats it."""

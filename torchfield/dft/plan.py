@@ -23,6 +23,7 @@ from typing import Any
 import torch
 from torch._higher_order_ops import scan
 
+from . import native
 from .counter import Counter, row_keys
 from .element import Element, Params, Tensor
 
@@ -85,6 +86,7 @@ class Plan:
             groups += self._by_pattern(w, labels)
         self._settle(groups)
         self.loops = all(type(arch[label]).loops for label in arch.labels)
+        self.native: bool | None = None  # whether the last compiled loop ran as generated C
 
     def _settle(self, groups: list[Group]) -> None:
         """Take ``groups`` in wave order, index their members and resolve their reads."""
@@ -203,10 +205,15 @@ class Plan:
 
     def loop(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params], dt: float,
              keys: Keys, steps: Tensor, record: Sequence[tuple[str, str]]) -> tuple[list[Stacked], list[Tensor]]:
-        """The steps numbered ``steps`` ``(K,)`` (consecutive) as one compiled program: a
-        ``scan`` over the steps, its wrapper in C++ so that a step costs no Python. Returns the
+        """The steps numbered ``steps`` ``(K,)`` (consecutive) as one compiled program: generated
+        C (:mod:`~torchfield.dft.native`) where every element has a C form, else a ``scan``
+        over the steps made by ``torch.compile``, its wrapper in C++ so that a step costs no Python. Returns the
         states after the last step and, for each ``(label, component)`` of ``record``, its
         values after each step ``(K, B, rows, cols)``. Noise comes from the counter (``keys``)."""
+        found = native.loop(self, states, preps, params, dt, keys, steps, record)
+        self.native = found is not None
+        if found is not None:  # the loop as generated C, where every element has a C form
+            return found
         moving = [gi for gi, g in enumerate(self.groups) if not g.element.fixed_output]
         carry = [{k: v.contiguous() for k, v in states[gi].items()} for gi in moving]
         torch._dynamo.maybe_mark_dynamic(steps, 0)  # one program for every number of steps

@@ -1,0 +1,184 @@
+"""The compiled DFT loop as generated C (torchfield.dft.native) against the stacked step:
+every element with a C form, batches, changes, chunks, float32, counter noise, and the
+fallback to torch.compile where there is no C form or no compiler."""
+
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from torchfield import dft
+from torchfield.dft import native
+
+F64 = torch.float64
+
+
+def architecture(dtype=F64) -> dft.Architecture:
+    """One of every element class the C loop steps, in an order where some read new values and
+    some old; the second field reads the first one's ``h`` and a boost of size (1, 1)."""
+    n, e = 20, []
+    e += [dft.GaussStimulus1D("s", size=[1, n], sigma=2.0, amplitude=5.0, position=6.0, dtype=dtype),
+          dft.BoostStimulus("boost", amplitude=0.7, dtype=dtype),
+          dft.NeuralField("u", size=[1, n], tau=4.0, h=-2.0, beta=3.0, dtype=dtype),
+          dft.NeuralField("v", size=[1, n], tau=7.0, h=-3.0, beta=1.5, dtype=dtype),
+          dft.GaussKernel1D("u->u", size=[1, n], sigma=1.5, amplitude=3.0, cutoffFactor=3, dtype=dtype),
+          dft.GaussKernel1D("v->u", size=[1, n], sigma=30.0, amplitude=-1.0, dtype=dtype),  # the whole ring
+          dft.MexicanHatKernel1D("u->v", size=[1, n], sigmaExc=1.0, amplitudeExc=2.0, sigmaInh=4.0,
+                                 amplitudeInh=1.0, circular=0, cutoffFactor=2, dtype=dtype),
+          dft.LateralInteractions1D("v->v", size=[1, n], sigmaExc=2.0, amplitudeExc=1.0, sigmaInh=3.0,
+                                    amplitudeInh=0.5, amplitudeGlobal=-0.02, dtype=dtype),
+          dft.SumDimension("rows", size=[1, n], sumDimensions=1, amplitude=0.5, dtype=dtype),
+          dft.SumDimension("total", size=[1, 1], sumDimensions=[1, 2], amplitude=0.1, dtype=dtype),
+          dft.SumDimension("cols", size=[1, 1], sumDimensions=2, amplitude=0.3, dtype=dtype),
+          dft.ScaleInput("scaled", size=[1, n], amplitude=-0.4, dtype=dtype),
+          dft.PointwiseProduct("product", size=[1, n], dtype=dtype),
+          dft.SumInputs("sum", size=[1, n], dtype=dtype),
+          dft.MemoryTrace("trace", size=[1, n], tauBuild=5.0, tauDecay=20.0, threshold=0.5, dtype=dtype),
+          dft.GaussKernel1D("one tap", size=[1, n], sigma=0.0, amplitude=2.0, dtype=dtype),
+          dft.NormalNoise("noise", size=[1, n], amplitude=0.0, dtype=dtype)]
+    inputs = {"u": [("s", ""), ("u->u", ""), ("v->u", ""), ("boost", ""), ("cols", ""), ("one tap", "")],
+              "v": [("u->v", ""), ("v->v", ""), ("u", "h"), ("scaled", ""), ("trace", ""), ("product", "")],
+              "u->u": [("u", "output")], "v->u": [("v", "output")], "u->v": [("u", "output")],
+              "v->v": [("v", "output")], "rows": [("u", "output")], "total": [("v", "output")],
+              "cols": [("rows", "")], "scaled": [("total", "")], "product": [("u", "output"), ("v", "output")],
+              "sum": [("u", "output"), ("boost", ""), ("sum", "")], "trace": [("u", "output")],
+              "one tap": [("noise", "")]}
+    return dft.Architecture(e, inputs, dt=0.8)
+
+
+def two_dimensional(circular: int) -> dft.Architecture:
+    rows, cols = 9, 13
+    return dft.Architecture([
+        dft.GaussStimulus2D("s", size=[rows, cols], sigmaY=2.0, sigmaX=3.0, amplitude=6.0, positionY=3.0,
+                            positionX=9.0, dtype=F64),
+        dft.NeuralField("u", size=[rows, cols], tau=5.0, h=-2.0, beta=2.0, dtype=F64),
+        dft.GaussKernel2D("k", size=[rows, cols], sigmaY=1.5, sigmaX=2.5, amplitude=4.0, circularY=circular,
+                          circularX=1 - circular, cutoffFactor=2, dtype=F64),
+        dft.GaussKernel1D("rows", size=[rows, cols], sigma=1.0, amplitude=-1.0, dtype=F64),
+        dft.NormalNoise("noise", size=[rows, cols], amplitude=0.2, dtype=F64),
+    ], {"u": [("s", ""), ("k", ""), ("rows", ""), ("noise", "")], "k": [("u", "output")],
+        "rows": [("u", "output")]})
+
+
+def every(arch):
+    return [(e.label, c) for e in arch.elements for c in e.components]
+
+
+def assert_same(a, b, atol):
+    for key in a:
+        if key != "run":
+            torch.testing.assert_close(a[key], b[key], rtol=0, atol=atol, msg=key)
+
+
+def test_the_c_loop_steps_every_element_as_the_stacked_step_does():
+    arch = architecture()
+    overrides = {"u.h": torch.tensor([-2.0, -1.0, -2.5], dtype=F64),
+                 "u->u.sigma": torch.tensor([1.5, 0.5, 2.5], dtype=F64), "v->v.amplitudeGlobal": 0.01}
+    with torch.no_grad():
+        fast = arch.run(40, batch=3, overrides=overrides, record=every(arch), compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(40, batch=3, overrides=overrides, record=every(arch))
+    assert_same(fast, eager, 1e-12)
+    trace = eager["trace.activeRegions"]
+    assert bool((trace == 1).any()) and bool((trace == 0).any())  # the trace both builds and decays
+    assert float(eager["sum.output"].abs().max()) > 1  # the sum reads its own old output
+
+
+@pytest.mark.parametrize("circular", [0, 1])
+def test_the_c_loop_steps_2d_kernels_and_1d_kernels_on_2d_fields(circular):
+    arch = two_dimensional(circular)
+    quiet = {"noise.amplitude": torch.tensor([0.0, 0.0], dtype=F64)}
+    with torch.no_grad():
+        fast = arch.run(15, batch=2, overrides=quiet, record=every(arch), compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(15, batch=2, overrides=quiet, record=every(arch))
+    assert_same(fast, eager, 1e-12)
+
+
+def test_the_c_loop_keeps_changes_starts_and_chunks():
+    arch = architecture()
+    changes = {1: {"s.position": 12.0}, 7: {"u->v.amplitudeExc": 5.0}, 13: {"boost.amplitude": -1.0},
+               14: {"v.tau": 3.0}}
+    with torch.no_grad():
+        eager = arch.run(30, batch=2, changes=changes, record=every(arch))
+        fast = arch.run(30, batch=2, changes=changes, record=every(arch), compiled=True)
+        assert_same(fast, eager, 1e-12)
+        more = arch.run(9, start=fast["run"], record=every(arch), compiled=True)
+        assert_same(more, arch.run(9, start=eager["run"], record=every(arch)), 1e-12)
+        assert torch.equal(arch.run(30, batch=2, changes=changes, record=every(arch), compiled=True)["u.activation"],
+                           fast["u.activation"])
+        chunks = native.CHUNK
+        native.CHUNK = 4  # a run of 30 steps in 8 calls: the recorded steps continue across them
+        try:
+            chunked = arch.run(30, batch=2, changes=changes, record=every(arch), compiled=True)
+        finally:
+            native.CHUNK = chunks
+    assert_same(chunked, fast, 0.0)
+
+
+def test_the_c_loop_draws_the_counter_noise_of_the_compiled_program(monkeypatch):
+    """With noise on, the C loop and torch.compile's loop draw the same counter noise (glibc's
+    vector log, cos and sin agree with torch's to a few ulp)."""
+    arch = two_dimensional(1)
+    record = [("noise", "output"), ("u", "activation")]
+    seeded = lambda: torch.Generator().manual_seed(5)  # noqa: E731
+    with torch.no_grad():
+        fast = arch.run(12, batch=2, record=record, compiled=True, generator=seeded())
+        assert arch.plan().native is True
+        monkeypatch.setattr(native, "ENABLED", False)
+        slow = arch.run(12, batch=2, record=record, compiled=True, generator=seeded())
+        assert arch.plan().native is False
+    assert_same(fast, slow, 1e-13)
+    assert float(fast["noise.output"].std()) == pytest.approx(0.2 / 1.0 ** 0.5, rel=0.1)
+
+
+def test_the_c_loop_in_float32():
+    arch = architecture(torch.float32)
+    with torch.no_grad():
+        fast = arch.run(20, record=every(arch), compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(20, record=every(arch))
+    assert_same(fast, eager, 2e-5)
+
+
+def test_elements_without_a_c_form_are_looped_by_torch_compile():
+    arch = dft.Architecture([
+        dft.GaussStimulus2D("s", size=[4, 6], sigmaY=1.0, sigmaX=1.0, amplitude=3.0, positionY=2.0, positionX=3.0,
+                            dtype=F64),
+        dft.NeuralField("u", size=[4, 6], tau=5.0, h=-1.0, dtype=F64),
+        dft.Transpose("t", size=[6, 4], dtype=F64),
+    ], {"u": [("s", "")], "t": [("u", "output")]})
+    with torch.no_grad():
+        fast = arch.run(5, record=["u", "t"], compiled=True)
+        eager = arch.run(5, record=["u", "t"])
+    assert arch.plan().native is False
+    assert_same(fast, eager, 1e-12)
+
+
+def test_without_a_c_compiler_the_loop_is_torch_compile(monkeypatch, tmp_path):
+    arch = architecture()
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setenv("TORCHFIELD_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(native, "_LIBRARIES", {})
+    with torch.no_grad():
+        fast = arch.run(4, record=["u", "v"], compiled=True)
+        eager = arch.run(4, record=["u", "v"])
+    assert arch.plan().native is False
+    assert_same(fast, eager, 1e-12)
+
+
+def test_a_compiled_loop_is_kept_in_the_cache_for_the_next_process(tmp_path):
+    """A second process finds the library the first compiled (it does not compile again)."""
+    code = ("import torch, sys; sys.path.insert(0, 'tests'); from test_dft_native import architecture; "
+            "from torchfield.dft import native; calls = []; run = native.subprocess.run; "
+            "native.subprocess.run = lambda *a, **k: calls.append(1) or run(*a, **k); "
+            "arch = architecture(); torch.set_grad_enabled(False); arch.run(3, compiled=True); "
+            "print(arch.plan().native, len(calls))")
+    env = {"TORCHFIELD_CACHE": str(tmp_path), "PATH": "/usr/bin:/bin", "PYTHONPATH": "."}
+    first, second = (subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                                    timeout=120) for _ in range(2))
+    assert first.stdout.split()[0] == "True" and int(first.stdout.split()[1]) >= 1, first.stderr
+    assert second.stdout.split() == ["True", "0"], second.stderr
+    assert len(list((tmp_path / "dft").glob("loop_*.so"))) == 1
+    assert not [p for p in (tmp_path / "dft").iterdir() if p.is_dir()]  # no half-built library left

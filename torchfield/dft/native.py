@@ -1,0 +1,278 @@
+"""A compiled run's loop over the steps as generated C, with no allocation and no call per step.
+
+cosivina's step updates the elements in file order, each reading the current values of its
+inputs. Done in place, in that order, one step needs no buffer of its own: an element reads
+the new values of the elements before it and the old values of those after it because that is
+what the buffers hold when it runs. :func:`loop` writes that step as C, one block per element
+(:mod:`~torchfield.dft.emit`) inside a loop over the batch rows and over the steps, compiles it
+once with the system's C compiler (``$CC``, else ``cc``) into a shared library kept in a cache
+folder, and calls it through :mod:`ctypes` on the stacked states of a run
+(:class:`~torchfield.dft.plan.Plan`). Its noise is the counter noise of
+:mod:`~torchfield.dft.counter`, so it gives the numbers of the compiled step to the rounding
+of ``exp``, ``log``, ``cos`` and ``sin`` (glibc's vector forms, within 4 ulp, where
+the machine has them); kernels of every reach are summed tap by tap, as the
+compiled step sums the short ones.
+
+An architecture with an element that has no C form, a dtype other than float32 and float64,
+a device other than the CPU, or a machine without a C compiler is looped by ``torch.compile``
+instead. ``TORCHFIELD_DFT_NATIVE=0`` turns the C loop off.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .counter import PARITY, ROTATIONS
+from .emit import Read, Unsupported, emit
+from .fields import NeuralField
+
+Tensor = torch.Tensor
+REAL = {torch.float64: "double", torch.float32: "float"}
+MATH = {"double": ("exp", "log", "sqrt", "cos", "sin"), "float": ("expf", "logf", "sqrtf", "cosf", "sinf")}
+CHUNK = 4096  # steps per call, so that Ctrl-C stops a long run between calls
+FLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno")
+# glibc's libmvec, within 4 ulp of the scalar functions; sin and cos kept apart, as libmvec has
+# no vector form of the sincos that the compiler would merge them into
+VECTOR_MATH = ("-DTORCHFIELD_VECTOR_MATH", "-fno-builtin-sin", "-fno-builtin-cos", "-fno-builtin-sinf",
+               "-fno-builtin-cosf", "-lmvec")
+GCC = ("--param", "vect-max-version-for-alias-checks=200")  # a field's loop reads many inputs
+ENABLED = os.environ.get("TORCHFIELD_DFT_NATIVE", "1") != "0"
+_LIBRARIES: dict[str, Any] = {}
+
+_HEADER = """#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+#ifdef TORCHFIELD_VECTOR_MATH
+__attribute__((simd("notinbranch"), const)) extern {real} {exp}({real});
+__attribute__((simd("notinbranch"), const)) extern {real} {log}({real});
+__attribute__((simd("notinbranch"), const)) extern {real} {cos}({real});
+__attribute__((simd("notinbranch"), const)) extern {real} {sin}({real});
+#endif
+typedef {real} real;
+#define EXP {exp}
+#define LOG {log}
+#define SQRT {sqrt}
+#define COS {cos}
+#define SIN {sin}
+#define LANES ((int64_t)(32 / sizeof(real)))
+#define BLOCK (4 * LANES)
+typedef real vec __attribute__((vector_size(32)));
+static inline vec load(const real *p) {{ vec v; memcpy(&v, p, sizeof v); return v; }}
+static inline void store(real *p, vec v) {{ memcpy(p, &v, sizeof v); }}
+
+{threefry}"""
+
+
+def _threefry() -> str:
+    """Threefry-2x32-20 (:func:`~torchfield.dft.counter.threefry2x32`) as C, its rounds written out."""
+    lines = ["static inline void threefry(uint32_t k0, uint32_t k1, uint32_t c0, uint32_t c1, "
+             "uint32_t *o0, uint32_t *o1) {",
+             f"  const uint32_t k2 = k0 ^ k1 ^ {PARITY:#x}u;", "  uint32_t x0 = c0 + k0, x1 = c1 + k1;"]
+    keys = ("k0", "k1", "k2")
+    for i in range(20):
+        r = ROTATIONS[i % 8]
+        lines.append(f"  x0 += x1; x1 = ((x1 << {r}) | (x1 >> {32 - r})) ^ x0;")
+        if i % 4 == 3:
+            s = (i + 1) // 4
+            lines.append(f"  x0 += {keys[s % 3]}; x1 += {keys[(s + 1) % 3]} + {s}u;")
+    return "\n".join([*lines, "  *o0 = x0; *o1 = x1;", "}"])
+
+
+@functools.cache
+def _machine() -> str:
+    """The processor a library is built for (``-march=native``): a cache shared by machines
+    with other instruction sets keeps one library for each."""
+    try:
+        flags = next((line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags")), "")
+    except OSError:
+        flags = ""
+    return f"{platform.machine()} {flags}"
+
+
+def cache_folder() -> Path:
+    """Where compiled loops are kept: ``$TORCHFIELD_CACHE/dft``, else ``~/.cache/torchfield/dft``."""
+    root = os.environ.get("TORCHFIELD_CACHE") or Path.home() / ".cache" / "torchfield"
+    return Path(root) / "dft"
+
+
+class Program:
+    """The C source of one architecture's loop over the steps, and the tensors it reads and
+    writes (pointer ``P[i]`` is ``tensors[i]``). Implements the emitters'
+    :class:`~torchfield.dft.emit.Source`."""
+
+    def __init__(self, plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]],
+                 params: list[dict[str, Tensor]], dt: float, keys: dict[int, tuple[Tensor, Tensor]],
+                 record: Sequence[tuple[str, str]], steps: int) -> None:
+        self.plan, self.arch, self.dt = plan, plan.arch, float(dt)
+        self.states, self.preps, self.params, self.keys = states, preps, params, keys
+        self.batch = next(iter(states[0].values())).shape[1]
+        self.tensors: list[Tensor] = []
+        self.real: list[bool] = []
+        self._pointers: dict[int, int] = {}
+        self.scratches: list[tuple[int, str]] = []
+        real = REAL[next(iter(states[0].values())).dtype]
+        self.ys = [self._state(label, component).new_empty(steps, *self._state(label, component).shape[1:])
+                   for label, component in record]
+        ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
+        blocks = [f"  for (int64_t b = 0; b < {self.batch}; b++) {code}" for code in
+                  (emit(self, self.arch[label]) for label in self.arch.labels) if code]
+        copies = []
+        for y, (label, component) in zip(ys, record):
+            gi, k = plan.where[label]
+            per = self._cells(self.states[gi][component]) * self.batch
+            copies.append(f"  memcpy(P{y} + t * {per}, P{self.pointer(self.states[gi][component])} + {k * per}, "
+                          f"{per} * sizeof(real));")
+        declare = [f"  {'real' if r else 'int64_t'} *P{i} = ({'real' if r else 'int64_t'} *)P[{i}];"
+                   for i, r in enumerate(self.real)]
+        scratch = [f"  {kind} *S{i} = ({kind} *)malloc({max(n, 1)} * sizeof({kind}));"
+                   for i, (n, kind) in enumerate(self.scratches)]
+        freed = [f"  free(S{i});" for i in range(len(self.scratches))]
+        fail = "".join(f" || !S{i}" for i in range(len(self.scratches)))
+        self.source = "\n".join([
+            _HEADER.format(real=real, threefry=_threefry(), **dict(zip(("exp", "log", "sqrt", "cos", "sin"),
+                                                                         MATH[real]))),
+            "int run(void **P, const int64_t *steps, int64_t count) {", *declare, *scratch,
+            f"  if (0{fail}) return 1;" if self.scratches else "",
+            "  for (int64_t t = 0; t < count; t++) {", "  const int64_t step = steps[t]; (void)step;",
+            *blocks, *copies, "  }", *freed, "  return 0;", "}", ""])
+
+    # -- the emitters' view -------------------------------------------------------------------
+
+    def pointer(self, tensor: Tensor) -> int:
+        """The index of ``tensor`` (contiguous) in ``P``, added once."""
+        if id(tensor) not in self._pointers:
+            if not tensor.is_contiguous():
+                raise Unsupported("a buffer that is not contiguous")
+            self._pointers[id(tensor)] = len(self.tensors)
+            self.tensors.append(tensor)
+            self.real.append(tensor.is_floating_point())
+        return self._pointers[id(tensor)]
+
+    @staticmethod
+    def _cells(t: Tensor) -> int:
+        return t.shape[-2] * t.shape[-1]
+
+    def _state(self, label: str, component: str) -> Tensor:
+        gi, _ = self.plan.where[label]
+        return self.states[gi][component]
+
+    def _row(self, label: str) -> str:
+        _, k = self.plan.where[label]
+        return f"({k} * {self.batch} + b)"
+
+    def component(self, label: str, name: str) -> str:
+        t = self._state(label, name)
+        return f"(P{self.pointer(t)} + {self._row(label)} * {self._cells(t)})"
+
+    def param(self, label: str, name: str) -> str:
+        gi, _ = self.plan.where[label]
+        t = self.params[gi][name]
+        if t.ndim != 1:
+            raise Unsupported(f"the parameter {name} of {label} holds more than one value a row")
+        return f"P{self.pointer(t)}[{self._row(label)}]"
+
+    def inputs(self, label: str) -> int:
+        return len(self.arch.inputs[label])
+
+    def input(self, label: str, j: int) -> Read:
+        source, component = self.arch.inputs[label][j]
+        gi, _ = self.plan.where[source]
+        if component in self.states[gi]:
+            t = self.states[gi][component]
+            return Read(self.component(source, component), t.shape[-2], t.shape[-1])
+        if component == "h" and isinstance(self.arch[source], NeuralField):
+            return Read(f"(&{self.param(source, 'h')})", 1, 1)
+        raise Unsupported(f"the component {component} of {source}")
+
+    def prep(self, label: str) -> dict[str, Any]:
+        return self.preps[self.plan.where[label][0]]
+
+    def weights(self, label: str, op: dict[str, Any]) -> str:
+        gi, _ = self.plan.where[label]
+        w = op["w"]
+        rows = len(self.plan.groups[gi].members) * self.batch
+        if w.shape[0] not in (1, rows):
+            raise Unsupported("kernel weights of another batch")
+        row = self._row(label) if w.shape[0] == rows else "0"
+        return f"(P{self.pointer(w.contiguous())} + {row} * {w.shape[1]})"
+
+    def noise_key(self, label: str) -> tuple[str, str]:
+        gi, _ = self.plan.where[label]
+        k0, k1 = self.keys[gi]
+        return f"P{self.pointer(k0)}[{self._row(label)}]", f"P{self.pointer(k1)}[{self._row(label)}]"
+
+    def scratch(self, cells: int, kind: str = "real") -> str:
+        self.scratches.append((cells, kind))
+        return f"S{len(self.scratches) - 1}"
+
+
+def _compile(source: str) -> Any:
+    """The ``run`` function of ``source`` compiled, from the cache where it was compiled before."""
+    compiler = os.environ.get("CC") or "cc"
+    digest = hashlib.sha256("\n".join([compiler, *FLAGS, *GCC, *VECTOR_MATH, _machine(), source]).encode()
+                            ).hexdigest()[:24]
+    if digest in _LIBRARIES:
+        return _LIBRARIES[digest]
+    folder = cache_folder()
+    library = folder / f"loop_{digest}.so"
+    if not library.exists():
+        if shutil.which(compiler) is None:
+            raise Unsupported(f"no C compiler ({compiler})")
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as scratch:
+            code, built = Path(scratch) / "loop.c", Path(scratch) / "loop.so"
+            code.write_text(source)
+            for extra in ((*GCC, *VECTOR_MATH), VECTOR_MATH, ()):  # the fastest build the machine has
+                done = subprocess.run([compiler, *FLAGS, *extra, "-o", str(built), str(code), "-lm"],
+                                      capture_output=True, text=True)
+                if done.returncode == 0:
+                    break
+            if done.returncode != 0:
+                raise Unsupported(f"the C compiler failed: {done.stderr[-500:]}")
+            os.replace(built, library)  # whole or not at all, for runs that share the cache
+    function = ctypes.CDLL(str(library)).run
+    function.restype = ctypes.c_int
+    function.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p, ctypes.c_int64]
+    _LIBRARIES[digest] = function
+    return function
+
+
+def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]], params: list[dict[str, Tensor]],
+         dt: float, keys: dict[int, tuple[Tensor, Tensor]], steps: Tensor, record: Sequence[tuple[str, str]]
+         ) -> tuple[list[dict[str, Tensor]], list[Tensor]] | None:
+    """:meth:`~torchfield.dft.plan.Plan.loop` as generated C: the states after the steps
+    numbered ``steps`` ``(K,)`` and each recorded value after each step ``(K, B, rows, cols)``,
+    or None where the C loop cannot run the architecture (see the module docstring)."""
+    first = next(iter(states[0].values()))
+    if not ENABLED or first.dtype not in REAL or first.device.type != "cpu":
+        return None
+    own = [{k: v.clone(memory_format=torch.contiguous_format) if not g.element.fixed_output else v.contiguous()
+            for k, v in s.items()} for g, s in zip(plan.groups, states)]
+    flat = [{k: v.contiguous() for k, v in p.items()} for p in params]
+    numbers = steps.to(torch.int64).contiguous()
+    try:
+        program = Program(plan, own, preps, flat, dt, keys, record, len(numbers))
+        function = _compile(program.source)
+    except Unsupported:
+        return None
+    ys = set(range(len(program.ys)))
+    for start in range(0, len(numbers), CHUNK):
+        count = min(CHUNK, len(numbers) - start)
+        pointers = [t[start:].data_ptr() if i in ys else t.data_ptr() for i, t in enumerate(program.tensors)]
+        array = (ctypes.c_void_p * max(len(pointers), 1))(*pointers)
+        if function(array, numbers[start:].data_ptr(), count) != 0:
+            raise MemoryError("the compiled DFT loop could not allocate its scratch buffers")
+    return own, program.ys
