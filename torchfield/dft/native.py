@@ -28,6 +28,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -41,7 +42,8 @@ from .fields import NeuralField
 Tensor = torch.Tensor
 REAL = {torch.float64: "double", torch.float32: "float"}
 MATH = {"double": ("exp", "log", "sqrt", "cos", "sin"), "float": ("expf", "logf", "sqrtf", "cosf", "sinf")}
-CHUNK = 4096  # steps per call, so that Ctrl-C stops a long run between calls
+# steps per call, at most, and cells stepped per call, so that Ctrl-C stops a long run between calls
+CHUNK, CELL_STEPS = 4096, 2**23
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno")
 # glibc's libmvec, within 4 ulp of the scalar functions; sin and cos kept apart, as libmvec has
 # no vector form of the sincos that the compiler would merge them into
@@ -50,6 +52,7 @@ VECTOR_MATH = ("-DTORCHFIELD_VECTOR_MATH", "-fno-builtin-sin", "-fno-builtin-cos
 GCC = ("--param", "vect-max-version-for-alias-checks=200")  # a field's loop reads many inputs
 ENABLED = os.environ.get("TORCHFIELD_DFT_NATIVE", "1") != "0"
 _LIBRARIES: dict[str, Any] = {}
+_CALLING = threading.Lock()
 
 _HEADER = """#include <stdint.h>
 #include <stdlib.h>
@@ -127,27 +130,35 @@ class Program:
         self.ys = [self._state(label, component).new_empty(steps, *self._state(label, component).shape[1:])
                    for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
-        blocks = [f"  for (int64_t b = 0; b < {self.batch}; b++) {code}" for code in
-                  (emit(self, self.arch[label]) for label in self.arch.labels) if code]
+        codes = [code for code in (emit(self, self.arch[label]) for label in self.arch.labels) if code]
         copies = []
         for y, (label, component) in zip(ys, record):
             gi, k = plan.where[label]
             per = self._cells(self.states[gi][component]) * self.batch
-            copies.append(f"  memcpy(P{y} + t * {per}, P{self.pointer(self.states[gi][component])} + {k * per}, "
+            copies.append(f"    memcpy(P{y} + t * {per}, P{self.pointer(self.states[gi][component])} + {k * per}, "
                           f"{per} * sizeof(real));")
-        declare = [f"  {'real' if r else 'int64_t'} *P{i} = ({'real' if r else 'int64_t'} *)P[{i}];"
-                   for i, r in enumerate(self.real)]
-        scratch = [f"  {kind} *S{i} = ({kind} *)malloc({max(n, 1)} * sizeof({kind}));"
-                   for i, (n, kind) in enumerate(self.scratches)]
-        freed = [f"  free(S{i});" for i in range(len(self.scratches))]
-        fail = "".join(f" || !S{i}" for i in range(len(self.scratches)))
-        self.source = "\n".join([
-            _HEADER.format(real=real, threefry=_threefry(), **dict(zip(("exp", "log", "sqrt", "cos", "sin"),
-                                                                         MATH[real]))),
-            "int run(void **P, const int64_t *steps, int64_t count) {", *declare, *scratch,
-            f"  if (0{fail}) return 1;" if self.scratches else "",
-            "  for (int64_t t = 0; t < count; t++) {", "  const int64_t step = steps[t]; (void)step;",
-            *blocks, *copies, "  }", *freed, "  return 0;", "}", ""])
+        self.source = self._source(real, codes, copies)
+        self.cells = sum(t.numel() for t in self.tensors[len(self.ys):] if t.ndim == 4)  # the states' cells
+
+    def _source(self, real: str, codes: list[str], copies: list[str]) -> str:
+        """The library: the buffers as file-scope pointers, each element's step a function of
+        its own (small functions compile far faster than one large one), and ``run``."""
+        kinds = ["real" if r else "int64_t" for r in self.real]
+        pointers = [f"static {kind} *P{i};" for i, kind in enumerate(kinds)]
+        scratches = [f"static {kind} *S{i};" for i, (_, kind) in enumerate(self.scratches)]
+        steps = [f"static __attribute__((noinline)) void e{i}(const int64_t step) {{\n  (void)step;\n"
+                 f"  for (int64_t b = 0; b < {self.batch}; b++) {code}\n}}" for i, code in enumerate(codes)]
+        take = [f"  P{i} = ({kind} *)P[{i}];" for i, kind in enumerate(kinds)]
+        allocate = [f"  S{i} = ({kind} *)malloc({max(n, 1)} * sizeof({kind})); ok = ok && S{i};"
+                    for i, (n, kind) in enumerate(self.scratches)]
+        free = [f"  free(S{i}); S{i} = 0;" for i in range(len(self.scratches))]
+        header = _HEADER.format(real=real, threefry=_threefry(), **dict(zip(("exp", "log", "sqrt", "cos", "sin"),
+                                                                             MATH[real])))
+        return "\n".join([
+            header, *pointers, *scratches, *steps,
+            "int run(void **P, const int64_t *steps, int64_t count) {", *take, "  int ok = 1;", *allocate,
+            "  for (int64_t t = 0; ok && t < count; t++) {", "    const int64_t step = steps[t]; (void)step;",
+            *(f"    e{i}(step);" for i in range(len(codes))), *copies, "  }", *free, "  return !ok;", "}", ""])
 
     # -- the emitters' view -------------------------------------------------------------------
 
@@ -269,10 +280,13 @@ def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]]
     except Unsupported:
         return None
     ys = set(range(len(program.ys)))
-    for start in range(0, len(numbers), CHUNK):
-        count = min(CHUNK, len(numbers) - start)
+    chunk = max(1, min(CHUNK, CELL_STEPS // max(1, program.cells)))
+    for start in range(0, len(numbers), chunk):
+        count = min(chunk, len(numbers) - start)
         pointers = [t[start:].data_ptr() if i in ys else t.data_ptr() for i, t in enumerate(program.tensors)]
         array = (ctypes.c_void_p * max(len(pointers), 1))(*pointers)
-        if function(array, numbers[start:].data_ptr(), count) != 0:
+        with _CALLING:  # a library's buffers are file-scope: one call at a time
+            failed = function(array, numbers[start:].data_ptr(), count)
+        if failed:
             raise MemoryError("the compiled DFT loop could not allocate its scratch buffers")
     return own, program.ys
