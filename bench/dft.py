@@ -22,6 +22,7 @@ import torch
 
 from bench import dft_floor
 from torchfield import dft
+from torchfield.dft import native
 
 PRESETS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dft" / "cosivina-presets"
 # cosivina_python at batch 1, 400 steps, in the faster mode that runs each preset, measured on
@@ -112,6 +113,16 @@ def steps_per_second(arch: dft.Architecture, steps: int, *, stacked: bool = True
     return steps / best
 
 
+def torch_compile_steps_per_second(arch: dft.Architecture, steps: int, batch: int | None = None) -> float:
+    """:func:`steps_per_second` of a compiled run looped by ``torch.compile`` (the C loop turned off)."""
+    kept = native.ENABLED
+    native.ENABLED = False
+    try:
+        return steps_per_second(arch, steps, batch=batch, compiled=True)
+    finally:
+        native.ENABLED = kept
+
+
 def _agree(arch: dft.Architecture, steps: int = 5, compiled: bool = False) -> float:
     """The largest difference between the stacked (or compiled) step and the element-by-element step, noise off."""
     quiet = {f"{e.label}.amplitude": 0.0 for e in arch.elements if isinstance(e, dft.NormalNoise)}
@@ -130,9 +141,12 @@ def run(quick: bool = False) -> dict:
             worst = max(worst, _agree(arch), _agree(arch, compiled=True))
             eager = steps_per_second(arch, steps)
             fast = steps_per_second(arch, steps, compiled=True)
+            in_c = arch.plan().native
             slow = steps_per_second(arch, max(steps // 20, 2), stacked=False, repeats=1)
             rows.append({"case": f"benchmark N={n} {'x'.join(map(str, shape))} ({len(arch.elements)} elements)",
-                         "compiled_steps_per_s": fast, "stacked_steps_per_s": eager, "one_by_one_steps_per_s": slow,
+                         "compiled_steps_per_s": fast, "compiled_in_c": in_c,
+                         "torch_compile_steps_per_s": torch_compile_steps_per_second(arch, steps),
+                         "stacked_steps_per_s": eager, "one_by_one_steps_per_s": slow,
                          "groups": len(arch.plan().groups)})
     for name, steps in (("python-port_presetThreeLayerField_changeDetection", 400),
                         ("presetSceneRepresentation", 50 if quick else 400)):
@@ -144,9 +158,12 @@ def run(quick: bool = False) -> dict:
         peer = None if quick else cosivina_python(path, steps)
         steps = steps // 4 if quick else steps
         fast = steps_per_second(arch, steps, compiled=True)
+        in_c = arch.plan().native
         theirs = peer or COSIVINA_PYTHON[name]
         row = {"case": f"{name}, batch 1 ({len(arch.elements)} elements)",
-               "compiled_steps_per_s": fast, "stacked_steps_per_s": steps_per_second(arch, steps),
+               "compiled_steps_per_s": fast, "compiled_in_c": in_c,
+               "torch_compile_steps_per_s": torch_compile_steps_per_second(arch, steps) if in_c else fast,
+               "stacked_steps_per_s": steps_per_second(arch, steps),
                "cosivina_python_steps_per_s": theirs, "cosivina_python_measured_now": peer is not None,
                "compiled_vs_cosivina_python": fast / theirs, "groups": len(arch.plan().groups)}
         if any(isinstance(e, dft.KernelFFT) for e in arch.elements):
@@ -167,8 +184,10 @@ def run(quick: bool = False) -> dict:
             "check": {"stacked_and_compiled_vs_one_by_one_max_abs": worst, "passed": worst <= 1e-12},
             "notes": ["float64, one thread; steps/s after a warm-up of 2 steps, recording nothing; "
                       "a compiled run compiles in its warm-up",
-                      "compiled: one scan program over the steps with a C++ wrapper, except for presets with an "
-                      "FFT kernel (SceneRepresentation), which run one compiled program per step",
+                      "compiled: the loop over the steps as generated C (torchfield.dft.native; compiled_in_c) where "
+                      "every element has a C form, else one torch.compile scan program with a C++ wrapper, or one "
+                      "program per step for presets with an FFT kernel (SceneRepresentation); "
+                      "torch_compile: the same run with the C loop turned off",
                       "cosivina_python: measured in this run where BENCH_COSIVINA_PYTHON and BENCH_COSIVINA_REPO "
                       "are set (cosivina_python_measured_now), else the figures measured on this machine on "
                       "2026-12-24",

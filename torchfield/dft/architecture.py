@@ -203,13 +203,14 @@ class Architecture(nn.Module):
             stacked: step the elements stacked in waves (:mod:`~torchfield.dft.plan`, the same
                 numbers faster); ``False`` steps them one by one, the reference. Noise is drawn
                 per group when stacked, so the two draw different (equally seeded) noise.
-            compiled: run the stacked steps between changes as one program made by
-                ``torch.compile`` (a loop over the steps with its wrapper in C++; a step per program
-                where gradients are recorded). The same numbers as the stacked step, to rounding;
+            compiled: run the stacked steps between changes as one compiled loop: generated C
+                (:mod:`~torchfield.dft.native`) where every element has a C form, else a program
+                made by ``torch.compile`` (a step per program where gradients are recorded or an
+                element holds complex tensors). The same numbers as the stacked step, to rounding;
                 its noise comes from a counter keyed from ``generator``
-                (:mod:`~torchfield.dft.counter`), not from the generator's stream. Seconds to a
-                minute to compile, once per architecture, batch and record, then several times
-                faster (see ``docs/performance.md``).
+                (:mod:`~torchfield.dft.counter`), not from the generator's stream. Under a second
+                to seconds to compile (torch.compile: up to a minute), once per architecture,
+                batch and record, then several times faster (see ``docs/performance.md``).
 
         Returns:
             ``{label: (steps, [batch,] rows, cols)}`` for each recorded label (keyed
