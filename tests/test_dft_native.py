@@ -168,17 +168,38 @@ def test_without_a_c_compiler_the_loop_is_torch_compile(monkeypatch, tmp_path):
     assert_same(fast, eager, 1e-12)
 
 
-def test_a_compiled_loop_is_kept_in_the_cache_for_the_next_process(tmp_path):
-    """A second process finds the library the first compiled (it does not compile again)."""
+def _in_a_new_process(cache) -> list[str]:
+    """``[native, compiler calls]`` of a compiled run of :func:`architecture` in a fresh process."""
     code = ("import torch, sys; sys.path.insert(0, 'tests'); from test_dft_native import architecture; "
             "from torchfield.dft import native; calls = []; run = native.subprocess.run; "
             "native.subprocess.run = lambda *a, **k: calls.append(1) or run(*a, **k); "
             "arch = architecture(); torch.set_grad_enabled(False); arch.run(3, compiled=True); "
             "print(arch.plan().native, len(calls))")
-    env = {"TORCHFIELD_CACHE": str(tmp_path), "PATH": "/usr/bin:/bin", "PYTHONPATH": "."}
-    first, second = (subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                                    timeout=120) for _ in range(2))
-    assert first.stdout.split()[0] == "True" and int(first.stdout.split()[1]) >= 1, first.stderr
-    assert second.stdout.split() == ["True", "0"], second.stderr
-    assert len(list((tmp_path / "dft").glob("loop_*.so"))) == 1
+    env = {"TORCHFIELD_CACHE": str(cache), "PATH": "/usr/bin:/bin", "PYTHONPATH": "."}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.split()
+
+
+def test_a_compiled_loop_is_kept_in_the_cache_for_the_next_process(tmp_path):
+    """A second process finds the library the first compiled (it does not compile again); a
+    library that cannot be loaded (left truncated) is built again."""
+    first = _in_a_new_process(tmp_path)
+    assert first[0] == "True" and int(first[1]) >= 1
+    assert _in_a_new_process(tmp_path) == ["True", "0"]
+    (library,) = (tmp_path / "dft").glob("loop_*.so")
     assert not [p for p in (tmp_path / "dft").iterdir() if p.is_dir()]  # no half-built library left
+    library.write_bytes(b"not a library")
+    third = _in_a_new_process(tmp_path)
+    assert third[0] == "True" and int(third[1]) >= 1 and library.read_bytes()[:4] == b"\x7fELF"
+
+
+def test_an_unwritable_cache_folder_is_passed_over(monkeypatch, tmp_path):
+    arch = architecture()
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("TORCHFIELD_CACHE", str(tmp_path / "file" / "cache"))  # a folder that cannot exist
+    monkeypatch.setattr(native, "_LIBRARIES", {})
+    with torch.no_grad():
+        fast = arch.run(5, record=["u"], compiled=True)["u"]
+        assert arch.plan().native is True
+        torch.testing.assert_close(fast, arch.run(5, record=["u"])["u"], rtol=0, atol=1e-12)

@@ -230,35 +230,58 @@ class Program:
         return f"S{len(self.scratches) - 1}"
 
 
+def _build(source: str, compiler: str, library: Path) -> None:
+    """Compile ``source`` into ``library``, with the fastest flags the compiler takes; the file
+    appears whole or not at all, so runs that share the cache never load half a library."""
+    library.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=library.parent) as scratch:
+        code, built = Path(scratch) / "loop.c", Path(scratch) / "loop.so"
+        code.write_text(source)
+        for extra in ((*GCC, *VECTOR_MATH), VECTOR_MATH, ()):
+            done = subprocess.run([compiler, *FLAGS, *extra, "-o", str(built), str(code), "-lm"],
+                                  capture_output=True, text=True)
+            if done.returncode == 0:
+                break
+        if done.returncode != 0:
+            raise Unsupported(f"the C compiler failed: {done.stderr[-500:]}")
+        os.replace(built, library)
+
+
+def _load(library: Path) -> Any:
+    function = ctypes.CDLL(str(library)).run
+    function.restype = ctypes.c_int
+    function.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p, ctypes.c_int64]
+    return function
+
+
 def _compile(source: str) -> Any:
-    """The ``run`` function of ``source`` compiled, from the cache where it was compiled before."""
+    """The ``run`` function of ``source`` compiled, from the cache where it was compiled before
+    (a cache folder that cannot be written falls back to one in the temporary folder; a
+    library in it that cannot be loaded is built again)."""
     compiler = os.environ.get("CC") or "cc"
     digest = hashlib.sha256("\n".join([compiler, *FLAGS, *GCC, *VECTOR_MATH, _machine(), source]).encode()
                             ).hexdigest()[:24]
     if digest in _LIBRARIES:
         return _LIBRARIES[digest]
-    folder = cache_folder()
-    library = folder / f"loop_{digest}.so"
-    if not library.exists():
-        if shutil.which(compiler) is None:
-            raise Unsupported(f"no C compiler ({compiler})")
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder) as scratch:
-            code, built = Path(scratch) / "loop.c", Path(scratch) / "loop.so"
-            code.write_text(source)
-            for extra in ((*GCC, *VECTOR_MATH), VECTOR_MATH, ()):  # the fastest build the machine has
-                done = subprocess.run([compiler, *FLAGS, *extra, "-o", str(built), str(code), "-lm"],
-                                      capture_output=True, text=True)
-                if done.returncode == 0:
-                    break
-            if done.returncode != 0:
-                raise Unsupported(f"the C compiler failed: {done.stderr[-500:]}")
-            os.replace(built, library)  # whole or not at all, for runs that share the cache
-    function = ctypes.CDLL(str(library)).run
-    function.restype = ctypes.c_int
-    function.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p, ctypes.c_int64]
-    _LIBRARIES[digest] = function
-    return function
+    if shutil.which(compiler) is None:
+        raise Unsupported(f"no C compiler ({compiler})")
+    name = f"loop_{digest}.so"
+    fallback = Path(tempfile.gettempdir()) / f"torchfield-{os.getuid() if hasattr(os, 'getuid') else 0}" / "dft"
+    for folder in (cache_folder(), fallback):
+        library = folder / name
+        try:
+            if library.exists():
+                try:
+                    _LIBRARIES[digest] = _load(library)
+                    return _LIBRARIES[digest]
+                except OSError:  # truncated or not a library: build it again
+                    pass
+            _build(source, compiler, library)
+            _LIBRARIES[digest] = _load(library)
+            return _LIBRARIES[digest]
+        except OSError:
+            continue
+    raise Unsupported("no cache folder could be written")
 
 
 def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]], params: list[dict[str, Tensor]],
