@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-EXTRAS := dev,bench,distributed,evotorch,tensorboard,docs
+EXTRAS := dev,bench,distributed,evotorch,tensorboard,docs,explore
 
 .PHONY: demo test docs bench results lint clean
 

@@ -56,6 +56,7 @@ nav:
       - TensorBoard: tensorboard.md
       - EvoTorch: evotorch.md
       - Dynamic field theory: dft.md
+      - Explorer in the browser: explore.md
   - Thesis chapters:
       - "Chapter 3: the cart-pole": cartpole.md
       - "PPO beside the field controllers": cartpole/ppo.md

@@ -1,0 +1,123 @@
+"""A DFT architecture stepped live: the state an explorer page shows and the calls its controls make.
+
+A :class:`Session` holds an :class:`~torchfield.dft.Architecture` and the run it is in. Its
+controls map one to one onto the architecture's calls: :meth:`Session.step` continues the run
+(``arch.run(k, start=run)``), :meth:`Session.set` changes a parameter from the next step on
+(``changes``) and in the architecture itself, so that :meth:`Session.save` writes what is on
+screen, and :meth:`Session.reset` starts again from ``init()``. The session knows nothing of
+the page: the app (:mod:`torchfield.explore.app`) draws :meth:`Session.fields`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import dft
+
+
+@dataclass(frozen=True)
+class Slider:
+    """One continuous parameter of one element, with the range a slider gives it."""
+
+    label: str
+    name: str
+    value: float
+    low: float
+    high: float
+
+    @property
+    def key(self) -> str:
+        return f"{self.label}.{self.name}"
+
+
+def _range(name: str, value: float) -> tuple[float, float]:
+    """A slider's range around ``value``: widths and time constants stay positive, the rest
+    reach as far below zero as above."""
+    span = max(abs(value) * 2.0, 1.0)
+    if name.startswith(("sigma", "tau", "beta", "cutoff", "padding")):
+        return 0.0, max(value * 3.0, 1.0)
+    return -span, span
+
+
+class Session:
+    """A live run of ``arch``.
+
+    Args:
+        arch: the architecture.
+        seed: seeds the run's noise.
+        compiled: step as a compiled loop (generated C where every element has a C form).
+    """
+
+    def __init__(self, arch: dft.Architecture, *, seed: int = 0, compiled: bool = True) -> None:
+        self.arch, self.compiled = arch, compiled
+        self.generator = torch.Generator().manual_seed(seed)
+        self.steps_per_second = math.nan
+        self._pending: dict[str, float] = {}
+        self.reset()
+
+    @property
+    def time(self) -> int:
+        """Steps since ``init()``."""
+        return self.run.steps
+
+    def reset(self) -> None:
+        """Back to ``init()`` with the current parameters."""
+        with torch.no_grad():
+            self.run = self.arch.run(0, record=[], compiled=self.compiled)["run"]
+        self._pending = {}
+
+    def step(self, steps: int = 1) -> None:
+        """``steps`` more steps, with the parameters set since the last call changed before the first."""
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise ValueError(f"`steps` must be a whole number >= 1, got {steps!r}")
+        changes = {1: dict(self._pending)} if self._pending else None
+        start = time.perf_counter()
+        with torch.no_grad():
+            self.run = self.arch.run(steps, record=[], start=self.run, changes=changes, generator=self.generator,
+                                     compiled=self.compiled)["run"]
+        self.steps_per_second = steps / max(time.perf_counter() - start, 1e-9)
+        self._pending = {}
+
+    def sliders(self) -> list[Slider]:
+        """Every continuous scalar parameter of every element, in file order."""
+        out = []
+        for e in self.arch.elements:
+            for name in e.numbers:
+                value = getattr(e, name).detach()
+                if value.ndim == 0:
+                    out.append(Slider(e.label, name, float(value), *_range(name, float(value))))
+        return out
+
+    def value(self, key: str) -> float:
+        """The current value of ``"label.parameter"``."""
+        label, _, name = key.rpartition(".")
+        return float(getattr(self.arch[label], name).detach())
+
+    def set(self, key: str, value: float) -> None:
+        """Set ``"label.parameter"`` to ``value`` from the next step on, and in the architecture."""
+        label, _, name = key.rpartition(".")
+        if label not in self.arch.index or name not in self.arch[label].numbers:
+            raise ValueError(f"no parameter {key!r}; the parameters are 'label.name' of the architecture's elements")
+        if not math.isfinite(value):
+            raise ValueError(f"`{key}` must be a finite number, got {value!r}")
+        with torch.no_grad():
+            getattr(self.arch[label], name).fill_(float(value))
+        self._pending[key] = float(value)
+
+    def fields(self) -> dict[str, dict[str, np.ndarray]]:
+        """Each field's ``activation`` and ``output`` now, ``(rows, cols)`` arrays."""
+        out = {}
+        for label in self.arch.fields():
+            out[label] = {c: self.run.value(self.arch, label, c)[0].detach().numpy().copy()
+                          for c in ("activation", "output")}
+        return out
+
+    def save(self, path: str | Path) -> Path:
+        """The architecture with its current parameters as cosivina JSON (:func:`~torchfield.dft.save`)."""
+        return dft.save(self.arch, path)
