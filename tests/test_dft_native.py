@@ -203,3 +203,42 @@ def test_an_unwritable_cache_folder_is_passed_over(monkeypatch, tmp_path):
         fast = arch.run(5, record=["u"], compiled=True)["u"]
         assert arch.plan().native is True
         torch.testing.assert_close(fast, arch.run(5, record=["u"])["u"], rtol=0, atol=1e-12)
+
+
+def test_what_the_c_loop_cannot_read_safely_is_left_to_torch_compile(monkeypatch, tmp_path):
+    """A parameter of another dtype than the run's, an input of the right cells but another
+    shape, and a compiler that fails (tried once, not on every run) all fall back."""
+    arch = architecture()
+    arch.elements[2].tau.data = arch.elements[2].tau.data.float()  # `u`'s tau in float32
+    with torch.no_grad():
+        fast = arch.run(4, record=["u"], compiled=True)["u"]
+        assert arch.plan().native is False
+        torch.testing.assert_close(fast, arch.run(4, record=["u"])["u"], rtol=0, atol=1e-6)
+    shaped = dft.Architecture([dft.NeuralField("a", size=[2, 3], dtype=F64),
+                               dft.NeuralField("b", size=[1, 6], dtype=F64)], {"b": [("a", "output")]})
+    with torch.no_grad(), pytest.raises(ValueError, match="cannot take an input of size"):
+        shaped.run(2)
+    with torch.no_grad(), pytest.raises(RuntimeError, match="expand"):  # torch.compile's tracing refuses it
+        shaped.run(2, compiled=True)
+    assert shaped.plan().native is False
+    failing = tmp_path / "cc"
+    failing.write_text("#!/bin/sh\necho built >> \"$(dirname \"$0\")/calls\"\nexit 1\n")
+    failing.chmod(0o755)
+    monkeypatch.setenv("CC", f"{failing} -O0")  # a compiler named with an argument
+    monkeypatch.setenv("TORCHFIELD_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(native, "_LIBRARIES", {})
+    other = architecture()
+    with torch.no_grad():
+        for _ in range(3):
+            other.run(2, compiled=True)
+            assert other.plan().native is False
+    assert (tmp_path / "calls").read_text().count("built") == 3  # three sets of flags, once
+
+
+def test_a_library_cut_short_in_the_cache_is_built_again(tmp_path):
+    first = _in_a_new_process(tmp_path)
+    assert first[0] == "True"
+    (library,) = (tmp_path / "dft").glob("loop_*.so")
+    library.write_bytes(library.read_bytes()[:4096])  # a copy cut short: the loader would crash on it
+    again = _in_a_new_process(tmp_path)
+    assert again[0] == "True" and int(again[1]) >= 1

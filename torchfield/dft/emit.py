@@ -3,11 +3,13 @@
 Each emitter writes the C statements of one element's step for one batch row ``b``, in the
 variables of a :class:`Source` context: ``ctx.component(label, name)`` the pointer to a
 component of that row, ``ctx.param(label, name)`` a parameter's value, ``ctx.input(label, j)``
-where input ``j`` is read. The statements compute what the element's :meth:`step` computes,
-operation for operation in the same order, so that the loop gives the stacked step's numbers
-to the rounding of ``exp``, ``log``, ``cos`` and ``sin``. An element class without an
-emitter here (the 2D sums, transposes, expansions, the FFT kernel) is stepped by
-``torch.compile`` instead.
+where input ``j`` is read. The statements compute what the element's :meth:`step` computes, in
+the same order where the order is the element's own (the terms of a sum of inputs, the taps of
+a kernel); they differ from the stacked step by rounding only: the compiler fuses multiplies
+and adds, the stacked step applies kernels as matrix products, and sums over a field are
+added in another order (8e-14 at most, measured on the presets and random architectures).
+An element class without an emitter here (the 2D sums, transposes and expansions,
+``LateralInteractions2D`` and the FFT kernel) is stepped by ``torch.compile`` instead.
 """
 
 from __future__ import annotations
@@ -40,13 +42,15 @@ class Read:
     def cells(self) -> int:
         return self.rows * self.cols
 
-    def at(self, i: str, n: int) -> str:
-        """The value at cell ``i`` of an input broadcast to ``n`` cells (as ``fit`` broadcasts a ``(1, 1)``)."""
-        if self.cells == n:
+    def at(self, i: str, size: tuple[int, int]) -> str:
+        """The value at cell ``i`` of an input to an element of ``size`` ``(rows, cols)``: an input
+        of that size, or a ``(1, 1)`` broadcast (as ``fit`` broadcasts it); any other shape is
+        left to the stacked step (which broadcasts a row or refuses it)."""
+        if (self.rows, self.cols) == tuple(size):
             return f"{self.pointer}[{i}]"
         if self.cells == 1:
             return f"{self.pointer}[0]"
-        raise Unsupported(f"an input of {self.cells} cells to an element of {n}")
+        raise Unsupported(f"an input of size {[self.rows, self.cols]} to an element of size {list(size)}")
 
 
 class Source(Protocol):
@@ -71,12 +75,12 @@ class Source(Protocol):
     def scratch(self, cells: int, kind: str = "real") -> str: ...
 
 
-def _locals(reads: list[Read], n: int) -> tuple[str, list[str]]:
-    """Declarations of ``reads`` as restrict pointers ``x0, x1, ...``, and each one's value at
-    cell ``i``: the loops that use them read and write cell ``i`` only, so an input that is the
-    element's own component (which restrict does not allow for) still gives the same numbers."""
-    declare = "".join(f"const real *restrict x{j} = {r.pointer}; " for j, r in enumerate(reads))
-    return declare, [Read(f"x{j}", r.rows, r.cols).at("i", n) for j, r in enumerate(reads)]
+def _locals(reads: list[Read], size: tuple[int, int]) -> tuple[str, list[str]]:
+    """Declarations of ``reads`` as pointers ``x0, x1, ...``, and each one's value at cell ``i``
+    of an element of ``size``. They are not ``restrict``: an input may be one of the element's
+    own components (the compiler checks for overlap before it vectorises)."""
+    declare = "".join(f"const real *x{j} = {r.pointer}; " for j, r in enumerate(reads))
+    return declare, [Read(f"x{j}", r.rows, r.cols).at("i", size) for j, r in enumerate(reads)]
 
 
 def _cells(e: Element) -> int:
@@ -85,14 +89,14 @@ def _cells(e: Element) -> int:
 
 def _field(ctx: Source, e: NeuralField) -> str:
     n, lab = _cells(e), e.label
-    declare, values = _locals([ctx.input(lab, j) for j in range(ctx.inputs(lab))], n)
+    declare, values = _locals([ctx.input(lab, j) for j in range(ctx.inputs(lab))], e.size)
     total = "(real)0" + "".join(f" + {v}" for v in values)
     u, out, s = (ctx.component(lab, c) for c in ("activation", "output", "inputSum"))
     return f"""{{
   {declare}
   const real rate = (real){ctx.dt!r} / {ctx.param(lab, "tau")}, h = {ctx.param(lab, "h")};
   const real beta = {ctx.param(lab, "beta")};
-  real *restrict u = {u}, *restrict out = {out}, *restrict s = {s};
+  real *u = {u}, *out = {out}, *s = {s};
   for (int64_t i = 0; i < {n}; i++) {{
     const real total = {total};
     const real next = u[i] + rate * ((-u[i] + h) + total);
@@ -103,11 +107,11 @@ def _field(ctx: Source, e: NeuralField) -> str:
 
 def _sum_inputs(ctx: Source, e: SumInputs) -> str:
     n, lab = _cells(e), e.label
-    declare, values = _locals([ctx.input(lab, j) for j in range(ctx.inputs(lab))], n)
+    declare, values = _locals([ctx.input(lab, j) for j in range(ctx.inputs(lab))], e.size)
     total = "out[i] * (real)0" + "".join(f" + {v}" for v in values)
     return f"""{{
   {declare}
-  real *restrict out = {ctx.component(lab, "output")};
+  real *out = {ctx.component(lab, "output")};
   for (int64_t i = 0; i < {n}; i++) out[i] = {total};
 }}"""
 
@@ -118,7 +122,7 @@ def _scale(ctx: Source, e: ScaleInput) -> str:
     return f"""{{
   const real a = {ctx.param(lab, "amplitude")};
   real *out = {ctx.component(lab, "output")};
-  for (int64_t i = 0; i < {n}; i++) out[i] = a * {x.at("i", n)};
+  for (int64_t i = 0; i < {n}; i++) out[i] = a * {x.at("i", e.size)};
 }}"""
 
 
@@ -129,7 +133,7 @@ def _product(ctx: Source, e: PointwiseProduct) -> str:
         raise Unsupported("a product of inputs of different sizes")
     return f"""{{
   real *out = {ctx.component(lab, "output")};
-  for (int64_t i = 0; i < {n}; i++) out[i] = {x.at("i", n)} * {y.at("i", n)};
+  for (int64_t i = 0; i < {n}; i++) out[i] = {x.at("i", e.size)} * {y.at("i", e.size)};
 }}"""
 
 
@@ -203,12 +207,10 @@ def _kernel_1d(ctx: Source, e: GaussKernel1D | MexicanHatKernel1D) -> str:
     rows, cols = e.size
     lab = e.label
     x = ctx.input(lab, 0)
-    if x.cells not in (1, rows * cols):
-        raise Unsupported("a kernel's input of another size")
     src = ctx.scratch(rows * cols)
     acc = ctx.scratch(cols)
     out = ctx.component(lab, "output")
-    fill = f"for (int64_t i = 0; i < {rows * cols}; i++) {src}[i] = {x.at('i', rows * cols)};"
+    fill = f"for (int64_t i = 0; i < {rows * cols}; i++) {src}[i] = {x.at('i', e.size)};"
     body = _pass_1d(ctx, lab, ctx.prep(lab)["op"], cols, f"({src} + r * {cols})", acc)
     extra, tail = "", ""
     if isinstance(e, LateralInteractions1D):
@@ -233,8 +235,6 @@ def _kernel_2d(ctx: Source, e: GaussKernel2D) -> str:
     rows, cols = e.size
     lab = e.label
     x = ctx.input(lab, 0)
-    if x.cells not in (1, rows * cols):
-        raise Unsupported("a kernel's input of another size")
     prep = ctx.prep(lab)
     y_op, x_op = prep["y"], prep["x"]
     up, down = y_op["reach"]
@@ -245,7 +245,7 @@ def _kernel_2d(ctx: Source, e: GaussKernel2D) -> str:
     out = ctx.component(lab, "output")
     x_pass = _pass_1d(ctx, lab, x_op, cols, f"({mid} + r * {cols})", acc)
     return f"""{{
-  for (int64_t i = 0; i < {rows * cols}; i++) {src}[i] = {x.at('i', rows * cols)};
+  for (int64_t i = 0; i < {rows * cols}; i++) {src}[i] = {x.at('i', e.size)};
   const real *restrict wy = {wy};
   for (int64_t r = 0; r < {rows}; r++) {{
     for (int64_t c0 = 0; c0 < {cols}; c0 += BLOCK) {{
@@ -303,7 +303,7 @@ def _trace(ctx: Source, e: MemoryTrace) -> str:
   const real build = {ctx.param(lab, "tauBuild")}, decay = {ctx.param(lab, "tauDecay")};
   real *out = {ctx.component(lab, "output")}, *regions = {ctx.component(lab, "activeRegions")};
   int some = 0;
-  for (int64_t i = 0; i < {n}; i++) {{ {active}[i] = {a.at("i", n)}; some |= {active}[i] > threshold; }}
+  for (int64_t i = 0; i < {n}; i++) {{ {active}[i] = {a.at("i", e.size)}; some |= {active}[i] > threshold; }}
   for (int64_t i = 0; i < {n}; i++) {{
     const int on = {active}[i] > threshold;
     if (some) out[i] = on ? out[i] + ({active}[i] - out[i]) / build : out[i] - out[i] / decay;

@@ -15,7 +15,7 @@ compiled step sums the short ones.
 
 An architecture with an element that has no C form, a dtype other than float32 and float64,
 a device other than the CPU, or a machine without a C compiler is looped by ``torch.compile``
-instead. ``TORCHFIELD_DFT_NATIVE=0`` turns the C loop off.
+instead. ``TORCHFIELD_DFT_NATIVE=0`` (read when the module is first imported) turns the C loop off.
 """
 
 from __future__ import annotations
@@ -25,8 +25,11 @@ import functools
 import hashlib
 import os
 import platform
+import shlex
 import shutil
+import stat
 import subprocess
+import sys
 import tempfile
 import threading
 from collections.abc import Sequence
@@ -50,7 +53,8 @@ FLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno")
 VECTOR_MATH = ("-DTORCHFIELD_VECTOR_MATH", "-fno-builtin-sin", "-fno-builtin-cos", "-fno-builtin-sinf",
                "-fno-builtin-cosf", "-lmvec")
 GCC = ("--param", "vect-max-version-for-alias-checks=200")  # a field's loop reads many inputs
-ENABLED = os.environ.get("TORCHFIELD_DFT_NATIVE", "1") != "0"
+ENABLED = os.environ.get("TORCHFIELD_DFT_NATIVE", "1") != "0"  # read once, when the module is imported
+COMPILE_TIMEOUT_S = 600
 _LIBRARIES: dict[str, Any] = {}
 _CALLING = threading.Lock()
 
@@ -126,7 +130,8 @@ class Program:
         self.real: list[bool] = []
         self._pointers: dict[int, int] = {}
         self.scratches: list[tuple[int, str]] = []
-        real = REAL[next(iter(states[0].values())).dtype]
+        self.dtype = next(iter(states[0].values())).dtype
+        real = REAL[self.dtype]
         self.ys = [self._state(label, component).new_empty(steps, *self._state(label, component).shape[1:])
                    for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
@@ -167,6 +172,8 @@ class Program:
         if id(tensor) not in self._pointers:
             if not tensor.is_contiguous():
                 raise Unsupported("a buffer that is not contiguous")
+            if tensor.is_floating_point() and tensor.dtype != self.dtype:
+                raise Unsupported(f"a buffer of {tensor.dtype} in a run of {self.dtype}")
             self._pointers[id(tensor)] = len(self.tensors)
             self.tensors.append(tensor)
             self.real.append(tensor.is_floating_point())
@@ -230,7 +237,7 @@ class Program:
         return f"S{len(self.scratches) - 1}"
 
 
-def _build(source: str, compiler: str, library: Path) -> None:
+def _build(source: str, compiler: list[str], library: Path) -> None:
     """Compile ``source`` into ``library``, with the fastest flags the compiler takes; the file
     appears whole or not at all, so runs that share the cache never load half a library."""
     library.parent.mkdir(parents=True, exist_ok=True)
@@ -238,13 +245,32 @@ def _build(source: str, compiler: str, library: Path) -> None:
         code, built = Path(scratch) / "loop.c", Path(scratch) / "loop.so"
         code.write_text(source)
         for extra in ((*GCC, *VECTOR_MATH), VECTOR_MATH, ()):
-            done = subprocess.run([compiler, *FLAGS, *extra, "-o", str(built), str(code), "-lm"],
-                                  capture_output=True, text=True)
+            try:
+                done = subprocess.run([*compiler, *FLAGS, *extra, "-o", str(built), str(code), "-lm"],
+                                      capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                raise Unsupported(f"the C compiler took more than {COMPILE_TIMEOUT_S} s") from None
             if done.returncode == 0:
                 break
         if done.returncode != 0:
             raise Unsupported(f"the C compiler failed: {done.stderr[-500:]}")
+        with open(built, "rb") as f:
+            os.fsync(f.fileno())
         os.replace(built, library)
+
+
+def _whole(library: Path) -> bool:
+    """Whether ``library`` is an ELF file as long as its header says (a copy cut short would
+    crash the loader, not raise)."""
+    try:
+        data = library.read_bytes()
+    except OSError:
+        return False
+    if data[:4] != b"\x7fELF" or data[4] != 2 or len(data) < 64:  # 64-bit ELF
+        return sys.platform != "linux" and len(data) > 0  # other formats are left to the loader
+    order = "little" if data[5] == 1 else "big"
+    sections, size, count = (int.from_bytes(data[a:b], order) for a, b in ((0x28, 0x30), (0x3A, 0x3C), (0x3C, 0x3E)))
+    return len(data) >= sections + size * count
 
 
 def _load(library: Path) -> Any:
@@ -254,34 +280,47 @@ def _load(library: Path) -> Any:
     return function
 
 
+def _private_temporary() -> Path:
+    """A cache folder in the temporary folder that only this user can write: made with mode
+    0700, and refused where it exists with another owner or where others can write it."""
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    folder = Path(tempfile.gettempdir()) / f"torchfield-{uid}"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    info = folder.lstat()
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != uid or info.st_mode & 0o022:
+        raise Unsupported(f"{folder} belongs to another user or others can write it")
+    return folder / "dft"
+
+
 def _compile(source: str) -> Any:
     """The ``run`` function of ``source`` compiled, from the cache where it was compiled before
-    (a cache folder that cannot be written falls back to one in the temporary folder; a
-    library in it that cannot be loaded is built again)."""
-    compiler = os.environ.get("CC") or "cc"
-    digest = hashlib.sha256("\n".join([compiler, *FLAGS, *GCC, *VECTOR_MATH, _machine(), source]).encode()
+    (a cache folder that cannot be written falls back to a private one in the temporary folder;
+    a library in it that cannot be loaded is built again). A source that failed to build is not
+    tried again in this process."""
+    compiler = shlex.split(os.environ.get("CC") or "cc")
+    digest = hashlib.sha256("\n".join([*compiler, *FLAGS, *GCC, *VECTOR_MATH, _machine(), source]).encode()
                             ).hexdigest()[:24]
     if digest in _LIBRARIES:
+        if _LIBRARIES[digest] is None:
+            raise Unsupported("this loop failed to build before")
         return _LIBRARIES[digest]
-    if shutil.which(compiler) is None:
-        raise Unsupported(f"no C compiler ({compiler})")
+    if not compiler or shutil.which(compiler[0]) is None:
+        _LIBRARIES[digest] = None
+        raise Unsupported(f"no C compiler ({os.environ.get('CC') or 'cc'})")
     name = f"loop_{digest}.so"
-    fallback = Path(tempfile.gettempdir()) / f"torchfield-{os.getuid() if hasattr(os, 'getuid') else 0}" / "dft"
-    for folder in (cache_folder(), fallback):
-        library = folder / name
+    for folder in (cache_folder, _private_temporary):
         try:
-            if library.exists():
-                try:
-                    _LIBRARIES[digest] = _load(library)
-                    return _LIBRARIES[digest]
-                except OSError:  # truncated or not a library: build it again
-                    pass
-            _build(source, compiler, library)
+            library = folder() / name
+            if not (library.exists() and _whole(library)):
+                _build(source, compiler, library)
             _LIBRARIES[digest] = _load(library)
             return _LIBRARIES[digest]
-        except OSError:
+        except (OSError, AttributeError):  # an unwritable folder, a library without `run`
             continue
-    raise Unsupported("no cache folder could be written")
+        except Unsupported:  # the compiler failed, or the temporary folder is not private
+            break
+    _LIBRARIES[digest] = None
+    raise Unsupported("the loop could not be built or loaded")
 
 
 def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]], params: list[dict[str, Tensor]],
