@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchfield import dft
-from torchfield.dft import native
+from torchfield.dft import counter, native
 
 F64 = torch.float64
 
@@ -117,20 +117,24 @@ def test_the_c_loop_keeps_changes_starts_and_chunks():
     assert_same(chunked, fast, 0.0)
 
 
-def test_the_c_loop_draws_the_counter_noise_of_the_compiled_program(monkeypatch):
-    """With noise on, the C loop and torch.compile's loop draw the same counter noise (glibc's
-    vector log, cos and sin agree with torch's to a few ulp)."""
+def test_the_c_loop_draws_the_counter_noise_on_2d_fields():
+    """With noise on, the noise of a 2D field in the C loop is amplitude / sqrt(dt) times
+    counter.normal of the run's key at each step (glibc's vector log, cos and sin agree with
+    torch's to a few ulp); the 1D case against the torch.compile loop is in test_dft.py."""
     arch = two_dimensional(1)
-    record = [("noise", "output"), ("u", "activation")]
     seeded = lambda: torch.Generator().manual_seed(5)  # noqa: E731
     with torch.no_grad():
-        fast = arch.run(12, batch=2, record=record, compiled=True, generator=seeded())
-        assert arch.plan().native is True
-        monkeypatch.setattr(native, "ENABLED", False)
-        slow = arch.run(12, batch=2, record=record, compiled=True, generator=seeded())
-        assert arch.plan().native is False
-    assert_same(fast, slow, 1e-13)
-    assert float(fast["noise.output"].std()) == pytest.approx(0.2 / 1.0 ** 0.5, rel=0.1)
+        fast = arch.run(12, batch=2, record=[("noise", "output")], compiled=True, generator=seeded())
+    assert arch.plan().native is True
+    keys = counter.row_keys(counter.run_key(seeded()), torch.tensor([arch.index["noise"]]), 2)
+    expected = 0.2 * torch.stack([counter.normal(keys, t, (9, 13), F64) for t in range(1, 13)])
+    torch.testing.assert_close(fast["noise.output"], expected, rtol=0, atol=1e-14)
+
+
+def tiny(dtype=F64) -> dft.Architecture:
+    """A stimulus and a field: what the fallback tests compile with torch.compile (quickly)."""
+    return dft.Architecture([dft.GaussStimulus1D("s", size=[1, 8], sigma=1.0, amplitude=3.0, position=4.0, dtype=dtype),
+                             dft.NeuralField("u", size=[1, 8], tau=4.0, h=-2.0, dtype=dtype)], {"u": [("s", "")]})
 
 
 def test_the_c_loop_in_float32():
@@ -157,13 +161,13 @@ def test_elements_without_a_c_form_are_looped_by_torch_compile():
 
 
 def test_without_a_c_compiler_the_loop_is_torch_compile(monkeypatch, tmp_path):
-    arch = architecture()
+    arch = tiny()
     monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
     monkeypatch.setenv("TORCHFIELD_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(native, "_LIBRARIES", {})
     with torch.no_grad():
-        fast = arch.run(4, record=["u", "v"], compiled=True)
-        eager = arch.run(4, record=["u", "v"])
+        fast = arch.run(4, record=["u"], compiled=True)
+        eager = arch.run(4, record=["u"])
     assert arch.plan().native is False
     assert_same(fast, eager, 1e-12)
 
@@ -208,8 +212,8 @@ def test_an_unwritable_cache_folder_is_passed_over(monkeypatch, tmp_path):
 def test_what_the_c_loop_cannot_read_safely_is_left_to_torch_compile(monkeypatch, tmp_path):
     """A parameter of another dtype than the run's, an input of the right cells but another
     shape, and a compiler that fails (tried once, not on every run) all fall back."""
-    arch = architecture()
-    arch.elements[2].tau.data = arch.elements[2].tau.data.float()  # `u`'s tau in float32
+    arch = tiny()
+    arch.elements[1].tau.data = arch.elements[1].tau.data.float()  # `u`'s tau in float32
     with torch.no_grad():
         fast = arch.run(4, record=["u"], compiled=True)["u"]
         assert arch.plan().native is False
@@ -227,7 +231,8 @@ def test_what_the_c_loop_cannot_read_safely_is_left_to_torch_compile(monkeypatch
     monkeypatch.setenv("CC", f"{failing} -O0")  # a compiler named with an argument
     monkeypatch.setenv("TORCHFIELD_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(native, "_LIBRARIES", {})
-    other = architecture()
+    other = tiny()
+    other.elements[1].h.data.fill_(-1.0)  # another source than the runs above
     with torch.no_grad():
         for _ in range(3):
             other.run(2, compiled=True)

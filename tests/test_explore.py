@@ -17,7 +17,7 @@ pytest.importorskip("panel", reason="the explorer needs the `explore` extra")
 from playwright.sync_api import expect  # noqa: E402
 
 from torchfield import dft  # noqa: E402
-from torchfield.explore.__main__ import one_field, serve  # noqa: E402
+from torchfield.explore.__main__ import main, one_field, serve  # noqa: E402
 
 PRESETS = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dft" / "cosivina-presets"
 CHANGE = PRESETS / "python-port_presetThreeLayerField_changeDetection.json"
@@ -130,23 +130,23 @@ def test_an_unreadable_upload_is_named_on_the_page(explorer, page, tmp_path):
     assert "field u" in shown.session.arch.labels  # the preset shown before is kept
 
 
-def run_command(*args):
-    return subprocess.run([sys.executable, "-m", "torchfield.explore", *args], capture_output=True, text=True,
-                          timeout=120)
-
-
-def test_bad_input_at_the_shell_is_one_error_line(tmp_path):
+def test_bad_input_at_the_shell_is_one_error_line(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    for args in ([str(bad)], [str(tmp_path / "missing.json")], []):
-        done = run_command(*args)
-        assert done.returncode == 2 and done.stderr.startswith("error: ") and done.stderr.count("\n") == 1, done
+    for args in ([str(bad)], [str(tmp_path / "missing.json")]):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and err.count("\n") == 1, err
+    with pytest.raises(SystemExit) as stop:
+        main([])  # neither a preset nor --field
+    assert stop.value.code == 2 and capsys.readouterr().err.startswith("error: ")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
         busy = s.getsockname()[1]
-        done = run_command("--field", "50", "--port", str(busy))
-    assert done.returncode == 2 and "in use" in done.stderr and done.stderr.count("\n") == 1
+        assert main(["--field", "50", "--port", str(busy)]) == 2
+    err = capsys.readouterr().err
+    assert "in use" in err and err.count("\n") == 1
 
 
 def test_a_missing_extra_is_named_in_one_line():
