@@ -20,17 +20,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..validation import at_least
+from ..validation import OneLineParser, at_least
 from .files import load, save
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line at the shell, exit code 2
-        self.exit(2, f"error: {message} (see `{self.prog} --help`)\n")
-
-
 def parser() -> argparse.ArgumentParser:
-    root = _Parser(prog="python -m torchfield.dft", description=__doc__.splitlines()[0],
+    root = OneLineParser(prog="python -m torchfield.dft", description=__doc__.splitlines()[0],
                    formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     sub = root.add_subparsers(dest="command", required=True, metavar="COMMAND")
     run = sub.add_parser("run", help="run a cosivina JSON architecture and write its fields and figures",

@@ -127,20 +127,19 @@ class Program:
         self.states, self.preps, self.params, self.keys = states, preps, params, keys
         self.batch = next(iter(states[0].values())).shape[1]
         self.tensors: list[Tensor] = []
-        self.real: list[bool] = []
         self._pointers: dict[int, int] = {}
         self.scratches: list[tuple[int, str]] = []
         self.dtype = next(iter(states[0].values())).dtype
         real = REAL[self.dtype]
-        self.ys = [self._state(label, component).new_empty(steps, *self._state(label, component).shape[1:])
+        self.ys = [(lambda t: t.new_empty(steps, *t.shape[1:]))(self._state(label, component))
                    for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
         codes = [code for code in (emit(self, self.arch[label]) for label in self.arch.labels) if code]
         copies = []
         for y, (label, component) in zip(ys, record):
-            gi, k = plan.where[label]
-            per = self._cells(self.states[gi][component]) * self.batch
-            copies.append(f"    memcpy(P{y} + t * {per}, P{self.pointer(self.states[gi][component])} + {k * per}, "
+            state, k = self._state(label, component), plan.where[label][1]
+            per = self._cells(state) * self.batch
+            copies.append(f"    memcpy(P{y} + t * {per}, P{self.pointer(state)} + {k * per}, "
                           f"{per} * sizeof(real));")
         self.source = self._source(real, codes, copies)
         self.cells = sum(t.numel() for t in self.tensors[len(self.ys):] if t.ndim == 4)  # the states' cells
@@ -148,7 +147,7 @@ class Program:
     def _source(self, real: str, codes: list[str], copies: list[str]) -> str:
         """The library: the buffers as file-scope pointers, each element's step a function of
         its own (small functions compile far faster than one large one), and ``run``."""
-        kinds = ["real" if r else "int64_t" for r in self.real]
+        kinds = ["real" if t.is_floating_point() else "int64_t" for t in self.tensors]
         pointers = [f"static {kind} *P{i};" for i, kind in enumerate(kinds)]
         scratches = [f"static {kind} *S{i};" for i, (_, kind) in enumerate(self.scratches)]
         steps = [f"static __attribute__((noinline)) void e{i}(const int64_t step) {{\n  (void)step;\n"
@@ -176,7 +175,6 @@ class Program:
                 raise Unsupported(f"a buffer of {tensor.dtype} in a run of {self.dtype}")
             self._pointers[id(tensor)] = len(self.tensors)
             self.tensors.append(tensor)
-            self.real.append(tensor.is_floating_point())
         return self._pointers[id(tensor)]
 
     @staticmethod

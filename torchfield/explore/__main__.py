@@ -20,16 +20,11 @@ from typing import Any
 import torch
 
 from .. import dft
-from ..validation import at_least
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line at the shell, exit code 2
-        self.exit(2, f"error: {message} (see `{self.prog} --help`)\n")
+from ..validation import OneLineParser, at_least
 
 
 def parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m torchfield.explore", description=__doc__.splitlines()[0],
+    p = OneLineParser(prog="python -m torchfield.explore", description=__doc__.splitlines()[0],
                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("preset", nargs="?", type=Path, default=None, help="a cosivina JSON architecture")
     p.add_argument("--field", type=at_least(2), default=None, metavar="N",
