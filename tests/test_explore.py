@@ -1,15 +1,19 @@
 """The explorer in a real browser (headless Chromium driven by Playwright): the page loads
-cleanly, its controls change what the server computes, presets load and save, bad input is
-refused in one line."""
+cleanly, its controls change what the server computes, presets load and save, the plant views
+move, recordings export, bad input is refused in one line; and the runs it shows, without a
+browser: the plant views against the library's own measures, the recording's files."""
 
+import io
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -137,9 +141,11 @@ def test_bad_input_at_the_shell_is_one_error_line(tmp_path, capsys):
         assert main(args) == 2
         err = capsys.readouterr().err
         assert err.startswith("error: ") and err.count("\n") == 1, err
-    with pytest.raises(SystemExit) as stop:
-        main([])  # neither a preset nor --field
-    assert stop.value.code == 2 and capsys.readouterr().err.startswith("error: ")
+    for args in (["--field", "10", "--cartpole"], ["--cartpole", "no-such-controller"],
+                 ["--walker", "no-such-controller"], ["--presets", str(tmp_path / "missing")]):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and err.count("\n") == 1, err
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
@@ -160,3 +166,194 @@ def test_one_field_steps_as_a_one_layer_field():
     arch = one_field(60)
     out = arch.run(300, generator=torch.Generator().manual_seed(0))["field u"]
     assert out.shape == (300, 1, 60) and float(out[-1].max()) > 0  # the stimulus forms a peak
+
+
+# -- the plant views and the menu, without a browser ---------------------------------------------
+
+from torchfield.explore.live import Live, view  # noqa: E402
+from torchfield.explore.presets import menu, two_layers  # noqa: E402
+from torchfield.explore.recording import Recording  # noqa: E402
+from torchfield.explore.session import Session  # noqa: E402
+
+
+def test_the_views_are_found_by_name_and_are_live_runs():
+    from train.cartpole.live import CartPoleLive
+    from train.walker.live import WalkerLive
+
+    cart = view("cartpole", "handtuned")
+    assert isinstance(cart, CartPoleLive) and cart.choice == "handtuned" and "evolved" in cart.choices
+    assert isinstance(view("walker", "sf"), WalkerLive)
+    assert isinstance(Session(one_field(20)), Live)
+    with pytest.raises(ValueError, match="no explorer view 'nope'"):
+        view("nope")
+    with pytest.raises(ValueError, match="unknown cart-pole controller"):
+        view("cartpole", "nope")
+
+
+def test_the_cartpole_view_runs_the_closed_loop_and_its_f1():
+    from plants.cartpole import DT
+    from train.problems.fitness import stability_f1
+
+    live = view("cartpole", "handtuned")
+    states = [torch.tensor([live.start[n] for n in ("x", "theta", "x_dot", "theta_dot")], dtype=torch.float64)]
+    frames = [live.picture()]
+    for _ in range(120):
+        live.step(1)
+        states.append(live.state[0].clone())
+    frames.append(live.picture())
+    f1 = float(stability_f1(torch.stack(states)[:, None], DT)[0])
+    assert live.f1 == pytest.approx(f1, rel=1e-12)
+    assert abs(live.readout()["theta (rad)"]) < 0.05  # the hand-tuned field settles from pi/6 within 3 s
+    assert live.fields()["controller field"]["activation"].shape == (1, 21)
+    assert frames[0].shape == (240, 360, 3) and (frames[0] != frames[1]).any()
+    live.set("start.theta", 0.3)
+    assert live.time == 0 and float(live.state[0, 1]) == 0.3
+    with pytest.raises(ValueError, match="start.theta"):
+        live.set("field.h", 1.0)
+    with pytest.raises(ValueError, match="finite"):
+        live.set("start.x", float("nan"))
+    assert live.choose("rnn").fields()["controller field"]["activation"].shape == (1, 4)
+
+
+def test_the_walker_view_steps_through_its_walk():
+    live = view("walker", "osm")
+    first = live.picture()
+    live.step(10**6)  # to the end of the walk, and no further
+    assert live.time == live.last == round(10.0 / 0.01)
+    end = live.readout()
+    assert end["heel strikes"] == int(live.record.strikes[0]) and end["fallen"] == 0.0
+    # the grid's trapezoid effort against the simulation's own integral: heel strikes inside steps
+    assert end["effort so far"] == pytest.approx(end["effort of the walk"], rel=0.02)
+    assert (first != live.picture()).any()
+    assert live.fields() == {}
+    live.set("start.theta_dot", -0.35)
+    assert live.time == 0 and live.record.poincare[0, 0, 1] != pytest.approx(-0.39, abs=1e-3)
+
+
+def test_the_smnf_walker_shows_its_field():
+    live = view("walker", "smnf")
+    live.step(150)
+    z = live.fields()["SMNF field"]["activation"]
+    assert z.shape == (17, 17)
+    assert np.array_equal(z.ravel(), live.record.hip_states[150, 0].double().numpy())
+
+
+def test_the_menu_holds_the_built_architectures_and_a_folders_presets():
+    found = menu(PRESETS)
+    assert list(found)[:3] == ["one field", "two layers", "2D field"]
+    assert "python-port_presetThreeLayerField_changeDetection" in found
+    assert found["presetOneLayerField_selection"]().labels == dft.load(PRESETS / "presetOneLayerField_selection.json").labels
+    with pytest.raises(ValueError, match="folder"):
+        menu(PRESETS / "missing")
+    session = Session(one_field(30), menu=found, choice="one field")
+    assert session.choose("two layers").arch.fields() == ["field u", "field v"]
+
+
+def test_two_layers_select_the_stronger_stimulus():
+    with torch.no_grad():
+        u = two_layers().run(600, generator=torch.Generator().manual_seed(0))["field u"][-1, 0]
+    peaks = (u > 0).nonzero().flatten()
+    assert len(peaks) > 5 and abs(float(peaks.float().mean()) - 30) < 3  # stimulus A (at 30), not B (at 70)
+
+
+def test_a_recording_exports_its_fields_and_frames(tmp_path):
+    live = view("cartpole", "handtuned")
+    recording = Recording(limit=5)
+    seen = []
+    for _ in range(7):
+        live.step(2)
+        recording.add(live)
+        seen.append(live.fields()["controller field"]["activation"])
+    recording.npz(tmp_path / "run.npz")
+    data = np.load(tmp_path / "run.npz")
+    assert list(data["time"]) == [6, 8, 10, 12, 14]  # the last five
+    assert np.array_equal(data["controller field.activation"], np.stack(seen[2:]))
+    assert data["picture"].shape == (5, 240, 360, 3) and data["readout.F1"].shape == (5,)
+    recording.gif(tmp_path / "run.gif")
+    from PIL import Image
+
+    with Image.open(tmp_path / "run.gif") as gif:
+        assert gif.n_frames == 5
+    assert len(recording.pngs(tmp_path / "frames")) == 5
+    with pytest.raises(ValueError, match="already holds frames"):
+        recording.pngs(tmp_path / "frames")
+    with pytest.raises(ValueError, match="nothing is recorded"):
+        Recording().npz(tmp_path / "empty.npz")
+
+
+# -- the plant views and the recording, in the browser -------------------------------------------
+
+
+@pytest.fixture
+def cartpole():
+    port = free_port()
+    server = serve(view("cartpole", "handtuned"), port=port, threaded=True)
+    time.sleep(1.0)
+    yield server, f"http://127.0.0.1:{port}/"
+    server.stop()
+
+
+def _theta(page) -> float:
+    expect(page.locator(".tf-live")).to_contain_text("theta (rad)")
+    shown = page.locator(".tf-live").evaluate("e => (e.shadowRoot || e).textContent")  # Panel draws in a shadow root
+    text = " ".join(shown.split())
+    return float(re.search(r"theta \(rad\) (-?[0-9.e+-]+)", text).group(1))
+
+
+def test_the_cartpole_view_shows_the_pole_moving(cartpole, page):
+    from PIL import Image
+
+    server, url = cartpole
+    shown, errors = opened(page, url, server)
+    start = _theta(page)
+    assert start == pytest.approx(0.5236, abs=1e-4)  # pi / 6, read back from the page
+    page.locator(".tf-run button").click()
+    page.wait_for_timeout(1200)
+    page.locator(".tf-pause button").click()
+    page.wait_for_timeout(500)
+    expect(page.locator(".tf-readout")).to_contain_text(f"step {shown.session.time} ")
+    shown_theta = _theta(page)
+    assert shown_theta == pytest.approx(float(shown.session.state[0, 1]), abs=1e-3)
+    assert abs(shown_theta - start) > 0.05  # the pole moved
+    sent = np.asarray(Image.open(io.BytesIO(shown.picture.object)).convert("RGB"))
+    assert np.array_equal(sent, shown.session.picture())  # the frame on the page is the renderer's
+    drawn = page.locator(".tf-picture img").first.evaluate("e => e.naturalWidth")
+    assert drawn == sent.shape[1]
+    assert errors == []
+
+
+def test_the_menu_switches_what_the_page_shows(explorer, page):
+    server, url = explorer
+    shown, _ = opened(page, url, server)
+    page.locator(".tf-menu select").select_option("two layers")
+    expect(page.locator(".tf-message")).to_contain_text("showing two layers", timeout=20000)
+    assert shown.session.arch.fields() == ["field u", "field v"]
+    assert set(shown.sources) == {"field u", "field v"}
+
+
+def test_a_recording_downloads_as_npz(cartpole, page, tmp_path):
+    server, url = cartpole
+    shown, _ = opened(page, url, server)
+    page.locator(".tf-record button").click()
+    page.locator(".tf-run button").click()
+    page.wait_for_timeout(1000)
+    page.locator(".tf-pause button").click()
+    page.wait_for_timeout(300)
+    with page.expect_download() as download:
+        page.locator(".tf-save-npz").click()
+    download.value.save_as(tmp_path / "recording.npz")
+    data = np.load(tmp_path / "recording.npz")
+    assert len(data["time"]) == len(shown.recording) > 5
+    assert data["time"][-1] == shown.session.time
+    assert data["controller field.activation"].shape == (len(data["time"]), 1, 21)
+
+
+def test_the_screenshot_command_saves_the_running_page(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "torchfield.explore", "--cartpole", "handtuned", "--screenshot",
+                           str(tmp_path)], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "CHROMIUM": CHROMIUM})
+    assert done.returncode == 0, done.stderr[-2000:]
+    from PIL import Image
+
+    with Image.open(tmp_path / "cartpole-handtuned.png") as shot:
+        assert shot.size[0] >= 1000 and shot.size[1] >= 500

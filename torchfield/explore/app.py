@@ -1,9 +1,11 @@
 """The explorer's page (Panel, on a Bokeh server): live plots of every field, a slider for every
-parameter, run, pause, step and reset, a speed readout, and presets loaded and saved.
+setting, run, pause, step and reset, a speed readout, a menu, a recording, and (for a DFT
+architecture) presets loaded and saved.
 
-Every control calls the :class:`~torchfield.explore.session.Session` it is built on; a
-periodic callback steps a running session and redraws the fields, 1D as curves of the
-activation and the output, 2D as images of the activation.
+Every control calls the :class:`~torchfield.explore.live.Live` run it is built on (a DFT
+:class:`~torchfield.explore.session.Session`, or a plant view); a periodic callback steps a
+running run and redraws it: the plant's picture where it draws one, and the fields, 1D as
+curves of the activation (and the output), 2D as images of the activation.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from bokeh.models import ColumnDataSource
 from bokeh.plotting import figure
 
 from .. import dft
+from .live import Live
+from .recording import Recording, to_bytes
 from .session import Session
 
 READOUT_S = 0.25  # the readout's text is redrawn at most every 0.25 s
@@ -36,10 +40,11 @@ class Page:
         steps_per_frame: steps a running page makes per frame.
     """
 
-    def __init__(self, session: Session, *, steps_per_frame: int = 1) -> None:
+    def __init__(self, session: Live, *, steps_per_frame: int = 1) -> None:
         self.session = session
         self.running = False
         self.frames = 0
+        self.recording = Recording()
         self._times: list[tuple[float, int]] = []
         self._shown = 0.0
         self.steps = pn.widgets.IntSlider(name="steps per frame", start=1, end=100, value=steps_per_frame)
@@ -47,11 +52,21 @@ class Page:
         self.pause_button = pn.widgets.Button(name="Pause", css_classes=["tf-pause"])
         self.step_button = pn.widgets.Button(name="Step", css_classes=["tf-step"])
         self.reset_button = pn.widgets.Button(name="Reset", button_type="warning", css_classes=["tf-reset"])
+        self.record = pn.widgets.Toggle(name="Record", css_classes=["tf-record"])
+        self.record.param.watch(lambda event: self.recording.clear() if event.new else None, "value")
         self.readout = pn.pane.Markdown(self._readout(), css_classes=["tf-readout"])
+        self.numbers = pn.pane.Markdown("", css_classes=["tf-live"])
+        self.menu = pn.widgets.Select(name="show", options=list(session.choices), value=session.choice,
+                                      css_classes=["tf-menu"])
+        self.menu.param.watch(self._chosen, "value")
         self.upload = pn.widgets.FileInput(accept=".json", name="load a preset")
         self.message = pn.pane.Markdown("", css_classes=["tf-message"])
         self.download = pn.widgets.FileDownload(callback=self._saved, filename="preset.json", label="Save preset",
                                                 css_classes=["tf-save"])
+        self.save_npz = pn.widgets.FileDownload(callback=self._npz, filename="recording.npz",
+                                                label="Recording (.npz)", css_classes=["tf-save-npz"])
+        self.save_gif = pn.widgets.FileDownload(callback=self._gif, filename="recording.gif",
+                                                label="Recording (.gif)", css_classes=["tf-save-gif"])
         self.run_button.on_click(lambda _: self.play(True))
         self.pause_button.on_click(lambda _: self.play(False))
         self.step_button.on_click(lambda _: self.advance(1))
@@ -66,9 +81,14 @@ class Page:
     def play(self, running: bool) -> None:
         self.running = running
         self._times = []
+        if not running:  # the readout as the run stopped, not as last throttled
+            self.readout.object = self._readout()
+            self.numbers.object = self._numbers()
 
     def advance(self, steps: int) -> None:
         self.session.step(steps)
+        if self.record.value:
+            self.recording.add(self.session)
         self.redraw()
 
     def restart(self) -> None:
@@ -84,10 +104,17 @@ class Page:
             del self._times[:-30]  # the rates over the last 30 frames
             self.advance(self.steps.value)
 
-    def load(self, arch: dft.Architecture) -> None:
+    def load(self, arch: dft.Architecture, name: str = "architecture") -> None:
         """Show ``arch`` instead, from ``init()``."""
+        menu = self.session.menu if isinstance(self.session, Session) else None
+        compiled = self.session.compiled if isinstance(self.session, Session) else True
+        self.show(Session(arch, compiled=compiled, menu=menu, choice=name))
+
+    def show(self, live: Live) -> None:
+        """Show ``live`` instead (a new recording begins)."""
         self.running = False
-        self.session = Session(arch, compiled=self.session.compiled)
+        self.session = live
+        self.recording.clear()
         self._build()
 
     # -- the page ---------------------------------------------------------------------------
@@ -95,14 +122,23 @@ class Page:
     def _build(self) -> None:
         self.sources: dict[str, ColumnDataSource] = {}
         plots = []
+        picture = self.session.picture()
+        self.picture = None
+        if picture is not None:  # as a PNG: a few kB a frame, where the raw pixels would be hundreds
+            height, width = picture.shape[:2]
+            self.picture = pn.pane.PNG(png(picture), width=width, height=height, css_classes=["tf-picture"])
+            plots.append(pn.Column(pn.pane.Markdown(f"**{self.session.title}**"), self.picture))
+        dft_view = isinstance(self.session, Session)
         for label, values in self.session.fields().items():
             u = values["activation"]
             if u.shape[0] == 1:
                 x = np.arange(1, u.shape[1] + 1)
-                source = ColumnDataSource({"x": x, "u": u[0], "f": values["output"][0]})
-                fig = figure(title=label, height=220, width=520, x_range=(1, u.shape[1]), y_range=(-15, 15))
+                source = ColumnDataSource({"x": x, "u": u[0], "f": values.get("output", u)[0]})
+                ranges = {"x_range": (1, u.shape[1]), "y_range": (-15, 15)} if dft_view else {}
+                fig = figure(title=label, height=220, width=520, **ranges)
                 fig.line("x", "u", source=source, color="#1f77b4", legend_label="activation")
-                fig.line("x", "f", source=source, color="#d62728", legend_label="output")
+                if "output" in values:
+                    fig.line("x", "f", source=source, color="#d62728", legend_label="output")
                 fig.legend.location = "top_right"
             else:
                 source = ColumnDataSource({"image": [u]})
@@ -119,8 +155,13 @@ class Page:
             slider.param.watch(self._changer(s.key), "value_throttled")
             cards.setdefault(s.label, []).append(slider)
         self.sliders = {f"{label}.{w.name}": w for label, ws in cards.items() for w in ws}
-        self.controls[:] = [pn.Card(*ws, title=label, collapsed=True) for label, ws in cards.items()]
+        self.controls[:] = [pn.Card(*ws, title=label, collapsed=len(cards) > 1) for label, ws in cards.items()]
         self.readout.object = self._readout()
+        self.numbers.object = self._numbers()
+        self.menu.options = list(self.session.choices)
+        self.menu.value = self.session.choice
+        for widget in (self.upload, self.download):
+            widget.visible = dft_view
 
     def _changer(self, key: str) -> Callable[[Any], None]:
         def change(event: Any) -> None:
@@ -132,16 +173,19 @@ class Page:
     def redraw(self) -> None:
         """Send the fields to the page (the readout a few times a second: text costs more to redraw)."""
         with pn.io.hold():
+            if self.picture is not None:
+                self.picture.object = png(self.session.picture())
             for label, values in self.session.fields().items():
                 u = values["activation"]
                 if u.shape[0] == 1:
-                    self.sources[label].data.update(u=u[0], f=values["output"][0])
+                    self.sources[label].data.update(u=u[0], f=values.get("output", u)[0])
                 else:
                     self.sources[label].data.update(image=[u])
             now = time.perf_counter()
             if not self.running or now - self._shown > READOUT_S:
                 self._shown = now
                 self.readout.object = self._readout()
+                self.numbers.object = self._numbers()
 
     def rates(self) -> tuple[float, float]:
         """``(frames, steps)`` per second of wall time over the last frames of a running page."""
@@ -153,7 +197,35 @@ class Page:
     def _readout(self) -> str:
         frames, steps = self.rates()
         shown = ("-", "-") if math.isnan(frames) else (f"{frames:.0f}", f"{steps:,.0f}")
-        return f"**step** {self.session.time} · **frames/s** {shown[0]} · **steps/s** {shown[1]}"
+        recorded = f" · **recorded** {len(self.recording)}" if self.record.value else ""
+        return f"**step** {self.session.time} · **frames/s** {shown[0]} · **steps/s** {shown[1]}{recorded}"
+
+    def _numbers(self) -> str:
+        return " · ".join(f"**{name}** {value:.4g}" for name, value in self.session.readout().items())
+
+    def _chosen(self, event: Any) -> None:
+        if event.new == self.session.choice:
+            return
+        try:
+            live = self.session.choose(event.new)
+        except (ValueError, OSError) as err:
+            self.message.object = f"**error:** cannot show {event.new}: {err}"
+            return
+        self.message.object = f"showing {event.new}"
+        self.show(live)
+
+    def _npz(self) -> io.BytesIO | None:
+        return self._export(self.recording.npz)
+
+    def _gif(self) -> io.BytesIO | None:
+        return self._export(self.recording.gif)
+
+    def _export(self, write: Callable[[Any], None]) -> io.BytesIO | None:
+        try:
+            return to_bytes(write)
+        except ValueError as err:
+            self.message.object = f"**error:** {err}"
+            return None
 
     def _saved(self) -> io.StringIO:
         return io.StringIO(json.dumps(dft.to_dict(self.session.arch), indent=1))
@@ -165,12 +237,22 @@ class Page:
             self.message.object = f"**error:** cannot load {self.upload.filename}: {err}"
             return
         self.message.object = f"loaded {self.upload.filename}"
-        self.load(arch)
+        self.load(arch, str(self.upload.filename).removesuffix(".json"))
 
     def view(self) -> pn.viewable.Viewable:
         """The page's layout, with its periodic callback started."""
         pn.state.add_periodic_callback(self.tick, period=FRAME_MS)
         buttons = pn.Row(self.run_button, self.pause_button, self.step_button, self.reset_button)
-        side = pn.Column(buttons, self.steps, self.readout, self.upload, self.download, self.message,
-                         self.controls, width=380)
+        exports = pn.Row(self.record, self.save_npz, self.save_gif)
+        side = pn.Column(buttons, self.steps, self.readout, self.numbers, self.menu, self.upload, self.download,
+                         exports, self.message, self.controls, width=380)
         return pn.Row(side, self.plots)
+
+
+def png(picture: np.ndarray) -> bytes:
+    """An ``(H, W, 3)`` uint8 picture as PNG bytes (lossless, quickly compressed)."""
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(picture)).save(buffer, format="PNG", compress_level=1)
+    return buffer.getvalue()

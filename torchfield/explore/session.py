@@ -12,28 +12,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .. import dft
-
-
-@dataclass(frozen=True)
-class Slider:
-    """One continuous parameter of one element, with the range a slider gives it."""
-
-    label: str
-    name: str
-    value: float
-    low: float
-    high: float
-
-    @property
-    def key(self) -> str:
-        return f"{self.label}.{self.name}"
+from .live import Slider
 
 
 def _range(name: str, value: float) -> tuple[float, float]:
@@ -52,10 +38,16 @@ class Session:
         arch: the architecture.
         seed: seeds the run's noise.
         compiled: step as a compiled loop (generated C where every element has a C form).
+        menu: the architectures :meth:`choose` offers by name (:func:`~torchfield.explore.presets.menu`).
+        choice: the name ``arch`` has on the menu (its title).
     """
 
-    def __init__(self, arch: dft.Architecture, *, seed: int = 0, compiled: bool = True) -> None:
-        self.arch, self.compiled = arch, compiled
+    def __init__(self, arch: dft.Architecture, *, seed: int = 0, compiled: bool = True,
+                 menu: Mapping[str, Callable[[], dft.Architecture]] | None = None, choice: str = "architecture") -> None:
+        self.arch, self.compiled, self.seed = arch, compiled, seed
+        self.menu = dict(menu or {})
+        self.choice, self.title = choice, choice
+        self.choices = list(self.menu) if choice in self.menu else [choice, *self.menu]
         self.generator = torch.Generator().manual_seed(seed)
         self.steps_per_second = math.nan
         self._pending: dict[str, float] = {}
@@ -117,6 +109,19 @@ class Session:
             out[label] = {c: self.run.value(self.arch, label, c)[0].detach().numpy().copy()
                           for c in ("activation", "output")}
         return out
+
+    def picture(self) -> None:
+        """An architecture has no plant to draw."""
+        return None
+
+    def readout(self) -> dict[str, float]:
+        return {}
+
+    def choose(self, name: str) -> Session:
+        """The session of menu entry ``name``, from ``init()`` (the architecture read or made anew)."""
+        if name not in self.menu:
+            raise ValueError(f"no architecture {name!r} on the menu; choose one of {', '.join(self.menu)}")
+        return Session(self.menu[name](), seed=self.seed, compiled=self.compiled, menu=self.menu, choice=name)
 
     def save(self, path: str | Path) -> Path:
         """The architecture with its current parameters as cosivina JSON (:func:`~torchfield.dft.save`)."""
