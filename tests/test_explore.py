@@ -242,7 +242,8 @@ def test_the_menu_holds_the_built_architectures_and_a_folders_presets():
     found = menu(PRESETS)
     assert list(found)[:3] == ["one field", "two layers", "2D field"]
     assert "python-port_presetThreeLayerField_changeDetection" in found
-    assert found["presetOneLayerField_selection"]().labels == dft.load(PRESETS / "presetOneLayerField_selection.json").labels
+    selection = PRESETS / "presetOneLayerField_selection.json"
+    assert found["presetOneLayerField_selection"]().labels == dft.load(selection).labels
     with pytest.raises(ValueError, match="folder"):
         menu(PRESETS / "missing")
     session = Session(one_field(30), menu=found, choice="one field")

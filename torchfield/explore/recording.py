@@ -40,7 +40,8 @@ class Recording:
 
     def add(self, live: Live) -> None:
         """A snapshot of ``live`` now (arrays copied)."""
-        fields = {label: {c: np.array(v, copy=True) for c, v in parts.items()} for label, parts in live.fields().items()}
+        fields = {label: {c: np.array(v, copy=True) for c, v in parts.items()}
+                  for label, parts in live.fields().items()}
         picture = live.picture()
         self.snapshots.append({"time": live.time, "fields": fields, "readout": dict(live.readout()),
                                "picture": None if picture is None else np.array(picture, copy=True),

@@ -43,7 +43,8 @@ class Session:
     """
 
     def __init__(self, arch: dft.Architecture, *, seed: int = 0, compiled: bool = True,
-                 menu: Mapping[str, Callable[[], dft.Architecture]] | None = None, choice: str = "architecture") -> None:
+                 menu: Mapping[str, Callable[[], dft.Architecture]] | None = None,
+                 choice: str = "architecture") -> None:
         self.arch, self.compiled, self.seed = arch, compiled, seed
         self.menu = dict(menu or {})
         self.choice, self.title = choice, choice

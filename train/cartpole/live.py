@@ -134,5 +134,6 @@ class CartPoleLive:
 
 
 def view(choice: str | None = None) -> CartPoleLive:
-    """The explorer's ``cartpole`` view: controller ``choice`` (default ``tracking``, which also keeps the cart near the middle of the track)."""
+    """The explorer's ``cartpole`` view: controller ``choice`` (default ``tracking``, which also
+    keeps the cart near the middle of the track; the balancing controllers let it drift away)."""
     return CartPoleLive("tracking" if choice is None else choice)
