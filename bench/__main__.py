@@ -39,6 +39,7 @@ BENCHMARKS = {
     "ray_scaling": "bench.ray_scaling",
     "dft": "bench.dft",
     "dft_fit": "bench.dft_fit",
+    "explore": "bench.explore",
 }
 
 
