@@ -294,6 +294,17 @@ def cartpole():
     server.stop()
 
 
+def paused(page, shown) -> None:
+    """Click Pause and wait until the server has stopped (a loaded machine may take a moment)."""
+    page.locator(".tf-pause button").click()
+    for _ in range(100):
+        if not shown.running:
+            break
+        page.wait_for_timeout(100)
+    assert not shown.running
+    expect(page.locator(".tf-readout")).to_contain_text(f"step {shown.session.time} ", timeout=10000)
+
+
 def _theta(page) -> float:
     expect(page.locator(".tf-live")).to_contain_text("theta (rad)")
     shown = page.locator(".tf-live").evaluate("e => (e.shadowRoot || e).textContent")  # Panel draws in a shadow root
@@ -310,9 +321,8 @@ def test_the_cartpole_view_shows_the_pole_moving(cartpole, page):
     assert start == pytest.approx(0.5236, abs=1e-4)  # pi / 6, read back from the page
     page.locator(".tf-run button").click()
     page.wait_for_timeout(1200)
-    page.locator(".tf-pause button").click()
-    page.wait_for_timeout(500)
-    expect(page.locator(".tf-readout")).to_contain_text(f"step {shown.session.time} ")
+    paused(page, shown)
+    expect(page.locator(".tf-live")).to_contain_text(f"{float(shown.session.state[0, 1]):.4g}", timeout=10000)
     shown_theta = _theta(page)
     assert shown_theta == pytest.approx(float(shown.session.state[0, 1]), abs=1e-3)
     assert abs(shown_theta - start) > 0.05  # the pole moved
@@ -338,8 +348,7 @@ def test_a_recording_downloads_as_npz(cartpole, page, tmp_path):
     page.locator(".tf-record button").click()
     page.locator(".tf-run button").click()
     page.wait_for_timeout(1000)
-    page.locator(".tf-pause button").click()
-    page.wait_for_timeout(300)
+    paused(page, shown)
     with page.expect_download() as download:
         page.locator(".tf-save-npz").click()
     download.value.save_as(tmp_path / "recording.npz")
