@@ -155,7 +155,8 @@ class Page:
             slider.param.watch(self._changer(s.key), "value_throttled")
             cards.setdefault(s.label, []).append(slider)
         self.sliders = {f"{label}.{w.name}": w for label, ws in cards.items() for w in ws}
-        self.controls[:] = [pn.Card(*ws, title=label, collapsed=len(cards) > 1, width=360) for label, ws in cards.items()]
+        self.controls[:] = [pn.Card(*ws, title=label, collapsed=len(cards) > 1, width=360)
+                            for label, ws in cards.items()]
         self.readout.object = self._readout()
         self.numbers.object = self._numbers()
         self.menu.options = list(self.session.choices)
