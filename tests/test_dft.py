@@ -160,6 +160,20 @@ def test_a_kernel_after_the_field_is_read_a_step_late():
     assert out["u -> u.output"][0].abs().sum() > 0
 
 
+def test_a_run_of_no_steps_and_a_label_asked_for_twice():
+    arch = small()
+    with torch.no_grad():
+        for compiled in (False, True):
+            empty = arch.run(0, compiled=compiled)
+            assert empty["field u"].shape == (0, 1, 24) and empty["run"].steps == 0
+        assert arch.run(0, batch=3)["field u"].shape == (0, 3, 1, 24)
+        twice = arch.run(4, record=["field u", "field u", ("u -> u", "output"), ("u -> u", "output")],
+                         overrides={"noise.amplitude": 0.0})
+        once = arch.run(4, record=["field u"], overrides={"noise.amplitude": 0.0})
+    assert set(twice) == {"field u", "u -> u.output", "run"}
+    assert twice["field u"].shape == (4, 1, 24) and torch.equal(twice["field u"], once["field u"])
+
+
 def test_save_then_load_gives_the_same_architecture_and_trajectory(tmp_path):
     arch = small()
     path = arch.save(tmp_path / "small.json")

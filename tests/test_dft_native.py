@@ -247,3 +247,45 @@ def test_a_library_cut_short_in_the_cache_is_built_again(tmp_path):
     library.write_bytes(library.read_bytes()[:4096])  # a copy cut short: the loader would crash on it
     again = _in_a_new_process(tmp_path)
     assert again[0] == "True" and int(again[1]) >= 1
+
+
+def test_a_chunk_is_bounded_by_the_kernels_taps_as_well_as_the_cells(monkeypatch):
+    """A field of 4,000 cells whose kernel reaches the whole ring sums 16 million taps a step:
+    each step is a call of its own, so that Ctrl-C stops such a run between steps."""
+    n = 4000
+    arch = dft.Architecture([dft.NeuralField("u", size=[1, n], dtype=F64),
+                             dft.GaussKernel1D("u->u", size=[1, n], sigma=1e4, amplitude=1.0, dtype=F64)],
+                            {"u": [("u->u", "")], "u->u": [("u", "output")]})
+    calls = []
+    compile_ = native._compile
+
+    def counted(source):
+        function = compile_(source)
+        return lambda *args: calls.append(args[2]) or function(*args)
+
+    monkeypatch.setattr(native, "_compile", counted)
+    with torch.no_grad():
+        fast = arch.run(3, record=["u"], compiled=True)["u"]
+    assert arch.plan().native is True and calls == [1, 1, 1]
+    with torch.no_grad():
+        torch.testing.assert_close(fast, arch.run(3, record=["u"])["u"], rtol=0, atol=1e-12)
+
+
+def test_the_cache_forgets_libraries_no_run_has_loaded_for_a_month(monkeypatch, tmp_path):
+    import os
+    import time
+
+    monkeypatch.setenv("TORCHFIELD_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "_LIBRARIES", {})
+    folder = tmp_path / "dft"
+    folder.mkdir()
+    stale, recent = folder / "loop_stale.so", folder / "loop_recent.so"
+    for path, days in ((stale, 40), (recent, 5)):
+        path.write_bytes(b"\x7fELF")
+        os.utime(path, (time.time() - days * 86400,) * 2)
+    arch = tiny()
+    arch.elements[1].h.data.fill_(-2.5)  # a source no other test builds
+    with torch.no_grad():
+        arch.run(2, compiled=True)
+    assert arch.plan().native is True
+    assert not stale.exists() and recent.exists() and len(list(folder.glob("loop_*.so"))) == 2

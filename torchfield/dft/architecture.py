@@ -248,7 +248,7 @@ class Architecture(nn.Module):
             current, traces = self._run_eager(current, steps, wanted, changes, generator)
         out: dict[str, Any] = {}
         for key, label, component in wanted:
-            values = torch.cat(traces[key]) if traces[key] else current.value(self, label, component)[None, :0]
+            values = torch.cat(traces[key]) if traces[key] else current.value(self, label, component)[None][:0]
             out[key] = values[:, 0] if squeeze else values
         out["run"] = current
         return out
@@ -321,7 +321,8 @@ class Architecture(nn.Module):
                 key = f"{label}.{component}"
             if component not in element.components:
                 raise ValueError(f"cannot record {component!r} of {label!r}; it has {list(element.components)}")
-            out.append((key, label, component))
+            if (key, label, component) not in out:  # a label asked for twice is recorded once
+                out.append((key, label, component))
         return out
 
     def _changed(self, run: Run, change: Mapping[str, Any]) -> Run:

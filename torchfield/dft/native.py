@@ -32,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -45,8 +46,10 @@ from .fields import NeuralField
 Tensor = torch.Tensor
 REAL = {torch.float64: "double", torch.float32: "float"}
 MATH = {"double": ("exp", "log", "sqrt", "cos", "sin"), "float": ("expf", "logf", "sqrtf", "cosf", "sinf")}
-# steps per call, at most, and cells stepped per call, so that Ctrl-C stops a long run between calls
+# steps per call, at most, and cells and kernel taps per call (about 0.1-1 s), so that Ctrl-C
+# stops a long run between calls
 CHUNK, CELL_STEPS = 4096, 2**23
+CACHE_DAYS = 30.0  # a library no run has loaded for this long is removed from the cache
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno")
 # glibc's libmvec, within 4 ulp of the scalar functions; sin and cos kept apart, as libmvec has
 # no vector form of the sincos that the compiler would merge them into
@@ -129,6 +132,7 @@ class Program:
         self.tensors: list[Tensor] = []
         self._pointers: dict[int, int] = {}
         self.scratches: list[tuple[int, str]] = []
+        self.taps = 0  # the kernel taps a step sums, over every element and batch row
         self.dtype = next(iter(states[0].values())).dtype
         real = REAL[self.dtype]
         self.ys = [(lambda t: t.new_empty(steps, *t.shape[1:]))(self._state(label, component))
@@ -142,7 +146,8 @@ class Program:
             copies.append(f"    memcpy(P{y} + t * {per}, P{self.pointer(state)} + {k * per}, "
                           f"{per} * sizeof(real));")
         self.source = self._source(real, codes, copies)
-        self.cells = sum(t.numel() for t in self.tensors[len(self.ys):] if t.ndim == 4)  # the states' cells
+        # what a step touches: the states' cells and the kernels' taps (so a chunk's time is bounded)
+        self.work = sum(t.numel() for t in self.tensors[len(self.ys):] if t.ndim == 4) + self.taps
 
     def _source(self, real: str, codes: list[str], copies: list[str]) -> str:
         """The library: the buffers as file-scope pointers, each element's step a function of
@@ -223,6 +228,8 @@ class Program:
         if w.shape[0] not in (1, rows):
             raise Unsupported("kernel weights of another batch")
         row = self._row(label) if w.shape[0] == rows else "0"
+        size = self.arch[label].size
+        self.taps += w.shape[1] * size[0] * size[1] * self.batch
         return f"(P{self.pointer(w.contiguous())} + {row} * {w.shape[1]})"
 
     def noise_key(self, label: str) -> tuple[str, str]:
@@ -255,6 +262,19 @@ def _build(source: str, compiler: list[str], library: Path) -> None:
         with open(built, "rb") as f:
             os.fsync(f.fileno())
         os.replace(built, library)
+    _prune(library.parent)
+
+
+def _prune(folder: Path, days: float = CACHE_DAYS) -> None:
+    """Remove the libraries of ``folder`` that no run has loaded for ``days`` (a load touches
+    its library); another process's removal, or a file it holds, is left alone."""
+    old = time.time() - days * 86400
+    for path in folder.glob("loop_*.so"):
+        try:
+            if path.stat().st_mtime < old:
+                path.unlink()
+        except OSError:
+            continue
 
 
 def _whole(library: Path) -> bool:
@@ -272,6 +292,10 @@ def _whole(library: Path) -> bool:
 
 
 def _load(library: Path) -> Any:
+    try:
+        os.utime(library)  # used now: kept by the cache's pruning
+    except OSError:
+        pass
     function = ctypes.CDLL(str(library)).run
     function.restype = ctypes.c_int
     function.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p, ctypes.c_int64]
@@ -340,7 +364,7 @@ def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]]
     except Unsupported:
         return None
     ys = set(range(len(program.ys)))
-    chunk = max(1, min(CHUNK, CELL_STEPS // max(1, program.cells)))
+    chunk = max(1, min(CHUNK, CELL_STEPS // max(1, program.work)))
     for start in range(0, len(numbers), chunk):
         count = min(chunk, len(numbers) - start)
         pointers = [t[start:].data_ptr() if i in ys else t.data_ptr() for i, t in enumerate(program.tensors)]
