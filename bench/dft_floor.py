@@ -6,7 +6,11 @@ wrapper, no allocation between them and nothing else of the step.
   one ``rfft2``, spectrum product and ``irfft2`` for each ``KernelFFT``; and the two passes of
   every two-dimensional Gaussian whose amplitude is not 0, as compiled shifted sums over its
   own reach (the form a compiled step uses). Every 2D field, FFT and Gaussian of the preset is
-  counted at its own size; the FFTs of a preset's kernels have one size.
+  counted at its own size; the FFTs of a preset's kernels have one size. Beside torch's, the
+  fastest forms known here: the FFTs by FFTW (``pyfftw``, planned with ``FFTW_MEASURE``, where
+  it is installed) and the Gaussians as the generated C loop sums them (each one's cost in a
+  C-loop run of a field with that kernel, less the field's alone); ``fastest_floor_us`` takes
+  the faster of each.
 - **A batch of variants**: the sigmoid of every field, each kernel whose reach is not 0 as the
   matrix product the library applies at that batch, and the counter noise of every noise
   element (compiled).
@@ -88,6 +92,59 @@ def _gauss_2d(kernels: list[dft.Element]) -> float:
     return _compiled(lambda: f(u))
 
 
+def _fft_fftw(ffts: list[dft.Element]) -> float | None:
+    """The ``KernelFFT``s' transforms and products by FFTW, one thread; None without pyfftw."""
+    try:
+        import pyfftw.builders
+    except ImportError:
+        return None
+    rows, cols = ffts[0].size
+    x = torch.randn(len(ffts), rows, cols, dtype=torch.float64).numpy()
+    forward = pyfftw.builders.rfft2(x.copy(), threads=1, planner_effort="FFTW_MEASURE")
+    spectrum = forward(x).copy()
+    inverse = pyfftw.builders.irfft2(spectrum.copy(), s=(rows, cols), threads=1, planner_effort="FFTW_MEASURE")
+    return seconds(lambda: inverse(forward(x) * spectrum))
+
+
+def _gauss_pairs(e: dft.Element) -> list[dict[str, float]]:
+    """The Gaussian components of a 2D kernel with an amplitude and a width, as GaussKernel2D settings."""
+    p = {k: float(v.detach()) for k, v in e.params().items() if v.ndim == 0}
+    flags = {"circularY": int(e.circularY), "circularX": int(e.circularX)}
+    if isinstance(e, dft.GaussKernel2D):
+        parts = [(p["amplitude"], p["sigmaY"], p["sigmaX"])]
+    else:
+        parts = [(p[f"amplitude{k}"], p[f"sigma{k}Y"], p[f"sigma{k}X"]) for k in ("Exc", "Inh")]
+    return [{"sigmaY": y, "sigmaX": x, "amplitude": 1.0, "cutoffFactor": p["cutoffFactor"], **flags}
+            for a, y, x in parts if a != 0 and (y > 0 or x > 0)]
+
+
+def _gauss_2d_c(kernels: list[dft.Element], steps: int = 200) -> float | None:
+    """The 2D Gaussians' passes as the generated C loop sums them; None where it cannot run."""
+    settings = [s for e in kernels for s in _gauss_pairs(e)]
+    if not settings:
+        return 0.0
+    size = list(kernels[0].size)
+
+    def rate(with_kernels: bool) -> float:
+        elements, inputs = [], {}
+        for i, s in enumerate(settings):
+            elements.append(dft.NeuralField(f"f{i}", size=size, dtype=torch.float64))
+            if with_kernels:
+                elements.append(dft.GaussKernel2D(f"k{i}", size=size, dtype=torch.float64, **s))
+                inputs |= {f"f{i}": [(f"k{i}", "output")], f"k{i}": [(f"f{i}", "output")]}
+        arch = dft.Architecture(elements, inputs)
+        with torch.no_grad():
+            arch.run(2, record=(), compiled=True)
+            if not arch.plan().native:
+                raise RuntimeError("no C loop")
+            return seconds(lambda: arch.run(steps, record=(), compiled=True), calls=1, repeats=5) / steps
+
+    try:
+        return max(rate(True) - rate(False), 0.0)
+    except RuntimeError:
+        return None
+
+
 def census(arch: dft.Architecture) -> dict[str, list[dft.Element]]:
     """The elements a floor counts: ``fields_2d``, ``ffts`` and ``gauss_2d`` (2D Gaussian kernels)
     of a 2D preset; ``fields``, ``noises`` (amplitude not 0) and ``kernels_1d`` of a 1D one."""
@@ -102,8 +159,11 @@ def columns(floor: dict, steps_per_s: float, peer: str) -> dict:
     """A floor as columns of a bench row: its parts, the steps/s it allows, and that rate over
     ``steps_per_s`` (the rate it is compared with, named ``peer``)."""
     allowed = 1e6 / floor["floor_us"]
-    return {**{f"floor_{k.removeprefix('floor_')}": v for k, v in floor.items()},
-            "floor_steps_per_s": allowed, f"floor_vs_{peer}": allowed / steps_per_s}
+    out = {**{f"floor_{k.removeprefix('floor_')}": v for k, v in floor.items()},
+           "floor_steps_per_s": allowed, f"floor_vs_{peer}": allowed / steps_per_s}
+    if "fastest_floor_us" in floor:
+        out[f"fastest_floor_vs_{peer}"] = 1e6 / floor["fastest_floor_us"] / steps_per_s
+    return out
 
 
 def two_dimensional(arch: dft.Architecture) -> dict:
@@ -117,7 +177,13 @@ def two_dimensional(arch: dft.Architecture) -> dict:
         spectrum = torch.fft.rfft2(torch.randn(len(ffts), rows, cols, dtype=torch.float64))
         fft = seconds(lambda: torch.fft.irfft2(torch.fft.rfft2(x) * spectrum, s=(rows, cols)))
     parts = {"sigmoid_us": _sigmoid(fields, 1) * 1e6, "fft_us": fft * 1e6, "gauss_2d_us": _gauss_2d(kernels) * 1e6}
-    return {**parts, "floor_us": sum(parts.values()),
+    fftw = _fft_fftw(ffts) if ffts else 0.0
+    in_c = _gauss_2d_c(kernels) if kernels else 0.0
+    fastest = {"fft_fftw_us": None if fftw is None else fftw * 1e6,
+               "gauss_2d_c_us": None if in_c is None else in_c * 1e6}
+    best = (parts["sigmoid_us"] + min(v for v in (parts["fft_us"], fastest["fft_fftw_us"]) if v is not None)
+            + min(v for v in (parts["gauss_2d_us"], fastest["gauss_2d_c_us"]) if v is not None))
+    return {**parts, "floor_us": sum(parts.values()), **fastest, "fastest_floor_us": best,
             "counted": f"{len(fields)} 2D fields, {len(ffts)} KernelFFT, {len(kernels)} 2D Gaussian kernels"}
 
 
