@@ -55,6 +55,7 @@ def opened(page, url, server):
     errors = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("requestfailed", lambda r: errors.append(f"request failed: {r.url}"))
     page.goto(url)
     expect(page.locator(".tf-readout")).to_contain_text("step 0", timeout=20000)
     return server.pages[-1], errors
@@ -130,7 +131,11 @@ def test_an_unreadable_upload_is_named_on_the_page(explorer, page, tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"simulator": {"elements": [{"label": "x", "class": "NoSuchElement"}]}}))
     page.locator("input[type=file]").set_input_files(str(bad))
-    expect(page.locator(".tf-message")).to_contain_text("error", timeout=20000)
+    expect(page.locator(".tf-message")).to_contain_text("NoSuchElement", timeout=20000)
+    listed = tmp_path / "list.json"
+    listed.write_text("[]")
+    page.locator("input[type=file]").set_input_files(str(listed))
+    expect(page.locator(".tf-message")).to_contain_text("JSON object", timeout=20000)
     assert "field u" in shown.session.arch.labels  # the preset shown before is kept
 
 
@@ -141,11 +146,20 @@ def test_bad_input_at_the_shell_is_one_error_line(tmp_path, capsys):
         assert main(args) == 2
         err = capsys.readouterr().err
         assert err.startswith("error: ") and err.count("\n") == 1, err
+    mismatch = tmp_path / "mismatch.json"  # loads, but a stimulus of 20 cells feeds a field of 10
+    mismatch.write_text(json.dumps(dft.to_dict(dft.Architecture(
+        [dft.GaussStimulus1D("s", size=[1, 20], dtype=torch.float64), dft.NeuralField("u", size=[1, 10])],
+        {"u": [("s", "")]}))))
     for args in (["--field", "10", "--cartpole"], ["--cartpole", "no-such-controller"],
-                 ["--walker", "no-such-controller"], ["--presets", str(tmp_path / "missing")]):
+                 ["--walker", "no-such-controller"], ["--presets", str(tmp_path / "missing")], [str(mismatch)]):
         assert main(args) == 2, args
         err = capsys.readouterr().err
         assert err.startswith("error: ") and err.count("\n") == 1, err
+    for args in (["--field", "10", "--port", "70000"], ["--seed", str(2**64)]):  # refused by the parser
+        with pytest.raises(SystemExit) as stop:
+            main(args)
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1, err
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
@@ -367,3 +381,69 @@ def test_the_screenshot_command_saves_the_running_page(tmp_path):
 
     with Image.open(tmp_path / "cartpole-handtuned.png") as shot:
         assert shot.size[0] >= 1000 and shot.size[1] >= 500
+
+
+def test_a_session_refuses_what_would_break_its_run():
+    session = Session(one_field(20))
+    with pytest.raises(ValueError, match="time constant"):
+        session.set("field u.tau", 0.0)
+    assert min(sl.low for sl in session.sliders() if sl.name == "tau") > 0
+    for key in ("field u.size", "nobody.h", "field u"):
+        with pytest.raises(ValueError, match="no parameter"):
+            session.value(key)
+    broken = dft.Architecture([dft.GaussStimulus1D("s", size=[1, 20], dtype=torch.float64),
+                               dft.NeuralField("u", size=[1, 10], dtype=torch.float64)], {"u": [("s", "")]})
+    with pytest.raises(ValueError, match="cannot step"):
+        Session(broken)
+
+
+def test_reset_repeats_the_noise_and_a_restart_begins_a_new_recording():
+    session = Session(one_field(20), seed=3)
+    recording = Recording()
+    session.step(5)
+    first = session.fields()["field u"]["activation"]
+    for _ in range(3):
+        recording.add(session)
+        session.step(1)
+    session.reset()
+    session.step(5)
+    assert np.array_equal(session.fields()["field u"]["activation"], first)
+    recording.add(session)
+    assert list(recording.arrays()["time"]) == [5]
+
+
+def test_one_cell_fields_are_drawn_as_bars():
+    """A page of DCCS (its decision nodes are one cell each), built in a process of its own: a
+    page made outside a server would set Panel to load its resources from a CDN for the rest
+    of this process."""
+    code = f"""
+import json, torch
+from torchfield import dft
+from torchfield.explore.app import Page
+from torchfield.explore.session import Session
+arch = dft.load({str(PRESETS / "presetDCCS_young.json")!r}, dtype=torch.float64)
+page = Page(Session(arch, compiled=False))
+page.advance(3)
+fields = page.session.fields()
+print(json.dumps({{"nodes": page.nodes, "plotted": sorted(page.sources), "bars": list(page.node_source.data["u"]),
+                  "values": [float(fields[n]["activation"][0, 0]) for n in page.nodes],
+                  "one_cell": [k for k in arch.fields() if tuple(arch[k].size) == (1, 1)]}}))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    found = json.loads(done.stdout.strip().splitlines()[-1])
+    assert found["nodes"] and found["nodes"] == found["one_cell"]
+    assert not set(found["nodes"]) & set(found["plotted"]) and found["bars"] == found["values"]
+
+
+def test_a_gif_draws_at_most_its_limit_of_frames(tmp_path):
+    from PIL import Image
+
+    session = Session(one_field(20))
+    recording = Recording()
+    for _ in range(12):
+        session.step(1)
+        recording.add(session)
+    recording.gif(tmp_path / "run.gif", limit=4)
+    with Image.open(tmp_path / "run.gif") as gif:
+        assert gif.n_frames == 4

@@ -216,8 +216,8 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"error: {message} (see `{self.prog} --help`)\n")
 
 
-def at_least(low: int) -> Callable[[str], int]:
-    """argparse type: a whole number of at least ``low``."""
+def at_least(low: int, high: int | None = None) -> Callable[[str], int]:
+    """argparse type: a whole number of at least ``low`` (and at most ``high``, where given)."""
 
     def whole(text: str) -> int:
         try:
@@ -226,9 +226,11 @@ def at_least(low: int) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high}, got {value}")
         return value
 
-    whole.__name__ = f"int >= {low}"
+    whole.__name__ = f"int >= {low}" if high is None else f"int in [{low}, {high}]"
     return whole
 
 

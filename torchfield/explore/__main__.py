@@ -50,9 +50,9 @@ def parser() -> argparse.ArgumentParser:
                    help="the simplest walker under a chapter-4 controller (smnf-tuned when none is named)")
     p.add_argument("--presets", type=Path, default=None, metavar="DIR",
                    help="a folder whose JSON presets join the menu (cosivina's, say)")
-    p.add_argument("--port", type=at_least(1), default=5006, help="the port on 127.0.0.1")
+    p.add_argument("--port", type=at_least(1, 65535), default=5006, help="the port on 127.0.0.1")
     p.add_argument("--steps-per-frame", type=at_least(1), default=1, help="steps a running page makes per frame")
-    p.add_argument("--seed", type=at_least(0), default=0, help="seeds the noise")
+    p.add_argument("--seed", type=at_least(0, 2**63 - 1), default=0, help="seeds the noise")
     p.add_argument("--eager", action="store_true", help="step without compiling (slower, nothing to build)")
     p.add_argument("--screenshot", type=Path, default=None, metavar="DIR",
                    help="run the page for a few seconds in headless Chromium, save DIR/<view>.png and exit "
@@ -61,8 +61,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def port_free(port: int, address: str = "127.0.0.1") -> bool:
-    """Whether ``port`` on ``address`` can be listened on now."""
+    """Whether ``port`` on ``address`` can be listened on now (as the server binds it: with
+    ``SO_REUSEADDR``, so the closing connections of a server just stopped do not count)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((address, port))
         except OSError:
@@ -90,11 +92,22 @@ def serve(live: Live | dft.Architecture, *, port: int, steps_per_frame: int = 1,
     def make() -> Any:
         page = Page(pages[-1].session if pages else live, steps_per_frame=steps_per_frame)
         pages.append(page)
-        return page.view()
+        view = page.view()
+
+        def closed(context: Any) -> None:  # a tab closed: its frames stop and its page goes
+            page.running = False
+            page.callback.stop()
+            if page in pages and len(pages) > 1:
+                pages.remove(page)
+
+        pn.state.on_session_destroyed(closed)
+        return view
 
     pn.extension()
+    # a closed tab's session ends within about two seconds (Bokeh's default is 15 s and more)
     server = pn.serve({"/": make}, port=port, address="127.0.0.1", show=False, threaded=threaded,
-                      title="torchfield explorer", verbose=False)
+                      title="torchfield explorer", verbose=False, unused_session_lifetime_milliseconds=1000,
+                      check_unused_sessions_milliseconds=1000)
     server.pages = pages
     return server
 
@@ -104,20 +117,26 @@ def screenshot(live: Live, folder: Path, name: str, *, seconds: float = 3.0, ste
     and save the page as ``folder/name.png``. Returns the path.
 
     Raises:
-        ValueError: playwright is not installed (the ``dev`` extra).
+        ValueError: playwright is not installed (the ``dev`` extra), ``$CHROMIUM`` names no
+            file, the browser cannot start, or ``folder/name.png`` exists already.
     """
     try:
-        from playwright.sync_api import sync_playwright
+        from playwright.sync_api import Error, sync_playwright
     except ImportError:
         raise ValueError("--screenshot drives a browser with playwright: pip install -e \".[dev]\"") from None
+    named = os.environ.get("CHROMIUM")
+    if named is not None and not Path(named).exists():
+        raise ValueError(f"$CHROMIUM names {named!r}, which does not exist; point it at a Chromium executable")
+    target = folder / f"{name}.png"
+    if target.exists():
+        raise ValueError(f"{target} exists already; remove it or choose another folder")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     folder.mkdir(parents=True, exist_ok=True)
-    target = folder / f"{name}.png"
     logging.getLogger("bokeh.server.views.ws").setLevel(logging.ERROR)  # the page's socket closes first
     server = serve(live, port=port, steps_per_frame=steps_per_frame, threaded=True)
-    executable = os.environ.get("CHROMIUM", CHROMIUM)
+    executable = named or CHROMIUM
     try:
         time.sleep(1.0)
         with sync_playwright() as pw:
@@ -132,6 +151,8 @@ def screenshot(live: Live, folder: Path, name: str, *, seconds: float = 3.0, ste
             page.wait_for_timeout(800)
             page.screenshot(path=str(target), full_page=True)
             browser.close()
+    except Error as err:  # no browser, or one that would not start
+        raise ValueError(f"the browser failed: {str(err).splitlines()[0]}") from None
     finally:
         server.stop()
     return target
@@ -157,7 +178,8 @@ def _shown(args: argparse.Namespace) -> tuple[Live, str]:
     if args.field is not None:
         options[f"{args.field} cells"] = lambda: one_field(args.field)
         name = f"{args.field} cells"
-        return Session(one_field(args.field), seed=args.seed, compiled=compiled, menu=options, choice=name), "field"
+        return (Session(one_field(args.field), seed=args.seed, compiled=compiled, menu=options, choice=name),
+                f"field-{args.field}")
     first = next(iter(options))
     return Session(options[first](), seed=args.seed, compiled=compiled, menu=options, choice=first), "menu"
 

@@ -94,21 +94,28 @@ class Page:
     def restart(self) -> None:
         self.running = False
         self.session.reset()
+        self.recording.clear()
         self.redraw()
 
     def tick(self) -> None:
-        """One frame: a running page steps and redraws."""
+        """One frame: a running page steps and redraws; another page of the same run redraws
+        when the run has moved."""
         if self.running:
             self.frames += 1
+            if self._times and self.session.time < self._times[-1][1]:
+                self._times = []  # the run started again (a start slider): rates from here
             self._times.append((time.perf_counter(), self.session.time))
             del self._times[:-30]  # the rates over the last 30 frames
             self.advance(self.steps.value)
+        elif self.session.time != self._drawn:
+            self.redraw()
 
     def load(self, arch: dft.Architecture, name: str = "architecture") -> None:
         """Show ``arch`` instead, from ``init()``."""
-        menu = self.session.menu if isinstance(self.session, Session) else None
-        compiled = self.session.compiled if isinstance(self.session, Session) else True
-        self.show(Session(arch, compiled=compiled, menu=menu, choice=name))
+        dft_view = isinstance(self.session, Session)
+        menu = self.session.menu if dft_view else None
+        compiled, seed = (self.session.compiled, self.session.seed) if dft_view else (True, 0)
+        self.show(Session(arch, seed=seed, compiled=compiled, menu=menu, choice=name))
 
     def show(self, live: Live) -> None:
         """Show ``live`` instead (a new recording begins)."""
@@ -129,8 +136,14 @@ class Page:
             self.picture = pn.pane.PNG(png(picture), width=width, height=height, css_classes=["tf-picture"])
             plots.append(pn.Column(pn.pane.Markdown(f"**{self.session.title}**"), self.picture))
         dft_view = isinstance(self.session, Session)
-        for label, values in self.session.fields().items():
+        fields = self.session.fields()
+        self._shapes = {label: values["activation"].shape for label, values in fields.items()}
+        self._drawn = self.session.time
+        self.nodes = [label for label, values in fields.items() if values["activation"].size == 1]
+        for label, values in fields.items():
             u = values["activation"]
+            if label in self.nodes:
+                continue
             if u.shape[0] == 1:
                 x = np.arange(1, u.shape[1] + 1)
                 source = ColumnDataSource({"x": x, "u": u[0], "f": values.get("output", u)[0]})
@@ -146,6 +159,14 @@ class Page:
                 fig.image("image", source=source, x=0, y=0, dw=u.shape[1], dh=u.shape[0], palette="Viridis256",
                           level="image")
             self.sources[label] = source
+            plots.append(pn.pane.Bokeh(fig))
+        self.node_source = None
+        if self.nodes:  # one-cell fields (a model's decisions, say) as bars side by side
+            self.node_source = ColumnDataSource({"x": self.nodes, "u": self._node_values(fields)})
+            fig = figure(title="one-cell fields", height=220, width=520, x_range=self.nodes,
+                         **({"y_range": (-15, 15)} if dft_view else {}))
+            fig.vbar(x="x", top="u", width=0.7, source=self.node_source)
+            fig.xaxis.major_label_orientation = 0.8
             plots.append(pn.pane.Bokeh(fig))
         self.plots[:] = plots
         cards = {}
@@ -173,11 +194,20 @@ class Page:
 
     def redraw(self) -> None:
         """Send the fields to the page (the readout a few times a second: text costs more to redraw)."""
+        fields = self.session.fields()
+        if {label: values["activation"].shape for label, values in fields.items()} != self._shapes:
+            self._build()  # the run's fields changed: new plots
+            return
+        self._drawn = self.session.time
         with pn.io.hold():
             if self.picture is not None:
                 self.picture.object = png(self.session.picture())
-            for label, values in self.session.fields().items():
+            if self.node_source is not None:
+                self.node_source.data.update(u=self._node_values(fields))
+            for label, values in fields.items():
                 u = values["activation"]
+                if label in self.nodes:
+                    continue
                 if u.shape[0] == 1:
                     self.sources[label].data.update(u=u[0], f=values.get("output", u)[0])
                 else:
@@ -187,6 +217,9 @@ class Page:
                 self._shown = now
                 self.readout.object = self._readout()
                 self.numbers.object = self._numbers()
+
+    def _node_values(self, fields: dict[str, dict[str, np.ndarray]]) -> list[float]:
+        return [float(fields[label]["activation"].ravel()[0]) for label in self.nodes]
 
     def rates(self) -> tuple[float, float]:
         """``(frames, steps)`` per second of wall time over the last frames of a running page."""
@@ -209,8 +242,9 @@ class Page:
             return
         try:
             live = self.session.choose(event.new)
-        except (ValueError, OSError) as err:
+        except (ValueError, TypeError, OSError) as err:
             self.message.object = f"**error:** cannot show {event.new}: {err}"
+            self.menu.value = self.session.choice  # the menu names what the page shows
             return
         self.message.object = f"showing {event.new}"
         self.show(live)
@@ -233,16 +267,19 @@ class Page:
 
     def _uploaded(self, event: Any) -> None:
         try:
-            arch = dft.load(json.loads(bytes(event.new).decode()), dtype=torch.float64)
-        except (ValueError, UnicodeDecodeError) as err:
+            data = json.loads(bytes(event.new).decode())
+            if not isinstance(data, dict):
+                raise ValueError(f"a preset is a JSON object (cosivina's), not a {type(data).__name__}")
+            arch = dft.load(data, dtype=torch.float64)
+            self.load(arch, str(self.upload.filename).removesuffix(".json"))
+        except (ValueError, TypeError, UnicodeDecodeError) as err:
             self.message.object = f"**error:** cannot load {self.upload.filename}: {err}"
             return
         self.message.object = f"loaded {self.upload.filename}"
-        self.load(arch, str(self.upload.filename).removesuffix(".json"))
 
     def view(self) -> pn.viewable.Viewable:
         """The page's layout, with its periodic callback started."""
-        pn.state.add_periodic_callback(self.tick, period=FRAME_MS)
+        self.callback = pn.state.add_periodic_callback(self.tick, period=FRAME_MS)
         buttons = pn.Row(self.run_button, self.pause_button, self.step_button, self.reset_button)
         exports = pn.Row(self.record, self.save_npz, self.save_gif)
         side = pn.Column(buttons, self.steps, self.readout, self.numbers, self.menu, self.upload, self.download,

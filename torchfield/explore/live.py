@@ -93,7 +93,11 @@ def view(name: str, choice: str | None = None) -> Live:
         known = ", ".join(sorted(found)) or "none"
         raise ValueError(f"no explorer view {name!r} is registered (registered: {known}); the project's views "
                          f"come with its install: pip install -e \".[explore]\"")
-    live = found[name](choice)
+    try:
+        live = found[name](choice)
+    except ImportError as err:  # a view's own dependencies (the plants' Gymnasium envs)
+        raise ValueError(f"the {name} view needs {err.name or 'a missing package'}: "
+                         f"pip install -e \".[explore]\"") from None
     if not isinstance(live, Live):
         raise TypeError(f"the view {name!r} gave a {type(live).__name__}, which lacks the torchfield.explore.Live "
                         "methods")

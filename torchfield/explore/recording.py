@@ -18,6 +18,7 @@ import numpy as np
 from .live import Live
 
 FRAMES = 1000  # snapshots kept: at 30 frames a second, the last half minute
+GIF_FRAMES = 200  # a GIF draws at most this many snapshots, evenly spaced (each takes about 70 ms)
 
 
 class Recording:
@@ -39,7 +40,10 @@ class Recording:
         self.snapshots.clear()
 
     def add(self, live: Live) -> None:
-        """A snapshot of ``live`` now (arrays copied)."""
+        """A snapshot of ``live`` now (arrays copied). A run that started again (its step not
+        after the last snapshot's) begins a new recording: a recording holds one run."""
+        if self.snapshots and live.time <= self.snapshots[-1]["time"]:
+            self.snapshots.clear()
         fields = {label: {c: np.array(v, copy=True) for c, v in parts.items()}
                   for label, parts in live.fields().items()}
         picture = live.picture()
@@ -58,10 +62,12 @@ class Recording:
         if not self.snapshots:
             raise ValueError("nothing is recorded: turn Record on and run")
         first = self.snapshots[0]
-        keys = [(label, c) for label, parts in first["fields"].items() for c in parts]
-        for s in self.snapshots:
-            if [(label, c) for label, parts in s["fields"].items() for c in parts] != keys:
-                raise ValueError("the snapshots hold different fields; record one run at a time")
+        def layout(s: dict[str, Any]) -> list[tuple[str, str, tuple[int, ...]]]:
+            return [(label, c, v.shape) for label, parts in s["fields"].items() for c, v in parts.items()]
+
+        keys = [(label, c) for label, c, _ in layout(first)]
+        if any(layout(s) != layout(first) for s in self.snapshots):
+            raise ValueError("the snapshots hold different fields; record one run at a time")
         out = {"time": np.array([s["time"] for s in self.snapshots])}
         for label, c in keys:
             out[f"{label}.{c}"] = np.stack([s["fields"][label][c] for s in self.snapshots])
@@ -75,15 +81,19 @@ class Recording:
         """The recorded arrays (:meth:`arrays`) as a compressed ``.npz``."""
         np.savez_compressed(file, **self.arrays())
 
-    def images(self) -> list[np.ndarray]:
-        """Each snapshot drawn as an ``(H, W, 3)`` uint8 image: the picture, then each field
-        (1D: activation and output curves; 2D: the activation as an image), titled with the step."""
+    def images(self, limit: int | None = None) -> list[np.ndarray]:
+        """Each snapshot (at most ``limit``, evenly spaced) drawn as an ``(H, W, 3)`` uint8
+        image: the picture, then each field (1D: activation and output curves; 2D: the
+        activation as an image), titled with the step."""
         import matplotlib
 
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
         data = self.arrays()
+        if limit is not None and len(data["time"]) > limit:
+            keep = np.unique(np.linspace(0, len(data["time"]) - 1, limit).round().astype(int))
+            data = {k: v[keep] for k, v in data.items()}
         labels = list(self.snapshots[0]["fields"])
         panels = (["picture"] if "picture" in data else []) + labels
         fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 2.8), squeeze=False)
@@ -125,13 +135,14 @@ class Recording:
         plt.close(fig)
         return images
 
-    def gif(self, file: str | Path | IO[bytes], fps: float = 20.0) -> None:
-        """The run as an animated GIF of :meth:`images`, ``fps`` images a second, looping."""
+    def gif(self, file: str | Path | IO[bytes], fps: float = 20.0, limit: int = GIF_FRAMES) -> None:
+        """The run as an animated GIF of :meth:`images` (at most ``limit`` of them, evenly
+        spaced), ``fps`` images a second, looping."""
         from PIL import Image
 
         if not fps > 0:
             raise ValueError(f"`fps` must be > 0, got {fps!r}")
-        frames = [Image.fromarray(a) for a in self.images()]
+        frames = [Image.fromarray(a) for a in self.images(limit)]
         frames[0].save(file, format="GIF", save_all=True, append_images=frames[1:], duration=round(1000 / fps), loop=0)
 
     def pngs(self, folder: str | Path) -> list[Path]:

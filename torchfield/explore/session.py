@@ -23,10 +23,13 @@ from .live import Slider
 
 
 def _range(name: str, value: float) -> tuple[float, float]:
-    """A slider's range around ``value``: widths and time constants stay positive, the rest
-    reach as far below zero as above."""
+    """A slider's range around ``value``: time constants stay above zero (a twentieth of their
+    value, at least 0.1), widths and steepness at zero or above, the rest reach as far below
+    zero as above."""
     span = max(abs(value) * 2.0, 1.0)
-    if name.startswith(("sigma", "tau", "beta", "cutoff", "padding")):
+    if name.startswith("tau"):
+        return max(value / 20.0, 0.1), max(value * 3.0, 1.0)
+    if name.startswith(("sigma", "beta", "cutoff", "padding")):
         return 0.0, max(value * 3.0, 1.0)
     return -span, span
 
@@ -52,6 +55,11 @@ class Session:
         self.generator = torch.Generator().manual_seed(seed)
         self.steps_per_second = math.nan
         self._pending: dict[str, float] = {}
+        try:  # an architecture that loads but cannot step (an input of the wrong size) is refused here
+            with torch.no_grad():
+                arch.run(1, record=[])
+        except (ValueError, RuntimeError) as err:
+            raise ValueError(f"the architecture cannot step: {err}") from None
         self.reset()
 
     @property
@@ -60,7 +68,8 @@ class Session:
         return self.run.steps
 
     def reset(self) -> None:
-        """Back to ``init()`` with the current parameters."""
+        """Back to ``init()`` with the current parameters, the noise seeded as at the start."""
+        self.generator.manual_seed(self.seed)
         with torch.no_grad():
             self.run = self.arch.run(0, record=[], compiled=self.compiled)["run"]
         self._pending = {}
@@ -87,18 +96,26 @@ class Session:
                     out.append(Slider(e.label, name, float(value), *_range(name, float(value))))
         return out
 
+    def _parameter(self, key: str) -> tuple[str, str]:
+        label, _, name = key.rpartition(".")
+        if label not in self.arch.index or name not in self.arch[label].numbers or \
+                getattr(self.arch[label], name).ndim != 0:
+            raise ValueError(f"no parameter {key!r}; the parameters are 'label.name' of the architecture's "
+                             "elements, one number each (as the sliders list them)")
+        return label, name
+
     def value(self, key: str) -> float:
         """The current value of ``"label.parameter"``."""
-        label, _, name = key.rpartition(".")
+        label, name = self._parameter(key)
         return float(getattr(self.arch[label], name).detach())
 
     def set(self, key: str, value: float) -> None:
         """Set ``"label.parameter"`` to ``value`` from the next step on, and in the architecture."""
-        label, _, name = key.rpartition(".")
-        if label not in self.arch.index or name not in self.arch[label].numbers:
-            raise ValueError(f"no parameter {key!r}; the parameters are 'label.name' of the architecture's elements")
+        label, name = self._parameter(key)
         if not math.isfinite(value):
             raise ValueError(f"`{key}` must be a finite number, got {value!r}")
+        if name.startswith("tau") and value <= 0:
+            raise ValueError(f"`{key}` is a time constant and must be > 0, got {value!r}")
         with torch.no_grad():
             getattr(self.arch[label], name).fill_(float(value))
         self._pending[key] = float(value)
