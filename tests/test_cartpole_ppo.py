@@ -1,6 +1,7 @@
 """The PPO baseline: equal env-step accounting, PPO's actor as a controller, its reward as F1, and a
 table that comes from the chapter's evaluation code."""
 
+import functools
 import json
 import math
 import re
@@ -27,8 +28,18 @@ TINY = ["--steps", "8000", "--population", "2", "--starts", "thesis", "--plants"
         "--points", "1", "--epochs", "1", "--batch-size", "200"]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def short_robustness():
+    """Every scoring here, the command's and the tests' own, runs the held-out robustness for 4 s
+    (held up over the final 2 s) rather than 10 s: the tests compare those scores with each other
+    and with the table, never with a recorded value."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(bp, "robustness", functools.partial(bp.robustness, t_end=4.0))
+        yield
+
+
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
+def tiny(tmp_path_factory, short_robustness):
     """One end-to-end run of the command at a tiny budget: 2 generations x 2 x 5 starts x 1 plant x 400 steps."""
     out = tmp_path_factory.mktemp("ppo")
     bp.main([*TINY, "--seed", "0", "--out", str(out)])

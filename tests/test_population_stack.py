@@ -112,7 +112,9 @@ torch.set_default_dtype(torch.float64)
 from plants import CartPole, compiled
 from train.cartpole.controllers import evolvable
 from train.cartpole.problem import start_states
+from train.problems import rollout
 from train.problems.rollout import ClosedLoop
+rollout.POPULATION_CHUNK = 2  # a program of two unrolled steps: its compile time grows with the steps it unrolls
 built = []
 original = compiled._build
 compiled._build = lambda *a: (built.append(1), original(*a))[1]
@@ -136,7 +138,7 @@ print(json.dumps({"built": len(built), "gaps": gaps}))
 """
 
 
-@pytest.mark.xdist_group("compiled_population")  # beside the compiled walk's group: both compile for a minute
+@pytest.mark.xdist_group("compiled_population")  # beside the compiled walk's group: both compile for tens of seconds
 def test_a_compiled_population_equals_the_reference_for_every_parameter_set_and_plant(tmp_path):
     env = {**os.environ, "TORCHFIELD_COMPILE": "1", "TORCHFIELD_CACHE": str(tmp_path), "OMP_NUM_THREADS": "1",
            "PYTHONPATH": os.getcwd()}

@@ -51,9 +51,10 @@ def test_kmap_command_writes_the_map_and_figure(tmp_path):
 def test_haea_agrees_with_bisection(float64):
     from train.walker.kmap import disagreement, haea_gains
 
+    # both searches for the smallest gain with which each node walks 5 s
     v = torch.tensor([[0.1, -0.3], [0.3, -0.4], [0.3, -0.05], [0.0, -0.4]])
-    haea, ok = haea_gains(v, population=8, generations=20, t_walk=10.0)
-    bisect, ok_b = bisect_gains(v, t_walk=10.0, iterations=12)
+    haea, ok = haea_gains(v, population=8, generations=20, t_walk=5.0)
+    bisect, ok_b = bisect_gains(v, t_walk=5.0, iterations=12)
     assert ok.tolist() == ok_b.tolist() == [True, True, False, True]
     assert not disagreement(haea, bisect, rel=0.05).any()  # within 5% everywhere
     assert (haea[ok] >= bisect[ok] * 0.95).all()  # and HAEA found no walking gain below bisection's
