@@ -266,7 +266,7 @@ def test_the_menu_holds_the_built_architectures_and_a_folders_presets():
 
 def test_two_layers_select_the_stronger_stimulus():
     with torch.no_grad():
-        u = two_layers().run(600, generator=torch.Generator().manual_seed(0))["field u"][-1, 0]
+        u = two_layers().run(600, generator=torch.Generator().manual_seed(0), compiled=True)["field u"][-1, 0]
     peaks = (u > 0).nonzero().flatten()
     assert len(peaks) > 5 and abs(float(peaks.float().mean()) - 30) < 3  # stimulus A (at 30), not B (at 70)
 
