@@ -103,6 +103,12 @@ def serve(live: Live | dft.Architecture, *, port: int, steps_per_frame: int = 1,
         pn.state.on_session_destroyed(closed)
         return view
 
+    from bokeh.settings import settings
+
+    # the page's scripts and styles from this server, never a CDN: bokeh's own default is its
+    # CDN, which a page offline cannot reach, and Panel switches to that default while it
+    # lists some resources
+    settings.resources.set_value("server")
     pn.extension()
     # a closed tab's session ends within about two seconds (Bokeh's default is 15 s and more)
     server = pn.serve({"/": make}, port=port, address="127.0.0.1", show=False, threaded=threaded,

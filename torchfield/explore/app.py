@@ -246,8 +246,8 @@ class Page:
             self.message.object = f"**error:** cannot show {event.new}: {err}"
             self.menu.value = self.session.choice  # the menu names what the page shows
             return
-        self.message.object = f"showing {event.new}"
         self.show(live)
+        self.message.object = f"showing {event.new}"  # once the page shows it
 
     def _npz(self) -> io.BytesIO | None:
         return self._export(self.recording.npz)
