@@ -51,7 +51,21 @@ def explorer():
     server.stop()
 
 
+def _from_panel(route) -> None:
+    """A request for Panel's CDN answered from the copy Panel installs: inside the whole suite,
+    Panel sometimes points a page's stylesheets at its CDN, which this machine cannot reach."""
+    import panel
+
+    tail = route.request.url.split("/dist/", 1)[-1].split("?")[0]
+    local = Path(panel.__file__).parent / "dist" / tail
+    if local.is_file():
+        route.fulfill(path=str(local))
+    else:
+        route.abort()
+
+
 def opened(page, url, server):
+    page.route("https://cdn.holoviz.org/**", _from_panel)
     errors = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     page.on("pageerror", lambda e: errors.append(str(e)))

@@ -13,20 +13,23 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-import panel as pn
-import torch
-from bokeh.models import ColumnDataSource
-from bokeh.plotting import figure
+os.environ.setdefault("BOKEH_RESOURCES", "server")  # the page's resources from its own server (below)
 
-from .. import dft
-from .live import Live
-from .recording import Recording, to_bytes
-from .session import Session
+import numpy as np  # noqa: E402
+import panel as pn  # noqa: E402
+import torch  # noqa: E402
+from bokeh.models import ColumnDataSource  # noqa: E402
+from bokeh.plotting import figure  # noqa: E402
+
+from .. import dft  # noqa: E402
+from .live import Live  # noqa: E402
+from .recording import Recording, to_bytes  # noqa: E402
+from .session import Session  # noqa: E402
 
 READOUT_S = 0.25  # the readout's text is redrawn at most every 0.25 s
 FRAME_MS = 25  # a frame asked for every 25 ms: the callbacks and the browser make it about 30 a second
