@@ -12,6 +12,7 @@ declaring an entry point in that group.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -72,6 +73,39 @@ class Live(Protocol):
     def readout(self) -> dict[str, float]: ...
 
     def choose(self, name: str) -> Live: ...
+
+
+class StartSettings:
+    """The settings of a view whose sliders set where its run starts: ``start.<name>`` for each
+    name of ``ranges`` (name -> ``(low, high)``), the values in ``self.start``; setting one
+    starts the run again (``self.reset()``). A plant view inherits :meth:`sliders`,
+    :meth:`value` and :meth:`set` from here."""
+
+    ranges: dict[str, tuple[float, float]]
+    start: dict[str, float]
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def sliders(self) -> list[Slider]:
+        return [Slider("start", n, self.start[n], *self.ranges[n]) for n in self.ranges]
+
+    def value(self, key: str) -> float:
+        return self.start[self._name(key)]
+
+    def set(self, key: str, value: float) -> None:
+        """Set a start component (``"start.theta"``, ...) and start the run again from it."""
+        name = self._name(key)
+        if not math.isfinite(value):
+            raise ValueError(f"`{key}` must be a finite number, got {value!r}")
+        self.start[name] = float(value)
+        self.reset()
+
+    def _name(self, key: str) -> str:
+        label, _, name = key.partition(".")
+        if label != "start" or name not in self.ranges:
+            raise ValueError(f"no setting {key!r}; the settings are {', '.join('start.' + n for n in self.ranges)}")
+        return name
 
 
 def views() -> dict[str, Callable[[str | None], Live]]:

@@ -20,7 +20,7 @@ import torch
 from plants.cartpole import DT
 from plants.envs.cartpole import CartPoleTask
 from plants.envs.rendering import draw_cartpole
-from torchfield.explore.live import Slider
+from torchfield.explore.live import StartSettings
 
 from ..problems.fitness import F1_WORST, f1_cost
 from .experiments import available, load_controller
@@ -31,7 +31,7 @@ RANGES = {"x": (-2.0, 2.0), "theta": (-math.pi, math.pi), "x_dot": (-2.0, 2.0), 
 PICTURE = (240, 360)  # (height, width) of the drawing sent each frame
 
 
-class CartPoleLive:
+class CartPoleLive(StartSettings):
     """The closed loop of controller ``controller`` from ``start`` ``(x, theta, x_dot, theta_dot)``
     (a :class:`torchfield.explore.Live`).
 
@@ -53,6 +53,7 @@ class CartPoleLive:
         ref = next(iter(self.controller.parameters()), None)
         self.dtype = ref.dtype if ref is not None else torch.float32
         self.task = CartPoleTask()
+        self.ranges = RANGES
         self.start = dict(zip(NAMES, start))
         self.steps_per_second = math.nan
         self.reset()
@@ -90,26 +91,6 @@ class CartPoleLive:
         """F1 over the steps so far (NaN before the first): ``100 - 100 / (pi^4 + 2)`` times the
         mean of ``theta^4 + |x| / 10`` over the states after each step."""
         return math.nan if self.steps == 0 else 100.0 - 100.0 / F1_WORST * self.cost / self.steps
-
-    def sliders(self) -> list[Slider]:
-        return [Slider("start", n, self.start[n], *RANGES[n]) for n in NAMES]
-
-    def value(self, key: str) -> float:
-        return self.start[self._name(key)]
-
-    def set(self, key: str, value: float) -> None:
-        """Set a start component (``"start.theta"``, ...) and start again from it."""
-        name = self._name(key)
-        if not math.isfinite(value):
-            raise ValueError(f"`{key}` must be a finite number, got {value!r}")
-        self.start[name] = float(value)
-        self.reset()
-
-    def _name(self, key: str) -> str:
-        label, _, name = key.partition(".")
-        if label != "start" or name not in NAMES:
-            raise ValueError(f"no setting {key!r}; the settings are {', '.join('start.' + n for n in NAMES)}")
-        return name
 
     def fields(self) -> dict[str, dict[str, np.ndarray]]:
         """The controller's state as a field: ``(1, cells)``; none for a controller without one."""

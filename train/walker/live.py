@@ -21,7 +21,7 @@ import torch
 
 from plants.envs.rendering import draw_walker
 from plants.walker import V0
-from torchfield.explore.live import Slider
+from torchfield.explore.live import StartSettings
 
 from .controllers import NAMES, walker
 
@@ -31,7 +31,7 @@ PICTURE = (240, 360)  # (height, width) of the drawing sent each frame
 RANGES = {"theta": (0.0, 0.6), "theta_dot": (-0.6, 0.0)}  # the basin grid's region
 
 
-class WalkerLive:
+class WalkerLive(StartSettings):
     """The walk of controller ``controller`` from the Poincare point ``start`` ``(theta+, theta_dot+)``
     (a :class:`torchfield.explore.Live`).
 
@@ -48,6 +48,7 @@ class WalkerLive:
         self.choice, self.choices = controller, list(NAMES)
         self.title = f"walker: {controller}"
         self.walker = walker(controller)
+        self.ranges = RANGES
         self.start = {"theta": start[0], "theta_dot": start[1]}
         self.steps_per_second = math.nan
         self.reset()
@@ -81,26 +82,6 @@ class WalkerLive:
         began = time.perf_counter()
         self.steps = min(self.steps + steps, self.last)
         self.steps_per_second = steps / max(time.perf_counter() - began, 1e-9)
-
-    def sliders(self) -> list[Slider]:
-        return [Slider("start", n, self.start[n], *RANGES[n]) for n in RANGES]
-
-    def value(self, key: str) -> float:
-        return self.start[self._name(key)]
-
-    def set(self, key: str, value: float) -> None:
-        """Set ``"start.theta"`` or ``"start.theta_dot"`` and walk again from there."""
-        name = self._name(key)
-        if not math.isfinite(value):
-            raise ValueError(f"`{key}` must be a finite number, got {value!r}")
-        self.start[name] = float(value)
-        self.reset()
-
-    def _name(self, key: str) -> str:
-        label, _, name = key.partition(".")
-        if label != "start" or name not in RANGES:
-            raise ValueError(f"no setting {key!r}; the settings are start.theta and start.theta_dot")
-        return name
 
     def fields(self) -> dict[str, dict[str, np.ndarray]]:
         """The SMNF's representation layer now, ``(n, n)``; none for a controller without a field."""
