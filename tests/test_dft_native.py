@@ -146,16 +146,17 @@ def test_the_c_loop_in_float32():
     assert_same(fast, eager, 2e-5)
 
 
-def test_elements_without_a_c_form_are_looped_by_torch_compile():
+def test_an_element_the_c_loop_cannot_step_is_compiled_by_torch_compile():
+    """A whole-field kernel reading a (1, 1) input (broadcast by the stacked step) has no C
+    form, and it cannot be scanned: each step is one torch.compile program."""
     arch = dft.Architecture([
-        dft.GaussStimulus2D("s", size=[4, 6], sigmaY=1.0, sigmaX=1.0, amplitude=3.0, positionY=2.0, positionX=3.0,
-                            dtype=F64),
-        dft.NeuralField("u", size=[4, 6], tau=5.0, h=-1.0, dtype=F64),
-        dft.Transpose("t", size=[6, 4], dtype=F64),
-    ], {"u": [("s", "")], "t": [("u", "output")]})
+        dft.BoostStimulus("b", amplitude=0.5, dtype=F64),
+        dft.NeuralField("u", size=[1, 8], tau=5.0, h=-1.0, dtype=F64),
+        dft.KernelFFT("k", size=[1, 8], sigmaExc=1.5, amplitudeExc=2.0, dtype=F64),
+    ], {"u": [("b", ""), ("k", "")], "k": [("b", "")]})
     with torch.no_grad():
-        fast = arch.run(5, record=["u", "t"], compiled=True)
-        eager = arch.run(5, record=["u", "t"])
+        fast = arch.run(5, record=["u", "k"], compiled=True)
+        eager = arch.run(5, record=["u", "k"])
     assert arch.plan().native is False
     assert_same(fast, eager, 1e-12)
 

@@ -275,8 +275,8 @@ class Architecture(nn.Module):
                       changes: Mapping[int, Mapping[str, Any]], generator: torch.Generator | None
                       ) -> tuple[Run, dict[str, list[Tensor]]]:
         """The steps between parameter changes as compiled programs: one loop over the steps
-        each, or one compiled step per step where gradients are recorded or an element cannot
-        be looped (:attr:`~torchfield.dft.element.Element.loops`). The noise comes from
+        each, or one compiled step per step where gradients are recorded or where neither the
+        C loop nor a ``scan`` can loop an element (:attr:`~torchfield.dft.element.Element.loops`). The noise comes from
         a counter keyed from ``generator`` (:mod:`~torchfield.dft.counter`)."""
         plan = self.plan()
         keys = plan.keys(run_key(generator), current.batch)
@@ -290,7 +290,10 @@ class Architecture(nn.Module):
             if not len(numbers):
                 continue
             tensors = [v for part in (current.state, current.stacked) for d in part for v in d.values()]
-            if not plan.loops or torch.is_grad_enabled() and any(v.requires_grad for v in tensors):
+            looped = None
+            if not (torch.is_grad_enabled() and any(v.requires_grad for v in tensors)):
+                looped = plan.loop(current.state, current.prep, current.stacked, self.dt, keys, numbers, record)
+            if looped is None:
                 states = current.state
                 for number in numbers:  # each step's number its own tensor: a view would change the
                     # storage offset the program is compiled for, step by step
@@ -298,7 +301,7 @@ class Architecture(nn.Module):
                     for (key, _, _), (label, component) in zip(wanted, record):
                         traces[key].append(plan.value(states, label, component)[None])
             else:
-                states, ys = plan.loop(current.state, current.prep, current.stacked, self.dt, keys, numbers, record)
+                states, ys = looped
                 for (key, _, _), y in zip(wanted, ys):
                     traces[key].append(y)
             current = Run(states, current.prep, current.params, current.steps + len(numbers), current.stacked,

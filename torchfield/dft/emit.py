@@ -19,10 +19,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from .arithmetic import PointwiseProduct, ScaleInput, SumDimension, SumInputs
+from . import fftc, passes
+from .arithmetic import (ExpandDimension2D, PointwiseProduct, ScaleInput, SumAllDimensions, SumDimension, SumInputs,
+                         Transpose)
 from .element import Element
 from .fields import MemoryTrace, NeuralField
-from .kernels import GaussKernel1D, GaussKernel2D, LateralInteractions1D, MexicanHatKernel1D
+from .kernels import (GaussKernel1D, GaussKernel2D, KernelFFT, LateralInteractions1D, LateralInteractions2D,
+                      MexicanHatKernel1D)
 from .stimuli import NormalNoise
 
 
@@ -43,20 +46,40 @@ class Read:
         return self.rows * self.cols
 
     def at(self, i: str, size: tuple[int, int]) -> str:
-        """The value at cell ``i`` of an input to an element of ``size`` ``(rows, cols)``: an input
-        of that size, or a ``(1, 1)`` broadcast (as ``fit`` broadcasts it); any other shape is
-        left to the stacked step (which broadcasts a row or refuses it)."""
+        """The value at cell ``i`` (row ``r``, column ``c`` where :func:`_over` loops over both)
+        of an input to an element of ``size`` ``(rows, cols)``: an input of that size, or one
+        broadcast as ``fit`` broadcasts it (a ``(1, 1)``, a row ``(1, cols)``, a column
+        ``(rows, 1)``); any other shape is refused, as the stacked step refuses it."""
         if (self.rows, self.cols) == tuple(size):
             return f"{self.pointer}[{i}]"
         if self.cells == 1:
             return f"{self.pointer}[0]"
+        if (self.rows, self.cols) == (1, size[1]):
+            return f"{self.pointer}[c]"
+        if (self.rows, self.cols) == (size[0], 1):
+            return f"{self.pointer}[r]"
         raise Unsupported(f"an input of size {[self.rows, self.cols]} to an element of size {list(size)}")
+
+    def broadcast(self, size: tuple[int, int]) -> bool:
+        """Whether reading this input at an element of ``size`` needs the row and column."""
+        return (self.rows, self.cols) != tuple(size) and self.cells != 1
+
+
+def _over(size: tuple[int, int], reads: list[Read]) -> str:
+    """The loop head over the cells ``i`` of an element of ``size``: one loop, or a loop over
+    rows ``r`` and columns ``c`` where an input is a broadcast row or column (close it with
+    :func:`_end`)."""
+    if not any(r.broadcast(size) for r in reads):
+        return f"for (int64_t i = 0; i < {size[0] * size[1]}; i++) {{"
+    return (f"for (int64_t r = 0; r < {size[0]}; r++) for (int64_t c = 0; c < {size[1]}; c++) {{ "
+            f"const int64_t i = r * {size[1]} + c;")
 
 
 class Source(Protocol):
     """What an emitter reads its element's buffers from (:class:`~torchfield.dft.native.Program`)."""
 
     dt: float
+    real: str  # the C type of a value: "double" or "float"
 
     def component(self, label: str, name: str) -> str: ...
 
@@ -74,13 +97,20 @@ class Source(Protocol):
 
     def scratch(self, cells: int, kind: str = "real") -> str: ...
 
+    def array(self, label: str, table: Any, work: int) -> str: ...
 
-def _locals(reads: list[Read], size: tuple[int, int]) -> tuple[str, list[str]]:
-    """Declarations of ``reads`` as pointers ``x0, x1, ...``, and each one's value at cell ``i``
-    of an element of ``size``. They are not ``restrict``: an input may be one of the element's
-    own components (the compiler checks for overlap before it vectorises)."""
+    def need(self, helpers: str) -> None: ...
+
+    def stimuli(self, label: str) -> tuple[list[int], Read | None]: ...
+
+
+def _locals(reads: list[Read], size: tuple[int, int]) -> tuple[str, list[str], str]:
+    """Declarations of ``reads`` as pointers ``x0, x1, ...``, each one's value at cell ``i``
+    of an element of ``size``, and the loop head over the cells. They are not ``restrict``: an
+    input may be one of the element's own components (the compiler checks for overlap before
+    it vectorises)."""
     declare = "".join(f"const real *x{j} = {r.pointer}; " for j, r in enumerate(reads))
-    return declare, [Read(f"x{j}", r.rows, r.cols).at("i", size) for j, r in enumerate(reads)]
+    return declare, [Read(f"x{j}", r.rows, r.cols).at("i", size) for j, r in enumerate(reads)], _over(size, reads)
 
 
 def _cells(e: Element) -> int:
@@ -88,8 +118,10 @@ def _cells(e: Element) -> int:
 
 
 def _field(ctx: Source, e: NeuralField) -> str:
-    n, lab = _cells(e), e.label
-    declare, values = _locals([ctx.input(lab, j) for j in range(ctx.inputs(lab))], e.size)
+    lab = e.label
+    fixed, stimuli = ctx.stimuli(lab)  # the inputs that stay as they are, added up once
+    reads = [ctx.input(lab, j) for j in range(ctx.inputs(lab)) if j not in fixed]
+    declare, values, over = _locals(reads + ([stimuli] if stimuli else []), e.size)
     total = "(real)0" + "".join(f" + {v}" for v in values)
     u, out, s = (ctx.component(lab, c) for c in ("activation", "output", "inputSum"))
     return f"""{{
@@ -97,7 +129,7 @@ def _field(ctx: Source, e: NeuralField) -> str:
   const real rate = (real){ctx.dt!r} / {ctx.param(lab, "tau")}, h = {ctx.param(lab, "h")};
   const real beta = {ctx.param(lab, "beta")};
   real *u = {u}, *out = {out}, *s = {s};
-  for (int64_t i = 0; i < {n}; i++) {{
+  {over}
     const real total = {total};
     const real next = u[i] + rate * ((-u[i] + h) + total);
     u[i] = next; s[i] = total; out[i] = (real)1 / ((real)1 + EXP(-(beta * next)));
@@ -106,34 +138,32 @@ def _field(ctx: Source, e: NeuralField) -> str:
 
 
 def _sum_inputs(ctx: Source, e: SumInputs) -> str:
-    n, lab = _cells(e), e.label
-    declare, values = _locals([ctx.input(lab, j) for j in range(ctx.inputs(lab))], e.size)
+    lab = e.label
+    declare, values, over = _locals([ctx.input(lab, j) for j in range(ctx.inputs(lab))], e.size)
     total = "out[i] * (real)0" + "".join(f" + {v}" for v in values)
     return f"""{{
   {declare}
   real *out = {ctx.component(lab, "output")};
-  for (int64_t i = 0; i < {n}; i++) out[i] = {total};
+  {over} out[i] = {total}; }}
 }}"""
 
 
 def _scale(ctx: Source, e: ScaleInput) -> str:
-    n, lab = _cells(e), e.label
+    lab = e.label
     x = ctx.input(lab, 0)
     return f"""{{
   const real a = {ctx.param(lab, "amplitude")};
   real *out = {ctx.component(lab, "output")};
-  for (int64_t i = 0; i < {n}; i++) out[i] = a * {x.at("i", e.size)};
+  {_over(e.size, [x])} out[i] = a * {x.at("i", e.size)}; }}
 }}"""
 
 
 def _product(ctx: Source, e: PointwiseProduct) -> str:
-    n, lab = _cells(e), e.label
+    lab = e.label
     x, y = ctx.input(lab, 0), ctx.input(lab, 1)
-    if x.cells != y.cells:
-        raise Unsupported("a product of inputs of different sizes")
     return f"""{{
   real *out = {ctx.component(lab, "output")};
-  for (int64_t i = 0; i < {n}; i++) out[i] = {x.at("i", e.size)} * {y.at("i", e.size)};
+  {_over(e.size, [x, y])} out[i] = {x.at("i", e.size)} * {y.at("i", e.size)}; }}
 }}"""
 
 
@@ -166,7 +196,21 @@ def _sum_dimension(ctx: Source, e: SumDimension) -> str:
 }}"""
 
 
-BLOCK = 32  # the most outputs (four vectors of float32) a kernel pass keeps in registers over its taps
+VECTORS = 8  # the vectors of outputs a kernel pass keeps in registers over its taps (FMA latency x 2 ports)
+BLOCK = VECTORS * 8  # the most outputs of one block (vectors of float32)
+
+
+def _zeros() -> str:
+    return "vec " + ", ".join(f"a{k} = {{0}}" for k in range(VECTORS)) + ";"
+
+
+def _taps(p: str) -> str:
+    """Each output vector's next tap: ``wj`` times the vectors from ``p``."""
+    return " ".join(f"a{k} = a{k} + wj * load({p} + {k} * LANES);" for k in range(VECTORS))
+
+
+def _stores(acc: str) -> str:
+    return " ".join(f"store({acc} + {k} * LANES, a{k});" for k in range(VECTORS))
 
 
 def _pass_1d(ctx: Source, label: str, op: dict[str, Any], n: int, x: str, out: str) -> str:
@@ -186,17 +230,14 @@ def _pass_1d(ctx: Source, label: str, op: dict[str, Any], n: int, x: str, out: s
   for (int64_t i = 0; i < {right}; i++) pad[{left + n} + i] = {edge_right};
   for (int64_t i = 0; i < BLOCK; i++) pad[{left + n + right} + i] = 0;
   for (int64_t i0 = 0; i0 < {n}; i0 += BLOCK) {{
-    const vec w0 = (vec){{0}} + w[0];
-    vec a0 = w0 * load(pad + i0), a1 = w0 * load(pad + i0 + LANES);
-    vec a2 = w0 * load(pad + i0 + 2 * LANES), a3 = w0 * load(pad + i0 + 3 * LANES);
-    for (int64_t j = 1; j < {taps}; j++) {{
-      const vec wj = (vec){{0}} + w[j];
+    {_zeros()}
+    for (int64_t j = 0; j < {taps}; j++) {{
+      const vec wj = splat(w[j]);
       const real *p = pad + i0 + j;
-      a0 = a0 + wj * load(p); a1 = a1 + wj * load(p + LANES);
-      a2 = a2 + wj * load(p + 2 * LANES); a3 = a3 + wj * load(p + 3 * LANES);
+      {_taps("p")}
     }}
     real acc[BLOCK];
-    store(acc, a0); store(acc + LANES, a1); store(acc + 2 * LANES, a2); store(acc + 3 * LANES, a3);
+    {_stores("acc")}
     const int64_t stop = {n} - i0 < BLOCK ? {n} - i0 : BLOCK;
     for (int64_t q = 0; q < stop; q++) {out}[i0 + q] = acc[q];
   }}
@@ -210,7 +251,7 @@ def _kernel_1d(ctx: Source, e: GaussKernel1D | MexicanHatKernel1D) -> str:
     src = ctx.scratch(rows * cols)
     acc = ctx.scratch(cols)
     out = ctx.component(lab, "output")
-    fill = f"for (int64_t i = 0; i < {rows * cols}; i++) {src}[i] = {x.at('i', e.size)};"
+    fill = f"{_over(e.size, [x])} {src}[i] = {x.at('i', e.size)}; }}"
     body = _pass_1d(ctx, lab, ctx.prep(lab)["op"], cols, f"({src} + r * {cols})", acc)
     extra, tail = "", ""
     if isinstance(e, LateralInteractions1D):
@@ -231,44 +272,151 @@ def _kernel_1d(ctx: Source, e: GaussKernel1D | MexicanHatKernel1D) -> str:
 }}"""
 
 
-def _kernel_2d(ctx: Source, e: GaussKernel2D) -> str:
+def _zero(op: dict[str, Any]) -> bool:
+    """Whether a pass's weights are all 0 (an amplitude of 0): its output is 0."""
+    return bool((op["w"] == 0).all())
+
+
+def _separable(ctx: Source, label: str, y_op: dict[str, Any], x_op: dict[str, Any], size: tuple[int, int],
+               src: str, dest: str) -> str:
+    """A pass of ``y_op`` down the columns of the plane ``src``, then of ``x_op`` along its
+    rows, into the plane ``dest`` (planes of :func:`_stride` values a row); zeros where the
+    weights are 0."""
+    rows, cols = size
+    cp = _stride(ctx, cols)
+    if _zero(y_op) or _zero(x_op):
+        return f"memset({dest}, 0, {rows * cp} * sizeof(real));"
+    ctx.need(passes.HELPERS)
+    up, down = y_op["reach"]
+    left, right = x_op["reach"]
+    mid, zero, pad = ctx.scratch(rows * cp), ctx.scratch(cp), ctx.scratch(cp + left + right + 1)
+    return f"""memset({zero}, 0, {cp} * sizeof(real));
+  tf_down({src}, {mid}, {rows}, {cp}, {ctx.weights(label, y_op)}, {up}, {down}, {int(y_op["circular"])}, {zero});
+  tf_along({mid}, {dest}, {rows}, {cols}, {cp}, {ctx.weights(label, x_op)}, {left}, {right}, {int(x_op["circular"])},
+           {pad});"""
+
+
+def _stride(ctx: Source, cols: int) -> int:
+    """The values a row of a kernel's plane holds: ``cols`` rounded up to whole vectors."""
+    return fftc.padded(cols, ctx.real)
+
+
+def _plane_in(ctx: Source, e: Element) -> tuple[Read, str, str]:
+    """The input of a 2D kernel as a plane: the input itself where it is one (its size, rows of
+    whole vectors), else a copy broadcast to the size; and the statements that copy it."""
+    x = ctx.input(e.label, 0)
     rows, cols = e.size
+    cp = _stride(ctx, cols)
+    if (x.rows, x.cols) == (rows, cols) and cp == cols:
+        return x, x.pointer, ""
+    src = ctx.scratch(rows * cp)
+    return x, src, (f"for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cp}; c++) {{ "
+                    f"const int64_t i = r * {cols} + c; {src}[r * {cp} + c] = c < {cols} ? {x.at('i', e.size)} : 0; }}")
+
+
+def _plane_out(ctx: Source, e: Element, dest: str) -> tuple[str, str]:
+    """Where a kernel writes its plane (``dest`` itself where its rows are whole vectors, else a
+    scratch plane) and the statements that copy that plane to ``dest``."""
+    rows, cols = e.size
+    cp = _stride(ctx, cols)
+    if cp == cols:
+        return dest, ""
+    plane = ctx.scratch(rows * cp)
+    return plane, (f"for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++) "
+                   f"{dest}[r * {cols} + c] = {plane}[r * {cp} + c];")
+
+
+def _kernel_2d(ctx: Source, e: GaussKernel2D) -> str:
+    prep = ctx.prep(e.label)
+    _, src, fill = _plane_in(ctx, e)
+    plane, copy = _plane_out(ctx, e, ctx.component(e.label, "output"))
+    passes_ = _separable(ctx, e.label, prep["y"], prep["x"], e.size, src, plane)
+    return f"{{\n  {fill}\n  {passes_}\n  {copy}\n}}"
+
+
+def _sums(x: Read, size: tuple[int, int], vertical: str, horizontal: str) -> str:
+    """Statements that write the sums of ``x`` (broadcast to ``size``) down its columns to
+    ``vertical``, along its rows to ``horizontal`` and over all to ``total``."""
+    rows, cols = size
+    return f"""real total = 0;
+  for (int64_t c = 0; c < {cols}; c++) {vertical}[c] = 0;
+  for (int64_t r = 0; r < {rows}; r++) {{
+    real along = 0;
+    for (int64_t c = 0; c < {cols}; c++) {{ const int64_t i = r * {cols} + c; const real v = {x.at("i", size)};
+      along += v; {vertical}[c] += v; }}
+    {horizontal}[r] = along; total += along;
+  }}"""
+
+
+def _lateral_2d(ctx: Source, e: LateralInteractions2D) -> str:
+    lab, (rows, cols) = e.label, e.size
+    cp = _stride(ctx, cols)
+    prep = ctx.prep(lab)
+    x, src, fill = _plane_in(ctx, e)
+    exc, inh = ctx.scratch(rows * cp), ctx.scratch(rows * cp)
+    sums = _sums(x, e.size, ctx.component(lab, "verticalSum"), ctx.component(lab, "horizontalSum"))
+    return f"""{{
+  {fill}
+  {_separable(ctx, lab, *prep["Exc"], e.size, src, exc)}
+  {_separable(ctx, lab, *prep["Inh"], e.size, src, inh)}
+  {sums}
+  {ctx.component(lab, "fullSum")}[0] = total;
+  const real g = {ctx.param(lab, "amplitudeGlobal")};
+  real *out = {ctx.component(lab, "output")};
+  for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++)
+    out[r * {cols} + c] = {exc}[r * {cp} + c] - {inh}[r * {cp} + c] + g * total;
+}}"""
+
+
+def _sum_all(ctx: Source, e: SumAllDimensions) -> str:
     lab = e.label
     x = ctx.input(lab, 0)
-    prep = ctx.prep(lab)
-    y_op, x_op = prep["y"], prep["x"]
-    up, down = y_op["reach"]
-    wy = ctx.weights(lab, y_op)
-    src, mid, acc = ctx.scratch(rows * cols + BLOCK), ctx.scratch(rows * cols), ctx.scratch(cols)
-    row = f"(r + j - {up} + {rows}) % {rows}" if y_op["circular"] else f"r + j - {up}"
-    inside = "1" if y_op["circular"] else f"(r + j - {up} >= 0 && r + j - {up} < {rows})"
-    out = ctx.component(lab, "output")
-    x_pass = _pass_1d(ctx, lab, x_op, cols, f"({mid} + r * {cols})", acc)
+    sums = _sums(x, e.size, ctx.component(lab, "verticalSum"), ctx.component(lab, "horizontalSum"))
     return f"""{{
-  for (int64_t i = 0; i < {rows * cols}; i++) {src}[i] = {x.at('i', e.size)};
-  const real *restrict wy = {wy};
-  for (int64_t r = 0; r < {rows}; r++) {{
-    for (int64_t c0 = 0; c0 < {cols}; c0 += BLOCK) {{
-      vec a0 = {{0}}, a1 = {{0}}, a2 = {{0}}, a3 = {{0}};
-      for (int64_t j = 0; j < {up + down + 1}; j++) {{
-        if (!{inside}) continue;
-        const vec wj = (vec){{0}} + wy[j];
-        const real *p = {src} + ({row}) * {cols} + c0;
-        a0 = a0 + wj * load(p); a1 = a1 + wj * load(p + LANES);
-        a2 = a2 + wj * load(p + 2 * LANES); a3 = a3 + wj * load(p + 3 * LANES);
-      }}
-      real acc[BLOCK];
-      store(acc, a0); store(acc + LANES, a1); store(acc + 2 * LANES, a2); store(acc + 3 * LANES, a3);
-      const int64_t stop = {cols} - c0 < BLOCK ? {cols} - c0 : BLOCK;
-      for (int64_t q = 0; q < stop; q++) {mid}[r * {cols} + c0 + q] = acc[q];
-    }}
-  }}
-  real *out = {out};
-  for (int64_t r = 0; r < {rows}; r++) {{
-    {x_pass}
-    for (int64_t i = 0; i < {cols}; i++) out[r * {cols} + i] = {acc}[i];
-  }}
+  {sums}
+  {ctx.component(lab, "fullSum")}[0] = total;
 }}"""
+
+
+def _transpose(ctx: Source, e: Transpose) -> str:
+    lab, (rows, cols) = e.label, e.size
+    x = ctx.input(lab, 0)
+    out = ctx.component(lab, "output")
+    if x.cells == 1:
+        return f"{{ real *out = {out}; for (int64_t i = 0; i < {rows * cols}; i++) out[i] = {x.pointer}[0]; }}"
+    flipped = Read(x.pointer, x.cols, x.rows)  # the input as the transpose sees it
+    if not flipped.broadcast(e.size) and (flipped.rows, flipped.cols) != (rows, cols):
+        raise Unsupported(f"a transpose of {[x.rows, x.cols]} to {list(e.size)}")
+    if flipped.broadcast(e.size):  # a transposed row or column, broadcast: x's cells in order
+        value = "r" if (flipped.rows, flipped.cols) == (rows, 1) else "c"
+        return (f"{{ real *out = {out}; for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++) "
+                f"out[r * {cols} + c] = {x.pointer}[{value}]; }}")
+    return (f"{{ real *out = {out}; for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++) "
+            f"out[r * {cols} + c] = {x.pointer}[c * {rows} + r]; }}")
+
+
+def _expand(ctx: Source, e: ExpandDimension2D) -> str:
+    lab, (rows, cols) = e.label, e.size
+    x = ctx.input(lab, 0)
+    along = cols if e.expandDimension == 1 else rows
+    if x.cells != along:
+        raise Unsupported(f"an expansion of {x.cells} values to {list(e.size)}")
+    value = "c" if e.expandDimension == 1 else "r"
+    return (f"{{ real *out = {ctx.component(lab, 'output')}; for (int64_t r = 0; r < {rows}; r++) "
+            f"for (int64_t c = 0; c < {cols}; c++) out[r * {cols} + c] = {x.pointer}[{value}]; }}")
+
+
+def _kernel_fft(ctx: Source, e: KernelFFT) -> str:
+    lab, (rows, cols) = e.label, e.size
+    x = ctx.input(lab, 0)
+    if (x.rows, x.cols) != (rows, cols):
+        raise Unsupported(f"a KernelFFT input of size {[x.rows, x.cols]}")
+    table = ctx.array(lab, fftc.spectrum_rows(ctx.prep(lab)["fft"], rows, cols, ctx.real), rows * cols * 4)
+    planes = [ctx.scratch(fftc.plane_cells(rows, cols, ctx.real)) for _ in range(6)]
+    ctx.need(fftc.HELPERS)
+    declarations, code = fftc.convolve("tw", rows, cols, ctx.real, x.pointer, ctx.component(lab, "output"), table,
+                                       planes)
+    return f"{{\n{declarations}\n  {code}\n}}"
 
 
 def _noise(ctx: Source, e: NormalNoise) -> str:
@@ -303,7 +451,7 @@ def _trace(ctx: Source, e: MemoryTrace) -> str:
   const real build = {ctx.param(lab, "tauBuild")}, decay = {ctx.param(lab, "tauDecay")};
   real *out = {ctx.component(lab, "output")}, *regions = {ctx.component(lab, "activeRegions")};
   int some = 0;
-  for (int64_t i = 0; i < {n}; i++) {{ {active}[i] = {a.at("i", e.size)}; some |= {active}[i] > threshold; }}
+  {_over(e.size, [a])} {active}[i] = {a.at("i", e.size)}; some |= {active}[i] > threshold; }}
   for (int64_t i = 0; i < {n}; i++) {{
     const int on = {active}[i] > threshold;
     if (some) out[i] = on ? out[i] + ({active}[i] - out[i]) / build : out[i] - out[i] / decay;
@@ -315,7 +463,9 @@ def _trace(ctx: Source, e: MemoryTrace) -> str:
 EMITTERS: dict[type[Element], Callable[[Source, Any], str]] = {
     NeuralField: _field, SumInputs: _sum_inputs, ScaleInput: _scale, PointwiseProduct: _product,
     SumDimension: _sum_dimension, GaussKernel1D: _kernel_1d, MexicanHatKernel1D: _kernel_1d,
-    LateralInteractions1D: _kernel_1d, GaussKernel2D: _kernel_2d, NormalNoise: _noise, MemoryTrace: _trace,
+    LateralInteractions1D: _kernel_1d, GaussKernel2D: _kernel_2d, LateralInteractions2D: _lateral_2d,
+    SumAllDimensions: _sum_all, Transpose: _transpose, ExpandDimension2D: _expand, KernelFFT: _kernel_fft,
+    NormalNoise: _noise, MemoryTrace: _trace,
 }
 
 

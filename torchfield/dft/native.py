@@ -40,7 +40,7 @@ from typing import Any
 import torch
 
 from .counter import PARITY, ROTATIONS
-from .emit import Read, Unsupported, emit
+from .emit import VECTORS, Read, Unsupported, emit
 from .fields import NeuralField
 
 Tensor = torch.Tensor
@@ -72,16 +72,22 @@ __attribute__((simd("notinbranch"), const)) extern {real} {cos}({real});
 __attribute__((simd("notinbranch"), const)) extern {real} {sin}({real});
 #endif
 typedef {real} real;
+#define TORCHFIELD_{upper}
 #define EXP {exp}
 #define LOG {log}
 #define SQRT {sqrt}
 #define COS {cos}
 #define SIN {sin}
 #define LANES ((int64_t)(32 / sizeof(real)))
-#define BLOCK (4 * LANES)
+#define BLOCK ({vectors} * LANES)
 typedef real vec __attribute__((vector_size(32)));
 static inline vec load(const real *p) {{ vec v; memcpy(&v, p, sizeof v); return v; }}
 static inline void store(real *p, vec v) {{ memcpy(p, &v, sizeof v); }}
+#ifdef TORCHFIELD_DOUBLE
+static inline vec splat(real v) {{ return (vec){{v, v, v, v}}; }}
+#else
+static inline vec splat(real v) {{ return (vec){{v, v, v, v, v, v, v, v}}; }}
+#endif
 
 {threefry}"""
 
@@ -134,7 +140,8 @@ class Program:
         self.scratches: list[tuple[int, str]] = []
         self.taps = 0  # the kernel taps a step sums, over every element and batch row
         self.dtype = next(iter(states[0].values())).dtype
-        real = REAL[self.dtype]
+        self.real = real = REAL[self.dtype]
+        self.helpers: list[str] = []
         self.ys = [(lambda t: t.new_empty(steps, *t.shape[1:]))(self._state(label, component))
                    for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
@@ -161,10 +168,10 @@ class Program:
         allocate = [f"  S{i} = ({kind} *)malloc({max(n, 1)} * sizeof({kind})); ok = ok && S{i};"
                     for i, (n, kind) in enumerate(self.scratches)]
         free = [f"  free(S{i}); S{i} = 0;" for i in range(len(self.scratches))]
-        header = _HEADER.format(real=real, threefry=_threefry(), **dict(zip(("exp", "log", "sqrt", "cos", "sin"),
+        header = _HEADER.format(real=real, upper=real.upper(), vectors=VECTORS, threefry=_threefry(), **dict(zip(("exp", "log", "sqrt", "cos", "sin"),
                                                                              MATH[real])))
         return "\n".join([
-            header, *pointers, *scratches, *steps,
+            header, *pointers, *scratches, *self.helpers, *steps,
             "int run(void **P, const int64_t *steps, int64_t count) {", *take, "  int ok = 1;", *allocate,
             "  for (int64_t t = 0; ok && t < count; t++) {", "    const int64_t step = steps[t]; (void)step;",
             *(f"    e{i}(step);" for i in range(len(codes))), *copies, "  }", *free, "  return !ok;", "}", ""])
@@ -236,6 +243,37 @@ class Program:
         gi, _ = self.plan.where[label]
         k0, k1 = self.keys[gi]
         return f"P{self.pointer(k0)}[{self._row(label)}]", f"P{self.pointer(k1)}[{self._row(label)}]"
+
+    def array(self, label: str, table: Tensor, work: int) -> str:
+        gi, _ = self.plan.where[label]
+        rows = len(self.plan.groups[gi].members) * self.batch
+        if table.shape[0] not in (1, rows):
+            raise Unsupported("a table of another batch")
+        row = self._row(label) if table.shape[0] == rows else "0"
+        self.taps += work * self.batch
+        return f"(P{self.pointer(table.contiguous())} + {row} * {table.shape[1]})"
+
+    def stimuli(self, label: str) -> tuple[list[int], Read | None]:
+        """The inputs of ``label`` that no step changes (the stimuli) and their sum at its size,
+        made here once a run (None where it is 0 everywhere)."""
+        size = tuple(self.arch[label].size)
+        fixed, total = [], None
+        for j, (source, component) in enumerate(self.arch.inputs[label]):
+            gi, k = self.plan.where[source]
+            if not self.plan.groups[gi].element.fixed_output or component not in self.states[gi]:
+                continue
+            t = self.states[gi][component][k]  # (B, rows, cols)
+            t = t.expand(self.batch, *size) if tuple(t.shape[-2:]) != size else t
+            fixed.append(j)
+            total = t if total is None else total + t
+        if total is None or not bool(total.any()):
+            return fixed, None
+        total = total.contiguous()
+        return fixed, Read(f"(P{self.pointer(total)} + b * {size[0] * size[1]})", *size)
+
+    def need(self, helpers: str) -> None:
+        if helpers not in self.helpers:
+            self.helpers.append(helpers)
 
     def scratch(self, cells: int, kind: str = "real") -> str:
         self.scratches.append((cells, kind))

@@ -204,16 +204,20 @@ class Plan:
         return out
 
     def loop(self, states: list[Stacked], preps: list[dict[str, Any]], params: list[Params], dt: float,
-             keys: Keys, steps: Tensor, record: Sequence[tuple[str, str]]) -> tuple[list[Stacked], list[Tensor]]:
+             keys: Keys, steps: Tensor, record: Sequence[tuple[str, str]]
+             ) -> tuple[list[Stacked], list[Tensor]] | None:
         """The steps numbered ``steps`` ``(K,)`` (consecutive) as one compiled program: generated
         C (:mod:`~torchfield.dft.native`) where every element has a C form, else a ``scan``
         over the steps made by ``torch.compile``, its wrapper in C++ so that a step costs no Python. Returns the
         states after the last step and, for each ``(label, component)`` of ``record``, its
-        values after each step ``(K, B, rows, cols)``. Noise comes from the counter (``keys``)."""
+        values after each step ``(K, B, rows, cols)``; None where there is no C form and an
+        element cannot be scanned (:attr:`loops`). Noise comes from the counter (``keys``)."""
         found = native.loop(self, states, preps, params, dt, keys, steps, record)
         self.native = found is not None
         if found is not None:  # the loop as generated C, where every element has a C form
             return found
+        if not self.loops:
+            return None
         moving = [gi for gi, g in enumerate(self.groups) if not g.element.fixed_output]
         carry = [{k: v.contiguous() for k, v in states[gi].items()} for gi in moving]
         torch._dynamo.maybe_mark_dynamic(steps, 0)  # one program for every number of steps
