@@ -76,6 +76,26 @@ def test_the_fft_kernel_is_a_circular_convolution_over_the_whole_field():
     np.testing.assert_allclose(one(k, torch.tensor(u)[None])["output"][0].numpy(), expected, rtol=0, atol=1e-12)
 
 
+def test_a_2d_fft_kernel_with_one_width_uses_it_in_both_dimensions_for_every_variant():
+    """One width for both dimensions (not one a dimension), in a batch where each variant has its
+    own: each variant as its own run with the width written twice."""
+    def architecture(sigma):
+        return dft.Architecture([
+            dft.GaussStimulus2D("s", size=[4, 6], sigmaY=1.0, sigmaX=1.0, amplitude=3.0, positionY=2.0, positionX=3.0,
+                                dtype=torch.float64),
+            dft.NeuralField("u", size=[4, 6], tau=5.0, h=-1.0, dtype=torch.float64),
+            dft.KernelFFT("k", size=[4, 6], sigmaExc=sigma, amplitudeExc=2.0, dtype=torch.float64),
+        ], {"u": [("s", ""), ("k", "")], "k": [("u", "output")]})
+
+    widths = [1.0, 2.0, 3.0]
+    with torch.no_grad():
+        batch = architecture(1.5).run(5, batch=3, overrides={"k.sigmaExc": torch.tensor(widths, dtype=torch.float64)})
+        for i, w in enumerate(widths):
+            alone = architecture([w, w]).run(5)["u"]
+            torch.testing.assert_close(batch["u"][:, i], alone.reshape(5, 4, 6), rtol=0, atol=1e-14)
+        assert not torch.equal(batch["u"][:, 0], batch["u"][:, 2])
+
+
 def test_lateral_interactions_add_the_global_sum_and_expose_it():
     u = torch.tensor(np.random.default_rng(3).normal(size=(1, 20)))
     k = dft.LateralInteractions1D("k", size=[1, 20], sigmaExc=2.0, amplitudeExc=1.0, sigmaInh=4.0,

@@ -290,3 +290,101 @@ def test_the_cache_forgets_libraries_no_run_has_loaded_for_a_month(monkeypatch, 
         arch.run(2, compiled=True)
     assert arch.plan().native is True
     assert not stale.exists() and recent.exists() and len(list(folder.glob("loop_*.so"))) == 2
+
+
+def fft_architecture(rows: int, cols: int, dtype=F64) -> dft.Architecture:
+    """A field with a whole-field kernel of its own, a stimulus and a boost."""
+    two = rows > 1 and cols > 1
+    return dft.Architecture([
+        dft.GaussStimulus2D("s", size=[rows, cols], sigmaY=1.5, sigmaX=2.0, amplitude=5.0, positionY=2.0,
+                            positionX=3.0, dtype=dtype),
+        dft.BoostStimulus("boost", amplitude=0.3, dtype=dtype),
+        dft.NeuralField("u", size=[rows, cols], tau=5.0, h=-2.0, beta=2.0, dtype=dtype),
+        dft.KernelFFT("k", size=[rows, cols], sigmaExc=[1.5, 2.5] if two else 2.0, amplitudeExc=6.0,
+                      sigmaInh=[3.0, 4.0] if two else 4.0, amplitudeInh=2.5, amplitudeGlobal=-0.01, dtype=dtype),
+    ], {"u": [("s", ""), ("boost", ""), ("k", "")], "k": [("u", "output")]})
+
+
+@pytest.mark.parametrize("size", [(100, 100), (9, 13), (8, 12), (6, 6), (1, 20), (7, 1), (14, 11)],
+                         ids=lambda s: f"{s[0]}x{s[1]}")
+def test_the_c_loop_applies_the_fft_kernel_as_torch_fft_does(size):
+    """Lengths whose factors are 4, 2, 3, 5 and other primes (7, 11, 13), odd and even, 1D and
+    2D; every variant of a batch with its own amplitude and widths."""
+    arch = fft_architecture(*size)
+    two = size[0] > 1 and size[1] > 1
+    overrides = {"k.amplitudeExc": torch.tensor([6.0, 3.0, 9.0], dtype=F64),
+                 "k.sigmaInh": (torch.tensor([[3.0, 4.0], [2.0, 5.0], [4.0, 1.0]], dtype=F64) if two
+                                else torch.tensor([4.0, 2.0, 6.0], dtype=F64))}
+    with torch.no_grad():
+        fast = arch.run(12, batch=3, overrides=overrides, record=every(arch), compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(12, batch=3, overrides=overrides, record=every(arch))
+    assert_same(fast, eager, 1e-12)
+    assert float(eager["k.output"].abs().max()) > 0.1
+
+
+def test_the_c_loop_applies_the_fft_kernel_in_float32():
+    arch = fft_architecture(10, 12, torch.float32)
+    with torch.no_grad():
+        fast = arch.run(10, record=every(arch), compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(10, record=every(arch))
+    assert_same(fast, eager, 2e-5)
+
+
+def shapes_architecture(circular: int) -> dft.Architecture:
+    """The 2D elements: lateral interactions with and without inhibition, the three sums, a
+    transpose of a 2D field and of a row, expansions along each dimension, and rows and columns
+    broadcast into a field, a scaling and a sum."""
+    rows, cols = 7, 10
+    e = [dft.GaussStimulus2D("s", size=[rows, cols], sigmaY=1.5, sigmaX=2.0, amplitude=6.0, positionY=3.0,
+                             positionX=7.0, dtype=F64),
+         dft.GaussStimulus1D("row stimulus", size=[1, cols], sigma=2.0, amplitude=1.5, position=3.0, dtype=F64),
+         dft.NeuralField("u", size=[rows, cols], tau=5.0, h=-2.0, beta=2.0, dtype=F64),
+         dft.NeuralField("v", size=[cols, rows], tau=4.0, h=-1.0, beta=3.0, dtype=F64),
+         dft.NeuralField("line", size=[1, cols], tau=3.0, h=-1.5, dtype=F64),
+         dft.LateralInteractions2D("u -> u", size=[rows, cols], sigmaExcY=1.5, sigmaExcX=2.0, amplitudeExc=4.0,
+                                   sigmaInhY=2.5, sigmaInhX=3.0, amplitudeInh=1.5, amplitudeGlobal=-0.05,
+                                   circularY=circular, circularX=1 - circular, cutoffFactor=2, dtype=F64),
+         dft.LateralInteractions2D("v -> v", size=[cols, rows], sigmaExcY=1.0, sigmaExcX=1.0, amplitudeExc=2.0,
+                                   amplitudeInh=0.0, amplitudeGlobal=0.02, dtype=F64),
+         dft.SumAllDimensions("sums", size=[rows, cols], dtype=F64),
+         dft.Transpose("u transposed", size=[cols, rows], dtype=F64),
+         dft.Transpose("line down", size=[cols, 1], dtype=F64),
+         dft.ExpandDimension2D("rows of line", size=[rows, cols], expandDimension=1, dtype=F64),
+         dft.ExpandDimension2D("columns of sums", size=[rows, cols], expandDimension=2, dtype=F64),
+         dft.ScaleInput("scaled row", size=[rows, cols], amplitude=0.7, dtype=F64),
+         dft.SumInputs("sum", size=[cols, rows], dtype=F64)]
+    inputs = {"u": [("s", ""), ("u -> u", ""), ("rows of line", ""), ("columns of sums", ""), ("scaled row", "")],
+              "v": [("v -> v", ""), ("u transposed", ""), ("line down", "")],
+              "line": [("row stimulus", ""), ("sums", "verticalSum")],
+              "u -> u": [("u", "output")], "v -> v": [("v", "output")], "sums": [("u", "output")],
+              "u transposed": [("u", "output")], "line down": [("line", "output")],
+              "rows of line": [("line", "output")], "columns of sums": [("sums", "horizontalSum")],
+              "scaled row": [("row stimulus", "")], "sum": [("v", "output"), ("line down", ""), ("sums", "horizontalSum"), ("sums", "fullSum")]}
+    return dft.Architecture(e, inputs, dt=0.9)
+
+
+@pytest.mark.parametrize("circular", [0, 1])
+def test_the_c_loop_steps_the_2d_elements_and_broadcast_inputs(circular):
+    arch = shapes_architecture(circular)
+    overrides = {"u -> u.amplitudeInh": torch.tensor([1.5, 0.0], dtype=F64),
+                 "s.positionX": torch.tensor([7.0, 2.0], dtype=F64)}
+    with torch.no_grad():
+        fast = arch.run(15, batch=2, overrides=overrides, record=every(arch), compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(15, batch=2, overrides=overrides, record=every(arch))
+    assert_same(fast, eager, 1e-12)
+    assert float(eager["sum.output"].abs().max()) > 1  # the sum reads a row, a column and a cell
+
+
+def test_the_c_loop_adds_a_fields_stimuli_again_after_each_change():
+    """A field's stimuli are added up once a run: a change of one stimulus, or a stimulus that
+    is 0 at first, is followed."""
+    arch = shapes_architecture(1)
+    changes = {1: {"s.amplitude": 0.0}, 5: {"s.amplitude": 6.0}, 9: {"row stimulus.position": 8.0}}
+    with torch.no_grad():
+        fast = arch.run(14, changes=changes, record=every(arch), compiled=True)
+        eager = arch.run(14, changes=changes, record=every(arch))
+    assert_same(fast, eager, 1e-12)
+    assert float(eager["u.activation"][3].max()) < float(eager["u.activation"][8].max())

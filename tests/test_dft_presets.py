@@ -69,10 +69,11 @@ def test_the_stacked_step_equals_the_element_by_element_step(name):
         torch.testing.assert_close(stacked[label], one_by_one[label], rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["presetThreeLayerField_changeDetection__stimB", "presetCouplingFFT__stimB"])
-def test_the_compiled_step_follows_cosivina_python(name):
-    """The compiled step (shifted sums for the short kernels, the FFT kernel as it is) against
-    the reference at every recorded step of the first 100."""
+@pytest.mark.parametrize("name", ["presetThreeLayerField_changeDetection__stimB", "presetCouplingFFT__stimB",
+                                  "presetSceneRepresentation__stimA", "presetSceneRepresentationFFT__stimA"])
+def test_the_compiled_run_follows_cosivina_python(name):
+    """A compiled run (the generated C loop, its FFT kernels by its own FFT) against the
+    reference at every recorded step of the first 100."""
     variant = next(v for v in VARIANTS if v["id"] == name)
     root = PRESETS / "presets"
     arch = dft.load(root / variant["json"], dtype=torch.float64)
@@ -81,6 +82,7 @@ def test_the_compiled_step_follows_cosivina_python(name):
     steps = [int(s) for s in ref["steps"] if s <= 100]
     with torch.no_grad():
         out = arch.run(max(steps), record=labels, compiled=True)
+    assert arch.plan().native is True
     worst = max(float(np.abs(out[label][s - 1].numpy() - ref[f"field::{label}"][i]).max())
                 for label in labels for i, s in enumerate(steps))
     assert worst <= TOL

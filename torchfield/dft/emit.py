@@ -336,14 +336,32 @@ def _kernel_2d(ctx: Source, e: GaussKernel2D) -> str:
 
 def _sums(x: Read, size: tuple[int, int], vertical: str, horizontal: str) -> str:
     """Statements that write the sums of ``x`` (broadcast to ``size``) down its columns to
-    ``vertical``, along its rows to ``horizontal`` and over all to ``total``."""
+    ``vertical``, along its rows to ``horizontal`` and over all to ``total``; each row's sum
+    in vectors where ``x`` has the size (then its lanes, then the row's last values)."""
     rows, cols = size
-    return f"""real total = 0;
+    if x.broadcast(size) or x.cells == 1 and rows * cols > 1:
+        return f"""real total = 0;
   for (int64_t c = 0; c < {cols}; c++) {vertical}[c] = 0;
   for (int64_t r = 0; r < {rows}; r++) {{
     real along = 0;
     for (int64_t c = 0; c < {cols}; c++) {{ const int64_t i = r * {cols} + c; const real v = {x.at("i", size)};
       along += v; {vertical}[c] += v; }}
+    {horizontal}[r] = along; total += along;
+  }}"""
+    return f"""real total = 0;
+  const real *xs = {x.pointer};
+  for (int64_t c = 0; c < {cols}; c++) {vertical}[c] = 0;
+  for (int64_t r = 0; r < {rows}; r++) {{
+    const real *row = xs + r * {cols};
+    vec lanes = {{0}};
+    int64_t c = 0;
+    for (; c + LANES <= {cols}; c += LANES) {{
+      const vec v = load(row + c);
+      lanes = lanes + v; store({vertical} + c, load({vertical} + c) + v);
+    }}
+    real along = 0;
+    for (int64_t q = 0; q < LANES; q++) along += lanes[q];
+    for (; c < {cols}; c++) {{ along += row[c]; {vertical}[c] += row[c]; }}
     {horizontal}[r] = along; total += along;
   }}"""
 
@@ -353,18 +371,22 @@ def _lateral_2d(ctx: Source, e: LateralInteractions2D) -> str:
     cp = _stride(ctx, cols)
     prep = ctx.prep(lab)
     x, src, fill = _plane_in(ctx, e)
-    exc, inh = ctx.scratch(rows * cp), ctx.scratch(rows * cp)
+    out = ctx.component(lab, "output")
+    exc, copy = _plane_out(ctx, e, out)
+    inhibits = not (_zero(prep["Inh"][0]) or _zero(prep["Inh"][1]))
+    inh = ctx.scratch(rows * cp) if inhibits else ""
+    take = f" - {inh}[r * {cp} + c]" if inhibits else ""
     sums = _sums(x, e.size, ctx.component(lab, "verticalSum"), ctx.component(lab, "horizontalSum"))
     return f"""{{
   {fill}
   {_separable(ctx, lab, *prep["Exc"], e.size, src, exc)}
-  {_separable(ctx, lab, *prep["Inh"], e.size, src, inh)}
+  {_separable(ctx, lab, *prep["Inh"], e.size, src, inh) if inhibits else ""}
   {sums}
   {ctx.component(lab, "fullSum")}[0] = total;
   const real g = {ctx.param(lab, "amplitudeGlobal")};
-  real *out = {ctx.component(lab, "output")};
   for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++)
-    out[r * {cols} + c] = {exc}[r * {cp} + c] - {inh}[r * {cp} + c] + g * total;
+    {exc}[r * {cp} + c] = {exc}[r * {cp} + c]{take} + g * total;
+  {copy}
 }}"""
 
 

@@ -21,6 +21,7 @@ spectrum (real), and back the same way. It gives the circular convolution that
 
 from __future__ import annotations
 
+import functools
 import math
 
 LANES_OF = {"double": 4, "float": 8}  # values in the header's 32-byte ``vec``
@@ -54,6 +55,7 @@ def _numbers(values: list[float]) -> str:
     return "{" + ", ".join(repr(v) for v in values) + "}" if values else "{0}"
 
 
+@functools.cache
 def transform(name: str, n: int, sign: int) -> tuple[str, list[tuple[int, int, int, str]]]:
     """The twiddle tables of a transform of length ``n`` (C declarations, named from ``name``)
     and its stages ``(p, m, s, table)``; the result is in the second pair of planes where the

@@ -167,9 +167,11 @@ class KernelFFT(Element):
         two = rows > 1 and cols > 1
         like = p["amplitudeExc"]
 
-        def sigma(name: str, i: int) -> Tensor:  # one width per dimension: (dims,), or (B, dims) overridden
+        def sigma(name: str, i: int) -> Tensor:  # one width for every dimension, or one a dimension
             s = p[name]
-            return column(s if s.ndim == 0 else s[..., i if two else 0])
+            if getattr(self, name).ndim == 1:  # one a dimension: the last axis of (dims,) or (rows, dims)
+                s = s[..., i if two and s.shape[-1] > 1 else 0]
+            return column(s)
 
         kernel = 0.0
         for part, sign in (("Exc", 1.0), ("Inh", -1.0)):

@@ -145,7 +145,7 @@ class Program:
         self.ys = [(lambda t: t.new_empty(steps, *t.shape[1:]))(self._state(label, component))
                    for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
-        codes = [code for code in (emit(self, self.arch[label]) for label in self.arch.labels) if code]
+        codes = [code for code in (self._emit(label) for label in self.arch.labels) if code]
         copies = []
         for y, (label, component) in zip(ys, record):
             state, k = self._state(label, component), plan.where[label][1]
@@ -275,7 +275,21 @@ class Program:
         if helpers not in self.helpers:
             self.helpers.append(helpers)
 
+    def _emit(self, label: str) -> str:
+        self._slot: dict[str, int] = {}  # an element's scratch buffers, counted by kind
+        return emit(self, self.arch[label])
+
     def scratch(self, cells: int, kind: str = "real") -> str:
+        """A buffer of ``cells`` values that holds nothing between elements: the ``k``-th
+        buffer of a kind that one element asks for is the ``k``-th that every element gets, as
+        large as the largest of them (so that the step's working set stays small)."""
+        k = self._slot.get(kind, 0)
+        self._slot[kind] = k + 1
+        same = [i for i, (_, kd) in enumerate(self.scratches) if kd == kind]
+        if k < len(same):
+            i = same[k]
+            self.scratches[i] = (max(self.scratches[i][0], cells), kind)
+            return f"S{i}"
         self.scratches.append((cells, kind))
         return f"S{len(self.scratches) - 1}"
 
