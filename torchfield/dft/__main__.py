@@ -40,9 +40,8 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--no-noise", action="store_true", help="every NormalNoise amplitude at 0")
     run.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     run.add_argument("--compile", action="store_true",
-                     help="run the steps as one compiled loop, generated C where every element has a C form, "
-                          "else torch.compile (noise from a counter keyed by --seed): a second to a minute to "
-                          "compile, then several times faster")
+                     help="run the steps as one compiled loop: generated C (else torch.compile), its noise from "
+                          "a counter keyed by --seed; a second to a minute to compile, then several times faster")
     run.add_argument("--overwrite", action="store_true", help="replace the files of a run already in --out")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     return root

@@ -204,9 +204,9 @@ class Architecture(nn.Module):
                 numbers faster); ``False`` steps them one by one, the reference. Noise is drawn
                 per group when stacked, so the two draw different (equally seeded) noise.
             compiled: run the stacked steps between changes as one compiled loop: generated C
-                (:mod:`~torchfield.dft.native`) where every element has a C form, else a program
-                made by ``torch.compile`` (a step per program where gradients are recorded or an
-                element holds complex tensors). The same numbers as the stacked step, to rounding;
+                (:mod:`~torchfield.dft.native`, where its C forms read every element's inputs),
+                else a program made by ``torch.compile`` (a step per program where gradients are
+                recorded or an element holds complex tensors). The same numbers as the stacked step, to rounding;
                 its noise comes from a counter keyed from ``generator``
                 (:mod:`~torchfield.dft.counter`), not from the generator's stream. Under a second
                 to seconds to compile (torch.compile: up to a minute), once per architecture,

@@ -6,10 +6,11 @@ component of that row, ``ctx.param(label, name)`` a parameter's value, ``ctx.inp
 where input ``j`` is read. The statements compute what the element's :meth:`step` computes, in
 the same order where the order is the element's own (the terms of a sum of inputs, the taps of
 a kernel); they differ from the stacked step by rounding only: the compiler fuses multiplies
-and adds, the stacked step applies kernels as matrix products, and sums over a field are
-added in another order (8e-14 at most, measured on the presets and random architectures).
-An element class without an emitter here (the 2D sums, transposes and expansions,
-``LateralInteractions2D`` and the FFT kernel) is stepped by ``torch.compile`` instead.
+and adds, the stacked step applies kernels as matrix products, sums over a field are added in
+another order, a field's stimuli are added up before its other inputs, and the FFT kernel's
+transform is the loop's own (at most 6.3e-12 from cosivina_python over the 74 reference
+variants, float64). Every element class has an emitter; an input one does not read raises
+:class:`Unsupported`, and the run is left to ``torch.compile``.
 """
 
 from __future__ import annotations

@@ -153,7 +153,7 @@ class KernelFFT(Element):
 
     numbers = {"sigmaExc": 1.0, "amplitudeExc": 0.0, "sigmaInh": 1.0, "amplitudeInh": 0.0,
                "amplitudeGlobal": 0.0, "paddingFactor": 5.0}
-    loops = False  # complex tensors: a compiled run steps it one program per step
+    loops = False  # complex tensors: outside the C loop a compiled run steps it one program per step
     flags = {"circular": True, "normalized": True}
     inputs_needed = (1, None)
 

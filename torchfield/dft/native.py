@@ -11,11 +11,14 @@ folder, and calls it through :mod:`ctypes` on the stacked states of a run
 :mod:`~torchfield.dft.counter`, so it gives the numbers of the compiled step to the rounding
 of ``exp``, ``log``, ``cos`` and ``sin`` (glibc's vector forms, within 4 ulp, where
 the machine has them); kernels of every reach are summed tap by tap, as the
-compiled step sums the short ones.
+compiled step sums the short ones, and the FFT kernel is applied by an FFT of the loop's own
+(:mod:`~torchfield.dft.fftc`). The stimuli of a field, which no step changes, are added up
+once a run; the buffers an element works in are shared with the other elements.
 
-An architecture with an element that has no C form, a dtype other than float32 and float64,
-a device other than the CPU, or a machine without a C compiler is looped by ``torch.compile``
-instead. ``TORCHFIELD_DFT_NATIVE=0`` (read when the module is first imported) turns the C loop off.
+Every element class has a C form. An input the C form does not read (a whole-field kernel of
+a broadcast input), a dtype other than float32 and float64, a device other than the CPU, or
+a machine without a C compiler leaves the run to ``torch.compile``.
+``TORCHFIELD_DFT_NATIVE=0`` (read when the module is first imported) turns the C loop off.
 """
 
 from __future__ import annotations
@@ -133,11 +136,14 @@ class Program:
                  params: list[dict[str, Tensor]], dt: float, keys: dict[int, tuple[Tensor, Tensor]],
                  record: Sequence[tuple[str, str]], steps: int) -> None:
         self.plan, self.arch, self.dt = plan, plan.arch, float(dt)
+        self.element = dict(zip(self.arch.labels, self.arch.elements))  # faster than the ModuleList's index
         self.states, self.preps, self.params, self.keys = states, preps, params, keys
         self.batch = next(iter(states[0].values())).shape[1]
         self.tensors: list[Tensor] = []
         self._pointers: dict[int, int] = {}
         self.scratches: list[tuple[int, str]] = []
+        self._kinds: dict[str, list[int]] = {}  # the scratch buffers of each kind, in order
+        self._components: dict[tuple[str, str], str] = {}
         self.taps = 0  # the kernel taps a step sums, over every element and batch row
         self.dtype = next(iter(states[0].values())).dtype
         self.real = real = REAL[self.dtype]
@@ -202,8 +208,10 @@ class Program:
         return f"({k} * {self.batch} + b)"
 
     def component(self, label: str, name: str) -> str:
-        t = self._state(label, name)
-        return f"(P{self.pointer(t)} + {self._row(label)} * {self._cells(t)})"
+        if (label, name) not in self._components:
+            t = self._state(label, name)
+            self._components[label, name] = f"(P{self.pointer(t)} + {self._row(label)} * {self._cells(t)})"
+        return self._components[label, name]
 
     def param(self, label: str, name: str) -> str:
         gi, _ = self.plan.where[label]
@@ -221,7 +229,7 @@ class Program:
         if component in self.states[gi]:
             t = self.states[gi][component]
             return Read(self.component(source, component), t.shape[-2], t.shape[-1])
-        if component == "h" and isinstance(self.arch[source], NeuralField):
+        if component == "h" and isinstance(self.element[source], NeuralField):
             return Read(f"(&{self.param(source, 'h')})", 1, 1)
         raise Unsupported(f"the component {component} of {source}")
 
@@ -235,7 +243,7 @@ class Program:
         if w.shape[0] not in (1, rows):
             raise Unsupported("kernel weights of another batch")
         row = self._row(label) if w.shape[0] == rows else "0"
-        size = self.arch[label].size
+        size = self.element[label].size
         self.taps += w.shape[1] * size[0] * size[1] * self.batch
         return f"(P{self.pointer(w.contiguous())} + {row} * {w.shape[1]})"
 
@@ -256,7 +264,7 @@ class Program:
     def stimuli(self, label: str) -> tuple[list[int], Read | None]:
         """The inputs of ``label`` that no step changes (the stimuli) and their sum at its size,
         made here once a run (None where it is 0 everywhere)."""
-        size = tuple(self.arch[label].size)
+        size = tuple(self.element[label].size)
         fixed, total = [], None
         for j, (source, component) in enumerate(self.arch.inputs[label]):
             gi, k = self.plan.where[source]
@@ -277,7 +285,7 @@ class Program:
 
     def _emit(self, label: str) -> str:
         self._slot: dict[str, int] = {}  # an element's scratch buffers, counted by kind
-        return emit(self, self.arch[label])
+        return emit(self, self.element[label])
 
     def scratch(self, cells: int, kind: str = "real") -> str:
         """A buffer of ``cells`` values that holds nothing between elements: the ``k``-th
@@ -285,11 +293,12 @@ class Program:
         large as the largest of them (so that the step's working set stays small)."""
         k = self._slot.get(kind, 0)
         self._slot[kind] = k + 1
-        same = [i for i, (_, kd) in enumerate(self.scratches) if kd == kind]
+        same = self._kinds.setdefault(kind, [])
         if k < len(same):
             i = same[k]
             self.scratches[i] = (max(self.scratches[i][0], cells), kind)
             return f"S{i}"
+        same.append(len(self.scratches))
         self.scratches.append((cells, kind))
         return f"S{len(self.scratches) - 1}"
 

@@ -207,14 +207,14 @@ class Plan:
              keys: Keys, steps: Tensor, record: Sequence[tuple[str, str]]
              ) -> tuple[list[Stacked], list[Tensor]] | None:
         """The steps numbered ``steps`` ``(K,)`` (consecutive) as one compiled program: generated
-        C (:mod:`~torchfield.dft.native`) where every element has a C form, else a ``scan``
+        C (:mod:`~torchfield.dft.native`) where its C forms read every element, else a ``scan``
         over the steps made by ``torch.compile``, its wrapper in C++ so that a step costs no Python. Returns the
         states after the last step and, for each ``(label, component)`` of ``record``, its
-        values after each step ``(K, B, rows, cols)``; None where there is no C form and an
+        values after each step ``(K, B, rows, cols)``; None where the C loop cannot run it and an
         element cannot be scanned (:attr:`loops`). Noise comes from the counter (``keys``)."""
         found = native.loop(self, states, preps, params, dt, keys, steps, record)
         self.native = found is not None
-        if found is not None:  # the loop as generated C, where every element has a C form
+        if found is not None:  # the loop as generated C
             return found
         if not self.loops:
             return None
