@@ -184,10 +184,9 @@ def run(quick: bool = False) -> dict:
             "check": {"stacked_and_compiled_vs_one_by_one_max_abs": worst, "passed": worst <= 1e-12},
             "notes": ["float64, one thread; steps/s after a warm-up of 2 steps, recording nothing; "
                       "a compiled run compiles in its warm-up",
-                      "compiled: the loop over the steps as generated C (torchfield.dft.native; compiled_in_c) where "
-                      "every element has a C form, else one torch.compile scan program with a C++ wrapper, or one "
-                      "program per step for presets with an FFT kernel (SceneRepresentation); "
-                      "torch_compile: the same run with the C loop turned off",
+                      "compiled: the loop over the steps as generated C (torchfield.dft.native; compiled_in_c); "
+                      "torch_compile: the same run with the C loop turned off (one torch.compile scan program with "
+                      "a C++ wrapper, or one program per step for presets with an FFT kernel)",
                       "cosivina_python: measured in this run where BENCH_COSIVINA_PYTHON and BENCH_COSIVINA_REPO "
                       "are set (cosivina_python_measured_now), else the figures measured on this machine on "
                       "2026-12-24",
