@@ -361,7 +361,8 @@ def shapes_architecture(circular: int) -> dft.Architecture:
               "u -> u": [("u", "output")], "v -> v": [("v", "output")], "sums": [("u", "output")],
               "u transposed": [("u", "output")], "line down": [("line", "output")],
               "rows of line": [("line", "output")], "columns of sums": [("sums", "horizontalSum")],
-              "scaled row": [("row stimulus", "")], "sum": [("v", "output"), ("line down", ""), ("sums", "horizontalSum"), ("sums", "fullSum")]}
+              "scaled row": [("row stimulus", "")],
+              "sum": [("v", "output"), ("line down", ""), ("sums", "horizontalSum"), ("sums", "fullSum")]}
     return dft.Architecture(e, inputs, dt=0.9)
 
 

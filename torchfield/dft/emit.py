@@ -21,12 +21,25 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from . import fftc, passes
-from .arithmetic import (ExpandDimension2D, PointwiseProduct, ScaleInput, SumAllDimensions, SumDimension, SumInputs,
-                         Transpose)
+from .arithmetic import (
+    ExpandDimension2D,
+    PointwiseProduct,
+    ScaleInput,
+    SumAllDimensions,
+    SumDimension,
+    SumInputs,
+    Transpose,
+)
 from .element import Element
 from .fields import MemoryTrace, NeuralField
-from .kernels import (GaussKernel1D, GaussKernel2D, KernelFFT, LateralInteractions1D, LateralInteractions2D,
-                      MexicanHatKernel1D)
+from .kernels import (
+    GaussKernel1D,
+    GaussKernel2D,
+    KernelFFT,
+    LateralInteractions1D,
+    LateralInteractions2D,
+    MexicanHatKernel1D,
+)
 from .stimuli import NormalNoise
 
 

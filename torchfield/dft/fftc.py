@@ -24,6 +24,8 @@ from __future__ import annotations
 import functools
 import math
 
+import torch
+
 LANES_OF = {"double": 4, "float": 8}  # values in the header's 32-byte ``vec``
 
 
@@ -236,7 +238,9 @@ def convolve(name: str, rows: int, cols: int, real: str, x: str, out: str, spect
       if (f > {ky}) {{ for (int64_t c = 0; c < {cp}; c++) {{ pr[c] = 0; pi[c] = 0; }} continue; }}
       const int64_t g = f == 0 ? 0 : {rows} - f;
       const real *ur = {ar} + f * {w}, *ui = {ai} + f * {w}, *vr = {ar} + g * {w}, *vi = {ai} + g * {w};
-      for (int64_t j = 0; j < {half}; j++) {{ pr[j] = (real)0.5 * (ur[j] + vr[j]); pi[j] = (real)0.5 * (ui[j] - vi[j]); }}
+      for (int64_t j = 0; j < {half}; j++) {{
+        pr[j] = (real)0.5 * (ur[j] + vr[j]); pi[j] = (real)0.5 * (ui[j] - vi[j]);
+      }}
       for (int64_t j = 0; j < {cols - half}; j++) {{
         pr[{half} + j] = (real)0.5 * (ui[j] + vi[j]); pi[{half} + j] = (real)-0.5 * (ur[j] - vr[j]);
       }}
@@ -279,12 +283,10 @@ def plane_cells(rows: int, cols: int, real: str) -> int:
     return max(rows * w, cp * f, f * cp) + LANES_OF[real]
 
 
-def spectrum_rows(fft: "object", rows: int, cols: int, real: str) -> "object":
+def spectrum_rows(fft: torch.Tensor, rows: int, cols: int, real: str) -> torch.Tensor:
     """The table :func:`convolve` reads, from ``rfft2`` of the kernel ``(B, rows, cols // 2 + 1)``:
     ``(B, cols * padded(rows // 2 + 1))``, divided by ``rows * cols``; the kernel being even,
     its spectrum is real, and the imaginary parts (rounding) are dropped."""
-    import torch
-
     f = padded(rows // 2 + 1, real)
     half = fft.shape[-1]
     fx = torch.arange(cols)

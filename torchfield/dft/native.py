@@ -174,8 +174,8 @@ class Program:
         allocate = [f"  S{i} = ({kind} *)malloc({max(n, 1)} * sizeof({kind})); ok = ok && S{i};"
                     for i, (n, kind) in enumerate(self.scratches)]
         free = [f"  free(S{i}); S{i} = 0;" for i in range(len(self.scratches))]
-        header = _HEADER.format(real=real, upper=real.upper(), vectors=VECTORS, threefry=_threefry(), **dict(zip(("exp", "log", "sqrt", "cos", "sin"),
-                                                                             MATH[real])))
+        functions = dict(zip(("exp", "log", "sqrt", "cos", "sin"), MATH[real]))
+        header = _HEADER.format(real=real, upper=real.upper(), vectors=VECTORS, threefry=_threefry(), **functions)
         return "\n".join([
             header, *pointers, *scratches, *self.helpers, *steps,
             "int run(void **P, const int64_t *steps, int64_t count) {", *take, "  int ok = 1;", *allocate,
