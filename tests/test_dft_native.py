@@ -389,3 +389,26 @@ def test_the_c_loop_adds_a_fields_stimuli_again_after_each_change():
         eager = arch.run(14, changes=changes, record=every(arch))
     assert_same(fast, eager, 1e-12)
     assert float(eager["u.activation"][3].max()) < float(eager["u.activation"][8].max())
+
+
+@pytest.mark.parametrize("inhibition", [0.0, 1.5])
+def test_elements_that_read_their_own_output_read_its_old_values(inhibition):
+    """Lateral interactions and a square transpose of their own outputs, from a start where the
+    outputs are not 0: the C forms read the old values, as the stacked step does."""
+    arch = dft.Architecture([
+        dft.LateralInteractions2D("k", size=[6, 8], sigmaExcY=1.0, sigmaExcX=1.5, amplitudeExc=0.9, sigmaInhY=2.0,
+                                  sigmaInhX=2.0, amplitudeInh=inhibition, amplitudeGlobal=-0.01, dtype=F64),
+        dft.Transpose("t", size=[5, 5], dtype=F64),
+    ], {"k": [("k", "output")], "t": [("t", "output")]})
+    with torch.no_grad():
+        start = arch.run(0)["run"]
+        for label in ("k", "t"):
+            gi, _ = arch.plan().where[label]
+            state = start.state[gi]["output"]
+            state.copy_(torch.rand(state.shape, generator=torch.Generator().manual_seed(gi), dtype=F64))
+        fast = arch.run(4, record=every(arch), start=start, compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(4, record=every(arch), start=start)
+    assert_same(fast, eager, 1e-12)
+    assert float(eager["k.output"].abs().max()) > 0.1
+    assert not torch.equal(eager["t.output"][0], eager["t.output"][1])  # transposed back and forth

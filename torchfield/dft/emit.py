@@ -391,11 +391,13 @@ def _lateral_2d(ctx: Source, e: LateralInteractions2D) -> str:
     inh = ctx.scratch(rows * cp) if inhibits else ""
     take = f" - {inh}[r * {cp} + c]" if inhibits else ""
     sums = _sums(x, e.size, ctx.component(lab, "verticalSum"), ctx.component(lab, "horizontalSum"))
+    # the sums and the inhibition first: the excitation is written to the output, which the
+    # input may be (an element reading its own output reads its old values)
     return f"""{{
   {fill}
-  {_separable(ctx, lab, *prep["Exc"], e.size, src, exc)}
-  {_separable(ctx, lab, *prep["Inh"], e.size, src, inh) if inhibits else ""}
   {sums}
+  {_separable(ctx, lab, *prep["Inh"], e.size, src, inh) if inhibits else ""}
+  {_separable(ctx, lab, *prep["Exc"], e.size, src, exc)}
   {ctx.component(lab, "fullSum")}[0] = total;
   const real g = {ctx.param(lab, "amplitudeGlobal")};
   for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++)
@@ -427,8 +429,12 @@ def _transpose(ctx: Source, e: Transpose) -> str:
         value = "r" if (flipped.rows, flipped.cols) == (rows, 1) else "c"
         return (f"{{ real *out = {out}; for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++) "
                 f"out[r * {cols} + c] = {x.pointer}[{value}]; }}")
-    return (f"{{ real *out = {out}; for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++) "
-            f"out[r * {cols} + c] = {x.pointer}[c * {rows} + r]; }}")
+    source, copy = x.pointer, ""
+    if source == out:  # its own output, transposed: a copy of the old values first
+        source = ctx.scratch(rows * cols)
+        copy = f"memcpy({source}, {out}, {rows * cols} * sizeof(real)); "
+    return (f"{{ real *out = {out}; {copy}for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++) "
+            f"out[r * {cols} + c] = {source}[c * {rows} + r]; }}")
 
 
 def _expand(ctx: Source, e: ExpandDimension2D) -> str:
