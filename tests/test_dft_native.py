@@ -412,3 +412,46 @@ def test_elements_that_read_their_own_output_read_its_old_values(inhibition):
     assert_same(fast, eager, 1e-12)
     assert float(eager["k.output"].abs().max()) > 0.1
     assert not torch.equal(eager["t.output"][0], eager["t.output"][1])  # transposed back and forth
+
+
+@pytest.mark.parametrize("amplitude, sigma", [(1.0, 0.0), (0.0, 1.0)], ids=["one tap", "amplitude 0"])
+def test_a_nan_or_infinity_reaches_the_cells_of_a_2d_kernel_it_reaches_in_the_stacked_step(amplitude, sigma):
+    """A kernel of width 0 and a kernel of amplitude 0 read each cell alone: a NaN (0 times an
+    infinity) and an infinity stay where they are, and are not made 0."""
+    arch = dft.Architecture([
+        dft.GaussStimulus2D("s", size=[4, 4], sigmaY=0.1, sigmaX=0.1, amplitude=1e308, positionY=4.0, positionX=1.0,
+                            circularY=0, circularX=0, dtype=F64),
+        dft.ScaleInput("inf", size=[4, 4], amplitude=10.0, dtype=F64),  # an infinity at (3, 0)
+        dft.ScaleInput("nan", size=[4, 4], amplitude=0.0, dtype=F64),  # a NaN there, 0 elsewhere
+        dft.GaussKernel2D("of nan", size=[4, 4], sigmaY=sigma, sigmaX=sigma, amplitude=amplitude, circularY=0,
+                          circularX=0, dtype=F64),
+        dft.GaussKernel2D("of inf", size=[4, 4], sigmaY=sigma, sigmaX=sigma, amplitude=amplitude, circularY=0,
+                          circularX=0, dtype=F64),
+    ], {"inf": [("s", "")], "nan": [("inf", "")], "of nan": [("nan", "")], "of inf": [("inf", "")]})
+    with torch.no_grad():
+        fast = arch.run(1, record=["of nan", "of inf"], compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(1, record=["of nan", "of inf"])
+    for key in ("of nan", "of inf"):
+        assert torch.equal(torch.isnan(fast[key]), torch.isnan(eager[key])), key
+        assert torch.equal(torch.isinf(fast[key]), torch.isinf(eager[key])), key
+        finite = [torch.nan_to_num(r[key], 0.0, 0.0, 0.0) for r in (fast, eager)]
+        torch.testing.assert_close(finite[0], finite[1], rtol=1e-12, atol=0)
+    assert bool(torch.isnan(eager["of nan"]).any())
+
+
+@pytest.mark.parametrize("element", ["sums", "lateral"])
+def test_sums_that_read_their_own_sums_read_the_old_ones(element):
+    size = [3, 5]
+    made = (dft.SumAllDimensions("k", size=size, dtype=F64) if element == "sums" else
+            dft.LateralInteractions2D("k", size=size, sigmaExcY=1.0, sigmaExcX=1.0, amplitudeExc=1.0, dtype=F64))
+    arch = dft.Architecture([made], {"k": [("k", "verticalSum")]})
+    with torch.no_grad():
+        start = arch.run(0)["run"]
+        gi, _ = arch.plan().where["k"]
+        start.state[gi]["verticalSum"].copy_(torch.arange(1.0, 6.0, dtype=F64).reshape(1, 1, 1, 5))
+        fast = arch.run(2, record=every(arch), start=start, compiled=True)
+        assert arch.plan().native is True
+        eager = arch.run(2, record=every(arch), start=start)
+    assert_same(fast, eager, 1e-12)
+    assert float(eager["k.verticalSum"][0].abs().max()) == 15.0

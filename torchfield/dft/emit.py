@@ -294,12 +294,13 @@ def _zero(op: dict[str, Any]) -> bool:
 def _separable(ctx: Source, label: str, y_op: dict[str, Any], x_op: dict[str, Any], size: tuple[int, int],
                src: str, dest: str) -> str:
     """A pass of ``y_op`` down the columns of the plane ``src``, then of ``x_op`` along its
-    rows, into the plane ``dest`` (planes of :func:`_stride` values a row); zeros where the
-    weights are 0."""
+    rows, into the plane ``dest`` (planes of :func:`_stride` values a row); ``0 * src`` where
+    an amplitude of 0 makes each pass a single tap of 0."""
     rows, cols = size
     cp = _stride(ctx, cols)
-    if _zero(y_op) or _zero(x_op):
-        return f"memset({dest}, 0, {rows * cp} * sizeof(real));"
+    if _zero(y_op) and y_op["reach"] == (0, 0) and x_op["reach"] == (0, 0):
+        # an amplitude of 0 reaches no cell: 0 times each input, as the stacked step has it
+        return f"for (int64_t i = 0; i < {rows * cp}; i++) {dest}[i] = (real)0 * {src}[i];"
     ctx.need(passes.HELPERS)
     up, down = y_op["reach"]
     left, right = x_op["reach"]
@@ -348,36 +349,42 @@ def _kernel_2d(ctx: Source, e: GaussKernel2D) -> str:
     return f"{{\n  {fill}\n  {passes_}\n  {copy}\n}}"
 
 
-def _sums(x: Read, size: tuple[int, int], vertical: str, horizontal: str) -> str:
+def _sums(ctx: Source, x: Read, size: tuple[int, int], vertical: str, horizontal: str) -> str:
     """Statements that write the sums of ``x`` (broadcast to ``size``) down its columns to
     ``vertical``, along its rows to ``horizontal`` and over all to ``total``; each row's sum
-    in vectors where ``x`` has the size (then its lanes, then the row's last values)."""
+    in vectors where ``x`` has the size (then its lanes, then the row's last values). The sums
+    are made in buffers of their own and copied at the end, as ``x`` may be one of them."""
     rows, cols = size
+    down, along = ctx.scratch(cols), ctx.scratch(rows)
+    copy = (f"memcpy({vertical}, {down}, {cols} * sizeof(real)); "
+            f"memcpy({horizontal}, {along}, {rows} * sizeof(real));")
     if x.broadcast(size) or x.cells == 1 and rows * cols > 1:
         return f"""real total = 0;
-  for (int64_t c = 0; c < {cols}; c++) {vertical}[c] = 0;
+  for (int64_t c = 0; c < {cols}; c++) {down}[c] = 0;
   for (int64_t r = 0; r < {rows}; r++) {{
-    real along = 0;
+    real sum = 0;
     for (int64_t c = 0; c < {cols}; c++) {{ const int64_t i = r * {cols} + c; const real v = {x.at("i", size)};
-      along += v; {vertical}[c] += v; }}
-    {horizontal}[r] = along; total += along;
-  }}"""
+      sum += v; {down}[c] += v; }}
+    {along}[r] = sum; total += sum;
+  }}
+  {copy}"""
     return f"""real total = 0;
   const real *xs = {x.pointer};
-  for (int64_t c = 0; c < {cols}; c++) {vertical}[c] = 0;
+  for (int64_t c = 0; c < {cols}; c++) {down}[c] = 0;
   for (int64_t r = 0; r < {rows}; r++) {{
     const real *row = xs + r * {cols};
     vec lanes = {{0}};
     int64_t c = 0;
     for (; c + LANES <= {cols}; c += LANES) {{
       const vec v = load(row + c);
-      lanes = lanes + v; store({vertical} + c, load({vertical} + c) + v);
+      lanes = lanes + v; store({down} + c, load({down} + c) + v);
     }}
-    real along = 0;
-    for (int64_t q = 0; q < LANES; q++) along += lanes[q];
-    for (; c < {cols}; c++) {{ along += row[c]; {vertical}[c] += row[c]; }}
-    {horizontal}[r] = along; total += along;
-  }}"""
+    real sum = 0;
+    for (int64_t q = 0; q < LANES; q++) sum += lanes[q];
+    for (; c < {cols}; c++) {{ sum += row[c]; {down}[c] += row[c]; }}
+    {along}[r] = sum; total += sum;
+  }}
+  {copy}"""
 
 
 def _lateral_2d(ctx: Source, e: LateralInteractions2D) -> str:
@@ -390,7 +397,7 @@ def _lateral_2d(ctx: Source, e: LateralInteractions2D) -> str:
     inhibits = not (_zero(prep["Inh"][0]) or _zero(prep["Inh"][1]))
     inh = ctx.scratch(rows * cp) if inhibits else ""
     take = f" - {inh}[r * {cp} + c]" if inhibits else ""
-    sums = _sums(x, e.size, ctx.component(lab, "verticalSum"), ctx.component(lab, "horizontalSum"))
+    sums = _sums(ctx, x, e.size, ctx.component(lab, "verticalSum"), ctx.component(lab, "horizontalSum"))
     # the sums and the inhibition first: the excitation is written to the output, which the
     # input may be (an element reading its own output reads its old values)
     return f"""{{
@@ -409,7 +416,7 @@ def _lateral_2d(ctx: Source, e: LateralInteractions2D) -> str:
 def _sum_all(ctx: Source, e: SumAllDimensions) -> str:
     lab = e.label
     x = ctx.input(lab, 0)
-    sums = _sums(x, e.size, ctx.component(lab, "verticalSum"), ctx.component(lab, "horizontalSum"))
+    sums = _sums(ctx, x, e.size, ctx.component(lab, "verticalSum"), ctx.component(lab, "horizontalSum"))
     return f"""{{
   {sums}
   {ctx.component(lab, "fullSum")}[0] = total;

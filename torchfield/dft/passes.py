@@ -6,10 +6,13 @@ field and then padding). Down the columns,
     out[r][c] = sum_j w[j] x[r + j - up][c],
 
 four output rows at a time, so that each vector loaded from a row of ``x`` is used by all four
-(the pass is bound by its multiplies, not its loads). Along the rows, each row is copied once
-with its wrapped (or zero) margins and summed eight vectors at a time, the taps in order. Rows
-outside a finite field read a row of zeros. These are the sums the stacked step computes, in
-the order of its taps; only the rounding of fused multiply-adds differs.
+(the pass is bound by its multiplies, not its loads). An output row adds only the rows within
+its reach, so a NaN or an infinity reaches only the outputs within the kernel's reach (the
+stacked step's dense matrices, where it uses them, spread one over a whole row or column).
+Along the rows, each row is copied once with its wrapped (or zero) margins and summed eight
+vectors at a time, the taps in order (the row's last vectors in two partial sums). Rows
+outside a finite field read a row of zeros. These are the sums the stacked step computes;
+only the rounding of fused multiply-adds and of the order of a few sums differs.
 """
 
 from __future__ import annotations
@@ -35,9 +38,16 @@ static void tf_down(const real *restrict x, real *restrict out, const int64_t ro
       vec a00 = {0}, a01 = {0}, a10 = {0}, a11 = {0}, a20 = {0}, a21 = {0}, a30 = {0}, a31 = {0};
       for (int64_t t = 0; t < reads; t++) {
         const vec x0 = load(from[t] + o), x1 = load(from[t] + o + second);
-        const vec w0 = splat(wp[t + 3]), w1 = splat(wp[t + 2]), w2 = splat(wp[t + 1]), w3 = splat(wp[t]);
-        a00 = a00 + w0 * x0; a01 = a01 + w0 * x1; a10 = a10 + w1 * x0; a11 = a11 + w1 * x1;
-        a20 = a20 + w2 * x0; a21 = a21 + w2 * x1; a30 = a30 + w3 * x0; a31 = a31 + w3 * x1;
+        if (t >= 3 && t < taps) {  /* a row every output row reads */
+          const vec w0 = splat(wp[t + 3]), w1 = splat(wp[t + 2]), w2 = splat(wp[t + 1]), w3 = splat(wp[t]);
+          a00 = a00 + w0 * x0; a01 = a01 + w0 * x1; a10 = a10 + w1 * x0; a11 = a11 + w1 * x1;
+          a20 = a20 + w2 * x0; a21 = a21 + w2 * x1; a30 = a30 + w3 * x0; a31 = a31 + w3 * x1;
+        } else {  /* near the block's first or last rows: only the outputs whose reach holds row t */
+          if (t < taps) { const vec w0 = splat(wp[t + 3]); a00 = a00 + w0 * x0; a01 = a01 + w0 * x1; }
+          if (t >= 1 && t - 1 < taps) { const vec w1 = splat(wp[t + 2]); a10 = a10 + w1 * x0; a11 = a11 + w1 * x1; }
+          if (t >= 2 && t - 2 < taps) { const vec w2 = splat(wp[t + 1]); a20 = a20 + w2 * x0; a21 = a21 + w2 * x1; }
+          if (t >= 3 && t - 3 < taps) { const vec w3 = splat(wp[t]); a30 = a30 + w3 * x0; a31 = a31 + w3 * x1; }
+        }
       }
       real *p = out + r0 * cp + o;
       store(p, a00); if (second) store(p + LANES, a01);
