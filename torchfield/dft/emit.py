@@ -81,8 +81,8 @@ class Read:
 
 def _over(size: tuple[int, int], reads: list[Read]) -> str:
     """The loop head over the cells ``i`` of an element of ``size``: one loop, or a loop over
-    rows ``r`` and columns ``c`` where an input is a broadcast row or column (close it with
-    :func:`_end`)."""
+    rows ``r`` and columns ``c`` where an input is a broadcast row or column; it opens a brace
+    that the caller closes."""
     if not any(r.broadcast(size) for r in reads):
         return f"for (int64_t i = 0; i < {size[0] * size[1]}; i++) {{"
     return (f"for (int64_t r = 0; r < {size[0]}; r++) for (int64_t c = 0; c < {size[1]}; c++) {{ "
