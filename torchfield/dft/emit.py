@@ -356,23 +356,12 @@ def _sums(ctx: Source, x: Read, size: tuple[int, int], vertical: str, horizontal
     are made in buffers of their own and copied at the end, as ``x`` may be one of them."""
     rows, cols = size
     down, along = ctx.scratch(cols), ctx.scratch(rows)
-    copy = (f"memcpy({vertical}, {down}, {cols} * sizeof(real)); "
-            f"memcpy({horizontal}, {along}, {rows} * sizeof(real));")
     if x.broadcast(size) or x.cells == 1 and rows * cols > 1:
-        return f"""real total = 0;
-  for (int64_t c = 0; c < {cols}; c++) {down}[c] = 0;
-  for (int64_t r = 0; r < {rows}; r++) {{
-    real sum = 0;
+        row = f"""real sum = 0;
     for (int64_t c = 0; c < {cols}; c++) {{ const int64_t i = r * {cols} + c; const real v = {x.at("i", size)};
-      sum += v; {down}[c] += v; }}
-    {along}[r] = sum; total += sum;
-  }}
-  {copy}"""
-    return f"""real total = 0;
-  const real *xs = {x.pointer};
-  for (int64_t c = 0; c < {cols}; c++) {down}[c] = 0;
-  for (int64_t r = 0; r < {rows}; r++) {{
-    const real *row = xs + r * {cols};
+      sum += v; {down}[c] += v; }}"""
+    else:
+        row = f"""const real *row = {x.pointer} + r * {cols};
     vec lanes = {{0}};
     int64_t c = 0;
     for (; c + LANES <= {cols}; c += LANES) {{
@@ -381,10 +370,14 @@ def _sums(ctx: Source, x: Read, size: tuple[int, int], vertical: str, horizontal
     }}
     real sum = 0;
     for (int64_t q = 0; q < LANES; q++) sum += lanes[q];
-    for (; c < {cols}; c++) {{ sum += row[c]; {down}[c] += row[c]; }}
+    for (; c < {cols}; c++) {{ sum += row[c]; {down}[c] += row[c]; }}"""
+    return f"""real total = 0;
+  for (int64_t c = 0; c < {cols}; c++) {down}[c] = 0;
+  for (int64_t r = 0; r < {rows}; r++) {{
+    {row}
     {along}[r] = sum; total += sum;
   }}
-  {copy}"""
+  memcpy({vertical}, {down}, {cols} * sizeof(real)); memcpy({horizontal}, {along}, {rows} * sizeof(real));"""
 
 
 def _lateral_2d(ctx: Source, e: LateralInteractions2D) -> str:
@@ -432,16 +425,16 @@ def _transpose(ctx: Source, e: Transpose) -> str:
     flipped = Read(x.pointer, x.cols, x.rows)  # the input as the transpose sees it
     if not flipped.broadcast(e.size) and (flipped.rows, flipped.cols) != (rows, cols):
         raise Unsupported(f"a transpose of {[x.rows, x.cols]} to {list(e.size)}")
-    if flipped.broadcast(e.size):  # a transposed row or column, broadcast: x's cells in order
-        value = "r" if (flipped.rows, flipped.cols) == (rows, 1) else "c"
-        return (f"{{ real *out = {out}; for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++) "
-                f"out[r * {cols} + c] = {x.pointer}[{value}]; }}")
     source, copy = x.pointer, ""
-    if source == out:  # its own output, transposed: a copy of the old values first
-        source = ctx.scratch(rows * cols)
-        copy = f"memcpy({source}, {out}, {rows * cols} * sizeof(real)); "
+    if flipped.broadcast(e.size):  # a transposed row or column, broadcast: x's cells in order
+        index = "r" if (flipped.rows, flipped.cols) == (rows, 1) else "c"
+    else:
+        index = f"c * {rows} + r"
+        if source == out:  # its own output, transposed: a copy of the old values first
+            source = ctx.scratch(rows * cols)
+            copy = f"memcpy({source}, {out}, {rows * cols} * sizeof(real)); "
     return (f"{{ real *out = {out}; {copy}for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++) "
-            f"out[r * {cols} + c] = {source}[c * {rows} + r]; }}")
+            f"out[r * {cols} + c] = {source}[{index}]; }}")
 
 
 def _expand(ctx: Source, e: ExpandDimension2D) -> str:

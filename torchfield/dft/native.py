@@ -237,15 +237,8 @@ class Program:
         return self.preps[self.plan.where[label][0]]
 
     def weights(self, label: str, op: dict[str, Any]) -> str:
-        gi, _ = self.plan.where[label]
-        w = op["w"]
-        rows = len(self.plan.groups[gi].members) * self.batch
-        if w.shape[0] not in (1, rows):
-            raise Unsupported("kernel weights of another batch")
-        row = self._row(label) if w.shape[0] == rows else "0"
         size = self.element[label].size
-        self.taps += w.shape[1] * size[0] * size[1] * self.batch
-        return f"(P{self.pointer(w.contiguous())} + {row} * {w.shape[1]})"
+        return self.array(label, op["w"], op["w"].shape[1] * size[0] * size[1])
 
     def noise_key(self, label: str) -> tuple[str, str]:
         gi, _ = self.plan.where[label]
@@ -253,6 +246,8 @@ class Program:
         return f"P{self.pointer(k0)}[{self._row(label)}]", f"P{self.pointer(k1)}[{self._row(label)}]"
 
     def array(self, label: str, table: Tensor, work: int) -> str:
+        """Row ``b`` of ``table`` ``(1 or rows, n)``, one row for every variant or one for all; a
+        step of the element works ``work`` values of it (the bound on a chunk's steps)."""
         gi, _ = self.plan.where[label]
         rows = len(self.plan.groups[gi].members) * self.batch
         if table.shape[0] not in (1, rows):
