@@ -2,6 +2,7 @@
 every element with a C form, batches, changes, chunks, float32, counter noise, and the
 fallback to torch.compile where there is no C form or no compiler."""
 
+import ctypes
 import subprocess
 import sys
 
@@ -9,7 +10,7 @@ import pytest
 import torch
 
 from torchfield import dft
-from torchfield.dft import counter, native
+from torchfield.dft import counter, native, sigmoidc
 
 F64 = torch.float64
 
@@ -455,3 +456,38 @@ def test_sums_that_read_their_own_sums_read_the_old_ones(element):
         eager = arch.run(2, record=every(arch), start=start)
     assert_same(fast, eager, 1e-12)
     assert float(eager["k.verticalSum"][0].abs().max()) == 15.0
+
+
+def _sigmoid_in_c(z: torch.Tensor) -> torch.Tensor:
+    """``tf_sigmoid`` (the loop's own sigmoid) over ``z`` in place, through a library of its own."""
+    real = native.REAL[z.dtype]
+    functions = dict(zip(("exp", "log", "sqrt", "cos", "sin"), native.MATH[real]))
+    header = native._HEADER.format(real=real, upper=real.upper(), vectors=native.VECTORS, threefry="", **functions)
+    source = (header + sigmoidc.HELPERS + "int run(void **P, const int64_t *steps, int64_t count) {\n"
+              "  (void)steps; tf_sigmoid((real *)P[0], count); return 0;\n}\n")
+    out = z.clone()
+    function = native._compile(source)
+    function((ctypes.c_void_p * 1)(out.data_ptr()), None, out.numel())
+    return out
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_loops_sigmoid_is_the_sigmoid_to_its_last_bits(dtype):
+    """1 / (1 + exp(z)) over the range where it is neither 0 nor 1, past both ends, and at
+    NaN and the infinities; odd lengths exercise the last partial vector."""
+    top = 700.0 if dtype == torch.float64 else 85.0
+    z = torch.cat([torch.linspace(-top, top, 20_001, dtype=torch.float64), torch.rand(997, dtype=torch.float64) * 80 - 40])
+    exact = torch.sigmoid(-z)  # float64: the reference for both
+    got = _sigmoid_in_c(z.to(dtype)).double()
+    eps = torch.finfo(dtype).eps
+    # relative to the value, within a few ulp of the rounded argument's exact sigmoid
+    rounded = torch.sigmoid(-z.to(dtype).double())
+    assert ((got - rounded).abs() <= 4 * eps * rounded).all()
+    assert (got - exact).abs().max() <= 8 * eps
+    ends = torch.tensor([-1e4, -760.0, -100.0, 100.0, 720.0, 1e4, float("inf"), float("-inf"), float("nan")],
+                        dtype=dtype)
+    got = _sigmoid_in_c(ends)
+    want = torch.sigmoid(-ends)
+    assert torch.equal(got[[0, 1, 6, 7]], want[[0, 1, 6, 7]])  # exactly 1, or 0 at -z = -inf
+    assert (got[[3, 4, 5, 6]] <= torch.finfo(dtype).tiny * 1e-3 + want[[3, 4, 5, 6]]).all()
+    assert got[2] == want[2] and got[8].isnan()

@@ -20,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from . import fftc, passes
+from . import fftc, passes, sigmoidc
 from .arithmetic import (
     ExpandDimension2D,
     PointwiseProduct,
@@ -138,6 +138,7 @@ def _field(ctx: Source, e: NeuralField) -> str:
     declare, values, over = _locals(reads + ([stimuli] if stimuli else []), e.size)
     total = "(real)0" + "".join(f" + {v}" for v in values)
     u, out, s = (ctx.component(lab, c) for c in ("activation", "output", "inputSum"))
+    ctx.need(sigmoidc.HELPERS)
     return f"""{{
   {declare}
   const real rate = (real){ctx.dt!r} / {ctx.param(lab, "tau")}, h = {ctx.param(lab, "h")};
@@ -146,8 +147,9 @@ def _field(ctx: Source, e: NeuralField) -> str:
   {over}
     const real total = {total};
     const real next = u[i] + rate * ((-u[i] + h) + total);
-    u[i] = next; s[i] = total; out[i] = (real)1 / ((real)1 + EXP(-(beta * next)));
+    u[i] = next; s[i] = total; out[i] = -(beta * next);
   }}
+  tf_sigmoid(out, {_cells(e)});
 }}"""
 
 
