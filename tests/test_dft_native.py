@@ -118,6 +118,40 @@ def test_the_c_loop_keeps_changes_starts_and_chunks():
     assert_same(chunked, fast, 0.0)
 
 
+def test_a_run_that_continues_another_uses_its_program_again(monkeypatch):
+    """The program is made again only where a run's prepared kernels or stimuli, batch,
+    record or layout differ; used again, it gives what a newly made one gives."""
+    made = []
+    program = native.Program
+    monkeypatch.setattr(native, "Program", lambda *a, **k: made.append(1) or program(*a, **k))
+    arch = architecture()
+    with torch.no_grad():
+        first = arch.run(6, batch=2, record=every(arch), compiled=True)
+        assert len(made) == 1
+        second = arch.run(5, start=first["run"], record=every(arch), compiled=True)
+        third = arch.run(4, start=second["run"], record=every(arch), compiled=True)
+        assert len(made) == 1  # the same kernels, stimuli, batch and record: made once
+        whole = arch.run(15, batch=2, record=every(arch), compiled=True)  # kernels prepared anew: made again
+        assert len(made) == 2
+        for key in whole:
+            if key != "run":
+                torch.testing.assert_close(torch.cat([first[key], second[key], third[key]]), whole[key], rtol=0,
+                                           atol=0, msg=key)
+        # a change of a kernel, a stimulus, a record or a batch is a program of its own
+        changed = arch.run(5, start=first["run"], changes={1: {"u->u.amplitude": 9.0}, 3: {"s.position": 2.0}},
+                           record=every(arch), compiled=True)
+        assert len(made) == 4
+        assert_same(changed, arch.run(5, start=first["run"], changes={1: {"u->u.amplitude": 9.0},
+                                                                      3: {"s.position": 2.0}}, record=every(arch)),
+                    1e-12)
+        few = arch.run(5, start=first["run"], record=["u"], compiled=True)
+        assert len(made) == 5
+        torch.testing.assert_close(few["u"], second["u.activation"], rtol=0, atol=0)
+        one = arch.run(3, record=every(arch), compiled=True)
+        assert len(made) == 6
+        assert_same(one, arch.run(3, record=every(arch)), 1e-12)
+
+
 def test_the_c_loop_draws_the_counter_noise_on_2d_fields():
     """With noise on, the noise of a 2D field in the C loop is amplitude / sqrt(dt) times
     counter.normal of the run's key at each step (glibc's vector log, cos and sin agree with

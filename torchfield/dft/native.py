@@ -37,6 +37,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -401,12 +402,58 @@ def _compile(source: str) -> Any:
     raise Unsupported("the loop could not be built or loaded")
 
 
+@dataclass(frozen=True)
+class _Made:
+    """A program made for one run, kept to be used again by the next run that has the same
+    prepared kernels and stimuli (the same objects), batch, dtype, step and record: its
+    library, and where each of its pointers comes from in a run (``("s", group, component)``
+    a state, ``("p", group, name)`` a parameter, ``("k", group, i)`` a noise key, ``("y", j)``
+    a recording, ``("t", tensor)`` a table made from the kernels and stimuli)."""
+
+    key: tuple[Any, ...]
+    held: tuple[Any, ...]  # what the key names by identity, kept alive so that no id is reused
+    function: Any
+    where: tuple[tuple[Any, ...], ...]
+    ys: tuple[tuple[str, str], ...]
+    work: int
+
+
+def _key(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]], params: list[dict[str, Tensor]],
+         dt: float, keys: dict[int, tuple[Tensor, Tensor]], record: Sequence[tuple[str, str]]
+         ) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """What a program depends on beyond the values it reads at run time: the prepared kernels
+    and the stimuli (by identity: the loop is made from their values), the layout of every
+    state and parameter, the step and the record."""
+    fixed = tuple(v for g, s in zip(plan.groups, states) if g.element.fixed_output for v in s.values())
+    layout = tuple((k, v.shape, v.dtype, v.is_contiguous()) for part in (states, params) for d in part
+                   for k, v in d.items())
+    key = (tuple(map(id, preps)), tuple(map(id, fixed)), layout, tuple(keys), float(dt), tuple(record))
+    return key, (tuple(preps), fixed)
+
+
+def _where(program: Program, states: list[dict[str, Tensor]], params: list[dict[str, Tensor]],
+           keys: dict[int, tuple[Tensor, Tensor]]) -> tuple[tuple[Any, ...], ...]:
+    """Where each of ``program``'s tensors comes from (:class:`_Made`)."""
+    found: dict[int, tuple[Any, ...]] = {}
+    for j, y in enumerate(program.ys):
+        found[id(y)] = ("y", j)
+    for gi, (k0, k1) in keys.items():
+        found.setdefault(id(k0), ("k", gi, 0))
+        found.setdefault(id(k1), ("k", gi, 1))
+    for part, tag in ((params, "p"), (states, "s")):
+        for gi, d in enumerate(part):
+            for name, v in d.items():
+                found.setdefault(id(v), (tag, gi, name))
+    return tuple(found.get(id(t), ("t", t)) for t in program.tensors)
+
+
 def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]], params: list[dict[str, Tensor]],
          dt: float, keys: dict[int, tuple[Tensor, Tensor]], steps: Tensor, record: Sequence[tuple[str, str]]
          ) -> tuple[list[dict[str, Tensor]], list[Tensor]] | None:
     """:meth:`~torchfield.dft.plan.Plan.loop` as generated C: the states after the steps
     numbered ``steps`` ``(K,)`` and each recorded value after each step ``(K, B, rows, cols)``,
-    or None where the C loop cannot run the architecture (see the module docstring)."""
+    or None where the C loop cannot run the architecture (see the module docstring). A run
+    that continues another (the same prepared kernels and stimuli) uses its program again."""
     first = next(iter(states[0].values()))
     if not ENABLED or first.dtype not in REAL or first.device.type != "cpu":
         return None
@@ -414,19 +461,31 @@ def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]]
             for k, v in s.items()} for g, s in zip(plan.groups, states)]
     flat = [{k: v.contiguous() for k, v in p.items()} for p in params]
     numbers = steps.to(torch.int64).contiguous()
-    try:
-        program = Program(plan, own, preps, flat, dt, keys, record, len(numbers))
-        function = _compile(program.source)
-    except Unsupported:
-        return None
-    ys = set(range(len(program.ys)))
-    chunk = max(1, min(CHUNK, CELL_STEPS // max(1, program.work)))
+    key, held = _key(plan, own, preps, flat, dt, keys, record)
+    made = getattr(plan, "_native_made", None)
+    if made is None or made.key != key:
+        try:
+            program = Program(plan, own, preps, flat, dt, keys, record, len(numbers))
+            function = _compile(program.source)
+        except Unsupported:
+            return None
+        made = _Made(key, held, function, _where(program, own, flat, keys), tuple(record), program.work)
+        plan._native_made = made
+    ys = [(lambda t: t.new_empty(len(numbers), *t.shape[1:]))(own[plan.where[label][0]][component])
+          for label, component in made.ys]
+    tensors = []
+    for w in made.where:
+        tag = w[0]
+        tensors.append(ys[w[1]] if tag == "y" else own[w[1]][w[2]] if tag == "s" else flat[w[1]][w[2]]
+                       if tag == "p" else keys[w[1]][w[2]] if tag == "k" else w[1])
+    recorded = {i for i, w in enumerate(made.where) if w[0] == "y"}
+    chunk = max(1, min(CHUNK, CELL_STEPS // max(1, made.work)))
     for start in range(0, len(numbers), chunk):
         count = min(chunk, len(numbers) - start)
-        pointers = [t[start:].data_ptr() if i in ys else t.data_ptr() for i, t in enumerate(program.tensors)]
+        pointers = [t[start:].data_ptr() if i in recorded else t.data_ptr() for i, t in enumerate(tensors)]
         array = (ctypes.c_void_p * max(len(pointers), 1))(*pointers)
         with _CALLING:  # a library's buffers are file-scope: one call at a time
-            failed = function(array, numbers[start:].data_ptr(), count)
+            failed = made.function(array, numbers[start:].data_ptr(), count)
         if failed:
             raise MemoryError("the compiled DFT loop could not allocate its scratch buffers")
-    return own, program.ys
+    return own, ys
