@@ -510,7 +510,8 @@ def test_the_loops_sigmoid_is_the_sigmoid_to_its_last_bits(dtype):
     """1 / (1 + exp(z)) over the range where it is neither 0 nor 1, past both ends, and at
     NaN and the infinities; odd lengths exercise the last partial vector."""
     top = 700.0 if dtype == torch.float64 else 85.0
-    z = torch.cat([torch.linspace(-top, top, 20_001, dtype=torch.float64), torch.rand(997, dtype=torch.float64) * 80 - 40])
+    z = torch.cat([torch.linspace(-top, top, 20_001, dtype=torch.float64),
+                   torch.rand(997, dtype=torch.float64) * 80 - 40])
     exact = torch.sigmoid(-z)  # float64: the reference for both
     got = _sigmoid_in_c(z.to(dtype)).double()
     eps = torch.finfo(dtype).eps

@@ -10,8 +10,8 @@ folder, and calls it through :mod:`ctypes` on the stacked states of a run
 (:class:`~torchfield.dft.plan.Plan`). Its noise is the counter noise of
 :mod:`~torchfield.dft.counter`, so it gives the numbers of the compiled step to the rounding
 of ``log``, ``cos`` and ``sin`` (glibc's vector forms, within 4 ulp, where the machine has
-them) and of the sigmoid's own inlined ``exp`` (:mod:`~torchfield.dft.sigmoidc`); kernels of every reach are summed tap by tap, as the
-compiled step sums the short ones, and the FFT kernel is applied by an FFT of the loop's own
+them) and of the sigmoid's own inlined ``exp`` (:mod:`~torchfield.dft.sigmoidc`); kernels of
+every reach are summed tap by tap, as the compiled step sums the short ones, and the FFT kernel is applied by an FFT of the loop's own
 (:mod:`~torchfield.dft.fftc`). The stimuli of a field, which no step changes, are added up
 once a run; the buffers an element works in are shared with the other elements.
 
