@@ -11,9 +11,11 @@ folder, and calls it through :mod:`ctypes` on the stacked states of a run
 :mod:`~torchfield.dft.counter`, so it gives the numbers of the compiled step to the rounding
 of ``log``, ``cos`` and ``sin`` (glibc's vector forms, within 4 ulp, where the machine has
 them) and of the sigmoid's own inlined ``exp`` (:mod:`~torchfield.dft.sigmoidc`); kernels of
-every reach are summed tap by tap, as the compiled step sums the short ones, and the FFT kernel is applied by an FFT of the loop's own
-(:mod:`~torchfield.dft.fftc`). The stimuli of a field, which no step changes, are added up
-once a run; the buffers an element works in are shared with the other elements.
+every reach are summed tap by tap, as the compiled step sums the short ones, and the FFT
+kernel is applied by an FFT of the loop's own (:mod:`~torchfield.dft.fftc`). The stimuli of a
+field, which no step changes, are added up once a run; the buffers an element works in are
+shared with the other elements. A run that continues another with the same prepared kernels
+and stimuli uses its program again.
 
 Every element class has a C form. An input the C form does not read (a whole-field kernel of
 a broadcast input), a dtype other than float32 and float64, a device other than the CPU, or
