@@ -287,7 +287,9 @@ def test_a_library_cut_short_in_the_cache_is_built_again(tmp_path):
 
 def test_a_chunk_is_bounded_by_the_kernels_taps_as_well_as_the_cells(monkeypatch):
     """A field of 4,000 cells whose kernel reaches the whole ring sums 16 million taps a step:
-    each step is a call of its own, so that Ctrl-C stops such a run between steps."""
+    bounded at 8 million a call, each step is a call of its own (so that Ctrl-C stops a long
+    run between calls)."""
+    monkeypatch.setattr(native, "CELL_STEPS", 2**23)
     n = 4000
     arch = dft.Architecture([dft.NeuralField("u", size=[1, n], dtype=F64),
                              dft.GaussKernel1D("u->u", size=[1, n], sigma=1e4, amplitude=1.0, dtype=F64)],

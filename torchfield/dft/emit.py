@@ -117,6 +117,8 @@ class Source(Protocol):
 
     def stimuli(self, label: str) -> tuple[list[int], Read | None]: ...
 
+    def fused(self, label: str) -> tuple[set[int], list[Read]]: ...
+
 
 def _locals(reads: list[Read], size: tuple[int, int]) -> tuple[str, list[str], str]:
     """Declarations of ``reads`` as pointers ``x0, x1, ...``, each one's value at cell ``i``
@@ -134,8 +136,9 @@ def _cells(e: Element) -> int:
 def _field(ctx: Source, e: NeuralField) -> str:
     lab = e.label
     fixed, stimuli = ctx.stimuli(lab)  # the inputs that stay as they are, added up once
-    reads = [ctx.input(lab, j) for j in range(ctx.inputs(lab)) if j not in fixed]
-    declare, values, over = _locals(reads + ([stimuli] if stimuli else []), e.size)
+    summed, sums = ctx.fused(lab)  # kernels applied once to the sum of their inputs
+    reads = [ctx.input(lab, j) for j in range(ctx.inputs(lab)) if j not in fixed and j not in summed]
+    declare, values, over = _locals(reads + sums + ([stimuli] if stimuli else []), e.size)
     total = "(real)0" + "".join(f" + {v}" for v in values)
     u, out, s = (ctx.component(lab, c) for c in ("activation", "output", "inputSum"))
     ctx.need(sigmoidc.HELPERS)

@@ -45,6 +45,7 @@ from typing import Any
 
 import torch
 
+from . import fusion
 from .counter import PARITY, ROTATIONS
 from .emit import VECTORS, Read, Unsupported, emit
 from .fields import NeuralField
@@ -52,9 +53,10 @@ from .fields import NeuralField
 Tensor = torch.Tensor
 REAL = {torch.float64: "double", torch.float32: "float"}
 MATH = {"double": ("exp", "log", "sqrt", "cos", "sin"), "float": ("expf", "logf", "sqrtf", "cosf", "sinf")}
-# steps per call, at most, and cells and kernel taps per call (about 0.1-1 s), so that Ctrl-C
-# stops a long run between calls
-CHUNK, CELL_STEPS = 4096, 2**23
+# steps per call, at most, and cells and kernel taps per call (about 0.1 s: SceneRepresentation,
+# 3.7 million a step, runs 72 steps a call at about 1,700 steps/s), so that Ctrl-C stops a long
+# run between calls
+CHUNK, CELL_STEPS = 4096, 2**28
 CACHE_DAYS = 30.0  # a library no run has loaded for this long is removed from the cache
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno")
 # glibc's libmvec, within 4 ulp of the scalar functions; sin and cos kept apart, as libmvec has
@@ -63,6 +65,7 @@ VECTOR_MATH = ("-DTORCHFIELD_VECTOR_MATH", "-fno-builtin-sin", "-fno-builtin-cos
                "-fno-builtin-cosf", "-lmvec")
 GCC = ("--param", "vect-max-version-for-alias-checks=200")  # a field's loop reads many inputs
 ENABLED = os.environ.get("TORCHFIELD_DFT_NATIVE", "1") != "0"  # read once, when the module is imported
+FUSE = True  # kernels of one shape that feed one field applied once to the sum of their inputs (fusion)
 COMPILE_TIMEOUT_S = 600
 _LIBRARIES: dict[str, Any] = {}
 _CALLING = threading.Lock()
@@ -154,7 +157,11 @@ class Program:
         self.ys = [(lambda t: t.new_empty(steps, *t.shape[1:]))(self._state(label, component))
                    for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
+        self._buffers: dict[int, str] = {}
+        self.fusions = fusion.find(self.arch, plan, preps, self.batch, {label for label, _ in record}) if FUSE else []
+        self._member = {m: f for f in self.fusions for m in f.members}
         codes = [code for code in (self._emit(label) for label in self.arch.labels) if code]
+        self.prologue = [fusion.prologue(self, f) for f in self.fusions]
         copies = []
         for y, (label, component) in zip(ys, record):
             state, k = self._state(label, component), plan.where[label][1]
@@ -171,8 +178,10 @@ class Program:
         kinds = ["real" if t.is_floating_point() else "int64_t" for t in self.tensors]
         pointers = [f"static {kind} *P{i};" for i, kind in enumerate(kinds)]
         scratches = [f"static {kind} *S{i};" for i, (_, kind) in enumerate(self.scratches)]
-        steps = [f"static __attribute__((noinline)) void e{i}(const int64_t step) {{\n  (void)step;\n"
+        steps = [f"static __attribute__((noinline)) void e{i}(const int64_t step, const int last) {{\n"
+                 f"  (void)step; (void)last;\n"
                  f"  for (int64_t b = 0; b < {self.batch}; b++) {code}\n}}" for i, code in enumerate(codes)]
+        prologue = [f"  if (ok) for (int64_t b = 0; b < {self.batch}; b++) {{ {code} }}" for code in self.prologue]
         take = [f"  P{i} = ({kind} *)P[{i}];" for i, kind in enumerate(kinds)]
         allocate = [f"  S{i} = ({kind} *)malloc({max(n, 1)} * sizeof({kind})); ok = ok && S{i};"
                     for i, (n, kind) in enumerate(self.scratches)]
@@ -182,8 +191,10 @@ class Program:
         return "\n".join([
             header, *pointers, *scratches, *self.helpers, *steps,
             "int run(void **P, const int64_t *steps, int64_t count) {", *take, "  int ok = 1;", *allocate,
+            *prologue,
             "  for (int64_t t = 0; ok && t < count; t++) {", "    const int64_t step = steps[t]; (void)step;",
-            *(f"    e{i}(step);" for i in range(len(codes))), *copies, "  }", *free, "  return !ok;", "}", ""])
+            "    const int last = t + 1 == count;",
+            *(f"    e{i}(step, last);" for i in range(len(codes))), *copies, "  }", *free, "  return !ok;", "}", ""])
 
     # -- the emitters' view -------------------------------------------------------------------
 
@@ -283,7 +294,34 @@ class Program:
 
     def _emit(self, label: str) -> str:
         self._slot: dict[str, int] = {}  # an element's scratch buffers, counted by kind
-        return emit(self, self.element[label])
+        alone = emit(self, self.element[label])
+        if label in self._member:
+            return fusion.emit_member(self, self._member[label], label, alone)
+        return alone
+
+    def fused(self, label: str) -> tuple[set[int], list[Read]]:
+        """The inputs of field ``label`` that it reads as sums of kernels (:mod:`~torchfield.dft.fusion`),
+        and the buffers that hold those sums."""
+        slots, reads = set(), []
+        for f in self.fusions:
+            if f.reader == label:
+                slots |= set(f.slots)
+                size = self.element[f.members[0]].size
+                reads.append(Read(self.fused_buffer(f), size[0], size[1]))
+        return slots, reads
+
+    def fused_buffer(self, f: fusion.Fused) -> str:
+        """Row ``b`` of the buffer that holds the sum ``f`` from step to step within a call."""
+        size = self.element[f.members[0]].size
+        cells = size[0] * size[1]
+        if id(f) not in self._buffers:
+            self.scratches.append((cells * self.batch, "real"))  # its own: not shared with other elements
+            self._buffers[id(f)] = f"S{len(self.scratches) - 1}"
+        return f"({self._buffers[id(f)]} + b * {cells})"
+
+    def row(self, table: Tensor) -> str:
+        """Row ``b`` of a ``(batch, n)`` table."""
+        return f"(P{self.pointer(table.contiguous())} + b * {table.shape[1]})"
 
     def scratch(self, cells: int, kind: str = "real") -> str:
         """A buffer of ``cells`` values that holds nothing between elements: the ``k``-th
