@@ -80,8 +80,8 @@ def test_kernels_of_one_shape_are_applied_once_to_the_sum_of_their_inputs(monkey
     monkeypatch.setattr(native, "CHUNK", 3)
     chunked = run(arch, 25, batch=2, changes=changes)
     for label in ("c->c", "a->c", "b->c", "u->u", "c->u", "row->u"):
-        torch.testing.assert_close(chunked["run"].value(arch, label, "output"), alone["run"].value(arch, label, "output"),
-                                   rtol=0, atol=1e-13, msg=label)
+        torch.testing.assert_close(chunked["run"].value(arch, label, "output"),
+                                   alone["run"].value(arch, label, "output"), rtol=0, atol=1e-13, msg=label)
     more = run(arch, 7, start=chunked["run"])
     with torch.no_grad():
         want = arch.run(7, start=eager["run"])
