@@ -183,8 +183,9 @@ class Program:
                  f"  for (int64_t b = 0; b < {self.batch}; b++) {code}\n}}" for i, code in enumerate(codes)]
         prologue = [f"  if (ok) for (int64_t b = 0; b < {self.batch}; b++) {{ {code} }}" for code in self.prologue]
         take = [f"  P{i} = ({kind} *)P[{i}];" for i, kind in enumerate(kinds)]
-        allocate = [f"  S{i} = ({kind} *)malloc({max(n, 1)} * sizeof({kind})); ok = ok && S{i};"
-                    for i, (n, kind) in enumerate(self.scratches)]
+        # on cache lines: a vector load that straddles two is slower (the FFT's planes a third)
+        allocate = [f"  {{ void *p = 0; ok = ok && !posix_memalign(&p, 64, ({max(n, 1)} * sizeof({kind}) + 63) "
+                    f"/ 64 * 64); S{i} = ({kind} *)p; }}" for i, (n, kind) in enumerate(self.scratches)]
         free = [f"  free(S{i}); S{i} = 0;" for i in range(len(self.scratches))]
         functions = dict(zip(("exp", "log", "sqrt", "cos", "sin"), MATH[real]))
         header = _HEADER.format(real=real, upper=real.upper(), vectors=VECTORS, threefry=_threefry(), **functions)
