@@ -528,3 +528,17 @@ def test_the_loops_sigmoid_is_the_sigmoid_to_its_last_bits(dtype):
     assert torch.equal(got[[0, 1, 6, 7]], want[[0, 1, 6, 7]])  # exactly 1, or 0 at -z = -inf
     assert (got[[3, 4, 5, 6]] <= torch.finfo(dtype).tiny * 1e-3 + want[[3, 4, 5, 6]]).all()
     assert got[2] == want[2] and got[8].isnan()
+
+
+def test_a_fields_input_sum_is_in_the_state_a_run_ends_with_where_nothing_reads_it(monkeypatch):
+    """Unread and unrecorded, a field's input sum is written on each call's last step only; the
+    state after every call holds the sum of that step, as the stacked step's does."""
+    arch = architecture()
+    monkeypatch.setattr(native, "CHUNK", 4)
+    with torch.no_grad():
+        fast = arch.run(10, batch=2, record=["u"], compiled=True)
+        eager = arch.run(10, batch=2, record=["u"])
+    for label in ("u", "v"):
+        torch.testing.assert_close(fast["run"].value(arch, label, "inputSum"),
+                                   eager["run"].value(arch, label, "inputSum"), rtol=0, atol=1e-12)
+    torch.testing.assert_close(fast["u"], eager["u"], rtol=0, atol=1e-12)

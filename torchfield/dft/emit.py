@@ -119,6 +119,8 @@ class Source(Protocol):
 
     def fused(self, label: str) -> tuple[set[int], list[Read]]: ...
 
+    def read(self, label: str, component: str) -> bool: ...
+
 
 def _locals(reads: list[Read], size: tuple[int, int]) -> tuple[str, list[str], str]:
     """Declarations of ``reads`` as pointers ``x0, x1, ...``, each one's value at cell ``i``
@@ -142,6 +144,9 @@ def _field(ctx: Source, e: NeuralField) -> str:
     total = "(real)0" + "".join(f" + {v}" for v in values)
     u, out, s = (ctx.component(lab, c) for c in ("activation", "output", "inputSum"))
     ctx.need(sigmoidc.HELPERS)
+    # the input sum only where something reads it, else once a call (for the state a run ends with)
+    keep = "s[i] = total;" if ctx.read(lab, "inputSum") else "if (last) s[i] = total;"
+
     return f"""{{
   {declare}
   const real rate = (real){ctx.dt!r} / {ctx.param(lab, "tau")}, h = {ctx.param(lab, "h")};
@@ -150,7 +155,7 @@ def _field(ctx: Source, e: NeuralField) -> str:
   {over}
     const real total = {total};
     const real next = u[i] + rate * ((-u[i] + h) + total);
-    u[i] = next; s[i] = total; out[i] = -(beta * next);
+    u[i] = next; {keep} out[i] = -(beta * next);
   }}
   tf_sigmoid(out, {_cells(e)});
 }}"""

@@ -158,6 +158,7 @@ class Program:
                    for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
         self._buffers: dict[int, str] = {}
+        self._reads = {c for cs in self.arch.inputs.values() for c in cs} | set(record)
         self.fusions = fusion.find(self.arch, plan, preps, self.batch, {label for label, _ in record}) if FUSE else []
         self._member = {m: f for f in self.fusions for m in f.members}
         codes = [code for code in (self._emit(label) for label in self.arch.labels) if code]
@@ -319,6 +320,10 @@ class Program:
             self.scratches.append((cells * self.batch, "real"))  # its own: not shared with other elements
             self._buffers[id(f)] = f"S{len(self.scratches) - 1}"
         return f"({self._buffers[id(f)]} + b * {cells})"
+
+    def read(self, label: str, component: str) -> bool:
+        """Whether a step reads ``component`` of ``label``: an element takes it as an input, or the run records it."""
+        return (label, component) in self._reads
 
     def row(self, table: Tensor) -> str:
         """Row ``b`` of a ``(batch, n)`` table."""
