@@ -154,3 +154,73 @@ def test_a_nan_or_infinity_in_one_input_of_a_sum_reaches_what_it_reaches_alone(m
             assert torch.equal(fast[key].isinf(), eager[key].isinf()), key
             finite = fast[key].isfinite()
             torch.testing.assert_close(fast[key][finite], eager[key][finite], rtol=0, atol=1e-12, msg=key)
+
+
+def fft_pair(rows: int, cols: int, dtype=F64, chained: bool = False) -> dft.Architecture:
+    """Two fields, each with an FFT kernel of one spectrum; the second field reads a stimulus.
+    ``chained``: the second kernel reads the first kernel's output instead of its field's."""
+    e = [dft.GaussStimulus2D("s", size=[rows, cols], sigmaY=1.5, sigmaX=2.5, amplitude=6.0, positionY=2.0,
+                             positionX=3.0, dtype=dtype),
+         dft.NeuralField("a", size=[rows, cols], tau=5.0, h=-2.0, beta=2.0, dtype=dtype),
+         dft.NeuralField("b", size=[rows, cols], tau=4.0, h=-1.0, beta=3.0, dtype=dtype),
+         dft.KernelFFT("a->a", size=[rows, cols], sigmaExc=[1.5, 2.0], amplitudeExc=4.0, sigmaInh=[3.0, 4.0],
+                       amplitudeInh=2.0, amplitudeGlobal=-0.01, dtype=dtype),
+         dft.GaussKernel1D("between", size=[rows, cols], sigma=1.0, amplitude=1.0, dtype=dtype),
+         dft.KernelFFT("b->b", size=[rows, cols], sigmaExc=[1.5, 2.0], amplitudeExc=4.0, sigmaInh=[3.0, 4.0],
+                       amplitudeInh=2.0, amplitudeGlobal=-0.01, dtype=dtype)]
+    inputs = {"a": [("s", ""), ("a->a", "")], "b": [("b->b", ""), ("between", "")], "a->a": [("a", "output")],
+              "between": [("a", "output")], "b->b": [("a->a" if chained else "b", "output")]}
+    return dft.Architecture(e, inputs)
+
+
+def pairs_found(monkeypatch) -> list:
+    out = []
+    pairs = fusion.pairs
+    monkeypatch.setattr(fusion, "pairs", lambda *a, **k: out.append(pairs(*a, **k)) or out[-1])
+    return out
+
+
+@pytest.mark.parametrize("size", [(12, 20), (8, 8), (28, 12)])
+def test_two_fft_kernels_of_one_spectrum_are_one_complex_transform(monkeypatch, size):
+    found_ = pairs_found(monkeypatch)
+    arch = fft_pair(*size)
+    fast = run(arch, 15, batch=2, record=every(arch))
+    assert found_[0] == [("a->a", "b->b")]
+    with torch.no_grad():
+        eager = arch.run(15, batch=2, record=every(arch))
+    for key in eager:
+        if key != "run":
+            torch.testing.assert_close(fast[key], eager[key], rtol=0, atol=1e-12, msg=key)
+
+
+def test_fft_kernels_of_other_spectra_or_that_read_each_other_are_applied_one_by_one(monkeypatch):
+    found_ = pairs_found(monkeypatch)
+    arch = fft_pair(12, 20)
+    other = {"b->b.amplitudeInh": torch.tensor([2.0, 2.5], dtype=F64)}  # the second variant's spectra differ
+    fast = run(arch, 8, batch=2, overrides=other, record=every(arch))
+    chained = fft_pair(12, 20, chained=True)
+    fast_chained = run(chained, 8, record=every(chained))
+    assert found_ == [[], []]
+    with torch.no_grad():
+        eager = arch.run(8, batch=2, overrides=other, record=every(arch))
+        eager_chained = chained.run(8, record=every(chained))
+    for a, b in ((fast, eager), (fast_chained, eager_chained)):
+        for key in b:
+            if key != "run":
+                torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-12, msg=key)
+
+
+def test_two_fft_kernels_of_one_spectrum_in_float32(monkeypatch):
+    found_ = pairs_found(monkeypatch)
+    arch = fft_pair(16, 24, dtype=torch.float32)
+    fast = run(arch, 10, record=every(arch))
+    assert found_[0] == [("a->a", "b->b")]
+    with torch.no_grad():
+        eager = arch.run(10, record=every(arch))
+    for key in eager:
+        if key != "run":
+            torch.testing.assert_close(fast[key], eager[key], rtol=0, atol=2e-5, msg=key)
+
+
+def every(arch):
+    return [(e.label, c) for e in arch.elements for c in e.components]

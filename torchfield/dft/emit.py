@@ -121,6 +121,8 @@ class Source(Protocol):
 
     def read(self, label: str, component: str) -> bool: ...
 
+    def paired(self, label: str) -> tuple[str, str] | None: ...
+
 
 def _locals(reads: list[Read], size: tuple[int, int]) -> tuple[str, list[str], str]:
     """Declarations of ``reads`` as pointers ``x0, x1, ...``, each one's value at cell ``i``
@@ -463,6 +465,17 @@ def _kernel_fft(ctx: Source, e: KernelFFT) -> str:
     x = ctx.input(lab, 0)
     if (x.rows, x.cols) != (rows, cols):
         raise Unsupported(f"a KernelFFT input of size {[x.rows, x.cols]}")
+    pair = ctx.paired(lab)
+    if pair is not None:  # two of one spectrum as one complex field, at the first one's place
+        if lab == pair[1]:
+            return ""
+        table = ctx.array(lab, fftc.spectrum_full(ctx.prep(lab)["fft"], rows, cols), rows * cols * 8)
+        planes = [ctx.scratch(rows * cols) for _ in range(4)]
+        ctx.need(fftc.HELPERS)
+        declarations, code = fftc.convolve_pair(
+            "tw", rows, cols, ctx.real, (x.pointer, ctx.input(pair[1], 0).pointer),
+            (ctx.component(lab, "output"), ctx.component(pair[1], "output")), table, planes)
+        return f"{{\n{declarations}\n  {code}\n}}"
     table = ctx.array(lab, fftc.spectrum_rows(ctx.prep(lab)["fft"], rows, cols, ctx.real), rows * cols * 4)
     planes = [ctx.scratch(fftc.plane_cells(rows, cols, ctx.real)) for _ in range(6)]
     ctx.need(fftc.HELPERS)

@@ -299,3 +299,59 @@ def spectrum_rows(fft: torch.Tensor, rows: int, cols: int, real: str) -> torch.T
     table = full.new_zeros(fft.shape[0], cols, f)
     table[:, :, : rows // 2 + 1] = full.transpose(1, 2)
     return table.reshape(fft.shape[0], cols * f).contiguous()
+
+
+def convolve_pair(name: str, rows: int, cols: int, real: str, x: tuple[str, str], out: tuple[str, str],
+                  spectrum: str, planes: list[str]) -> tuple[str, str]:
+    """The C statements that write to ``out`` the circular convolutions of the two real fields
+    at ``x`` with one even kernel: as ``x[0] + i x[1]``, whose transform times the kernel's
+    (real) spectrum transforms back to ``out[0] + i out[1]``. There is no pairing of columns to
+    undo, so it takes no more transforms than two real fields and fewer passes. ``rows`` and
+    ``cols`` are whole numbers of vectors; ``spectrum`` is ``[fx][fy]`` over every frequency
+    (:func:`spectrum_full`); ``planes`` names four scratch buffers of ``rows * cols`` values."""
+    fy_decl, fy = transform(f"{name}_fy", rows, -1)
+    by_decl, by = transform(f"{name}_by", rows, 1)
+    fx_decl, fx = transform(f"{name}_fx", cols, -1)
+    bx_decl, bx = transform(f"{name}_bx", cols, 1)
+    a, b = (planes[0], planes[1]), (planes[2], planes[3])
+
+    def stage(st: tuple[int, int, int, str], width: int, src: tuple[str, str], dst: tuple[str, str], sign: int) -> str:
+        p, m, s, table = st
+        return (f"fft_stage({p}, {m}, {s}, {width}, {src[0]}, {src[1]}, {dst[0]}, {dst[1]}, {table}r, {table}i, "
+                f"{sign});")
+
+    other = {a: b, b: a}
+    lines = [stage(fy[0], cols, x, a, -1)]  # the first stage reads the fields themselves
+    rest, now = calls(fy[1:], str(cols), a, b, -1)
+    lines.append(rest)
+    turned = other[now]
+    lines.append(f"fft_transpose({now[0]}, {rows}, {cols}, {cols}, {turned[0]}, {rows}); "
+                 f"fft_transpose({now[1]}, {rows}, {cols}, {cols}, {turned[1]}, {rows});")
+    forward, now = calls(fx, str(rows), turned, other[turned], -1)
+    lines.append(forward)
+    lines.append(f"for (int64_t i = 0; i < {rows * cols}; i++) {{ {now[0]}[i] *= {spectrum}[i]; "
+                 f"{now[1]}[i] *= {spectrum}[i]; }}")
+    backward, now = calls(bx, str(rows), now, other[now], 1)
+    lines.append(backward)
+    turned = other[now]
+    lines.append(f"fft_transpose({now[0]}, {cols}, {rows}, {rows}, {turned[0]}, {cols}); "
+                 f"fft_transpose({now[1]}, {cols}, {rows}, {rows}, {turned[1]}, {cols});")
+    rest, now = calls(by[:-1], str(cols), turned, other[turned], 1)
+    lines.append(rest)
+    lines.append(stage(by[-1], cols, now, out, 1))  # the last stage writes the outputs themselves
+    code = "{\n    " + "\n    ".join(line for line in lines if line) + "\n  }"
+    return "\n".join([fy_decl, by_decl, fx_decl, bx_decl]), code
+
+
+def spectrum_full(fft: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
+    """The table :func:`convolve_pair` reads, from ``rfft2`` of an even kernel
+    ``(B, rows, cols // 2 + 1)``: ``(B, cols * rows)``, ``[fx][fy]`` over every frequency,
+    divided by ``rows * cols``."""
+    half = fft.shape[-1]
+    fx = torch.arange(cols)
+    fy = torch.arange(rows)
+    low = fx < half
+    direct = fft[:, fy[:, None], torch.where(low, fx, 0)[None, :]]
+    mirrored = fft[:, (-fy[:, None]) % rows, torch.where(low, 0, (cols - fx) % cols)[None, :]].conj()
+    full = torch.where(low[None, None, :], direct, mirrored).real / (rows * cols)  # (B, fy, fx)
+    return full.transpose(1, 2).reshape(fft.shape[0], cols * rows).contiguous()

@@ -27,7 +27,14 @@ import torch
 
 from .element import Element
 from .fields import NeuralField
-from .kernels import GaussKernel1D, GaussKernel2D, LateralInteractions1D, LateralInteractions2D, MexicanHatKernel1D
+from .kernels import (
+    GaussKernel1D,
+    GaussKernel2D,
+    KernelFFT,
+    LateralInteractions1D,
+    LateralInteractions2D,
+    MexicanHatKernel1D,
+)
 
 ONE_D = (GaussKernel1D, MexicanHatKernel1D, LateralInteractions1D)
 TWO_D = (GaussKernel2D, LateralInteractions2D)
@@ -63,7 +70,7 @@ def ops(e: Element, prep: dict[str, Any]) -> tuple[dict[str, Any], ...] | None:
 def _rows(w: torch.Tensor, k: int, batch: int) -> torch.Tensor:
     """Member ``k``'s weights ``(batch, taps)`` from its group's table (one row a variant of each
     member, or one row for all)."""
-    return w.expand(batch, -1) if w.shape[0] == 1 else w[k * batch:(k + 1) * batch]
+    return w.expand(batch, *w.shape[1:]) if w.shape[0] == 1 else w[k * batch:(k + 1) * batch]
 
 
 def _ratio(first: tuple[dict[str, Any], ...], other: tuple[dict[str, Any], ...], kf: int, ko: int,
@@ -147,6 +154,40 @@ def _take(arch: Any, plan: Any, preps: list[dict[str, Any]], batch: int, order: 
     if len(chosen) < 2:
         return None
     return Fused(tuple(chosen), reader, tuple(slots), tuple(ratios))
+
+
+def pairs(arch: Any, plan: Any, preps: list[dict[str, Any]], batch: int, lanes: int) -> list[tuple[str, str]]:
+    """FFT kernels ``(first, second)`` of one spectrum in every variant, on fields of whole
+    vectors, that the C loop applies together at the first one's place, as one complex
+    transform (:func:`~torchfield.dft.fftc.convolve_pair`): nothing between them writes what the
+    second reads or reads what it writes, and neither reads the other."""
+    order = {label: i for i, label in enumerate(arch.labels)}
+    readers: dict[str, set[str]] = {}
+    for label, connections in arch.inputs.items():
+        for source, _ in connections:
+            readers.setdefault(source, set()).add(label)
+    free = [e for e in arch.elements if isinstance(e, KernelFFT) and e.size[0] > 1 and e.size[1] > 1
+            and e.size[0] % lanes == 0 and e.size[1] % lanes == 0
+            and all(c == "output" and tuple(arch[s].size) == tuple(e.size) for s, c in arch.inputs[e.label])]
+    out, taken = [], set()
+    for i, one in enumerate(free):
+        if one.label in taken:
+            continue
+        g1, k1 = plan.where[one.label]
+        for two in free[i + 1:]:
+            if two.label in taken or tuple(two.size) != tuple(one.size):
+                continue
+            g2, k2 = plan.where[two.label]
+            if not torch.equal(_rows(preps[g1]["fft"], k1, batch), _rows(preps[g2]["fft"], k2, batch)):
+                continue
+            (src1, _), (src2, _) = arch.inputs[one.label][0], arch.inputs[two.label][0]
+            between = {arch.labels[j] for j in range(order[one.label] + 1, order[two.label])}
+            if src2 in between | {one.label} or src1 == two.label or readers.get(two.label, set()) & between:
+                continue
+            out.append((one.label, two.label))
+            taken |= {one.label, two.label}
+            break
+    return out
 
 
 def emit_member(ctx: Any, fused: Fused, label: str, alone: str) -> str:

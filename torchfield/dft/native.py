@@ -45,7 +45,7 @@ from typing import Any
 
 import torch
 
-from . import fusion
+from . import fftc, fusion
 from .counter import PARITY, ROTATIONS
 from .emit import VECTORS, Read, Unsupported, emit
 from .fields import NeuralField
@@ -161,6 +161,8 @@ class Program:
         self._reads = {c for cs in self.arch.inputs.values() for c in cs} | set(record)
         self.fusions = fusion.find(self.arch, plan, preps, self.batch, {label for label, _ in record}) if FUSE else []
         self._member = {m: f for f in self.fusions for m in f.members}
+        pairs = fusion.pairs(self.arch, plan, preps, self.batch, fftc.LANES_OF[self.real]) if FUSE else []
+        self._pair = {a: (a, b) for a, b in pairs} | {b: (a, b) for a, b in pairs}
         codes = [code for code in (self._emit(label) for label in self.arch.labels) if code]
         self.prologue = [fusion.prologue(self, f) for f in self.fusions]
         copies = []
@@ -311,6 +313,11 @@ class Program:
                 size = self.element[f.members[0]].size
                 reads.append(Read(self.fused_buffer(f), size[0], size[1]))
         return slots, reads
+
+    def paired(self, label: str) -> tuple[str, str] | None:
+        """The FFT kernels ``(first, second)`` applied together (:func:`~torchfield.dft.fusion.pairs`)
+        where ``label`` is one of them, else None."""
+        return self._pair.get(label)
 
     def fused_buffer(self, f: fusion.Fused) -> str:
         """Row ``b`` of the buffer that holds the sum ``f`` from step to step within a call."""
