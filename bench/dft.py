@@ -190,5 +190,6 @@ def run(quick: bool = False) -> dict:
                       "cosivina_python: measured in this run where BENCH_COSIVINA_PYTHON and BENCH_COSIVINA_REPO "
                       "are set (cosivina_python_measured_now), else the figures measured on this machine on "
                       "2026-12-24",
-                      "floor: the operations the step cannot avoid, timed alone (bench.dft_floor); "
-                      "floor_vs_*: the best ratio a step that did nothing else could reach"]}
+                      "floor: the operations a step that applies each element alone cannot avoid, timed alone "
+                      "(bench.dft_floor); floor_vs_*: the best ratio such a step could reach (the C loop "
+                      "applies some kernels together, torchfield.dft.fusion, and can pass it)"]}

@@ -16,8 +16,10 @@ wrapper, no allocation between them and nothing else of the step.
   element (compiled).
 
 The cost of calling a compiled program is measured once and taken off each compiled part, so
-the floor is a lower bound. A step can be no faster than the sum, so a speed target that
-allows less time than the floor cannot be met on the machine that measured it.
+the floor is a lower bound for a step that applies each element on its own: no such step is
+faster than the sum. A step that applies elements together does less arithmetic and can be
+faster: the C loop applies kernels of one shape that feed one field once to the sum of their
+inputs, and two FFT kernels of one spectrum as one complex transform (``torchfield.dft.fusion``).
 """
 
 from __future__ import annotations

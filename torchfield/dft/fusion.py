@@ -1,4 +1,5 @@
-"""Kernels of one shape that feed one field, applied once in the C loop to the sum of their inputs.
+"""Elements the C loop applies together: kernels of one shape that feed one field, once to the
+sum of their inputs; and two FFT kernels of one spectrum, as one complex transform.
 
 Convolution is linear: where kernels ``w_1 .. w_m`` are multiples of one kernel, ``w_i = r_i w_1``,
 and a field adds up their outputs,
@@ -16,6 +17,12 @@ every kernel runs as it does alone and the buffer takes the sum of their outputs
 a run ends with, and where the next one starts, holds each kernel's own output. The numbers
 differ from the kernels applied one by one by rounding only (the ratios ``r_i`` are taken
 from the weights, which must be multiples to 2e-15 in every variant).
+
+Two FFT kernels whose spectra are equal in every variant (:func:`pairs`) transform their two
+real fields as the real and imaginary parts of one: the kernel's spectrum being real, the
+product transforms back to the two outputs as the real and imaginary parts
+(:func:`~torchfield.dft.fftc.convolve_pair`). Both are applied at the first one's place,
+where nothing between the two writes what the second reads or reads what it writes.
 """
 
 from __future__ import annotations
