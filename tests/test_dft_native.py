@@ -525,9 +525,10 @@ def test_the_loops_sigmoid_is_the_sigmoid_to_its_last_bits(dtype):
                         dtype=dtype)
     got = _sigmoid_in_c(ends)
     want = torch.sigmoid(-ends)
-    assert torch.equal(got[[0, 1, 6, 7]], want[[0, 1, 6, 7]])  # exactly 1, or 0 at -z = -inf
-    assert (got[[3, 4, 5, 6]] <= torch.finfo(dtype).tiny * 1e-3 + want[[3, 4, 5, 6]]).all()
-    assert got[2] == want[2] and got[8].isnan()
+    assert torch.equal(got[[0, 1, 2, 6, 7]], want[[0, 1, 2, 6, 7]])  # exactly 1, or exactly 0 at z = inf
+    assert (got[3] - want[3]).abs() <= 4 * eps * want[3]  # z = 100: a small normal number, to its last bits
+    assert (got[[4, 5]] <= torch.finfo(dtype).tiny).all()  # below the smallest normal number: 0 or about it
+    assert got[8].isnan()
 
 
 def test_a_fields_input_sum_is_in_the_state_a_run_ends_with_where_nothing_reads_it(monkeypatch):

@@ -148,7 +148,6 @@ def _field(ctx: Source, e: NeuralField) -> str:
     ctx.need(sigmoidc.HELPERS)
     # the input sum only where something reads it, else once a call (for the state a run ends with)
     keep = "s[i] = total;" if ctx.read(lab, "inputSum") else "if (last) s[i] = total;"
-
     return f"""{{
   {declare}
   const real rate = (real){ctx.dt!r} / {ctx.param(lab, "tau")}, h = {ctx.param(lab, "h")};

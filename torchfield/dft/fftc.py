@@ -16,7 +16,8 @@ A whole-field kernel ``K`` (real and even in each dimension, as cosivina's are) 
 the real part, one as the imaginary), their spectra separated by the symmetry of a real
 sequence's transform, transposed, transformed along the rows, multiplied by the kernel's
 spectrum (real), and back the same way. It gives the circular convolution that
-``irfft2(rfft2(x) * rfft2(K))`` gives, to rounding.
+``irfft2(rfft2(x) * rfft2(K))`` gives, to rounding. Two real fields with one such kernel go
+together as the real and imaginary parts of one complex field (:func:`convolve_pair`).
 """
 
 from __future__ import annotations
@@ -283,19 +284,25 @@ def plane_cells(rows: int, cols: int, real: str) -> int:
     return max(rows * w, cp * f, f * cp) + LANES_OF[real]
 
 
-def spectrum_rows(fft: torch.Tensor, rows: int, cols: int, real: str) -> torch.Tensor:
-    """The table :func:`convolve` reads, from ``rfft2`` of the kernel ``(B, rows, cols // 2 + 1)``:
-    ``(B, cols * padded(rows // 2 + 1))``, divided by ``rows * cols``; the kernel being even,
-    its spectrum is real, and the imaginary parts (rounding) are dropped."""
-    f = padded(rows // 2 + 1, real)
+def _spectrum(fft: torch.Tensor, rows: int, cols: int, fys: int) -> torch.Tensor:
+    """``(B, fys, cols)``: ``K(fy, fx)`` for ``fy < fys`` and every ``fx``, divided by
+    ``rows * cols``, from ``rfft2`` of the kernel ``(B, rows, cols // 2 + 1)``; the kernel being
+    even, its spectrum is real, and the imaginary parts (rounding) are dropped."""
     half = fft.shape[-1]
     fx = torch.arange(cols)
-    fy = torch.arange(rows // 2 + 1)
+    fy = torch.arange(fys)
     low = fx < half
     # K(fy, fx) for fx past the half from the conjugate symmetry of a real kernel's transform
     direct = fft[:, fy[:, None], torch.where(low, fx, 0)[None, :]]
     mirrored = fft[:, (-fy[:, None]) % rows, torch.where(low, 0, (cols - fx) % cols)[None, :]].conj()
-    full = torch.where(low[None, None, :], direct, mirrored).real / (rows * cols)  # (B, fy, fx)
+    return torch.where(low[None, None, :], direct, mirrored).real / (rows * cols)
+
+
+def spectrum_rows(fft: torch.Tensor, rows: int, cols: int, real: str) -> torch.Tensor:
+    """The table :func:`convolve` reads, from ``rfft2`` of the kernel ``(B, rows, cols // 2 + 1)``:
+    ``(B, cols * padded(rows // 2 + 1))``, ``K(fy, fx)`` at ``[fx][fy]``, divided by ``rows * cols``."""
+    f = padded(rows // 2 + 1, real)
+    full = _spectrum(fft, rows, cols, rows // 2 + 1)
     table = full.new_zeros(fft.shape[0], cols, f)
     table[:, :, : rows // 2 + 1] = full.transpose(1, 2)
     return table.reshape(fft.shape[0], cols * f).contiguous()
@@ -345,13 +352,7 @@ def convolve_pair(name: str, rows: int, cols: int, real: str, x: tuple[str, str]
 
 def spectrum_full(fft: torch.Tensor, rows: int, cols: int) -> torch.Tensor:
     """The table :func:`convolve_pair` reads, from ``rfft2`` of an even kernel
-    ``(B, rows, cols // 2 + 1)``: ``(B, cols * rows)``, ``[fx][fy]`` over every frequency,
-    divided by ``rows * cols``."""
-    half = fft.shape[-1]
-    fx = torch.arange(cols)
-    fy = torch.arange(rows)
-    low = fx < half
-    direct = fft[:, fy[:, None], torch.where(low, fx, 0)[None, :]]
-    mirrored = fft[:, (-fy[:, None]) % rows, torch.where(low, 0, (cols - fx) % cols)[None, :]].conj()
-    full = torch.where(low[None, None, :], direct, mirrored).real / (rows * cols)  # (B, fy, fx)
+    ``(B, rows, cols // 2 + 1)``: ``(B, cols * rows)``, ``K(fy, fx)`` at ``[fx][fy]`` over every
+    frequency, divided by ``rows * cols``."""
+    full = _spectrum(fft, rows, cols, rows)
     return full.transpose(1, 2).reshape(fft.shape[0], cols * rows).contiguous()

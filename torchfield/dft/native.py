@@ -53,9 +53,8 @@ from .fields import NeuralField
 Tensor = torch.Tensor
 REAL = {torch.float64: "double", torch.float32: "float"}
 MATH = {"double": ("exp", "log", "sqrt", "cos", "sin"), "float": ("expf", "logf", "sqrtf", "cosf", "sinf")}
-# steps per call, at most, and cells and kernel taps per call (about 0.1 s: SceneRepresentation,
-# 3.7 million a step, runs 72 steps a call at about 1,700 steps/s), so that Ctrl-C stops a long
-# run between calls
+# steps per call, at most, and cells and kernel taps per call (SceneRepresentation, 3.7 million
+# a step, runs 72 steps a call, about 30 ms here), so that Ctrl-C stops a long run between calls
 CHUNK, CELL_STEPS = 4096, 2**28
 CACHE_DAYS = 30.0  # a library no run has loaded for this long is removed from the cache
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno")
@@ -65,7 +64,7 @@ VECTOR_MATH = ("-DTORCHFIELD_VECTOR_MATH", "-fno-builtin-sin", "-fno-builtin-cos
                "-fno-builtin-cosf", "-lmvec")
 GCC = ("--param", "vect-max-version-for-alias-checks=200")  # a field's loop reads many inputs
 ENABLED = os.environ.get("TORCHFIELD_DFT_NATIVE", "1") != "0"  # read once, when the module is imported
-FUSE = True  # kernels of one shape that feed one field applied once to the sum of their inputs (fusion)
+FUSE = True  # elements applied together where nothing can tell (torchfield.dft.fusion)
 COMPILE_TIMEOUT_S = 600
 _LIBRARIES: dict[str, Any] = {}
 _CALLING = threading.Lock()
