@@ -82,33 +82,38 @@ def transform(name: str, n: int, sign: int) -> tuple[str, list[tuple[int, int, i
 
 
 def calls(stages: list[tuple[int, int, int, str]], width: str, a: tuple[str, str], b: tuple[str, str],
-          sign: int) -> tuple[str, tuple[str, str]]:
+          sign: int, mul: str | None = None) -> tuple[str, tuple[str, str]]:
     """The C calls of ``stages`` on planes ``width`` wide, starting in the pair ``a`` with ``b``
-    as the other; returns the calls and the pair holding the result."""
+    as the other, the last stage's outputs times the table ``mul`` where one is given; returns
+    the calls and the pair holding the result."""
     lines, now, other = [], a, b
-    for p, m, s, table in stages:
-        lines.append(f"fft_stage({p}, {m}, {s}, {width}, {now[0]}, {now[1]}, {other[0]}, {other[1]}, "
-                     f"{table}r, {table}i, {sign});")
+    for i, (p, m, s, table) in enumerate(stages):
+        scaled = mul is not None and i == len(stages) - 1
+        lines.append(f"fft_stage{'_scaled' if scaled else ''}({p}, {m}, {s}, {width}, {now[0]}, {now[1]}, "
+                     f"{other[0]}, {other[1]}, {table}r, {table}i, {sign}{', ' + mul if scaled else ''});")
         now, other = other, now
     return "\n    ".join(lines), now
 
 
 HELPERS = r"""
-/* one Stockham stage of radix P over planes of W columns: see torchfield.dft.fftc */
-static void fft_stage(const int P, const int m, const int s, const int64_t W,
-                      const real *restrict xr, const real *restrict xi, real *restrict yr, real *restrict yi,
-                      const real *restrict twr, const real *restrict twi, const int sign) {
+/* one Stockham stage of radix P over planes of W columns: see torchfield.dft.fftc; scaled, each
+   output times the table mul at its place (the spectrum product, in the last stage before it) */
+static inline __attribute__((always_inline)) void fft_stage_of(
+    const int P, const int m, const int s, const int64_t W, const real *restrict xr, const real *restrict xi,
+    real *restrict yr, real *restrict yi, const real *restrict twr, const real *restrict twi, const int sign,
+    const real *restrict mul, const int scaled) {
   const int64_t B = (int64_t)s * W;
   for (int q = 0; q < m; q++) {
     const real *wr = twr + q * (P - 1), *wi = twi + q * (P - 1);
 #define IN(r) ((int64_t)(q + (r) * m) * B + k)
 #define OUT(t) ((int64_t)(P * q + (t)) * B + k)
-#define TURN(t, ar, ai, c, d) store(yr + OUT(t), ar * c - ai * d); store(yi + OUT(t), ar * d + ai * c)
+#define PUT(y, o, v) store(y + (o), scaled ? (v) * load(mul + (o)) : (v))
+#define TURN(t, ar, ai, c, d) PUT(yr, OUT(t), ar * c - ai * d); PUT(yi, OUT(t), ar * d + ai * c)
     if (P == 2) {
       const vec c = splat(wr[0]), d = splat(wi[0]);
       for (int64_t k = 0; k < B; k += LANES) {
         const vec a0r = load(xr + IN(0)), a0i = load(xi + IN(0)), a1r = load(xr + IN(1)), a1i = load(xi + IN(1));
-        store(yr + OUT(0), a0r + a1r); store(yi + OUT(0), a0i + a1i);
+        PUT(yr, OUT(0), a0r + a1r); PUT(yi, OUT(0), a0i + a1i);
         const vec tr = a0r - a1r, ti = a0i - a1i;
         TURN(1, tr, ti, c, d);
       }
@@ -119,7 +124,7 @@ static void fft_stage(const int P, const int m, const int s, const int64_t W,
         const vec a0r = load(xr + IN(0)), a0i = load(xi + IN(0)), a1r = load(xr + IN(1)), a1i = load(xi + IN(1));
         const vec a2r = load(xr + IN(2)), a2i = load(xi + IN(2));
         const vec pr = a1r + a2r, pi = a1i + a2i, mr = a1r - a2r, mi = a1i - a2i;
-        store(yr + OUT(0), a0r + pr); store(yi + OUT(0), a0i + pi);
+        PUT(yr, OUT(0), a0r + pr); PUT(yi, OUT(0), a0i + pi);
         const vec ur = a0r - (real)0.5 * pr, ui = a0i - (real)0.5 * pi, vr = -h * mi, vi = h * mr;
         const vec t1r = ur + vr, t1i = ui + vi, t2r = ur - vr, t2i = ui - vi;
         TURN(1, t1r, t1i, c1, d1); TURN(2, t2r, t2i, c2, d2);
@@ -134,7 +139,7 @@ static void fft_stage(const int P, const int m, const int s, const int64_t W,
         const vec s02r = a0r + a2r, s02i = a0i + a2i, d02r = a0r - a2r, d02i = a0i - a2i;
         const vec s13r = a1r + a3r, s13i = a1i + a3i, d13r = a1r - a3r, d13i = a1i - a3i;
         const vec jr = -g * d13i, ji = g * d13r;
-        store(yr + OUT(0), s02r + s13r); store(yi + OUT(0), s02i + s13i);
+        PUT(yr, OUT(0), s02r + s13r); PUT(yi, OUT(0), s02i + s13i);
         const vec t1r = d02r + jr, t1i = d02i + ji, t2r = s02r - s13r, t2i = s02i - s13i;
         const vec t3r = d02r - jr, t3i = d02i - ji;
         TURN(1, t1r, t1i, c1, d1); TURN(2, t2r, t2i, c2, d2); TURN(3, t3r, t3i, c3, d3);
@@ -150,7 +155,7 @@ static void fft_stage(const int P, const int m, const int s, const int64_t W,
         const vec b2r = load(xr + IN(2)), b2i = load(xi + IN(2)), b3r = load(xr + IN(3)), b3i = load(xi + IN(3));
         const vec p1r = b1r + b4r, p1i = b1i + b4i, m1r = b1r - b4r, m1i = b1i - b4i;
         const vec p2r = b2r + b3r, p2i = b2i + b3i, m2r = b2r - b3r, m2i = b2i - b3i;
-        store(yr + OUT(0), a0r + p1r + p2r); store(yi + OUT(0), a0i + p1i + p2i);
+        PUT(yr, OUT(0), a0r + p1r + p2r); PUT(yi, OUT(0), a0i + p1i + p2i);
         const vec u1r = a0r + k1 * p1r + k2 * p2r, u1i = a0i + k1 * p1i + k2 * p2i;
         const vec u2r = a0r + k2 * p1r + k1 * p2r, u2i = a0i + k2 * p1i + k1 * p2i;
         const vec v1r = -(s1 * m1i + s2 * m2i), v1i = s1 * m1r + s2 * m2r;
@@ -169,7 +174,7 @@ static void fft_stage(const int P, const int m, const int s, const int64_t W,
             const vec ar = load(xr + IN(r)), ai = load(xi + IN(r));
             sr = sr + ar * c - ai * d; si = si + ar * d + ai * c;
           }
-          if (t == 0) { store(yr + OUT(0), sr); store(yi + OUT(0), si); }
+          if (t == 0) { PUT(yr, OUT(0), sr); PUT(yi, OUT(0), si); }
           else { const vec c = splat(wr[t - 1]), d = splat(wi[t - 1]); TURN(t, sr, si, c, d); }
         }
       }
@@ -177,7 +182,20 @@ static void fft_stage(const int P, const int m, const int s, const int64_t W,
 #undef IN
 #undef OUT
 #undef TURN
+#undef PUT
   }
+}
+
+static void fft_stage(const int P, const int m, const int s, const int64_t W, const real *restrict xr,
+                      const real *restrict xi, real *restrict yr, real *restrict yi, const real *restrict twr,
+                      const real *restrict twi, const int sign) {
+  fft_stage_of(P, m, s, W, xr, xi, yr, yi, twr, twi, sign, 0, 0);
+}
+
+static void fft_stage_scaled(const int P, const int m, const int s, const int64_t W, const real *restrict xr,
+                             const real *restrict xi, real *restrict yr, real *restrict yi, const real *restrict twr,
+                             const real *restrict twi, const int sign, const real *restrict mul) {
+  fft_stage_of(P, m, s, W, xr, xi, yr, yi, twr, twi, sign, mul, 1);
 }
 
 /* dst[c * ds + r] = src[r * ss + c] for r < rows, c < cols (whole vectors of each) */
@@ -219,7 +237,10 @@ def convolve(name: str, rows: int, cols: int, real: str, x: str, out: str, spect
     forward_y, (ar, ai) = calls(fy, str(w), (zr, zi), (yr, yi), -1)
     # the transposed planes [x][fy] live in the y pair, their other in the z pair
     tr, ti = yr, yi
-    forward_x, (br, bi) = calls(fx, str(f), (tr, ti), (zr, zi), -1)
+    forward_x, (br, bi) = calls(fx, str(f), (tr, ti), (zr, zi), -1, spectrum)  # times the kernel's spectrum
+    if not fx:  # one column: no stage to multiply in
+        forward_x = (f"for (int64_t i = 0; i < {cols * f}; i++) {{ {br}[i] *= {spectrum}[i]; "
+                     f"{bi}[i] *= {spectrum}[i]; }}")
     other = (zr, zi) if br == tr else (tr, ti)
     backward_x, (er, ei) = calls(bx, str(f), (br, bi), other, 1)
     backward_y, (gr, gi) = calls(by, str(w), (zr, zi), (yr, yi), 1)
@@ -249,10 +270,6 @@ def convolve(name: str, rows: int, cols: int, real: str, x: str, out: str, spect
     }}
     fft_transpose({sr}, {f}, {cp}, {cp}, {tr}, {f}); fft_transpose({si}, {f}, {cp}, {cp}, {ti}, {f});
     {forward_x}
-    {{
-      const real *restrict k = {spectrum};
-      for (int64_t i = 0; i < {cols * f}; i++) {{ {br}[i] *= k[i]; {bi}[i] *= k[i]; }}
-    }}
     {backward_x}
     fft_transpose({er}, {cp}, {f}, {f}, {sr}, {cp}); fft_transpose({ei}, {cp}, {f}, {f}, {si}, {cp});
     for (int64_t f = 0; f < {rows}; f++) {{  /* column j + i column j + {half}, each Hermitian in fy */
@@ -334,10 +351,8 @@ def convolve_pair(name: str, rows: int, cols: int, real: str, x: tuple[str, str]
     turned = other[now]
     lines.append(f"fft_transpose({now[0]}, {rows}, {cols}, {cols}, {turned[0]}, {rows}); "
                  f"fft_transpose({now[1]}, {rows}, {cols}, {cols}, {turned[1]}, {rows});")
-    forward, now = calls(fx, str(rows), turned, other[turned], -1)
+    forward, now = calls(fx, str(rows), turned, other[turned], -1, spectrum)  # times the kernel's spectrum
     lines.append(forward)
-    lines.append(f"for (int64_t i = 0; i < {rows * cols}; i++) {{ {now[0]}[i] *= {spectrum}[i]; "
-                 f"{now[1]}[i] *= {spectrum}[i]; }}")
     backward, now = calls(bx, str(rows), now, other[now], 1)
     lines.append(backward)
     turned = other[now]
