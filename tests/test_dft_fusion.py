@@ -12,11 +12,11 @@ from torchfield.dft import fusion, native
 F64 = torch.float64
 
 
-def architecture(between: str = "", record_member: bool = False) -> dft.Architecture:
+def architecture(between: str = "", cols: int = 10) -> dft.Architecture:
     """Two 2D fields feeding a third through a lateral kernel and two Gaussian kernels of one
     shape, and three 1D kernels of one shape (one a lateral kernel with a global term) feeding a
     1D field from rows, a broadcast row and a 2D field's sums."""
-    rows, cols, n = 12, 10, 10
+    rows, n = 12, cols
     e = [dft.GaussStimulus2D("s", size=[rows, cols], sigmaY=2.0, sigmaX=2.0, amplitude=7.0, positionY=4.0,
                              positionX=3.0, dtype=F64),
          dft.NeuralField("a", size=[rows, cols], tau=5.0, h=-2.0, beta=2.0, dtype=F64),
@@ -60,9 +60,10 @@ def run(arch, steps, **kw):
         return arch.run(steps, compiled=True, **kw)
 
 
-def test_kernels_of_one_shape_are_applied_once_to_the_sum_of_their_inputs(monkeypatch):
+@pytest.mark.parametrize("cols", [10, 8])  # rows of whole vectors (8) or not
+def test_kernels_of_one_shape_are_applied_once_to_the_sum_of_their_inputs(monkeypatch, cols):
     sums = found(monkeypatch)
-    arch = architecture()
+    arch = architecture(cols=cols)
     changes = {5: {"a->c.amplitude": 2.0}}
     fast = run(arch, 25, batch=2, changes=changes)
     groups = [set(f.members) for f in sums[0]]

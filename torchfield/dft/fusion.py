@@ -58,6 +58,7 @@ class Fused:
     reader: str
     slots: tuple[int, ...]
     ratios: tuple[torch.Tensor, ...]
+    lateral: bool  # a member has a global term (a lateral kernel)
 
 
 def ops(e: Element, prep: dict[str, Any]) -> tuple[dict[str, Any], ...] | None:
@@ -160,7 +161,8 @@ def _take(arch: Any, plan: Any, preps: list[dict[str, Any]], batch: int, order: 
         sources = touched
     if len(chosen) < 2:
         return None
-    return Fused(tuple(chosen), reader, tuple(slots), tuple(ratios))
+    lateral = any(isinstance(arch[m], (LateralInteractions1D, LateralInteractions2D)) for m in chosen)
+    return Fused(tuple(chosen), reader, tuple(slots), tuple(ratios), lateral)
 
 
 def pairs(arch: Any, plan: Any, preps: list[dict[str, Any]], batch: int, lanes: int) -> list[tuple[str, str]]:
@@ -217,10 +219,18 @@ def emit_member(ctx: Any, fused: Fused, label: str, alone: str) -> str:
     globals_ = " + ".join(f"{ctx.param(m, 'amplitudeGlobal')} * {ctx.component(m, 'fullSum')}[0]"
                           for m in fused.members if isinstance(ctx.element[m], (LateralInteractions1D,
                                                                                 LateralInteractions2D)))
-    g = f" + ({globals_})" if globals_ else ""
+    # the lateral kernels' global terms in a cell of their own, which the reader adds (0 where the
+    # buffer holds the outputs themselves)
+    cell = ctx.fused_cell(fused) if globals_ else ""
+    put, clear = (f"{cell}[0] = {globals_};", f"{cell}[0] = 0;") if globals_ else ("", "")
     first = fused.members[0]
     passes = ops(ctx.element[first], ctx.prep(first))
-    if len(passes) == 2:
+    if len(passes) == 2 and em._stride(ctx, size[1]) == size[1]:
+        # rows of whole vectors: the sum straight into a plane, the passes straight into the buffer
+        src = ctx.scratch(cells)
+        body = f"""{em._over(size, reads)} {src}[i] = {total}; }}
+    {em._separable(ctx, first, passes[0], passes[1], size, src, buffer)}"""
+    elif len(passes) == 2:
         rows, cols = size
         cp = em._stride(ctx, cols)
         src, plane = ctx.scratch(rows * cp), ctx.scratch(rows * cp)
@@ -228,7 +238,7 @@ def emit_member(ctx: Any, fused: Fused, label: str, alone: str) -> str:
       const int64_t i = r * {cols} + c; {src}[r * {cp} + c] = c < {cols} ? {total} : 0; }}
     {em._separable(ctx, first, passes[0], passes[1], size, src, plane)}
     for (int64_t r = 0; r < {rows}; r++) for (int64_t c = 0; c < {cols}; c++)
-      {buffer}[r * {cols} + c] = {plane}[r * {cp} + c]{g};"""
+      {buffer}[r * {cols} + c] = {plane}[r * {cp} + c];"""
     else:
         rows, cols = size
         src, acc = ctx.scratch(cells), ctx.scratch(cols)
@@ -236,14 +246,16 @@ def emit_member(ctx: Any, fused: Fused, label: str, alone: str) -> str:
         body = f"""{em._over(size, reads)} {src}[i] = {total}; }}
     for (int64_t r = 0; r < {rows}; r++) {{
       {one}
-      for (int64_t i = 0; i < {cols}; i++) {buffer}[r * {cols} + i] = {acc}[i]{g};
+      for (int64_t i = 0; i < {cols}; i++) {buffer}[r * {cols} + i] = {acc}[i];
     }}"""
     return f"""if (last) {{
   {alone}
   for (int64_t i = 0; i < {cells}; i++) {buffer}[i] = {add};
+  {clear}
   }} else {{
     {sums}
     {body}
+    {put}
   }}"""
 
 
@@ -269,4 +281,5 @@ def prologue(ctx: Any, fused: Fused) -> str:
     e = ctx.element[fused.members[0]]
     cells = e.size[0] * e.size[1]
     add = " + ".join(f"{ctx.component(m, 'output')}[i]" for m in fused.members)
-    return f"for (int64_t i = 0; i < {cells}; i++) {ctx.fused_buffer(fused)}[i] = {add};"
+    clear = f" {ctx.fused_cell(fused)}[0] = 0;" if fused.lateral else ""
+    return f"for (int64_t i = 0; i < {cells}; i++) {ctx.fused_buffer(fused)}[i] = {add};{clear}"

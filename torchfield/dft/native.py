@@ -156,7 +156,7 @@ class Program:
         self.ys = [(lambda t: t.new_empty(steps, *t.shape[1:]))(self._state(label, component))
                    for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
-        self._buffers: dict[int, str] = {}
+        self._buffers: dict[Any, str] = {}
         self._reads = {c for cs in self.arch.inputs.values() for c in cs} | set(record)
         self.fusions = fusion.find(self.arch, plan, preps, self.batch, {label for label, _ in record}) if FUSE else []
         self._member = {m: f for f in self.fusions for m in f.members}
@@ -311,6 +311,8 @@ class Program:
                 slots |= set(f.slots)
                 size = self.element[f.members[0]].size
                 reads.append(Read(self.fused_buffer(f), size[0], size[1]))
+                if f.lateral:
+                    reads.append(Read(self.fused_cell(f), 1, 1))
         return slots, reads
 
     def paired(self, label: str) -> tuple[str, str] | None:
@@ -326,6 +328,13 @@ class Program:
             self.scratches.append((cells * self.batch, "real"))  # its own: not shared with other elements
             self._buffers[id(f)] = f"S{len(self.scratches) - 1}"
         return f"({self._buffers[id(f)]} + b * {cells})"
+
+    def fused_cell(self, f: fusion.Fused) -> str:
+        """Row ``b`` of the cell that holds the global terms of the sum ``f`` (see :mod:`~torchfield.dft.fusion`)."""
+        if ("cell", id(f)) not in self._buffers:
+            self.scratches.append((self.batch, "real"))
+            self._buffers["cell", id(f)] = f"S{len(self.scratches) - 1}"
+        return f"({self._buffers['cell', id(f)]} + b)"
 
     def read(self, label: str, component: str) -> bool:
         """Whether a step reads ``component`` of ``label``: an element takes it as an input, or the run records it."""
