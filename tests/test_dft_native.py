@@ -495,15 +495,16 @@ def test_sums_that_read_their_own_sums_read_the_old_ones(element):
 
 
 def _sigmoid_in_c(z: torch.Tensor) -> torch.Tensor:
-    """``tf_sigmoid`` (the loop's own sigmoid) over ``z`` in place, through a library of its own."""
+    """``1 / (1 + exp(z))`` by ``tf_sigmoid`` (the loop's own sigmoid, of ``u = z`` at ``beta = -1``),
+    through a library of its own."""
     real = native.REAL[z.dtype]
     functions = dict(zip(("exp", "log", "sqrt", "cos", "sin"), native.MATH[real]))
     header = native._HEADER.format(real=real, upper=real.upper(), vectors=native.VECTORS, threefry="", **functions)
     source = (header + sigmoidc.HELPERS + "int run(void **P, const int64_t *steps, int64_t count) {\n"
-              "  (void)steps; tf_sigmoid((real *)P[0], count); return 0;\n}\n")
-    out = z.clone()
+              "  (void)steps; tf_sigmoid((real *)P[0], (const real *)P[1], (real)-1, count); return 0;\n}\n")
+    out = torch.empty_like(z)
     function = native._compile(source)
-    function((ctypes.c_void_p * 1)(out.data_ptr()), None, out.numel())
+    function((ctypes.c_void_p * 2)(out.data_ptr(), z.data_ptr()), None, out.numel())
     return out
 
 

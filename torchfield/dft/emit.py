@@ -156,9 +156,9 @@ def _field(ctx: Source, e: NeuralField) -> str:
   {over}
     const real total = {total};
     const real next = u[i] + rate * ((-u[i] + h) + total);
-    u[i] = next; {keep} out[i] = -(beta * next);
+    u[i] = next; {keep}
   }}
-  tf_sigmoid(out, {_cells(e)});
+  tf_sigmoid(out, u, beta, {_cells(e)});
 }}"""
 
 

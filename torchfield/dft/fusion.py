@@ -10,7 +10,8 @@ one pass (two for a 2D kernel) takes the place of ``m``. The C loop does this wh
 tells the two apart: each kernel's output is read by that field alone and is not recorded, no
 element between the first kernel and the last (in the file's order) writes what any of them
 reads, and the field does not run between them. A lateral kernel joins without inhibition
-only, its global term ``g * fullSum`` added to the sum; its sums are made each step as before.
+only; the field adds its global term ``g * fullSum`` from a cell of the sum's own, and its
+sums are made each step as before.
 
 The field reads the sum from a buffer of its own. On the last step of each call of the loop
 every kernel runs as it does alone and the buffer takes the sum of their outputs, so the state
@@ -44,7 +45,6 @@ from .kernels import (
 )
 
 ONE_D = (GaussKernel1D, MexicanHatKernel1D, LateralInteractions1D)
-TWO_D = (GaussKernel2D, LateralInteractions2D)
 RTOL = 2e-15  # multiples to the rounding of their amplitudes times one Gaussian
 
 

@@ -1,7 +1,7 @@
 """A field's sigmoid as a C helper of the generated loop, with an ``exp`` of its own.
 
-A field's output is ``1 / (1 + exp(z))``, ``z = -beta u``. The helper writes it over a buffer
-of ``z`` in place, a vector at a time, with ``exp`` inlined. In float64,
+A field's output is ``1 / (1 + exp(z))``, ``z = -beta u``. The helper writes it from the
+activation ``u``, a vector at a time, with ``exp`` inlined. In float64,
 
     exp(z) = 2^(k / 64) exp(r),   k = round(64 z / ln 2),   r = z - k ln 2 / 64,   |r| <= ln 2 / 128,
 
@@ -27,7 +27,7 @@ from __future__ import annotations
 TABLE = ", ".join(repr(2.0 ** (j / 64)) for j in range(64))
 
 HELPERS = r"""
-/* a field's sigmoid, 1 / (1 + exp(z)) over v in place: see torchfield.dft.sigmoidc */
+/* a field's sigmoid, out = 1 / (1 + exp(-beta u)): see torchfield.dft.sigmoidc */
 #ifdef TORCHFIELD_DOUBLE
 typedef int64_t ivec __attribute__((vector_size(32)));
 typedef uint64_t uvec __attribute__((vector_size(32)));
@@ -65,14 +65,15 @@ static inline vec tf_sigmoid_of(vec z) {
   return splat(1.0f) / (splat(1.0f) + p * (vec)scale);
 }
 #endif
-static void tf_sigmoid(real *restrict v, const int64_t n) {
+static void tf_sigmoid(real *restrict out, const real *restrict u, const real beta, const int64_t n) {
+  const vec minus = splat(-beta);
   int64_t i = 0;
-  for (; i + LANES <= n; i += LANES) store(v + i, tf_sigmoid_of(load(v + i)));
+  for (; i + LANES <= n; i += LANES) store(out + i, tf_sigmoid_of(minus * load(u + i)));
   if (i < n) {
     real last[LANES] = {0};
-    memcpy(last, v + i, (size_t)(n - i) * sizeof(real));
-    store(last, tf_sigmoid_of(load(last)));
-    memcpy(v + i, last, (size_t)(n - i) * sizeof(real));
+    memcpy(last, u + i, (size_t)(n - i) * sizeof(real));
+    store(last, tf_sigmoid_of(minus * load(last)));
+    memcpy(out + i, last, (size_t)(n - i) * sizeof(real));
   }
 }
 """
