@@ -64,3 +64,15 @@ def test_row_keys_differ_by_element_and_variant_and_follow_the_run_key():
     assert not torch.equal(other[0], keys[0])
     a = counter.run_key(torch.Generator().manual_seed(5))
     assert torch.equal(a, counter.run_key(torch.Generator().manual_seed(5))) and ((a >= 0) & (a < 2 ** 32)).all()
+
+
+def test_a_runs_few_row_keys_as_python_integers_are_the_tensor_forms():
+    """Up to 64 rows, the keys are folded with Python integers; they equal Threefry's tensor form."""
+    key = torch.tensor([0xDEADBEEF, 12345], dtype=torch.int64)
+    for elements, batch in ((torch.tensor([0, 3, 17]), 5), (torch.tensor([2**31 - 1]), 64), (torch.tensor([4, 9]), 40)):
+        k0, k1 = counter.row_keys(key, elements, batch)
+        e0, e1 = counter.threefry2x32(key[0], key[1], elements, torch.zeros_like(elements))
+        variants = torch.arange(batch)
+        r0, r1 = counter.threefry2x32(e0[:, None], e1[:, None], variants[None, :], torch.ones_like(variants)[None, :])
+        assert torch.equal(k0, r0.reshape(-1)) and torch.equal(k1, r1.reshape(-1))
+        assert k0.dtype == torch.int64 and bool((k0 >= 0).all() and (k0 < 2**32).all())

@@ -59,9 +59,32 @@ def run_key(generator: torch.Generator | None) -> Tensor:
     return torch.randint(0, 2 ** 32, (2,), generator=generator, dtype=torch.int64)
 
 
+def _threefry_words(k0: int, k1: int, c0: int, c1: int) -> tuple[int, int]:
+    """:func:`threefry2x32` of one key and counter as Python integers (for the few words of a run's
+    keys, where the tensor form costs its ~80 operations' overhead)."""
+    k2 = k0 ^ k1 ^ PARITY
+    keys = (k0, k1, k2)
+    x0, x1 = (c0 + k0) & WORD, (c1 + k1) & WORD
+    for i in range(20):
+        r = ROTATIONS[i % 8]
+        x0 = (x0 + x1) & WORD
+        x1 = (((x1 << r) & WORD) | (x1 >> (32 - r))) ^ x0
+        if i % 4 == 3:
+            s = (i + 1) // 4
+            x0 = (x0 + keys[s % 3]) & WORD
+            x1 = (x1 + keys[(s + 1) % 3] + s) & WORD
+    return x0, x1
+
+
 def row_keys(key: Tensor, elements: Tensor, batch: int) -> tuple[Tensor, Tensor]:
     """The keys of the rows of a group of elements, ``(G x B,)`` each: ``key`` ``(2,)`` folded with
     each element's position ``elements`` ``(G,)`` and then with each variant ``0..B-1``."""
+    if key.device.type == "cpu" and len(elements) * batch <= 64:  # a few words: as Python integers
+        k0, k1 = (int(v) for v in key.tolist())
+        rows = [_threefry_words(*_threefry_words(k0, k1, int(e), 0), b, 1) for e in elements.tolist()
+                for b in range(batch)]
+        return (torch.tensor([r[0] for r in rows], dtype=torch.int64), torch.tensor([r[1] for r in rows],
+                                                                                    dtype=torch.int64))
     e0, e1 = threefry2x32(key[0], key[1], elements.to(torch.int64), torch.zeros_like(elements, dtype=torch.int64))
     variants = torch.arange(batch, dtype=torch.int64, device=key.device)
     r0, r1 = threefry2x32(e0[:, None], e1[:, None], variants[None, :], torch.ones_like(variants)[None, :])
