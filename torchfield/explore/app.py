@@ -50,6 +50,7 @@ class Page:
         self.recording = Recording()
         self._times: list[tuple[float, int]] = []
         self._shown = 0.0
+        self._running_text = False  # the readout was last written by a running frame
         self.steps = pn.widgets.IntSlider(name="steps per frame", start=1, end=100, value=steps_per_frame)
         self.run_button = pn.widgets.Button(name="Run", button_type="success", css_classes=["tf-run"])
         self.pause_button = pn.widgets.Button(name="Pause", css_classes=["tf-pause"])
@@ -112,6 +113,11 @@ class Page:
             self.advance(self.steps.value)
         elif self.session.time != self._drawn:
             self.redraw()
+        elif self._running_text:  # a running frame's readout may have landed after the pause: sent again
+            self._running_text = False
+            self.readout.object = self._readout()
+            self.numbers.object = self._numbers()
+            self.readout.param.trigger("object")
 
     def load(self, arch: dft.Architecture, name: str = "architecture") -> None:
         """Show ``arch`` instead, from ``init()``."""
@@ -218,6 +224,7 @@ class Page:
             now = time.perf_counter()
             if not self.running or now - self._shown > READOUT_S:
                 self._shown = now
+                self._running_text = self.running
                 self.readout.object = self._readout()
                 self.numbers.object = self._numbers()
 
