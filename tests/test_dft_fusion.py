@@ -55,6 +55,18 @@ def found(monkeypatch) -> list:
     return out
 
 
+
+def every(arch):
+    return [(e.label, c) for e in arch.elements for c in e.components]
+
+
+def same(a, b, atol):
+    """Every recorded value of two runs within ``atol``."""
+    for key in b:
+        if key != "run":
+            torch.testing.assert_close(a[key], b[key], rtol=0, atol=atol, msg=key)
+
+
 def run(arch, steps, **kw):
     with torch.no_grad():
         return arch.run(steps, compiled=True, **kw)
@@ -72,10 +84,8 @@ def test_kernels_of_one_shape_are_applied_once_to_the_sum_of_their_inputs(monkey
         eager = arch.run(25, batch=2, changes=changes)
         monkeypatch.setattr(native, "FUSE", False)
         alone = arch.run(25, batch=2, changes=changes, compiled=True)
-    for key in eager:
-        if key != "run":
-            torch.testing.assert_close(fast[key], eager[key], rtol=0, atol=1e-12, msg=key)
-            torch.testing.assert_close(fast[key], alone[key], rtol=0, atol=1e-13, msg=key)
+    same(fast, eager, 1e-12)
+    same(fast, alone, 1e-13)
     # the state a run ends with holds each kernel's own output, whatever the calls' length
     monkeypatch.setattr(native, "FUSE", True)
     monkeypatch.setattr(native, "CHUNK", 3)
@@ -86,9 +96,7 @@ def test_kernels_of_one_shape_are_applied_once_to_the_sum_of_their_inputs(monkey
     more = run(arch, 7, start=chunked["run"])
     with torch.no_grad():
         want = arch.run(7, start=eager["run"])
-    for key in want:
-        if key != "run":
-            torch.testing.assert_close(more[key], want[key], rtol=0, atol=1e-12, msg=key)
+    same(more, want, 1e-12)
 
 
 def test_kernels_of_other_widths_in_one_variant_are_applied_one_by_one(monkeypatch):
@@ -99,9 +107,7 @@ def test_kernels_of_other_widths_in_one_variant_are_applied_one_by_one(monkeypat
     assert all("b->c" not in f.members for f in sums[0]) and any("a->c" in f.members for f in sums[0])
     with torch.no_grad():
         eager = arch.run(12, batch=2, overrides=wide)
-    for key in eager:
-        if key != "run":
-            torch.testing.assert_close(fast[key], eager[key], rtol=0, atol=1e-12, msg=key)
+    same(fast, eager, 1e-12)
 
 
 @pytest.mark.parametrize("between", ["c", "w"])
@@ -114,9 +120,7 @@ def test_no_sum_where_an_element_between_the_kernels_could_tell(monkeypatch, bet
     assert all(not {"a->c", "b->c"} <= set(f.members) for f in sums[0]), sums[0]
     with torch.no_grad():
         eager = arch.run(12)
-    for key in eager:
-        if key != "run":
-            torch.testing.assert_close(fast[key], eager[key], rtol=0, atol=1e-12, msg=key)
+    same(fast, eager, 1e-12)
 
 
 def test_a_recorded_kernel_is_applied_alone(monkeypatch):
@@ -189,9 +193,7 @@ def test_two_fft_kernels_of_one_spectrum_are_one_complex_transform(monkeypatch, 
     assert found_[0] == [("a->a", "b->b")]
     with torch.no_grad():
         eager = arch.run(15, batch=2, record=every(arch))
-    for key in eager:
-        if key != "run":
-            torch.testing.assert_close(fast[key], eager[key], rtol=0, atol=1e-12, msg=key)
+    same(fast, eager, 1e-12)
 
 
 def test_fft_kernels_of_other_spectra_or_that_read_each_other_are_applied_one_by_one(monkeypatch):
@@ -206,9 +208,7 @@ def test_fft_kernels_of_other_spectra_or_that_read_each_other_are_applied_one_by
         eager = arch.run(8, batch=2, overrides=other, record=every(arch))
         eager_chained = chained.run(8, record=every(chained))
     for a, b in ((fast, eager), (fast_chained, eager_chained)):
-        for key in b:
-            if key != "run":
-                torch.testing.assert_close(a[key], b[key], rtol=0, atol=1e-12, msg=key)
+        same(a, b, 1e-12)
 
 
 def test_two_fft_kernels_of_one_spectrum_in_float32(monkeypatch):
@@ -218,10 +218,5 @@ def test_two_fft_kernels_of_one_spectrum_in_float32(monkeypatch):
     assert found_[0] == [("a->a", "b->b")]
     with torch.no_grad():
         eager = arch.run(10, record=every(arch))
-    for key in eager:
-        if key != "run":
-            torch.testing.assert_close(fast[key], eager[key], rtol=0, atol=2e-5, msg=key)
+    same(fast, eager, 2e-5)
 
-
-def every(arch):
-    return [(e.label, c) for e in arch.elements for c in e.components]

@@ -28,19 +28,20 @@ import math
 import torch
 
 Tensor = torch.Tensor
+Word = Tensor | int  # 32-bit words: a tensor of them, or one as a Python integer
 
 WORD = 0xFFFFFFFF
 ROTATIONS = (13, 15, 26, 6, 17, 29, 16, 24)
 PARITY = 0x1BD11BDA
 
 
-def _rotl(x: Tensor, r: int) -> Tensor:
+def _rotl(x: Word, r: int) -> Word:
     return ((x << r) & WORD) | (x >> (32 - r))
 
 
-def threefry2x32(k0: Tensor, k1: Tensor, c0: Tensor, c1: Tensor) -> tuple[Tensor, Tensor]:
+def threefry2x32(k0: Word, k1: Word, c0: Word, c1: Word) -> tuple[Word, Word]:
     """Threefry-2x32-20 of key ``(k0, k1)`` and counter ``(c0, c1)``: int64 tensors of 32-bit
-    words (broadcast together); returns the two output words, int64 in ``[0, 2^32)``."""
+    words (broadcast together), or Python integers; returns the two output words, in ``[0, 2^32)``."""
     k2 = k0 ^ k1 ^ PARITY
     keys = (k0, k1, k2)
     x0, x1 = (c0 + k0) & WORD, (c1 + k1) & WORD
@@ -59,29 +60,13 @@ def run_key(generator: torch.Generator | None) -> Tensor:
     return torch.randint(0, 2 ** 32, (2,), generator=generator, dtype=torch.int64)
 
 
-def _threefry_words(k0: int, k1: int, c0: int, c1: int) -> tuple[int, int]:
-    """:func:`threefry2x32` of one key and counter as Python integers (for the few words of a run's
-    keys, where the tensor form costs its ~80 operations' overhead)."""
-    k2 = k0 ^ k1 ^ PARITY
-    keys = (k0, k1, k2)
-    x0, x1 = (c0 + k0) & WORD, (c1 + k1) & WORD
-    for i in range(20):
-        r = ROTATIONS[i % 8]
-        x0 = (x0 + x1) & WORD
-        x1 = (((x1 << r) & WORD) | (x1 >> (32 - r))) ^ x0
-        if i % 4 == 3:
-            s = (i + 1) // 4
-            x0 = (x0 + keys[s % 3]) & WORD
-            x1 = (x1 + keys[(s + 1) % 3] + s) & WORD
-    return x0, x1
-
-
 def row_keys(key: Tensor, elements: Tensor, batch: int) -> tuple[Tensor, Tensor]:
     """The keys of the rows of a group of elements, ``(G x B,)`` each: ``key`` ``(2,)`` folded with
     each element's position ``elements`` ``(G,)`` and then with each variant ``0..B-1``."""
-    if key.device.type == "cpu" and len(elements) * batch <= 64:  # a few words: as Python integers
+    # a few words as Python integers: the tensor form costs its ~80 operations' overhead
+    if key.device.type == "cpu" and len(elements) * batch <= 64:
         k0, k1 = (int(v) for v in key.tolist())
-        rows = [_threefry_words(*_threefry_words(k0, k1, int(e), 0), b, 1) for e in elements.tolist()
+        rows = [threefry2x32(*threefry2x32(k0, k1, int(e), 0), b, 1) for e in elements.tolist()
                 for b in range(batch)]
         return (torch.tensor([r[0] for r in rows], dtype=torch.int64), torch.tensor([r[1] for r in rows],
                                                                                     dtype=torch.int64))

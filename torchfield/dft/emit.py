@@ -269,6 +269,11 @@ def _pass_1d(ctx: Source, label: str, op: dict[str, Any], n: int, x: str, out: s
 }}"""
 
 
+def _total(x: Read) -> str:
+    """The statements that sum every cell of ``x`` into ``total``."""
+    return f"real total = 0; for (int64_t i = 0; i < {x.cells}; i++) total += {x.pointer}[i];"
+
+
 def _kernel_1d(ctx: Source, e: GaussKernel1D | MexicanHatKernel1D) -> str:
     rows, cols = e.size
     lab = e.label
@@ -280,8 +285,7 @@ def _kernel_1d(ctx: Source, e: GaussKernel1D | MexicanHatKernel1D) -> str:
     body = _pass_1d(ctx, lab, ctx.prep(lab)["op"], cols, f"({src} + r * {cols})", acc)
     extra, tail = "", ""
     if isinstance(e, LateralInteractions1D):
-        extra = (f"real total = 0; for (int64_t i = 0; i < {x.cells}; i++) total += {x.pointer}[i];\n"
-                 f"  const real g = {ctx.param(lab, 'amplitudeGlobal')};")
+        extra = f"{_total(x)}\n  const real g = {ctx.param(lab, 'amplitudeGlobal')};"
         tail = f"\n  {ctx.component(lab, 'fullSum')}[0] = total;"
         add = " + g * total"
     else:

@@ -338,14 +338,9 @@ def convolve_pair(name: str, rows: int, cols: int, real: str, x: tuple[str, str]
     fx_decl, fx = transform(f"{name}_fx", cols, -1)
     bx_decl, bx = transform(f"{name}_bx", cols, 1)
     a, b = (planes[0], planes[1]), (planes[2], planes[3])
-
-    def stage(st: tuple[int, int, int, str], width: int, src: tuple[str, str], dst: tuple[str, str], sign: int) -> str:
-        p, m, s, table = st
-        return (f"fft_stage({p}, {m}, {s}, {width}, {src[0]}, {src[1]}, {dst[0]}, {dst[1]}, {table}r, {table}i, "
-                f"{sign});")
-
     other = {a: b, b: a}
-    lines = [stage(fy[0], cols, x, a, -1)]  # the first stage reads the fields themselves
+    first, _ = calls(fy[:1], str(cols), x, a, -1)  # the first stage reads the fields themselves
+    lines = [first]
     rest, now = calls(fy[1:], str(cols), a, b, -1)
     lines.append(rest)
     turned = other[now]
@@ -360,7 +355,7 @@ def convolve_pair(name: str, rows: int, cols: int, real: str, x: tuple[str, str]
                  f"fft_transpose({now[1]}, {cols}, {rows}, {rows}, {turned[1]}, {cols});")
     rest, now = calls(by[:-1], str(cols), turned, other[turned], 1)
     lines.append(rest)
-    lines.append(stage(by[-1], cols, now, out, 1))  # the last stage writes the outputs themselves
+    lines.append(calls(by[-1:], str(cols), now, out, 1)[0])  # the last stage writes the outputs themselves
     code = "{\n    " + "\n    ".join(line for line in lines if line) + "\n  }"
     return "\n".join([fy_decl, by_decl, fx_decl, bx_decl]), code
 

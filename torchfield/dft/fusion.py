@@ -45,6 +45,7 @@ from .kernels import (
 )
 
 ONE_D = (GaussKernel1D, MexicanHatKernel1D, LateralInteractions1D)
+LATERAL = (LateralInteractions1D, LateralInteractions2D)  # the kernels with a global term
 RTOL = 2e-15  # multiples to the rounding of their amplitudes times one Gaussian
 
 
@@ -161,7 +162,7 @@ def _take(arch: Any, plan: Any, preps: list[dict[str, Any]], batch: int, order: 
         sources = touched
     if len(chosen) < 2:
         return None
-    lateral = any(isinstance(arch[m], (LateralInteractions1D, LateralInteractions2D)) for m in chosen)
+    lateral = any(isinstance(arch[m], LATERAL) for m in chosen)
     return Fused(tuple(chosen), reader, tuple(slots), tuple(ratios), lateral)
 
 
@@ -216,13 +217,14 @@ def emit_member(ctx: Any, fused: Fused, label: str, alone: str) -> str:
     reads = [ctx.input(m, 0) for m in fused.members]
     ratios = [ctx.row(r) for r in fused.ratios]
     total = " + ".join(f"{r}[0] * {x.at('i', size)}" for r, x in zip(ratios, reads))
-    globals_ = " + ".join(f"{ctx.param(m, 'amplitudeGlobal')} * {ctx.component(m, 'fullSum')}[0]"
-                          for m in fused.members if isinstance(ctx.element[m], (LateralInteractions1D,
-                                                                                LateralInteractions2D)))
     # the lateral kernels' global terms in a cell of their own, which the reader adds (0 where the
     # buffer holds the outputs themselves)
-    cell = ctx.fused_cell(fused) if globals_ else ""
-    put, clear = (f"{cell}[0] = {globals_};", f"{cell}[0] = 0;") if globals_ else ("", "")
+    put, clear = "", ""
+    if fused.lateral:
+        globals_ = " + ".join(f"{ctx.param(m, 'amplitudeGlobal')} * {ctx.component(m, 'fullSum')}[0]"
+                              for m in fused.members if isinstance(ctx.element[m], LATERAL))
+        cell = ctx.fused_cell(fused)
+        put, clear = f"{cell}[0] = {globals_};", f"{cell}[0] = 0;"
     first = fused.members[0]
     passes = ops(ctx.element[first], ctx.prep(first))
     if len(passes) == 2 and em._stride(ctx, size[1]) == size[1]:
@@ -269,9 +271,7 @@ def _sums(ctx: Any, e: Element) -> str:
                         ctx.component(e.label, "horizontalSum"))
         return f"{{\n  {sums}\n  {ctx.component(e.label, 'fullSum')}[0] = total;\n  }}"
     if isinstance(e, LateralInteractions1D):
-        x = ctx.input(e.label, 0)
-        return (f"{{ real total = 0; for (int64_t i = 0; i < {x.cells}; i++) total += {x.pointer}[i]; "
-                f"{ctx.component(e.label, 'fullSum')}[0] = total; }}")
+        return f"{{ {em._total(ctx.input(e.label, 0))} {ctx.component(e.label, 'fullSum')}[0] = total; }}"
     return ""
 
 

@@ -153,8 +153,7 @@ class Program:
         self.dtype = next(iter(states[0].values())).dtype
         self.real = real = REAL[self.dtype]
         self.helpers: list[str] = []
-        self.ys = [(lambda t: t.new_empty(steps, *t.shape[1:]))(self._state(label, component))
-                   for label, component in record]
+        self.ys = [_trace(self._state(label, component), steps) for label, component in record]
         ys = [self.pointer(y) for y in self.ys]  # the first pointers: a chunk moves them along its steps
         self._buffers: dict[Any, str] = {}
         self._reads = {c for cs in self.arch.inputs.values() for c in cs} | set(record)
@@ -320,21 +319,22 @@ class Program:
         where ``label`` is one of them, else None."""
         return self._pair.get(label)
 
+    def _kept(self, key: Any, cells: int) -> str:
+        """Row ``b`` of a buffer of ``cells`` values a row that holds its values from step to
+        step within a call: its own, not shared with other elements; made once for ``key``."""
+        if key not in self._buffers:
+            self.scratches.append((cells * self.batch, "real"))
+            self._buffers[key] = f"S{len(self.scratches) - 1}"
+        return f"({self._buffers[key]} + b * {cells})"
+
     def fused_buffer(self, f: fusion.Fused) -> str:
         """Row ``b`` of the buffer that holds the sum ``f`` from step to step within a call."""
         size = self.element[f.members[0]].size
-        cells = size[0] * size[1]
-        if id(f) not in self._buffers:
-            self.scratches.append((cells * self.batch, "real"))  # its own: not shared with other elements
-            self._buffers[id(f)] = f"S{len(self.scratches) - 1}"
-        return f"({self._buffers[id(f)]} + b * {cells})"
+        return self._kept(("sum", id(f)), size[0] * size[1])
 
     def fused_cell(self, f: fusion.Fused) -> str:
         """Row ``b`` of the cell that holds the global terms of the sum ``f`` (see :mod:`~torchfield.dft.fusion`)."""
-        if ("cell", id(f)) not in self._buffers:
-            self.scratches.append((self.batch, "real"))
-            self._buffers["cell", id(f)] = f"S{len(self.scratches) - 1}"
-        return f"({self._buffers['cell', id(f)]} + b)"
+        return self._kept(("cell", id(f)), 1)
 
     def read(self, label: str, component: str) -> bool:
         """Whether a step reads ``component`` of ``label``: an element takes it as an input, or the run records it."""
@@ -508,6 +508,26 @@ def _where(program: Program, states: list[dict[str, Tensor]], params: list[dict[
     return tuple(found.get(id(t), ("t", t)) for t in program.tensors)
 
 
+def _trace(state: Tensor, steps: int) -> Tensor:
+    """The buffer a recorded component ``(G, B, rows, cols)`` is copied into: ``(steps, B, rows, cols)``."""
+    return state.new_empty(steps, *state.shape[1:])
+
+
+def _found(where: tuple[Any, ...], ys: list[Tensor], states: list[dict[str, Tensor]],
+           params: list[dict[str, Tensor]], keys: dict[int, tuple[Tensor, Tensor]]) -> Tensor:
+    """The tensor of a run that a program's pointer ``where`` names (:class:`_Made`)."""
+    tag = where[0]
+    if tag == "y":
+        return ys[where[1]]
+    if tag == "s":
+        return states[where[1]][where[2]]
+    if tag == "p":
+        return params[where[1]][where[2]]
+    if tag == "k":
+        return keys[where[1]][where[2]]
+    return where[1]
+
+
 def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]], params: list[dict[str, Tensor]],
          dt: float, keys: dict[int, tuple[Tensor, Tensor]], steps: Tensor, record: Sequence[tuple[str, str]]
          ) -> tuple[list[dict[str, Tensor]], list[Tensor]] | None:
@@ -532,13 +552,8 @@ def loop(plan: Any, states: list[dict[str, Tensor]], preps: list[dict[str, Any]]
             return None
         made = _Made(key, held, function, _where(program, own, flat, keys), tuple(record), program.work)
         plan._native_made = made
-    ys = [(lambda t: t.new_empty(len(numbers), *t.shape[1:]))(own[plan.where[label][0]][component])
-          for label, component in made.ys]
-    tensors = []
-    for w in made.where:
-        tag = w[0]
-        tensors.append(ys[w[1]] if tag == "y" else own[w[1]][w[2]] if tag == "s" else flat[w[1]][w[2]]
-                       if tag == "p" else keys[w[1]][w[2]] if tag == "k" else w[1])
+    ys = [_trace(own[plan.where[label][0]][component], len(numbers)) for label, component in made.ys]
+    tensors = [_found(w, ys, own, flat, keys) for w in made.where]
     recorded = {i for i, w in enumerate(made.where) if w[0] == "y"}
     chunk = max(1, min(CHUNK, CELL_STEPS // max(1, made.work)))
     for start in range(0, len(numbers), chunk):
