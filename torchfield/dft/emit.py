@@ -8,7 +8,7 @@ the same order where the order is the element's own (the terms of a sum of input
 a kernel); they differ from the stacked step by rounding only: the compiler fuses multiplies
 and adds, the stacked step applies kernels as matrix products, sums over a field are added in
 another order, a field's stimuli are added up before its other inputs, and the FFT kernel's
-transform is the loop's own (at most 6.3e-12 from cosivina_python over the 74 reference
+transform is the loop's own (at most 6.4e-12 from cosivina_python over the 74 reference
 variants, float64). Every element class has an emitter; an input one does not read raises
 :class:`Unsupported`, and the run is left to ``torch.compile``.
 """
